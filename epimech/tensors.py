@@ -1,0 +1,91 @@
+"""Small tensor algebra for 2x2 tensors in UFL.
+
+Conventions (paper, Sec. II B): ``(grad v)_ij = d v_i / d x_j``, which is UFL's ``ufl.grad(v)``;
+``A : B = tr(A B^T)``; ``A' = A - (tr A / 2) I`` is the deviatoric part.
+"""
+
+from __future__ import annotations
+
+import ufl
+
+Expr = ufl.core.expr.Expr
+
+I2 = ufl.Identity(2)
+
+
+def tr(A: Expr) -> Expr:
+    return ufl.tr(A)
+
+
+def dev(A: Expr) -> Expr:
+    """Deviatoric part A' = A - (tr A / 2) I."""
+    return A - 0.5 * ufl.tr(A) * I2
+
+
+def sym(A: Expr) -> Expr:
+    return 0.5 * (A + A.T)
+
+
+def skew(A: Expr) -> Expr:
+    return 0.5 * (A - A.T)
+
+
+def ddot(A: Expr, B: Expr) -> Expr:
+    """A : B = tr(A B^T)."""
+    return ufl.inner(A, B)
+
+
+def anticommutator(A: Expr, B: Expr) -> Expr:
+    """A B + B A."""
+    return A * B + B * A
+
+
+def det(A: Expr) -> Expr:
+    return ufl.det(A)
+
+
+def symmetric_from_components(m: Expr) -> Expr:
+    """The symmetric tensor [[m0, m1], [m1, m2]] from its three independent components."""
+    return ufl.as_matrix([[m[0], m[1]], [m[1], m[2]]])
+
+
+def components_from_symmetric(M: Expr) -> Expr:
+    """(Mxx, Mxy, Myy) of a symmetric tensor (the inverse of :func:`symmetric_from_components`)."""
+    return ufl.as_vector([M[0, 0], 0.5 * (M[0, 1] + M[1, 0]), M[1, 1]])
+
+
+def signal_tensor(n: Expr) -> Expr:
+    """Q = n (x) n - tr(n (x) n) I / 2 (paper, Eq. 24), traceless and symmetric."""
+    nn = ufl.outer(n, n)
+    return nn - 0.5 * ufl.tr(nn) * I2
+
+
+def direction(phi: Expr) -> Expr:
+    """Unit vector n = (cos phi, sin phi)."""
+    return ufl.as_vector([ufl.cos(phi), ufl.sin(phi)])
+
+
+def asinh(x: Expr) -> Expr:
+    """asinh for x >= 0 (UFL has no asinh); exact to round-off near 0."""
+    return ufl.ln(x + ufl.sqrt(x * x + 1.0))
+
+
+def shape_anisotropy(M: Expr) -> tuple[Expr, Expr, Expr]:
+    """(M0, c, theta) with M = M0 exp(c Theta) (paper, Sec. II C).
+
+    ``M0 = sqrt(det M)``; ``c >= 0``; ``theta`` in (-pi/2, pi/2] is the major-axis angle.
+    ``sinh c = |M'| / M0`` with ``|M'| = sqrt(((Mxx - Myy)/2)^2 + Mxy^2)``, which stays
+    accurate at c -> 0 (acosh(tr M / 2 M0) would lose ~1e-8 there).
+    """
+    M0 = ufl.sqrt(ufl.det(M))
+    a = 0.5 * (M[0, 0] - M[1, 1])
+    b = 0.5 * (M[0, 1] + M[1, 0])
+    r = ufl.sqrt(a * a + b * b)
+    c = asinh(r / M0)
+    theta = 0.5 * ufl.atan2(b, a)
+    return M0, c, theta
+
+
+def cosh_c(M: Expr) -> Expr:
+    """cosh c = tr M / (2 sqrt(det M))."""
+    return ufl.tr(M) / (2.0 * ufl.sqrt(ufl.det(M)))
