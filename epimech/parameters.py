@@ -12,8 +12,10 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any
 
+from .errors import EpimechError
 
-class ParameterError(ValueError):
+
+class ParameterError(EpimechError, ValueError):
     """A parameter value that is not physical or not understood; the message names it."""
 
 

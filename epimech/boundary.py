@@ -1,0 +1,115 @@
+"""Boundary conditions on named boundaries: velocity (Dirichlet, per component), traction, free.
+
+Velocity data and tractions (force per current length) are expressions of (x, y, t) evaluated at
+the scheme's evaluation time and configuration x_e (which depends on the unknown velocity in the
+Lagrangian frame: the velocity data are refreshed from the current iterate before each residual).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from . import _dolfinx  # noqa: F401
+import dolfinx
+import ufl
+
+from geometry import Domain
+
+from .expressions import to_ufl
+from .tensors import Expr
+
+
+@dataclass
+class VelocityData:
+    """One Dirichlet component: the function holding its values and how to refresh them."""
+
+    bc: dolfinx.fem.DirichletBC
+    g: dolfinx.fem.Function
+    expr: dolfinx.fem.Expression | None  # None: a constant number, set once
+
+
+@dataclass
+class Boundaries:
+    dirichlet: list[VelocityData] = field(default_factory=list)
+    traction: list[tuple[int, Expr]] = field(default_factory=list)  # (facet tag, traction vector)
+    has_natural: bool = False  # a traction or free boundary exists (fixes the pressure level)
+
+    @property
+    def bcs(self) -> list[dolfinx.fem.DirichletBC]:
+        return [d.bc for d in self.dirichlet]
+
+    def update(self) -> None:
+        """Re-evaluate the Dirichlet data (time and predicted positions have changed)."""
+        for d in self.dirichlet:
+            if d.expr is not None:
+                d.g.interpolate(d.expr)
+
+
+def namespace(x: Expr, t: Expr, constants: Mapping[str, Any]) -> dict[str, Any]:
+    """Names available to boundary expressions."""
+    return {"x": x[0], "y": x[1], "t": t, **constants}
+
+
+def build_boundaries(domain: Domain, W: dolfinx.fem.FunctionSpace, iv: int, entries: list[dict[str, Any]],
+                     x: Expr, t: Expr, constants: Mapping[str, Any]) -> Boundaries:
+    """Dirichlet conditions and traction terms for the velocity block ``W.sub(iv)``."""
+    mesh = domain.mesh
+    fdim = mesh.topology.dim - 1
+    mesh.topology.create_connectivity(fdim, mesh.topology.dim)
+    out = Boundaries()
+    named = set()
+    for i, b in enumerate(entries):
+        name = b["name"]
+        tag = domain.boundary_id(name)
+        named.add(name)
+        where = f"boundary[{i}] ('{name}')"
+        if b["type"] == "free":
+            out.has_natural = True
+            continue
+        if b["type"] == "traction":
+            ns = namespace(x, t, constants)
+            out.traction.append((tag, ufl.as_vector([to_ufl(c, ns, f"{where}.value[{j}]")
+                                                     for j, c in enumerate(b["value"])])))
+            out.has_natural = True
+            continue
+        facets = domain.boundary_facets(name)
+        ns = namespace(x, t, constants)
+        for j, comp in enumerate(b["value"]):
+            if comp == "free":
+                out.has_natural = True
+                continue
+            sub = W.sub(iv).sub(j)
+            Vj, _ = sub.collapse()
+            g = dolfinx.fem.Function(Vj)
+            e = None
+            if isinstance(comp, (int, float)):
+                g.x.array[:] = float(comp)
+            else:
+                e = dolfinx.fem.Expression(to_ufl(comp, ns, f"{where}.value[{j}]"), Vj.element.interpolation_points)
+            dofs = dolfinx.fem.locate_dofs_topological((sub, Vj), fdim, facets)
+            out.dirichlet.append(VelocityData(dolfinx.fem.dirichletbc(g, dofs, sub), g, e))
+    all_ids = set(domain.boundaries)
+    if all_ids - named:
+        out.has_natural = True  # unnamed boundaries are traction-free
+    return out
+
+
+def pressure_pin(W: dolfinx.fem.FunctionSpace, ip: int) -> dolfinx.fem.DirichletBC:
+    """p = 0 at one dof (the pressure level is otherwise free when no boundary is natural)."""
+    sub = W.sub(ip)
+    Vp, _ = sub.collapse()
+    mesh = W.mesh
+    x0 = mesh.geometry.x[:, :2].min(axis=0) if mesh.geometry.x.size else np.zeros(2)
+    gx0 = mesh.comm.allreduce(x0, op=_min_op())
+    dofs = dolfinx.fem.locate_dofs_geometrical((sub, Vp), lambda x: np.isclose(x[0], gx0[0]) & np.isclose(x[1], gx0[1]))
+    zero = dolfinx.fem.Function(Vp)
+    return dolfinx.fem.dirichletbc(zero, dofs, sub)
+
+
+def _min_op():
+    from mpi4py import MPI
+    return MPI.MIN

@@ -1,0 +1,93 @@
+"""Area averages over the current domain and pointwise checks of M, reduced over MPI ranks.
+
+A set of named UFL quantities is evaluated at the points of a quadrature rule in every owned
+cell (one compiled ``dolfinx.fem.Expression``) and integrated with the weights times |det J|.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import _dolfinx  # noqa: F401
+import basix
+import dolfinx
+import ufl
+from mpi4py import MPI
+
+from .tensors import Expr
+
+
+class AreaAverages:
+    """Area averages of named UFL expressions (scalars or tensors) over the mesh."""
+
+    def __init__(self, mesh: dolfinx.mesh.Mesh, quantities: Mapping[str, Expr], degree: int = 2) -> None:
+        self.mesh = mesh
+        pts, wts = basix.make_quadrature(mesh.basix_cell(), degree)
+        self.weights = wts
+        self.names = list(quantities)
+        self.shapes = {k: ufl.as_ufl(e).ufl_shape for k, e in quantities.items()}
+        flat = [ufl.as_ufl(abs(ufl.JacobianDeterminant(mesh)))]
+        for k in self.names:
+            e = ufl.as_ufl(quantities[k])
+            idx = np.ndindex(*self.shapes[k]) if self.shapes[k] else [()]
+            flat += [e[i] if i else e for i in idx]
+        self.expr = dolfinx.fem.Expression(ufl.as_vector(flat), pts)
+        nloc = mesh.topology.index_map(mesh.topology.dim).size_local
+        self.cells = np.arange(nloc, dtype=np.int32)
+
+    def __call__(self) -> dict[str, np.ndarray]:
+        vals = self.expr.eval(self.mesh, self.cells)  # (cells, points * components)
+        nq = len(self.weights)
+        vals = vals.reshape(len(self.cells), nq, -1)
+        w = self.weights[None, :] * vals[:, :, 0]
+        sums = np.einsum("cq,cqk->k", w, vals[:, :, 1:])
+        area = float(w.sum())
+        packed = np.concatenate([[area], sums])
+        total = np.empty_like(packed)
+        self.mesh.comm.Allreduce(packed, total, op=MPI.SUM)
+        out: dict[str, np.ndarray] = {"area": np.array(total[0])}
+        i = 1
+        for k in self.names:
+            n = int(np.prod(self.shapes[k])) if self.shapes[k] else 1
+            out[k] = (total[i:i + n] / total[0]).reshape(self.shapes[k])
+            i += n
+        return out
+
+
+@dataclass
+class ShapeCheck:
+    """Smallest eigenvalue and range of det M over the nodes of M (P1/P2 nodal values)."""
+
+    min_eigenvalue: float
+    where: np.ndarray
+    det_min: float
+    det_max: float
+    finite: bool
+
+
+def check_shape(M: dolfinx.fem.Function) -> ShapeCheck:
+    """Eigenvalues of M at its nodes (for P1 M, SPD at the nodes means SPD everywhere: convexity)."""
+    V = M.function_space
+    nloc = V.dofmap.index_map.size_local
+    m = M.x.array.reshape(-1, 3)[:nloc]
+    x = V.tabulate_dof_coordinates()[:nloc, :2]
+    comm = V.mesh.comm
+    finite = comm.allreduce(bool(np.all(np.isfinite(m))), op=MPI.LAND)
+    if len(m):
+        a, b, d = m[:, 0], m[:, 1], m[:, 2]
+        det = a * d - b * b
+        lam_min = 0.5 * (a + d) - np.sqrt(0.25 * (a - d) ** 2 + b * b)
+        with np.errstate(invalid="ignore"):
+            i = int(np.nanargmin(lam_min)) if np.isfinite(lam_min).any() else 0
+        local = (float(lam_min[i]) if np.isfinite(lam_min[i]) else -np.inf, comm.rank)
+        dmin, dmax = float(np.nanmin(det)) if finite else np.nan, float(np.nanmax(det)) if finite else np.nan
+        where = x[i]
+    else:
+        local, dmin, dmax, where = (np.inf, comm.rank), np.inf, -np.inf, np.zeros(2)
+    lam, owner = comm.allreduce(local, op=MPI.MINLOC)
+    where = comm.bcast(where, root=owner)
+    return ShapeCheck(lam, np.asarray(where), comm.allreduce(dmin, op=MPI.MIN),
+                      comm.allreduce(dmax, op=MPI.MAX), finite)

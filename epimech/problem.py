@@ -1,0 +1,212 @@
+"""The discrete problem of one time step: the monolithic (v, p, M) residual and its SNES solve.
+
+Residual on the mesh at t_n (pulled back from the evaluation configuration, see
+:mod:`epimech.frames`), for test functions (w, q, N):
+
+    force balance (Eq. 17):  int sigma(L, M_e, p) : grad_e w  dx_e  -  int t . w  ds_e  = 0
+    incompressibility:       -int q tr L  dx_e = 0
+    kinematics (Eq. 2):      int [ (a1 M1 + a0 M0 + am Mm)/dt - f(M_e, L) ] : N  dx_n = 0
+
+with f(M, L) = (L - D_r) M + M (L - D_r)^T. The Jacobian is UFL's exact derivative.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from . import _dolfinx  # noqa: F401
+import dolfinx
+import dolfinx.fem.petsc
+import ufl
+from petsc4py import PETSc
+
+from geometry import Domain
+
+from . import kinematics
+from .boundary import Boundaries, build_boundaries, pressure_pin
+from .coefficients import CoefficientFactory
+from .frames import make_frame
+from .model import TissueModel
+from .spaces import MixedSpace, mixed_space
+from .tensors import components_from_symmetric, symmetric_from_components
+from .timeschemes import SchemeConstants
+
+DEFAULT_PETSC_OPTIONS: dict[str, Any] = {
+    "snes_type": "newtonls",
+    "snes_linesearch_type": "basic",
+    "snes_rtol": 1e-10,
+    "snes_atol": 1e-12,
+    "snes_stol": 0.0,
+    "snes_max_it": 20,
+    "snes_divergence_tolerance": 1e8,
+    "ksp_type": "preonly",
+    "pc_type": "lu",
+    "pc_factor_mat_solver_type": "mumps",
+    "mat_mumps_icntl_14": 200,
+}
+
+
+@dataclass
+class StepResult:
+    converged: bool
+    iterations: int
+    reason: int
+
+
+class StepProblem:
+    """Spaces, state, forms and solver for the (v, p, M) step of a scene on a domain."""
+
+    def __init__(self, domain: Domain, scene: Mapping[str, Any], boundaries: list[dict[str, Any]],
+                 constants: Mapping[str, dolfinx.fem.Constant], prefix: str = "epimech_",
+                 jit_options: dict | None = None) -> None:
+        mesh = domain.mesh
+        self.domain = domain
+        model_s = scene["model"]
+        disc = scene["discretisation"]
+        self.incompressible = bool(model_s["incompressible"])
+        self.space = sp = mixed_space(mesh, self.incompressible, disc["M_degree"])
+        W = sp.W
+        self.w = dolfinx.fem.Function(W, name="state")
+        self.w_start = dolfinx.fem.Function(W)  # state at t_n (rollback of a failed step)
+        self.VM = sp.collapse(sp.iM)
+        self.Vv = sp.collapse(sp.iv)
+        self.M_n = dolfinx.fem.Function(self.VM, name="M_n")
+        self.M_nm1 = dolfinx.fem.Function(self.VM, name="M_nm1")
+        self.sc = sc = SchemeConstants(mesh, scene["time"]["scheme"])
+        self.jit_options = jit_options
+
+        v, p, M1 = sp.split(self.w)
+        self.v, self.p, self.M1 = v, p, M1
+        self.frame = frame = make_frame(disc["frame"], mesh, sc, v)
+        self.t_eval = sc.t_eval
+        self.constants = dict(constants)
+
+        # the model, with every non-zero scalar coefficient as a Constant
+        self.coefficients = cf = CoefficientFactory(mesh, self.constants)
+        self.model = TissueModel.from_values(
+            cf.model_values(model_s), cf.constant, energy=model_s["energy"],
+            hexagon_factor=model_s["hexagon_factor"], incompressible=self.incompressible,
+            Q=cf.signal(scene["signal"]))
+
+        # kinematics of the step
+        M0 = symmetric_from_components(self.M_n)
+        Mm = symmetric_from_components(self.M_nm1)
+        self.M_e = M_e = sc.theta * M1 + (1.0 - sc.theta) * M0
+        self.L = L = frame.velocity_gradient(v)
+        rate = (sc.a1 * M1 + sc.a0 * M0 + sc.am * Mm) / sc.dt
+        self.fluxes = fl = self.model.fluxes(L, M_e)
+        self.sigma = fl.sigma_e + fl.sigma_p - (p * ufl.Identity(2) if p is not None else 0)
+
+        # boundary conditions
+        self.boundaries: Boundaries = build_boundaries(
+            domain, W, sp.iv, boundaries, frame.position(), self.t_eval, self.constants)
+        self.bcs = self.boundaries.bcs
+        self.pressure_pinned = False
+        if self.incompressible and not self.boundaries.has_natural:
+            self.bcs.append(pressure_pin(W, sp.ip))
+            self.pressure_pinned = True
+
+        # residual
+        wt, qt, Nt = sp.split_components(ufl.TestFunction(W))
+        q = disc["quadrature_degree"]
+        dx = ufl.Measure("dx", domain=mesh, metadata={"quadrature_degree": q})
+        Je = frame.volume_factor()
+        R = ufl.inner(self.sigma, frame.grad(wt)) * Je * dx
+        if domain.facet_tags is not None and self.boundaries.traction:
+            ds = ufl.Measure("ds", domain=mesh, subdomain_data=domain.facet_tags, metadata={"quadrature_degree": q})
+            for tag, tvec in self.boundaries.traction:
+                R -= ufl.inner(tvec, wt) * frame.surface_factor() * ds(tag)
+        if self.incompressible:
+            R -= qt * ufl.tr(L) * Je * dx
+        Mrate = frame.material_rate(rate, M_e, v) - kinematics.shape_rate(M_e, L, fl.Dr)
+        R += ufl.inner(components_from_symmetric(Mrate), Nt) * dx
+        self.residual = R
+        self.jacobian = ufl.derivative(R, self.w, ufl.TrialFunction(W))
+
+        opts = dict(DEFAULT_PETSC_OPTIONS)
+        opts.update(scene["solver"]["petsc_options"])
+        self.petsc_options = opts
+        self.problem = dolfinx.fem.petsc.NonlinearProblem(
+            self.residual, self.w, bcs=self.bcs, J=self.jacobian, petsc_options_prefix=prefix,
+            jit_options=jit_options)
+        self.snes: PETSc.SNES = self.problem.solver
+        # Options stay in the database under this problem's prefix: solver pieces created later
+        # (the MUMPS factor, fieldsplit blocks) read them when they are set up.
+        db = PETSc.Options()
+        for k, val in opts.items():
+            db[f"{prefix}{k}"] = val
+        self.snes.setFromOptions()
+        # Dirichlet data depend on the evaluation configuration x_e(v): refresh them from the current
+        # iterate before every residual, so that at convergence v = g(x_e(v), t_e) holds exactly
+        # (the identity rows of the Jacobian make this a fixed point with rate ~ dt |dg/dx|).
+        ctx = {"u": self.w, "residual": self.problem.F, "jacobian": self.problem.J, "bcs": self.bcs}
+
+        def residual(snes: PETSc.SNES, x: PETSc.Vec, b: PETSc.Vec) -> None:
+            x.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)
+            dolfinx.fem.petsc.assign(x, self.w)
+            self.boundaries.update()
+            dolfinx.fem.petsc.assemble_residual(snes, x, b, **ctx)
+
+        self.snes.setFunction(residual, self.problem.b)
+
+    # ------------------------------------------------------------------------------------
+    @property
+    def num_dofs(self) -> int:
+        im = self.space.W.dofmap.index_map
+        return im.size_global * self.space.W.dofmap.index_map_bs
+
+    def set_initial(self, M0: float) -> None:
+        """Isotropic M = M0 I, v = 0, p = 0."""
+        self.M_n.interpolate(lambda x: np.vstack([np.full(x.shape[1], M0), np.zeros(x.shape[1]),
+                                                  np.full(x.shape[1], M0)]))
+        self.M_nm1.x.array[:] = self.M_n.x.array
+        self.w.x.array[:] = 0.0
+        self._assign_M(self.M_n)
+        self.w_start.x.array[:] = self.w.x.array
+
+    def _assign_M(self, src: dolfinx.fem.Function) -> None:
+        _, dofs = self.space.W.sub(self.space.iM).collapse()
+        self.w.x.array[dofs] = src.x.array[: len(dofs)] if len(src.x.array) == len(dofs) else src.x.array
+
+    def velocity(self) -> dolfinx.fem.Function:
+        return self.w.sub(self.space.iv).collapse()
+
+    def shape(self) -> dolfinx.fem.Function:
+        return self.w.sub(self.space.iM).collapse()
+
+    def prepare(self, t: float, dt: float, dt_prev: float | None) -> None:
+        """Set the scheme for the step [t, t + dt] and refresh the Dirichlet data."""
+        self.sc.set(t, dt, dt_prev)
+        self.boundaries.update()
+
+    def solve(self) -> StepResult:
+        self.w_start.x.array[:] = self.w.x.array
+        try:
+            self.problem.solve()
+            reason = self.snes.getConvergedReason()
+        except RuntimeError:
+            reason = -100
+        its = self.snes.getIterationNumber()
+        ok = reason > 0 and bool(np.all(np.isfinite(self.w.x.array)))
+        ok = self.domain.mesh.comm.allreduce(ok, op=_land())
+        return StepResult(ok, its, reason)
+
+    def rollback(self) -> None:
+        self.w.x.array[:] = self.w_start.x.array
+
+    def accept(self) -> None:
+        """After a converged step: move the mesh and shift the M history."""
+        self.frame.advance(self.v)
+        self.M_nm1.x.array[:] = self.M_n.x.array
+        M = self.shape()
+        self.M_n.x.array[:] = M.x.array
+
+
+def _land():
+    from mpi4py import MPI
+    return MPI.LAND

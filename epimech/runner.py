@@ -1,0 +1,23 @@
+"""Run a scene by path: load and validate it, pick the solver, run, report."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+
+from mpi4py import MPI
+
+from .output import default_directory
+from .scene import load_scene
+
+
+def run_scene(path: Path, overrides: Sequence[str] = (), out: Path | None = None, *, force: bool = False,
+              progress: bool = True, comm: MPI.Comm = MPI.COMM_WORLD):
+    """Load, validate and run the scene at ``path``; returns the run summary."""
+    from .simulation import Simulation
+
+    scene = load_scene(path, overrides)
+    if out is None:
+        out = comm.bcast(default_directory(scene.name) if comm.rank == 0 else None, root=0)
+    sim = Simulation(scene, comm)
+    return sim.run(Path(out), force=force, progress=progress)

@@ -1,0 +1,304 @@
+"""Scenes: a TOML file (+ the geometry it names) that selects what a run contains.
+
+Every valid key is declared in :data:`SCHEMA` (section -> key -> :class:`Key`); ``docs/scene.md``
+is generated from it (``python -m epimech.scene``) and a test keeps the two in sync. Loading a
+scene validates it completely: an unknown section or key, a value of the wrong type, or a
+non-physical parameter is a :class:`SceneError` that names ``section.key``.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import tomllib
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from .errors import EpimechError
+from .parameters import PARAMETERS, ParameterError, check_parameter
+
+
+class SceneError(EpimechError, ValueError):
+    """A scene that cannot be run; the message names the offending key."""
+
+
+@dataclass(frozen=True)
+class Key:
+    """One scene key: its type(s), default, documentation and an optional check."""
+
+    types: tuple[type, ...]
+    default: Any
+    doc: str
+    choices: tuple[Any, ...] | None = None
+    check: Callable[[Any], str | None] | None = None  # returns an error text or None
+
+    def validate(self, where: str, value: Any) -> Any:
+        if float in self.types and isinstance(value, int) and not isinstance(value, bool):
+            value = float(value)
+        if isinstance(value, bool) and bool not in self.types:
+            raise SceneError(f"'{where}' must be {self.type_name()}, got {value!r}")
+        if not isinstance(value, self.types):
+            raise SceneError(f"'{where}' must be {self.type_name()}, got {value!r}")
+        if self.choices is not None and value not in self.choices:
+            raise SceneError(f"'{where}' = {value!r}: expected one of {list(self.choices)}")
+        if self.check is not None and (msg := self.check(value)):
+            raise SceneError(f"'{where}' = {value!r}: {msg}")
+        return value
+
+    def type_name(self) -> str:
+        names = {float: "a number", int: "an integer", str: "a string", bool: "true/false",
+                 list: "a list", dict: "a table"}
+        return " or ".join(names.get(t, t.__name__) for t in self.types)
+
+
+def _positive(v: float) -> str | None:
+    return None if v > 0 else "must be > 0"
+
+
+def _nonneg(v: float) -> str | None:
+    return None if v >= 0 else "must be >= 0"
+
+
+def _gt_one(v: float) -> str | None:
+    return None if v > 1 else "must be > 1"
+
+
+def _model_keys() -> dict[str, Key]:
+    keys = {p.name: Key((float,), p.default, p.doc) for p in PARAMETERS}
+    keys["energy"] = Key((str,), "isotropic", "energy density F(M): 'isotropic' (Eq. 7), 'euler2' "
+                         "(2nd-order Euler perimeter), 'exact' (exact ellipse perimeter) or 'module:function'")
+    keys["hexagon_factor"] = Key((bool,), False, "multiply the euler2 perimeter by c_h = (2 sqrt 3 / pi)^(1/2)")
+    keys["incompressible"] = Key((bool,), True, "div v = 0 enforced by a pressure p (SI, 'Incompressible "
+                                 "case'); false: compressible, area elasticity K, no p")
+    return keys
+
+
+BOUNDARY_TYPES = ("velocity", "traction", "free")
+
+SCHEMA: dict[str, dict[str, Key]] = {
+    "scene": {
+        "name": Key((str,), "", "a label stored in run.json"),
+        "description": Key((str,), "", "free text stored in run.json"),
+    },
+    "geometry": {
+        "shape": Key((str,), "rectangle", "domain: 'rectangle' (boundaries left, right, bottom, top)",
+                     choices=("rectangle",)),
+        "length": Key((float,), 1.0, "rectangle size along x (L0)", check=_positive),
+        "height": Key((float,), 1.0, "rectangle size along y", check=_positive),
+        "nx": Key((int,), 16, "cells along x", check=_positive),
+        "ny": Key((int,), 16, "cells along y", check=_positive),
+        "diagonal": Key((str,), "crossed", "triangulation of the rectangle's squares",
+                        choices=("left", "right", "crossed")),
+    },
+    "model": _model_keys(),
+    "signal": {
+        "phi": Key((float, str), math.pi / 2, "direction angle of the signal n = (cos phi, sin phi) that "
+                   "orients zetaQ, betaQ (Eq. 24); number or expression of x, y, t"),
+    },
+    "loading": {
+        "type": Key((str,), "none", "'stretch': uniaxial stretch along x at rate `rate` until the length is "
+                    "`ratio` L0, then held (paper Fig. 3); 'none': only the [[boundary]] list",
+                    choices=("none", "stretch")),
+        "rate": Key((float,), 1.0, "stretch rate lambda = d_x v_x while stretching", check=_positive),
+        "ratio": Key((float,), 5.0, "final length / initial length, a", check=_gt_one),
+    },
+    "boundary": {  # each entry of the [[boundary]] array of tables
+        "name": Key((str,), None, "boundary (facet tag) name"),
+        "type": Key((str,), "free", "'velocity' (Dirichlet), 'traction' (Neumann, force per current length) "
+                    "or 'free' (traction-free)", choices=BOUNDARY_TYPES),
+        "value": Key((list,), None, "[x, y] components: numbers or expressions of x, y, t (strings); for a "
+                     "velocity, 'free' leaves that component unconstrained"),
+    },
+    "initial": {
+        "M": Key((str,), "isotropic", "initial shape tensor: 'isotropic' (M = M0 I)", choices=("isotropic",)),
+    },
+    "time": {
+        "t_end": Key((float,), 1.0, "end time (units of the scene, tau_r = 1 in the demos)", check=_positive),
+        "dt": Key((float,), 0.01, "time step (the initial one where it adapts)", check=_positive),
+        "scheme": Key((str,), "midpoint", "'midpoint' (implicit midpoint: 2nd order, keeps det M in "
+                      "incompressible flow), 'bdf2' (variable-step BDF2, first step BE) or 'backward_euler'",
+                      choices=("midpoint", "bdf2", "backward_euler")),
+        "max_cutbacks": Key((int,), 6, "how many times a step whose Newton solve fails is retried with dt/2",
+                            check=_nonneg),
+    },
+    "discretisation": {
+        "frame": Key((str,), "lagrangian", "'lagrangian': the mesh moves with v (no advection term)",
+                     choices=("lagrangian",)),
+        "M_degree": Key((int,), 1, "Lagrange degree of M (v is P2, p is P1)", choices=(1, 2)),
+        "quadrature_degree": Key((int,), 4, "quadrature degree of the forms", check=_positive),
+    },
+    "solver": {
+        "kind": Key((str,), "fem", "'fem': 2D finite elements, one SNES solve per step", choices=("fem",)),
+        "petsc_options": Key((dict,), {}, "PETSc options for the SNES (prefix added by epimech), e.g. "
+                             "{ snes_rtol = 1e-10 }; defaults: Newton with MUMPS"),
+    },
+    "output": {
+        "interval": Key((int,), 10, "write fields.xdmf every `interval` steps (0: initial and final only)",
+                        check=_nonneg),
+        "series": Key((bool,), True, "write series.h5 (area averages each step)"),
+    },
+}
+
+#: Sections that are arrays of tables.
+ARRAY_SECTIONS = ("boundary",)
+
+
+@dataclass
+class Scene:
+    """A validated scene: ``data[section][key]``, with defaults filled in."""
+
+    data: dict[str, Any]
+    path: Path | None = None
+    overrides: list[str] = field(default_factory=list)
+
+    def __getitem__(self, section: str) -> Any:
+        return self.data[section]
+
+    @property
+    def name(self) -> str:
+        return self.data["scene"]["name"] or (self.path.stem if self.path else "scene")
+
+    def model_values(self) -> dict[str, Any]:
+        """The [model] coefficients (numbers, expressions or region tables), without the flags."""
+        return {p.name: self.data["model"][p.name] for p in PARAMETERS}
+
+    def to_dict(self) -> dict[str, Any]:
+        return copy.deepcopy(self.data)
+
+
+def _validate_table(section: str, table: Mapping[str, Any], keys: Mapping[str, Key],
+                    where: str | None = None) -> dict[str, Any]:
+    where = where or section
+    if not isinstance(table, Mapping):
+        raise SceneError(f"'[{where}]' must be a table")
+    for k in table:
+        if k not in keys:
+            raise SceneError(f"unknown key '{where}.{k}' (valid keys: {', '.join(sorted(keys))})")
+    out: dict[str, Any] = {}
+    for k, key in keys.items():
+        if k in table:
+            out[k] = key.validate(f"{where}.{k}", table[k])
+        elif key.default is None:
+            if section in ARRAY_SECTIONS and k in ("name",):
+                raise SceneError(f"'{where}' needs a '{k}'")
+            out[k] = None
+        else:
+            out[k] = copy.deepcopy(key.default)
+    return out
+
+
+def _check_model(model: dict[str, Any]) -> None:
+    for p in PARAMETERS:
+        v = model[p.name]
+        values = v.values() if isinstance(v, dict) else [v]
+        for x in values:
+            if isinstance(x, str):
+                continue  # an expression: checked when evaluated on the mesh
+            try:
+                check_parameter(p.name, x)
+            except ParameterError as e:
+                raise SceneError(str(e)) from None
+
+
+def _check_boundary(i: int, b: dict[str, Any]) -> None:
+    where = f"boundary[{i}] ('{b['name']}')"
+    if b["type"] == "free":
+        if b["value"] is not None:
+            raise SceneError(f"{where}: a 'free' boundary takes no 'value'")
+        return
+    v = b["value"]
+    if v is None or len(v) != 2:
+        raise SceneError(f"{where}.value must be a list of 2 components [x, y]")
+    for j, comp in enumerate(v):
+        ok = isinstance(comp, (int, float, str)) and not isinstance(comp, bool)
+        if not ok:
+            raise SceneError(f"{where}.value[{j}] = {comp!r}: a number or an expression string")
+        if comp == "free" and b["type"] != "velocity":
+            raise SceneError(f"{where}.value[{j}]: 'free' components exist for velocity boundaries only")
+
+
+def validate(raw: Mapping[str, Any]) -> dict[str, Any]:
+    """Check a raw scene table against :data:`SCHEMA` and fill in defaults."""
+    for section in raw:
+        if section not in SCHEMA:
+            raise SceneError(f"unknown section '[{section}]' (valid: {', '.join(SCHEMA)})")
+    data: dict[str, Any] = {}
+    for section, keys in SCHEMA.items():
+        if section in ARRAY_SECTIONS:
+            entries = raw.get(section, [])
+            if not isinstance(entries, list):
+                raise SceneError(f"'{section}' must be an array of tables ([[{section}]])")
+            data[section] = [_validate_table(section, e, keys, f"{section}[{i}]") for i, e in enumerate(entries)]
+        else:
+            data[section] = _validate_table(section, raw.get(section, {}), keys)
+    _check_model(data["model"])
+    for i, b in enumerate(data["boundary"]):
+        _check_boundary(i, b)
+    return data
+
+
+def parse_override(text: str) -> tuple[str, str, Any]:
+    """'section.key=value' -> (section, key, value); value parsed as TOML, else taken as a string."""
+    lhs, sep, rhs = text.partition("=")
+    section, dot, key = lhs.strip().partition(".")
+    if not sep or not dot or not key:
+        raise SceneError(f"--set {text!r}: expected section.key=value")
+    try:
+        value = tomllib.loads(f"v = {rhs.strip()}")["v"]
+    except tomllib.TOMLDecodeError:
+        value = rhs.strip()
+    if section not in SCHEMA or section in ARRAY_SECTIONS:
+        raise SceneError(f"--set {text!r}: unknown section '{section}'")
+    if key not in SCHEMA[section]:
+        raise SceneError(f"--set {text!r}: unknown key '{section}.{key}'")
+    return section, key, value
+
+
+def apply_overrides(raw: dict[str, Any], overrides: Sequence[str]) -> dict[str, Any]:
+    raw = copy.deepcopy(raw)
+    for text in overrides:
+        section, key, value = parse_override(text)
+        raw.setdefault(section, {})[key] = value
+    return raw
+
+
+def load_scene(path: str | Path | None = None, overrides: Sequence[str] = (),
+               raw: Mapping[str, Any] | None = None) -> Scene:
+    """Read, override and validate a scene (from a TOML file or a ready table ``raw``)."""
+    p = Path(path) if path is not None else None
+    if raw is None:
+        if p is None:
+            raise SceneError("no scene given")
+        if not p.is_file():
+            raise SceneError(f"scene file '{p}' does not exist")
+        try:
+            raw = tomllib.loads(p.read_text())
+        except tomllib.TOMLDecodeError as e:
+            raise SceneError(f"scene file '{p}' is not valid TOML: {e}") from None
+    data = validate(apply_overrides(dict(raw), overrides))
+    return Scene(data, p, list(overrides))
+
+
+def schema_markdown() -> str:
+    """The scene reference (docs/scene.md), generated from :data:`SCHEMA`."""
+    lines = ["# Scene reference", "",
+             "Generated from `epimech/scene.py` by `python -m epimech.scene > docs/scene.md`; "
+             "a test keeps it in sync. Any key can be set from the command line with "
+             "`--set section.key=value` (value in TOML syntax; bare words are strings).", ""]
+    for section, keys in SCHEMA.items():
+        title = f"[[{section}]] (array of tables)" if section in ARRAY_SECTIONS else f"[{section}]"
+        lines += [f"## {title}", "", "| key | type | default | meaning |", "|---|---|---|---|"]
+        for k, key in keys.items():
+            default = "required" if key.default is None and k == "name" else repr(key.default)
+            if isinstance(key.default, float):
+                default = f"{key.default:.6g}"
+            doc = key.doc + (f" (one of {', '.join(map(repr, key.choices))})" if key.choices else "")
+            lines.append(f"| `{k}` | {key.type_name()} | `{default}` | {doc.replace('|', '/')} |")
+        lines.append("")
+    return "\n".join(lines)
+
+
+if __name__ == "__main__":
+    print(schema_markdown())

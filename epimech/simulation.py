@@ -1,0 +1,276 @@
+"""A finite-element run of a scene: time loop, step control, checks, outputs, logging.
+
+Each step is one SNES solve of the monolithic (v, p, M) system (:mod:`epimech.problem`). A
+step whose Newton solve fails is rejected and retried with dt/2 up to ``time.max_cutbacks``
+times; dt then grows back by 2x per step. Loading breakpoints (the end of a stretch) are hit
+exactly. After every step M is checked for positive-definiteness and finiteness, and the mesh
+for inverted cells; a failure stops the run with a :class:`SimulationError` that names the
+cause, the time and the place, after the outputs written so far are closed.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import platform
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from . import __version__, _dolfinx  # noqa: F401
+import dolfinx
+import ufl
+from mpi4py import MPI
+
+from geometry import build_domain
+
+from .errors import EpimechError
+from .diagnostics import AreaAverages, check_shape
+from .loading import build_loading, merged_boundaries
+from .output import FieldWriter, SeriesWriter, prepare_directory, write_json
+from .problem import StepProblem
+from .scene import Scene
+from .tensors import I2, dev, shape_anisotropy
+
+log = logging.getLogger("epimech")
+
+
+class SimulationError(EpimechError, RuntimeError):
+    """A run that cannot continue; the message names the cause, the time and the place."""
+
+
+@dataclass
+class RunSummary:
+    out: Path
+    steps: int
+    t: float
+    newton_iterations: int
+    cutbacks: int
+    wall_time: float
+    info: dict[str, Any] = field(default_factory=dict)
+
+
+def elongation_tensor(M: ufl.core.expr.Expr) -> tuple[Any, Any, Any]:
+    """(c, theta, c Theta) of M = M0 exp(c Theta); c Theta = (c / sinh c) M' / M0, smooth at c = 0."""
+    M0, c, theta = shape_anisotropy(M)
+    ratio = ufl.conditional(ufl.gt(c, 1e-6), c / ufl.sinh(c), 1.0 - c * c / 6.0)
+    return c, theta, ratio * dev(M) / M0
+
+
+class Simulation:
+    """Set up a scene on its domain; :meth:`run` integrates it in time and writes the outputs."""
+
+    def __init__(self, scene: Scene, comm: MPI.Comm = MPI.COMM_WORLD, jit_options: dict | None = None) -> None:
+        t0 = time.perf_counter()
+        self.scene = scene
+        self.comm = comm
+        s = scene.data
+        self.domain = build_domain(s["geometry"], comm)
+        mesh = self.domain.mesh
+        self.loading = build_loading(s["loading"], mesh)
+        entries = merged_boundaries(self.loading, s["boundary"], s["loading"]["type"])
+        self.problem = pb = StepProblem(self.domain, s, entries, self.loading.constants, jit_options=jit_options)
+        self.scheme = s["time"]["scheme"]
+
+        # end-of-step diagnostics on the current (moved) mesh
+        v, p, M1 = pb.v, pb.p, pb.M1
+        L = ufl.grad(v)
+        fl = pb.model.fluxes(L, M1)
+        sigma = fl.sigma_e + fl.sigma_p - (p * I2 if p is not None else 0)
+        c, theta, cT = elongation_tensor(M1)
+        from .couplings import entropy_production
+        self.quantities = {"c": c, "elongation": cT, "M": M1, "grad_v": L, "sigma": sigma, "Dr": fl.Dr,
+                           "entropy_production": entropy_production(fl.D, fl.sigma_p, fl.sigma_e, fl.Dr)}
+        self.averages = AreaAverages(mesh, self.quantities)
+
+        # output fields
+        P1 = dolfinx.fem.functionspace(mesh, ("Lagrange", 1))
+        P1v = dolfinx.fem.functionspace(mesh, ("Lagrange", 1, (2,)))
+        P1t = dolfinx.fem.functionspace(mesh, ("Lagrange", 1, (2, 2)))
+        DG0t = dolfinx.fem.functionspace(mesh, ("DG", 0, (2, 2)))
+        spec = [("v", P1v, v), ("M", P1t, M1), ("c", P1, c), ("theta", P1, theta),
+                ("sigma", DG0t, sigma), ("Dr", DG0t, fl.Dr)]
+        if p is not None:
+            spec.insert(1, ("p", P1, p))
+        self.fields = []
+        for name, V, e in spec:
+            f = dolfinx.fem.Function(V, name=name)
+            self.fields.append((f, dolfinx.fem.Expression(e, V.element.interpolation_points)))
+        self.setup_time = time.perf_counter() - t0
+
+    # ------------------------------------------------------------------------------------
+    def _write_fields(self, writer: FieldWriter, t: float) -> None:
+        for f, e in self.fields:
+            f.interpolate(e)
+        writer.write(t, [f for f, _ in self.fields])
+
+    def _row(self, t: float, dt: float, its: int, cutbacks: int, solved: bool) -> dict[str, Any]:
+        a = self.averages()
+        chk = check_shape(self.problem.M_n)
+        cT = a["elongation"]
+        nan22 = np.full((2, 2), np.nan)
+        return {
+            "t": t, "dt": dt, "c": float(a["c"]),
+            "theta": 0.5 * math.atan2(cT[0, 1], cT[0, 0]),
+            "elongation": cT, "M": a["M"],
+            "grad_v": a["grad_v"] if solved else nan22, "sigma": a["sigma"] if solved else nan22,
+            "Dr": a["Dr"] if solved else nan22,
+            "entropy_production": float(a["entropy_production"]) if solved else np.nan,
+            "area": float(a["area"]), "min_eig_M": chk.min_eigenvalue,
+            "det_M_min": chk.det_min, "det_M_max": chk.det_max,
+            "newton_iterations": int(its), "cutbacks": int(cutbacks),
+        }
+
+    def _check(self, t: float) -> None:
+        chk = check_shape(self.problem.M_n)
+        if not chk.finite:
+            raise SimulationError(f"NaN or Inf in M at t = {t:.6g}")
+        if chk.min_eigenvalue <= 0.0:
+            x = ", ".join(f"{c:.4g}" for c in chk.where)
+            raise SimulationError(f"M lost positive-definiteness at t = {t:.6g}, x = ({x}): smallest "
+                                  f"eigenvalue {chk.min_eigenvalue:.3e}")
+        amin, where = self.problem.frame.check_orientation()
+        glob = self.comm.allreduce((amin, self.comm.rank), op=MPI.MINLOC)
+        if glob[0] <= 0.0:
+            where = self.comm.bcast(where, root=glob[1])
+            x = ", ".join(f"{c:.4g}" for c in where)
+            raise SimulationError(f"a mesh cell inverted at t = {t:.6g} near x = ({x}) (Lagrangian frame): "
+                                  "reduce time.dt or refine the mesh")
+
+    def run(self, out: Path, force: bool = False, progress: bool = True) -> RunSummary:
+        comm = self.comm
+        s = self.scene.data
+        tcfg = s["time"]
+        t_end, dt0 = tcfg["t_end"], tcfg["dt"]
+        prepare_directory(out, comm, force)
+        _configure_logging(out / "run.log", comm)
+        pb = self.problem
+        pb.set_initial(s["model"]["M0"])
+        info = self._info()
+        log.info("epimech %s, DOLFINx %s, %d rank(s), %d dofs, scheme %s, dt %g, t_end %g",
+                 __version__, dolfinx.__version__, comm.size, pb.num_dofs, self.scheme, dt0, t_end)
+        log.info("active coefficients: %s", ", ".join(pb.model.info["active"]))
+        run_json = out / "run.json"
+        write_json(run_json, {**info, "status": "running"}, comm)
+
+        series = SeriesWriter(out / "series.h5", comm, {"scene": self.scene.name}) if s["output"]["series"] else None
+        fields = FieldWriter(out / "fields.xdmf", self.domain.mesh)
+        interval = s["output"]["interval"]
+        t, step, its_total, cut_total = 0.0, 0, 0, 0
+        dt, dt_prev = dt0, None
+        breakpoints = sorted(b for b in self.loading.breakpoints if 0 < b < t_end)
+        step_times: list[float] = []
+        wall0 = time.perf_counter()
+        bar = _progress(progress and comm.rank == 0, t_end)
+        status, error = "completed", None
+        try:
+            if series:
+                series.append(self._row(0.0, 0.0, 0, 0, solved=False))
+            self._write_fields(fields, 0.0)
+            while t < t_end * (1 - 1e-12):
+                h = min(dt, t_end - t)
+                nxt = next((b for b in breakpoints if b > t * (1 + 1e-12) + 1e-14), None)
+                if nxt is not None and t + h > nxt:
+                    h = nxt - t
+                cut = 0
+                ts = time.perf_counter()
+                while True:
+                    theta = 0.5 if self.scheme == "midpoint" else 1.0
+                    self.loading.update(t + theta * h)
+                    pb.prepare(t, h, dt_prev)
+                    res = pb.solve()
+                    its_total += res.iterations
+                    if res.converged:
+                        break
+                    pb.rollback()
+                    if cut >= tcfg["max_cutbacks"]:
+                        raise SimulationError(
+                            f"Newton (SNES) did not converge at t = {t:.6g} with dt = {h:.3g} after {cut} "
+                            f"cut-backs (reason {res.reason}, {res.iterations} iterations)")
+                    cut += 1
+                    cut_total += 1
+                    log.warning("t = %.6g: Newton failed (reason %d) with dt = %.3g; retrying with dt = %.3g",
+                                t, res.reason, h, h / 2)
+                    h /= 2
+                pb.accept()
+                t += h
+                step += 1
+                step_times.append(time.perf_counter() - ts)
+                self._check(t)
+                if series:
+                    series.append(self._row(t, h, res.iterations, cut, solved=True))
+                if interval and step % interval == 0:
+                    self._write_fields(fields, t)
+                dt_prev = h
+                dt = min(dt0, 2 * h) if cut else dt
+                if bar:
+                    bar.set_postfix_str(f"step {step}, Newton its {res.iterations}", refresh=False)
+                    bar.update(h)
+        except (SimulationError, KeyboardInterrupt) as e:
+            status, error = "failed", str(e) or type(e).__name__
+            raise
+        finally:
+            if status == "completed" and (not interval or step % interval):
+                self._write_fields(fields, t)
+            fields.close()
+            if bar:
+                bar.close()
+            wall = time.perf_counter() - wall0
+            info.update({
+                "status": status, "error": error, "steps": step, "t_final": t, "wall_time": wall,
+                "time_per_step": float(np.mean(step_times)) if step_times else None,
+                "newton_iterations": its_total, "cutbacks": cut_total,
+            })
+            write_json(run_json, info, comm)
+            if error:
+                log.error("run stopped: %s (outputs so far are in %s)", error, out)
+            else:
+                log.info("done: %d steps, %.3g s (%.3g s/step), %d Newton iterations; output in %s",
+                         step, wall, info["time_per_step"] or 0.0, its_total, out)
+        return RunSummary(out, step, t, its_total, cut_total, info["wall_time"], info)
+
+    def _info(self) -> dict[str, Any]:
+        pb = self.problem
+        return {
+            "epimech_version": __version__, "dolfinx_version": dolfinx.__version__,
+            "python": platform.python_version(), "ranks": self.comm.size,
+            "dofs": pb.num_dofs, "cells": self.domain.mesh.topology.index_map(2).size_global,
+            "scene_file": str(self.scene.path) if self.scene.path else None,
+            "overrides": self.scene.overrides, "scene": self.scene.to_dict(),
+            "active_coefficients": pb.model.info["active"], "pressure_pinned": pb.pressure_pinned,
+            "petsc_options": pb.petsc_options, "loading": self.loading.info,
+            "compile_time": self.setup_time,
+            "command": " ".join(sys.argv),
+        }
+
+
+def _progress(enabled: bool, total: float):
+    if not enabled:
+        return None
+    from tqdm import tqdm
+    return tqdm(total=total, unit="t", file=sys.stderr, dynamic_ncols=True,
+                mininterval=0.5 if sys.stderr.isatty() else 10.0,
+                bar_format="{l_bar}{bar}| t={n:.3g}/{total:.3g} [{elapsed}<{remaining}{postfix}]")
+
+
+def _configure_logging(path: Path, comm: MPI.Comm) -> None:
+    """INFO to run.log and to stderr, on rank 0 only."""
+    log.setLevel(logging.INFO)
+    for h in list(log.handlers):
+        log.removeHandler(h)
+        h.close()
+    log.propagate = False
+    if comm.rank != 0:
+        log.addHandler(logging.NullHandler())
+        return
+    fmt = logging.Formatter("%(asctime)s %(levelname)s %(message)s")
+    fh = logging.FileHandler(path)
+    fh.setFormatter(fmt)
+    log.addHandler(fh)
+    sh = logging.StreamHandler(sys.stderr)
+    sh.setFormatter(logging.Formatter("epimech: %(message)s"))
+    log.addHandler(sh)
