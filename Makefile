@@ -3,7 +3,6 @@
 VENV   ?= .venv
 BIN    := $(VENV)/bin
 SCENE  ?= demos/scenes/stretch_relaxation.toml
-NP     ?= 2
 export OMP_NUM_THREADS ?= 1
 
 .PHONY: setup run test test-serial test-mpi clean
@@ -21,8 +20,12 @@ test: test-serial test-mpi
 test-serial: $(VENV)/.installed
 	$(BIN)/python -m pytest $(PYTEST_ARGS)
 
+# 2 ranks, MPMD: rank 0 reports; rank 1 runs the same tests with its report in build/pytest-rank1.log
 test-mpi: $(VENV)/.installed
-	$(BIN)/mpiexec -n $(NP) $(BIN)/python -m pytest -m mpi $(PYTEST_ARGS)
+	@mkdir -p build
+	$(BIN)/mpiexec -n 1 $(BIN)/python -m pytest -m mpi $(PYTEST_ARGS) : \
+	               -n 1 sh -c 'exec $(BIN)/python -m pytest -m mpi $(PYTEST_ARGS) > build/pytest-rank1.log 2>&1' \
+	  || { echo "--- rank 1 report:"; tail -n 40 build/pytest-rank1.log; exit 1; }
 
 clean:
 	rm -rf $(VENV) build *.egg-info

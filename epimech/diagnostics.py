@@ -23,13 +23,16 @@ from .tensors import Expr
 class AreaAverages:
     """Area averages of named UFL expressions (scalars or tensors) over the mesh."""
 
-    def __init__(self, mesh: dolfinx.mesh.Mesh, quantities: Mapping[str, Expr], degree: int = 2) -> None:
+    def __init__(self, mesh: dolfinx.mesh.Mesh, quantities: Mapping[str, Expr], degree: int = 2,
+                 volume_factor: Expr | float = 1.0) -> None:
+        """``volume_factor`` maps the mesh's area element to the configuration averaged over
+        (the Lagrangian frame's J_e for quantities of the scheme's evaluation configuration)."""
         self.mesh = mesh
         pts, wts = basix.make_quadrature(mesh.basix_cell(), degree)
         self.weights = wts
         self.names = list(quantities)
         self.shapes = {k: ufl.as_ufl(e).ufl_shape for k, e in quantities.items()}
-        flat = [ufl.as_ufl(abs(ufl.JacobianDeterminant(mesh)))]
+        flat = [ufl.as_ufl(abs(ufl.JacobianDeterminant(mesh)) * volume_factor)]
         for k in self.names:
             e = ufl.as_ufl(quantities[k])
             idx = np.ndindex(*self.shapes[k]) if self.shapes[k] else [()]

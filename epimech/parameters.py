@@ -112,7 +112,14 @@ def resolved(values: Mapping[str, Any]) -> dict[str, float]:
     return out
 
 
+def junction_strength(c: float, p: Mapping[str, float]) -> float:
+    """Gamma(c) = gamma0 / (2 sqrt(M0 cosh c)) + 2 pi kappa0 (Eq. 23 as derived; printed ambiguously).
+
+    sigma_e' = Gamma(c) sinh(c) Theta for the isotropic energy (Eq. 8 with M = M0 e^{c Theta}).
+    """
+    return p["gamma0"] / (2.0 * math.sqrt(p["M0"] * math.cosh(c))) + 2.0 * math.pi * p["kappa0"]
+
+
 def relaxation_time(p: Mapping[str, float]) -> float:
-    """tau_r = eta1 / (2 Gamma(0)), Gamma(0) = gamma0 / (2 sqrt(M0)) + 2 pi kappa0 (paper, Eq. 23)."""
-    gamma_0 = p["gamma0"] / (2.0 * math.sqrt(p["M0"])) + 2.0 * math.pi * p["kappa0"]
-    return p["eta1"] / (2.0 * gamma_0)
+    """tau_r = eta1 / (2 Gamma(0)) (Eq. 23 linearised about c = 0)."""
+    return p["eta1"] / (2.0 * junction_strength(0.0, p))

@@ -29,12 +29,14 @@ from mpi4py import MPI
 from geometry import build_domain
 
 from .errors import EpimechError
+from .couplings import entropy_production
 from .diagnostics import AreaAverages, check_shape
 from .loading import build_loading, merged_boundaries
 from .output import FieldWriter, SeriesWriter, prepare_directory, write_json
 from .problem import StepProblem
 from .scene import Scene
 from .tensors import I2, dev, shape_anisotropy
+from .timeschemes import weights
 
 log = logging.getLogger("epimech")
 
@@ -76,16 +78,20 @@ class Simulation:
         self.problem = pb = StepProblem(self.domain, s, entries, self.loading.constants, jit_options=jit_options)
         self.scheme = s["time"]["scheme"]
 
-        # end-of-step diagnostics on the current (moved) mesh
+        # Diagnostics. The state (M, c, theta, area) is averaged at the end of the step, on the moved
+        # mesh; the rates and stresses (grad v, sigma, D_r, T s_dot) are those the step solved for, at
+        # the scheme's evaluation point t_n + theta dt (t_{n+1/2} for the midpoint rule), averaged over
+        # the evaluation configuration before the mesh moves.
         v, p, M1 = pb.v, pb.p, pb.M1
-        L = ufl.grad(v)
-        fl = pb.model.fluxes(L, M1)
-        sigma = fl.sigma_e + fl.sigma_p - (p * I2 if p is not None else 0)
         c, theta, cT = elongation_tensor(M1)
-        from .couplings import entropy_production
-        self.quantities = {"c": c, "elongation": cT, "M": M1, "grad_v": L, "sigma": sigma, "Dr": fl.Dr,
-                           "entropy_production": entropy_production(fl.D, fl.sigma_p, fl.sigma_e, fl.Dr)}
-        self.averages = AreaAverages(mesh, self.quantities)
+        self.state_averages = AreaAverages(mesh, {"c": c, "elongation": cT, "M": M1})
+        fl = pb.fluxes
+        self.rate_averages = AreaAverages(
+            mesh, {"grad_v": pb.L, "sigma": pb.sigma, "Dr": fl.Dr,
+                   "entropy_production": entropy_production(fl.D, fl.sigma_p, fl.sigma_e, fl.Dr)},
+            volume_factor=pb.frame.volume_factor())
+        fl_end = pb.model.fluxes(ufl.grad(v), M1)  # fields: the step's v on the end-of-step mesh
+        sigma = fl_end.stress(p)
 
         # output fields
         P1 = dolfinx.fem.functionspace(mesh, ("Lagrange", 1))
@@ -93,7 +99,7 @@ class Simulation:
         P1t = dolfinx.fem.functionspace(mesh, ("Lagrange", 1, (2, 2)))
         DG0t = dolfinx.fem.functionspace(mesh, ("DG", 0, (2, 2)))
         spec = [("v", P1v, v), ("M", P1t, M1), ("c", P1, c), ("theta", P1, theta),
-                ("sigma", DG0t, sigma), ("Dr", DG0t, fl.Dr)]
+                ("sigma", DG0t, sigma), ("Dr", DG0t, fl_end.Dr)]
         if p is not None:
             spec.insert(1, ("p", P1, p))
         self.fields = []
@@ -108,18 +114,24 @@ class Simulation:
             f.interpolate(e)
         writer.write(t, [f for f, _ in self.fields])
 
-    def _row(self, t: float, dt: float, its: int, cutbacks: int, solved: bool) -> dict[str, Any]:
-        a = self.averages()
+    def _rates(self) -> dict[str, Any]:
+        """Rate/stress averages of the step just solved (call before the mesh moves)."""
+        r = self.rate_averages()
+        return {"grad_v": r["grad_v"], "sigma": r["sigma"], "Dr": r["Dr"],
+                "entropy_production": float(r["entropy_production"])}
+
+    def _row(self, t: float, dt: float, t_eval: float, its: int, cutbacks: int,
+             rates: dict[str, Any] | None) -> dict[str, Any]:
+        a = self.state_averages()
         chk = check_shape(self.problem.M_n)
         cT = a["elongation"]
         nan22 = np.full((2, 2), np.nan)
+        if rates is None:  # the initial row: nothing solved yet
+            rates = {"grad_v": nan22, "sigma": nan22, "Dr": nan22, "entropy_production": np.nan}
         return {
-            "t": t, "dt": dt, "c": float(a["c"]),
+            "t": t, "dt": dt, "t_eval": t_eval, "c": float(a["c"]),
             "theta": 0.5 * math.atan2(cT[0, 1], cT[0, 0]),
-            "elongation": cT, "M": a["M"],
-            "grad_v": a["grad_v"] if solved else nan22, "sigma": a["sigma"] if solved else nan22,
-            "Dr": a["Dr"] if solved else nan22,
-            "entropy_production": float(a["entropy_production"]) if solved else np.nan,
+            "elongation": cT, "M": a["M"], **rates,
             "area": float(a["area"]), "min_eig_M": chk.min_eigenvalue,
             "det_M_min": chk.det_min, "det_M_max": chk.det_max,
             "newton_iterations": int(its), "cutbacks": int(cutbacks),
@@ -169,7 +181,7 @@ class Simulation:
         status, error = "completed", None
         try:
             if series:
-                series.append(self._row(0.0, 0.0, 0, 0, solved=False))
+                series.append(self._row(0.0, 0.0, 0.0, 0, 0, None))
             self._write_fields(fields, 0.0)
             while t < t_end * (1 - 1e-12):
                 h = min(dt, t_end - t)
@@ -179,7 +191,7 @@ class Simulation:
                 cut = 0
                 ts = time.perf_counter()
                 while True:
-                    theta = 0.5 if self.scheme == "midpoint" else 1.0
+                    theta = weights(self.scheme, h, dt_prev).theta
                     self.loading.update(t + theta * h)
                     pb.prepare(t, h, dt_prev)
                     res = pb.solve()
@@ -196,13 +208,15 @@ class Simulation:
                     log.warning("t = %.6g: Newton failed (reason %d) with dt = %.3g; retrying with dt = %.3g",
                                 t, res.reason, h, h / 2)
                     h /= 2
+                rates = self._rates() if series else None
                 pb.accept()
+                t_eval = t + theta * h
                 t += h
                 step += 1
                 step_times.append(time.perf_counter() - ts)
                 self._check(t)
                 if series:
-                    series.append(self._row(t, h, res.iterations, cut, solved=True))
+                    series.append(self._row(t, h, t_eval, res.iterations, cut, rates))
                 if interval and step % interval == 0:
                     self._write_fields(fields, t)
                 dt_prev = h

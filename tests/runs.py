@@ -1,0 +1,40 @@
+"""Helpers to run small scenes inside tests and read their outputs."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import h5py
+import numpy as np
+from mpi4py import MPI
+
+from epimech.scene import load_scene
+from epimech.simulation import Simulation
+
+
+def run_raw(raw: dict[str, Any], out: Path, overrides: tuple[str, ...] = (), comm: MPI.Comm = MPI.COMM_WORLD):
+    """Validate and run a scene table into ``out``; returns the run summary."""
+    scene = load_scene(raw=raw, overrides=overrides)
+    return Simulation(scene, comm).run(out, progress=False)
+
+
+def read_series(out: Path, comm: MPI.Comm = MPI.COMM_WORLD) -> dict[str, np.ndarray]:
+    """series.h5 as arrays, on every rank (read on rank 0, broadcast)."""
+    data = None
+    if comm.rank == 0:
+        with h5py.File(out / "series.h5", "r") as f:
+            data = {k: f[k][...] for k in f}
+    return comm.bcast(data, root=0)
+
+
+def stretch_scene(nx: int = 4, dt: float = 0.02, t_end: float = 3.0, scheme: str = "midpoint",
+                  rate: float = 1.0, ratio: float = 5.0, **model: Any) -> dict[str, Any]:
+    """The Fig. 3 stretch-relaxation scene (defaults = paper values in tau_r units), small."""
+    return {
+        "geometry": {"shape": "rectangle", "nx": nx, "ny": nx},
+        "model": model,
+        "loading": {"type": "stretch", "rate": rate, "ratio": ratio},
+        "time": {"t_end": t_end, "dt": dt, "scheme": scheme},
+        "output": {"interval": 0},
+    }

@@ -1,0 +1,90 @@
+"""Bad input gets a clear error that names the problem, and no output is lost."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from epimech.output import OutputError
+from epimech.scene import SceneError, load_scene, schema_markdown
+from geometry import GeometryError
+from runs import run_raw, stretch_scene
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_unknown_key_is_named():
+    with pytest.raises(SceneError, match=r"unknown key 'model\.etaa'"):
+        load_scene(raw={"model": {"etaa": 1.0}})
+    with pytest.raises(SceneError, match=r"unknown section '\[modle\]'"):
+        load_scene(raw={"modle": {}})
+    with pytest.raises(SceneError, match=r"unknown key 'time\.dtt'"):
+        load_scene(raw={}, overrides=["time.dtt=0.1"])
+
+
+@pytest.mark.parametrize("key,value,pattern", [
+    ("eta", -1.0, r"'model\.eta' = -1\.0 is not physical"),
+    ("eta1", 0.0, r"'model\.eta1' = 0\.0 is not physical"),
+    ("M0", -0.1, r"'model\.M0'"),
+    ("eta", "fast", r"'model\.eta' must be a number"),
+])
+def test_non_physical_parameter_is_named(key, value, pattern):
+    with pytest.raises(SceneError, match=pattern):
+        load_scene(raw={"model": {key: value}})
+
+
+def test_bad_values_are_named():
+    with pytest.raises(SceneError, match=r"'time\.scheme' = 'rk4'"):
+        load_scene(raw={"time": {"scheme": "rk4"}})
+    with pytest.raises(SceneError, match=r"'time\.dt' = -0\.1: must be > 0"):
+        load_scene(raw={"time": {"dt": -0.1}})
+    with pytest.raises(SceneError, match=r"boundary\[0\] \('top'\)\.value must be a list of 2"):
+        load_scene(raw={"boundary": [{"name": "top", "type": "velocity", "value": [1.0]}]})
+
+
+def test_missing_boundary_tag_is_named(tmp_path):
+    raw = stretch_scene(nx=1, t_end=0.02)
+    raw["boundary"] = [{"name": "hinge", "type": "velocity", "value": [0.0, 0.0]}]
+    with pytest.raises(GeometryError, match=r"no boundary named 'hinge'"):
+        run_raw(raw, tmp_path / "x")
+
+
+def test_unknown_expression_name_is_named(tmp_path):
+    raw = {"geometry": {"nx": 1, "ny": 1}, "time": {"t_end": 0.02},
+           "boundary": [{"name": "left", "type": "velocity", "value": ["2 * z", 0.0]}]}
+    from epimech.expressions import ExpressionError
+    with pytest.raises(ExpressionError, match=r"boundary\[0\] \('left'\)\.value\[0\].*unknown name\(s\) \['z'\]"):
+        run_raw(raw, tmp_path / "x")
+
+
+def test_existing_output_folder_is_not_overwritten(tmp_path):
+    out = tmp_path / "run"
+    run_raw(stretch_scene(nx=1, t_end=0.04), out)
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+    with pytest.raises(OutputError, match=r"already exists.*--force"):
+        run_raw(stretch_scene(nx=1, t_end=0.08), out)
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == before
+
+
+def test_cli_reports_errors_without_traceback(tmp_path):
+    scene = tmp_path / "bad.toml"
+    scene.write_text('[model]\neta = -2.0\n')
+    r = subprocess.run([sys.executable, "-m", "epimech.cli", "run", str(scene), "--out", str(tmp_path / "o")],
+                       capture_output=True, text=True)
+    assert r.returncode == 2
+    assert "'model.eta' = -2.0 is not physical" in r.stderr
+    assert "Traceback" not in r.stderr
+    assert not (tmp_path / "o").exists()
+
+
+def test_scene_docs_are_in_sync_with_schema():
+    assert (ROOT / "docs" / "scene.md").read_text().strip() == schema_markdown().strip(), \
+        "regenerate with: python -m epimech.scene > docs/scene.md"
+
+
+def test_demo_scenes_validate():
+    for path in sorted((ROOT / "demos" / "scenes").glob("*.toml")):
+        load_scene(path)
