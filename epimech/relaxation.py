@@ -15,16 +15,18 @@ Why it is right: at fixed reduced coordinates, dE = A sigma : (dH H^-1) with sig
 (Batchelor) stress, so dE/dH = A sigma H^-T, and stationarity of G in the three free entries
 (00, 01, 11) of H gives A sigma H^-T = B on those entries. With H^-T lower triangular and
 sigma, sigma_ex symmetric, that forces sigma = sigma_ex once H_{k+1} = H_k. The fixed point
-contracts at the rate |sigma_ex| / (tissue modulus) (~1e-2 here), so 2-4 rounds reach 1e-10.
+contracts at the rate |sigma_ex| / (tissue modulus) (~1e-2 here): 2-4 rounds reach 1e-6.
 For sigma_ex = 0, B = 0 and one minimisation of E over vertices and box suffices.
 
-Quasi-static loading (:func:`load`) raises sigma_ex in steps; there are no T1 transitions, and
-the topology is checked after every step (:class:`TanglingError`).
+Quasi-static loading (:func:`load`) applies a sequence of stresses, each from the last
+equilibrium. There are no T1 transitions; the tiling is checked after every step
+(:class:`TanglingError`).
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -169,14 +171,13 @@ def relax(tiling: PolygonTiling, params: VertexParameters, sigma_ex: np.ndarray 
     return Equilibrium(current, params, sig, stress, float(np.max(np.linalg.norm(gv, axis=1))), iterations, rounds)
 
 
-def load(tiling: PolygonTiling, params: VertexParameters, sigma_ex: np.ndarray, steps: int = 2,
+def load(tiling: PolygonTiling, params: VertexParameters, stresses: Sequence[np.ndarray],
          **options: float) -> list[Equilibrium]:
-    """Quasi-static loading: equilibria at sigma_ex * k / steps, k = 0..steps, each from the last."""
-    sig = np.asarray(sigma_ex, dtype=float)
+    """Quasi-static loading: the equilibria under each applied stress in turn, each from the last."""
     out: list[Equilibrium] = []
     current = tiling
-    for k in range(steps + 1):
-        eq = relax(current, params, sig * (k / steps), **options)
+    for sig in stresses:
+        eq = relax(current, params, sig, **options)
         out.append(eq)
         current = eq.tiling
     return out
