@@ -173,11 +173,19 @@ def relax(tiling: PolygonTiling, params: VertexParameters, sigma_ex: np.ndarray 
 
 def load(tiling: PolygonTiling, params: VertexParameters, stresses: Sequence[np.ndarray],
          **options: float) -> list[Equilibrium]:
-    """Quasi-static loading: the equilibria under each applied stress in turn, each from the last."""
+    """Quasi-static loading: the equilibria under each applied stress in turn, each from the last.
+
+    On a :class:`TanglingError` or :class:`RelaxationError` the exception carries the equilibria
+    reached before it as ``completed``.
+    """
     out: list[Equilibrium] = []
     current = tiling
     for sig in stresses:
-        eq = relax(current, params, sig, **options)
+        try:
+            eq = relax(current, params, sig, **options)
+        except (TanglingError, RelaxationError) as e:
+            e.completed = out
+            raise
         out.append(eq)
         current = eq.tiling
     return out

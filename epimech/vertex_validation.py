@@ -114,11 +114,11 @@ def sweep(s: SweepSettings, macroscopic: MacroscopicStress | None = None) -> lis
                 eqs = load(tiling, params, [np.diag([x, 0.0]) for x in levels])
                 error = ""
             except (TanglingError, RelaxationError) as e:
-                eqs, error = [], str(e)
+                eqs, error = e.completed, str(e)
             seconds = time.perf_counter() - t0
             for sig, i in zip(sorted(set(s.sigmas)), targets):
                 rec = dict(base, sigma_xx=sig)
-                if not eqs:
+                if i >= len(eqs):
                     records.append(dict(rec, status=f"failed: {error}"))
                     continue
                 eq = eqs[i]
@@ -139,11 +139,29 @@ def disagreement(rec: dict[str, Any], K: float = 10.0, A0: float = 1.0) -> dict[
     return {"P_ce": dp / scale, "sigmaT": dt / scale}
 
 
+#: Aspect-ratio bins of :func:`agreement_table`.
+ASPECT_BINS: tuple[float, ...] = (1.0, 1.05, 1.2, 1.6)
+
+
+def agreement_table(records: list[dict[str, Any]], K: float = 10.0, A0: float = 1.0,
+                    bins: Sequence[float] = ASPECT_BINS) -> list[dict[str, Any]]:
+    """Largest |macro - micro| of P^ce and sigma^T (units of K A0) per aspect-ratio bin [lo, hi)."""
+    rows = []
+    ok = [r for r in records if r["status"] == "ok"]
+    for lo, hi in zip(bins[:-1], bins[1:]):
+        inside = [disagreement(r, K, A0) for r in ok if lo <= r["aspect_ratio"] < hi]
+        if inside:
+            rows.append({"aspect_ratio": [lo, hi], "points": len(inside),
+                         "max_dP_ce": max(d["P_ce"] for d in inside), "max_dsigmaT": max(d["sigmaT"] for d in inside)})
+    return rows
+
+
 def write_data(records: list[dict[str, Any]], settings: SweepSettings, stem: Path) -> list[Path]:
-    """``stem``.json (settings + records) and ``stem``.csv (records) beside the figure."""
+    """``stem``.json (settings, agreement table, records) and ``stem``.csv (records) beside the figure."""
     stem.parent.mkdir(parents=True, exist_ok=True)
     js, cs = stem.with_suffix(".json"), stem.with_suffix(".csv")
-    js.write_text(json.dumps({"settings": asdict(settings), "records": records}, indent=1))
+    summary = agreement_table(records, settings.K, settings.A0)
+    js.write_text(json.dumps({"settings": asdict(settings), "agreement": summary, "records": records}, indent=1))
     keys = sorted({k for r in records for k in r}, key=lambda k: (k != "kappa_bar", k != "gamma_bar", k != "sigma_xx", k))
     with cs.open("w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=keys)
@@ -178,7 +196,8 @@ def plot(records: list[dict[str, Any]], kappas: Sequence[float], sigmas: Sequenc
                     label=f"{label} from $M$")
         ax.set_xlabel(r"$\gamma_0 / K A_0^{3/2}$")
         ax.set_ylabel("stress")
-        ax.set_title(rf"$\kappa_0/KA_0 = {kb:g}$, $\sigma^{{\rm ex}}_{{xx}} = {sig:g}$", fontsize=10)
+        letter = chr(ord("a") + r * len(sigmas) + c)
+        ax.set_title(rf"({letter}) $\kappa_0/KA_0 = {kb:g}$, $\sigma^{{\rm ex}}_{{xx}} = {sig:g}$", fontsize=10)
         ax2 = ax.twinx()
         ax2.plot(g, [x["aspect_ratio"] for x in rows], "^", color="goldenrod", ms=5, label="aspect ratio $e^c$")
         ax2.set_ylabel("aspect ratio $a/b = e^{c}$", color="goldenrod")
@@ -227,4 +246,8 @@ def run_demo(name: str, kappas: Sequence[float], sigmas: Sequence[float], title:
                   f"{title} ({s.n_cells} cells, {s.tiling})")] + write_data(records, s, stem)
     ok = [r for r in records if r["status"] == "ok"]
     print(f"{name}: {len(ok)}/{len(records)} points in {time.perf_counter() - t0:.1f} s -> {folder}")
+    for row in agreement_table(records, s.K, s.A0):
+        lo, hi = row["aspect_ratio"]
+        print(f"  aspect ratio [{lo:g}, {hi:g}): {row['points']:3d} points, max |dP^ce| = {row['max_dP_ce']:.4f} K A0, "
+              f"max |dsigma^T| = {row['max_dsigmaT']:.4f} K A0")
     return files

@@ -142,8 +142,9 @@ def test_stiff_tissue_agrees_better(voronoi64, macro):
 
 def test_floppy_tissue_tangles_with_a_clear_error(voronoi64):
     p = VertexParameters.reduced(-0.6, 0.04)  # far below the rigidity threshold: edges buckle
-    with pytest.raises(TanglingError, match=r"face \d+ is"):
-        relax(voronoi64, p)
+    with pytest.raises(TanglingError, match=r"tangled under .*gamma0=-6.0.*: face \d+ is") as info:
+        load(voronoi64, p, [np.zeros((2, 2)), np.diag([0.01, 0.0])])
+    assert info.value.completed == []
 
 
 def test_bad_applied_stress_is_rejected(voronoi64):
@@ -170,3 +171,4 @@ def test_demo_quick_run_writes_figure_and_data(tmp_path):
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size < 300_000
     records = json.loads((tmp_path / "fig2ab_vertex_stress.json").read_text())["records"]
     assert {r["sigma_xx"] for r in records} == {0.0, 0.04} and all(r["status"] == "ok" for r in records)
+
