@@ -172,3 +172,18 @@ def test_demo_quick_run_writes_figure_and_data(tmp_path):
     records = json.loads((tmp_path / "fig2ab_vertex_stress.json").read_text())["records"]
     assert {r["sigma_xx"] for r in records} == {0.0, 0.04} and all(r["status"] == "ok" for r in records)
 
+
+
+def test_free_patch_relaxes_to_zero_mean_stress():
+    """A force-free patch (no box) at equilibrium has zero Batchelor stress, boundary edges counted once."""
+    from epimech.tiling import PolygonTiling
+
+    v = np.array([[0, 0], [1, 0], [2, 0], [2, 1], [1, 1], [0, 1]], dtype=float)
+    t = PolygonTiling.from_faces(v, [[0, 1, 4, 5], [1, 2, 3, 4]])
+    p = VertexParameters(K=10.0, A0=1.0, gamma0=0.5, kappa0=0.1)
+    eq = relax(t, p)
+    micro = microscopic_stress(eq.tiling, p)
+    assert micro.P_ce > 0.1  # the cells are compressed by their junction tension ...
+    np.testing.assert_allclose(micro.total, 0.0, atol=1e-6)  # ... which balances it exactly
+    with pytest.raises(ValueError, match="periodic"):
+        relax(t, p, np.diag([0.01, 0.0]))
