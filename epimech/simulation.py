@@ -36,6 +36,7 @@ from .output import FieldWriter, SeriesWriter, prepare_directory, write_json
 from .problem import StepProblem
 from .scene import Scene
 from .tensors import I2, dev, shape_anisotropy
+from .stepping import FixedStepControl, StepFailure
 from .timeschemes import weights
 
 log = logging.getLogger("epimech")
@@ -172,9 +173,9 @@ class Simulation:
         series = SeriesWriter(out / "series.h5", comm, {"scene": self.scene.name}) if s["output"]["series"] else None
         fields = FieldWriter(out / "fields.xdmf", self.domain.mesh)
         interval = s["output"]["interval"]
-        t, step, its_total, cut_total = 0.0, 0, 0, 0
-        dt, dt_prev = dt0, None
-        breakpoints = sorted(b for b in self.loading.breakpoints if 0 < b < t_end)
+        t, step, its_total = 0.0, 0, 0
+        dt_prev: float | None = None
+        control = FixedStepControl(dt0, t_end, self.loading.breakpoints, tcfg["max_cutbacks"])
         step_times: list[float] = []
         wall0 = time.perf_counter()
         bar = _progress(progress and comm.rank == 0, t_end)
@@ -183,12 +184,8 @@ class Simulation:
             if series:
                 series.append(self._row(0.0, 0.0, 0.0, 0, 0, None))
             self._write_fields(fields, 0.0)
-            while t < t_end * (1 - 1e-12):
-                h = min(dt, t_end - t)
-                nxt = next((b for b in breakpoints if b > t * (1 + 1e-12) + 1e-14), None)
-                if nxt is not None and t + h > nxt:
-                    h = nxt - t
-                cut = 0
+            while not control.done(t):
+                h = control.propose(t)
                 ts = time.perf_counter()
                 while True:
                     theta = weights(self.scheme, h, dt_prev).theta
@@ -199,15 +196,15 @@ class Simulation:
                     if res.converged:
                         break
                     pb.rollback()
-                    if cut >= tcfg["max_cutbacks"]:
-                        raise SimulationError(
-                            f"Newton (SNES) did not converge at t = {t:.6g} with dt = {h:.3g} after {cut} "
-                            f"cut-backs (reason {res.reason}, {res.iterations} iterations)")
-                    cut += 1
-                    cut_total += 1
-                    log.warning("t = %.6g: Newton failed (reason %d) with dt = %.3g; retrying with dt = %.3g",
-                                t, res.reason, h, h / 2)
-                    h /= 2
+                    why = f"Newton (SNES) did not converge (reason {res.reason}, {res.iterations} iterations)"
+                    try:
+                        h_new = control.reject(t, h, why)
+                    except StepFailure as e:
+                        raise SimulationError(str(e)) from None
+                    log.warning("t = %.6g: %s with dt = %.3g; retrying with dt = %.3g", t, why, h, h_new)
+                    h = h_new
+                cut = control.cuts
+                control.accept(t, h)
                 rates = self._rates() if series else None
                 pb.accept()
                 t_eval = t + theta * h
@@ -220,7 +217,6 @@ class Simulation:
                 if interval and step % interval == 0:
                     self._write_fields(fields, t)
                 dt_prev = h
-                dt = min(dt0, 2 * h) if cut else dt
                 if bar:
                     bar.set_postfix_str(f"step {step}, Newton its {res.iterations}", refresh=False)
                     bar.update(h)
@@ -237,7 +233,7 @@ class Simulation:
             info.update({
                 "status": status, "error": error, "steps": step, "t_final": t, "wall_time": wall,
                 "time_per_step": float(np.mean(step_times)) if step_times else None,
-                "newton_iterations": its_total, "cutbacks": cut_total,
+                "newton_iterations": its_total, "cutbacks": control.total_cutbacks,
             })
             write_json(run_json, info, comm)
             if error:
@@ -245,7 +241,7 @@ class Simulation:
             else:
                 log.info("done: %d steps, %.3g s (%.3g s/step), %d Newton iterations; output in %s",
                          step, wall, info["time_per_step"] or 0.0, its_total, out)
-        return RunSummary(out, step, t, its_total, cut_total, info["wall_time"], info)
+        return RunSummary(out, step, t, its_total, control.total_cutbacks, info["wall_time"], info)
 
     def _info(self) -> dict[str, Any]:
         pb = self.problem

@@ -88,3 +88,38 @@ def test_scene_docs_are_in_sync_with_schema():
 def test_demo_scenes_validate():
     for path in sorted((ROOT / "demos" / "scenes").glob("*.toml")):
         load_scene(path)
+
+
+def test_diverging_newton_is_named_and_outputs_kept(tmp_path):
+    """A Newton solve that cannot converge: dt is halved max_cutbacks times, then a named error."""
+    import json
+
+    import h5py
+
+    from epimech.simulation import SimulationError
+
+    raw = stretch_scene(nx=1, t_end=0.1)
+    raw["solver"] = {"petsc_options": {"snes_max_it": 1}}
+    raw["time"]["max_cutbacks"] = 2
+    with pytest.raises(SimulationError, match=r"Newton \(SNES\) did not converge .* at t = 0 with dt = 0\.005 "
+                                              r"after 2 cut-backs"):
+        run_raw(raw, tmp_path / "x")
+    info = json.loads((tmp_path / "x" / "run.json").read_text())
+    assert info["status"] == "failed" and "did not converge" in info["error"]
+    with h5py.File(tmp_path / "x" / "series.h5") as f:
+        assert f["t"].shape == (1,)  # the initial state written before the failure is kept
+
+
+def test_cutback_recovers_and_grows_back():
+    from epimech.stepping import FixedStepControl, StepFailure
+
+    c = FixedStepControl(0.1, 1.0, breakpoints=[0.25], max_cutbacks=2)
+    assert c.propose(0.0) == 0.1
+    assert c.propose(0.2) == pytest.approx(0.05)  # clipped to the breakpoint
+    assert c.reject(0.0, 0.1, "x") == 0.05
+    c.accept(0.0, 0.05)
+    assert c.propose(0.05) == pytest.approx(0.1)
+    c.reject(0.1, 0.1, "x")
+    c.reject(0.1, 0.05, "x")
+    with pytest.raises(StepFailure, match="after 2 cut-backs"):
+        c.reject(0.1, 0.025, "x")
