@@ -1,6 +1,7 @@
 """Boundary conditions on named boundaries: velocity (Dirichlet, per component), traction, free.
 
-Velocity data and tractions (force per current length) are expressions of (x, y, t) evaluated at
+Velocity data and tractions (force per current length) are expressions of (x, y, t) (a velocity
+component may also be a Python callable ``(x, t) -> UFL``, for verification) evaluated at
 the scheme's evaluation time and configuration x_e (which depends on the unknown velocity in the
 Lagrangian frame: the velocity data are refreshed from the current iterate before each residual).
 """
@@ -30,6 +31,8 @@ class VelocityData:
     bc: dolfinx.fem.DirichletBC
     g: dolfinx.fem.Function
     expr: dolfinx.fem.Expression | None  # None: a constant number, set once
+    cells: np.ndarray | None = None  # the cells next to the boundary (g is only read there)
+    dofs: tuple[np.ndarray, np.ndarray] | None = None  # (mixed-space dofs, dofs of g) of the condition
 
 
 @dataclass
@@ -46,7 +49,49 @@ class Boundaries:
         """Re-evaluate the Dirichlet data (time and predicted positions have changed)."""
         for d in self.dirichlet:
             if d.expr is not None:
-                d.g.interpolate(d.expr)
+                d.g.interpolate(d.expr, cells0=d.cells)
+
+    def solve_fixed_point(self, w: dolfinx.fem.Function, rtol: float = 1e-14, max_it: int = 60) -> int:
+        """Make the data g a fixed point v_b = g(x_e(v), t_e) at the constrained dofs, other dofs as in w.
+
+        In the Lagrangian frame x_e = x_n + bv dt v depends on v, and the Jacobian's identity rows do
+        not see that: Newton would then converge only linearly, at the rate bv dt |dg/dx|. The
+        constrained values enter x_e at their own nodes, so iterating v_b <- g(x_e(v_b)) on the
+        boundary alone (cheap: boundary cells) converges at that rate to round-off, and Newton stays
+        quadratic. ``w`` is left as it was; returns the iterations (a diverging iteration, for
+        bv dt |dg/dx| >= 1, stops and keeps the plain refresh).
+        """
+        moving = [d for d in self.dirichlet if d.expr is not None]
+        if not moving:
+            return 0
+        comm = w.function_space.mesh.comm
+        arr = w.x.array
+        saved = [arr[d.dofs[0]].copy() for d in moving]
+        last = np.inf
+        it = 0
+        try:
+            for it in range(1, max_it + 1):
+                self.update()
+                change = scale = 0.0
+                for d in moving:
+                    new = d.g.x.array[d.dofs[1]]
+                    if len(new):
+                        change = max(change, float(np.max(np.abs(new - arr[d.dofs[0]]))))
+                        scale = max(scale, float(np.max(np.abs(new))))
+                    arr[d.dofs[0]] = new
+                change, scale = comm.allreduce(np.array([change, scale]), op=_max_op())
+                if change <= rtol * scale or change == 0.0:
+                    break
+                if change >= last:  # not contracting: keep the first refresh
+                    for d, old in zip(moving, saved):
+                        arr[d.dofs[0]] = old
+                    self.update()
+                    break
+                last = change
+        finally:
+            for d, old in zip(moving, saved):
+                arr[d.dofs[0]] = old
+        return it
 
 
 def namespace(x: Expr, t: Expr, constants: Mapping[str, Any]) -> dict[str, Any]:
@@ -77,6 +122,7 @@ def build_boundaries(domain: Domain, W: dolfinx.fem.FunctionSpace, iv: int, entr
             out.has_natural = True
             continue
         facets = domain.boundary_facets(name)
+        cells = dolfinx.mesh.compute_incident_entities(mesh.topology, facets, fdim, fdim + 1)
         ns = namespace(x, t, constants)
         for j, comp in enumerate(b["value"]):
             if comp == "free":
@@ -89,9 +135,11 @@ def build_boundaries(domain: Domain, W: dolfinx.fem.FunctionSpace, iv: int, entr
             if isinstance(comp, (int, float)):
                 g.x.array[:] = float(comp)
             else:
-                e = dolfinx.fem.Expression(to_ufl(comp, ns, f"{where}.value[{j}]"), Vj.element.interpolation_points)
+                value = comp(x, t) if callable(comp) else to_ufl(comp, ns, f"{where}.value[{j}]")
+                e = dolfinx.fem.Expression(value, Vj.element.interpolation_points)
             dofs = dolfinx.fem.locate_dofs_topological((sub, Vj), fdim, facets)
-            out.dirichlet.append(VelocityData(dolfinx.fem.dirichletbc(g, dofs, sub), g, e))
+            out.dirichlet.append(VelocityData(dolfinx.fem.dirichletbc(g, dofs, sub), g, e, cells,
+                                              (np.asarray(dofs[0]), np.asarray(dofs[1]))))
     all_ids = set(domain.boundaries)
     if all_ids - named:
         out.has_natural = True  # unnamed boundaries are traction-free
@@ -108,6 +156,11 @@ def pressure_pin(W: dolfinx.fem.FunctionSpace, ip: int) -> dolfinx.fem.Dirichlet
     dofs = dolfinx.fem.locate_dofs_geometrical((sub, Vp), lambda x: np.isclose(x[0], gx0[0]) & np.isclose(x[1], gx0[1]))
     zero = dolfinx.fem.Function(Vp)
     return dolfinx.fem.dirichletbc(zero, dofs, sub)
+
+
+def _max_op():
+    from mpi4py import MPI
+    return MPI.MAX
 
 
 def _min_op():

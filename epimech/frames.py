@@ -42,6 +42,8 @@ class LagrangianFrame:
         self.X = ufl.SpatialCoordinate(mesh)
         self._node_map = _geometry_to_dofs(mesh, P1)
         self._step = dolfinx.fem.Function(P1)
+        self._step_expr = dolfinx.fem.Expression(sc.gv * sc.dt * v + sc.gd * self.d_prev,
+                                                 P1.element.interpolation_points)
         self._area0 = _signed_areas(mesh)  # reference orientation of each owned cell
 
     # --- kinematics on the evaluation configuration -----------------------------------
@@ -60,6 +62,11 @@ class LagrangianFrame:
         n = self.J * self.Finv.T * N
         return ufl.sqrt(ufl.inner(n, n))
 
+    def normal(self) -> Expr:
+        """Outward unit normal of the evaluation configuration, F_e^-T N / |F_e^-T N| (Nanson)."""
+        n = self.Finv.T * ufl.FacetNormal(self.mesh)
+        return n / ufl.sqrt(ufl.inner(n, n))
+
     def position(self) -> Expr:
         """x_e, the evaluation configuration (exact within the step's unknowns)."""
         return self.X + self.u_e
@@ -69,15 +76,19 @@ class LagrangianFrame:
         return rate
 
     # --- after an accepted step ------------------------------------------------------
+    def step_displacement(self) -> np.ndarray:
+        """dx_step = gv dt v + gd d_prev at the mesh's geometry nodes (the step's current iterate), (n, 2)."""
+        self._step.interpolate(self._step_expr)
+        self._step.x.scatter_forward()
+        return self._step.x.array.reshape(-1, 2)[self._node_map]
+
+    def positions(self) -> np.ndarray:
+        """The geometry nodes at t_n, (n, 2) (a view: the mesh's own coordinates)."""
+        return self.mesh.geometry.x[:, :2]
+
     def advance(self, v: dolfinx.fem.Function) -> None:
         """Move the mesh nodes by dx_step = gv dt v + gd d_prev and keep it as d_prev."""
-        sc = self.sc
-        expr = dolfinx.fem.Expression(sc.gv * sc.dt * v + sc.gd * self.d_prev,
-                                      self.V1.element.interpolation_points)
-        self._step.interpolate(expr)
-        self._step.x.scatter_forward()
-        disp = self._step.x.array.reshape(-1, 2)
-        self.mesh.geometry.x[:, :2] += disp[self._node_map]
+        self.mesh.geometry.x[:, :2] += self.step_displacement()
         self.d_prev.x.array[:] = self._step.x.array
         self.d_prev.x.scatter_forward()
 

@@ -35,7 +35,9 @@ def stretch(mesh: dolfinx.mesh.Mesh, rate: float, ratio: float) -> Loading:
     t_stop = math.log(ratio) / rate
 
     def update(t: float) -> None:
-        lam.value = rate if t < t_stop else 0.0
+        # t is where the step evaluates the loading; a backward-Euler/BDF2 step that ends at t_stop
+        # (t = t_stop) belongs to the stretching phase: the rate is the left limit there
+        lam.value = rate if t <= t_stop * (1.0 + 1e-12) else 0.0
 
     b = [
         {"name": "left", "type": "velocity", "value": [0.0, "free"]},

@@ -7,7 +7,9 @@ Residual on the mesh at t_n (pulled back from the evaluation configuration, see
     incompressibility:       -int q tr L  dx_e = 0
     kinematics (Eq. 2):      int [ (a1 M1 + a0 M0 + am Mm)/dt - f(M_e, L) ] : N  dx_n = 0
 
-with f(M, L) = (L - D_r) M + M (L - D_r)^T. The Jacobian is UFL's exact derivative.
+with f(M, L) = (L - D_r) M + M (L - D_r)^T. The Jacobian is UFL's exact derivative. Optional
+:class:`~epimech.sources.Sources` add a body force, tractions and a source of the M equation
+(manufactured solutions); none by default.
 """
 
 from __future__ import annotations
@@ -31,7 +33,7 @@ from . import kinematics
 from .boundary import Boundaries, build_boundaries, pressure_pin
 from .coefficients import CoefficientFactory
 from .frames import make_frame
-from .model import TissueModel
+from .sources import Sources
 from .spaces import MixedSpace, mixed_space
 from .tensors import components_from_symmetric, symmetric_from_components
 from .timeschemes import SchemeConstants
@@ -56,6 +58,7 @@ class StepResult:
     converged: bool
     iterations: int
     reason: int
+    linear_iterations: int = 0  # Krylov iterations of the solve (1 per Newton iteration with LU)
 
 
 class StepProblem:
@@ -63,7 +66,7 @@ class StepProblem:
 
     def __init__(self, domain: Domain, scene: Mapping[str, Any], boundaries: list[dict[str, Any]],
                  constants: Mapping[str, dolfinx.fem.Constant], prefix: str = "epimech_",
-                 jit_options: dict | None = None) -> None:
+                 jit_options: dict | None = None, sources: Sources | None = None) -> None:
         mesh = domain.mesh
         self.domain = domain
         model_s = scene["model"]
@@ -73,7 +76,7 @@ class StepProblem:
         W = sp.W
         self.w = dolfinx.fem.Function(W, name="state")
         self.w_start = dolfinx.fem.Function(W)  # state at t_n (rollback of a failed step)
-        self.VM = sp.collapse(sp.iM)
+        self.VM, self._M_dofs = W.sub(sp.iM).collapse()
         self.Vv = sp.collapse(sp.iv)
         self.M_n = dolfinx.fem.Function(self.VM, name="M_n")
         self.M_nm1 = dolfinx.fem.Function(self.VM, name="M_nm1")
@@ -88,10 +91,7 @@ class StepProblem:
 
         # the model, with every non-zero scalar coefficient as a Constant
         self.coefficients = cf = CoefficientFactory(mesh, self.constants)
-        self.model = TissueModel.from_values(
-            cf.model_values(model_s), cf.constant, energy=model_s["energy"],
-            hexagon_factor=model_s["hexagon_factor"], incompressible=self.incompressible,
-            Q=cf.signal(scene["signal"]))
+        self.model = cf.tissue_model(scene)
 
         # kinematics of the step
         M0 = symmetric_from_components(self.M_n)
@@ -116,14 +116,24 @@ class StepProblem:
         q = disc["quadrature_degree"]
         dx = ufl.Measure("dx", domain=mesh, metadata={"quadrature_degree": q})
         Je = frame.volume_factor()
+        ds = ufl.Measure("ds", domain=mesh, subdomain_data=domain.facet_tags, metadata={"quadrature_degree": q})
         R = ufl.inner(self.sigma, frame.grad(wt)) * Je * dx
         if domain.facet_tags is not None and self.boundaries.traction:
-            ds = ufl.Measure("ds", domain=mesh, subdomain_data=domain.facet_tags, metadata={"quadrature_degree": q})
             for tag, tvec in self.boundaries.traction:
                 R -= ufl.inner(tvec, wt) * frame.surface_factor() * ds(tag)
         if self.incompressible:
             R -= qt * ufl.tr(L) * Je * dx
         Mrate = frame.material_rate(rate, M_e, v) - kinematics.shape_rate(M_e, L, fl.Dr)
+        if sources is not None:
+            x_e, t_e = frame.position(), self.t_eval
+            if sources.force is not None:
+                R -= ufl.inner(sources.force(x_e, t_e), wt) * Je * dx
+            if sources.shape is not None:
+                Mrate = Mrate - sources.shape(x_e, t_e)
+            if sources.traction:  # (a fixed mesh's normal is the facet normal)
+                n_e = frame.normal() if hasattr(frame, "normal") else ufl.FacetNormal(mesh)
+                for name, g in sources.traction.items():
+                    R -= ufl.inner(g(x_e, t_e, n_e), wt) * frame.surface_factor() * ds(domain.boundary_id(name))
         R += ufl.inner(components_from_symmetric(Mrate), Nt) * dx
         self.residual = R
         self.jacobian = ufl.derivative(R, self.w, ufl.TrialFunction(W))
@@ -141,15 +151,16 @@ class StepProblem:
         for k, val in opts.items():
             db[f"{prefix}{k}"] = val
         self.snes.setFromOptions()
-        # Dirichlet data depend on the evaluation configuration x_e(v): refresh them from the current
-        # iterate before every residual, so that at convergence v = g(x_e(v), t_e) holds exactly
-        # (the identity rows of the Jacobian make this a fixed point with rate ~ dt |dg/dx|).
+        # Dirichlet data depend on the evaluation configuration x_e(v): before every residual they are
+        # made a fixed point v = g(x_e(v), t_e) on the boundary, given the current iterate elsewhere
+        # (the Jacobian's identity rows do not see dg/dv; without this Newton converges linearly at
+        # the rate bv dt |dg/dx|, see Boundaries.solve_fixed_point).
         ctx = {"u": self.w, "residual": self.problem.F, "jacobian": self.problem.J, "bcs": self.bcs}
 
         def residual(snes: PETSc.SNES, x: PETSc.Vec, b: PETSc.Vec) -> None:
             x.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)
             dolfinx.fem.petsc.assign(x, self.w)
-            self.boundaries.update()
+            self.boundaries.solve_fixed_point(self.w)
             dolfinx.fem.petsc.assemble_residual(snes, x, b, **ctx)
 
         self.snes.setFunction(residual, self.problem.b)
@@ -160,18 +171,37 @@ class StepProblem:
         im = self.space.W.dofmap.index_map
         return im.size_global * self.space.W.dofmap.index_map_bs
 
-    def set_initial(self, M0: float) -> None:
-        """Isotropic M = M0 I, v = 0, p = 0."""
-        self.M_n.interpolate(lambda x: np.vstack([np.full(x.shape[1], M0), np.zeros(x.shape[1]),
-                                                  np.full(x.shape[1], M0)]))
+    def set_initial(self, M0: float | ufl.core.expr.Expr) -> None:
+        """v = 0, p = 0 and M = M0 I (a number) or M = M0 (a symmetric 2x2 UFL tensor of the mesh's x)."""
+        if isinstance(M0, (int, float)):
+            self.M_n.interpolate(lambda x: np.vstack([np.full(x.shape[1], M0), np.zeros(x.shape[1]),
+                                                      np.full(x.shape[1], M0)]))
+        else:
+            self.M_n.interpolate(dolfinx.fem.Expression(components_from_symmetric(M0),
+                                                        self.VM.element.interpolation_points,
+                                                        comm=self.domain.mesh.comm))
         self.M_nm1.x.array[:] = self.M_n.x.array
         self.w.x.array[:] = 0.0
         self._assign_M(self.M_n)
         self.w_start.x.array[:] = self.w.x.array
 
     def _assign_M(self, src: dolfinx.fem.Function) -> None:
-        _, dofs = self.space.W.sub(self.space.iM).collapse()
+        dofs = self._M_dofs
         self.w.x.array[dofs] = src.x.array[: len(dofs)] if len(src.x.array) == len(dofs) else src.x.array
+
+    def state(self) -> list[np.ndarray]:
+        """The time-integrated state at t_n: nodal values of M and, on a moving mesh, node positions."""
+        out = [self.M_n.x.array]
+        if hasattr(self.frame, "positions"):
+            out.append(self.frame.positions().ravel())
+        return out
+
+    def step_state(self) -> list[np.ndarray]:
+        """The state the current iterate gives at t_n + dt (as :meth:`state`), the mesh left unmoved."""
+        out = [self.w.x.array[self._M_dofs]]
+        if hasattr(self.frame, "positions"):
+            out.append((self.frame.positions() + self.frame.step_displacement()).ravel())
+        return out
 
     def velocity(self) -> dolfinx.fem.Function:
         return self.w.sub(self.space.iv).collapse()
@@ -194,7 +224,7 @@ class StepProblem:
         its = self.snes.getIterationNumber()
         ok = reason > 0 and bool(np.all(np.isfinite(self.w.x.array)))
         ok = self.domain.mesh.comm.allreduce(ok, op=_land())
-        return StepResult(ok, its, reason)
+        return StepResult(ok, its, reason, self.snes.getLinearSolveIterations())
 
     def rollback(self) -> None:
         self.w.x.array[:] = self.w_start.x.array

@@ -122,6 +122,13 @@ SCHEMA: dict[str, dict[str, Key]] = {
                       choices=("midpoint", "bdf2", "backward_euler")),
         "max_cutbacks": Key((int,), 6, "how many times a step whose Newton solve fails is retried with dt/2",
                             check=_nonneg),
+        "adaptive": Key((bool,), False, "adapt dt to a local error estimate (Milne's device: the step against a "
+                        "polynomial extrapolation of the last states; docs/verification.md); dt is the first step"),
+        "tolerance": Key((float,), 1e-4, "adaptive: local error per step allowed, relative to the largest nodal "
+                         "value of M and of the node positions", check=_positive),
+        "dt_min": Key((float,), 1e-8, "adaptive: smallest step before the run stops", check=_positive),
+        "dt_max": Key((float,), math.inf, "adaptive: largest step", check=_positive),
+        "growth": Key((float,), 2.0, "adaptive: largest factor between successive steps", check=_gt_one),
     },
     "discretisation": {
         "frame": Key((str,), "lagrangian", "'lagrangian': the mesh moves with v (no advection term)",
@@ -131,8 +138,12 @@ SCHEMA: dict[str, dict[str, Key]] = {
     },
     "solver": {
         "kind": Key((str,), "fem", "'fem': 2D finite elements, one SNES solve per step", choices=("fem",)),
+        "linear": Key((str,), "mumps", "linear solver of each Newton iteration: 'mumps' (direct LU, the default "
+                      "for small runs) or 'fieldsplit' (GMRES with a Schur-complement fieldsplit: AMG on v, "
+                      "pressure mass and the M block on the complement; for large meshes, docs/performance.md)",
+                      choices=("mumps", "fieldsplit")),
         "petsc_options": Key((dict,), {}, "PETSc options for the SNES (prefix added by epimech), e.g. "
-                             "{ snes_rtol = 1e-10 }; defaults: Newton with MUMPS"),
+                             "{ snes_rtol = 1e-10 }; they override those `linear` selects"),
     },
     "output": {
         "interval": Key((int,), 10, "write fields.xdmf every `interval` steps (0: initial and final only)",

@@ -1,9 +1,10 @@
 """A finite-element run of a scene: time loop, step control, checks, outputs, logging.
 
-Each step is one SNES solve of the monolithic (v, p, M) system (:mod:`epimech.problem`). A
-step whose Newton solve fails is rejected and retried with dt/2 up to ``time.max_cutbacks``
-times; dt then grows back by 2x per step. Loading breakpoints (the end of a stretch) are hit
-exactly. After every step M is checked for positive-definiteness and finiteness, and the mesh
+Each step is one SNES solve of the monolithic (v, p, M) system (:mod:`epimech.problem`), tried
+and judged by :func:`epimech.stepping.take_step`. A step whose Newton solve fails is rejected and
+retried with dt/2 up to ``time.max_cutbacks`` times; with ``time.adaptive`` an error estimate
+also rejects steps and sets the next dt (:mod:`epimech.adaptive`), otherwise dt grows back by 2x
+per step after a cut-back. Loading breakpoints (the end of a stretch) are hit exactly. After every step M is checked for positive-definiteness and finiteness, and the mesh
 for inverted cells; a failure stops the run with a :class:`SimulationError` that names the
 cause, the time and the place, after the outputs written so far are closed.
 """
@@ -36,8 +37,8 @@ from .output import FieldWriter, SeriesWriter, prepare_directory, write_json
 from .problem import StepProblem
 from .scene import Scene
 from .tensors import I2, dev, shape_anisotropy
-from .stepping import FixedStepControl, StepFailure
-from .timeschemes import weights
+from .adaptive import AdaptiveStepControl
+from .stepping import FixedStepControl, StepFailure, take_step
 
 log = logging.getLogger("epimech")
 
@@ -175,7 +176,8 @@ class Simulation:
         interval = s["output"]["interval"]
         t, step, its_total = 0.0, 0, 0
         dt_prev: float | None = None
-        control = FixedStepControl(dt0, t_end, self.loading.breakpoints, tcfg["max_cutbacks"])
+        control = make_control(s["time"], self.scheme, self.loading.breakpoints, comm)
+        control.start(t, pb.state)
         step_times: list[float] = []
         wall0 = time.perf_counter()
         bar = _progress(progress and comm.rank == 0, t_end)
@@ -185,40 +187,27 @@ class Simulation:
                 series.append(self._row(0.0, 0.0, 0.0, 0, 0, None))
             self._write_fields(fields, 0.0)
             while not control.done(t):
-                h = control.propose(t)
                 ts = time.perf_counter()
-                while True:
-                    theta = weights(self.scheme, h, dt_prev).theta
-                    self.loading.update(t + theta * h)
-                    pb.prepare(t, h, dt_prev)
-                    res = pb.solve()
-                    its_total += res.iterations
-                    if res.converged:
-                        break
-                    pb.rollback()
-                    why = f"Newton (SNES) did not converge (reason {res.reason}, {res.iterations} iterations)"
-                    try:
-                        h_new = control.reject(t, h, why)
-                    except StepFailure as e:
-                        raise SimulationError(str(e)) from None
-                    log.warning("t = %.6g: %s with dt = %.3g; retrying with dt = %.3g", t, why, h, h_new)
-                    h = h_new
-                cut = control.cuts
-                control.accept(t, h)
+                try:
+                    st = take_step(pb, control, t, dt_prev, self.loading.update)
+                except StepFailure as e:
+                    raise SimulationError(str(e)) from None
+                its_total += st.iterations
+                h = st.h
                 rates = self._rates() if series else None
                 pb.accept()
-                t_eval = t + theta * h
+                t_eval = t + st.theta * h
                 t += h
                 step += 1
                 step_times.append(time.perf_counter() - ts)
                 self._check(t)
                 if series:
-                    series.append(self._row(t, h, t_eval, res.iterations, cut, rates))
+                    series.append(self._row(t, h, t_eval, st.result.iterations, st.cutbacks, rates))
                 if interval and step % interval == 0:
                     self._write_fields(fields, t)
-                dt_prev = h
+                dt_prev = None if control.is_breakpoint(t) else h  # multistep schemes restart at a kink
                 if bar:
-                    bar.set_postfix_str(f"step {step}, Newton its {res.iterations}", refresh=False)
+                    bar.set_postfix_str(f"step {step}, dt {h:.3g}, Newton its {st.result.iterations}", refresh=False)
                     bar.update(h)
         except (SimulationError, KeyboardInterrupt) as e:
             status, error = "failed", str(e) or type(e).__name__
@@ -234,6 +223,7 @@ class Simulation:
                 "status": status, "error": error, "steps": step, "t_final": t, "wall_time": wall,
                 "time_per_step": float(np.mean(step_times)) if step_times else None,
                 "newton_iterations": its_total, "cutbacks": control.total_cutbacks,
+                "rejections": control.total_rejections,
             })
             write_json(run_json, info, comm)
             if error:
@@ -256,6 +246,14 @@ class Simulation:
             "compile_time": self.setup_time,
             "command": " ".join(sys.argv),
         }
+
+
+def make_control(tcfg: dict[str, Any], scheme: str, breakpoints: list[float], comm: MPI.Comm) -> FixedStepControl:
+    """The step controller a scene's [time] table selects (``time.adaptive``)."""
+    if not tcfg["adaptive"]:
+        return FixedStepControl(tcfg["dt"], tcfg["t_end"], breakpoints, tcfg["max_cutbacks"])
+    return AdaptiveStepControl(scheme, tcfg["dt"], tcfg["t_end"], tcfg["tolerance"], comm, breakpoints,
+                               tcfg["max_cutbacks"], tcfg["dt_min"], tcfg["dt_max"], tcfg["growth"])
 
 
 def _progress(enabled: bool, total: float):

@@ -1,14 +1,33 @@
-"""Time-step control: which dt to try next, and what to do when a step fails.
+"""Time-step control: which dt to try next, whether a solved step is accepted, what to do on failure.
 
 The fixed-step controller uses the scene's dt, clipped so that t_end and the loading's
 breakpoints (e.g. the end of a stretch, where the loading rate jumps) are hit exactly. A step
 whose Newton solve fails is retried with dt/2, at most ``max_cutbacks`` times in a row; after a
-cut-back, dt grows back by 2x per accepted step.
+cut-back, dt grows back by 2x per accepted step. The adaptive controller
+(:mod:`epimech.adaptive`) adds an error estimate to the same protocol.
+
+:func:`take_step` is the one place where a step is tried, judged and retried; the time loops of
+:mod:`epimech.simulation` and of the verification drivers call it.
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import logging
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from .timeschemes import weights
+
+if TYPE_CHECKING:
+    from .problem import StepProblem, StepResult
+
+log = logging.getLogger("epimech")
+
+#: The candidate end state of a step, as arrays of nodal values (M, and node positions on a moving mesh).
+StateFunction = Callable[[], Sequence[np.ndarray]]
 
 
 class StepFailure(RuntimeError):
@@ -24,17 +43,34 @@ class FixedStepControl:
         self.max_cutbacks = max_cutbacks
         self.cuts = 0  # consecutive cut-backs of the current step
         self.total_cutbacks = 0
+        self.total_rejections = 0  # steps rejected by an error estimate (adaptive control only)
+        self.last_error: float | None = None  # the accepted step's error estimate / tolerance
 
     def done(self, t: float) -> bool:
         return t >= self.t_end * (1.0 - 1e-12)
 
+    def is_breakpoint(self, t: float) -> bool:
+        """Whether t is a loading breakpoint: multistep schemes restart there (the solution has a kink,
+        and BDF2's history across it would make the step first order)."""
+        return any(abs(t - b) <= 1e-12 * max(1.0, abs(b)) for b in self.breakpoints)
+
+    def next_breakpoint(self, t: float) -> float | None:
+        return next((b for b in self.breakpoints if b > t * (1.0 + 1e-12) + 1e-14), None)
+
     def propose(self, t: float) -> float:
         """The next step size from t: dt, clipped to t_end and to the next breakpoint."""
         h = min(self.dt, self.t_end - t)
-        nxt = next((b for b in self.breakpoints if b > t * (1.0 + 1e-12) + 1e-14), None)
+        nxt = self.next_breakpoint(t)
         if nxt is not None and t + h > nxt * (1.0 + 1e-12):
             h = nxt - t
         return h
+
+    def start(self, t: float, state: StateFunction) -> None:
+        """The run starts at t from the state ``state()`` (used by controllers that keep a history)."""
+
+    def check(self, t: float, h: float, state: StateFunction) -> bool:
+        """Whether a converged step of size h from t is accepted (always, at a fixed step)."""
+        return True
 
     def reject(self, t: float, h: float, why: str) -> float:
         """A failed solve: the smaller step to retry with, or StepFailure after max_cutbacks."""
@@ -50,3 +86,54 @@ class FixedStepControl:
         self.cuts = 0
         if self.dt < self.dt_target:
             self.dt = min(self.dt_target, 2.0 * h)
+
+
+@dataclass
+class Step:
+    """An accepted step: its size, the solve that made it and what it took to get there."""
+
+    h: float
+    theta: float
+    result: "StepResult"
+    iterations: int  # Newton iterations of every attempt of this step
+    cutbacks: int  # failed Newton solves of this step
+    rejections: int  # solved attempts the error estimate rejected
+    error: float | None  # the accepted error estimate / tolerance (adaptive control)
+
+
+def take_step(problem: "StepProblem", control: FixedStepControl, t: float, dt_prev: float | None,
+              before_solve: Callable[[float], None] = lambda t_eval: None) -> Step:
+    """Solve the step from t: propose dt, solve, let the controller judge; retry until accepted.
+
+    ``dt_prev`` is the previous step (None at the start and after a breakpoint: BDF2 then takes a
+    backward-Euler step). ``before_solve(t_eval)`` runs before each attempt (the loading's
+    time-dependent constants).
+    The problem is left with the accepted step's solution, not yet advanced (call
+    ``problem.accept()`` after the step's diagnostics). Raises :class:`StepFailure`.
+    """
+    h = control.propose(t)
+    its = cuts = rejections = 0
+    while True:
+        theta = weights(problem.sc.scheme, h, dt_prev).theta
+        before_solve(t + theta * h)
+        problem.prepare(t, h, dt_prev)
+        res = problem.solve()
+        its += res.iterations
+        if res.converged:
+            if control.check(t, h, problem.step_state):
+                break
+            rejections += 1
+            problem.rollback()
+            h_new = control.propose(t)
+            log.info("t = %.6g: step dt = %.3g rejected (error estimate %.3g x tolerance); retrying with "
+                     "dt = %.3g", t, h, control.last_error or float("nan"), h_new)
+            h = h_new
+            continue
+        problem.rollback()
+        why = f"Newton (SNES) did not converge (reason {res.reason}, {res.iterations} iterations)"
+        h_new = control.reject(t, h, why)
+        cuts += 1
+        log.warning("t = %.6g: %s with dt = %.3g; retrying with dt = %.3g", t, why, h, h_new)
+        h = h_new
+    control.accept(t, h)
+    return Step(h, theta, res, its, cuts, rejections, control.last_error)
