@@ -33,12 +33,13 @@ from . import kinematics
 from .boundary import Boundaries, build_boundaries, pressure_pin
 from .coefficients import CoefficientFactory
 from .frames import make_frame
+from .linear_solvers import MUMPS_OPTIONS, SchurFieldSplit, default_options
 from .sources import Sources
 from .spaces import MixedSpace, mixed_space
 from .tensors import components_from_symmetric, symmetric_from_components
 from .timeschemes import SchemeConstants
 
-DEFAULT_PETSC_OPTIONS: dict[str, Any] = {
+SNES_OPTIONS: dict[str, Any] = {
     "snes_type": "newtonls",
     "snes_linesearch_type": "basic",
     "snes_rtol": 1e-10,
@@ -46,11 +47,8 @@ DEFAULT_PETSC_OPTIONS: dict[str, Any] = {
     "snes_stol": 0.0,
     "snes_max_it": 20,
     "snes_divergence_tolerance": 1e8,
-    "ksp_type": "preonly",
-    "pc_type": "lu",
-    "pc_factor_mat_solver_type": "mumps",
-    "mat_mumps_icntl_14": 200,
 }
+DEFAULT_PETSC_OPTIONS: dict[str, Any] = {**SNES_OPTIONS, **MUMPS_OPTIONS}
 
 
 @dataclass
@@ -76,7 +74,7 @@ class StepProblem:
         W = sp.W
         self.w = dolfinx.fem.Function(W, name="state")
         self.w_start = dolfinx.fem.Function(W)  # state at t_n (rollback of a failed step)
-        self.VM, self._M_dofs = W.sub(sp.iM).collapse()
+        self.VM, self._M_dofs = sp.collapse_with_dofs(sp.iM)
         self.Vv = sp.collapse(sp.iv)
         self.M_n = dolfinx.fem.Function(self.VM, name="M_n")
         self.M_nm1 = dolfinx.fem.Function(self.VM, name="M_nm1")
@@ -138,8 +136,8 @@ class StepProblem:
         self.residual = R
         self.jacobian = ufl.derivative(R, self.w, ufl.TrialFunction(W))
 
-        opts = dict(DEFAULT_PETSC_OPTIONS)
-        opts.update(scene["solver"]["petsc_options"])
+        self.linear_solver = linear = scene["solver"]["linear"]
+        opts = {**SNES_OPTIONS, **default_options(linear), **scene["solver"]["petsc_options"]}
         self.petsc_options = opts
         self.problem = dolfinx.fem.petsc.NonlinearProblem(
             self.residual, self.w, bcs=self.bcs, J=self.jacobian, petsc_options_prefix=prefix,
@@ -150,7 +148,14 @@ class StepProblem:
         db = PETSc.Options()
         for k, val in opts.items():
             db[f"{prefix}{k}"] = val
+        self.fieldsplit: SchurFieldSplit | None = None
+        if linear == "fieldsplit":
+            eta = model_s["eta"] if isinstance(model_s["eta"], float) and model_s["eta"] > 0 else 1.0
+            jctx = {"u": self.w, "jacobian": self.problem.J, "preconditioner": None, "bcs": self.bcs}
+            self.fieldsplit = SchurFieldSplit(self.snes, sp, self.problem.A, jctx, eta, self.bcs)
         self.snes.setFromOptions()
+        if self.fieldsplit is not None:
+            self.fieldsplit.attach(self.snes)
         # Dirichlet data depend on the evaluation configuration x_e(v): before every residual they are
         # made a fixed point v = g(x_e(v), t_e) on the boundary, given the current iterate elsewhere
         # (the Jacobian's identity rows do not see dg/dv; without this Newton converges linearly at
@@ -186,8 +191,7 @@ class StepProblem:
         self.w_start.x.array[:] = self.w.x.array
 
     def _assign_M(self, src: dolfinx.fem.Function) -> None:
-        dofs = self._M_dofs
-        self.w.x.array[dofs] = src.x.array[: len(dofs)] if len(src.x.array) == len(dofs) else src.x.array
+        self.w.x.array[self._M_dofs] = src.x.array
 
     def state(self) -> list[np.ndarray]:
         """The time-integrated state at t_n: nodal values of M and, on a moving mesh, node positions."""
@@ -232,6 +236,8 @@ class StepProblem:
     def accept(self) -> None:
         """After a converged step: move the mesh and shift the M history."""
         self.frame.advance(self.v)
+        if self.fieldsplit is not None:
+            self.fieldsplit.mesh_moved()
         self.M_nm1.x.array[:] = self.M_n.x.array
         M = self.shape()
         self.M_n.x.array[:] = M.x.array

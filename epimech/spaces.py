@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numpy as np
+
 from . import _dolfinx  # noqa: F401
 import basix.ufl
 import dolfinx
@@ -47,6 +49,11 @@ class MixedSpace:
 
     def collapse(self, i: int) -> dolfinx.fem.FunctionSpace:
         return self.W.sub(i).collapse()[0]
+
+    def collapse_with_dofs(self, i: int) -> tuple[dolfinx.fem.FunctionSpace, np.ndarray]:
+        """The collapsed sub-space i and, for each of its (unrolled) local dofs, the dof of W."""
+        V, dofs = self.W.sub(i).collapse()
+        return V, np.asarray(dofs, dtype=np.int32).ravel()
 
 
 def mixed_space(mesh: dolfinx.mesh.Mesh, incompressible: bool, M_degree: int = 1,

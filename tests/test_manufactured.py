@@ -135,3 +135,17 @@ def test_sources_match_finite_differences_of_the_exact_fields():
         M = lambda y, s: ev(x=y, t=s, L=np.zeros((2, 2)))["M"]  # noqa: E731
         rate = d(M, x, t, 2) + sum(out["v"][j] * d(M, x, t, j) for j in range(2))
         assert np.allclose(out["S"], rate - out["f"], rtol=0, atol=1e-8)
+
+
+@pytest.mark.mpi
+def test_fieldsplit_agrees_with_mumps_and_its_iterations_stay_flat():
+    """GMRES + Schur fieldsplit (AMG on v) gives the MUMPS solution to the Newton tolerance, and its
+    Krylov iterations per Newton iteration hardly grow from h to h/2."""
+    per_newton = []
+    for nx in (8, 16):
+        lu = mms.run(nx, 0.05, 0.1, "bdf2")
+        fs = mms.run(nx, 0.05, 0.1, "bdf2", linear="fieldsplit")
+        for k in ("v", "p", "M"):
+            assert fs.errors[k] == pytest.approx(lu.errors[k], rel=1e-6), k
+        per_newton.append(fs.linear_iterations / fs.newton_iterations)
+    assert per_newton[1] < 1.3 * per_newton[0], per_newton
