@@ -112,7 +112,9 @@ class AdaptiveStepControl(FixedStepControl):
             est = ratio * (yc - yp)
             local += [float(np.max(np.abs(est))) if est.size else 0.0,
                       float(np.max(np.abs(yc))) if yc.size else 0.0]
-        glob = np.array(self.comm.allreduce(np.array(local), op=MPI.MAX)).reshape(-1, 2)
+        glob = np.empty(len(local))
+        self.comm.Allreduce(np.array(local), glob, op=MPI.MAX)
+        glob = glob.reshape(-1, 2)
         return float(max(e / (self.tolerance * max(s, 1e-300)) for e, s in glob))
 
     def check(self, t: float, h: float, state: StateFunction) -> bool:

@@ -79,7 +79,9 @@ class Boundaries:
                         change = max(change, float(np.max(np.abs(new - arr[d.dofs[0]]))))
                         scale = max(scale, float(np.max(np.abs(new))))
                     arr[d.dofs[0]] = new
-                change, scale = comm.allreduce(np.array([change, scale]), op=_max_op())
+                glob = np.empty(2)
+                comm.Allreduce(np.array([change, scale]), glob, op=_max_op())
+                change, scale = glob
                 if change <= rtol * scale or change == 0.0:
                     break
                 if change >= last:  # not contracting: keep the first refresh

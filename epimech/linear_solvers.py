@@ -94,9 +94,9 @@ def owned_global(W: dolfinx.fem.FunctionSpace, local: np.ndarray) -> np.ndarray:
 
 
 class SchurFieldSplit:
-    """Attach the v | (p, M) split, the near-nullspace and the preconditioning matrix to a SNES."""
+    """The v | (p, M) split, the near-nullspace and the preconditioning matrix P of a SNES."""
 
-    def __init__(self, snes: PETSc.SNES, space: MixedSpace, A: PETSc.Mat, jacobian_ctx: Mapping[str, Any],
+    def __init__(self, space: MixedSpace, A: PETSc.Mat, jacobian_ctx: Mapping[str, Any],
                  viscosity: float, bcs: list[dolfinx.fem.DirichletBC], graddiv: float = 0.5) -> None:
         W = space.W
         comm = W.mesh.comm
@@ -124,19 +124,19 @@ class SchurFieldSplit:
         dolfinx.fem.petsc.assemble_matrix(self.P, ctx["jacobian"], bcs, diag=1.0)
         self.P.assemble()
 
+        self.ctx, self.bcs = ctx, bcs
         self.stale = True  # Q is assembled on the mesh at t_n: again after the mesh moves
 
-        def jacobian(snes_: PETSc.SNES, x: PETSc.Vec, J: PETSc.Mat, P: PETSc.Mat) -> None:
-            dolfinx.fem.petsc.assemble_jacobian(snes_, x, J, None, **ctx)
-            if self.stale:
-                self.Q.zeroEntries()
-                dolfinx.fem.petsc.assemble_matrix(self.Q, self.extra_form, bcs, diag=0.0)
-                self.Q.assemble()
-                self.stale = False
-            J.copy(P, structure=PETSc.Mat.Structure.SAME_NONZERO_PATTERN)
-            P.axpy(1.0, self.Q, structure=PETSc.Mat.Structure.SAME_NONZERO_PATTERN)
-
-        snes.setJacobian(jacobian, A, self.P)
+    def assemble(self, snes: PETSc.SNES, x: PETSc.Vec, J: PETSc.Mat, P: PETSc.Mat) -> None:
+        """The SNES Jacobian callback: J, then P = J + the added blocks."""
+        dolfinx.fem.petsc.assemble_jacobian(snes, x, J, None, **self.ctx)
+        if self.stale:
+            self.Q.zeroEntries()
+            dolfinx.fem.petsc.assemble_matrix(self.Q, self.extra_form, self.bcs, diag=0.0)
+            self.Q.assemble()
+            self.stale = False
+        J.copy(P, structure=PETSc.Mat.Structure.SAME_NONZERO_PATTERN)
+        P.axpy(1.0, self.Q, structure=PETSc.Mat.Structure.SAME_NONZERO_PATTERN)
 
     @staticmethod
     def _rigid_modes(Vv: dolfinx.fem.FunctionSpace, v_dofs: np.ndarray, W: dolfinx.fem.FunctionSpace,

@@ -33,6 +33,7 @@ from . import kinematics
 from .boundary import Boundaries, build_boundaries, pressure_pin
 from .coefficients import CoefficientFactory
 from .frames import make_frame
+from .jacobian import JacobianReuse
 from .linear_solvers import MUMPS_OPTIONS, SchurFieldSplit, default_options
 from .sources import Sources
 from .spaces import MixedSpace, mixed_space
@@ -148,11 +149,19 @@ class StepProblem:
         db = PETSc.Options()
         for k, val in opts.items():
             db[f"{prefix}{k}"] = val
+        jctx = {"u": self.w, "jacobian": self.problem.J, "preconditioner": None, "bcs": self.bcs}
         self.fieldsplit: SchurFieldSplit | None = None
+        A, P = self.problem.A, self.problem.A
         if linear == "fieldsplit":
             eta = model_s["eta"] if isinstance(model_s["eta"], float) and model_s["eta"] > 0 else 1.0
-            jctx = {"u": self.w, "jacobian": self.problem.J, "preconditioner": None, "bcs": self.bcs}
-            self.fieldsplit = SchurFieldSplit(self.snes, sp, self.problem.A, jctx, eta, self.bcs)
+            self.fieldsplit = SchurFieldSplit(sp, A, jctx, eta, self.bcs)
+            assemble, P = self.fieldsplit.assemble, self.fieldsplit.P
+        else:
+            def assemble(snes: PETSc.SNES, x: PETSc.Vec, J: PETSc.Mat, P_: PETSc.Mat) -> None:
+                dolfinx.fem.petsc.assemble_jacobian(snes, x, J, None, **jctx)
+        solver_s = scene["solver"]
+        self.jacobian_policy = JacobianReuse(assemble, solver_s["reuse_rate"], solver_s["reuse_jacobian"])
+        self.snes.setJacobian(self.jacobian_policy, A, P)
         self.snes.setFromOptions()
         if self.fieldsplit is not None:
             self.fieldsplit.attach(self.snes)
@@ -215,7 +224,8 @@ class StepProblem:
 
     def prepare(self, t: float, dt: float, dt_prev: float | None) -> None:
         """Set the scheme for the step [t, t + dt] and refresh the Dirichlet data."""
-        self.sc.set(t, dt, dt_prev)
+        w = self.sc.set(t, dt, dt_prev)
+        self.jacobian_policy.step_coefficients((dt, w))
         self.boundaries.update()
 
     def solve(self) -> StepResult:
@@ -232,6 +242,7 @@ class StepProblem:
 
     def rollback(self) -> None:
         self.w.x.array[:] = self.w_start.x.array
+        self.jacobian_policy.invalidate()
 
     def accept(self) -> None:
         """After a converged step: move the mesh and shift the M history."""

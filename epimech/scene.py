@@ -142,6 +142,11 @@ SCHEMA: dict[str, dict[str, Key]] = {
                       "for small runs) or 'fieldsplit' (GMRES with a Schur-complement fieldsplit: AMG on v, "
                       "pressure mass and the M block on the complement; for large meshes, docs/performance.md)",
                       choices=("mumps", "fieldsplit")),
+        "reuse_jacobian": Key((bool,), True, "modified Newton: keep the factorised Jacobian across iterations and "
+                              "steps while the residual falls by `reuse_rate` per iteration (same tolerances, "
+                              "~3x fewer factorisations; docs/performance.md)"),
+        "reuse_rate": Key((float,), 0.1, "reuse_jacobian: the least residual reduction per iteration that keeps "
+                          "the Jacobian", check=lambda v: None if 0 < v < 1 else "must be in (0, 1)"),
         "petsc_options": Key((dict,), {}, "PETSc options for the SNES (prefix added by epimech), e.g. "
                              "{ snes_rtol = 1e-10 }; they override those `linear` selects"),
     },

@@ -222,6 +222,8 @@ class Simulation:
             info.update({
                 "status": status, "error": error, "steps": step, "t_final": t, "wall_time": wall,
                 "time_per_step": float(np.mean(step_times)) if step_times else None,
+                "time_first_step": step_times[0] if step_times else None,  # + symbolic factorisation
+                "time_per_step_after_first": float(np.mean(step_times[1:])) if len(step_times) > 1 else None,
                 "newton_iterations": its_total, "cutbacks": control.total_cutbacks,
                 "rejections": control.total_rejections,
             })

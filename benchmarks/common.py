@@ -1,0 +1,193 @@
+"""Shared pieces of the benchmarks: machine state, result files, the Stokes floor, timed runs.
+
+Every benchmark writes benchmarks/results/<name>.json (numbers, the machine's load average
+before and after, versions, the command) and <name>.png. Ratios are measured within one run on
+one machine; absolute times depend on the load (recorded).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+import numpy as np  # noqa: E402
+
+import dolfinx_solver  # noqa: E402,F401  (before dolfinx)
+import basix.ufl  # noqa: E402
+import dolfinx  # noqa: E402
+import dolfinx.fem.petsc  # noqa: E402
+import ufl  # noqa: E402
+from mpi4py import MPI  # noqa: E402
+from petsc4py import PETSc  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+RESULTS = ROOT / "benchmarks" / "results"
+sys.path.insert(0, str(ROOT))
+
+
+def machine() -> dict[str, Any]:
+    """Where and under what load this ran (load average over 1, 5, 15 min; CPUs)."""
+    try:
+        commit = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--short", "HEAD"], capture_output=True,
+                                text=True, timeout=10).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        commit = None
+    return {"host": socket.gethostname(), "cpus": os.cpu_count(), "load_average": list(os.getloadavg()),
+            "ranks": MPI.COMM_WORLD.size, "time": time.strftime("%Y-%m-%d %H:%M:%S"), "commit": commit,
+            "python": platform.python_version(), "dolfinx": dolfinx.__version__,
+            "omp_num_threads": os.environ.get("OMP_NUM_THREADS")}
+
+
+def write_result(name: str, data: Mapping[str, Any], started: Mapping[str, Any]) -> Path:
+    """benchmarks/results/<name>.json with the machine state at start and at the end (rank 0)."""
+    out = RESULTS / f"{name}.json"
+    if MPI.COMM_WORLD.rank == 0:
+        RESULTS.mkdir(parents=True, exist_ok=True)
+        doc = {"benchmark": name, "command": " ".join(sys.argv), "machine_start": dict(started),
+               "load_average_end": list(os.getloadavg()), **data}
+        out.write_text(json.dumps(_plain(doc), indent=1) + "\n")
+        print(f"wrote {out}")
+    return out
+
+
+def _plain(x: Any) -> Any:
+    if isinstance(x, dict):
+        return {str(k): _plain(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_plain(v) for v in x]
+    if isinstance(x, (np.floating, np.integer)):
+        return x.item()
+    if isinstance(x, float) and not np.isfinite(x):
+        return str(x)
+    return x
+
+
+def figure_path(name: str) -> Path:
+    return RESULTS / f"{name}.png"
+
+
+def fit_exponent(x: list[float], y: list[float]) -> float:
+    """Slope of log y against log x (least squares)."""
+    return float(np.polyfit(np.log(x), np.log(y), 1)[0])
+
+
+def log(msg: str) -> None:
+    if MPI.COMM_WORLD.rank == 0:
+        print(msg, flush=True)
+
+
+# --- the floor: one linear Taylor-Hood Stokes solve ------------------------------------------
+
+STOKES_FIELDSPLIT = {
+    "ksp_type": "gmres", "ksp_pc_side": "right", "ksp_rtol": 1e-8, "ksp_atol": 1e-14, "ksp_max_it": 500,
+    "ksp_gmres_restart": 200, "pc_type": "fieldsplit", "pc_fieldsplit_type": "schur",
+    "pc_fieldsplit_schur_fact_type": "lower", "pc_fieldsplit_schur_precondition": "a11",
+    "fieldsplit_v_ksp_type": "preonly", "fieldsplit_v_pc_type": "gamg", "fieldsplit_v_pc_gamg_type": "agg",
+    "fieldsplit_v_pc_gamg_agg_nsmooths": 1, "fieldsplit_v_pc_gamg_threshold": 0.02,
+    "fieldsplit_v_mg_levels_ksp_type": "richardson", "fieldsplit_v_mg_levels_pc_type": "sor",
+    "fieldsplit_v_mg_levels_ksp_max_it": 1, "fieldsplit_p_ksp_type": "preonly", "fieldsplit_p_pc_type": "jacobi",
+}
+
+
+def stokes_solve(nx: int, linear: str = "mumps", repeats: int = 3, comm: MPI.Comm = MPI.COMM_WORLD) -> dict[str, Any]:
+    """Time one P2-P1 Stokes solve (assemble A and b, factorise or set up the preconditioner, solve)
+    on the scenes' mesh (unit square, nx x nx crossed), eta D(v), v given on three sides, a body force.
+
+    ``first`` includes the symbolic analysis; ``repeat`` (median of the following solves, each
+    re-assembling and re-factorising) is the floor a time step is compared with.
+    """
+    from geometry.domain import rectangle
+    from epimech.linear_solvers import MUMPS_OPTIONS, owned_global
+
+    dom = rectangle(comm, 1.0, 1.0, nx, nx, "crossed")
+    mesh = dom.mesh
+    cell = mesh.basix_cell()
+    W = dolfinx.fem.functionspace(mesh, basix.ufl.mixed_element([basix.ufl.element("Lagrange", cell, 2, shape=(2,)),
+                                                                basix.ufl.element("Lagrange", cell, 1)]))
+    (v, p), (w, q) = ufl.TrialFunctions(W), ufl.TestFunctions(W)
+    x = ufl.SpatialCoordinate(mesh)
+    eta = 5.0
+    D = lambda u: ufl.sym(ufl.grad(u))  # noqa: E731
+    a = (eta * ufl.inner(D(v), D(w)) - p * ufl.div(w) - q * ufl.div(v)) * ufl.dx
+    f = ufl.as_vector([ufl.sin(3 * x[1]), ufl.cos(2 * x[0])])
+    L = ufl.inner(f, w) * ufl.dx
+    Vv, _ = W.sub(0).collapse()
+    zero = dolfinx.fem.Function(Vv)
+    fdim = mesh.topology.dim - 1
+    facets = np.concatenate([dom.boundary_facets(n) for n in ("left", "right", "bottom")])
+    bc = dolfinx.fem.dirichletbc(zero, dolfinx.fem.locate_dofs_topological((W.sub(0), Vv), fdim, facets), W.sub(0))
+    a_f, L_f = dolfinx.fem.form(a), dolfinx.fem.form(L)
+    A = dolfinx.fem.petsc.create_matrix(a_f)
+    b = dolfinx.fem.petsc.create_vector(W)
+    ksp = PETSc.KSP().create(comm)
+    prefix = f"stokes_{linear}_"
+    ksp.setOptionsPrefix(prefix)
+    opts = PETSc.Options()
+    for k, val in (MUMPS_OPTIONS if linear == "mumps" else STOKES_FIELDSPLIT).items():
+        opts[f"{prefix}{k}"] = val
+    P = None
+    if linear == "fieldsplit":
+        Pf = dolfinx.fem.form((eta * ufl.inner(D(v), D(w)) - (1.0 / eta) * p * q) * ufl.dx)
+        P = dolfinx.fem.petsc.create_matrix(Pf)
+    ksp.setOperators(A, P if P is not None else A)
+    ksp.setFromOptions()
+    if linear == "fieldsplit":
+        from epimech.linear_solvers import SchurFieldSplit
+        _, v_dofs = W.sub(0).collapse()
+        v_dofs = np.asarray(v_dofs, dtype=np.int32).ravel()
+        is_v = PETSc.IS().createGeneral(owned_global(W, v_dofs), comm=comm)
+        is_v.setBlockSize(2)
+        rest = np.setdiff1d(np.arange(W.dofmap.index_map.size_local, dtype=np.int32), v_dofs)
+        is_p = PETSc.IS().createGeneral(owned_global(W, rest), comm=comm)
+        is_v.compose("nearnullspace", SchurFieldSplit._rigid_modes(Vv, v_dofs, W, comm))
+        ksp.getPC().setFieldSplitIS(("v", is_v), ("p", is_p))
+    uh = dolfinx.fem.Function(W)
+    times, its = [], []
+    for _ in range(repeats + 1):
+        comm.Barrier()
+        t0 = time.perf_counter()
+        A.zeroEntries()
+        dolfinx.fem.petsc.assemble_matrix(A, a_f, bcs=[bc])
+        A.assemble()
+        if P is not None:
+            P.zeroEntries()
+            dolfinx.fem.petsc.assemble_matrix(P, Pf, bcs=[bc])
+            P.assemble()
+        with b.localForm() as bl:
+            bl.set(0.0)
+        dolfinx.fem.petsc.assemble_vector(b, L_f)
+        dolfinx.fem.petsc.apply_lifting(b, [a_f], bcs=[[bc]])
+        b.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
+        dolfinx.fem.petsc.set_bc(b, [bc])
+        ksp.solve(b, uh.x.petsc_vec)
+        uh.x.scatter_forward()
+        comm.Barrier()
+        times.append(time.perf_counter() - t0)
+        its.append(ksp.getIterationNumber())
+    dofs = W.dofmap.index_map.size_global * W.dofmap.index_map_bs
+    return {"nx": nx, "linear": linear, "dofs": dofs, "first": times[0], "repeat": float(np.median(times[1:])),
+            "krylov_iterations": its[-1], "ksp_reason": ksp.getConvergedReason()}
+
+
+# --- a timed run of a scene -------------------------------------------------------------------
+
+def timed_run(overrides: list[str], out: Path, scene: str = "demos/scenes/stretch_relaxation.toml",
+              comm: MPI.Comm = MPI.COMM_WORLD) -> dict[str, Any]:
+    """Run a scene (no outputs but run.json) and return run.json's numbers."""
+    from epimech.scene import load_scene
+    from epimech.simulation import Simulation
+
+    sc = load_scene(ROOT / scene, ["output.interval=0", "output.series=false", *overrides])
+    sim = Simulation(sc, comm)
+    summary = sim.run(out, force=True, progress=False)
+    return summary.info

@@ -1,0 +1,97 @@
+"""The homogeneous (uniform-field) path against the 2D finite-element run at equal accuracy, on the
+stretch-relaxation scene (uniform flow: both solve the same problem; error: max over t of
+|c - c_ref| against the reduced equation). The 2D run is the scene as shipped (8 x 8, midpoint,
+dt = 0.02); the homogeneous run takes the largest dt (halving from 0.02) whose error is at most
+the 2D run's. Target: the homogeneous path >= 100x faster.
+
+Needs ``solver.kind = "homogeneous"`` (issue 3); without it the script records that it was
+skipped and exits 0.
+
+    python benchmarks/homogeneous_vs_2d.py [--quick]
+"""
+
+from __future__ import annotations
+
+import argparse
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+import common
+
+NAME = "homogeneous_vs_2d"
+
+
+def error_of(out: Path) -> float:
+    import h5py
+
+    from epimech.parameters import DEFAULTS
+    from epimech.reference import stretch_c
+
+    with h5py.File(out / "series.h5") as f:
+        t, c = f["t"][...], f["c"][...]
+    return float(np.max(np.abs(c - stretch_c(t, DEFAULTS, 1.0, 5.0))))
+
+
+def run(overrides: list[str], out: Path) -> tuple[float, float]:
+    """(error, wall time of the run) with the solver the scene names."""
+    from epimech import runner
+    from epimech.scene import load_scene
+
+    scene = load_scene(common.ROOT / "demos/scenes/stretch_relaxation.toml", ["output.interval=0", *overrides])
+    t0 = time.perf_counter()
+    runner.run_loaded(scene, out, force=True, progress=False)
+    return error_of(out), time.perf_counter() - t0
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true")
+    ap.parse_args()
+    started = common.machine()
+    from epimech.scene import SCHEMA
+
+    if "homogeneous" not in (SCHEMA["solver"]["kind"].choices or ()):
+        common.log("solver.kind = 'homogeneous' is not on this branch (issue 3): skipped")
+        common.write_result(NAME, {"status": "skipped", "reason": "solver.kind = 'homogeneous' not available",
+                                   "targets": [{"name": "homogeneous path vs 2D run at equal accuracy",
+                                                "required": ">= 100x faster", "measured": None, "met": None}]},
+                            started)
+        return
+    tmp = Path(tempfile.mkdtemp(prefix="epimech-hom-"))
+    run([], tmp / "warm-up-2d")  # compile both paths once: timings below are warm
+    run(["solver.kind='homogeneous'"], tmp / "warm-up-hom")
+    e2d, t2d = run([], tmp / "fem")
+    common.log(f"2D run: error {e2d:.3e}, {t2d:.2f} s")
+    rows = []
+    dt = 0.02
+    while True:
+        e, t = run(["solver.kind='homogeneous'", f"time.dt={dt}"], tmp / f"hom-{dt}")
+        rows.append({"dt": dt, "error": e, "time": t})
+        common.log(f"homogeneous dt {dt:.4g}: error {e:.3e}, {t:.3f} s")
+        if e <= e2d or dt < 1e-4:
+            break
+        dt /= 2
+    best = rows[-1]
+    ratio = t2d / best["time"]
+    common.write_result(NAME, {"status": "measured", "fem": {"error": e2d, "time": t2d}, "homogeneous": rows,
+                               "targets": [{"name": "homogeneous path vs 2D run at equal accuracy",
+                                            "required": ">= 100x faster", "measured": ratio, "met": ratio >= 100}]},
+                        started)
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(5, 3.6))
+    ax.loglog([r["time"] for r in rows], [r["error"] for r in rows], "o-", label="homogeneous (dt halved)")
+    ax.loglog([t2d], [e2d], "s", label="2D, 8 x 8")
+    ax.set(xlabel="wall time (s)", ylabel="max_t |c - c_ref|", title=f"homogeneous vs 2D: x{ratio:.0f}")
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(common.figure_path(NAME), dpi=110)
+
+
+if __name__ == "__main__":
+    main()
