@@ -1,18 +1,23 @@
-"""Jacobian reuse (modified Newton): keep the assembled, factorised Jacobian while it contracts.
+"""Jacobian reuse: keep the factorised Jacobian (modified Newton) or the AMG set-up while they work.
 
-Assembling the Jacobian of the pulled-back forms and factorising it is ~90 % of a Newton
-iteration with MUMPS (measured: docs/performance.md); a back-substitution and a residual are
-~10 %. Over one time step and from one step to the next the Jacobian changes by O(dt), so a
-Jacobian kept from an earlier iterate still contracts the Newton error, linearly. The policy:
+With MUMPS, assembling the Jacobian of the pulled-back forms and factorising it is ~90 % of a
+Newton iteration (docs/performance.md); a back-substitution and a residual are ~10 %. Over one
+time step and from one step to the next the Jacobian changes by O(dt), so a Jacobian kept from
+an earlier iterate still contracts the Newton error, linearly. The policy (direct solver):
 
-- reuse the last Jacobian (no assembly; PETSc then keeps the factorisation or the AMG set-up,
-  since the matrix state is unchanged) at the first iteration of a step, and at every later
-  iteration whose residual fell by at least ``rate`` over the previous one;
-- assemble afresh otherwise, and whenever the scheme's coefficients (dt, the BDF2 step ratio)
-  changed since the last assembly, or after a failed step.
+- reuse the last Jacobian (no assembly; PETSc keeps the factorisation, since the matrix state is
+  unchanged) at the first iteration of a step, and at every later iteration whose residual fell
+  by at least a factor ``rate`` over the previous one;
+- assemble afresh otherwise, whenever the scheme's coefficients (dt, the BDF2 step ratio)
+  changed since the last assembly, and after a failed step.
+
+With a Krylov solver a lagged operator would cost a whole Krylov solve per extra Newton iteration,
+so the operator is always the fresh Jacobian (Newton stays quadratic) and only the
+preconditioning matrix, whose AMG set-up is the cost, is kept, while the Krylov iteration count
+stays within ``krylov_growth`` times its value right after the last set-up.
 
 The Newton tolerances are those of the exact-Newton solve, so the converged solution agrees with
-it to that tolerance. ``solver.reuse_jacobian = false`` restores a fresh Jacobian every iteration.
+it to that tolerance. ``solver.reuse_jacobian = false`` assembles everything at every iteration.
 """
 
 from __future__ import annotations
@@ -25,19 +30,39 @@ Assemble = Callable[[PETSc.SNES, PETSc.Vec, PETSc.Mat, PETSc.Mat], None]
 
 
 class JacobianReuse:
-    """A SNES Jacobian callback that assembles through ``assemble`` only when the policy says so."""
+    """A SNES Jacobian callback that assembles only what the reuse policy asks for.
 
-    def __init__(self, assemble: Assemble, rate: float = 0.1, enabled: bool = True) -> None:
+    ``assemble(snes, x, J, P)`` assembles the Jacobian J. With a direct solver (J is its own
+    preconditioner) a kept J keeps its factorisation. With a Krylov solver pass
+    ``precondition(J, P)``, which builds the preconditioning matrix P from a fresh J: J (the
+    operator) is then assembled at every iteration, so Newton stays exact, and only P (whose AMG
+    set-up is the cost) is kept while the Krylov iterations stay within ``krylov_growth`` times
+    their count right after P was built.
+    """
+
+    def __init__(self, assemble: Assemble, rate: float = 0.1, enabled: bool = True,
+                 precondition: Callable[[PETSc.Mat, PETSc.Mat], None] | None = None,
+                 krylov_growth: float = 1.5) -> None:
         self.assemble = assemble
+        self.precondition = precondition
         self.rate = rate
         self.enabled = enabled
+        self.krylov_growth = krylov_growth
         self.valid = False
-        self.key: Hashable = None  # the scheme coefficients the held Jacobian was assembled for
+        self.key: Hashable = None  # the scheme coefficients the held matrix was assembled for
         self.last_norm = 0.0
+        self.base_krylov: int | None = None
+        self._measure_base = False
         self.assembled = 0
         self.reused = 0
 
     def __call__(self, snes: PETSc.SNES, x: PETSc.Vec, J: PETSc.Mat, P: PETSc.Mat) -> None:
+        if self.precondition is None:
+            self._direct(snes, x, J, P)
+        else:
+            self._krylov(snes, x, J, P)
+
+    def _direct(self, snes: PETSc.SNES, x: PETSc.Vec, J: PETSc.Mat, P: PETSc.Mat) -> None:
         it = snes.getIterationNumber()
         norm = snes.getFunctionNorm()
         if self.enabled and self.valid and (it == 0 or norm <= self.rate * self.last_norm):
@@ -48,8 +73,23 @@ class JacobianReuse:
             self.assembled += 1
         self.last_norm = norm
 
+    def _krylov(self, snes: PETSc.SNES, x: PETSc.Vec, J: PETSc.Mat, P: PETSc.Mat) -> None:
+        self.assemble(snes, x, J, P)
+        its = snes.getKSP().getIterationNumber()  # of the previous linear solve
+        if self._measure_base:
+            self.base_krylov, self._measure_base = its, False
+        keep = self.enabled and self.valid and self.base_krylov is not None and \
+            its <= self.krylov_growth * max(self.base_krylov, 1)
+        if keep:
+            self.reused += 1
+            return
+        self.precondition(J, P)
+        self.valid = True
+        self._measure_base = True
+        self.assembled += 1
+
     def step_coefficients(self, key: Hashable) -> None:
-        """The scheme's coefficients of the coming step; a change makes the held Jacobian stale."""
+        """The scheme's coefficients of the coming step; a change makes the held matrix stale."""
         if key != self.key:
             self.valid = False
             self.key = key

@@ -128,8 +128,11 @@ class SchurFieldSplit:
         self.stale = True  # Q is assembled on the mesh at t_n: again after the mesh moves
 
     def assemble(self, snes: PETSc.SNES, x: PETSc.Vec, J: PETSc.Mat, P: PETSc.Mat) -> None:
-        """The SNES Jacobian callback: J, then P = J + the added blocks."""
+        """The Jacobian J (the operator)."""
         dolfinx.fem.petsc.assemble_jacobian(snes, x, J, None, **self.ctx)
+
+    def precondition(self, J: PETSc.Mat, P: PETSc.Mat) -> None:
+        """P = J + the added blocks (the preconditioner is then set up again)."""
         if self.stale:
             self.Q.zeroEntries()
             dolfinx.fem.petsc.assemble_matrix(self.Q, self.extra_form, self.bcs, diag=0.0)

@@ -152,15 +152,17 @@ class StepProblem:
         jctx = {"u": self.w, "jacobian": self.problem.J, "preconditioner": None, "bcs": self.bcs}
         self.fieldsplit: SchurFieldSplit | None = None
         A, P = self.problem.A, self.problem.A
+        precondition = None
         if linear == "fieldsplit":
             eta = model_s["eta"] if isinstance(model_s["eta"], float) and model_s["eta"] > 0 else 1.0
             self.fieldsplit = SchurFieldSplit(sp, A, jctx, eta, self.bcs)
-            assemble, P = self.fieldsplit.assemble, self.fieldsplit.P
+            assemble, precondition, P = self.fieldsplit.assemble, self.fieldsplit.precondition, self.fieldsplit.P
         else:
             def assemble(snes: PETSc.SNES, x: PETSc.Vec, J: PETSc.Mat, P_: PETSc.Mat) -> None:
                 dolfinx.fem.petsc.assemble_jacobian(snes, x, J, None, **jctx)
         solver_s = scene["solver"]
-        self.jacobian_policy = JacobianReuse(assemble, solver_s["reuse_rate"], solver_s["reuse_jacobian"])
+        self.jacobian_policy = JacobianReuse(assemble, solver_s["reuse_rate"], solver_s["reuse_jacobian"],
+                                             precondition)
         self.snes.setJacobian(self.jacobian_policy, A, P)
         self.snes.setFromOptions()
         if self.fieldsplit is not None:

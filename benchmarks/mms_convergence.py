@@ -1,0 +1,96 @@
+"""Manufactured-solution convergence, fine versions of tests/test_manufactured.py.
+
+Spatial: the vortex on a stretching domain (Lagrangian frame; the tangential vortex on a fixed
+mesh when ``discretisation.frame = "eulerian"`` exists), nx = 4 ... 64, implicit midpoint with
+dt ~ h^1.5 (time error ~ dt^2 below the v error ~ h^3), M in P1 and P2: L2 errors of v, p, M and the
+observed rates. Temporal: the affine solution (no spatial error) with backward Euler, BDF2 and
+the implicit midpoint rule, dt = 0.2 ... 0.0125: errors and observed orders.
+
+    python benchmarks/mms_convergence.py [--quick]
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+
+import common
+
+NAME = "mms_convergence"
+
+
+def rates(rows: list[dict], key: str) -> list[float]:
+    return [math.log2(a[key] / b[key]) for a, b in zip(rows, rows[1:])]
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true")
+    args = ap.parse_args()
+    started = common.machine()
+    from epimech import manufactured as mms
+
+    grid = (4, 8, 16, 32) if args.quick else (4, 8, 16, 32, 64)
+    spatial: dict[str, dict] = {}
+    frames = ["lagrangian"] + (["eulerian"] if mms.frame_available("eulerian") else [])
+    for frame in frames:
+        for deg in (1, 2):
+            rows = []
+            for nx in grid:
+                dt = 0.1 / math.ceil(8 * max(1.0, nx / 16) ** 1.5)  # time error ~ dt^2 stays below h^3
+                r = mms.run(nx, dt, 0.1, "midpoint", M_degree=deg, frame=frame)
+                rows.append({"nx": nx, "h": 1.0 / nx, "dt": dt, "dofs": r.dofs, **r.errors, "wall_time": r.wall_time})
+                common.log(f"{frame} M P{deg} nx {nx:3d}: " + ", ".join(f"{k} {v:.3e}" for k, v in r.errors.items()))
+            key = f"{frame}, M P{deg}"
+            spatial[key] = {"rows": rows, "rates": {f: rates(rows, f) for f in ("v", "p", "M")}}
+            common.log(f"  rates {key}: " + ", ".join(f"{f} {[round(x, 2) for x in v]}"
+                                                      for f, v in spatial[key]["rates"].items()))
+    temporal: dict[str, dict] = {}
+    dts = (0.2, 0.1, 0.05, 0.025) if args.quick else (0.2, 0.1, 0.05, 0.025, 0.0125)
+    for scheme in ("backward_euler", "bdf2", "midpoint"):
+        rows = []
+        for dt in dts:
+            r = mms.run(2, dt, 0.8, scheme, exact=mms.AffineSolution())
+            rows.append({"dt": dt, **r.errors})
+        temporal[scheme] = {"rows": rows, "orders": {f: rates(rows, f) for f in ("v", "p", "M")}}
+        common.log(f"{scheme}: orders " + ", ".join(f"{f} {[round(x, 2) for x in v]}"
+                                                    for f, v in temporal[scheme]["orders"].items()))
+    common.write_result(NAME, {"spatial": spatial, "temporal": temporal, "quick": args.quick,
+                               "eulerian": "eulerian" in frames,
+                               "spatial_setup": "vortex, midpoint, t_end = 0.1, dt = 0.1 / ceil(8 max(1, nx/16)^1.5)",
+                               "temporal_setup": "affine solution, 2 x 2 mesh, t_end = 0.8"}, started)
+    plot(spatial, temporal)
+
+
+def plot(spatial: dict, temporal: dict) -> None:
+    from mpi4py import MPI
+    if MPI.COMM_WORLD.rank != 0:
+        return
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(1, 2, figsize=(11, 4.2))
+    marks = {"v": "o", "p": "s", "M": "^"}
+    for i, (key, d) in enumerate(spatial.items()):
+        h = [r["h"] for r in d["rows"]]
+        for f, m in marks.items():
+            ax[0].loglog(h, [r[f] for r in d["rows"]], m + ("-" if "P1" in key else "--"), color=f"C{i}",
+                         label=f"{f} ({key})", ms=4)
+    h = [r["h"] for r in next(iter(spatial.values()))["rows"]]
+    for k, ls in ((2, ":"), (3, "-.")):
+        ax[0].loglog(h, [0.5 * x ** k for x in h], "k" + ls, lw=0.8, label=f"h^{k}")
+    ax[0].set(xlabel="h", ylabel="L2 error", title="spatial convergence (vortex)")
+    ax[0].legend(fontsize=6, ncol=2)
+    for i, (scheme, d) in enumerate(temporal.items()):
+        dt = [r["dt"] for r in d["rows"]]
+        ax[1].loglog(dt, [r["M"] for r in d["rows"]], "o-", color=f"C{i}", label=f"M, {scheme}")
+        ax[1].loglog(dt, [r["v"] for r in d["rows"]], "s--", color=f"C{i}", label=f"v, {scheme}", ms=4)
+    ax[1].set(xlabel="dt", ylabel="L2 error at t_end", title="time orders (affine solution)")
+    ax[1].legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(common.figure_path(NAME), dpi=110)
+
+
+if __name__ == "__main__":
+    main()
