@@ -76,6 +76,21 @@ def figure_path(name: str) -> Path:
     return RESULTS / f"{name}.png"
 
 
+def pyplot():
+    """matplotlib.pyplot with a file backend on rank 0, None on the other ranks."""
+    if MPI.COMM_WORLD.rank != 0:
+        return None
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    return plt
+
+
+def save_figure(fig, name: str) -> None:
+    fig.tight_layout()
+    fig.savefig(figure_path(name), dpi=110)
+
+
 def fit_exponent(x: list[float], y: list[float]) -> float:
     """Slope of log y against log x (least squares)."""
     return float(np.polyfit(np.log(x), np.log(y), 1)[0])

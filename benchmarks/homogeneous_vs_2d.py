@@ -80,17 +80,14 @@ def main() -> None:
                                "targets": [{"name": "homogeneous path vs 2D run at equal accuracy",
                                             "required": ">= 100x faster", "measured": ratio, "met": ratio >= 100}]},
                         started)
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = common.pyplot()
 
     fig, ax = plt.subplots(figsize=(5, 3.6))
     ax.loglog([r["time"] for r in rows], [r["error"] for r in rows], "o-", label="homogeneous (dt halved)")
     ax.loglog([t2d], [e2d], "s", label="2D, 8 x 8")
     ax.set(xlabel="wall time (s)", ylabel="max_t |c - c_ref|", title=f"homogeneous vs 2D: x{ratio:.0f}")
     ax.legend()
-    fig.tight_layout()
-    fig.savefig(common.figure_path(NAME), dpi=110)
+    common.save_figure(fig, NAME)
 
 
 if __name__ == "__main__":

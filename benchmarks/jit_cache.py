@@ -60,9 +60,7 @@ def main() -> None:
     common.write_result(NAME, {"scene": args.scene, "cache_dir": "$XDG_CACHE_HOME/fenics (temporary)",
                                "runs": runs, "cold_over_warm": runs[0]["setup_time"] / runs[1]["setup_time"],
                                "targets": targets}, started)
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = common.pyplot()
 
     fig, ax = plt.subplots(figsize=(5, 3.4))
     ax.bar([r["run"] for r in runs], [r["setup_time"] for r in runs], color=["C3", "C2", "C2"])
@@ -70,8 +68,7 @@ def main() -> None:
         ax.text(i, r["setup_time"], f"{r['setup_time']:.2f} s\n+{r['compiled_modules_added']} .so", ha="center",
                 va="bottom", fontsize=8)
     ax.set(ylabel="set-up time (s)", title="JIT: cold vs warm FFCx cache")
-    fig.tight_layout()
-    fig.savefig(common.figure_path(NAME), dpi=110)
+    common.save_figure(fig, NAME)
 
 
 if __name__ == "__main__":

@@ -45,6 +45,16 @@ def main() -> None:
             spatial[key] = {"rows": rows, "rates": {f: rates(rows, f) for f in ("v", "p", "M")}}
             common.log(f"  rates {key}: " + ", ".join(f"{f} {[round(x, 2) for x in v]}"
                                                       for f, v in spatial[key]["rates"].items()))
+    # M in P2 on the Lagrangian (P1-geometry) mesh: the edge-midpoint nodes move with the mean of the
+    # vertex velocities, not with the flow; with an affine flow (no vortex) they move exactly
+    rows = []
+    for nx in grid[:-1]:
+        r = mms.run(nx, 0.1 / math.ceil(8 * max(1.0, nx / 16) ** 1.5), 0.1, "midpoint", M_degree=2,
+                    exact=mms.VortexSolution(amp=0.0))
+        rows.append({"nx": nx, "h": 1.0 / nx, "dofs": r.dofs, **r.errors, "wall_time": r.wall_time})
+    spatial["lagrangian, M P2, affine flow"] = {"rows": rows, "rates": {f: rates(rows, f) for f in ("v", "p", "M")}}
+    common.log("  rates lagrangian, M P2, affine flow: M " + str([round(x, 2) for x in
+                                                               spatial["lagrangian, M P2, affine flow"]["rates"]["M"]]))
     temporal: dict[str, dict] = {}
     dts = (0.2, 0.1, 0.05, 0.025) if args.quick else (0.2, 0.1, 0.05, 0.025, 0.0125)
     for scheme in ("backward_euler", "bdf2", "midpoint"):
@@ -63,12 +73,9 @@ def main() -> None:
 
 
 def plot(spatial: dict, temporal: dict) -> None:
-    from mpi4py import MPI
-    if MPI.COMM_WORLD.rank != 0:
+    plt = common.pyplot()
+    if plt is None:
         return
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(1, 2, figsize=(11, 4.2))
     marks = {"v": "o", "p": "s", "M": "^"}
@@ -88,8 +95,7 @@ def plot(spatial: dict, temporal: dict) -> None:
         ax[1].loglog(dt, [r["v"] for r in d["rows"]], "s--", color=f"C{i}", label=f"v, {scheme}", ms=4)
     ax[1].set(xlabel="dt", ylabel="L2 error at t_end", title="time orders (affine solution)")
     ax[1].legend(fontsize=7)
-    fig.tight_layout()
-    fig.savefig(common.figure_path(NAME), dpi=110)
+    common.save_figure(fig, NAME)
 
 
 if __name__ == "__main__":

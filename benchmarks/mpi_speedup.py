@@ -63,9 +63,7 @@ def main() -> None:
                 "measured": rows[linear]["speedup"], "met": rows[linear]["speedup"] >= 1.7} for linear in rows]
     common.write_result(NAME, {"nx": args.nx, "steps": steps, "rows": rows, "targets": targets,
                                "note": "valid only on an otherwise idle machine with >= 2 free cores"}, started)
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = common.pyplot()
 
     fig, ax = plt.subplots(figsize=(5, 3.6))
     for i, linear in enumerate(rows):
@@ -74,8 +72,7 @@ def main() -> None:
         ax.text(i, max(t) * 1.02, f"x{rows[linear]['speedup']:.2f}", ha="center")
     ax.set_xticks(range(len(rows)), list(rows))
     ax.set(ylabel="s per step (blue 1 rank, orange 2)", title=f"1 vs 2 ranks, {rows['mumps'][1]['dofs']} dofs")
-    fig.tight_layout()
-    fig.savefig(common.figure_path(NAME), dpi=110)
+    common.save_figure(fig, NAME)
 
 
 if __name__ == "__main__":

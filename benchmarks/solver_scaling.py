@@ -21,7 +21,7 @@ import common
 NAME = "solver_scaling"
 
 #: nx of the meshes; dofs ~ 24.3 nx^2 (v P2, p P1, M P1 on 4 nx^2 crossed triangles)
-MESHES = (6, 12, 24, 48, 96, 144, 200)
+MESHES = (6, 12, 24, 48, 64, 96, 128, 200)
 
 
 def main() -> None:
@@ -54,7 +54,7 @@ def main() -> None:
                        f"{st['repeat']:8.3f} s  ratio {row['step_over_stokes']:5.2f}")
     fits = {}
     for linear, r in rows.items():
-        big = [x for x in r if x["dofs"] >= 2e4] or r
+        big = [x for x in r if x["dofs"] >= 1e4] or r  # below, per-dof costs fall with cache effects
         if len(big) >= 2:
             fits[linear] = {"exponent": common.fit_exponent([x["dofs"] for x in big], [x["time_per_step"] for x in big]),
                             "fitted_on_dofs": [x["dofs"] for x in big]}
@@ -99,12 +99,9 @@ def _krylov_per_newton(nx: int, tmp: Path) -> float:
 
 
 def plot(rows: dict, fits: dict) -> None:
-    from mpi4py import MPI
-    if MPI.COMM_WORLD.rank != 0:
+    plt = common.pyplot()
+    if plt is None:
         return
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(1, 2, figsize=(11, 4.2))
     for linear, r in rows.items():
@@ -120,8 +117,7 @@ def plot(rows: dict, fits: dict) -> None:
     ax[1].axhline(2.0, color="k", lw=0.8, ls="--")
     ax[1].set(xlabel="dofs", ylabel="step / Stokes solve", title="one step vs one linear Stokes solve")
     ax[1].legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(common.figure_path(NAME), dpi=110)
+    common.save_figure(fig, NAME)
 
 
 if __name__ == "__main__":

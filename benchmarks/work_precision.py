@@ -130,12 +130,9 @@ def main() -> None:
 
 
 def plot(stretch: dict, mms: dict) -> None:
-    from mpi4py import MPI
-    if MPI.COMM_WORLD.rank != 0:
+    plt = common.pyplot()
+    if plt is None:
         return
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(1, 2, figsize=(11, 4.4))
     for label, rows in stretch.items():
@@ -150,8 +147,7 @@ def plot(stretch: dict, mms: dict) -> None:
                      else "o-", label=label, ms=4)
     ax[1].set(xlabel="wall time (s)", ylabel="||M - M_exact||_L2 at t_end", title="manufactured solution (16 x 16)")
     ax[1].legend(fontsize=7)
-    fig.tight_layout()
-    fig.savefig(common.figure_path(NAME), dpi=110)
+    common.save_figure(fig, NAME)
 
 
 if __name__ == "__main__":

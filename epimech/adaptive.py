@@ -18,7 +18,8 @@ quadrature, so the estimate is then conservative by 2).
 
 The error of a step is err = max over blocks of max|est| / (tol * max|y|) (max norms, reduced
 over ranks); err <= 1 accepts the step. The next step is h * min(growth, max(shrink,
-safety * err^(-1/(p+1)))), within [dt_min, dt_max]. The first p steps (and the first p after a
+safety * err^(-1/(p+1)))), within [dt_min, dt_max]; a growth below 1.2 keeps dt, so that the
+factorised Jacobian, kept while the scheme's coefficients are unchanged, serves several steps. The first p steps (and the first p after a
 loading breakpoint, where the solution has a kink) have no history to extrapolate: they are taken
 with the scene's initial dt and accepted unchecked.
 """
@@ -36,6 +37,7 @@ from .timeschemes import ORDER, weights
 
 SAFETY = 0.9
 SHRINK = 0.2  # the largest cut of dt after a rejection
+HOLD = 1.2  # growth below this keeps dt: the Jacobian (kept while dt is) outweighs a slightly longer step
 
 
 def extrapolation_weights(times: Sequence[float], t: float) -> np.ndarray:
@@ -129,7 +131,10 @@ class AdaptiveStepControl(FixedStepControl):
         self.last_error = err
         factor = SAFETY * err ** (-1.0 / (p + 1)) if err > 0 else self.growth
         if err <= 1.0:
-            self._next_dt = min(self.dt_max, h * min(self.growth, max(SHRINK, factor)))
+            factor = min(self.growth, max(SHRINK, factor))
+            if 1.0 <= factor < HOLD:  # keep dt (and with it the factorised Jacobian)
+                factor = 1.0
+            self._next_dt = min(self.dt_max, h * factor)
             self.rejections = 0
             return True
         self.rejections += 1

@@ -149,3 +149,14 @@ def test_fieldsplit_agrees_with_mumps_and_its_iterations_stay_flat():
             assert fs.errors[k] == pytest.approx(lu.errors[k], rel=1e-6), k
         per_newton.append(fs.linear_iterations / fs.newton_iterations)
     assert per_newton[1] < 1.3 * per_newton[0], per_newton
+
+
+def test_jacobian_reuse_keeps_the_solution_and_saves_assemblies():
+    """Modified Newton (kept factorisation) converges to the exact-Newton solution within the Newton
+    tolerance, with a fraction of the Jacobian assemblies."""
+    fresh = mms.run(8, 0.025, 0.1, "midpoint", reuse_jacobian=False)
+    kept = mms.run(8, 0.025, 0.1, "midpoint", reuse_jacobian=True)
+    for k in ("v", "p", "M"):
+        assert kept.errors[k] == pytest.approx(fresh.errors[k], rel=1e-7), k
+    assert fresh.info["jacobian_assemblies"] == fresh.newton_iterations
+    assert kept.info["jacobian_assemblies"] <= fresh.info["jacobian_assemblies"] / 2
