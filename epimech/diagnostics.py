@@ -21,15 +21,21 @@ from .tensors import Expr
 
 
 class AreaAverages:
-    """Area averages of named UFL expressions (scalars or tensors) over the mesh."""
+    """Area averages of named UFL expressions (scalars or tensors) over the mesh.
 
-    def __init__(self, mesh: dolfinx.mesh.Mesh, quantities: Mapping[str, Expr], degree: int = 2) -> None:
+    ``weight`` (default 1) multiplies the area element: the volume factor J_e of a frame gives
+    averages over the configuration where a step was evaluated.
+    """
+
+    def __init__(self, mesh: dolfinx.mesh.Mesh, quantities: Mapping[str, Expr], degree: int = 2,
+                 weight: Expr | None = None) -> None:
         self.mesh = mesh
         pts, wts = basix.make_quadrature(mesh.basix_cell(), degree)
         self.weights = wts
         self.names = list(quantities)
         self.shapes = {k: ufl.as_ufl(e).ufl_shape for k, e in quantities.items()}
-        flat = [ufl.as_ufl(abs(ufl.JacobianDeterminant(mesh)))]
+        dA = abs(ufl.JacobianDeterminant(mesh))
+        flat = [ufl.as_ufl(dA if weight is None else dA * weight)]
         for k in self.names:
             e = ufl.as_ufl(quantities[k])
             idx = np.ndindex(*self.shapes[k]) if self.shapes[k] else [()]

@@ -1,5 +1,11 @@
 """Frames of reference for the discretisation.
 
+A frame gives the kinematics of one step: ``grad``, ``velocity_gradient``, ``volume_factor``,
+``surface_factor``, ``position`` (the configuration the physics is evaluated on),
+``material_rate`` (the Lagrange derivative of M from the scheme's nodal rate), ``advance`` (after
+a step), and two hooks of the M equation: ``shape_test`` (its test function: SUPG in the
+Eulerian frame) and ``inflow`` (its boundary term, or None).
+
 Lagrangian frame: the mesh moves with the tissue. A step is assembled on the mesh at t_n and
 pulled back from the configuration where the scheme evaluates the physics,
 x_e = x_n + dx_e(v) (see :mod:`epimech.timeschemes`):
@@ -68,6 +74,14 @@ class LagrangianFrame:
         """The Lagrange derivative: nodes are material points, so the nodal difference is it."""
         return rate
 
+    def shape_test(self, N: Expr, v: Expr) -> Expr:
+        """Test function of the M equation: plain Galerkin (nodal ODEs)."""
+        return N
+
+    def inflow(self, jump: Expr, N: Expr, v: Expr) -> Expr | None:
+        """No material crosses the boundary of a Lagrangian mesh: no inflow term."""
+        return None
+
     # --- after an accepted step ------------------------------------------------------
     def advance(self, v: dolfinx.fem.Function) -> None:
         """Move the mesh nodes by dx_step = gv dt v + gd d_prev and keep it as d_prev."""
@@ -92,6 +106,66 @@ class LagrangianFrame:
         return float(r[i]), p.mean(axis=0)[:2]
 
 
+class EulerianFrame:
+    """A fixed mesh: the configuration is the mesh, M is advected (paper Eq. 2, dM/dt = d_t M + v.grad M).
+
+    Plain Galerkin advection of M is unstable (round-off grows to NaN within ~10 steps), so the
+    M equation is tested with the SUPG function N + tau (v.grad) N, tau = s / sqrt((2/dt)^2 +
+    (2|v|/h)^2), which keeps the method consistent (the strong residual is what is weighted).
+    Where material enters (v.n < 0), M is set weakly to the inflow state M_in by the upwind term
+    int (v.n)^- (M_e - M_in) : N ds, the standard weak inflow condition of advection.
+    """
+
+    name = "eulerian"
+
+    def __init__(self, mesh: dolfinx.mesh.Mesh, sc: SchemeConstants, v: Expr, supg: float = 1.0) -> None:
+        self.mesh = mesh
+        self.sc = sc
+        self.v = v
+        self.supg = float(supg)
+        self.X = ufl.SpatialCoordinate(mesh)
+
+    def grad(self, f: Expr) -> Expr:
+        return ufl.grad(f)
+
+    def velocity_gradient(self, v: Expr) -> Expr:
+        return ufl.grad(v)
+
+    def volume_factor(self) -> Expr:
+        return ufl.as_ufl(1.0)
+
+    def surface_factor(self) -> Expr:
+        return ufl.as_ufl(1.0)
+
+    def position(self) -> Expr:
+        return self.X
+
+    def material_rate(self, rate: Expr, M_e: Expr, v: Expr) -> Expr:
+        """d_t M + (v.grad) M, with d_t M the scheme's nodal rate."""
+        return rate + ufl.dot(ufl.grad(M_e), v)
+
+    def supg_tau(self, v: Expr) -> Expr:
+        h = ufl.CellDiameter(self.mesh)
+        vv = ufl.sqrt(ufl.inner(v, v) + 1e-30)
+        return self.supg / ufl.sqrt((2.0 / self.sc.dt) ** 2 + (2.0 * vv / h) ** 2)
+
+    def shape_test(self, N: Expr, v: Expr) -> Expr:
+        if self.supg == 0.0:
+            return N
+        return N + self.supg_tau(v) * ufl.dot(ufl.grad(N), v)
+
+    def inflow(self, jump: Expr, N: Expr, v: Expr) -> Expr:
+        """(v.n)^- (M_e - M_in) : N, written smoothly as (|v.n| - v.n)/2."""
+        vn = ufl.dot(v, ufl.FacetNormal(self.mesh))
+        return 0.5 * (ufl.sqrt(vn * vn + 1e-30) - vn) * ufl.inner(jump, N)
+
+    def advance(self, v: dolfinx.fem.Function) -> None:
+        """The mesh does not move."""
+
+    def check_orientation(self) -> tuple[float, np.ndarray]:
+        return 1.0, np.zeros(2)
+
+
 def _geometry_to_dofs(mesh: dolfinx.mesh.Mesh, V1: dolfinx.fem.FunctionSpace) -> np.ndarray:
     """For each geometry node, the P1 dof at the same vertex (both numberings are per cell)."""
     gdofs = mesh.geometry.dofmap
@@ -111,11 +185,15 @@ def _signed_areas(mesh: dolfinx.mesh.Mesh) -> np.ndarray:
     return (p[:, 1, 0] - p[:, 0, 0]) * (p[:, 2, 1] - p[:, 0, 1]) - (p[:, 2, 0] - p[:, 0, 0]) * (p[:, 1, 1] - p[:, 0, 1])
 
 
-FRAMES = {"lagrangian": LagrangianFrame}
+Frame = LagrangianFrame | EulerianFrame
+
+FRAMES = {"lagrangian": LagrangianFrame, "eulerian": EulerianFrame}
 
 
-def make_frame(name: str, mesh: dolfinx.mesh.Mesh, sc: SchemeConstants, v: Expr) -> LagrangianFrame:
-    """The frame a scene's ``discretisation.frame`` names."""
+def make_frame(name: str, mesh: dolfinx.mesh.Mesh, sc: SchemeConstants, v: Expr, **options: float) -> Frame:
+    """The frame a scene's ``discretisation.frame`` names (``options``: e.g. ``supg`` for the Eulerian one)."""
     if name not in FRAMES:
         raise ValueError(f"discretisation.frame = {name!r}: expected one of {sorted(FRAMES)}")
-    return FRAMES[name](mesh, sc, v)
+    if name == "lagrangian":
+        return LagrangianFrame(mesh, sc, v)
+    return FRAMES[name](mesh, sc, v, **options)

@@ -84,17 +84,37 @@ def write_json(path: Path, data: Mapping[str, Any], comm: MPI.Comm) -> None:
 
 
 class SeriesWriter:
-    """Append-only HDF5 table, one row per step; the file is closed after each row (kill-safe)."""
+    """Append-only HDF5 table, one row per step; the file is closed after each row (kill-safe).
 
-    def __init__(self, path: Path, comm: MPI.Comm, attrs: Mapping[str, Any] | None = None) -> None:
+    ``buffered``: rows are kept in memory and written by :meth:`close` (for runs whose steps take
+    microseconds, where opening the file per row would dominate).
+    """
+
+    def __init__(self, path: Path, comm: MPI.Comm, attrs: Mapping[str, Any] | None = None,
+                 buffered: bool = False) -> None:
         self.path = path
         self.comm = comm
         self.created = False
         self.attrs = dict(attrs or {})
+        self.buffered = buffered
+        self._rows: list[Mapping[str, Any]] = []
 
     def append(self, row: Mapping[str, Any]) -> None:
         if self.comm.rank != 0:
             return
+        if self.buffered:
+            self._rows.append(dict(row))
+            return
+        self._write([row])
+
+    def close(self) -> None:
+        """Write buffered rows (nothing to do for an unbuffered writer)."""
+        if self.comm.rank == 0 and self._rows:
+            self._write(self._rows)
+            self._rows = []
+
+    def _write(self, rows: list[Mapping[str, Any]]) -> None:
+        row = rows[0]
         with h5py.File(self.path, "a") as f:
             if not self.created:
                 for k, v in self.attrs.items():
@@ -104,10 +124,11 @@ class SeriesWriter:
                     f.create_dataset(k, shape=(0, *a.shape), maxshape=(None, *a.shape), dtype=a.dtype,
                                      chunks=(64, *a.shape))
                 self.created = True
-            for k, v in row.items():
+            for k in row:
                 d = f[k]
-                d.resize(d.shape[0] + 1, axis=0)
-                d[-1] = v
+                n = d.shape[0]
+                d.resize(n + len(rows), axis=0)
+                d[n:] = np.asarray([r[k] for r in rows], dtype=d.dtype)
 
 
 class FieldWriter:

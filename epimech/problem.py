@@ -13,7 +13,7 @@ with f(M, L) = (L - D_r) M + M (L - D_r)^T. The Jacobian is UFL's exact derivati
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -30,11 +30,14 @@ from geometry import Domain
 from . import kinematics
 from .boundary import Boundaries, build_boundaries, pressure_pin
 from .coefficients import CoefficientFactory
+from .constraints import ReducedSystem, Tie, nearest_dof_position, periodic_x_ties
 from .frames import make_frame
+from .loading import PointConstraint
+from .scene import SceneError
 from .model import TissueModel
 from .spaces import MixedSpace, mixed_space
 from .tensors import components_from_symmetric, symmetric_from_components
-from .timeschemes import SchemeConstants
+from .timeschemes import SchemeConstants, evaluation_state, step_rate
 
 DEFAULT_PETSC_OPTIONS: dict[str, Any] = {
     "snes_type": "newtonls",
@@ -63,7 +66,8 @@ class StepProblem:
 
     def __init__(self, domain: Domain, scene: Mapping[str, Any], boundaries: list[dict[str, Any]],
                  constants: Mapping[str, dolfinx.fem.Constant], prefix: str = "epimech_",
-                 jit_options: dict | None = None) -> None:
+                 jit_options: dict | None = None, points: Sequence[PointConstraint] = (),
+                 periodic_x: bool = False) -> None:
         mesh = domain.mesh
         self.domain = domain
         model_s = scene["model"]
@@ -82,7 +86,8 @@ class StepProblem:
 
         v, p, M1 = sp.split(self.w)
         self.v, self.p, self.M1 = v, p, M1
-        self.frame = frame = make_frame(disc["frame"], mesh, sc, v)
+        self.frame = frame = make_frame(disc["frame"], mesh, sc, v,
+                                        **({"supg": disc["supg"]} if disc["frame"] == "eulerian" else {}))
         self.t_eval = sc.t_eval
         self.constants = dict(constants)
 
@@ -96,9 +101,9 @@ class StepProblem:
         # kinematics of the step
         M0 = symmetric_from_components(self.M_n)
         Mm = symmetric_from_components(self.M_nm1)
-        self.M_e = M_e = sc.theta * M1 + (1.0 - sc.theta) * M0
+        self.M_e = M_e = evaluation_state(sc, M1, M0)
         self.L = L = frame.velocity_gradient(v)
-        rate = (sc.a1 * M1 + sc.a0 * M0 + sc.am * Mm) / sc.dt
+        rate = step_rate(sc, M1, M0, Mm, sc.dt)
         self.fluxes = fl = self.model.fluxes(L, M_e)
         self.sigma = fl.sigma_e + fl.sigma_p - (p * ufl.Identity(2) if p is not None else 0)
 
@@ -110,6 +115,15 @@ class StepProblem:
         if self.incompressible and not self.boundaries.has_natural:
             self.bcs.append(pressure_pin(W, sp.ip))
             self.pressure_pinned = True
+        ties, self.constraint_info = self._point_constraints(points, scene["geometry"])
+        if periodic_x:
+            if disc["frame"] != "eulerian":
+                raise SceneError("a loading periodic in x needs discretisation.frame = 'eulerian' (a Lagrangian "
+                                 "mesh would be sheared by the flow)")
+            fields = [(sp.iv, 0), (sp.iv, 1)] + ([(sp.ip,)] if self.incompressible else []) + \
+                     [(sp.iM, j) for j in range(3)]
+            ties += periodic_x_ties(W, fields, scene["geometry"]["length"])
+            self.constraint_info["periodic"] = "x"
 
         # residual
         wt, qt, Nt = sp.split_components(ufl.TestFunction(W))
@@ -124,7 +138,15 @@ class StepProblem:
         if self.incompressible:
             R -= qt * ufl.tr(L) * Je * dx
         Mrate = frame.material_rate(rate, M_e, v) - kinematics.shape_rate(M_e, L, fl.Dr)
-        R += ufl.inner(components_from_symmetric(Mrate), Nt) * dx
+        R += ufl.inner(components_from_symmetric(Mrate), frame.shape_test(Nt, v)) * dx
+        # material entering a fixed mesh carries M_in (evaluated like M_e: theta M_in1 + (1-theta) M_in0)
+        self.M_in0 = dolfinx.fem.Constant(mesh, np.zeros(3))
+        self.M_in1 = dolfinx.fem.Constant(mesh, np.zeros(3))
+        M_in = evaluation_state(sc, symmetric_from_components(self.M_in1), symmetric_from_components(self.M_in0))
+        inflow = frame.inflow(components_from_symmetric(M_e - M_in), Nt, v)
+        if inflow is not None:
+            ds_all = ufl.Measure("ds", domain=mesh, metadata={"quadrature_degree": q})
+            R += inflow * ds_all
         self.residual = R
         self.jacobian = ufl.derivative(R, self.w, ufl.TrialFunction(W))
 
@@ -154,6 +176,62 @@ class StepProblem:
 
         self.snes.setFunction(residual, self.problem.b)
 
+        # constrained dofs (periodicity, rigid rotation): Newton on the reduced unknowns
+        self.reduced: ReducedSystem | None = None
+        if ties:
+            bc_dofs = np.unique(np.concatenate([bc.dof_indices()[0] for bc in self.bcs])) if self.bcs \
+                else np.zeros(0, dtype=np.int32)
+            self.reduced = red = ReducedSystem(W, ties, bc_dofs)
+            A, x, b = self.problem.A, self.problem.x, self.problem.b
+            jctx = {"u": self.w, "jacobian": self.problem.J, "preconditioner": None, "bcs": self.bcs}
+
+            def reduced_residual(snes: PETSc.SNES, xr: PETSc.Vec, fr: PETSc.Vec) -> None:
+                red.prolong(xr, x)
+                residual(snes, x, b)
+                red.P.multTranspose(b, fr)
+
+            def reduced_jacobian(snes: PETSc.SNES, xr: PETSc.Vec, Jr: PETSc.Mat, Pr: PETSc.Mat) -> None:
+                red.prolong(xr, x)
+                dolfinx.fem.petsc.assemble_jacobian(snes, x, A, A, **jctx)
+                red.reduce_matrix(A)
+
+            dolfinx.fem.petsc.assemble_jacobian(self.snes, x, A, A, **jctx)
+            Jr = red.reduce_matrix(A)
+            self.xr, self.fr = Jr.createVecRight(), Jr.createVecLeft()
+            self.snes = PETSc.SNES().create(mesh.comm)
+            self.snes.setOptionsPrefix(prefix)
+            self.snes.setFunction(reduced_residual, self.fr)
+            self.snes.setJacobian(reduced_jacobian, Jr, Jr)
+            self.snes.setFromOptions()
+            self.constraint_info["reduced_dofs"] = red.n_red_global
+            self.constraint_info.update(red.counts)
+
+    def _point_constraints(self, points: Sequence[PointConstraint], geometry: Mapping[str, Any]) -> tuple[list[Tie], dict[str, Any]]:
+        """Zero velocity components at nodes (Dirichlet) and ties between two nodes (reduction)."""
+        sp, W = self.space, self.space.W
+        size = np.array([geometry["length"], geometry["height"]])
+        ties: list[Tie] = []
+        info: dict[str, Any] = {"points": []}
+        for pc in points:
+            path = (sp.iv, pc.slave)
+            xs = nearest_dof_position(W, path, np.asarray(pc.where) * size)
+            if pc.master is None:
+                sub = W.sub(sp.iv).sub(pc.slave)
+                Vj, _ = sub.collapse()
+                dofs = dolfinx.fem.locate_dofs_geometrical(
+                    (sub, Vj), lambda x, xs=xs: np.isclose(x[0], xs[0]) & np.isclose(x[1], xs[1]))
+                zero = dolfinx.fem.Function(Vj)
+                self.bcs.append(dolfinx.fem.dirichletbc(zero, dofs, sub))
+                info["points"].append({"v": pc.slave, "at": xs.tolist(), "value": 0.0})
+                continue
+            xm = nearest_dof_position(W, (sp.iv, pc.master), np.asarray(pc.master_where) * size)
+            ties.append(Tie(path, (sp.iv, pc.master),
+                            lambda x, xs=xs: np.isclose(x[:, 0], xs[0]) & np.isclose(x[:, 1], xs[1]),
+                            lambda x, xm=xm: np.tile(xm, (len(x), 1)), 1.0,
+                            f"v{'xy'[pc.slave]}{tuple(np.round(xs, 6))} = v{'xy'[pc.master]}{tuple(np.round(xm, 6))}"))
+            info["points"].append({"v": pc.slave, "at": xs.tolist(), "equals_v": pc.master, "at_master": xm.tolist()})
+        return ties, info
+
     # ------------------------------------------------------------------------------------
     @property
     def num_dofs(self) -> int:
@@ -168,6 +246,8 @@ class StepProblem:
         self.w.x.array[:] = 0.0
         self._assign_M(self.M_n)
         self.w_start.x.array[:] = self.w.x.array
+        iso = M0 * np.eye(2)
+        self.set_inflow(iso, iso)  # discretisation.inflow_M = 'initial'; a uniform companion run overrides it
 
     def _assign_M(self, src: dolfinx.fem.Function) -> None:
         _, dofs = self.space.W.sub(self.space.iM).collapse()
@@ -184,10 +264,35 @@ class StepProblem:
         self.sc.set(t, dt, dt_prev)
         self.boundaries.update()
 
+    def set_inflow(self, M0: np.ndarray, M1: np.ndarray) -> None:
+        """The inflow state at t_n and t_n + dt (2x2 arrays), for the Eulerian frame."""
+        for c, M in ((self.M_in0, M0), (self.M_in1, M1)):
+            c.value[:] = [M[0, 0], 0.5 * (M[0, 1] + M[1, 0]), M[1, 1]]
+
+    def step_change(self) -> float:
+        """max |M_n - M_{n-1}| / (dt max|M_n|) over the nodes: a relative rate, ~0 at a steady state."""
+        nloc = self.VM.dofmap.index_map.size_local * 3
+        d = np.abs(self.M_n.x.array[:nloc] - self.M_nm1.x.array[:nloc])
+        m = np.abs(self.M_n.x.array[:nloc])
+        comm = self.domain.mesh.comm
+        dmax = comm.allreduce(float(d.max()) if len(d) else 0.0, op=_max())
+        mmax = comm.allreduce(float(m.max()) if len(m) else 0.0, op=_max())
+        return dmax / (float(self.sc.dt.value) * mmax)
+
+    def _solve_reduced(self) -> None:
+        red = self.reduced
+        red.restrict(self.w, self.xr)
+        self.snes.solve(None, self.xr)
+        red.prolong(self.xr, self.problem.x)
+        dolfinx.fem.petsc.assign(self.problem.x, self.w)
+
     def solve(self) -> StepResult:
         self.w_start.x.array[:] = self.w.x.array
         try:
-            self.problem.solve()
+            if self.reduced is not None:
+                self._solve_reduced()
+            else:
+                self.problem.solve()
             reason = self.snes.getConvergedReason()
         except RuntimeError:
             reason = -100
@@ -210,3 +315,8 @@ class StepProblem:
 def _land():
     from mpi4py import MPI
     return MPI.LAND
+
+
+def _max():
+    from mpi4py import MPI
+    return MPI.MAX

@@ -1,4 +1,4 @@
-"""Run a scene by path: load and validate it, pick the solver, run, report."""
+"""Run a scene by path: load and validate it, pick the solver (``solver.kind``), run, report."""
 
 from __future__ import annotations
 
@@ -8,16 +8,29 @@ from pathlib import Path
 from mpi4py import MPI
 
 from .output import default_directory
-from .scene import load_scene
+from .scene import Scene, load_scene
 
 
 def run_scene(path: Path, overrides: Sequence[str] = (), out: Path | None = None, *, force: bool = False,
               progress: bool = True, comm: MPI.Comm = MPI.COMM_WORLD):
     """Load, validate and run the scene at ``path``; returns the run summary."""
-    from .simulation import Simulation
-
     scene = load_scene(path, overrides)
     if out is None:
         out = comm.bcast(default_directory(scene.name) if comm.rank == 0 else None, root=0)
-    sim = Simulation(scene, comm)
-    return sim.run(Path(out), force=force, progress=progress)
+    return run_loaded(scene, Path(out), force=force, progress=progress, comm=comm)
+
+
+def make_run(scene: Scene, comm: MPI.Comm = MPI.COMM_WORLD):
+    """The run object for ``solver.kind``: 'fem' (2D finite elements) or 'homogeneous' (uniform field)."""
+    kind = scene["solver"]["kind"]
+    if kind == "homogeneous":
+        from .homogeneous import HomogeneousRun
+        return HomogeneousRun(scene, comm)
+    from .simulation import Simulation
+    return Simulation(scene, comm)
+
+
+def run_loaded(scene: Scene, out: Path, *, force: bool = False, progress: bool = True,
+               comm: MPI.Comm = MPI.COMM_WORLD):
+    """Run a validated scene into ``out`` with the solver it names."""
+    return make_run(scene, comm).run(Path(out), force=force, progress=progress)

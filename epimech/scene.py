@@ -61,6 +61,10 @@ def _nonneg(v: float) -> str | None:
     return None if v >= 0 else "must be >= 0"
 
 
+def _finite(v: float) -> str | None:
+    return None if math.isfinite(v) else "must be finite"
+
+
 def _gt_one(v: float) -> str | None:
     return None if v > 1 else "must be > 1"
 
@@ -99,10 +103,14 @@ SCHEMA: dict[str, dict[str, Key]] = {
     },
     "loading": {
         "type": Key((str,), "none", "'stretch': uniaxial stretch along x at rate `rate` until the length is "
-                    "`ratio` L0, then held (paper Fig. 3); 'none': only the [[boundary]] list",
-                    choices=("none", "stretch")),
+                    "`ratio` L0, then held (paper Fig. 3); 'contraction_elongation': traction-free tissue, active "
+                    "terms drive it (Fig. 4; rigid-body modes pinned); 'shear': plane Couette flow, traction "
+                    "(+-sigma_b, 0) on top/bottom, periodic in x (Fig. 5); 'none': only the [[boundary]] list",
+                    choices=("none", "stretch", "contraction_elongation", "shear")),
         "rate": Key((float,), 1.0, "stretch rate lambda = d_x v_x while stretching", check=_positive),
         "ratio": Key((float,), 5.0, "final length / initial length, a", check=_gt_one),
+        "sigma_b": Key((float,), 0.0, "shear loading: boundary shear stress sigma_b (sigma_xy on y = top, "
+                       "opposite on the bottom)", check=_finite),
     },
     "boundary": {  # each entry of the [[boundary]] array of tables
         "name": Key((str,), None, "boundary (facet tag) name"),
@@ -122,15 +130,27 @@ SCHEMA: dict[str, dict[str, Key]] = {
                       choices=("midpoint", "bdf2", "backward_euler")),
         "max_cutbacks": Key((int,), 6, "how many times a step whose Newton solve fails is retried with dt/2",
                             check=_nonneg),
+        "steady_tol": Key((float,), 0.0, "stop before t_end once max |M(t+dt) - M(t)| / (dt |M|) < steady_tol "
+                          "(a steady state; 0: always run to t_end)", check=_nonneg),
     },
     "discretisation": {
-        "frame": Key((str,), "lagrangian", "'lagrangian': the mesh moves with v (no advection term)",
-                     choices=("lagrangian",)),
+        "frame": Key((str,), "lagrangian", "'lagrangian': the mesh moves with v (no advection term); "
+                     "'eulerian': fixed mesh, M advected with SUPG stabilisation and a weak upwind inflow "
+                     "condition", choices=("lagrangian", "eulerian")),
+        "inflow_M": Key((str,), "homogeneous", "Eulerian frame: M carried in where v.n < 0: 'homogeneous' (the "
+                        "state of the same loading solved as a uniform field, step by step) or 'initial' (M0 I)",
+                        choices=("homogeneous", "initial")),
+        "supg": Key((float,), 1.0, "Eulerian frame: SUPG parameter scale (tau = supg / sqrt((2/dt)^2 + "
+                    "(2|v|/h)^2)); 0 switches stabilisation off", check=_nonneg),
         "M_degree": Key((int,), 1, "Lagrange degree of M (v is P2, p is P1)", choices=(1, 2)),
         "quadrature_degree": Key((int,), 4, "quadrature degree of the forms", check=_positive),
     },
     "solver": {
-        "kind": Key((str,), "fem", "'fem': 2D finite elements, one SNES solve per step", choices=("fem",)),
+        "kind": Key((str,), "fem", "'fem': 2D finite elements, one SNES solve per step; 'homogeneous': the "
+                    "scene as a spatially uniform field (ODEs in M with the loading's constraints on grad v "
+                    "and sigma, same model and time scheme), milliseconds per run", choices=("fem", "homogeneous")),
+        "newton_rtol": Key((float,), 1e-12, "homogeneous path: Newton tolerance on the scaled residual",
+                           check=_positive),
         "petsc_options": Key((dict,), {}, "PETSc options for the SNES (prefix added by epimech), e.g. "
                              "{ snes_rtol = 1e-10 }; defaults: Newton with MUMPS"),
     },

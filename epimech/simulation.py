@@ -1,6 +1,8 @@
-"""A finite-element run of a scene: time loop, step control, checks, outputs, logging.
+"""A run of a scene: time loop, step control, checks, outputs, logging.
 
-Each step is one SNES solve of the monolithic (v, p, M) system (:mod:`epimech.problem`). A
+:class:`SceneRun` holds the loop every solver shares; :class:`Simulation` is the 2D finite-element
+run, where each step is one SNES solve of the monolithic (v, p, M) system (:mod:`epimech.problem`);
+the uniform-field run is :class:`epimech.homogeneous.HomogeneousRun`. A
 step whose Newton solve fails is rejected and retried with dt/2 up to ``time.max_cutbacks``
 times; dt then grows back by 2x per step. Loading breakpoints (the end of a stretch) are hit
 exactly. After every step M is checked for positive-definiteness and finiteness, and the mesh
@@ -15,6 +17,7 @@ import math
 import platform
 import sys
 import time
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -30,9 +33,9 @@ from geometry import build_domain
 
 from .errors import EpimechError
 from .diagnostics import AreaAverages, check_shape
-from .loading import build_loading, merged_boundaries
+from .loading import Loading, build_loading, merged_boundaries
 from .output import FieldWriter, SeriesWriter, prepare_directory, write_json
-from .problem import StepProblem
+from .problem import StepProblem, StepResult
 from .scene import Scene
 from .tensors import I2, dev, shape_anisotropy
 
@@ -61,8 +64,189 @@ def elongation_tensor(M: ufl.core.expr.Expr) -> tuple[Any, Any, Any]:
     return c, theta, ratio * dev(M) / M0
 
 
-class Simulation:
-    """Set up a scene on its domain; :meth:`run` integrates it in time and writes the outputs."""
+class SceneRun:
+    """The time loop shared by every solver of a scene (2D finite elements, uniform field).
+
+    A subclass provides the state and one step: ``set_initial``, ``attempt(t, h, dt_prev)`` (one
+    implicit step, returns a :class:`StepResult`), ``rollback``, ``accept``, ``row`` (one line of
+    series.h5), ``check``, ``step_change`` (max |M(t+h) - M(t)| / (h |M|) of the last step),
+    ``open_fields``/``write_fields`` and ``info``. :meth:`run` does step control, breakpoints,
+    outputs and logging the same way for all of them.
+    """
+
+    scene: Scene
+    comm: MPI.Comm
+    loading: Loading
+    scheme: str
+    setup_time: float = 0.0
+    series_buffered = False  # uniform runs keep rows in memory and write series.h5 once
+
+    # --- to be provided by a solver ---------------------------------------------------
+    def set_initial(self) -> None:
+        raise NotImplementedError
+
+    def attempt(self, t: float, h: float, dt_prev: float | None) -> StepResult:
+        raise NotImplementedError
+
+    def rollback(self) -> None:
+        raise NotImplementedError
+
+    def accept(self) -> None:
+        raise NotImplementedError
+
+    def row(self, t: float, dt: float, its: int, cutbacks: int, solved: bool) -> dict[str, Any]:
+        raise NotImplementedError
+
+    def check(self, t: float) -> None:
+        pass
+
+    def step_change(self) -> float:
+        raise NotImplementedError
+
+    def open_fields(self, out: Path) -> Any:
+        return None
+
+    def write_fields(self, writer: Any, t: float) -> None:
+        pass
+
+    def info(self) -> dict[str, Any]:
+        raise NotImplementedError
+
+    def describe(self) -> str:
+        return ""
+
+    # --- the time loop ----------------------------------------------------------------
+    def run(self, out: Path, force: bool = False, progress: bool = True) -> RunSummary:
+        comm = self.comm
+        s = self.scene.data
+        tcfg = s["time"]
+        t_end, dt0, steady_tol = tcfg["t_end"], tcfg["dt"], tcfg["steady_tol"]
+        prepare_directory(out, comm, force)
+        _configure_logging(out / "run.log", comm)
+        self.set_initial()
+        info = self.info()
+        log.info("epimech %s, DOLFINx %s, %d rank(s), %s, scheme %s, dt %g, t_end %g", __version__,
+                 dolfinx.__version__, comm.size, self.describe(), self.scheme, dt0, t_end)
+        log.info("active coefficients: %s", ", ".join(info["active_coefficients"]))
+        run_json = out / "run.json"
+        write_json(run_json, {**info, "status": "running"}, comm)
+
+        series = (SeriesWriter(out / "series.h5", comm, {"scene": self.scene.name}, buffered=self.series_buffered)
+                  if s["output"]["series"] else None)
+        fields = self.open_fields(out)
+        interval = s["output"]["interval"]
+        t, step, its_total, cut_total = 0.0, 0, 0, 0
+        dt, dt_prev = dt0, None
+        breakpoints = sorted(b for b in self.loading.breakpoints if 0 < b < t_end)
+        step_times: list[float] = []
+        wall0 = time.perf_counter()
+        bar = _progress(progress and comm.rank == 0, t_end)
+        status, error, steady = "completed", None, False
+        theta = 0.5 if self.scheme == "midpoint" else 1.0
+        try:
+            if series:
+                series.append(self.row(0.0, 0.0, 0, 0, solved=False))
+            self.write_fields(fields, 0.0)
+            while t < t_end * (1 - 1e-12):
+                h = min(dt, t_end - t)
+                nxt = next((b for b in breakpoints if b > t * (1 + 1e-12) + 1e-14), None)
+                if nxt is not None and t + h > nxt:
+                    h = nxt - t
+                cut = 0
+                ts = time.perf_counter()
+                while True:
+                    self.loading.update(t + theta * h)
+                    res = self.attempt(t, h, dt_prev)
+                    its_total += res.iterations
+                    if res.converged:
+                        break
+                    self.rollback()
+                    if cut >= tcfg["max_cutbacks"]:
+                        raise SimulationError(
+                            f"Newton did not converge at t = {t:.6g} with dt = {h:.3g} after {cut} "
+                            f"cut-backs (reason {res.reason}, {res.iterations} iterations)")
+                    cut += 1
+                    cut_total += 1
+                    log.warning("t = %.6g: Newton failed (reason %d) with dt = %.3g; retrying with dt = %.3g",
+                                t, res.reason, h, h / 2)
+                    h /= 2
+                self.accept()
+                t += h
+                step += 1
+                step_times.append(time.perf_counter() - ts)
+                self.check(t)
+                if series:
+                    series.append(self.row(t, h, res.iterations, cut, solved=True))
+                if interval and step % interval == 0:
+                    self.write_fields(fields, t)
+                dt_prev = h
+                dt = min(dt0, 2 * h) if cut else dt
+                if bar:
+                    bar.set_postfix_str(f"step {step}, Newton its {res.iterations}", refresh=False)
+                    bar.update(h)
+                if steady_tol > 0 and all(b <= t for b in breakpoints) and self.step_change() < steady_tol:
+                    steady = True
+                    log.info("steady state at t = %.6g (step change < %g)", t, steady_tol)
+                    break
+        except (SimulationError, KeyboardInterrupt) as e:
+            status, error = "failed", str(e) or type(e).__name__
+            raise
+        finally:
+            if status == "completed" and (not interval or step % interval):
+                self.write_fields(fields, t)
+            if fields is not None:
+                fields.close()
+            if series:
+                series.close()
+            if bar:
+                bar.close()
+            wall = time.perf_counter() - wall0
+            info.update({
+                "status": status, "error": error, "steps": step, "t_final": t, "wall_time": wall,
+                "time_per_step": float(np.mean(step_times)) if step_times else None,
+                "newton_iterations": its_total, "cutbacks": cut_total, "steady": steady,
+            })
+            write_json(run_json, info, comm)
+            if error:
+                log.error("run stopped: %s (outputs so far are in %s)", error, out)
+            else:
+                log.info("done: %d steps, %.3g s (%.3g s/step), %d Newton iterations; output in %s",
+                         step, wall, info["time_per_step"] or 0.0, its_total, out)
+        return RunSummary(out, step, t, its_total, cut_total, info["wall_time"], info)
+
+    def base_info(self) -> dict[str, Any]:
+        """run.json entries every solver writes."""
+        return {
+            "epimech_version": __version__, "dolfinx_version": dolfinx.__version__,
+            "python": platform.python_version(), "ranks": self.comm.size,
+            "solver": self.scene["solver"]["kind"],
+            "scene_file": str(self.scene.path) if self.scene.path else None,
+            "overrides": self.scene.overrides, "scene": self.scene.to_dict(),
+            "loading": self.loading.info, "compile_time": self.setup_time,
+            "command": " ".join(sys.argv),
+        }
+
+
+def state_row(t: float, dt: float, its: int, cutbacks: int, *, c: float, elongation: np.ndarray,
+              M: np.ndarray, step: Mapping[str, Any] | None, area: float, shape: Any) -> dict[str, Any]:
+    """One series.h5 row (the output contract); ``step`` holds grad_v, sigma, Dr, entropy_production
+    of the step just taken (None before the first step)."""
+    nan22 = np.full((2, 2), np.nan)
+    return {
+        "t": t, "dt": dt, "c": float(c),
+        "theta": 0.5 * math.atan2(elongation[0, 1], elongation[0, 0]),
+        "elongation": elongation, "M": M,
+        "grad_v": step["grad_v"] if step else nan22, "sigma": step["sigma"] if step else nan22,
+        "Dr": step["Dr"] if step else nan22,
+        "entropy_production": float(step["entropy_production"]) if step else np.nan,
+        "area": float(area), "min_eig_M": shape.min_eigenvalue,
+        "det_M_min": shape.det_min, "det_M_max": shape.det_max,
+        "newton_iterations": int(its), "cutbacks": int(cutbacks),
+    }
+
+
+class Simulation(SceneRun):
+    """A scene in 2D finite elements; :meth:`run` integrates it in time and writes the outputs."""
 
     def __init__(self, scene: Scene, comm: MPI.Comm = MPI.COMM_WORLD, jit_options: dict | None = None) -> None:
         t0 = time.perf_counter()
@@ -73,27 +257,42 @@ class Simulation:
         mesh = self.domain.mesh
         self.loading = build_loading(s["loading"], mesh)
         entries = merged_boundaries(self.loading, s["boundary"], s["loading"]["type"])
-        self.problem = pb = StepProblem(self.domain, s, entries, self.loading.constants, jit_options=jit_options)
+        self.companion = None  # the uniform run that feeds the Eulerian inflow condition
+        disc = s["discretisation"]
+        if disc["frame"] == "eulerian" and disc["inflow_M"] == "homogeneous":
+            if self.loading.homogeneous is None:
+                raise SimulationError(f"discretisation.inflow_M = 'homogeneous' needs a loading with a uniform "
+                                      f"solution (loading.type = {s['loading']['type']!r} has none); use 'initial'")
+            from .homogeneous import HomogeneousRun
+            self.companion = HomogeneousRun(scene)
+        self.problem = pb = StepProblem(self.domain, s, entries, self.loading.constants, jit_options=jit_options,
+                                        points=self.loading.points, periodic_x=self.loading.periodic_x)
         self.scheme = s["time"]["scheme"]
 
-        # end-of-step diagnostics on the current (moved) mesh
+        # end-of-step state on the current (moved) mesh
         v, p, M1 = pb.v, pb.p, pb.M1
-        L = ufl.grad(v)
-        fl = pb.model.fluxes(L, M1)
-        sigma = fl.sigma_e + fl.sigma_p - (p * I2 if p is not None else 0)
         c, theta, cT = elongation_tensor(M1)
+        self.averages = AreaAverages(mesh, {"c": c, "elongation": cT, "M": M1})
+        # the step's fluxes where the scheme evaluated them (configuration x_e, state M_e), so that
+        # the averages are those the force balance holds for
+        fl = pb.fluxes
         from .couplings import entropy_production
-        self.quantities = {"c": c, "elongation": cT, "M": M1, "grad_v": L, "sigma": sigma, "Dr": fl.Dr,
-                           "entropy_production": entropy_production(fl.D, fl.sigma_p, fl.sigma_e, fl.Dr)}
-        self.averages = AreaAverages(mesh, self.quantities)
+        self.step_averages = AreaAverages(
+            mesh, {"grad_v": pb.L, "sigma": pb.sigma, "Dr": fl.Dr,
+                   "entropy_production": entropy_production(fl.D, fl.sigma_p, fl.sigma_e, fl.Dr)},
+            weight=pb.frame.volume_factor())
+        self._step: dict[str, Any] | None = None
 
-        # output fields
+        # output fields (end-of-step state; v of the step)
+        L = ufl.grad(v)
+        fl1 = pb.model.fluxes(L, M1)
+        sigma = fl1.sigma_e + fl1.sigma_p - (p * I2 if p is not None else 0)
         P1 = dolfinx.fem.functionspace(mesh, ("Lagrange", 1))
         P1v = dolfinx.fem.functionspace(mesh, ("Lagrange", 1, (2,)))
         P1t = dolfinx.fem.functionspace(mesh, ("Lagrange", 1, (2, 2)))
         DG0t = dolfinx.fem.functionspace(mesh, ("DG", 0, (2, 2)))
         spec = [("v", P1v, v), ("M", P1t, M1), ("c", P1, c), ("theta", P1, theta),
-                ("sigma", DG0t, sigma), ("Dr", DG0t, fl.Dr)]
+                ("sigma", DG0t, sigma), ("Dr", DG0t, fl1.Dr)]
         if p is not None:
             spec.insert(1, ("p", P1, p))
         self.fields = []
@@ -103,29 +302,49 @@ class Simulation:
         self.setup_time = time.perf_counter() - t0
 
     # ------------------------------------------------------------------------------------
-    def _write_fields(self, writer: FieldWriter, t: float) -> None:
+    def set_initial(self) -> None:
+        self.problem.set_initial(self.scene["model"]["M0"])
+        if self.companion is not None:
+            self.companion.set_initial()
+
+    def attempt(self, t: float, h: float, dt_prev: float | None) -> StepResult:
+        pb = self.problem
+        if self.companion is not None:
+            res = self.companion.attempt(t, h, dt_prev)
+            if not res.converged:
+                return res
+            pb.set_inflow(self.companion.M_n, self.companion.M1)
+        pb.prepare(t, h, dt_prev)
+        return pb.solve()
+
+    def rollback(self) -> None:
+        self.problem.rollback()
+        if self.companion is not None:
+            self.companion.rollback()
+
+    def accept(self) -> None:
+        self._step = self.step_averages()  # before the mesh moves: on x_e
+        self.problem.accept()
+        if self.companion is not None:
+            self.companion.accept()
+
+    def step_change(self) -> float:
+        return self.problem.step_change()
+
+    def open_fields(self, out: Path) -> FieldWriter:
+        return FieldWriter(out / "fields.xdmf", self.domain.mesh)
+
+    def write_fields(self, writer: FieldWriter, t: float) -> None:
         for f, e in self.fields:
             f.interpolate(e)
         writer.write(t, [f for f, _ in self.fields])
 
-    def _row(self, t: float, dt: float, its: int, cutbacks: int, solved: bool) -> dict[str, Any]:
+    def row(self, t: float, dt: float, its: int, cutbacks: int, solved: bool) -> dict[str, Any]:
         a = self.averages()
-        chk = check_shape(self.problem.M_n)
-        cT = a["elongation"]
-        nan22 = np.full((2, 2), np.nan)
-        return {
-            "t": t, "dt": dt, "c": float(a["c"]),
-            "theta": 0.5 * math.atan2(cT[0, 1], cT[0, 0]),
-            "elongation": cT, "M": a["M"],
-            "grad_v": a["grad_v"] if solved else nan22, "sigma": a["sigma"] if solved else nan22,
-            "Dr": a["Dr"] if solved else nan22,
-            "entropy_production": float(a["entropy_production"]) if solved else np.nan,
-            "area": float(a["area"]), "min_eig_M": chk.min_eigenvalue,
-            "det_M_min": chk.det_min, "det_M_max": chk.det_max,
-            "newton_iterations": int(its), "cutbacks": int(cutbacks),
-        }
+        return state_row(t, dt, its, cutbacks, c=a["c"], elongation=a["elongation"], M=a["M"],
+                         step=self._step if solved else None, area=a["area"], shape=check_shape(self.problem.M_n))
 
-    def _check(self, t: float) -> None:
+    def check(self, t: float) -> None:
         chk = check_shape(self.problem.M_n)
         if not chk.finite:
             raise SimulationError(f"NaN or Inf in M at t = {t:.6g}")
@@ -141,110 +360,17 @@ class Simulation:
             raise SimulationError(f"a mesh cell inverted at t = {t:.6g} near x = ({x}) (Lagrangian frame): "
                                   "reduce time.dt or refine the mesh")
 
-    def run(self, out: Path, force: bool = False, progress: bool = True) -> RunSummary:
-        comm = self.comm
-        s = self.scene.data
-        tcfg = s["time"]
-        t_end, dt0 = tcfg["t_end"], tcfg["dt"]
-        prepare_directory(out, comm, force)
-        _configure_logging(out / "run.log", comm)
-        pb = self.problem
-        pb.set_initial(s["model"]["M0"])
-        info = self._info()
-        log.info("epimech %s, DOLFINx %s, %d rank(s), %d dofs, scheme %s, dt %g, t_end %g",
-                 __version__, dolfinx.__version__, comm.size, pb.num_dofs, self.scheme, dt0, t_end)
-        log.info("active coefficients: %s", ", ".join(pb.model.info["active"]))
-        run_json = out / "run.json"
-        write_json(run_json, {**info, "status": "running"}, comm)
+    def describe(self) -> str:
+        return f"{self.problem.num_dofs} dofs, {self.problem.frame.name} frame"
 
-        series = SeriesWriter(out / "series.h5", comm, {"scene": self.scene.name}) if s["output"]["series"] else None
-        fields = FieldWriter(out / "fields.xdmf", self.domain.mesh)
-        interval = s["output"]["interval"]
-        t, step, its_total, cut_total = 0.0, 0, 0, 0
-        dt, dt_prev = dt0, None
-        breakpoints = sorted(b for b in self.loading.breakpoints if 0 < b < t_end)
-        step_times: list[float] = []
-        wall0 = time.perf_counter()
-        bar = _progress(progress and comm.rank == 0, t_end)
-        status, error = "completed", None
-        try:
-            if series:
-                series.append(self._row(0.0, 0.0, 0, 0, solved=False))
-            self._write_fields(fields, 0.0)
-            while t < t_end * (1 - 1e-12):
-                h = min(dt, t_end - t)
-                nxt = next((b for b in breakpoints if b > t * (1 + 1e-12) + 1e-14), None)
-                if nxt is not None and t + h > nxt:
-                    h = nxt - t
-                cut = 0
-                ts = time.perf_counter()
-                while True:
-                    theta = 0.5 if self.scheme == "midpoint" else 1.0
-                    self.loading.update(t + theta * h)
-                    pb.prepare(t, h, dt_prev)
-                    res = pb.solve()
-                    its_total += res.iterations
-                    if res.converged:
-                        break
-                    pb.rollback()
-                    if cut >= tcfg["max_cutbacks"]:
-                        raise SimulationError(
-                            f"Newton (SNES) did not converge at t = {t:.6g} with dt = {h:.3g} after {cut} "
-                            f"cut-backs (reason {res.reason}, {res.iterations} iterations)")
-                    cut += 1
-                    cut_total += 1
-                    log.warning("t = %.6g: Newton failed (reason %d) with dt = %.3g; retrying with dt = %.3g",
-                                t, res.reason, h, h / 2)
-                    h /= 2
-                pb.accept()
-                t += h
-                step += 1
-                step_times.append(time.perf_counter() - ts)
-                self._check(t)
-                if series:
-                    series.append(self._row(t, h, res.iterations, cut, solved=True))
-                if interval and step % interval == 0:
-                    self._write_fields(fields, t)
-                dt_prev = h
-                dt = min(dt0, 2 * h) if cut else dt
-                if bar:
-                    bar.set_postfix_str(f"step {step}, Newton its {res.iterations}", refresh=False)
-                    bar.update(h)
-        except (SimulationError, KeyboardInterrupt) as e:
-            status, error = "failed", str(e) or type(e).__name__
-            raise
-        finally:
-            if status == "completed" and (not interval or step % interval):
-                self._write_fields(fields, t)
-            fields.close()
-            if bar:
-                bar.close()
-            wall = time.perf_counter() - wall0
-            info.update({
-                "status": status, "error": error, "steps": step, "t_final": t, "wall_time": wall,
-                "time_per_step": float(np.mean(step_times)) if step_times else None,
-                "newton_iterations": its_total, "cutbacks": cut_total,
-            })
-            write_json(run_json, info, comm)
-            if error:
-                log.error("run stopped: %s (outputs so far are in %s)", error, out)
-            else:
-                log.info("done: %d steps, %.3g s (%.3g s/step), %d Newton iterations; output in %s",
-                         step, wall, info["time_per_step"] or 0.0, its_total, out)
-        return RunSummary(out, step, t, its_total, cut_total, info["wall_time"], info)
-
-    def _info(self) -> dict[str, Any]:
+    def info(self) -> dict[str, Any]:
         pb = self.problem
         return {
-            "epimech_version": __version__, "dolfinx_version": dolfinx.__version__,
-            "python": platform.python_version(), "ranks": self.comm.size,
+            **self.base_info(),
             "dofs": pb.num_dofs, "cells": self.domain.mesh.topology.index_map(2).size_global,
-            "scene_file": str(self.scene.path) if self.scene.path else None,
-            "overrides": self.scene.overrides, "scene": self.scene.to_dict(),
-            "active_coefficients": pb.model.info["active"], "pressure_pinned": pb.pressure_pinned,
-            "petsc_options": pb.petsc_options, "loading": self.loading.info,
-            "compile_time": self.setup_time,
-            "command": " ".join(sys.argv),
+            "frame": pb.frame.name, "active_coefficients": pb.model.info["active"],
+            "pressure_pinned": pb.pressure_pinned, "constraints": pb.constraint_info,
+            "petsc_options": pb.petsc_options,
         }
 
 

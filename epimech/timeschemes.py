@@ -57,6 +57,16 @@ def weights(scheme: str, dt: float, dt_prev: float | None) -> Weights:
     raise ValueError(f"time.scheme = {scheme!r}: expected one of {SCHEMES}")
 
 
+def step_rate(w, M1, M0, Mm, dt):
+    """The scheme's discrete rate (a1 M1 + a0 M0 + am Mm) / dt; ``w`` holds a1, a0, am (numbers or UFL)."""
+    return (w.a1 * M1 + w.a0 * M0 + w.am * Mm) / dt
+
+
+def evaluation_state(w, M1, M0):
+    """M_e = theta M1 + (1 - theta) M0, where the scheme evaluates the right-hand side."""
+    return w.theta * M1 + (1.0 - w.theta) * M0
+
+
 class SchemeConstants:
     """The scheme's coefficients, dt and t_n as DOLFINx Constants on a mesh."""
 
