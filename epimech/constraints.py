@@ -52,7 +52,8 @@ def sub_dofs(W: dolfinx.fem.FunctionSpace, path: SubPath) -> tuple[np.ndarray, n
         S = S.sub(i)
     V, parent = S.collapse()
     x = V.tabulate_dof_coordinates()[:, :2]
-    parent = np.asarray(parent, dtype=np.int64)
+    parent = np.concatenate([np.asarray(a, dtype=np.int64) for a in parent]) if isinstance(parent, list) \
+        else np.asarray(parent, dtype=np.int64)
     n_own = W.dofmap.index_map.size_local * W.dofmap.index_map_bs
     own = parent < n_own
     return parent[own], x[own]

@@ -228,7 +228,7 @@ class StepProblem:
             ties.append(Tie(path, (sp.iv, pc.master),
                             lambda x, xs=xs: np.isclose(x[:, 0], xs[0]) & np.isclose(x[:, 1], xs[1]),
                             lambda x, xm=xm: np.tile(xm, (len(x), 1)), 1.0,
-                            f"v{'xy'[pc.slave]}{tuple(np.round(xs, 6))} = v{'xy'[pc.master]}{tuple(np.round(xm, 6))}"))
+                            f"v{'xy'[pc.slave]}({xs[0]:.4g}, {xs[1]:.4g}) = v{'xy'[pc.master]}({xm[0]:.4g}, {xm[1]:.4g})"))
             info["points"].append({"v": pc.slave, "at": xs.tolist(), "equals_v": pc.master, "at_master": xm.tolist()})
         return ties, info
 
