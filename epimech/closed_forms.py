@@ -126,7 +126,7 @@ def shear_passive_at(sigma_b: float, p: Mapping[str, float]) -> dict[str, float]
     """:func:`shear_passive` at a given boundary stress sigma_b > 0 (sigma_b(c) is increasing)."""
     cinf = c_infinity(p)
     c = brentq(lambda x: float(shear_passive(x, p)["sigma_b"]) - sigma_b, 1e-14, cinf * (1 - 1e-15),
-               xtol=1e-15, rtol=4e-16)
+               xtol=1e-15, rtol=1e-15)
     return {k: float(v) for k, v in shear_passive(c, p).items()}
 
 
@@ -177,8 +177,8 @@ def shear_steady(p: Mapping[str, float], sigma_b: float, phi: float = math.pi / 
     guesses = [guess] if guess else []
     guesses += [(0.3, 0.4, 0.1), (0.3, -0.4, -0.1), (0.8, 0.2, 1.0), (0.8, -0.2, -1.0), (0.1, 0.7, 0.01)]
     for g in guesses:
-        x, _, ier, _ = fsolve(shear_equations, np.array(g, float), args=(p, sigma_b, phi), xtol=1e-15, full_output=True)
-        if ier == 1 and np.max(np.abs(shear_equations(x, p, sigma_b, phi))) < 1e-13:
+        x, *_ = fsolve(shear_equations, np.array(g, float), args=(p, sigma_b, phi), xtol=1e-15, full_output=True)
+        if np.max(np.abs(shear_equations(x, p, sigma_b, phi))) < 1e-13:
             c, theta, gd = x
             if c < 0:
                 c, theta = -c, theta + math.pi / 2
