@@ -1,0 +1,105 @@
+"""2D finite-element runs of the uniform applications against the homogeneous path and the closed forms.
+
+The exact solutions are uniform, which P2 velocity and P1 shape tensor represent exactly, so the
+2D solution equals the uniform one to solver tolerance at every step (the pins, the rotation
+tie and the periodic sides are consistent with it). Collective-safe: every rank runs, rank 0
+reads the series and the values are broadcast before asserting.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pytest
+from mpi4py import MPI
+
+from epimech import closed_forms as cf
+from epimech.runner import run_loaded
+from epimech.scene import load_scene
+
+CE = "demos/scenes/contraction_elongation.toml"
+SHEAR = "demos/scenes/shear_flow.toml"
+STRETCH = "demos/scenes/stretch_relaxation.toml"
+comm = MPI.COMM_WORLD
+
+
+def shared(tmp_path: Path) -> Path:
+    return Path(comm.bcast(str(tmp_path) if comm.rank == 0 else None, root=0))
+
+
+def run(path: str, overrides: list[str], out: Path) -> tuple[dict, dict]:
+    scene = load_scene(path, overrides)
+    summary = run_loaded(scene, out, progress=False, comm=comm if scene["solver"]["kind"] == "fem" else MPI.COMM_SELF)
+    comm.barrier()
+    series = None
+    if comm.rank == 0:
+        with h5py.File(out / "series.h5") as f:
+            series = {k: f[k][:] for k in f}
+        series["run"] = json.loads((out / "run.json").read_text())
+    return scene, comm.bcast(series, root=0)
+
+
+def compare(a: dict, b: dict, keys=("c", "M", "grad_v", "sigma")) -> float:
+    assert len(a["t"]) == len(b["t"])
+    return max(float(np.nanmax(np.abs(a[k] - b[k]))) for k in keys)
+
+
+@pytest.mark.mpi
+def test_ce_2d_equals_uniform_and_closed_form(tmp_path):
+    d = shared(tmp_path)
+    ov = ["geometry.nx=4", "geometry.ny=4", "time.dt=0.4", "time.t_end=40", "time.steady_tol=1e-7"]
+    scene, fem = run(CE, ov, d / "fem")
+    hom = run_hom_on_root(CE, ov + ["solver.kind=homogeneous"], d / "hom")
+    assert compare(fem, hom) < 1e-9
+    ref = cf.ce_steady(scene["model"])
+    assert abs(fem["c"][-1] - ref["c"]) < 1e-4
+    assert abs(fem["grad_v"][-1][0, 0] - ref["dxvx"]) < 1e-4
+    assert abs(fem["sigma"][-1]).max() < 1e-8  # traction-free everywhere
+    assert fem["run"]["constraints"]["reduced_dofs"] == fem["run"]["dofs"] - 1  # one tied dof
+
+
+def run_hom_on_root(path: str, overrides: list[str], d: Path) -> dict:
+    hom = None
+    if comm.rank == 0:
+        _, hom = _run_serial(path, overrides, d)
+    return comm.bcast(hom, root=0)
+
+
+def _run_serial(path: str, overrides: list[str], out: Path) -> tuple[dict, dict]:
+    scene = load_scene(path, overrides)
+    run_loaded(scene, out, progress=False, comm=MPI.COMM_SELF)
+    with h5py.File(out / "series.h5") as f:
+        series = {k: f[k][:] for k in f}
+    return scene, series
+
+
+@pytest.mark.mpi
+def test_shear_2d_periodic_equals_uniform_and_closed_form(tmp_path):
+    d = shared(tmp_path)
+    ov = ["geometry.nx=4", "geometry.ny=4", "time.dt=0.5", "time.t_end=60", "time.steady_tol=1e-7",
+          "loading.sigma_b=0.5"]
+    scene, fem = run(SHEAR, ov, d / "fem")
+    hom = run_hom_on_root(SHEAR, ov + ["solver.kind=homogeneous"], d / "hom")
+    assert compare(fem, hom) < 1e-9
+    ref = cf.shear_passive_at(0.5, scene["model"])
+    gd = fem["grad_v"][-1][0, 1]
+    assert abs(gd - ref["gamma_dot"]) < 1e-4 and abs(fem["c"][-1] - ref["c"]) < 1e-4
+    assert abs(fem["theta"][-1] - ref["theta"]) < 1e-4
+    assert abs(2 * 0.5 / gd - ref["eta_eff"]) < 1e-3
+    assert fem["run"]["constraints"]["periodic"] == "x"
+
+
+@pytest.mark.mpi
+def test_eulerian_stretch_equals_lagrangian(tmp_path):
+    """Fixed mesh with SUPG advection and the uniform inflow state vs the moving mesh (stretch and hold)."""
+    d = shared(tmp_path)
+    ov = ["geometry.nx=4", "geometry.ny=4", "loading.ratio=1.2", "time.dt=0.05", "time.t_end=0.4"]
+    _, lag = run(STRETCH, ov, d / "lag")
+    _, eul = run(STRETCH, ov + ["discretisation.frame=eulerian"], d / "eul")
+    assert lag["c"][-1] > 0.1
+    assert compare(lag, eul, ("c", "M", "grad_v", "sigma", "Dr")) < 1e-9
+    assert eul["run"]["frame"] == "eulerian" and abs(eul["area"] - 1.0).max() < 1e-12
