@@ -61,15 +61,7 @@ class HomogeneousProblem:
         self.incompressible = bool(model_s["incompressible"])
         self.n = 8 if self.incompressible else 7
         self.loading_names = sorted(loading.constants)
-        values = {k: model_s[k] for k in PARAMETER_NAMES}
-        bad = [k for k, v in values.items() if not isinstance(v, (int, float))]
-        if bad:
-            raise SimulationError(f"solver.kind = 'homogeneous' needs numbers for the model coefficients; "
-                                  f"model.{bad[0]} is {values[bad[0]]!r}")
-        self.values = {k: float(v) for k, v in values.items()}
-        if not isinstance(scene["signal"]["phi"], (int, float)):
-            raise SimulationError("solver.kind = 'homogeneous' needs a number for signal.phi")
-        self.phi = float(scene["signal"]["phi"])
+        self.values, self.phi = scene_numbers(scene)
         inputs: dict[str, tuple[int, ...]] = {"u": (self.n,), "M0": (3,), "Mm": (3,), "dt": (), "t": (), "phi": ()}
         inputs |= {k: () for k in SCHEME_INPUTS}
         inputs |= {f"model_{k}": () for k in PARAMETER_NAMES}
@@ -109,6 +101,21 @@ class HomogeneousProblem:
 
         self.exprs = [PointwiseExpression(lambda C, part=part: build(C, part), inputs) for part in ("newton", "diag")]
         self.active = info["active"]
+        self.configure(scene)
+
+    @staticmethod
+    def structure(scene: Mapping[str, Any]) -> tuple:
+        """What the compiled expressions depend on (not the coefficient values, which are inputs):
+        two scenes with the same structure share one compiled problem."""
+        m = scene["model"]
+        values, _ = scene_numbers(scene)
+        from .parameters import is_active
+        active = tuple(sorted(k for k, v in values.items() if is_active(k, v)))
+        return (scene["loading"]["type"], m["energy"], m["hexagon_factor"], m["incompressible"], active)
+
+    def configure(self, scene: Mapping[str, Any]) -> None:
+        """Set the coefficient values and the signal angle of ``scene`` (same structure)."""
+        self.values, self.phi = scene_numbers(scene)
         self.set(phi=self.phi, **{f"model_{k}": (v if np.isfinite(v) else 0.0) for k, v in self.values.items()})
 
     def set(self, **values: Any) -> None:
@@ -140,6 +147,18 @@ class HomogeneousProblem:
         return self.exprs[1](u=u)
 
 
+def scene_numbers(scene: Mapping[str, Any]) -> tuple[dict[str, float], float]:
+    """The [model] coefficients and signal.phi as numbers (a uniform run has no fields)."""
+    values = {k: scene["model"][k] for k in PARAMETER_NAMES}
+    bad = [k for k, v in values.items() if not isinstance(v, (int, float))]
+    if bad:
+        raise SimulationError(f"solver.kind = 'homogeneous' needs numbers for the model coefficients; "
+                              f"model.{bad[0]} is {values[bad[0]]!r}")
+    if not isinstance(scene["signal"]["phi"], (int, float)):
+        raise SimulationError("solver.kind = 'homogeneous' needs a number for signal.phi")
+    return {k: float(v) for k, v in values.items()}, float(scene["signal"]["phi"])
+
+
 def to_tensor(m: np.ndarray) -> np.ndarray:
     return np.array([[m[0], m[1]], [m[1], m[2]]])
 
@@ -157,7 +176,10 @@ class HomogeneousRun(SceneRun):
 
     series_buffered = True
 
-    def __init__(self, scene: Scene, comm: MPI.Comm = MPI.COMM_SELF) -> None:
+    def __init__(self, scene: Scene, comm: MPI.Comm = MPI.COMM_SELF,
+                 problems: dict[tuple, HomogeneousProblem] | None = None) -> None:
+        """``problems``: compiled problems to reuse, by :meth:`HomogeneousProblem.structure` (a sweep
+        passes one dict to all its points; new structures are added to it)."""
         t0 = time.perf_counter()
         self.scene = scene
         self.comm = comm
@@ -168,7 +190,14 @@ class HomogeneousRun(SceneRun):
         # the loading's constants live on a one-cell mesh; their numbers are read each step
         self._mesh = dolfinx.mesh.create_unit_square(MPI.COMM_SELF, 1, 1)
         self.loading = build_loading(s["loading"], self._mesh)
-        self.problem = HomogeneousProblem(s, self.loading, s["loading"]["type"])
+        key = HomogeneousProblem.structure(s) if self.loading.homogeneous is not None else None
+        if problems is not None and key in problems:
+            self.problem = problems[key]
+            self.problem.configure(s)
+        else:
+            self.problem = HomogeneousProblem(s, self.loading, s["loading"]["type"])
+            if problems is not None:
+                problems[key] = self.problem
         self.rtol = s["solver"]["newton_rtol"]
         self.setup_time = time.perf_counter() - t0
 

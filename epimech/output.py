@@ -33,8 +33,8 @@ class OutputError(EpimechError, RuntimeError):
     """The output directory cannot be used."""
 
 
-def prepare_directory(path: Path, comm: MPI.Comm, force: bool = False) -> Path:
-    """Create ``path``; refuse an existing one unless ``force`` (then it is emptied)."""
+def prepare_directory(path: Path, comm: MPI.Comm, force: bool = False, marker: str = "run.json") -> Path:
+    """Create ``path``; refuse an existing one unless ``force`` (then it is emptied if it holds ``marker``)."""
     err = None
     if comm.rank == 0:
         try:
@@ -42,9 +42,9 @@ def prepare_directory(path: Path, comm: MPI.Comm, force: bool = False) -> Path:
                 if not force:
                     raise OutputError(f"output directory '{path}' already exists; choose another --out or "
                                       "pass --force to overwrite it")
-                if not (path / "run.json").exists() and any(path.iterdir()):
-                    raise OutputError(f"'{path}' exists and does not look like an epimech run directory "
-                                      "(no run.json); refusing to empty it even with --force")
+                if not (path / marker).exists() and any(path.iterdir()):
+                    raise OutputError(f"'{path}' exists and does not look like an epimech output directory "
+                                      f"(no {marker}); refusing to empty it even with --force")
                 shutil.rmtree(path)
             path.mkdir(parents=True)
         except OutputError as e:

@@ -20,17 +20,19 @@ def run_scene(path: Path, overrides: Sequence[str] = (), out: Path | None = None
     return run_loaded(scene, Path(out), force=force, progress=progress, comm=comm)
 
 
-def make_run(scene: Scene, comm: MPI.Comm = MPI.COMM_WORLD):
-    """The run object for ``solver.kind``: 'fem' (2D finite elements) or 'homogeneous' (uniform field)."""
+def make_run(scene: Scene, comm: MPI.Comm = MPI.COMM_WORLD, cache: dict | None = None):
+    """The run object for ``solver.kind``: 'fem' (2D finite elements) or 'homogeneous' (uniform field).
+
+    ``cache``: a dict in which uniform runs keep their compiled problems for reuse (sweeps)."""
     kind = scene["solver"]["kind"]
     if kind == "homogeneous":
         from .homogeneous import HomogeneousRun
-        return HomogeneousRun(scene, comm)
+        return HomogeneousRun(scene, comm, problems=cache)
     from .simulation import Simulation
     return Simulation(scene, comm)
 
 
 def run_loaded(scene: Scene, out: Path, *, force: bool = False, progress: bool = True,
-               comm: MPI.Comm = MPI.COMM_WORLD):
+               comm: MPI.Comm = MPI.COMM_WORLD, quiet: bool = False, cache: dict | None = None):
     """Run a validated scene into ``out`` with the solver it names."""
-    return make_run(scene, comm).run(Path(out), force=force, progress=progress)
+    return make_run(scene, comm, cache).run(Path(out), force=force, progress=progress, quiet=quiet)

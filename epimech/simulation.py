@@ -116,13 +116,14 @@ class SceneRun:
         return ""
 
     # --- the time loop ----------------------------------------------------------------
-    def run(self, out: Path, force: bool = False, progress: bool = True) -> RunSummary:
+    def run(self, out: Path, force: bool = False, progress: bool = True, quiet: bool = False) -> RunSummary:
+        """Integrate to time.t_end (or a steady state) writing into ``out``; ``quiet``: log to run.log only."""
         comm = self.comm
         s = self.scene.data
         tcfg = s["time"]
         t_end, dt0, steady_tol = tcfg["t_end"], tcfg["dt"], tcfg["steady_tol"]
         prepare_directory(out, comm, force)
-        _configure_logging(out / "run.log", comm)
+        _configure_logging(out / "run.log", comm, stderr=not quiet)
         self.set_initial()
         info = self.info()
         log.info("epimech %s, DOLFINx %s, %d rank(s), %s, scheme %s, dt %g, t_end %g", __version__,
@@ -383,8 +384,8 @@ def _progress(enabled: bool, total: float):
                 bar_format="{l_bar}{bar}| t={n:.3g}/{total:.3g} [{elapsed}<{remaining}{postfix}]")
 
 
-def _configure_logging(path: Path, comm: MPI.Comm) -> None:
-    """INFO to run.log and to stderr, on rank 0 only."""
+def _configure_logging(path: Path, comm: MPI.Comm, stderr: bool = True) -> None:
+    """INFO to run.log and (unless ``stderr`` is false) to stderr, on rank 0 only."""
     log.setLevel(logging.INFO)
     for h in list(log.handlers):
         log.removeHandler(h)
@@ -397,6 +398,7 @@ def _configure_logging(path: Path, comm: MPI.Comm) -> None:
     fh = logging.FileHandler(path)
     fh.setFormatter(fmt)
     log.addHandler(fh)
-    sh = logging.StreamHandler(sys.stderr)
-    sh.setFormatter(logging.Formatter("epimech: %(message)s"))
-    log.addHandler(sh)
+    if stderr:
+        sh = logging.StreamHandler(sys.stderr)
+        sh.setFormatter(logging.Formatter("epimech: %(message)s"))
+        log.addHandler(sh)
