@@ -24,11 +24,9 @@ def draw_cell(ax, x: float, y: float, M: np.ndarray, size: float, **kw) -> None:
     ax.add_patch(Ellipse((x, y), size * a / r0, size * b / r0, angle=ang, **style))
 
 
-def draw_flow(ax, x: float, y: float, grad_v: np.ndarray, length: float, scale: float, **kw) -> None:
-    """Arrows along the principal axes of D = sym grad v: outward along extension, inward along contraction.
-
-    An arrow's length is ``length`` * |eigenvalue| / ``scale`` (``scale``: the largest rate drawn).
-    """
+def draw_flow(ax, x: float, y: float, grad_v: np.ndarray, offset: float, length: float, scale: float, **kw) -> None:
+    """Arrows along the principal axes of D = sym grad v, starting ``offset`` from (x, y): pointing
+    outward along extension, inward along contraction; length ``length`` * |rate| / ``scale``."""
     D = 0.5 * (grad_v + grad_v.T)
     if not np.all(np.isfinite(D)) or scale <= 0:
         return
@@ -36,11 +34,12 @@ def draw_flow(ax, x: float, y: float, grad_v: np.ndarray, length: float, scale: 
     style = {"color": "#cb181d", "width": 0.006, "head_width": 0.03, "length_includes_head": True} | kw
     for lam, e in zip(w, V.T):
         ell = length * abs(lam) / scale
-        if ell < 1e-3 * length:
+        if ell < 1e-2 * length:
             continue
         for sgn in (1.0, -1.0):
-            tip = np.array([x, y]) + sgn * e * (0.5 * length + (ell if lam > 0 else 0.0))
-            base = np.array([x, y]) + sgn * e * (0.5 * length + (0.0 if lam > 0 else ell))
+            near = np.array([x, y]) + sgn * e * offset
+            far = near + sgn * e * ell
+            base, tip = (near, far) if lam > 0 else (far, near)
             d = tip - base
             ax.arrow(base[0], base[1], d[0], d[1], **style)
 
@@ -54,5 +53,5 @@ def cell_grid(ax, xs: Sequence[float], ys: Sequence[float], Ms: Sequence[np.ndar
     for x, y, M, g in zip(xs, ys, Ms, grad_vs):
         if np.all(np.isfinite(M)):
             draw_cell(ax, x, y, M, size)
-        draw_flow(ax, x, y, g, size * 0.5, scale, width=0.004 * min(spacing) / 0.25,
+        draw_flow(ax, x, y, g, 0.6 * size, 0.45 * size, scale, width=0.01 * min(spacing),
                   head_width=0.06 * min(spacing))
