@@ -284,6 +284,16 @@ def apply_overrides(raw: dict[str, Any], overrides: Sequence[str]) -> dict[str, 
     return raw
 
 
+def read_toml(p: Path, what: str, error: type[EpimechError]) -> dict[str, Any]:
+    """The table of the TOML file ``p``; a missing or invalid file is an ``error`` naming ``what``."""
+    if not p.is_file():
+        raise error(f"{what} file '{p}' does not exist")
+    try:
+        return tomllib.loads(p.read_text())
+    except tomllib.TOMLDecodeError as e:
+        raise error(f"{what} file '{p}' is not valid TOML: {e}") from None
+
+
 def load_scene(path: str | Path | None = None, overrides: Sequence[str] = (),
                raw: Mapping[str, Any] | None = None) -> Scene:
     """Read, override and validate a scene (from a TOML file or a ready table ``raw``)."""
@@ -291,12 +301,7 @@ def load_scene(path: str | Path | None = None, overrides: Sequence[str] = (),
     if raw is None:
         if p is None:
             raise SceneError("no scene given")
-        if not p.is_file():
-            raise SceneError(f"scene file '{p}' does not exist")
-        try:
-            raw = tomllib.loads(p.read_text())
-        except tomllib.TOMLDecodeError as e:
-            raise SceneError(f"scene file '{p}' is not valid TOML: {e}") from None
+        raw = read_toml(p, "scene", SceneError)
     data = validate(apply_overrides(dict(raw), overrides))
     return Scene(data, p, list(overrides))
 

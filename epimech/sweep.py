@@ -25,7 +25,6 @@ import itertools
 import json
 import math
 import time
-import tomllib
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -38,7 +37,7 @@ from mpi4py import MPI
 
 from .errors import EpimechError
 from .output import prepare_directory, write_json
-from .scene import ARRAY_SECTIONS, SCHEMA, SceneError, load_scene
+from .scene import ARRAY_SECTIONS, SCHEMA, SceneError, load_scene, read_toml
 
 SWEEP_KEYS = {"name", "scene", "set", "ranks_per_point"}
 RANGE_KEYS = {"start", "stop", "num", "spacing"}
@@ -146,13 +145,7 @@ def parse_sweep(raw: Mapping[str, Any], path: Path | None = None) -> Sweep:
 
 def load_sweep(path: str | Path) -> Sweep:
     p = Path(path)
-    if not p.is_file():
-        raise SweepError(f"sweep file '{p}' does not exist")
-    try:
-        raw = tomllib.loads(p.read_text())
-    except tomllib.TOMLDecodeError as e:
-        raise SweepError(f"sweep file '{p}' is not valid TOML: {e}") from None
-    return parse_sweep(raw, p)
+    return parse_sweep(read_toml(p, "sweep", SweepError), p)
 
 
 def _label(point: Mapping[str, Any]) -> str:

@@ -1,1 +1,26 @@
 """Command-line commands (one module each, see :mod:`epimech.cli`)."""
+
+from __future__ import annotations
+
+import sys
+from collections.abc import Callable
+from pathlib import Path
+
+
+def run_reporting(action: Callable[[], Path], done: str) -> int:
+    """Run ``action`` (collective); print ``done`` with its output path on rank 0, or the
+    :class:`~epimech.errors.EpimechError` it raised as one line on stderr (exit status 2)."""
+    from mpi4py import MPI
+
+    from ..errors import EpimechError
+
+    comm = MPI.COMM_WORLD
+    try:
+        out = action()
+    except EpimechError as e:
+        if comm.rank == 0:
+            print(f"epimech: error: {e}", file=sys.stderr)
+        return 2
+    if comm.rank == 0:
+        print(f"epimech: {done} {out}")
+    return 0

@@ -3,8 +3,9 @@
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
+
+from . import run_reporting
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -22,17 +23,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     from mpi4py import MPI
 
-    from ..errors import EpimechError
     from ..runner import run_scene
 
-    comm = MPI.COMM_WORLD
-    try:
-        summary = run_scene(args.scene, args.overrides, args.out, force=args.force,
-                            progress=not args.no_progress, comm=comm)
-    except EpimechError as e:
-        if comm.rank == 0:
-            print(f"epimech: error: {e}", file=sys.stderr)
-        return 2
-    if comm.rank == 0:
-        print(f"epimech: output written to {summary.out}")
-    return 0
+    return run_reporting(lambda: run_scene(args.scene, args.overrides, args.out, force=args.force,
+                                           progress=not args.no_progress, comm=MPI.COMM_WORLD).out,
+                         "output written to")

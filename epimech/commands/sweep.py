@@ -3,8 +3,9 @@
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
+
+from . import run_reporting
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -20,19 +21,14 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     from mpi4py import MPI
 
-    from ..errors import EpimechError
     from ..output import default_directory
     from ..sweep import load_sweep, run_sweep
 
-    comm = MPI.COMM_WORLD
-    try:
+    def action() -> Path:
+        comm = MPI.COMM_WORLD
         sweep = load_sweep(args.sweep)
-        out = args.out or comm.bcast(default_directory(sweep.name) if comm.rank == 0 else None, root=0)
-        run_sweep(sweep, Path(out), comm, force=args.force, progress=not args.no_progress)
-    except EpimechError as e:
-        if comm.rank == 0:
-            print(f"epimech: error: {e}", file=sys.stderr)
-        return 2
-    if comm.rank == 0:
-        print(f"epimech: sweep written to {out}")
-    return 0
+        out = Path(args.out or comm.bcast(default_directory(sweep.name) if comm.rank == 0 else None, root=0))
+        run_sweep(sweep, out, comm, force=args.force, progress=not args.no_progress)
+        return out
+
+    return run_reporting(action, "sweep written to")
