@@ -95,11 +95,14 @@ def test_shear_2d_periodic_equals_uniform_and_closed_form(tmp_path):
 
 @pytest.mark.mpi
 def test_eulerian_stretch_equals_lagrangian(tmp_path):
-    """Fixed mesh with SUPG advection and the uniform inflow state vs the moving mesh (stretch and hold)."""
+    """Fixed mesh with SUPG advection and the uniform inflow state vs the moving mesh (stretch and hold),
+    and both against the uniform run of the same scene."""
     d = shared(tmp_path)
     ov = ["geometry.nx=4", "geometry.ny=4", "loading.ratio=1.2", "time.dt=0.05", "time.t_end=0.4"]
     _, lag = run(STRETCH, ov, d / "lag")
     _, eul = run(STRETCH, ov + ["discretisation.frame=eulerian"], d / "eul")
+    hom = run_hom_on_root(STRETCH, ov + ["solver.kind=homogeneous"], d / "hom")
     assert lag["c"][-1] > 0.1
     assert compare(lag, eul, ("c", "M", "grad_v", "sigma", "Dr")) < 1e-9
+    assert compare(lag, hom, ("c", "M", "grad_v", "sigma", "Dr")) < 1e-9
     assert eul["run"]["frame"] == "eulerian" and abs(eul["area"] - 1.0).max() < 1e-12
