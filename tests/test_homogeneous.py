@@ -173,3 +173,15 @@ def test_active_shear_with_every_term_and_the_corrected_formula(tmp_path):
                    + (p["zeta2"] - 2 * eta1 * (1 - nu1) * p["beta2"]) * p["M0"] * math.sinh(c) * math.sin(2 * theta)) \
         / (p["eta"] + (1 - nu1) * eta1 * (1 - nu1 - math.tanh(c) * math.cos(2 * theta)))
     assert abs(printed - gd) > 1e-3
+
+
+def test_bad_uniform_and_frame_requests_are_named(tmp_path):
+    from epimech.errors import EpimechError
+
+    with pytest.raises(EpimechError, match="needs a loading with a uniform solution"):
+        run(STRETCH, ["solver.kind=homogeneous", "loading.type=none"], tmp_path / "a")
+    with pytest.raises(EpimechError, match="periodic in x needs discretisation.frame = 'eulerian'"):
+        run(SHEAR, ["discretisation.frame=lagrangian"], tmp_path / "b")
+    with pytest.raises(EpimechError, match="loading.sigma_b"):
+        load_scene(SHEAR, ["loading.sigma_b=nan"])
+    assert not (tmp_path / "a").exists() and not (tmp_path / "b").exists()
