@@ -63,17 +63,23 @@ def default_directory(name: str) -> Path:
 
 
 def _jsonable(x: Any) -> Any:
+    if isinstance(x, np.ndarray):
+        return _jsonable(x.tolist())
     if isinstance(x, dict):
         return {k: _jsonable(v) for k, v in x.items()}
     if isinstance(x, (list, tuple)):
         return [_jsonable(v) for v in x]
     if isinstance(x, float) and not np.isfinite(x):
         return str(x)
-    if isinstance(x, (np.floating, np.integer)):
+    if isinstance(x, (np.floating, np.integer, np.bool_)):
         return x.item()
     if isinstance(x, Path):
         return str(x)
     return x
+
+
+#: Public name: data made JSON-serialisable (arrays to lists, non-finite floats to strings).
+jsonable = _jsonable
 
 
 def write_json(path: Path, data: Mapping[str, Any], comm: MPI.Comm) -> None:

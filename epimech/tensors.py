@@ -86,6 +86,16 @@ def shape_anisotropy(M: Expr) -> tuple[Expr, Expr, Expr]:
     return M0, c, theta
 
 
+def shape_tensor(M0: Expr, c: Expr, theta: Expr | float = 0.0) -> Expr:
+    """M = M0 exp(c Theta) = M0 [cosh c I + sinh c Theta] (paper, Sec. II C); inverse of :func:`shape_anisotropy`.
+
+    Theta = [[cos 2theta, sin 2theta], [sin 2theta, -cos 2theta]]; det M = M0^2, the cell area is pi M0.
+    """
+    th = ufl.as_ufl(theta)
+    Theta = ufl.as_matrix([[ufl.cos(2.0 * th), ufl.sin(2.0 * th)], [ufl.sin(2.0 * th), -ufl.cos(2.0 * th)]])
+    return M0 * (ufl.cosh(c) * I2 + ufl.sinh(c) * Theta)
+
+
 def cosh_c(M: Expr) -> Expr:
     """cosh c = tr M / (2 sqrt(det M))."""
     return ufl.tr(M) / (2.0 * ufl.sqrt(ufl.det(M)))
