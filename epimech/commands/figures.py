@@ -1,0 +1,58 @@
+"""``epimech figures [--only 3,4b,...] [--out DIR] [--quick] [--np N] [--list]``: regenerate the paper figures."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("figures", help="regenerate the paper figures (runs the demos)", description=__doc__)
+    p.add_argument("--only", default=None, metavar="IDS",
+                   help="comma-separated figure ids: panels (2c, S1), ranges (5b-f), figures (2); default: all")
+    p.add_argument("--out", type=Path, default=None, help="output directory (default: docs/figures of the checkout)")
+    p.add_argument("--quick", action="store_true", help="coarse versions (each demo well under a minute)")
+    p.add_argument("--np", dest="nprocs", type=int, default=1, metavar="N",
+                   help="MPI ranks for the PDE-based demos (default 1)")
+    p.add_argument("--list", action="store_true", help="list the figures and whether their demo is available")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from .. import figures as fg
+
+    try:
+        demos = fg.select(args.only)
+    except fg.FigureError as e:
+        print(f"epimech: error: {e}", file=sys.stderr)
+        return 2
+    if args.nprocs < 1:
+        print(f"epimech: error: --np {args.nprocs}: must be >= 1", file=sys.stderr)
+        return 2
+    if args.list:
+        for d in demos:
+            state = "available" if fg.is_available(d) else "not available"
+            print(f"{d.key:6s} {state:14s} {'MPI ' if d.mpi else '    '}demos/{d.script}: {d.statement}")
+        return 0
+    out = (args.out or fg.default_output_dir()).resolve()
+    failed = 0
+    for d in demos:
+        if fg.is_available(d):
+            print(f"[{d.key}] demos/{d.script}{' (MPI, %d ranks)' % args.nprocs if d.mpi and args.nprocs > 1 else ''} ...",
+                  flush=True)
+        r = fg.run_demo(d, out, quick=args.quick, nprocs=args.nprocs)
+        if r.status == "ok":
+            print(f"[{d.key}] ok in {r.seconds:.1f} s: {', '.join(r.written) or '(no new files)'}", flush=True)
+        elif r.status == "not available":
+            print(f"[{d.key}] not available ({d.owner}): {r.detail}", flush=True)
+        else:
+            failed += 1
+            print(f"[{d.key}] FAILED ({r.detail}) after {r.seconds:.1f} s; log: {r.log}", flush=True)
+            tail = r.log.read_text().splitlines()[-15:] if r.log and r.log.is_file() else []
+            for line in tail:
+                print(f"    | {line}", file=sys.stderr)
+    ok = sum(1 for d in demos if fg.is_available(d)) - failed
+    print(f"epimech figures: {ok} ok, {failed} failed, "
+          f"{sum(1 for d in demos if not fg.is_available(d))} not available; output in {out}")
+    return 1 if failed else 0
