@@ -269,3 +269,17 @@ def test_rearrangement_relaxation_ends_in_the_ground_state(g_sqrt_pi):
     expected = st.elongation_closed(g_sqrt_pi / SQRT_PI, 0.6 / (2 * math.pi))
     assert c_end == pytest.approx(expected, abs=1e-6)
     assert (expected > 0) == (g_sqrt_pi < -1.2)
+
+
+@pytest.mark.mpi
+def test_analysis_is_rank_local_and_identical_on_every_rank():
+    """The analysis compiles on COMM_SELF: under mpiexec every rank gets the closed-form thresholds."""
+    from mpi4py import MPI
+
+    comm = MPI.COMM_WORLD
+    rep = st.analyse(model(incompressible="false", K=2.0, gamma0=-0.3 - 0.01 * comm.rank))
+    values = np.array([rep.area.gamma0_crit, rep.shape.gamma0_crit])
+    expected = np.array([4 / SQRT_PI * 2.0, -4 * SQRT_PI * 0.0636619772367581])
+    assert comm.allreduce(float(np.max(np.abs(values - expected))), op=MPI.MAX) < 1e-12
+    gathered = comm.allgather(values.tolist())
+    assert all(v == gathered[0] for v in gathered)  # bit-identical on every rank

@@ -36,6 +36,9 @@ def run(args: argparse.Namespace) -> int:
             print(f"{d.key:6s} {state:14s} {'MPI ' if d.mpi else '    '}demos/{d.script}: {d.statement}")
         return 0
     out = (args.out or fg.default_output_dir()).resolve()
+    if out.exists() and not out.is_dir():
+        print(f"epimech: error: --out {out}: exists and is not a directory", file=sys.stderr)
+        return 2
     failed = 0
     for d in demos:
         if fg.is_available(d):
