@@ -43,7 +43,8 @@ class FigureDemo:
 #: Every paper figure the project reproduces, in the paper's order.
 GALLERY: tuple[FigureDemo, ...] = (
     FigureDemo("2a,b", ("2a", "2b"), "fig2ab_vertex_stress.py", False,
-               "coarse-grained stress from M vs the vertex-model (CVM) stress, kappa0/(K A0) = 0.04", "issue 7"),
+               "coarse-grained stress from M vs the vertex-model (CVM) stress, kappa0/(K A0) = 0.04", "issue 7",
+               ("fig2ab_vertex_stress.png", "fig2ab_vertex_stress.json", "fig2ab_vertex_stress.csv")),
     FigureDemo("2c-e", ("2c", "2d", "2e"), "fig2cde_energy_landscape.py", False,
                "energy per cell f(A) at c = 0, energy density F(c) at fixed A, ground-state phase diagram",
                "issue 8", ("fig2c.png", "fig2c.json", "fig2d.png", "fig2d.json", "fig2e.png", "fig2e.json")),
@@ -57,7 +58,8 @@ GALLERY: tuple[FigureDemo, ...] = (
                "ellipse perimeter: Euler's zero- and second-order formulas vs the exact value, a = 1",
                "issue 8", ("figS1.png", "figS1.json")),
     FigureDemo("S2", ("S2",), "figS2_vertex_stress.py", False,
-               "macroscopic vs CVM stress for kappa0/(K A0) = 0.02, 0.04 and three external stresses", "issue 7"),
+               "macroscopic vs CVM stress for kappa0/(K A0) = 0.02, 0.04 and three external stresses", "issue 7",
+               ("figS2_vertex_stress.png", "figS2_vertex_stress.json", "figS2_vertex_stress.csv")),
     FigureDemo("S3", ("S3",), "figS3_shear_thinning.py", True,
                "shear thinning: eta_eff - eta_eff^inf against the shear rate (log-log, slope -2)", "issue 3"),
 )
