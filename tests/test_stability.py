@@ -283,3 +283,14 @@ def test_analysis_is_rank_local_and_identical_on_every_rank():
     assert comm.allreduce(float(np.max(np.abs(values - expected))), op=MPI.MAX) < 1e-12
     gathered = comm.allgather(values.tolist())
     assert all(v == gathered[0] for v in gathered)  # bit-identical on every rank
+
+
+def test_shape_slope_is_junction_strength_times_sinh(lands):
+    """dF/dc = Gamma(c) sinh c for the isotropic energy (Eq. 23's Gamma, parameters.junction_strength)."""
+    from epimech.parameters import junction_strength
+
+    p = {"gamma0": -0.2, "kappa0": 0.07, "M0": 0.4}
+    A = math.pi * p["M0"]
+    for c in (0.3, 1.1):
+        v = lands["isotropic", False].evaluate(A, c, gamma0=p["gamma0"], kappa0=p["kappa0"])
+        assert v["f_c"] / A == pytest.approx(junction_strength(c, p) * math.sinh(c), rel=1e-12)
