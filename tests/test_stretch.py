@@ -82,3 +82,33 @@ def test_compressible_isotropic_dilation_closed_form(tmp_path):
     assert np.max(np.abs(s["det_M_max"] / expect - 1)) < 2e-4
     assert np.max(s["c"]) < 1e-10
     assert s["area"][-1] == pytest.approx(math.exp(2 * lam), rel=1e-3)
+
+
+def test_traction_creep_reaches_maxwell_steady_state(tmp_path):
+    """Right side pulled by a traction sigma0 (force per current length), top free: the uniform flow
+    creeps to d_x v_x = sigma0 / (2 (eta + (1 - nu1)^2 eta1)) with Gamma(c) sinh(c) = (1 - nu1) eta1 d_x v_x
+    (dc/dt = 0 in Eq. 23 and sigma_xx = sigma0, sigma_yy = 0)."""
+    from scipy.optimize import brentq
+
+    from epimech.parameters import junction_strength
+
+    sigma0 = 1.0
+    raw = {
+        "geometry": {"nx": 2, "ny": 2},
+        "boundary": [
+            {"name": "left", "type": "velocity", "value": [0.0, "free"]},
+            {"name": "bottom", "type": "velocity", "value": ["free", 0.0]},
+            {"name": "right", "type": "traction", "value": [sigma0, 0.0]},
+        ],
+        "time": {"t_end": 12.0, "dt": 0.1},
+        "output": {"interval": 0},
+    }
+    run_raw(raw, tmp_path / "creep")
+    s = read_series(tmp_path / "creep")
+    p = DEFAULTS
+    lam = sigma0 / (2 * (p["eta"] + (1 - p["nu1"]) ** 2 * p["eta1"]))
+    c = brentq(lambda x: junction_strength(x, p) * math.sinh(x) - (1 - p["nu1"]) * p["eta1"] * lam, 0.0, 2.0)
+    assert s["grad_v"][-1][0, 0] == pytest.approx(lam, rel=1e-5)
+    assert s["c"][-1] == pytest.approx(c, rel=1e-5)
+    assert s["sigma"][-1][0, 0] == pytest.approx(sigma0, rel=1e-9)
+    assert abs(s["sigma"][-1][1, 1]) < 1e-9
