@@ -12,13 +12,13 @@ from __future__ import annotations
 import numpy as np
 from mpi4py import MPI
 
-from epimech import closed_forms as cf
-from epimech.figures import figure_args, save_csv, sweep_rows
+from epimech import reference as cf
+from epimech.figures import demo_arguments, save_csv, save_png, sweep_rows
 from epimech.plotting import draw_cell, draw_flow
 from epimech.scene import load_scene
 from epimech.sweep import tensors
 
-args = figure_args(__doc__.splitlines()[0])
+args = demo_arguments(__doc__.splitlines()[0])
 n = 5 if args.quick else 9
 amp = 1.0
 overrides = ["solver.kind=homogeneous", "time.t_end=200.0", "time.steady_tol=1e-12", "model.dmu=1.0",
@@ -63,7 +63,7 @@ if MPI.COMM_WORLD.rank == 0:
     ax.set_title(rf"CE, $n = (0, 1)$, $\eta = {p['eta']:g}$, $\nu_1 = {p['nu1']:g}$: cells and flow", fontsize=10)
     ax.legend(loc="lower left", fontsize=8, framealpha=0.9)
     fig.tight_layout()
-    fig.savefig(args.out / "fig4b_phase_diagram.png", dpi=100)
+    save_png(fig, args.out / "fig4b_phase_diagram.png", dpi=100)
     save_csv(args.out / "fig4b_phase_diagram.csv", {
         "zetaQ_dmu": [r["model.zetaQ"] for r in rows], "betaQ_dmu": y, "c": [r["c"] for r in rows],
         "theta": [r["theta"] for r in rows], "dxvx": [r["grad_v_xx"] for r in rows],

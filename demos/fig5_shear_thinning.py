@@ -14,13 +14,13 @@ import math
 import numpy as np
 from mpi4py import MPI
 
-from epimech import closed_forms as cf
-from epimech.figures import figure_args, save_csv, sweep_rows
+from epimech import reference as cf
+from epimech.figures import demo_arguments, save_csv, save_png, sweep_rows
 from epimech.plotting import draw_cell
 from epimech.scene import load_scene
 from epimech.sweep import tensors
 
-args = figure_args(__doc__.splitlines()[0])
+args = demo_arguments(__doc__.splitlines()[0])
 n = 8 if args.quick else 24
 overrides = ["solver.kind=homogeneous", "time.t_end=400.0", "time.steady_tol=1e-12", "time.dt=0.1"]
 rows = sweep_rows("shear_flow.toml", overrides, {"loading.sigma_b": {"start": 0.02, "stop": 30.0, "num": n,
@@ -76,7 +76,7 @@ if MPI.COMM_WORLD.rank == 0:
            f"$\\Gamma(0) = 0.5$, $\\eta_1 = {p['eta1']:g}$, $\\nu_1 = {p['nu1']:g}$, $\\eta = {p['eta']:g}$\n\n"
            f"max deviation from the closed form: {err:.1e}", va="top", fontsize=9)
     fig.tight_layout()
-    fig.savefig(args.out / "fig5_shear_thinning.png", dpi=90)
+    save_png(fig, args.out / "fig5_shear_thinning.png", dpi=90)
     save_csv(args.out / "fig5_shear_thinning.csv", {
         "sigma_b": sb, "gamma_dot": gd, "eta_eff": 2 * sb / gd, "c": c, "theta": th,
         "gamma_dot_closed_form": [q["gamma_dot"] for q in ref], "c_closed_form": [q["c"] for q in ref],

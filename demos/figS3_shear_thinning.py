@@ -8,14 +8,17 @@ is printed and stored.
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 from mpi4py import MPI
 
-from epimech import closed_forms as cf
-from epimech.figures import figure_args, save_json, sweep_rows
+from epimech import reference as cf
+from epimech.figures import demo_arguments, save_png, sweep_rows
+from epimech.output import jsonable
 from epimech.scene import load_scene
 
-args = figure_args(__doc__.splitlines()[0])
+args = demo_arguments(__doc__.splitlines()[0])
 n = 6 if args.quick else 14
 overrides = ["solver.kind=homogeneous", "time.t_end=400.0", "time.steady_tol=1e-13", "time.dt=0.05"]
 rows = sweep_rows("shear_flow.toml", overrides, {"loading.sigma_b": {"start": 0.1, "stop": 400.0 if args.quick else 1000.0,
@@ -43,9 +46,9 @@ if MPI.COMM_WORLD.rank == 0:
     ax.legend(fontsize=7)
     ax.set_title("Fig. S3: approach to $\\eta_{eff}^\\infty = \\eta$", fontsize=10)
     fig.tight_layout()
-    fig.savefig(args.out / "figS3_shear_thinning.png", dpi=100)
-    save_json(args.out / "figS3_shear_thinning.json", {
+    save_png(fig, args.out / "figS3_shear_thinning.png", dpi=100)
+    (args.out / "figS3_shear_thinning.json").write_text(json.dumps(jsonable({
         "sigma_b": sb, "gamma_dot": gd, "eta_eff_minus_eta": dev, "fitted_slope_gamma_dot_gt_30": slope,
-        "asymptote_amplitude": A, "eta": p["eta"], "nu1": p["nu1"], "eta1": p["eta1"]})
+        "asymptote_amplitude": A, "eta": p["eta"], "nu1": p["nu1"], "eta1": p["eta1"]}), indent=1) + "\n")
     print(f"figS3: {len(rows)} points, fitted slope {slope:.4f} (gamma_dot > 30), amplitude {A:.4f}")
     assert abs(slope + 2) < 0.05

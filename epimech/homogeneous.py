@@ -175,6 +175,7 @@ class HomogeneousRun(SceneRun):
     """A scene solved as a uniform field: same loop, checks and output contract as the 2D run."""
 
     series_buffered = True
+    newton_label = "Newton (uniform field)"
 
     def __init__(self, scene: Scene, comm: MPI.Comm = MPI.COMM_SELF,
                  problems: dict[tuple, HomogeneousProblem] | None = None) -> None:
@@ -257,11 +258,11 @@ class HomogeneousRun(SceneRun):
             raise SimulationError(f"M lost positive-definiteness at t = {t:.6g} (smallest eigenvalue "
                                   f"{chk.min_eigenvalue:.3e})")
 
-    def row(self, t: float, dt: float, its: int, cutbacks: int, solved: bool) -> dict[str, Any]:
+    def row(self, t: float, dt: float, t_eval: float, its: int, cutbacks: int, solved: bool) -> dict[str, Any]:
         u = self.u.copy()
         u[:3] = self.m_n
         d = self.problem.diagnostics(u)
-        return state_row(t, dt, its, cutbacks, c=float(d["c"]), elongation=d["elongation"], M=to_tensor(self.m_n),
+        return state_row(t, dt, t_eval, its, cutbacks, c=float(d["c"]), elongation=d["elongation"], M=to_tensor(self.m_n),
                          step=self._step if solved else None, area=self.area, shape=shape_check(self.m_n))
 
     def describe(self) -> str:

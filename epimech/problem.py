@@ -105,7 +105,7 @@ class StepProblem:
         self.L = L = frame.velocity_gradient(v)
         rate = step_rate(sc, M1, M0, Mm, sc.dt)
         self.fluxes = fl = self.model.fluxes(L, M_e)
-        self.sigma = fl.sigma_e + fl.sigma_p - (p * ufl.Identity(2) if p is not None else 0)
+        self.sigma = fl.stress(p)
 
         # boundary conditions
         self.boundaries: Boundaries = build_boundaries(

@@ -36,8 +36,10 @@ from .diagnostics import AreaAverages, check_shape
 from .loading import Loading, build_loading, merged_boundaries
 from .output import FieldWriter, SeriesWriter, prepare_directory, write_json
 from .problem import StepProblem, StepResult
+from .stepping import FixedStepControl, StepFailure
+from .timeschemes import weights
 from .scene import Scene
-from .tensors import I2, dev, shape_anisotropy
+from .tensors import dev, shape_anisotropy
 
 log = logging.getLogger("epimech")
 
@@ -80,6 +82,7 @@ class SceneRun:
     scheme: str
     setup_time: float = 0.0
     series_buffered = False  # uniform runs keep rows in memory and write series.h5 once
+    newton_label = "Newton (SNES)"  # how failures name the nonlinear solver
 
     # --- to be provided by a solver ---------------------------------------------------
     def set_initial(self) -> None:
@@ -94,7 +97,8 @@ class SceneRun:
     def accept(self) -> None:
         raise NotImplementedError
 
-    def row(self, t: float, dt: float, its: int, cutbacks: int, solved: bool) -> dict[str, Any]:
+    def row(self, t: float, dt: float, t_eval: float, its: int, cutbacks: int, solved: bool) -> dict[str, Any]:
+        """One series.h5 row; ``t_eval``: where the step's rates and stresses were evaluated."""
         raise NotImplementedError
 
     def check(self, t: float) -> None:
@@ -136,52 +140,49 @@ class SceneRun:
                   if s["output"]["series"] else None)
         fields = self.open_fields(out)
         interval = s["output"]["interval"]
-        t, step, its_total, cut_total = 0.0, 0, 0, 0
-        dt, dt_prev = dt0, None
-        breakpoints = sorted(b for b in self.loading.breakpoints if 0 < b < t_end)
+        t, step, its_total = 0.0, 0, 0
+        dt_prev: float | None = None
+        control = FixedStepControl(dt0, t_end, self.loading.breakpoints, tcfg["max_cutbacks"])
+        breakpoints = control.breakpoints
         step_times: list[float] = []
         wall0 = time.perf_counter()
         bar = _progress(progress and comm.rank == 0, t_end)
         status, error, steady = "completed", None, False
-        theta = 0.5 if self.scheme == "midpoint" else 1.0
         try:
             if series:
-                series.append(self.row(0.0, 0.0, 0, 0, solved=False))
+                series.append(self.row(0.0, 0.0, 0.0, 0, 0, solved=False))
             self.write_fields(fields, 0.0)
-            while t < t_end * (1 - 1e-12):
-                h = min(dt, t_end - t)
-                nxt = next((b for b in breakpoints if b > t * (1 + 1e-12) + 1e-14), None)
-                if nxt is not None and t + h > nxt:
-                    h = nxt - t
-                cut = 0
+            while not control.done(t):
+                h = control.propose(t)
                 ts = time.perf_counter()
                 while True:
+                    theta = weights(self.scheme, h, dt_prev).theta
                     self.loading.update(t + theta * h)
                     res = self.attempt(t, h, dt_prev)
                     its_total += res.iterations
                     if res.converged:
                         break
                     self.rollback()
-                    if cut >= tcfg["max_cutbacks"]:
-                        raise SimulationError(
-                            f"Newton did not converge at t = {t:.6g} with dt = {h:.3g} after {cut} "
-                            f"cut-backs (reason {res.reason}, {res.iterations} iterations)")
-                    cut += 1
-                    cut_total += 1
-                    log.warning("t = %.6g: Newton failed (reason %d) with dt = %.3g; retrying with dt = %.3g",
-                                t, res.reason, h, h / 2)
-                    h /= 2
+                    why = f"{self.newton_label} did not converge (reason {res.reason}, {res.iterations} iterations)"
+                    try:
+                        h_new = control.reject(t, h, why)
+                    except StepFailure as e:
+                        raise SimulationError(str(e)) from None
+                    log.warning("t = %.6g: %s with dt = %.3g; retrying with dt = %.3g", t, why, h, h_new)
+                    h = h_new
+                cut = control.cuts
+                control.accept(t, h)
                 self.accept()
+                t_eval = t + theta * h
                 t += h
                 step += 1
                 step_times.append(time.perf_counter() - ts)
                 self.check(t)
                 if series:
-                    series.append(self.row(t, h, res.iterations, cut, solved=True))
+                    series.append(self.row(t, h, t_eval, res.iterations, cut, solved=True))
                 if interval and step % interval == 0:
                     self.write_fields(fields, t)
                 dt_prev = h
-                dt = min(dt0, 2 * h) if cut else dt
                 if bar:
                     bar.set_postfix_str(f"step {step}, Newton its {res.iterations}", refresh=False)
                     bar.update(h)
@@ -205,7 +206,7 @@ class SceneRun:
             info.update({
                 "status": status, "error": error, "steps": step, "t_final": t, "wall_time": wall,
                 "time_per_step": float(np.mean(step_times)) if step_times else None,
-                "newton_iterations": its_total, "cutbacks": cut_total, "steady": steady,
+                "newton_iterations": its_total, "cutbacks": control.total_cutbacks, "steady": steady,
             })
             write_json(run_json, info, comm)
             if error:
@@ -213,7 +214,7 @@ class SceneRun:
             else:
                 log.info("done: %d steps, %.3g s (%.3g s/step), %d Newton iterations; output in %s",
                          step, wall, info["time_per_step"] or 0.0, its_total, out)
-        return RunSummary(out, step, t, its_total, cut_total, info["wall_time"], info)
+        return RunSummary(out, step, t, its_total, control.total_cutbacks, info["wall_time"], info)
 
     def base_info(self) -> dict[str, Any]:
         """run.json entries every solver writes."""
@@ -228,13 +229,13 @@ class SceneRun:
         }
 
 
-def state_row(t: float, dt: float, its: int, cutbacks: int, *, c: float, elongation: np.ndarray,
+def state_row(t: float, dt: float, t_eval: float, its: int, cutbacks: int, *, c: float, elongation: np.ndarray,
               M: np.ndarray, step: Mapping[str, Any] | None, area: float, shape: Any) -> dict[str, Any]:
     """One series.h5 row (the output contract); ``step`` holds grad_v, sigma, Dr, entropy_production
-    of the step just taken (None before the first step)."""
+    of the step just taken, evaluated at t_eval = t_n + theta dt (None before the first step)."""
     nan22 = np.full((2, 2), np.nan)
     return {
-        "t": t, "dt": dt, "c": float(c),
+        "t": t, "dt": dt, "t_eval": t_eval, "c": float(c),
         "theta": 0.5 * math.atan2(elongation[0, 1], elongation[0, 0]),
         "elongation": elongation, "M": M,
         "grad_v": step["grad_v"] if step else nan22, "sigma": step["sigma"] if step else nan22,
@@ -281,13 +282,12 @@ class Simulation(SceneRun):
         self.step_averages = AreaAverages(
             mesh, {"grad_v": pb.L, "sigma": pb.sigma, "Dr": fl.Dr,
                    "entropy_production": entropy_production(fl.D, fl.sigma_p, fl.sigma_e, fl.Dr)},
-            weight=pb.frame.volume_factor())
+            volume_factor=pb.frame.volume_factor())
         self._step: dict[str, Any] | None = None
 
         # output fields (end-of-step state; v of the step)
-        L = ufl.grad(v)
-        fl1 = pb.model.fluxes(L, M1)
-        sigma = fl1.sigma_e + fl1.sigma_p - (p * I2 if p is not None else 0)
+        fl1 = pb.model.fluxes(ufl.grad(v), M1)
+        sigma = fl1.stress(p)
         P1 = dolfinx.fem.functionspace(mesh, ("Lagrange", 1))
         P1v = dolfinx.fem.functionspace(mesh, ("Lagrange", 1, (2,)))
         P1t = dolfinx.fem.functionspace(mesh, ("Lagrange", 1, (2, 2)))
@@ -340,9 +340,9 @@ class Simulation(SceneRun):
             f.interpolate(e)
         writer.write(t, [f for f, _ in self.fields])
 
-    def row(self, t: float, dt: float, its: int, cutbacks: int, solved: bool) -> dict[str, Any]:
+    def row(self, t: float, dt: float, t_eval: float, its: int, cutbacks: int, solved: bool) -> dict[str, Any]:
         a = self.averages()
-        return state_row(t, dt, its, cutbacks, c=a["c"], elongation=a["elongation"], M=a["M"],
+        return state_row(t, dt, t_eval, its, cutbacks, c=a["c"], elongation=a["elongation"], M=a["M"],
                          step=self._step if solved else None, area=a["area"], shape=check_shape(self.problem.M_n))
 
     def check(self, t: float) -> None:

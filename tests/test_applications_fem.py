@@ -17,7 +17,8 @@ import numpy as np
 import pytest
 from mpi4py import MPI
 
-from epimech import closed_forms as cf
+from epimech import reference as cf
+from epimech.parameters import junction_strength
 from epimech.runner import run_loaded
 from epimech.scene import load_scene
 

@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from epimech import closed_forms as cf
+from epimech import reference as cf
+from epimech.parameters import junction_strength
 from epimech.runner import run_loaded
 from epimech.scene import load_scene
 
@@ -57,18 +58,12 @@ def test_ce_flow_and_shape_signs_follow_the_phase_diagram_lines(tmp_path):
 
 
 def test_stretch_follows_the_c_equation(tmp_path):
-    """Eq. 21: dc/dt = 2 (1 - nu1) lambda - 2 Gamma(c) sinh c / eta1, integrated independently."""
+    """Eq. 21: dc/dt = 2 (1 - nu1) lambda - 2 Gamma(c) sinh c / eta1 (reference.stretch_c)."""
     ov = ["solver.kind=homogeneous", "time.dt=0.005", "time.t_end=3.0", "output.series=true"]
     scene, _, s = run(STRETCH, ov, tmp_path / "r")
     p, ld = scene["model"], scene["loading"]
-    t_stop = math.log(ld["ratio"]) / ld["rate"]
-
-    def rhs(t, c):
-        lam = ld["rate"] if t < t_stop else 0.0
-        return [2 * (1 - p["nu1"]) * lam - 2 * cf.gamma_of_c(c[0], p) * math.sinh(c[0]) / p["eta1"]]
-
-    ref = solve_ivp(rhs, (0, 3.0), [0.0], t_eval=s["t"], rtol=1e-11, atol=1e-12, max_step=0.01)
-    assert np.max(np.abs(s["c"] - ref.y[0])) < 2e-5  # midpoint rule, dt = 0.005
+    ref = cf.stretch_c(s["t"], p, ld["rate"], ld["ratio"])
+    assert np.max(np.abs(s["c"] - ref)) < 2e-5  # midpoint rule, dt = 0.005
     # normal stress difference (Eqs. 22-23): sigma_xx - sigma_yy = 2 eta lambda + 2 (1 - nu1) Gamma(c) sinh c
     i = np.searchsorted(s["t"], 1.0)
     c = s["c"][i]  # (sigma of a step is evaluated at the midpoint state: compare where c is smooth)
@@ -76,7 +71,7 @@ def test_stretch_follows_the_c_equation(tmp_path):
     assert abs(M[0, 0] * M[1, 1] - p["M0"] ** 2) < 1e-12  # det M kept by the midpoint rule
     lhs = s["sigma"][i][0, 0] - s["sigma"][i][1, 1]
     cm = 0.5 * (s["c"][i] + s["c"][i - 1])
-    assert abs(lhs - (2 * p["eta"] * ld["rate"] + 2 * (1 - p["nu1"]) * cf.gamma_of_c(cm, p) * math.sinh(cm))) < 1e-4
+    assert abs(lhs - (2 * p["eta"] * ld["rate"] + 2 * (1 - p["nu1"]) * junction_strength(cm, p) * math.sinh(cm))) < 1e-4
     assert s["sigma"][i][1, 1] == pytest.approx(0.0, abs=1e-12) and c > 0
 
 

@@ -1,13 +1,11 @@
-"""Reduced scalar laws of the paper's uniform applications, re-derived (docs/applications.md).
+"""Closed-form and reduced-equation reference solutions, derived by hand in docs/model.md and
+docs/applications.md (contraction-elongation, shear flow).
 
-These are the references the homogeneous path and the 2D runs are tested against, and what
-the figure demos draw as lines; they are *not* used by any solver. They hold for the
-incompressible model with the isotropic energy (Eq. 7) and the couplings eta, nu1, eta1,
-zeta2, beta2, zetaQ, betaQ (mu = nu2 = 0, eta2 = inf), as in the paper's Sec. III.
-
-Notation: M = M0 exp(c Theta) (Theta of angle theta), s = sinh c, t = tanh c,
-Gamma(c) = gamma0 / (2 sqrt(M0 cosh c)) + 2 pi kappa0, so that sigma_e' = Gamma(c) s Theta.
-``p`` is a mapping with the scene's [model] numbers.
+These are the independent references the tests and figure demos compare the PDE against; they
+are not used by the solvers. The application laws hold for the incompressible model with the
+isotropic energy (Eq. 7) and the couplings eta, nu1, eta1, zeta2, beta2, zetaQ, betaQ (mu = nu2 = 0,
+eta2 = inf), as in the paper's Sec. III. Notation: M = M0 exp(c Theta), s = sinh c, t = tanh c,
+Gamma(c) = :func:`epimech.parameters.junction_strength`, sigma_e' = Gamma(c) s Theta.
 """
 
 from __future__ import annotations
@@ -16,12 +14,41 @@ import math
 from collections.abc import Mapping
 
 import numpy as np
+from scipy.integrate import solve_ivp
 from scipy.optimize import brentq, fsolve
 
+from .parameters import junction_strength
 
-def gamma_of_c(c: float, p: Mapping[str, float]) -> float:
-    """Gamma(c) = gamma0 / (2 sqrt(M0 cosh c)) + 2 pi kappa0 (Eq. 22, read as gamma0 / (2 sqrt(M0 cosh c)))."""
-    return p["gamma0"] / (2.0 * math.sqrt(p["M0"] * math.cosh(c))) + 2.0 * math.pi * p["kappa0"]
+
+def stretch_rate(t: float, rate: float, ratio: float) -> float:
+    """d_x v_x of the stretch experiment: `rate` until L_x = ratio L0 (t = ln(ratio)/rate), then 0."""
+    return rate if t < math.log(ratio) / rate else 0.0
+
+
+def stretch_c(t: np.ndarray, p: Mapping[str, float], rate: float, ratio: float) -> np.ndarray:
+    """c(t) of the uniform stretch-relaxation (incompressible, isotropic energy, theta = 0):
+
+        dc/dt = 2 (1 - nu1) lambda(t) - (2 / eta1) Gamma(c) sinh c        (Eq. 23, derived)
+
+    integrated in two pieces at the stop time so the kink is resolved exactly.
+    """
+    t = np.asarray(t, dtype=float)
+    t_stop = math.log(ratio) / rate
+    inv_eta1 = 0.0 if math.isinf(p["eta1"]) else 1.0 / p["eta1"]
+
+    def rhs(lam: float):
+        return lambda _t, y: [2.0 * (1.0 - p["nu1"]) * lam - 2.0 * inv_eta1 * junction_strength(y[0], p) * math.sinh(y[0])]
+
+    out = np.empty_like(t)
+    opts = dict(rtol=1e-12, atol=1e-13, method="DOP853", dense_output=True)
+    s1 = solve_ivp(rhs(rate), (0.0, min(t_stop, t.max(initial=0.0)) or 1e-300), [0.0], **opts)
+    c_stop = s1.y[0, -1]
+    first = t <= t_stop
+    out[first] = s1.sol(t[first])[0] if first.any() else []
+    if (~first).any():
+        s2 = solve_ivp(rhs(0.0), (t_stop, t.max()), [c_stop], **opts)
+        out[~first] = s2.sol(t[~first])[0]
+    return out
 
 
 def _wrap_angle(theta: float) -> float:
@@ -56,7 +83,7 @@ def ce_steady(p: Mapping[str, float], phi: float = math.pi / 2) -> dict[str, flo
 
     def f(c: float) -> float:
         s = math.sinh(c)
-        return gamma_of_c(c, p) * s - eta1 * (a + b * s) * dmu / (2.0 * D)
+        return junction_strength(c, p) * s - eta1 * (a + b * s) * dmu / (2.0 * D)
 
     c_s = _root_nearest_zero(f)
     s = math.sinh(c_s)
@@ -110,7 +137,7 @@ def shear_passive(c: float | np.ndarray, p: Mapping[str, float]) -> dict[str, np
     nu1, eta1, eta = p["nu1"], p["eta1"], p["eta"]
     th = np.tanh(c)
     root = np.sqrt((1.0 - nu1) ** 2 - th ** 2)
-    G = np.vectorize(lambda x: gamma_of_c(float(x), p))(c) * np.sinh(c)
+    G = np.vectorize(lambda x: junction_strength(float(x), p))(c) * np.sinh(c)
     gdot = 2.0 * G / (eta1 * root)
     eta_eff = eta + eta1 * root ** 2
     theta = 0.5 * np.arctan2(root, th)
@@ -133,7 +160,7 @@ def shear_passive_at(sigma_b: float, p: Mapping[str, float]) -> dict[str, float]
 def eta_eff_asymptote(p: Mapping[str, float]) -> float:
     """A in eta_eff - eta ~ A gamma_dot^-2 for gamma_dot -> inf: A = 4 Gamma(c_inf)^2 sinh^2 c_inf / eta1."""
     ci = c_infinity(p)
-    return 4.0 * (gamma_of_c(ci, p) * math.sinh(ci)) ** 2 / p["eta1"]
+    return 4.0 * (junction_strength(ci, p) * math.sinh(ci)) ** 2 / p["eta1"]
 
 
 def shear_equations(x: np.ndarray, p: Mapping[str, float], sigma_b: float, phi: float) -> np.ndarray:
@@ -148,7 +175,7 @@ def shear_equations(x: np.ndarray, p: Mapping[str, float], sigma_b: float, phi: 
     c, th2, gd = x[0], 2.0 * x[1], x[2]
     nu1, eta1, eta, dmu, M0 = p["nu1"], p["eta1"], p["eta"], p["dmu"], p["M0"]
     s, t = math.sinh(c), math.tanh(c)
-    G = gamma_of_c(c, p)
+    G = junction_strength(c, p)
     K = (G / eta1 - p["beta2"] * dmu * M0) * s
     bq, zq = p["betaQ"] * dmu, p["zetaQ"] * dmu
     return np.array([
