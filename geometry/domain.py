@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -40,6 +41,11 @@ class Domain:
         assert self.facet_tags is not None
         return self.facet_tags.find(self.boundary_id(name))
 
+    def region_cells(self, name: str) -> np.ndarray:
+        """Local indices (owned and ghost) of the cells of region ``name``."""
+        tag = self.region_id(name)
+        return self.cell_tags.find(tag) if self.cell_tags is not None else np.zeros(0, dtype=np.int32)
+
     def region_id(self, name: str) -> int:
         if name not in self.regions:
             raise GeometryError(f"no region named '{name}' in this mesh (regions: {sorted(self.regions)})")
@@ -72,14 +78,38 @@ def rectangle(comm: MPI.Comm, length: float, height: float, nx: int, ny: int,
     # corner facets never belong to two sides (a facet lies on one side), so no duplicates
     order = np.argsort(f)
     tags = dolfinx.mesh.meshtags(mesh, fdim, f[order], v[order])
-    return Domain(mesh, tags, None, names, {}, {"shape": "rectangle", "length": length, "height": height,
-                                               "nx": nx, "ny": ny})
+    tdim = mesh.topology.dim
+    im = mesh.topology.index_map(tdim)
+    cells = np.arange(im.size_local + im.num_ghosts, dtype=np.int32)
+    ctags = dolfinx.mesh.meshtags(mesh, tdim, cells, np.ones(len(cells), dtype=np.int32))
+    return Domain(mesh, tags, ctags, names, {"tissue": 1},
+                  {"shape": "rectangle", "mesher": "structured", "length": length, "height": height,
+                   "nx": nx, "ny": ny})
 
 
-def build_domain(geometry: Mapping[str, Any], comm: MPI.Comm = MPI.COMM_WORLD) -> Domain:
-    """The domain a scene's [geometry] table describes."""
-    shape = geometry["shape"]
-    if shape == "rectangle":
-        return rectangle(comm, geometry["length"], geometry["height"], geometry["nx"], geometry["ny"],
-                         geometry["diagonal"])
-    raise GeometryError(f"geometry.shape = {shape!r} is not known")
+def build_domain(geometry: Mapping[str, Any], comm: MPI.Comm = MPI.COMM_WORLD,
+                 base_dir: Path | None = None) -> Domain:
+    """The domain a scene's [geometry] table describes (a relative ``file`` is read from ``base_dir``)."""
+    from .gmsh_shapes import GMSH_SHAPES, MeshSize, generate_shape, load_msh
+
+    g = geometry
+    shape = g["shape"]
+    mesher = g.get("mesher", "auto")
+    if shape == "file":
+        if not g.get("file"):
+            raise GeometryError("geometry.shape = 'file' needs geometry.file (a gmsh .msh with physical groups)")
+        path = Path(g["file"])
+        if not path.is_absolute() and base_dir is not None:
+            path = base_dir / path
+        return load_msh(path, comm)
+    if shape == "rectangle" and mesher in ("auto", "structured"):
+        return rectangle(comm, g["length"], g["height"], g["nx"], g["ny"], g["diagonal"])
+    if mesher == "structured":
+        raise GeometryError(f"geometry.mesher = 'structured' exists for shape 'rectangle' only, not {shape!r}")
+    if shape not in GMSH_SHAPES:
+        raise GeometryError(f"geometry.shape = {shape!r} is not known")
+    extent = 2.0 * g.get("radius", 0.5) if shape == "disk" else max(g["length"], g["height"])
+    h = g.get("mesh_size") or extent / 20.0
+    ms = MeshSize(h, tuple(g.get("refine", ())), g.get("refine_size") or None, g.get("refine_distance") or None)
+    keys = ("length", "height", "radius", "hinge_length", "hinge_width", "tip_length")
+    return generate_shape(comm, shape, mesh=ms, **{k: g[k] for k in keys if k in g})
