@@ -1,4 +1,5 @@
-"""Boundary conditions on named boundaries: velocity (Dirichlet, per component), traction, free.
+"""Boundary conditions on named boundaries: velocity (Dirichlet, per component), anchored (v = 0),
+traction, free.
 
 Velocity data and tractions (force per current length) are expressions of (x, y, t) evaluated at
 the scheme's evaluation time and configuration x_e (which depends on the unknown velocity in the
@@ -78,7 +79,8 @@ def build_boundaries(domain: Domain, W: dolfinx.fem.FunctionSpace, iv: int, entr
             continue
         facets = domain.boundary_facets(name)
         ns = namespace(x, t, constants)
-        for j, comp in enumerate(b["value"]):
+        value = [0.0, 0.0] if b["type"] == "anchored" else b["value"]
+        for j, comp in enumerate(value):
             if comp == "free":
                 out.has_natural = True
                 continue

@@ -38,16 +38,17 @@ class AreaAverages:
         nloc = mesh.topology.index_map(mesh.topology.dim).size_local
         self.cells = np.arange(nloc, dtype=np.int32)
 
-    def __call__(self) -> dict[str, np.ndarray]:
+    def _cell_integrals(self) -> np.ndarray:
+        """(owned cells, 1 + components): the area and the integral of every component per cell."""
         vals = self.expr.eval(self.mesh, self.cells)  # (cells, points * components)
         nq = len(self.weights)
         vals = vals.reshape(len(self.cells), nq, -1)
         w = self.weights[None, :] * vals[:, :, 0]
-        sums = np.einsum("cq,cqk->k", w, vals[:, :, 1:])
-        area = float(w.sum())
-        packed = np.concatenate([[area], sums])
-        total = np.empty_like(packed)
-        self.mesh.comm.Allreduce(packed, total, op=MPI.SUM)
+        return np.concatenate([w.sum(axis=1)[:, None], np.einsum("cq,cqk->ck", w, vals[:, :, 1:])], axis=1)
+
+    def _averages(self, local_sums: np.ndarray) -> dict[str, np.ndarray]:
+        total = np.empty_like(local_sums)
+        self.mesh.comm.Allreduce(local_sums, total, op=MPI.SUM)
         out: dict[str, np.ndarray] = {"area": np.array(total[0])}
         i = 1
         for k in self.names:
@@ -55,6 +56,15 @@ class AreaAverages:
             out[k] = (total[i:i + n] / total[0]).reshape(self.shapes[k])
             i += n
         return out
+
+    def __call__(self) -> dict[str, np.ndarray]:
+        return self._averages(self._cell_integrals().sum(axis=0))
+
+    def by_region(self, regions: Mapping[str, np.ndarray]) -> dict[str, dict[str, np.ndarray]]:
+        """Averages over each region (local cell indices; ghosts are ignored), one evaluation for all."""
+        cell = self._cell_integrals()
+        nloc = len(self.cells)
+        return {name: self._averages(cell[c[c < nloc]].sum(axis=0)) for name, c in regions.items()}
 
 
 @dataclass

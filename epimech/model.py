@@ -124,6 +124,11 @@ class TissueModel:
         """dM/dt = (L - D_r) M + M (L - D_r)^T (Eq. 2), D_r from Eq. 16."""
         return kinematics.shape_rate(M, L, self.fluxes(L, M).Dr)
 
+    def external_force(self, v: Expr) -> Expr | None:
+        """f_ex = -xi v, substrate friction in the force balance div sigma = -f_ex (Eq. 17); None if xi = 0."""
+        xi = self.coefficients.get("xi")
+        return None if xi is None else -xi * v
+
     def entropy_production(self, L: Expr, M: Expr) -> Expr:
         f = self.fluxes(L, M)
         return couplings.entropy_production(f.D, f.sigma_p, f.sigma_e, f.Dr)

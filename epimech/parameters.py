@@ -68,6 +68,7 @@ PARAMETERS: tuple[Parameter, ...] = (
     Parameter("beta2", 0.0, "shape-aligned active rearrangement beta2 (Eq. 16)", _finite, "finite"),
     Parameter("zetaQ", 0.0, "signal-oriented active stress zetaQ (Eq. 24)", _finite, "finite"),
     Parameter("betaQ", 0.0, "signal-oriented active rearrangement betaQ (Eq. 25)", _finite, "finite"),
+    Parameter("xi", 0.0, "substrate friction xi: external force f_ex = -xi v in the force balance (Eq. 17)", _nonneg, ">= 0"),
     Parameter("dmu", 0.0, "chemical potential difference Delta mu driving all active terms", _finite, "finite"),
 )
 

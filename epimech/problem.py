@@ -13,7 +13,7 @@ with f(M, L) = (L - D_r) M + M (L - D_r)^T. The Jacobian is UFL's exact derivati
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any
 
@@ -86,12 +86,14 @@ class StepProblem:
         self.t_eval = sc.t_eval
         self.constants = dict(constants)
 
-        # the model, with every non-zero scalar coefficient as a Constant
-        self.coefficients = cf = CoefficientFactory(mesh, self.constants)
-        self.model = TissueModel.from_values(
-            cf.model_values(model_s), cf.constant, energy=model_s["energy"],
-            hexagon_factor=model_s["hexagon_factor"], incompressible=self.incompressible,
-            Q=cf.signal(scene["signal"]))
+        # the model, with every non-zero scalar coefficient as a Constant and every spatially varying
+        # one as a field; expressions see x = x_e, X = the initial position, t = t_eval
+        self.X0 = dolfinx.fem.Function(frame.V1, name="X0")
+        self.X0.interpolate(lambda x: x[:2])
+        self.coefficients = cf = CoefficientFactory(domain, self.constants, x=frame.position(), X=self.X0,
+                                                    t=self.t_eval)
+        self._scene_model, self._scene_signal = model_s, scene["signal"]
+        self.model = self._build_model(cf)
 
         # kinematics of the step
         M0 = symmetric_from_components(self.M_n)
@@ -117,6 +119,9 @@ class StepProblem:
         dx = ufl.Measure("dx", domain=mesh, metadata={"quadrature_degree": q})
         Je = frame.volume_factor()
         R = ufl.inner(self.sigma, frame.grad(wt)) * Je * dx
+        f_ex = self.model.external_force(v)
+        if f_ex is not None:
+            R -= ufl.inner(f_ex, wt) * Je * dx
         if domain.facet_tags is not None and self.boundaries.traction:
             ds = ufl.Measure("ds", domain=mesh, subdomain_data=domain.facet_tags, metadata={"quadrature_degree": q})
             for tag, tvec in self.boundaries.traction:
@@ -160,10 +165,24 @@ class StepProblem:
         im = self.space.W.dofmap.index_map
         return im.size_global * self.space.W.dofmap.index_map_bs
 
-    def set_initial(self, M0: float) -> None:
-        """Isotropic M = M0 I, v = 0, p = 0."""
-        self.M_n.interpolate(lambda x: np.vstack([np.full(x.shape[1], M0), np.zeros(x.shape[1]),
-                                                  np.full(x.shape[1], M0)]))
+    def _build_model(self, cf: CoefficientFactory) -> TissueModel:
+        m = self._scene_model
+        return TissueModel.from_values(
+            cf.model_values(m), cf.constant, energy=m["energy"], hexagon_factor=m["hexagon_factor"],
+            incompressible=self.incompressible, Q=cf.signal(self._scene_signal))
+
+    def model_at(self, x: ufl.core.expr.Expr, t: ufl.core.expr.Expr) -> TissueModel:
+        """The same model with its expressions evaluated at position ``x`` and time ``t`` (diagnostics)."""
+        return self._build_model(self.coefficients.with_configuration(x, t))
+
+    def set_initial(self, M0: float, shape: Callable[[np.ndarray], np.ndarray] | None = None) -> None:
+        """v = 0, p = 0 and M = M0 I, or M = shape(x) ((3, n) values (Mxx, Mxy, Myy) at points x (3, n))."""
+        if shape is None:
+            self.M_n.interpolate(lambda x: np.vstack([np.full(x.shape[1], M0), np.zeros(x.shape[1]),
+                                                      np.full(x.shape[1], M0)]))
+        else:
+            self.M_n.interpolate(shape)
+        self.M_n.x.scatter_forward()
         self.M_nm1.x.array[:] = self.M_n.x.array
         self.w.x.array[:] = 0.0
         self._assign_M(self.M_n)

@@ -65,8 +65,17 @@ def _gt_one(v: float) -> str | None:
     return None if v > 1 else "must be > 1"
 
 
+GEOMETRY_SHAPES = ("rectangle", "channel", "ellipse", "disk", "wing", "file")
+
+#: What a spatially varying scene value may be (docs/geometry.md): a number, an expression of
+#: x, y (evaluation configuration), X, Y (initial positions) and t, or a table region -> number.
+FIELD_DOC = ("; a number, an expression of x, y, X, Y, t, or a table {region = number} (unlisted regions "
+             "take the default)")
+
+
 def _model_keys() -> dict[str, Key]:
-    keys = {p.name: Key((float,), p.default, p.doc) for p in PARAMETERS}
+    keys = {p.name: Key((float,) if p.name == "M0" else (float, str, dict), p.default,
+                        p.doc + ("" if p.name == "M0" else FIELD_DOC)) for p in PARAMETERS}
     keys["energy"] = Key((str,), "isotropic", "energy density F(M): 'isotropic' (Eq. 7), 'euler2' "
                          "(2nd-order Euler perimeter), 'exact' (exact ellipse perimeter) or 'module:function'")
     keys["hexagon_factor"] = Key((bool,), False, "multiply the euler2 perimeter by c_h = (2 sqrt 3 / pi)^(1/2)")
@@ -75,7 +84,7 @@ def _model_keys() -> dict[str, Key]:
     return keys
 
 
-BOUNDARY_TYPES = ("velocity", "traction", "free")
+BOUNDARY_TYPES = ("velocity", "traction", "free", "anchored")
 
 SCHEMA: dict[str, dict[str, Key]] = {
     "scene": {
@@ -83,19 +92,41 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "description": Key((str,), "", "free text stored in run.json"),
     },
     "geometry": {
-        "shape": Key((str,), "rectangle", "domain: 'rectangle' (boundaries left, right, bottom, top)",
-                     choices=("rectangle",)),
-        "length": Key((float,), 1.0, "rectangle size along x (L0)", check=_positive),
-        "height": Key((float,), 1.0, "rectangle size along y", check=_positive),
-        "nx": Key((int,), 16, "cells along x", check=_positive),
-        "ny": Key((int,), 16, "cells along y", check=_positive),
-        "diagonal": Key((str,), "crossed", "triangulation of the rectangle's squares",
+        "shape": Key((str,), "rectangle", "domain: 'rectangle' (boundaries left, right, bottom, top; region "
+                     "tissue), 'channel' (the same, gmsh-meshed: walls bottom/top, ends left/right), 'ellipse' "
+                     "(axes length x height, centred at 0; boundary 'boundary'), 'disk' (radius), 'wing' (regions "
+                     "hinge, blade; boundaries hinge_end, distal, anterior, posterior) or 'file' (a gmsh .msh "
+                     "with named physical groups); see docs/geometry.md", choices=GEOMETRY_SHAPES),
+        "mesher": Key((str,), "auto", "'structured' (builtin crossed/left/right triangles, rectangle only), "
+                      "'gmsh' (unstructured); 'auto': structured for the rectangle, gmsh otherwise",
+                      choices=("auto", "structured", "gmsh")),
+        "length": Key((float,), 1.0, "size along x (L0): rectangle/channel length, ellipse x-axis, wing blade "
+                      "length (hinge junction to distal tip)", check=_positive),
+        "height": Key((float,), 1.0, "size along y: rectangle/channel height, ellipse y-axis, wing blade width",
+                      check=_positive),
+        "nx": Key((int,), 16, "cells along x (structured rectangle)", check=_positive),
+        "ny": Key((int,), 16, "cells along y (structured rectangle)", check=_positive),
+        "diagonal": Key((str,), "crossed", "triangulation of the structured rectangle's squares",
                         choices=("left", "right", "crossed")),
+        "radius": Key((float,), 0.5, "disk radius", check=_positive),
+        "hinge_length": Key((float,), 0.25, "wing: length of the hinge region (proximal to x = 0)", check=_positive),
+        "hinge_width": Key((float,), 0.3, "wing: width of the hinge (< height)", check=_positive),
+        "tip_length": Key((float,), 0.3, "wing: length of the rounded distal tip (< length); its arc is the "
+                          "'distal' boundary", check=_positive),
+        "mesh_size": Key((float,), 0.0, "gmsh target element size (0: max(length, height)/20, disk: radius/10)",
+                         check=_nonneg),
+        "refine": Key((list,), [], "gmsh: names of boundaries near which elements have size refine_size"),
+        "refine_size": Key((float,), 0.0, "element size at the refined boundaries (0: mesh_size/4)", check=_nonneg),
+        "refine_distance": Key((float,), 0.0, "distance from the refined boundaries within which refine_size "
+                               "holds (growing back to mesh_size over the same distance; 0: 4 refine_size)",
+                               check=_nonneg),
+        "file": Key((str,), "", "shape = 'file': path of a gmsh .msh file (relative to the scene file) whose "
+                    "physical groups name the regions (surfaces) and boundaries (curves)"),
     },
     "model": _model_keys(),
     "signal": {
-        "phi": Key((float, str), math.pi / 2, "direction angle of the signal n = (cos phi, sin phi) that "
-                   "orients zetaQ, betaQ (Eq. 24); number or expression of x, y, t"),
+        "phi": Key((float, str, dict), math.pi / 2, "direction angle of the signal n = (cos phi, sin phi) that "
+                   "orients zetaQ, betaQ (Eq. 24)" + FIELD_DOC),
     },
     "loading": {
         "type": Key((str,), "none", "'stretch': uniaxial stretch along x at rate `rate` until the length is "
@@ -106,13 +137,18 @@ SCHEMA: dict[str, dict[str, Key]] = {
     },
     "boundary": {  # each entry of the [[boundary]] array of tables
         "name": Key((str,), None, "boundary (facet tag) name"),
-        "type": Key((str,), "free", "'velocity' (Dirichlet), 'traction' (Neumann, force per current length) "
-                    "or 'free' (traction-free)", choices=BOUNDARY_TYPES),
+        "type": Key((str,), "free", "'velocity' (Dirichlet), 'traction' (Neumann, force per current length), "
+                    "'free' (traction-free) or 'anchored' (v = 0, e.g. attached to the cuticle)",
+                    choices=BOUNDARY_TYPES),
         "value": Key((list,), None, "[x, y] components: numbers or expressions of x, y, t (strings); for a "
                      "velocity, 'free' leaves that component unconstrained"),
     },
     "initial": {
-        "M": Key((str,), "isotropic", "initial shape tensor: 'isotropic' (M = M0 I)", choices=("isotropic",)),
+        "M": Key((str,), "isotropic", "initial shape tensor: 'isotropic' (M = model.M0 I) or 'file' (point "
+                 "samples in initial.file, interpolated linearly; format in docs/geometry.md)",
+                 choices=("isotropic", "file")),
+        "file": Key((str,), "", "initial.M = 'file': HDF5 file with datasets points (n, 2) and M (n, 3) = "
+                    "(Mxx, Mxy, Myy), relative to the scene file"),
     },
     "time": {
         "t_end": Key((float,), 1.0, "end time (units of the scene, tau_r = 1 in the demos)", check=_positive),
@@ -120,6 +156,8 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "scheme": Key((str,), "midpoint", "'midpoint' (implicit midpoint: 2nd order, keeps det M in "
                       "incompressible flow), 'bdf2' (variable-step BDF2, first step BE) or 'backward_euler'",
                       choices=("midpoint", "bdf2", "backward_euler")),
+        "breakpoints": Key((list,), [], "times that steps end on exactly (e.g. where an expression of t "
+                           "switches)"),
         "max_cutbacks": Key((int,), 6, "how many times a step whose Newton solve fails is retried with dt/2",
                             check=_nonneg),
     },
@@ -189,9 +227,20 @@ def _validate_table(section: str, table: Mapping[str, Any], keys: Mapping[str, K
     return out
 
 
+def _check_field(where: str, v: Any) -> None:
+    """A region table must map names to numbers (region names are checked against the mesh)."""
+    if isinstance(v, dict):
+        if not v:
+            raise SceneError(f"'{where}' is an empty region table")
+        for r, x in v.items():
+            if isinstance(x, bool) or not isinstance(x, (int, float)):
+                raise SceneError(f"'{where}.{r}' = {x!r}: a region table maps region names to numbers")
+
+
 def _check_model(model: dict[str, Any]) -> None:
     for p in PARAMETERS:
         v = model[p.name]
+        _check_field(f"model.{p.name}", v)
         values = v.values() if isinstance(v, dict) else [v]
         for x in values:
             if isinstance(x, str):
@@ -204,9 +253,9 @@ def _check_model(model: dict[str, Any]) -> None:
 
 def _check_boundary(i: int, b: dict[str, Any]) -> None:
     where = f"boundary[{i}] ('{b['name']}')"
-    if b["type"] == "free":
+    if b["type"] in ("free", "anchored"):
         if b["value"] is not None:
-            raise SceneError(f"{where}: a 'free' boundary takes no 'value'")
+            raise SceneError(f"{where}: a '{b['type']}' boundary takes no 'value'")
         return
     v = b["value"]
     if v is None or len(v) != 2:
@@ -234,6 +283,15 @@ def validate(raw: Mapping[str, Any]) -> dict[str, Any]:
         else:
             data[section] = _validate_table(section, raw.get(section, {}), keys)
     _check_model(data["model"])
+    _check_field("signal.phi", data["signal"]["phi"])
+    for j, t in enumerate(data["time"]["breakpoints"]):
+        if isinstance(t, bool) or not isinstance(t, (int, float)) or not t > 0:
+            raise SceneError(f"'time.breakpoints[{j}]' = {t!r}: a time > 0")
+    for j, r in enumerate(data["geometry"]["refine"]):
+        if not isinstance(r, str):
+            raise SceneError(f"'geometry.refine[{j}]' = {r!r}: a boundary name")
+    if data["initial"]["M"] == "file" and not data["initial"]["file"]:
+        raise SceneError("initial.M = 'file' needs initial.file (an HDF5 file of shape samples)")
     for i, b in enumerate(data["boundary"]):
         _check_boundary(i, b)
     return data

@@ -15,6 +15,7 @@ import math
 import platform
 import sys
 import time
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -29,6 +30,7 @@ from mpi4py import MPI
 from geometry import build_domain
 
 from .errors import EpimechError
+from .initial import SampledShape, shape_from_file
 from .diagnostics import AreaAverages, check_shape
 from .loading import build_loading, merged_boundaries
 from .output import FieldWriter, SeriesWriter, prepare_directory, write_json
@@ -69,23 +71,26 @@ class Simulation:
         self.scene = scene
         self.comm = comm
         s = scene.data
-        self.domain = build_domain(s["geometry"], comm)
+        self.base_dir = scene.path.parent if scene.path is not None else Path.cwd()
+        self.domain = build_domain(s["geometry"], comm, base_dir=self.base_dir)
         mesh = self.domain.mesh
         self.loading = build_loading(s["loading"], mesh)
         entries = merged_boundaries(self.loading, s["boundary"], s["loading"]["type"])
         self.problem = pb = StepProblem(self.domain, s, entries, self.loading.constants, jit_options=jit_options)
         self.scheme = s["time"]["scheme"]
 
-        # end-of-step diagnostics on the current (moved) mesh
+        # end-of-step diagnostics on the current (moved) mesh, at t_n + dt (expressions too)
         v, p, M1 = pb.v, pb.p, pb.M1
         L = ufl.grad(v)
-        fl = pb.model.fluxes(L, M1)
+        self.diagnostic_model = pb.model_at(ufl.SpatialCoordinate(mesh), pb.sc.t + pb.sc.dt)
+        fl = self.diagnostic_model.fluxes(L, M1)
         sigma = fl.sigma_e + fl.sigma_p - (p * I2 if p is not None else 0)
         c, theta, cT = elongation_tensor(M1)
         from .couplings import entropy_production
         self.quantities = {"c": c, "elongation": cT, "M": M1, "grad_v": L, "sigma": sigma, "Dr": fl.Dr,
                            "entropy_production": entropy_production(fl.D, fl.sigma_p, fl.sigma_e, fl.Dr)}
         self.averages = AreaAverages(mesh, self.quantities)
+        self.region_cells = {r: self.domain.region_cells(r) for r in self.domain.regions}
 
         # output fields
         P1 = dolfinx.fem.functionspace(mesh, ("Lagrange", 1))
@@ -113,9 +118,16 @@ class Simulation:
         chk = check_shape(self.problem.M_n)
         cT = a["elongation"]
         nan22 = np.full((2, 2), np.nan)
+        regions: dict[str, Any] = {}
+        for r, ar in self.averages.by_region(self.region_cells).items():
+            regions.update({
+                f"regions/{r}/area": float(ar["area"]), f"regions/{r}/c": float(ar["c"]),
+                f"regions/{r}/theta": _angle(ar["elongation"]), f"regions/{r}/elongation": ar["elongation"],
+                f"regions/{r}/sigma": ar["sigma"] if solved else nan22, f"regions/{r}/Dr": ar["Dr"] if solved else nan22,
+            })
         return {
             "t": t, "dt": dt, "c": float(a["c"]),
-            "theta": 0.5 * math.atan2(cT[0, 1], cT[0, 0]),
+            "theta": _angle(cT),
             "elongation": cT, "M": a["M"],
             "grad_v": a["grad_v"] if solved else nan22, "sigma": a["sigma"] if solved else nan22,
             "Dr": a["Dr"] if solved else nan22,
@@ -123,6 +135,7 @@ class Simulation:
             "area": float(a["area"]), "min_eig_M": chk.min_eigenvalue,
             "det_M_min": chk.det_min, "det_M_max": chk.det_max,
             "newton_iterations": int(its), "cutbacks": int(cutbacks),
+            **regions,
         }
 
     def _check(self, t: float) -> None:
@@ -141,15 +154,27 @@ class Simulation:
             raise SimulationError(f"a mesh cell inverted at t = {t:.6g} near x = ({x}) (Lagrangian frame): "
                                   "reduce time.dt or refine the mesh")
 
-    def run(self, out: Path, force: bool = False, progress: bool = True) -> RunSummary:
+    def initial_shape(self) -> SampledShape | None:
+        """The initial M from [initial] (None: isotropic M0 I)."""
+        ini = self.scene.data["initial"]
+        if ini["M"] != "file":
+            return None
+        path = Path(ini["file"])
+        return shape_from_file(path if path.is_absolute() else self.base_dir / path)
+
+    def run(self, out: Path, force: bool = False, progress: bool = True,
+            observers: Sequence[Callable[["Simulation", float, int], None]] = ()) -> RunSummary:
+        """Integrate to time.t_end writing into ``out``; each observer is called as
+        ``observer(simulation, t, step)`` at t = 0 and after every accepted step."""
         comm = self.comm
         s = self.scene.data
         tcfg = s["time"]
         t_end, dt0 = tcfg["t_end"], tcfg["dt"]
+        shape = self.initial_shape()  # before touching the output directory: a bad file loses nothing
         prepare_directory(out, comm, force)
         _configure_logging(out / "run.log", comm)
         pb = self.problem
-        pb.set_initial(s["model"]["M0"])
+        pb.set_initial(s["model"]["M0"], shape)
         info = self._info()
         log.info("epimech %s, DOLFINx %s, %d rank(s), %d dofs, scheme %s, dt %g, t_end %g",
                  __version__, dolfinx.__version__, comm.size, pb.num_dofs, self.scheme, dt0, t_end)
@@ -162,7 +187,7 @@ class Simulation:
         interval = s["output"]["interval"]
         t, step, its_total, cut_total = 0.0, 0, 0, 0
         dt, dt_prev = dt0, None
-        breakpoints = sorted(b for b in self.loading.breakpoints if 0 < b < t_end)
+        breakpoints = sorted(b for b in [*self.loading.breakpoints, *tcfg["breakpoints"]] if 0 < b < t_end)
         step_times: list[float] = []
         wall0 = time.perf_counter()
         bar = _progress(progress and comm.rank == 0, t_end)
@@ -171,6 +196,8 @@ class Simulation:
             if series:
                 series.append(self._row(0.0, 0.0, 0, 0, solved=False))
             self._write_fields(fields, 0.0)
+            for obs in observers:
+                obs(self, 0.0, 0)
             while t < t_end * (1 - 1e-12):
                 h = min(dt, t_end - t)
                 nxt = next((b for b in breakpoints if b > t * (1 + 1e-12) + 1e-14), None)
@@ -205,6 +232,8 @@ class Simulation:
                     series.append(self._row(t, h, res.iterations, cut, solved=True))
                 if interval and step % interval == 0:
                     self._write_fields(fields, t)
+                for obs in observers:
+                    obs(self, t, step)
                 dt_prev = h
                 dt = min(dt0, 2 * h) if cut else dt
                 if bar:
@@ -246,6 +275,11 @@ class Simulation:
             "compile_time": self.setup_time,
             "command": " ".join(sys.argv),
         }
+
+
+def _angle(cT: np.ndarray) -> float:
+    """Major-axis angle of a (mean) elongation tensor c Theta."""
+    return 0.5 * math.atan2(cT[0, 1], cT[0, 0])
 
 
 def _progress(enabled: bool, total: float):
