@@ -101,17 +101,18 @@ def build_boundaries(domain: Domain, W: dolfinx.fem.FunctionSpace, iv: int, entr
 
 
 def pressure_pin(W: dolfinx.fem.FunctionSpace, ip: int) -> dolfinx.fem.DirichletBC:
-    """p = 0 at one dof (the pressure level is otherwise free when no boundary is natural)."""
+    """p = 0 at one dof (the pressure level is otherwise free when no boundary is natural).
+
+    The dof is the pressure node with the lexicographically smallest (x, y) over all ranks: a node of
+    the mesh whatever its shape (the corner of the bounding box need not be one).
+    """
     sub = W.sub(ip)
     Vp, _ = sub.collapse()
-    mesh = W.mesh
-    x0 = mesh.geometry.x[:, :2].min(axis=0) if mesh.geometry.x.size else np.zeros(2)
-    gx0 = mesh.comm.allreduce(x0, op=_min_op())
-    dofs = dolfinx.fem.locate_dofs_geometrical((sub, Vp), lambda x: np.isclose(x[0], gx0[0]) & np.isclose(x[1], gx0[1]))
+    nloc = Vp.dofmap.index_map.size_local
+    xs = Vp.tabulate_dof_coordinates()[:nloc, :2]
+    local = tuple(map(float, xs[np.lexsort((xs[:, 1], xs[:, 0]))[0]])) if nloc else (np.inf, np.inf)
+    gx0 = min(W.mesh.comm.allgather(local))
+    dofs = dolfinx.fem.locate_dofs_geometrical(
+        (sub, Vp), lambda x: np.isclose(x[0], gx0[0], rtol=0, atol=1e-13) & np.isclose(x[1], gx0[1], rtol=0, atol=1e-13))
     zero = dolfinx.fem.Function(Vp)
     return dolfinx.fem.dirichletbc(zero, dofs, sub)
-
-
-def _min_op():
-    from mpi4py import MPI
-    return MPI.MIN

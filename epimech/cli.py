@@ -13,6 +13,7 @@ import sys
 #: Modules that provide a command (``add_parser``), in the order of ``epimech --help``.
 COMMAND_MODULES: tuple[str, ...] = (
     "epimech.commands.run",
+    "epimech.commands.mesh",
 )
 
 

@@ -88,13 +88,13 @@ class LagrangianFrame:
             return np.inf, np.zeros(2)
         r = a / self._area0
         i = int(np.argmin(r))
-        p = self.mesh.geometry.x[self.mesh.geometry.dofmap[i]]
+        p = self.mesh.geometry.x[self.mesh.geometry.dofmaps[0][i]]
         return float(r[i]), p.mean(axis=0)[:2]
 
 
 def _geometry_to_dofs(mesh: dolfinx.mesh.Mesh, V1: dolfinx.fem.FunctionSpace) -> np.ndarray:
     """For each geometry node, the P1 dof at the same vertex (both numberings are per cell)."""
-    gdofs = mesh.geometry.dofmap
+    gdofs = mesh.geometry.dofmaps[0]
     vdofs = V1.dofmap.list
     n = mesh.geometry.x.shape[0]
     out = np.full(n, -1, dtype=np.int64)
@@ -107,7 +107,7 @@ def _geometry_to_dofs(mesh: dolfinx.mesh.Mesh, V1: dolfinx.fem.FunctionSpace) ->
 def _signed_areas(mesh: dolfinx.mesh.Mesh) -> np.ndarray:
     """Twice the signed area of each owned (affine) triangle."""
     nloc = mesh.topology.index_map(mesh.topology.dim).size_local
-    p = mesh.geometry.x[mesh.geometry.dofmap[:nloc]]
+    p = mesh.geometry.x[mesh.geometry.dofmaps[0][:nloc]]
     return (p[:, 1, 0] - p[:, 0, 0]) * (p[:, 2, 1] - p[:, 0, 1]) - (p[:, 2, 0] - p[:, 0, 0]) * (p[:, 1, 1] - p[:, 0, 1])
 
 

@@ -104,7 +104,7 @@ class Simulation:
         self.fields = []
         for name, V, e in spec:
             f = dolfinx.fem.Function(V, name=name)
-            self.fields.append((f, dolfinx.fem.Expression(e, V.element.interpolation_points)))
+            self.fields.append((f, dolfinx.fem.Expression(ufl.as_ufl(e), V.element.interpolation_points, comm=mesh.comm)))
         self.setup_time = time.perf_counter() - t0
 
     # ------------------------------------------------------------------------------------

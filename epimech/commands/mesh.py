@@ -1,0 +1,85 @@
+"""``epimech mesh (SCENE.toml | --shape SHAPE) [--set geometry.key=value ...] [--out DIR]``.
+
+Builds the scene's domain (or a shape with default sizes) and writes ``DIR/mesh.xdmf`` (mesh, cell
+tags 'regions', facet tags 'boundaries'), ``DIR/tags.json`` (tag names -> ids, region areas,
+boundary lengths) and ``DIR/mesh.png`` (cells coloured by region, boundaries by name).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("mesh", help="build and preview a scene's mesh and its named tags", description=__doc__,
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("scene", type=Path, nargs="?", default=None, help="scene TOML file (its [geometry] is used)")
+    p.add_argument("--shape", default=None, help="a geometry.shape instead of a scene (e.g. wing, disk, channel)")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="geometry.KEY=VALUE",
+                   help="override a scene key (TOML value syntax), repeatable")
+    p.add_argument("--out", type=Path, default=Path("mesh"), help="output directory (default: ./mesh)")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from mpi4py import MPI
+
+    from ..errors import EpimechError
+    from ..scene import load_scene
+
+    comm = MPI.COMM_WORLD
+    try:
+        if (args.scene is None) == (args.shape is None):
+            raise EpimechError("give either a scene file or --shape SHAPE")
+        if args.scene is not None:
+            scene = load_scene(args.scene, args.overrides)
+        else:
+            scene = load_scene(raw={"geometry": {"shape": args.shape}}, overrides=args.overrides)
+        summary = write_mesh_preview(scene, args.out, comm)
+    except EpimechError as e:
+        if comm.rank == 0:
+            print(f"epimech: error: {e}", file=sys.stderr)
+        return 2
+    if comm.rank == 0:
+        print(json.dumps(summary, indent=2))
+        print(f"epimech: mesh written to {args.out}/mesh.xdmf, mesh.png, tags.json")
+    return 0
+
+
+def write_mesh_preview(scene, out: Path, comm) -> dict:
+    """Build the scene's domain and write mesh.xdmf, tags.json and mesh.png into ``out`` (collective)."""
+    from .. import _dolfinx  # noqa: F401
+    import dolfinx
+
+    from geometry import build_domain
+
+    from ..plotting import plot_domain, tag_summary
+
+    base = scene.path.parent if scene.path is not None else Path.cwd()
+    domain = build_domain(scene["geometry"], comm, base_dir=base)
+    if comm.rank == 0:
+        out.mkdir(parents=True, exist_ok=True)
+    comm.barrier()
+    mesh = domain.mesh
+    mesh.name = "mesh"
+    mesh.topology.create_connectivity(mesh.topology.dim - 1, mesh.topology.dim)
+    with dolfinx.io.XDMFFile(comm, str(out / "mesh.xdmf"), "w") as f:
+        f.write_mesh(mesh)
+        for tags in (domain.cell_tags, domain.facet_tags):
+            if tags is not None:
+                f.write_meshtags(tags, mesh.geometry)
+    sizes = tag_summary(domain)
+    summary = {
+        "shape": domain.info.get("shape"), "cells": mesh.topology.index_map(2).size_global,
+        "vertices": mesh.topology.index_map(0).size_global,
+        "regions": {n: {"id": i, "area": sizes["regions"].get(n)} for n, i in domain.regions.items()},
+        "boundaries": {n: {"id": i, "length": sizes["boundaries"].get(n)} for n, i in domain.boundaries.items()},
+        "info": domain.info,
+    }
+    if comm.rank == 0:
+        (out / "tags.json").write_text(json.dumps(summary, indent=2) + "\n")
+    plot_domain(domain, out / "mesh.png", title=f"{summary['shape']}: {summary['cells']} cells")
+    return summary

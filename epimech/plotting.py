@@ -1,0 +1,152 @@
+"""Pictures of meshes and cell fields (matplotlib, drawn on rank 0 from data gathered over ranks).
+
+Every ``gather_*`` function is collective and returns the gathered data on rank 0 (None elsewhere);
+the ``plot_*`` functions only draw on a matplotlib Axes.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from pathlib import Path
+
+import numpy as np
+
+from . import _dolfinx  # noqa: F401
+import dolfinx
+from mpi4py import MPI
+
+from geometry import Domain
+
+
+def _gather(comm: MPI.Comm, local: np.ndarray) -> np.ndarray | None:
+    parts = comm.gather(local, root=0)
+    return np.concatenate(parts) if comm.rank == 0 else None
+
+
+def owned_cells(mesh: dolfinx.mesh.Mesh) -> np.ndarray:
+    return np.arange(mesh.topology.index_map(mesh.topology.dim).size_local, dtype=np.int32)
+
+
+def gather_triangles(mesh: dolfinx.mesh.Mesh) -> np.ndarray | None:
+    """(cells, 3, 2) vertex coordinates of every cell (owned cells of each rank, rank order)."""
+    x = mesh.geometry.x[:, :2]
+    dm = mesh.geometry.dofmaps[0][owned_cells(mesh)][:, :3]
+    return _gather(mesh.comm, x[dm])
+
+
+def gather_cell_values(mesh: dolfinx.mesh.Mesh, values: np.ndarray) -> np.ndarray | None:
+    """Per-cell values (local cells first) in the order of :func:`gather_triangles`."""
+    return _gather(mesh.comm, np.asarray(values)[: len(owned_cells(mesh))])
+
+
+def cell_regions(domain: Domain) -> np.ndarray:
+    """Region tag of every local cell (0: untagged)."""
+    n = domain.mesh.topology.index_map(2).size_local
+    out = np.zeros(n, dtype=np.int32)
+    if domain.cell_tags is not None:
+        idx = domain.cell_tags.indices < n
+        out[domain.cell_tags.indices[idx]] = domain.cell_tags.values[idx]
+    return out
+
+
+def gather_boundary_segments(domain: Domain) -> dict[str, np.ndarray] | None:
+    """Boundary name -> (facets, 2, 2) segment end points (owned facets)."""
+    mesh = domain.mesh
+    fdim = mesh.topology.dim - 1
+    mesh.topology.create_connectivity(fdim, 0)
+    nf = mesh.topology.index_map(fdim).size_local
+    vx = dolfinx.mesh.entities_to_geometry(mesh, fdim, np.arange(nf, dtype=np.int32))
+    x = mesh.geometry.x[:, :2]
+    out = {}
+    for name in domain.boundaries:
+        f = domain.boundary_facets(name)
+        f = f[f < nf]
+        out[name] = _gather(mesh.comm, x[vx[f][:, :2]] if len(f) else np.zeros((0, 2, 2)))
+    return out if mesh.comm.rank == 0 else None
+
+
+def plot_cells(ax, tris: np.ndarray, values: np.ndarray, cmap: str = "viridis", label: str = "",
+               vmin: float | None = None, vmax: float | None = None, edges: bool = False):
+    """Flat-shaded cells coloured by ``values``; returns the collection (for a colour bar)."""
+    from matplotlib.collections import PolyCollection
+
+    pc = PolyCollection(tris, array=np.asarray(values), cmap=cmap, edgecolors="0.3" if edges else "face",
+                        linewidths=0.15 if edges else 0.4)
+    pc.set_clim(vmin, vmax)
+    ax.add_collection(pc)
+    ax.set_aspect("equal")
+    ax.autoscale_view()
+    if label:
+        ax.figure.colorbar(pc, ax=ax, label=label, shrink=0.8)
+    return pc
+
+
+def plot_bars(ax, tris: np.ndarray, c: np.ndarray, theta: np.ndarray, spacing: float,
+              scale: float | None = None, color: str = "k") -> None:
+    """Cell-elongation bars: length proportional to c, along theta, one per ``spacing`` x ``spacing`` box."""
+    from matplotlib.collections import LineCollection
+
+    ctr = tris.mean(axis=1)
+    key = np.floor(ctr / spacing).astype(np.int64)
+    _, first = np.unique(key, axis=0, return_index=True)
+    cmax = float(np.max(c)) if len(c) else 0.0
+    s = scale if scale is not None else (0.9 * spacing / cmax if cmax > 0 else 0.0)
+    half = 0.5 * s * c[first]
+    d = np.stack([np.cos(theta[first]), np.sin(theta[first])], axis=1) * half[:, None]
+    p = ctr[first]
+    ax.add_collection(LineCollection(np.stack([p - d, p + d], axis=1), colors=color, linewidths=1.0))
+
+
+def plot_domain(domain: Domain, path: str | Path, title: str = "") -> None:
+    """PNG of the mesh: cells coloured by region, boundaries as coloured lines with a legend (collective)."""
+    tris = gather_triangles(domain.mesh)
+    reg = gather_cell_values(domain.mesh, cell_regions(domain))
+    segs = gather_boundary_segments(domain)
+    if domain.mesh.comm.rank != 0:
+        return
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.collections import LineCollection, PolyCollection
+    from matplotlib.patches import Patch
+
+    fig, ax = plt.subplots(figsize=(7, 4.5), dpi=110)
+    names = {v: k for k, v in domain.regions.items()}
+    pastel = plt.get_cmap("Pastel1")
+    colours = {tag: pastel(i % 9) for i, tag in enumerate(sorted(names))}
+    facec = [colours.get(int(r), (0.9, 0.9, 0.9, 1.0)) for r in reg]
+    ax.add_collection(PolyCollection(tris, facecolors=facec, edgecolors="0.35", linewidths=0.25))
+    handles = [Patch(facecolor=colours[t], edgecolor="0.35", label=f"region {names[t]} ({t})") for t in sorted(names)]
+    strong = plt.get_cmap("tab10")
+    for i, (name, s) in enumerate(sorted(segs.items())):
+        col = strong(i % 10)
+        ax.add_collection(LineCollection(s, colors=[col], linewidths=2.5))
+        handles.append(plt.Line2D([], [], color=col, lw=2.5, label=f"{name} ({domain.boundaries[name]})"))
+    ax.set_aspect("equal")
+    ax.autoscale_view()
+    ax.legend(handles=handles, loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8, frameon=False)
+    ax.set_title(title or f"{len(tris)} cells")
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
+def tag_summary(domain: Domain) -> dict[str, Mapping[str, float]]:
+    """Region areas and boundary lengths by name (collective)."""
+    import ufl
+
+    mesh = domain.mesh
+    out: dict[str, dict[str, float]] = {"regions": {}, "boundaries": {}}
+    one = dolfinx.fem.Constant(mesh, 1.0)
+    if domain.cell_tags is not None:
+        dx = ufl.Measure("dx", domain=mesh, subdomain_data=domain.cell_tags)
+        for name, tag in domain.regions.items():
+            a = dolfinx.fem.assemble_scalar(dolfinx.fem.form(one * dx(tag)))
+            out["regions"][name] = mesh.comm.allreduce(a, op=MPI.SUM)
+    if domain.facet_tags is not None:
+        ds = ufl.Measure("ds", domain=mesh, subdomain_data=domain.facet_tags)
+        for name, tag in domain.boundaries.items():
+            a = dolfinx.fem.assemble_scalar(dolfinx.fem.form(one * ds(tag)))
+            out["boundaries"][name] = mesh.comm.allreduce(a, op=MPI.SUM)
+    return out
