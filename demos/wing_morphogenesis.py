@@ -164,7 +164,7 @@ def plot_maps(path: Path, snaps: list[dict], spacing: float) -> None:
     for ax in axes.ravel():
         ax.set_xticks([])
         ax.set_yticks([])
-    fig.savefig(path)
+    fig.savefig(path, bbox_inches="tight")
     plt.close(fig)
 
 

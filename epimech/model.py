@@ -77,6 +77,11 @@ class Fluxes:
     sigma_p: Expr
     Dr: Expr
 
+    def stress(self, p: Expr | None = None) -> Expr:
+        """Total stress sigma = sigma_e + sigma_p (Eq. 11), minus p I where a pressure is given."""
+        s = self.sigma_e + self.sigma_p
+        return s - p * I2 if p is not None else s
+
     @property
     def Ds(self) -> Expr:
         """D_s = D - D_r (Eq. 1)."""
@@ -116,9 +121,7 @@ class TissueModel:
 
     def stress(self, L: Expr, M: Expr, p: Expr | None = None) -> Expr:
         """Total stress sigma = sigma_e + sigma_p (Eq. 11), minus p I in the incompressible model."""
-        f = self.fluxes(L, M)
-        s = f.sigma_e + f.sigma_p
-        return s - p * I2 if (self.incompressible and p is not None) else s
+        return self.fluxes(L, M).stress(p if self.incompressible else None)
 
     def shape_rate(self, L: Expr, M: Expr) -> Expr:
         """dM/dt = (L - D_r) M + M (L - D_r)^T (Eq. 2), D_r from Eq. 16."""

@@ -102,7 +102,7 @@ class StepProblem:
         self.L = L = frame.velocity_gradient(v)
         rate = (sc.a1 * M1 + sc.a0 * M0 + sc.am * Mm) / sc.dt
         self.fluxes = fl = self.model.fluxes(L, M_e)
-        self.sigma = fl.sigma_e + fl.sigma_p - (p * ufl.Identity(2) if p is not None else 0)
+        self.sigma = fl.stress(p)
 
         # boundary conditions
         self.boundaries: Boundaries = build_boundaries(

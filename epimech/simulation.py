@@ -36,7 +36,7 @@ from .loading import build_loading, merged_boundaries
 from .output import FieldWriter, SeriesWriter, prepare_directory, write_json
 from .problem import StepProblem
 from .scene import Scene
-from .tensors import I2, dev, shape_anisotropy
+from .tensors import dev, shape_anisotropy
 
 log = logging.getLogger("epimech")
 
@@ -84,7 +84,7 @@ class Simulation:
         L = ufl.grad(v)
         self.diagnostic_model = pb.model_at(ufl.SpatialCoordinate(mesh), pb.sc.t + pb.sc.dt)
         fl = self.diagnostic_model.fluxes(L, M1)
-        sigma = fl.sigma_e + fl.sigma_p - (p * I2 if p is not None else 0)
+        sigma = fl.stress(p)
         c, theta, cT = elongation_tensor(M1)
         from .couplings import entropy_production
         self.quantities = {"c": c, "elongation": cT, "M": M1, "grad_v": L, "sigma": sigma, "Dr": fl.Dr,

@@ -101,12 +101,13 @@ def test_region_eta1_relaxes_slower_by_the_predicted_factor(tmp_path):
 
 @pytest.mark.mpi
 def test_expression_parameter_equals_constant(tmp_path):
-    """eta1 and nu1 as expressions of x and t that equal constants reproduce the constant run."""
+    """eta1 and nu1 as expressions of x, Y (initial position) and t that equal constants reproduce the
+    constant run."""
     base = {"geometry": {"nx": 4, "ny": 4}, "loading": {"type": "stretch", "rate": 1.0, "ratio": 1.5},
             "time": {"t_end": 0.2, "dt": 0.05}, "output": {"interval": 0}}
     const = {**base, "model": {**PASSIVE, "eta1": 2.0, "nu1": 0.1}}
     expr = {**base, "model": {**PASSIVE, "eta1": "2 * (1 + x * x) / (1 + x * x)",
-                              "nu1": "0.1 * exp(t - t) * (2 + cos(y)) / (2 + cos(y))"}}
+                              "nu1": "0.1 * exp(t - t) * (2 + cos(Y)) / (2 + cos(Y))"}}
     _, o1 = _run(tmp_path, "const", const)
     sim2, o2 = _run(tmp_path, "expr", expr)
     assert "eta1" not in sim2.problem.coefficients.constants  # compiled as an expression
@@ -152,6 +153,13 @@ def test_zero_values_stay_out_of_the_forms():
     active = sim.problem.model.info["active"]
     assert "xi" not in active and "zeta2" not in active and "eta1" in active
     assert not sim.problem.coefficients.fields
+    # a region table of the signal angle is a field; an all-equal table is a number
+    raw = {"geometry": WING, "model": {**PASSIVE, "zetaQ": 1.0, "dmu": {"hinge": 0.5, "blade": 0.5}},
+           "signal": {"phi": {"hinge": 0.0}}}
+    cf = Simulation(load_scene(raw=raw), MPI.COMM_SELF).problem.coefficients
+    assert set(cf.fields) == {"signal.phi"} and "dmu" in cf.constants
+    phi = cf.fields["signal.phi"].x.array
+    assert set(np.round(phi, 12)) == {0.0, round(math.pi / 2, 12)}  # the blade takes the default pi/2
 
 
 def test_errors_name_the_problem(tmp_path):

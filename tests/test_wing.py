@@ -1,0 +1,68 @@
+"""The wing demo scene: PD elongation then relaxation, and the same answer on 1 and 2 ranks."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+SCENE = ROOT / "demos" / "scenes" / "wing.toml"
+#: a coarse, short version of the demo: the whole contraction (t < 1), then 0.4 of relaxation
+COARSE = ["geometry.mesh_size=0.35", "geometry.refine=[]", "time.dt=0.1", "time.t_end=1.4"]
+KEYS = ("t", "c", "area", "regions/blade/c", "regions/blade/theta", "regions/hinge/c", "regions/blade/sigma",
+        "regions/hinge/Dr", "M")
+
+RUN = """
+import sys
+from pathlib import Path
+from mpi4py import MPI
+from epimech.scene import load_scene
+from epimech.simulation import Simulation
+sim = Simulation(load_scene(sys.argv[1], sys.argv[3:]), MPI.COMM_WORLD)
+sim.run(Path(sys.argv[2]), progress=False)
+"""
+
+
+def _read(out: Path) -> dict[str, np.ndarray]:
+    with h5py.File(out / "series.h5") as f:
+        return {k: f[k][:] for k in KEYS}
+
+
+def _mpiexec() -> str | None:
+    exe = Path(sys.executable).with_name("mpiexec")
+    return str(exe) if exe.exists() else shutil.which("mpiexec")
+
+
+def test_wing_elongates_along_pd_and_agrees_on_1_and_2_ranks(tmp_path):
+    mpiexec = _mpiexec()
+    if mpiexec is None:
+        pytest.skip("no mpiexec")
+    env = {k: v for k, v in os.environ.items() if not k.startswith(("PMI_", "PMIX_", "HYDRA_", "MPI_"))}
+    env["OMP_NUM_THREADS"] = "1"
+    script = tmp_path / "run.py"
+    script.write_text(RUN)
+    outs = {}
+    for n in (1, 2):
+        outs[n] = tmp_path / f"np{n}"
+        cmd = [mpiexec, "-n", str(n), sys.executable, str(script), str(SCENE), str(outs[n]), *COARSE]
+        r = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=300)
+        assert r.returncode == 0, r.stderr[-3000:]
+    a, b = _read(outs[1]), _read(outs[2])
+    for k in KEYS:
+        np.testing.assert_allclose(b[k], a[k], rtol=1e-7, atol=1e-9, err_msg=k)
+    # physics: blade cells elongate along PD (theta = 0) while the hinge contracts (t < 1), then relax
+    t, c, th = a["t"], a["regions/blade/c"], a["regions/blade/theta"]
+    i_hold = int(np.argmin(abs(t - 1.0)))
+    assert t[i_hold] == pytest.approx(1.0)  # the breakpoint of the scene is hit exactly
+    assert np.all(np.diff(c[: i_hold + 1]) > 0) and np.all(np.diff(c[i_hold:]) < 0)
+    assert c[i_hold] > 0.1 and np.max(np.abs(th[1:])) < 0.02
+    assert a["regions/hinge/c"][i_hold] > c[i_hold]  # the narrow hinge is stretched most
+    # incompressible up to the P1 mesh motion of the P2 velocity: O(h^2), 0.9 % at this h, 0.1 % in the demo
+    assert abs(a["area"][-1] / a["area"][0] - 1) < 1.5e-2
