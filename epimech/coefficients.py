@@ -90,7 +90,12 @@ class CoefficientFactory:
 
     def region_field(self, name: str, table: Mapping[str, Any], default: float | None,
                      check: bool = True) -> float | Expr:
-        """A DG0 field with one value per region (cell tags); unlisted regions take ``default``."""
+        """A DG0 field with one value per region (cell tags); unlisted regions take ``default``.
+
+        A field is made once per scene key and shared by every factory made by :meth:`with_configuration`.
+        """
+        if name in self.fields:
+            return self.fields[name]
         d = self.domain
         ids = {r: d.region_id(r) for r in table}  # GeometryError names an unknown region
         values = {r: self._checked(name, float(x), check) for r, x in table.items()}
