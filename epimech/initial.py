@@ -7,6 +7,11 @@ File format (HDF5, docs/geometry.md), version 1:
   squared mesh units (cell area = pi sqrt(det M));
 - optional attribute ``format = "epimech-shape-samples"``.
 
+An XDMF file with a nodal (P1) field named ``M`` is read too: the 2x2 tensor field (9 padded
+components as DOLFINx writes it, 4, or 3 = (Mxx, Mxy, Myy)) at the last time it holds, its mesh
+nodes being the sample points; e.g. ``fields.xdmf`` of an earlier run (a restart from its final
+shapes, on its final configuration).
+
 The samples are interpolated linearly on their Delaunay triangulation (scipy), so a field that is
 linear in x is reproduced exactly and the interpolant of SPD samples is SPD (a convex combination);
 points outside the samples' convex hull take the nearest sample.
@@ -14,6 +19,7 @@ points outside the samples' convex hull take the nearest sample.
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import h5py
@@ -45,11 +51,59 @@ def write_shape_samples(path: str | Path, points: np.ndarray, M: np.ndarray) -> 
         f.create_dataset("M", data=M)
 
 
+def _xdmf_shape_samples(path: Path) -> tuple[np.ndarray, np.ndarray]:
+    """(points, M) of the last nodal field 'M' in an XDMF file (the mesh nodes and their values)."""
+    import xml.etree.ElementTree as ET
+
+    def h5_data(item: ET.Element) -> np.ndarray:
+        fname, _, dset = (item.text or "").strip().partition(":")
+        with h5py.File(path.parent / fname, "r") as f:
+            return np.asarray(f[dset][...], dtype=float)
+
+    try:
+        root = ET.parse(path).getroot()
+    except (ET.ParseError, OSError) as e:
+        raise InitialShapeError(f"initial shape file '{path}' is not a readable XDMF file: {e}") from None
+    domain = root.find("Domain")
+    meshes = [g for g in (domain if domain is not None else []) if g.tag == "Grid"
+              and g.get("GridType", "Uniform") == "Uniform"]
+    holders = [g for g in root.iter("Grid") if g.find("Attribute[@Name='M']") is not None]
+    if not holders:
+        raise InitialShapeError(f"XDMF file '{path}' has no field named 'M'")
+    g = holders[-1]
+    attr = g.find("Attribute[@Name='M']")
+    if attr.get("Center", "Node") != "Node":
+        raise InitialShapeError(f"XDMF file '{path}': field 'M' is not nodal (write a P1 field)")
+    geom = g.find("Geometry")
+    if geom is None:  # DOLFINx points to the mesh's grid with an xi:include, by name or by position
+        inc = next((e for e in g if e.tag.endswith("include")), None)
+        ptr = inc.get("xpointer", "") if inc is not None else ""
+        if (m := re.search(r"Grid\[@Name='([^']*)'\]", ptr)) is not None:
+            mesh = next((x for x in meshes if x.get("Name") == m.group(1)), None)
+        elif (m := re.search(r"Grid\[@GridType='Uniform'\]\[(\d+)\]", ptr)) is not None:
+            k = int(m.group(1)) - 1
+            mesh = meshes[k] if k < len(meshes) else None
+        else:
+            mesh = None
+        geom = mesh.find("Geometry") if mesh is not None else None
+    if geom is None:
+        raise InitialShapeError(f"XDMF file '{path}': cannot find the geometry of field 'M'")
+    pts, vals = h5_data(geom.find("DataItem")), h5_data(attr.find("DataItem"))
+    comps = {9: [0, 1, 3], 4: [0, 1, 3], 3: [0, 1, 2]}  # DOLFINx pads 2x2 as (m00, m01, m10, m11, 0, ...)
+    if vals.ndim != 2 or vals.shape[1] not in comps or len(vals) != len(pts):
+        raise InitialShapeError(f"XDMF file '{path}': field 'M' has shape {vals.shape}; expected one "
+                                f"symmetric 2x2 tensor per node ({len(pts)} nodes)")
+    return pts[:, :2], vals[:, comps[vals.shape[1]]]
+
+
 def read_shape_samples(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
-    """(points (n, 2), M (n, 3)) from a shape-sample file, checked (finite, SPD, enough points)."""
+    """(points (n, 2), M (n, 3)) from a shape-sample file (HDF5, or XDMF with a nodal field M),
+    checked (finite, SPD)."""
     path = Path(path)
     if not path.is_file():
         raise InitialShapeError(f"initial shape file '{path}' does not exist")
+    if path.suffix.lower() == ".xdmf":
+        return _check_samples(path, *_xdmf_shape_samples(path))
     try:
         with h5py.File(path, "r") as f:
             missing = [k for k in ("points", "M") if k not in f]
@@ -67,6 +121,11 @@ def read_shape_samples(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
         M = np.stack([M[:, 0, 0], 0.5 * (M[:, 0, 1] + M[:, 1, 0]), M[:, 1, 1]], axis=1)
     if M.shape != (n, 3):
         raise InitialShapeError(f"'{path}': M has shape {M.shape}, expected ({n}, 3) or ({n}, 2, 2)")
+    return _check_samples(path, pts, M)
+
+
+def _check_samples(path: Path, pts: np.ndarray, M: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    n = len(pts)
     if n < 1 or not (np.all(np.isfinite(pts)) and np.all(np.isfinite(M))):
         raise InitialShapeError(f"'{path}': no samples, or NaN/Inf in points or M")
     det = M[:, 0] * M[:, 2] - M[:, 1] ** 2

@@ -148,7 +148,8 @@ SCHEMA: dict[str, dict[str, Key]] = {
                  "samples in initial.file, interpolated linearly; format in docs/geometry.md)",
                  choices=("isotropic", "file")),
         "file": Key((str,), "", "initial.M = 'file': HDF5 file with datasets points (n, 2) and M (n, 3) = "
-                    "(Mxx, Mxy, Myy), relative to the scene file"),
+                    "(Mxx, Mxy, Myy), or an XDMF file with a nodal field M (last time), relative to the "
+                    "scene file"),
     },
     "time": {
         "t_end": Key((float,), 1.0, "end time (units of the scene, tau_r = 1 in the demos)", check=_positive),

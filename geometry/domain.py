@@ -82,6 +82,7 @@ def rectangle(comm: MPI.Comm, length: float, height: float, nx: int, ny: int,
     im = mesh.topology.index_map(tdim)
     cells = np.arange(im.size_local + im.num_ghosts, dtype=np.int32)
     ctags = dolfinx.mesh.meshtags(mesh, tdim, cells, np.ones(len(cells), dtype=np.int32))
+    tags.name, ctags.name = "boundaries", "regions"
     return Domain(mesh, tags, ctags, names, {"tissue": 1},
                   {"shape": "rectangle", "mesher": "structured", "length": length, "height": height,
                    "nx": nx, "ny": ny})

@@ -213,3 +213,16 @@ def test_initial_shape_round_trips_through_the_file(tmp_path):
     sim.scene.data["initial"]["file"] = path2
     pb.set_initial(M0, sim.initial_shape())
     assert COMM.allreduce(float(np.max(np.abs(pb.M_n.x.array - ref))), op=MPI.MAX) < 1e-12
+    # an XDMF P1 tensor field M (as in a run's fields.xdmf), written at two times: the last one is read
+    P1t = dolfinx.fem.functionspace(sim.domain.mesh, ("Lagrange", 1, (2, 2)))
+    Mt = dolfinx.fem.Function(P1t, name="M")
+    path3 = COMM.bcast(str(tmp_path / "M.xdmf") if COMM.rank == 0 else None)
+    with dolfinx.io.XDMFFile(COMM, path3, "w") as f:
+        f.write_mesh(sim.domain.mesh)
+        Mt.interpolate(lambda x: np.tile([[1.0], [0.0], [0.0], [1.0]], x.shape[1]))
+        f.write_function(Mt, 0.0)
+        Mt.interpolate(lambda x: (lambda m: np.vstack([m[0], m[1], m[1], m[2]]))(linear(x)))
+        f.write_function(Mt, 1.0)
+    sim.scene.data["initial"]["file"] = path3
+    pb.set_initial(M0, sim.initial_shape())
+    assert COMM.allreduce(float(np.max(np.abs(pb.M_n.x.array - ref))), op=MPI.MAX) < 1e-12

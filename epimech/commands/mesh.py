@@ -68,8 +68,9 @@ def write_mesh_preview(scene, out: Path, comm) -> dict:
     mesh.topology.create_connectivity(mesh.topology.dim - 1, mesh.topology.dim)
     with dolfinx.io.XDMFFile(comm, str(out / "mesh.xdmf"), "w") as f:
         f.write_mesh(mesh)
-        for tags in (domain.cell_tags, domain.facet_tags):
+        for tags, name in ((domain.cell_tags, "regions"), (domain.facet_tags, "boundaries")):
             if tags is not None:
+                tags.name = name
                 f.write_meshtags(tags, mesh.geometry)
     sizes = tag_summary(domain)
     summary = {
