@@ -25,12 +25,9 @@ import ufl
 
 from geometry import Domain, GeometryError
 
-from .expressions import ExpressionError, names_in, to_ufl
+from .expressions import FIELD_NAMES, ExpressionError, names_in, to_ufl
 from .parameters import DEFAULTS, PARAMETER_NAMES, check_parameter
 from .tensors import Expr, direction, signal_tensor
-
-#: Names an expression may use to vary in space or time.
-FIELD_NAMES = ("x", "y", "X", "Y", "t")
 
 
 class CoefficientFactory:

@@ -87,6 +87,11 @@ class Fluxes:
         """D_s = D - D_r (Eq. 1)."""
         return self.D - self.Dr
 
+    def stress(self, p: Expr | None = None) -> Expr:
+        """Total stress sigma = sigma_e + sigma_p (Eq. 11), minus p I where a pressure exists."""
+        s = self.sigma_e + self.sigma_p
+        return s if p is None else s - p * I2
+
 
 @dataclass
 class TissueModel:

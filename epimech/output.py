@@ -2,7 +2,8 @@
 
 - ``run.json``: resolved scene, versions, ranks, dofs, steps, timings, Newton iterations;
 - ``series.h5``: one row per step of area averages (datasets ``t``, ``dt``, ``c``, ``theta``,
-  ``M`` (n,2,2), ``grad_v`` (n,2,2), ``sigma`` (n,2,2), ``newton_iterations``, ...);
+  ``M`` (n,2,2), ``grad_v`` (n,2,2), ``sigma`` (n,2,2), ``newton_iterations``, ...), and per region
+  r of the mesh the group ``regions/<r>/`` (``area``, ``c``, ``theta``, ``elongation``, ``sigma``, ``Dr``);
 - ``fields.xdmf`` (+ ``.h5``): v, p, M, c, theta, sigma, D_r on the (moving) mesh;
 - ``run.log``: the log of the run.
 
@@ -63,17 +64,23 @@ def default_directory(name: str) -> Path:
 
 
 def _jsonable(x: Any) -> Any:
+    if isinstance(x, np.ndarray):
+        return _jsonable(x.tolist())
     if isinstance(x, dict):
         return {k: _jsonable(v) for k, v in x.items()}
     if isinstance(x, (list, tuple)):
         return [_jsonable(v) for v in x]
     if isinstance(x, float) and not np.isfinite(x):
         return str(x)
-    if isinstance(x, (np.floating, np.integer)):
+    if isinstance(x, (np.floating, np.integer, np.bool_)):
         return x.item()
     if isinstance(x, Path):
         return str(x)
     return x
+
+
+#: Public name: data made JSON-serialisable (arrays to lists, non-finite floats to strings).
+jsonable = _jsonable
 
 
 def write_json(path: Path, data: Mapping[str, Any], comm: MPI.Comm) -> None:

@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from .errors import EpimechError
+from .expressions import FIELD_NAMES, ExpressionError, check_expression
 from .parameters import PARAMETERS, ParameterError, check_parameter
 
 
@@ -85,6 +86,9 @@ def _model_keys() -> dict[str, Key]:
 
 
 BOUNDARY_TYPES = ("velocity", "traction", "free", "anchored")
+
+#: Constants a loading provides to the scene's expressions (epimech.loading).
+LOADING_CONSTANTS: dict[str, tuple[str, ...]] = {"none": (), "stretch": ("lam",)}
 
 SCHEMA: dict[str, dict[str, Key]] = {
     "scene": {
@@ -228,8 +232,14 @@ def _validate_table(section: str, table: Mapping[str, Any], keys: Mapping[str, K
     return out
 
 
-def _check_field(where: str, v: Any) -> None:
-    """A region table must map names to numbers (region names are checked against the mesh)."""
+def _check_field(where: str, v: Any, names: frozenset[str] = frozenset(FIELD_NAMES)) -> None:
+    """A region table must map names to numbers (region names are checked against the mesh); an
+    expression must parse and use only ``names`` and the expression functions."""
+    if isinstance(v, str):
+        try:
+            check_expression(v, names, where)
+        except ExpressionError as e:
+            raise SceneError(str(e)) from None
     if isinstance(v, dict):
         if not v:
             raise SceneError(f"'{where}' is an empty region table")
@@ -238,10 +248,10 @@ def _check_field(where: str, v: Any) -> None:
                 raise SceneError(f"'{where}.{r}' = {x!r}: a region table maps region names to numbers")
 
 
-def _check_model(model: dict[str, Any]) -> None:
+def _check_model(model: dict[str, Any], names: frozenset[str]) -> None:
     for p in PARAMETERS:
         v = model[p.name]
-        _check_field(f"model.{p.name}", v)
+        _check_field(f"model.{p.name}", v, names)
         values = v.values() if isinstance(v, dict) else [v]
         for x in values:
             if isinstance(x, str):
@@ -283,8 +293,9 @@ def validate(raw: Mapping[str, Any]) -> dict[str, Any]:
             data[section] = [_validate_table(section, e, keys, f"{section}[{i}]") for i, e in enumerate(entries)]
         else:
             data[section] = _validate_table(section, raw.get(section, {}), keys)
-    _check_model(data["model"])
-    _check_field("signal.phi", data["signal"]["phi"])
+    names = frozenset(FIELD_NAMES) | set(LOADING_CONSTANTS.get(data["loading"]["type"], ()))
+    _check_model(data["model"], names)
+    _check_field("signal.phi", data["signal"]["phi"], names)
     for j, t in enumerate(data["time"]["breakpoints"]):
         if isinstance(t, bool) or not isinstance(t, (int, float)) or not t > 0:
             raise SceneError(f"'time.breakpoints[{j}]' = {t!r}: a time > 0")

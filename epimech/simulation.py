@@ -31,12 +31,15 @@ from geometry import build_domain
 
 from .errors import EpimechError
 from .initial import SampledShape, shape_from_file
+from .couplings import entropy_production
 from .diagnostics import AreaAverages, check_shape
 from .loading import build_loading, merged_boundaries
 from .output import FieldWriter, SeriesWriter, prepare_directory, write_json
 from .problem import StepProblem
 from .scene import Scene
 from .tensors import dev, shape_anisotropy
+from .stepping import FixedStepControl, StepFailure
+from .timeschemes import weights
 
 log = logging.getLogger("epimech")
 
@@ -79,18 +82,24 @@ class Simulation:
         self.problem = pb = StepProblem(self.domain, s, entries, self.loading.constants, jit_options=jit_options)
         self.scheme = s["time"]["scheme"]
 
-        # end-of-step diagnostics on the current (moved) mesh, at t_n + dt (expressions too)
+        # Diagnostics. The state (M, c, theta, area) is averaged at the end of the step, on the moved
+        # mesh; the rates and stresses (grad v, sigma, D_r, T s_dot) are those the step solved for, at
+        # the scheme's evaluation point t_n + theta dt (t_{n+1/2} for the midpoint rule), averaged over
+        # the evaluation configuration before the mesh moves.
         v, p, M1 = pb.v, pb.p, pb.M1
-        L = ufl.grad(v)
-        self.diagnostic_model = pb.model_at(ufl.SpatialCoordinate(mesh), pb.sc.t + pb.sc.dt)
-        fl = self.diagnostic_model.fluxes(L, M1)
-        sigma = fl.stress(p)
         c, theta, cT = elongation_tensor(M1)
-        from .couplings import entropy_production
-        self.quantities = {"c": c, "elongation": cT, "M": M1, "grad_v": L, "sigma": sigma, "Dr": fl.Dr,
-                           "entropy_production": entropy_production(fl.D, fl.sigma_p, fl.sigma_e, fl.Dr)}
-        self.averages = AreaAverages(mesh, self.quantities)
+        self.state_averages = AreaAverages(mesh, {"c": c, "elongation": cT, "M": M1})
+        fl = pb.fluxes
+        self.rate_averages = AreaAverages(
+            mesh, {"grad_v": pb.L, "sigma": pb.sigma, "Dr": fl.Dr,
+                   "entropy_production": entropy_production(fl.D, fl.sigma_p, fl.sigma_e, fl.Dr)},
+            volume_factor=pb.frame.volume_factor())
         self.region_cells = {r: self.domain.region_cells(r) for r in self.domain.regions}
+        # fields: the step's v on the end-of-step mesh, with expressions of x, t evaluated there, at t_n + dt
+        end_model = pb.model_at(ufl.SpatialCoordinate(mesh), pb.sc.t + pb.sc.dt)
+        fl_end = end_model.fluxes(ufl.grad(v), M1)
+        sigma = fl_end.stress(p)
+        self.quantities = {"c": c, "elongation": cT, "M": M1, "sigma": sigma, "Dr": fl_end.Dr}
 
         # output fields
         P1 = dolfinx.fem.functionspace(mesh, ("Lagrange", 1))
@@ -98,13 +107,14 @@ class Simulation:
         P1t = dolfinx.fem.functionspace(mesh, ("Lagrange", 1, (2, 2)))
         DG0t = dolfinx.fem.functionspace(mesh, ("DG", 0, (2, 2)))
         spec = [("v", P1v, v), ("M", P1t, M1), ("c", P1, c), ("theta", P1, theta),
-                ("sigma", DG0t, sigma), ("Dr", DG0t, fl.Dr)]
+                ("sigma", DG0t, sigma), ("Dr", DG0t, fl_end.Dr)]
         if p is not None:
             spec.insert(1, ("p", P1, p))
         self.fields = []
         for name, V, e in spec:
             f = dolfinx.fem.Function(V, name=name)
-            self.fields.append((f, dolfinx.fem.Expression(ufl.as_ufl(e), V.element.interpolation_points, comm=mesh.comm)))
+            self.fields.append((f, dolfinx.fem.Expression(ufl.as_ufl(e), V.element.interpolation_points,
+                                                          comm=mesh.comm)))
         self.setup_time = time.perf_counter() - t0
 
     # ------------------------------------------------------------------------------------
@@ -113,25 +123,34 @@ class Simulation:
             f.interpolate(e)
         writer.write(t, [f for f, _ in self.fields])
 
-    def _row(self, t: float, dt: float, its: int, cutbacks: int, solved: bool) -> dict[str, Any]:
-        a = self.averages()
+    def _rates(self) -> dict[str, Any]:
+        """Rate/stress averages of the step just solved, over the domain and each region (call before
+        the mesh moves)."""
+        r = self.rate_averages()
+        out: dict[str, Any] = {"grad_v": r["grad_v"], "sigma": r["sigma"], "Dr": r["Dr"],
+                               "entropy_production": float(r["entropy_production"])}
+        for name, ar in self.rate_averages.by_region(self.region_cells).items():
+            out.update({f"regions/{name}/sigma": ar["sigma"], f"regions/{name}/Dr": ar["Dr"]})
+        return out
+
+    def _row(self, t: float, dt: float, t_eval: float, its: int, cutbacks: int,
+             rates: dict[str, Any] | None) -> dict[str, Any]:
+        a = self.state_averages()
         chk = check_shape(self.problem.M_n)
         cT = a["elongation"]
         nan22 = np.full((2, 2), np.nan)
+        if rates is None:  # the initial row: nothing solved yet
+            rates = {"grad_v": nan22, "sigma": nan22, "Dr": nan22, "entropy_production": np.nan}
+            rates.update({f"regions/{r}/{k}": nan22 for r in self.region_cells for k in ("sigma", "Dr")})
         regions: dict[str, Any] = {}
-        for r, ar in self.averages.by_region(self.region_cells).items():
-            regions.update({
-                f"regions/{r}/area": float(ar["area"]), f"regions/{r}/c": float(ar["c"]),
-                f"regions/{r}/theta": _angle(ar["elongation"]), f"regions/{r}/elongation": ar["elongation"],
-                f"regions/{r}/sigma": ar["sigma"] if solved else nan22, f"regions/{r}/Dr": ar["Dr"] if solved else nan22,
-            })
+        for r, ar in self.state_averages.by_region(self.region_cells).items():
+            regions.update({f"regions/{r}/area": float(ar["area"]), f"regions/{r}/c": float(ar["c"]),
+                            f"regions/{r}/theta": _angle(ar["elongation"]),
+                            f"regions/{r}/elongation": ar["elongation"]})
         return {
-            "t": t, "dt": dt, "c": float(a["c"]),
+            "t": t, "dt": dt, "t_eval": t_eval, "c": float(a["c"]),
             "theta": _angle(cT),
-            "elongation": cT, "M": a["M"],
-            "grad_v": a["grad_v"] if solved else nan22, "sigma": a["sigma"] if solved else nan22,
-            "Dr": a["Dr"] if solved else nan22,
-            "entropy_production": float(a["entropy_production"]) if solved else np.nan,
+            "elongation": cT, "M": a["M"], **rates,
             "area": float(a["area"]), "min_eig_M": chk.min_eigenvalue,
             "det_M_min": chk.det_min, "det_M_max": chk.det_max,
             "newton_iterations": int(its), "cutbacks": int(cutbacks),
@@ -185,28 +204,25 @@ class Simulation:
         series = SeriesWriter(out / "series.h5", comm, {"scene": self.scene.name}) if s["output"]["series"] else None
         fields = FieldWriter(out / "fields.xdmf", self.domain.mesh)
         interval = s["output"]["interval"]
-        t, step, its_total, cut_total = 0.0, 0, 0, 0
-        dt, dt_prev = dt0, None
-        breakpoints = sorted(b for b in [*self.loading.breakpoints, *tcfg["breakpoints"]] if 0 < b < t_end)
+        t, step, its_total = 0.0, 0, 0
+        dt_prev: float | None = None
+        control = FixedStepControl(dt0, t_end, [*self.loading.breakpoints, *tcfg["breakpoints"]],
+                                   tcfg["max_cutbacks"])
         step_times: list[float] = []
         wall0 = time.perf_counter()
         bar = _progress(progress and comm.rank == 0, t_end)
         status, error = "completed", None
         try:
             if series:
-                series.append(self._row(0.0, 0.0, 0, 0, solved=False))
+                series.append(self._row(0.0, 0.0, 0.0, 0, 0, None))
             self._write_fields(fields, 0.0)
             for obs in observers:
                 obs(self, 0.0, 0)
-            while t < t_end * (1 - 1e-12):
-                h = min(dt, t_end - t)
-                nxt = next((b for b in breakpoints if b > t * (1 + 1e-12) + 1e-14), None)
-                if nxt is not None and t + h > nxt:
-                    h = nxt - t
-                cut = 0
+            while not control.done(t):
+                h = control.propose(t)
                 ts = time.perf_counter()
                 while True:
-                    theta = 0.5 if self.scheme == "midpoint" else 1.0
+                    theta = weights(self.scheme, h, dt_prev).theta
                     self.loading.update(t + theta * h)
                     pb.prepare(t, h, dt_prev)
                     res = pb.solve()
@@ -214,28 +230,29 @@ class Simulation:
                     if res.converged:
                         break
                     pb.rollback()
-                    if cut >= tcfg["max_cutbacks"]:
-                        raise SimulationError(
-                            f"Newton (SNES) did not converge at t = {t:.6g} with dt = {h:.3g} after {cut} "
-                            f"cut-backs (reason {res.reason}, {res.iterations} iterations)")
-                    cut += 1
-                    cut_total += 1
-                    log.warning("t = %.6g: Newton failed (reason %d) with dt = %.3g; retrying with dt = %.3g",
-                                t, res.reason, h, h / 2)
-                    h /= 2
+                    why = f"Newton (SNES) did not converge (reason {res.reason}, {res.iterations} iterations)"
+                    try:
+                        h_new = control.reject(t, h, why)
+                    except StepFailure as e:
+                        raise SimulationError(str(e)) from None
+                    log.warning("t = %.6g: %s with dt = %.3g; retrying with dt = %.3g", t, why, h, h_new)
+                    h = h_new
+                cut = control.cuts
+                control.accept(t, h)
+                rates = self._rates() if series else None
                 pb.accept()
+                t_eval = t + theta * h
                 t += h
                 step += 1
                 step_times.append(time.perf_counter() - ts)
                 self._check(t)
                 if series:
-                    series.append(self._row(t, h, res.iterations, cut, solved=True))
+                    series.append(self._row(t, h, t_eval, res.iterations, cut, rates))
                 if interval and step % interval == 0:
                     self._write_fields(fields, t)
                 for obs in observers:
                     obs(self, t, step)
                 dt_prev = h
-                dt = min(dt0, 2 * h) if cut else dt
                 if bar:
                     bar.set_postfix_str(f"step {step}, Newton its {res.iterations}", refresh=False)
                     bar.update(h)
@@ -252,7 +269,7 @@ class Simulation:
             info.update({
                 "status": status, "error": error, "steps": step, "t_final": t, "wall_time": wall,
                 "time_per_step": float(np.mean(step_times)) if step_times else None,
-                "newton_iterations": its_total, "cutbacks": cut_total,
+                "newton_iterations": its_total, "cutbacks": control.total_cutbacks,
             })
             write_json(run_json, info, comm)
             if error:
@@ -260,7 +277,7 @@ class Simulation:
             else:
                 log.info("done: %d steps, %.3g s (%.3g s/step), %d Newton iterations; output in %s",
                          step, wall, info["time_per_step"] or 0.0, its_total, out)
-        return RunSummary(out, step, t, its_total, cut_total, info["wall_time"], info)
+        return RunSummary(out, step, t, its_total, control.total_cutbacks, info["wall_time"], info)
 
     def _info(self) -> dict[str, Any]:
         pb = self.problem
