@@ -15,6 +15,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "epimech.commands.run",
     "epimech.commands.stability",
     "epimech.commands.figures",
+    "epimech.commands.mesh",
     "epimech.commands.sweep",
 )
 

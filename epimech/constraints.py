@@ -140,10 +140,12 @@ class ReducedSystem:
         return self.Jr
 
 
-def periodic_x_ties(W: dolfinx.fem.FunctionSpace, fields: Sequence[SubPath], length: float) -> list[Tie]:
-    """u(x = L, y) = u(x = 0, y) for every scalar sub-space in ``fields``."""
+def periodic_x_ties(W: dolfinx.fem.FunctionSpace, fields: Sequence[SubPath], x0: float, x1: float) -> list[Tie]:
+    """u(x1, y) = u(x0, y) for every scalar sub-space in ``fields`` (the sides x = x0, x = x1 need
+    matching nodes, as on the structured rectangle)."""
+    length = x1 - x0
     tol = 1e-10 * max(length, 1.0)
-    return [Tie(path, path, lambda x: np.abs(x[:, 0] - length) < tol,
+    return [Tie(path, path, lambda x: np.abs(x[:, 0] - x1) < tol,
                 lambda x: np.column_stack([x[:, 0] - length, x[:, 1]]), 1.0, f"periodic x {path}")
             for path in fields]
 

@@ -26,6 +26,10 @@ FUNCTIONS: dict[str, Any] = {
     "pi": math.pi, "e": math.e,
 }
 
+#: Names a scene value (a model coefficient, the signal angle) may use to vary in space and time:
+#: the evaluation position x, y, the initial (material) position X, Y and the time t.
+FIELD_NAMES = ("x", "y", "X", "Y", "t")
+
 _ALLOWED_NODES = (ast.Expression, ast.BinOp, ast.UnaryOp, ast.Call, ast.Name, ast.Load, ast.Constant,
                   ast.Add, ast.Sub, ast.Mult, ast.Div, ast.Pow, ast.USub, ast.UAdd)
 
@@ -37,6 +41,21 @@ class ExpressionError(EpimechError, ValueError):
 def names_in(text: str) -> set[str]:
     """The free names an expression uses."""
     return {n.id for n in ast.walk(ast.parse(text, mode="eval")) if isinstance(n, ast.Name)}
+
+
+def check_expression(text: str, names: set[str] | frozenset[str], where: str) -> None:
+    """Syntax and free names of an expression (before any mesh exists); errors name ``where``."""
+    try:
+        tree = ast.parse(text, mode="eval")
+    except SyntaxError as e:
+        raise ExpressionError(f"'{where}' = {text!r} is not a valid expression ({e.msg})") from None
+    bad = [type(n).__name__ for n in ast.walk(tree) if not isinstance(n, _ALLOWED_NODES)]
+    if bad:
+        raise ExpressionError(f"'{where}' = {text!r}: '{bad[0]}' is not allowed in expressions")
+    unknown = sorted(names_in(text) - set(names) - set(FUNCTIONS))
+    if unknown:
+        raise ExpressionError(f"'{where}' = {text!r}: unknown name(s) {unknown}; an expression may use "
+                              f"{sorted(names)} and the functions {sorted(FUNCTIONS)}")
 
 
 def to_ufl(value: float | int | str, namespace: Mapping[str, Any], where: str = "expression") -> Expr:

@@ -124,6 +124,9 @@ class EulerianFrame:
         self.v = v
         self.supg = float(supg)
         self.X = ufl.SpatialCoordinate(mesh)
+        # P1 vectors on the fixed mesh (e.g. the position field X0 of scene expressions; in this frame
+        # the mesh position is not a material coordinate, so expressions of X see the fixed position)
+        self.V1 = dolfinx.fem.functionspace(mesh, ("Lagrange", 1, (2,)))
 
     def grad(self, f: Expr) -> Expr:
         return ufl.grad(f)

@@ -186,6 +186,9 @@ class HomogeneousRun(SceneRun):
         self.comm = comm
         s = scene.data
         self.scheme = s["time"]["scheme"]
+        if s["initial"]["M"] != "isotropic":
+            raise SimulationError(f"solver.kind = 'homogeneous' starts from M = M0 I; initial.M = "
+                                  f"{s['initial']['M']!r} needs solver.kind = 'fem'")
         if self.scheme not in SCHEMES:
             raise SimulationError(f"time.scheme = {self.scheme!r} is not known")
         # the loading's constants live on a one-cell mesh; their numbers are read each step

@@ -109,9 +109,10 @@ def stretch(mesh: dolfinx.mesh.Mesh, rate: float, ratio: float) -> Loading:
 def contraction_elongation(mesh: dolfinx.mesh.Mesh) -> Loading:
     """Active contraction-elongation of a free tissue (paper Sec. III B, Eqs. 24-29, Fig. 4).
 
-    All sides are traction-free, so the stress is zero (isotropic: p absorbs the rest). A free
-    body has rigid-body modes that no stress sees: the centre node is pinned (translations) and
-    d_x v_y = d_y v_x is imposed between the nodes at (3/4, 1/2) and (1/2, 3/4) of the box, as
+    All sides are traction-free (no boundary is named, so any geometry works), so the stress is zero
+    (isotropic: p absorbs the rest). A free body has rigid-body modes that no stress sees: the node
+    nearest the centre of the bounding box is pinned (translations) and d_x v_y = d_y v_x is imposed
+    between the nodes nearest (3/4, 1/2) and (1/2, 3/4) of the box, as
     v_y(3/4, 1/2) = v_x(1/2, 3/4) (rotation). Both conditions hold exactly for the uniform,
     rotation-free flow v = D (x - x_c), D symmetric, and stay so as the nodes move with it.
     As a uniform run: sigma = 0 and L_xy = L_yx.
@@ -119,8 +120,7 @@ def contraction_elongation(mesh: dolfinx.mesh.Mesh) -> Loading:
     hom = HomogeneousConstraints(velocity=((SKEW, 0.0),), stress=((XX, 0.0), (YY, 0.0), (XY, 0.0)))
     points = [PointConstraint((0.5, 0.5), 0), PointConstraint((0.5, 0.5), 1),
               PointConstraint((0.75, 0.5), 1, master=0, master_where=(0.5, 0.75))]
-    b = [{"name": n, "type": "free", "value": None} for n in ("left", "right", "bottom", "top")]
-    return Loading(b, {}, [], lambda t: None, {}, hom, points)
+    return Loading([], {}, [], lambda t: None, {}, hom, points)
 
 
 def shear(mesh: dolfinx.mesh.Mesh, sigma_b: float) -> Loading:

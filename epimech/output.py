@@ -2,7 +2,8 @@
 
 - ``run.json``: resolved scene, versions, ranks, dofs, steps, timings, Newton iterations;
 - ``series.h5``: one row per step of area averages (datasets ``t``, ``dt``, ``c``, ``theta``,
-  ``M`` (n,2,2), ``grad_v`` (n,2,2), ``sigma`` (n,2,2), ``newton_iterations``, ...);
+  ``M`` (n,2,2), ``grad_v`` (n,2,2), ``sigma`` (n,2,2), ``newton_iterations``, ...), and per region
+  r of the mesh the group ``regions/<r>/`` (``area``, ``c``, ``theta``, ``elongation``, ``sigma``, ``Dr``);
 - ``fields.xdmf`` (+ ``.h5``): v, p, M, c, theta, sigma, D_r on the (moving) mesh;
 - ``run.log``: the log of the run.
 

@@ -13,7 +13,7 @@ with f(M, L) = (L - D_r) M + M (L - D_r)^T. The Jacobian is UFL's exact derivati
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -91,12 +91,14 @@ class StepProblem:
         self.t_eval = sc.t_eval
         self.constants = dict(constants)
 
-        # the model, with every non-zero scalar coefficient as a Constant
-        self.coefficients = cf = CoefficientFactory(mesh, self.constants)
-        self.model = TissueModel.from_values(
-            cf.model_values(model_s), cf.constant, energy=model_s["energy"],
-            hexagon_factor=model_s["hexagon_factor"], incompressible=self.incompressible,
-            Q=cf.signal(scene["signal"]))
+        # the model, with every non-zero scalar coefficient as a Constant and every spatially varying
+        # one as a field; expressions see x = x_e, X = the initial position, t = t_eval
+        self.X0 = dolfinx.fem.Function(frame.V1, name="X0")
+        self.X0.interpolate(lambda x: x[:2])
+        self.coefficients = cf = CoefficientFactory(domain, self.constants, x=frame.position(), X=self.X0,
+                                                    t=self.t_eval)
+        self._scene_model, self._scene_signal = model_s, scene["signal"]
+        self.model = self._build_model(cf)
 
         # kinematics of the step
         M0 = symmetric_from_components(self.M_n)
@@ -122,7 +124,8 @@ class StepProblem:
                                  "mesh would be sheared by the flow)")
             fields = [(sp.iv, 0), (sp.iv, 1)] + ([(sp.ip,)] if self.incompressible else []) + \
                      [(sp.iM, j) for j in range(3)]
-            ties += periodic_x_ties(W, fields, scene["geometry"]["length"])
+            lo, hi = self._bounding_box()
+            ties += periodic_x_ties(W, fields, lo[0], hi[0])
             self.constraint_info["periodic"] = "x"
 
         # residual
@@ -131,6 +134,9 @@ class StepProblem:
         dx = ufl.Measure("dx", domain=mesh, metadata={"quadrature_degree": q})
         Je = frame.volume_factor()
         R = ufl.inner(self.sigma, frame.grad(wt)) * Je * dx
+        f_ex = self.model.external_force(v)
+        if f_ex is not None:
+            R -= ufl.inner(f_ex, wt) * Je * dx
         if domain.facet_tags is not None and self.boundaries.traction:
             ds = ufl.Measure("ds", domain=mesh, subdomain_data=domain.facet_tags, metadata={"quadrature_degree": q})
             for tag, tvec in self.boundaries.traction:
@@ -206,15 +212,30 @@ class StepProblem:
             self.constraint_info["reduced_dofs"] = red.n_red_global
             self.constraint_info.update(red.counts)
 
+    def _bounding_box(self) -> tuple[np.ndarray, np.ndarray]:
+        """Corners of the mesh's bounding box (over all ranks)."""
+        from mpi4py import MPI
+
+        x = self.domain.mesh.geometry.x[:, :2]
+        comm = self.domain.mesh.comm
+        lo = np.array(x.min(axis=0) if len(x) else np.full(2, np.inf), dtype=float)
+        hi = np.array(x.max(axis=0) if len(x) else np.full(2, -np.inf), dtype=float)
+        comm.Allreduce(MPI.IN_PLACE, lo, op=MPI.MIN)
+        comm.Allreduce(MPI.IN_PLACE, hi, op=MPI.MAX)
+        return lo, hi
+
     def _point_constraints(self, points: Sequence[PointConstraint], geometry: Mapping[str, Any]) -> tuple[list[Tie], dict[str, Any]]:
         """Zero velocity components at nodes (Dirichlet) and ties between two nodes (reduction)."""
         sp, W = self.space, self.space.W
-        size = np.array([geometry["length"], geometry["height"]])
         ties: list[Tie] = []
         info: dict[str, Any] = {"points": []}
+        if not points:
+            return ties, info
+        lo, hi = self._bounding_box()
+        size = hi - lo
         for pc in points:
             path = (sp.iv, pc.slave)
-            xs = nearest_dof_position(W, path, np.asarray(pc.where) * size)
+            xs = nearest_dof_position(W, path, lo + np.asarray(pc.where) * size)
             if pc.master is None:
                 sub = W.sub(sp.iv).sub(pc.slave)
                 Vj, _ = sub.collapse()
@@ -224,7 +245,7 @@ class StepProblem:
                 self.bcs.append(dolfinx.fem.dirichletbc(zero, dofs, sub))
                 info["points"].append({"v": pc.slave, "at": xs.tolist(), "value": 0.0})
                 continue
-            xm = nearest_dof_position(W, (sp.iv, pc.master), np.asarray(pc.master_where) * size)
+            xm = nearest_dof_position(W, (sp.iv, pc.master), lo + np.asarray(pc.master_where) * size)
             ties.append(Tie(path, (sp.iv, pc.master),
                             lambda x, xs=xs: np.isclose(x[:, 0], xs[0]) & np.isclose(x[:, 1], xs[1]),
                             lambda x, xm=xm: np.tile(xm, (len(x), 1)), 1.0,
@@ -238,10 +259,24 @@ class StepProblem:
         im = self.space.W.dofmap.index_map
         return im.size_global * self.space.W.dofmap.index_map_bs
 
-    def set_initial(self, M0: float) -> None:
-        """Isotropic M = M0 I, v = 0, p = 0."""
-        self.M_n.interpolate(lambda x: np.vstack([np.full(x.shape[1], M0), np.zeros(x.shape[1]),
-                                                  np.full(x.shape[1], M0)]))
+    def _build_model(self, cf: CoefficientFactory) -> TissueModel:
+        m = self._scene_model
+        return TissueModel.from_values(
+            cf.model_values(m), cf.constant, energy=m["energy"], hexagon_factor=m["hexagon_factor"],
+            incompressible=self.incompressible, Q=cf.signal(self._scene_signal))
+
+    def model_at(self, x: ufl.core.expr.Expr, t: ufl.core.expr.Expr) -> TissueModel:
+        """The same model with its expressions evaluated at position ``x`` and time ``t`` (diagnostics)."""
+        return self._build_model(self.coefficients.with_configuration(x, t))
+
+    def set_initial(self, M0: float, shape: Callable[[np.ndarray], np.ndarray] | None = None) -> None:
+        """v = 0, p = 0 and M = M0 I, or M = shape(x) ((3, n) values (Mxx, Mxy, Myy) at points x (3, n))."""
+        if shape is None:
+            self.M_n.interpolate(lambda x: np.vstack([np.full(x.shape[1], M0), np.zeros(x.shape[1]),
+                                                      np.full(x.shape[1], M0)]))
+        else:
+            self.M_n.interpolate(shape)
+        self.M_n.x.scatter_forward()
         self.M_nm1.x.array[:] = self.M_n.x.array
         self.w.x.array[:] = 0.0
         self._assign_M(self.M_n)

@@ -17,7 +17,7 @@ import math
 import platform
 import sys
 import time
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -32,6 +32,8 @@ from mpi4py import MPI
 from geometry import build_domain
 
 from .errors import EpimechError
+from .initial import SampledShape, shape_from_file
+from .couplings import entropy_production
 from .diagnostics import AreaAverages, check_shape
 from .loading import Loading, build_loading, merged_boundaries
 from .output import FieldWriter, SeriesWriter, prepare_directory, write_json
@@ -85,6 +87,9 @@ class SceneRun:
     newton_label = "Newton (SNES)"  # how failures name the nonlinear solver
 
     # --- to be provided by a solver ---------------------------------------------------
+    def load_inputs(self) -> None:
+        """Read input files the run needs (before the output directory is touched: a bad file loses nothing)."""
+
     def set_initial(self) -> None:
         raise NotImplementedError
 
@@ -120,12 +125,15 @@ class SceneRun:
         return ""
 
     # --- the time loop ----------------------------------------------------------------
-    def run(self, out: Path, force: bool = False, progress: bool = True, quiet: bool = False) -> RunSummary:
-        """Integrate to time.t_end (or a steady state) writing into ``out``; ``quiet``: log to run.log only."""
+    def run(self, out: Path, force: bool = False, progress: bool = True, quiet: bool = False,
+            observers: Sequence[Callable[[Any, float, int], None]] = ()) -> RunSummary:
+        """Integrate to time.t_end (or a steady state) writing into ``out``; ``quiet``: log to run.log
+        only; each observer is called as ``observer(run, t, step)`` at t = 0 and after every accepted step."""
         comm = self.comm
         s = self.scene.data
         tcfg = s["time"]
         t_end, dt0, steady_tol = tcfg["t_end"], tcfg["dt"], tcfg["steady_tol"]
+        self.load_inputs()
         prepare_directory(out, comm, force)
         _configure_logging(out / "run.log", comm, stderr=not quiet)
         self.set_initial()
@@ -142,7 +150,8 @@ class SceneRun:
         interval = s["output"]["interval"]
         t, step, its_total = 0.0, 0, 0
         dt_prev: float | None = None
-        control = FixedStepControl(dt0, t_end, self.loading.breakpoints, tcfg["max_cutbacks"])
+        control = FixedStepControl(dt0, t_end, [*self.loading.breakpoints, *tcfg["breakpoints"]],
+                                   tcfg["max_cutbacks"])
         breakpoints = control.breakpoints
         step_times: list[float] = []
         wall0 = time.perf_counter()
@@ -152,6 +161,8 @@ class SceneRun:
             if series:
                 series.append(self.row(0.0, 0.0, 0.0, 0, 0, solved=False))
             self.write_fields(fields, 0.0)
+            for obs in observers:
+                obs(self, 0.0, 0)
             while not control.done(t):
                 h = control.propose(t)
                 ts = time.perf_counter()
@@ -182,6 +193,8 @@ class SceneRun:
                     series.append(self.row(t, h, t_eval, res.iterations, cut, solved=True))
                 if interval and step % interval == 0:
                     self.write_fields(fields, t)
+                for obs in observers:
+                    obs(self, t, step)
                 dt_prev = h
                 if bar:
                     bar.set_postfix_str(f"step {step}, Newton its {res.iterations}", refresh=False)
@@ -236,7 +249,7 @@ def state_row(t: float, dt: float, t_eval: float, its: int, cutbacks: int, *, c:
     nan22 = np.full((2, 2), np.nan)
     return {
         "t": t, "dt": dt, "t_eval": t_eval, "c": float(c),
-        "theta": 0.5 * math.atan2(elongation[0, 1], elongation[0, 0]),
+        "theta": _angle(elongation),
         "elongation": elongation, "M": M,
         "grad_v": step["grad_v"] if step else nan22, "sigma": step["sigma"] if step else nan22,
         "Dr": step["Dr"] if step else nan22,
@@ -255,7 +268,8 @@ class Simulation(SceneRun):
         self.scene = scene
         self.comm = comm
         s = scene.data
-        self.domain = build_domain(s["geometry"], comm)
+        self.base_dir = scene.path.parent if scene.path is not None else Path.cwd()
+        self.domain = build_domain(s["geometry"], comm, base_dir=self.base_dir)
         mesh = self.domain.mesh
         self.loading = build_loading(s["loading"], mesh)
         entries = merged_boundaries(self.loading, s["boundary"], s["loading"]["type"])
@@ -271,40 +285,57 @@ class Simulation(SceneRun):
                                         points=self.loading.points, periodic_x=self.loading.periodic_x)
         self.scheme = s["time"]["scheme"]
 
-        # end-of-step state on the current (moved) mesh
+        # Diagnostics. The state (M, c, theta, area) is averaged at the end of the step, on the moved
+        # mesh; the rates and stresses (grad v, sigma, D_r, T s_dot) are those the step solved for, at
+        # the scheme's evaluation point t_n + theta dt (t_{n+1/2} for the midpoint rule), averaged over
+        # the evaluation configuration before the mesh moves.
         v, p, M1 = pb.v, pb.p, pb.M1
         c, theta, cT = elongation_tensor(M1)
-        self.averages = AreaAverages(mesh, {"c": c, "elongation": cT, "M": M1})
-        # the step's fluxes where the scheme evaluated them (configuration x_e, state M_e), so that
-        # the averages are those the force balance holds for
+        self.state_averages = AreaAverages(mesh, {"c": c, "elongation": cT, "M": M1})
         fl = pb.fluxes
-        from .couplings import entropy_production
-        self.step_averages = AreaAverages(
+        self.rate_averages = AreaAverages(
             mesh, {"grad_v": pb.L, "sigma": pb.sigma, "Dr": fl.Dr,
                    "entropy_production": entropy_production(fl.D, fl.sigma_p, fl.sigma_e, fl.Dr)},
             volume_factor=pb.frame.volume_factor())
-        self._step: dict[str, Any] | None = None
+        self.region_cells = {r: self.domain.region_cells(r) for r in self.domain.regions}
+        self._rates: dict[str, Any] | None = None
+        self._shape: SampledShape | None = None
+        # fields: the step's v on the end-of-step mesh, with expressions of x, t evaluated there, at t_n + dt
+        end_model = pb.model_at(ufl.SpatialCoordinate(mesh), pb.sc.t + pb.sc.dt)
+        fl_end = end_model.fluxes(ufl.grad(v), M1)
+        sigma = fl_end.stress(p)
+        self.quantities = {"c": c, "elongation": cT, "M": M1, "sigma": sigma, "Dr": fl_end.Dr}
 
-        # output fields (end-of-step state; v of the step)
-        fl1 = pb.model.fluxes(ufl.grad(v), M1)
-        sigma = fl1.stress(p)
+        # output fields
         P1 = dolfinx.fem.functionspace(mesh, ("Lagrange", 1))
         P1v = dolfinx.fem.functionspace(mesh, ("Lagrange", 1, (2,)))
         P1t = dolfinx.fem.functionspace(mesh, ("Lagrange", 1, (2, 2)))
         DG0t = dolfinx.fem.functionspace(mesh, ("DG", 0, (2, 2)))
         spec = [("v", P1v, v), ("M", P1t, M1), ("c", P1, c), ("theta", P1, theta),
-                ("sigma", DG0t, sigma), ("Dr", DG0t, fl1.Dr)]
+                ("sigma", DG0t, sigma), ("Dr", DG0t, fl_end.Dr)]
         if p is not None:
             spec.insert(1, ("p", P1, p))
         self.fields = []
         for name, V, e in spec:
             f = dolfinx.fem.Function(V, name=name)
-            self.fields.append((f, dolfinx.fem.Expression(e, V.element.interpolation_points)))
+            self.fields.append((f, dolfinx.fem.Expression(ufl.as_ufl(e), V.element.interpolation_points,
+                                                          comm=mesh.comm)))
         self.setup_time = time.perf_counter() - t0
 
     # ------------------------------------------------------------------------------------
+    def load_inputs(self) -> None:
+        self._shape = self.initial_shape()
+
+    def initial_shape(self) -> SampledShape | None:
+        """The initial M from [initial] (None: isotropic M0 I)."""
+        ini = self.scene.data["initial"]
+        if ini["M"] != "file":
+            return None
+        path = Path(ini["file"])
+        return shape_from_file(path if path.is_absolute() else self.base_dir / path)
+
     def set_initial(self) -> None:
-        self.problem.set_initial(self.scene["model"]["M0"])
+        self.problem.set_initial(self.scene["model"]["M0"], self._shape)
         if self.companion is not None:
             self.companion.set_initial()
 
@@ -324,7 +355,7 @@ class Simulation(SceneRun):
             self.companion.rollback()
 
     def accept(self) -> None:
-        self._step = self.step_averages()  # before the mesh moves: on x_e
+        self._rates = self.rates()  # before the mesh moves: on x_e
         self.problem.accept()
         if self.companion is not None:
             self.companion.accept()
@@ -340,10 +371,32 @@ class Simulation(SceneRun):
             f.interpolate(e)
         writer.write(t, [f for f, _ in self.fields])
 
+    def rates(self) -> dict[str, Any]:
+        """Rate/stress averages of the step just solved, over the domain and each region (call before
+        the mesh moves)."""
+        r = self.rate_averages()
+        out: dict[str, Any] = {"grad_v": r["grad_v"], "sigma": r["sigma"], "Dr": r["Dr"],
+                               "entropy_production": float(r["entropy_production"])}
+        for name, ar in self.rate_averages.by_region(self.region_cells).items():
+            out.update({f"regions/{name}/sigma": ar["sigma"], f"regions/{name}/Dr": ar["Dr"]})
+        return out
+
     def row(self, t: float, dt: float, t_eval: float, its: int, cutbacks: int, solved: bool) -> dict[str, Any]:
-        a = self.averages()
-        return state_row(t, dt, t_eval, its, cutbacks, c=a["c"], elongation=a["elongation"], M=a["M"],
-                         step=self._step if solved else None, area=a["area"], shape=check_shape(self.problem.M_n))
+        a = self.state_averages()
+        rates = self._rates if solved else None
+        if rates is None:  # the initial row: nothing solved yet
+            nan22 = np.full((2, 2), np.nan)
+            rates = {f"regions/{r}/{k}": nan22 for r in self.region_cells for k in ("sigma", "Dr")}
+        regions: dict[str, Any] = {}
+        for r, ar in self.state_averages.by_region(self.region_cells).items():
+            regions.update({f"regions/{r}/area": float(ar["area"]), f"regions/{r}/c": float(ar["c"]),
+                            f"regions/{r}/theta": _angle(ar["elongation"]),
+                            f"regions/{r}/elongation": ar["elongation"]})
+        row = state_row(t, dt, t_eval, its, cutbacks, c=a["c"], elongation=a["elongation"], M=a["M"],
+                        step=self._rates if solved else None, area=a["area"], shape=check_shape(self.problem.M_n))
+        row.update({k: v for k, v in rates.items() if k.startswith("regions/")})
+        row.update(regions)
+        return row
 
     def check(self, t: float) -> None:
         chk = check_shape(self.problem.M_n)
@@ -373,6 +426,11 @@ class Simulation(SceneRun):
             "pressure_pinned": pb.pressure_pinned, "constraints": pb.constraint_info,
             "petsc_options": pb.petsc_options,
         }
+
+
+def _angle(cT: np.ndarray) -> float:
+    """Major-axis angle of a (mean) elongation tensor c Theta."""
+    return 0.5 * math.atan2(cT[0, 1], cT[0, 0])
 
 
 def _progress(enabled: bool, total: float):

@@ -39,7 +39,7 @@ def run(path: str, overrides: list[str], out: Path) -> tuple[dict, dict]:
     series = None
     if comm.rank == 0:
         with h5py.File(out / "series.h5") as f:
-            series = {k: f[k][:] for k in f}
+            series = {k: f[k][:] for k in f if isinstance(f[k], h5py.Dataset)}
         series["run"] = json.loads((out / "run.json").read_text())
     return scene, comm.bcast(series, root=0)
 
@@ -74,7 +74,7 @@ def _run_serial(path: str, overrides: list[str], out: Path) -> tuple[dict, dict]
     scene = load_scene(path, overrides)
     run_loaded(scene, out, progress=False, comm=MPI.COMM_SELF)
     with h5py.File(out / "series.h5") as f:
-        series = {k: f[k][:] for k in f}
+        series = {k: f[k][:] for k in f if isinstance(f[k], h5py.Dataset)}
     return scene, series
 
 

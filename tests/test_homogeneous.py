@@ -24,7 +24,7 @@ def run(path, overrides, out):
     scene = load_scene(path, overrides)
     summary = run_loaded(scene, out, progress=False)
     with h5py.File(out / "series.h5") as f:
-        series = {k: f[k][:] for k in f}
+        series = {k: f[k][:] for k in f if isinstance(f[k], h5py.Dataset)}
     return scene, summary, series
 
 
