@@ -1,4 +1,4 @@
-"""Command line: ``epimech <command> ...``.
+"""epimech: continuum epithelial mechanics (Ishihara, Marcq & Sugimura 2017) on DOLFINx.
 
 Each command lives in its own module exposing ``add_parser(subparsers)`` (which registers the
 command and sets ``func``); this file only lists them.
