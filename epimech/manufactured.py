@@ -34,13 +34,11 @@ from mpi4py import MPI
 from geometry import build_domain
 
 from . import kinematics
-from .coefficients import CoefficientFactory
 from .model import TissueModel
 from .problem import StepProblem
 from .scene import SCHEMA, load_scene
-from .simulation import make_control
 from .sources import Sources
-from .stepping import take_step
+from .stepping import make_control, take_step
 from .tensors import Expr, symmetric_from_components
 
 M0 = 1.0 / math.pi
@@ -260,12 +258,11 @@ def run(nx: int, dt: float, t_end: float, scheme: str = "midpoint", M_degree: in
                                        petsc_options, reuse_jacobian))
     s = scene.data
     domain = build_domain(s["geometry"], comm)
-    model = CoefficientFactory(domain.mesh).tissue_model(s)  # the scene's model, as the problem builds it
     pb = StepProblem(domain, s, dirichlet_entries(exact), {}, jit_options=jit_options,
-                     sources=sources(model, exact))
+                     sources=lambda model: sources(model, exact))  # from the problem's own model
     err = ErrorForms(pb, exact)
     t0 = dolfinx.fem.Constant(domain.mesh, 0.0)  # (a Constant binds a uniform M to the mesh)
-    pb.set_initial(exact.shape(ufl.SpatialCoordinate(domain.mesh), t0))
+    pb.set_initial(M0, exact.shape(ufl.SpatialCoordinate(domain.mesh), t0))
     control = make_control(s["time"], scheme, [], comm)
     control.start(0.0, pb.state)
     setup = time.perf_counter() - start

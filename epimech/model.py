@@ -77,6 +77,11 @@ class Fluxes:
     sigma_p: Expr
     Dr: Expr
 
+    def stress(self, p: Expr | None = None) -> Expr:
+        """Total stress sigma = sigma_e + sigma_p (Eq. 11), minus p I where a pressure is given."""
+        s = self.sigma_e + self.sigma_p
+        return s - p * I2 if p is not None else s
+
     @property
     def Ds(self) -> Expr:
         """D_s = D - D_r (Eq. 1)."""
@@ -126,6 +131,11 @@ class TissueModel:
     def shape_rate(self, L: Expr, M: Expr) -> Expr:
         """dM/dt = (L - D_r) M + M (L - D_r)^T (Eq. 2), D_r from Eq. 16."""
         return kinematics.shape_rate(M, L, self.fluxes(L, M).Dr)
+
+    def external_force(self, v: Expr) -> Expr | None:
+        """f_ex = -xi v, substrate friction in the force balance div sigma = -f_ex (Eq. 17); None if xi = 0."""
+        xi = self.coefficients.get("xi")
+        return None if xi is None else -xi * v
 
     def entropy_production(self, L: Expr, M: Expr) -> Expr:
         f = self.fluxes(L, M)

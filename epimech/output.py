@@ -2,7 +2,8 @@
 
 - ``run.json``: resolved scene, versions, ranks, dofs, steps, timings, Newton iterations;
 - ``series.h5``: one row per step of area averages (datasets ``t``, ``dt``, ``c``, ``theta``,
-  ``M`` (n,2,2), ``grad_v`` (n,2,2), ``sigma`` (n,2,2), ``newton_iterations``, ...);
+  ``M`` (n,2,2), ``grad_v`` (n,2,2), ``sigma`` (n,2,2), ``newton_iterations``, ...), and per region
+  r of the mesh the group ``regions/<r>/`` (``area``, ``c``, ``theta``, ``elongation``, ``sigma``, ``Dr``);
 - ``fields.xdmf`` (+ ``.h5``): v, p, M, c, theta, sigma, D_r on the (moving) mesh;
 - ``run.log``: the log of the run.
 
@@ -33,8 +34,8 @@ class OutputError(EpimechError, RuntimeError):
     """The output directory cannot be used."""
 
 
-def prepare_directory(path: Path, comm: MPI.Comm, force: bool = False) -> Path:
-    """Create ``path``; refuse an existing one unless ``force`` (then it is emptied)."""
+def prepare_directory(path: Path, comm: MPI.Comm, force: bool = False, marker: str = "run.json") -> Path:
+    """Create ``path``; refuse an existing one unless ``force`` (then it is emptied if it holds ``marker``)."""
     err = None
     if comm.rank == 0:
         try:
@@ -42,9 +43,9 @@ def prepare_directory(path: Path, comm: MPI.Comm, force: bool = False) -> Path:
                 if not force:
                     raise OutputError(f"output directory '{path}' already exists; choose another --out or "
                                       "pass --force to overwrite it")
-                if not (path / "run.json").exists() and any(path.iterdir()):
-                    raise OutputError(f"'{path}' exists and does not look like an epimech run directory "
-                                      "(no run.json); refusing to empty it even with --force")
+                if not (path / marker).exists() and any(path.iterdir()):
+                    raise OutputError(f"'{path}' exists and does not look like an epimech output directory "
+                                      f"(no {marker}); refusing to empty it even with --force")
                 shutil.rmtree(path)
             path.mkdir(parents=True)
         except OutputError as e:
@@ -63,17 +64,23 @@ def default_directory(name: str) -> Path:
 
 
 def _jsonable(x: Any) -> Any:
+    if isinstance(x, np.ndarray):
+        return _jsonable(x.tolist())
     if isinstance(x, dict):
         return {k: _jsonable(v) for k, v in x.items()}
     if isinstance(x, (list, tuple)):
         return [_jsonable(v) for v in x]
     if isinstance(x, float) and not np.isfinite(x):
         return str(x)
-    if isinstance(x, (np.floating, np.integer)):
+    if isinstance(x, (np.floating, np.integer, np.bool_)):
         return x.item()
     if isinstance(x, Path):
         return str(x)
     return x
+
+
+#: Public name: data made JSON-serialisable (arrays to lists, non-finite floats to strings).
+jsonable = _jsonable
 
 
 def write_json(path: Path, data: Mapping[str, Any], comm: MPI.Comm) -> None:
@@ -84,17 +91,37 @@ def write_json(path: Path, data: Mapping[str, Any], comm: MPI.Comm) -> None:
 
 
 class SeriesWriter:
-    """Append-only HDF5 table, one row per step; the file is closed after each row (kill-safe)."""
+    """Append-only HDF5 table, one row per step; the file is closed after each row (kill-safe).
 
-    def __init__(self, path: Path, comm: MPI.Comm, attrs: Mapping[str, Any] | None = None) -> None:
+    ``buffered``: rows are kept in memory and written by :meth:`close` (for runs whose steps take
+    microseconds, where opening the file per row would dominate).
+    """
+
+    def __init__(self, path: Path, comm: MPI.Comm, attrs: Mapping[str, Any] | None = None,
+                 buffered: bool = False) -> None:
         self.path = path
         self.comm = comm
         self.created = False
         self.attrs = dict(attrs or {})
+        self.buffered = buffered
+        self._rows: list[Mapping[str, Any]] = []
 
     def append(self, row: Mapping[str, Any]) -> None:
         if self.comm.rank != 0:
             return
+        if self.buffered:
+            self._rows.append(dict(row))
+            return
+        self._write([row])
+
+    def close(self) -> None:
+        """Write buffered rows (nothing to do for an unbuffered writer)."""
+        if self.comm.rank == 0 and self._rows:
+            self._write(self._rows)
+            self._rows = []
+
+    def _write(self, rows: list[Mapping[str, Any]]) -> None:
+        row = rows[0]
         with h5py.File(self.path, "a") as f:
             if not self.created:
                 for k, v in self.attrs.items():
@@ -104,10 +131,11 @@ class SeriesWriter:
                     f.create_dataset(k, shape=(0, *a.shape), maxshape=(None, *a.shape), dtype=a.dtype,
                                      chunks=(64, *a.shape))
                 self.created = True
-            for k, v in row.items():
+            for k in row:
                 d = f[k]
-                d.resize(d.shape[0] + 1, axis=0)
-                d[-1] = v
+                n = d.shape[0]
+                d.resize(n + len(rows), axis=0)
+                d[n:] = np.asarray([r[k] for r in rows], dtype=d.dtype)
 
 
 class FieldWriter:

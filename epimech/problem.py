@@ -15,7 +15,7 @@ with f(M, L) = (L - D_r) M + M (L - D_r)^T. The Jacobian is UFL's exact derivati
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -32,13 +32,17 @@ from geometry import Domain
 from . import kinematics
 from .boundary import Boundaries, build_boundaries, pressure_pin
 from .coefficients import CoefficientFactory
+from .constraints import ReducedSystem, Tie, nearest_dof_position, periodic_x_ties
 from .frames import make_frame
 from .jacobian import JacobianReuse
 from .linear_solvers import MUMPS_OPTIONS, SchurFieldSplit, default_options
-from .sources import Sources
+from .sources import SourceFactory, Sources
+from .loading import PointConstraint
+from .scene import SceneError
+from .model import TissueModel
 from .spaces import MixedSpace, mixed_space
 from .tensors import components_from_symmetric, symmetric_from_components
-from .timeschemes import SchemeConstants
+from .timeschemes import SchemeConstants, evaluation_state, step_rate
 
 SNES_OPTIONS: dict[str, Any] = {
     "snes_type": "newtonls",
@@ -65,7 +69,8 @@ class StepProblem:
 
     def __init__(self, domain: Domain, scene: Mapping[str, Any], boundaries: list[dict[str, Any]],
                  constants: Mapping[str, dolfinx.fem.Constant], prefix: str = "epimech_",
-                 jit_options: dict | None = None, sources: Sources | None = None) -> None:
+                 jit_options: dict | None = None, points: Sequence[PointConstraint] = (),
+                 periodic_x: bool = False, sources: Sources | SourceFactory | None = None) -> None:
         mesh = domain.mesh
         self.domain = domain
         model_s = scene["model"]
@@ -84,20 +89,26 @@ class StepProblem:
 
         v, p, M1 = sp.split(self.w)
         self.v, self.p, self.M1 = v, p, M1
-        self.frame = frame = make_frame(disc["frame"], mesh, sc, v)
+        self.frame = frame = make_frame(disc["frame"], mesh, sc, v,
+                                        **({"supg": disc["supg"]} if disc["frame"] == "eulerian" else {}))
         self.t_eval = sc.t_eval
         self.constants = dict(constants)
 
-        # the model, with every non-zero scalar coefficient as a Constant
-        self.coefficients = cf = CoefficientFactory(mesh, self.constants)
-        self.model = cf.tissue_model(scene)
+        # the model, with every non-zero scalar coefficient as a Constant and every spatially varying
+        # one as a field; expressions see x = x_e, X = the initial position, t = t_eval
+        self.X0 = dolfinx.fem.Function(frame.V1, name="X0")
+        self.X0.interpolate(lambda x: x[:2])
+        self.coefficients = cf = CoefficientFactory(domain, self.constants, x=frame.position(), X=self.X0,
+                                                    t=self.t_eval)
+        self._scene_model, self._scene_signal = model_s, scene["signal"]
+        self.model = self._build_model(cf)
 
         # kinematics of the step
         M0 = symmetric_from_components(self.M_n)
         Mm = symmetric_from_components(self.M_nm1)
-        self.M_e = M_e = sc.theta * M1 + (1.0 - sc.theta) * M0
+        self.M_e = M_e = evaluation_state(sc, M1, M0)
         self.L = L = frame.velocity_gradient(v)
-        rate = (sc.a1 * M1 + sc.a0 * M0 + sc.am * Mm) / sc.dt
+        rate = step_rate(sc, M1, M0, Mm, sc.dt)
         self.fluxes = fl = self.model.fluxes(L, M_e)
         self.sigma = fl.stress(p)
 
@@ -109,6 +120,16 @@ class StepProblem:
         if self.incompressible and not self.boundaries.has_natural:
             self.bcs.append(pressure_pin(W, sp.ip))
             self.pressure_pinned = True
+        ties, self.constraint_info = self._point_constraints(points, scene["geometry"])
+        if periodic_x:
+            if disc["frame"] != "eulerian":
+                raise SceneError("a loading periodic in x needs discretisation.frame = 'eulerian' (a Lagrangian "
+                                 "mesh would be sheared by the flow)")
+            fields = [(sp.iv, 0), (sp.iv, 1)] + ([(sp.ip,)] if self.incompressible else []) + \
+                     [(sp.iM, j) for j in range(3)]
+            lo, hi = self._bounding_box()
+            ties += periodic_x_ties(W, fields, lo[0], hi[0])
+            self.constraint_info["periodic"] = "x"
 
         # residual
         wt, qt, Nt = sp.split_components(ufl.TestFunction(W))
@@ -117,6 +138,9 @@ class StepProblem:
         Je = frame.volume_factor()
         ds = ufl.Measure("ds", domain=mesh, subdomain_data=domain.facet_tags, metadata={"quadrature_degree": q})
         R = ufl.inner(self.sigma, frame.grad(wt)) * Je * dx
+        f_ex = self.model.external_force(v)
+        if f_ex is not None:
+            R -= ufl.inner(f_ex, wt) * Je * dx
         if domain.facet_tags is not None and self.boundaries.traction:
             for tag, tvec in self.boundaries.traction:
                 R -= ufl.inner(tvec, wt) * frame.surface_factor() * ds(tag)
@@ -124,6 +148,8 @@ class StepProblem:
             R -= qt * ufl.tr(L) * Je * dx
         Mrate = frame.material_rate(rate, M_e, v) - kinematics.shape_rate(M_e, L, fl.Dr)
         if sources is not None:
+            if callable(sources):
+                sources = sources(self.model)
             x_e, t_e = frame.position(), self.t_eval
             if sources.force is not None:
                 R -= ufl.inner(sources.force(x_e, t_e), wt) * Je * dx
@@ -133,7 +159,15 @@ class StepProblem:
                 n_e = frame.normal() if hasattr(frame, "normal") else ufl.FacetNormal(mesh)
                 for name, g in sources.traction.items():
                     R -= ufl.inner(g(x_e, t_e, n_e), wt) * frame.surface_factor() * ds(domain.boundary_id(name))
-        R += ufl.inner(components_from_symmetric(Mrate), Nt) * dx
+        R += ufl.inner(components_from_symmetric(Mrate), frame.shape_test(Nt, v)) * dx
+        # material entering a fixed mesh carries M_in (evaluated like M_e: theta M_in1 + (1-theta) M_in0)
+        self.M_in0 = dolfinx.fem.Constant(mesh, np.zeros(3))
+        self.M_in1 = dolfinx.fem.Constant(mesh, np.zeros(3))
+        M_in = evaluation_state(sc, symmetric_from_components(self.M_in1), symmetric_from_components(self.M_in0))
+        inflow = frame.inflow(components_from_symmetric(M_e - M_in), Nt, v)
+        if inflow is not None:
+            ds_all = ufl.Measure("ds", domain=mesh, metadata={"quadrature_degree": q})
+            R += inflow * ds_all
         self.residual = R
         self.jacobian = ufl.derivative(R, self.w, ufl.TrialFunction(W))
 
@@ -181,25 +215,117 @@ class StepProblem:
 
         self.snes.setFunction(residual, self.problem.b)
 
+        # constrained dofs (periodicity, rigid rotation): Newton on the reduced unknowns
+        self.reduced: ReducedSystem | None = None
+        if ties:
+            bc_dofs = np.unique(np.concatenate([bc.dof_indices()[0] for bc in self.bcs])) if self.bcs \
+                else np.zeros(0, dtype=np.int32)
+            self.reduced = red = ReducedSystem(W, ties, bc_dofs)
+            A, x, b = self.problem.A, self.problem.x, self.problem.b
+            jctx = {"u": self.w, "jacobian": self.problem.J, "preconditioner": None, "bcs": self.bcs}
+
+            def reduced_residual(snes: PETSc.SNES, xr: PETSc.Vec, fr: PETSc.Vec) -> None:
+                red.prolong(xr, x)
+                residual(snes, x, b)
+                red.P.multTranspose(b, fr)
+
+            def reduced_jacobian(snes: PETSc.SNES, xr: PETSc.Vec, Jr: PETSc.Mat, Pr: PETSc.Mat) -> None:
+                red.prolong(xr, x)
+                dolfinx.fem.petsc.assemble_jacobian(snes, x, A, A, **jctx)
+                red.reduce_matrix(A)
+
+            dolfinx.fem.petsc.assemble_jacobian(self.snes, x, A, A, **jctx)
+            Jr = red.reduce_matrix(A)
+            self.xr, self.fr = Jr.createVecRight(), Jr.createVecLeft()
+            self.snes = PETSc.SNES().create(mesh.comm)
+            self.snes.setOptionsPrefix(prefix)
+            self.snes.setFunction(reduced_residual, self.fr)
+            if linear == "fieldsplit":
+                raise SceneError("solver.linear = 'fieldsplit' does not handle tied dofs (periodic sides, a "
+                                 "rigid-rotation tie) yet: use solver.linear = 'mumps'")
+            self.jacobian_policy = JacobianReuse(reduced_jacobian, solver_s["reuse_rate"],
+                                                 solver_s["reuse_jacobian"])
+            self.snes.setJacobian(self.jacobian_policy, Jr, Jr)
+            self.snes.setFromOptions()
+            self.constraint_info["reduced_dofs"] = red.n_red_global
+            self.constraint_info.update(red.counts)
+
+    def _bounding_box(self) -> tuple[np.ndarray, np.ndarray]:
+        """Corners of the mesh's bounding box (over all ranks)."""
+        from mpi4py import MPI
+
+        x = self.domain.mesh.geometry.x[:, :2]
+        comm = self.domain.mesh.comm
+        lo = np.array(x.min(axis=0) if len(x) else np.full(2, np.inf), dtype=float)
+        hi = np.array(x.max(axis=0) if len(x) else np.full(2, -np.inf), dtype=float)
+        comm.Allreduce(MPI.IN_PLACE, lo, op=MPI.MIN)
+        comm.Allreduce(MPI.IN_PLACE, hi, op=MPI.MAX)
+        return lo, hi
+
+    def _point_constraints(self, points: Sequence[PointConstraint], geometry: Mapping[str, Any]) -> tuple[list[Tie], dict[str, Any]]:
+        """Zero velocity components at nodes (Dirichlet) and ties between two nodes (reduction)."""
+        sp, W = self.space, self.space.W
+        ties: list[Tie] = []
+        info: dict[str, Any] = {"points": []}
+        if not points:
+            return ties, info
+        lo, hi = self._bounding_box()
+        size = hi - lo
+        for pc in points:
+            path = (sp.iv, pc.slave)
+            xs = nearest_dof_position(W, path, lo + np.asarray(pc.where) * size)
+            if pc.master is None:
+                sub = W.sub(sp.iv).sub(pc.slave)
+                Vj, _ = sub.collapse()
+                dofs = dolfinx.fem.locate_dofs_geometrical(
+                    (sub, Vj), lambda x, xs=xs: np.isclose(x[0], xs[0]) & np.isclose(x[1], xs[1]))
+                zero = dolfinx.fem.Function(Vj)
+                self.bcs.append(dolfinx.fem.dirichletbc(zero, dofs, sub))
+                info["points"].append({"v": pc.slave, "at": xs.tolist(), "value": 0.0})
+                continue
+            xm = nearest_dof_position(W, (sp.iv, pc.master), lo + np.asarray(pc.master_where) * size)
+            ties.append(Tie(path, (sp.iv, pc.master),
+                            lambda x, xs=xs: np.isclose(x[:, 0], xs[0]) & np.isclose(x[:, 1], xs[1]),
+                            lambda x, xm=xm: np.tile(xm, (len(x), 1)), 1.0,
+                            f"v{'xy'[pc.slave]}({xs[0]:.4g}, {xs[1]:.4g}) = v{'xy'[pc.master]}({xm[0]:.4g}, {xm[1]:.4g})"))
+            info["points"].append({"v": pc.slave, "at": xs.tolist(), "equals_v": pc.master, "at_master": xm.tolist()})
+        return ties, info
+
     # ------------------------------------------------------------------------------------
     @property
     def num_dofs(self) -> int:
         im = self.space.W.dofmap.index_map
         return im.size_global * self.space.W.dofmap.index_map_bs
 
-    def set_initial(self, M0: float | ufl.core.expr.Expr) -> None:
-        """v = 0, p = 0 and M = M0 I (a number) or M = M0 (a symmetric 2x2 UFL tensor of the mesh's x)."""
-        if isinstance(M0, (int, float)):
+    def _build_model(self, cf: CoefficientFactory) -> TissueModel:
+        m = self._scene_model
+        return TissueModel.from_values(
+            cf.model_values(m), cf.constant, energy=m["energy"], hexagon_factor=m["hexagon_factor"],
+            incompressible=self.incompressible, Q=cf.signal(self._scene_signal))
+
+    def model_at(self, x: ufl.core.expr.Expr, t: ufl.core.expr.Expr) -> TissueModel:
+        """The same model with its expressions evaluated at position ``x`` and time ``t`` (diagnostics)."""
+        return self._build_model(self.coefficients.with_configuration(x, t))
+
+    def set_initial(self, M0: float, shape: Callable[[np.ndarray], np.ndarray] | ufl.core.expr.Expr | None = None) -> None:
+        """v = 0, p = 0 and M = M0 I, or M = shape(x) ((3, n) values (Mxx, Mxy, Myy) at points x (3, n)),
+        or M = shape, a symmetric 2x2 UFL tensor (e.g. of the mesh's coordinates)."""
+        if shape is None:
             self.M_n.interpolate(lambda x: np.vstack([np.full(x.shape[1], M0), np.zeros(x.shape[1]),
                                                       np.full(x.shape[1], M0)]))
-        else:
-            self.M_n.interpolate(dolfinx.fem.Expression(components_from_symmetric(M0),
+        elif isinstance(shape, ufl.core.expr.Expr):
+            self.M_n.interpolate(dolfinx.fem.Expression(components_from_symmetric(shape),
                                                         self.VM.element.interpolation_points,
                                                         comm=self.domain.mesh.comm))
+        else:
+            self.M_n.interpolate(shape)
+        self.M_n.x.scatter_forward()
         self.M_nm1.x.array[:] = self.M_n.x.array
         self.w.x.array[:] = 0.0
         self._assign_M(self.M_n)
         self.w_start.x.array[:] = self.w.x.array
+        iso = M0 * np.eye(2)
+        self.set_inflow(iso, iso)  # discretisation.inflow_M = 'initial'; a uniform companion run overrides it
 
     def _assign_M(self, src: dolfinx.fem.Function) -> None:
         self.w.x.array[self._M_dofs] = src.x.array
@@ -224,16 +350,50 @@ class StepProblem:
     def shape(self) -> dolfinx.fem.Function:
         return self.w.sub(self.space.iM).collapse()
 
+    @property
+    def scheme(self) -> str:
+        return self.sc.scheme
+
+    def attempt(self, t: float, dt: float, dt_prev: float | None) -> StepResult:
+        """Prepare and solve the step [t, t + dt] (the stepping protocol, see :func:`epimech.stepping.take_step`)."""
+        self.prepare(t, dt, dt_prev)
+        return self.solve()
+
     def prepare(self, t: float, dt: float, dt_prev: float | None) -> None:
         """Set the scheme for the step [t, t + dt] and refresh the Dirichlet data."""
         w = self.sc.set(t, dt, dt_prev)
         self.jacobian_policy.step_coefficients((dt, w))
         self.boundaries.update()
 
+    def set_inflow(self, M0: np.ndarray, M1: np.ndarray) -> None:
+        """The inflow state at t_n and t_n + dt (2x2 arrays), for the Eulerian frame."""
+        for c, M in ((self.M_in0, M0), (self.M_in1, M1)):
+            c.value[:] = [M[0, 0], 0.5 * (M[0, 1] + M[1, 0]), M[1, 1]]
+
+    def step_change(self) -> float:
+        """max |M_n - M_{n-1}| / (dt max|M_n|) over the nodes: a relative rate, ~0 at a steady state."""
+        nloc = self.VM.dofmap.index_map.size_local * 3
+        d = np.abs(self.M_n.x.array[:nloc] - self.M_nm1.x.array[:nloc])
+        m = np.abs(self.M_n.x.array[:nloc])
+        comm = self.domain.mesh.comm
+        dmax = comm.allreduce(float(d.max()) if len(d) else 0.0, op=_max())
+        mmax = comm.allreduce(float(m.max()) if len(m) else 0.0, op=_max())
+        return dmax / (float(self.sc.dt.value) * mmax)
+
+    def _solve_reduced(self) -> None:
+        red = self.reduced
+        red.restrict(self.w, self.xr)
+        self.snes.solve(None, self.xr)
+        red.prolong(self.xr, self.problem.x)
+        dolfinx.fem.petsc.assign(self.problem.x, self.w)
+
     def solve(self) -> StepResult:
         self.w_start.x.array[:] = self.w.x.array
         try:
-            self.problem.solve()
+            if self.reduced is not None:
+                self._solve_reduced()
+            else:
+                self.problem.solve()
             reason = self.snes.getConvergedReason()
         except RuntimeError:
             reason = -100
@@ -259,3 +419,8 @@ class StepProblem:
 def _land():
     from mpi4py import MPI
     return MPI.LAND
+
+
+def _max():
+    from mpi4py import MPI
+    return MPI.MAX

@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from .errors import EpimechError
+from .expressions import FIELD_NAMES, ExpressionError, check_expression
 from .parameters import PARAMETERS, ParameterError, check_parameter
 
 
@@ -61,12 +62,25 @@ def _nonneg(v: float) -> str | None:
     return None if v >= 0 else "must be >= 0"
 
 
+def _finite(v: float) -> str | None:
+    return None if math.isfinite(v) else "must be finite"
+
+
 def _gt_one(v: float) -> str | None:
     return None if v > 1 else "must be > 1"
 
 
+GEOMETRY_SHAPES = ("rectangle", "channel", "ellipse", "disk", "wing", "file")
+
+#: What a spatially varying scene value may be (docs/geometry.md): a number, an expression of
+#: x, y (evaluation configuration), X, Y (initial positions) and t, or a table region -> number.
+FIELD_DOC = ("; a number, an expression of x, y, X, Y, t, or a table {region = number} (unlisted regions "
+             "take the default)")
+
+
 def _model_keys() -> dict[str, Key]:
-    keys = {p.name: Key((float,), p.default, p.doc) for p in PARAMETERS}
+    keys = {p.name: Key((float,) if p.name == "M0" else (float, str, dict), p.default,
+                        p.doc + ("" if p.name == "M0" else FIELD_DOC)) for p in PARAMETERS}
     keys["energy"] = Key((str,), "isotropic", "energy density F(M): 'isotropic' (Eq. 7), 'euler2' "
                          "(2nd-order Euler perimeter), 'exact' (exact ellipse perimeter) or 'module:function'")
     keys["hexagon_factor"] = Key((bool,), False, "multiply the euler2 perimeter by c_h = (2 sqrt 3 / pi)^(1/2)")
@@ -75,7 +89,10 @@ def _model_keys() -> dict[str, Key]:
     return keys
 
 
-BOUNDARY_TYPES = ("velocity", "traction", "free")
+BOUNDARY_TYPES = ("velocity", "traction", "free", "anchored")
+
+#: Constants a loading provides to the scene's expressions (epimech.loading).
+LOADING_CONSTANTS: dict[str, tuple[str, ...]] = {"none": (), "stretch": ("lam",)}
 
 SCHEMA: dict[str, dict[str, Key]] = {
     "scene": {
@@ -83,36 +100,68 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "description": Key((str,), "", "free text stored in run.json"),
     },
     "geometry": {
-        "shape": Key((str,), "rectangle", "domain: 'rectangle' (boundaries left, right, bottom, top)",
-                     choices=("rectangle",)),
-        "length": Key((float,), 1.0, "rectangle size along x (L0)", check=_positive),
-        "height": Key((float,), 1.0, "rectangle size along y", check=_positive),
-        "nx": Key((int,), 16, "cells along x", check=_positive),
-        "ny": Key((int,), 16, "cells along y", check=_positive),
-        "diagonal": Key((str,), "crossed", "triangulation of the rectangle's squares",
+        "shape": Key((str,), "rectangle", "domain: 'rectangle' (boundaries left, right, bottom, top; region "
+                     "tissue), 'channel' (the same, gmsh-meshed: walls bottom/top, ends left/right), 'ellipse' "
+                     "(axes length x height, centred at 0; boundary 'boundary'), 'disk' (radius), 'wing' (regions "
+                     "hinge, blade; boundaries hinge_end, distal, anterior, posterior) or 'file' (a gmsh .msh "
+                     "with named physical groups); see docs/geometry.md", choices=GEOMETRY_SHAPES),
+        "mesher": Key((str,), "auto", "'structured' (builtin crossed/left/right triangles, rectangle only), "
+                      "'gmsh' (unstructured); 'auto': structured for the rectangle, gmsh otherwise",
+                      choices=("auto", "structured", "gmsh")),
+        "length": Key((float,), 1.0, "size along x (L0): rectangle/channel length, ellipse x-axis, wing blade "
+                      "length (hinge junction to distal tip)", check=_positive),
+        "height": Key((float,), 1.0, "size along y: rectangle/channel height, ellipse y-axis, wing blade width",
+                      check=_positive),
+        "nx": Key((int,), 16, "cells along x (structured rectangle)", check=_positive),
+        "ny": Key((int,), 16, "cells along y (structured rectangle)", check=_positive),
+        "diagonal": Key((str,), "crossed", "triangulation of the structured rectangle's squares",
                         choices=("left", "right", "crossed")),
+        "radius": Key((float,), 0.5, "disk radius", check=_positive),
+        "hinge_length": Key((float,), 0.25, "wing: length of the hinge region (proximal to x = 0)", check=_positive),
+        "hinge_width": Key((float,), 0.3, "wing: width of the hinge (< height)", check=_positive),
+        "tip_length": Key((float,), 0.3, "wing: length of the rounded distal tip (< length); its arc is the "
+                          "'distal' boundary", check=_positive),
+        "mesh_size": Key((float,), 0.0, "gmsh target element size (0: max(length, height)/20, disk: radius/10)",
+                         check=_nonneg),
+        "refine": Key((list,), [], "gmsh: names of boundaries near which elements have size refine_size"),
+        "refine_size": Key((float,), 0.0, "element size at the refined boundaries (0: mesh_size/4)", check=_nonneg),
+        "refine_distance": Key((float,), 0.0, "distance from the refined boundaries within which refine_size "
+                               "holds (growing back to mesh_size over the same distance; 0: 4 refine_size)",
+                               check=_nonneg),
+        "file": Key((str,), "", "shape = 'file': path of a gmsh .msh file (relative to the scene file) whose "
+                    "physical groups name the regions (surfaces) and boundaries (curves)"),
     },
     "model": _model_keys(),
     "signal": {
-        "phi": Key((float, str), math.pi / 2, "direction angle of the signal n = (cos phi, sin phi) that "
-                   "orients zetaQ, betaQ (Eq. 24); number or expression of x, y, t"),
+        "phi": Key((float, str, dict), math.pi / 2, "direction angle of the signal n = (cos phi, sin phi) that "
+                   "orients zetaQ, betaQ (Eq. 24)" + FIELD_DOC),
     },
     "loading": {
         "type": Key((str,), "none", "'stretch': uniaxial stretch along x at rate `rate` until the length is "
-                    "`ratio` L0, then held (paper Fig. 3); 'none': only the [[boundary]] list",
-                    choices=("none", "stretch")),
+                    "`ratio` L0, then held (paper Fig. 3); 'contraction_elongation': traction-free tissue, active "
+                    "terms drive it (Fig. 4; rigid-body modes pinned); 'shear': plane Couette flow, traction "
+                    "(+-sigma_b, 0) on top/bottom, periodic in x (Fig. 5); 'none': only the [[boundary]] list",
+                    choices=("none", "stretch", "contraction_elongation", "shear")),
         "rate": Key((float,), 1.0, "stretch rate lambda = d_x v_x while stretching", check=_positive),
         "ratio": Key((float,), 5.0, "final length / initial length, a", check=_gt_one),
+        "sigma_b": Key((float,), 0.0, "shear loading: boundary shear stress sigma_b (sigma_xy on y = top, "
+                       "opposite on the bottom)", check=_finite),
     },
     "boundary": {  # each entry of the [[boundary]] array of tables
         "name": Key((str,), None, "boundary (facet tag) name"),
-        "type": Key((str,), "free", "'velocity' (Dirichlet), 'traction' (Neumann, force per current length) "
-                    "or 'free' (traction-free)", choices=BOUNDARY_TYPES),
+        "type": Key((str,), "free", "'velocity' (Dirichlet), 'traction' (Neumann, force per current length), "
+                    "'free' (traction-free) or 'anchored' (v = 0, e.g. attached to the cuticle)",
+                    choices=BOUNDARY_TYPES),
         "value": Key((list,), None, "[x, y] components: numbers or expressions of x, y, t (strings); for a "
                      "velocity, 'free' leaves that component unconstrained"),
     },
     "initial": {
-        "M": Key((str,), "isotropic", "initial shape tensor: 'isotropic' (M = M0 I)", choices=("isotropic",)),
+        "M": Key((str,), "isotropic", "initial shape tensor: 'isotropic' (M = model.M0 I) or 'file' (point "
+                 "samples in initial.file, interpolated linearly; format in docs/geometry.md)",
+                 choices=("isotropic", "file")),
+        "file": Key((str,), "", "initial.M = 'file': HDF5 file with datasets points (n, 2) and M (n, 3) = "
+                    "(Mxx, Mxy, Myy), or an XDMF file with a nodal field M (last time), relative to the "
+                    "scene file"),
     },
     "time": {
         "t_end": Key((float,), 1.0, "end time (units of the scene, tau_r = 1 in the demos)", check=_positive),
@@ -120,6 +169,8 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "scheme": Key((str,), "midpoint", "'midpoint' (implicit midpoint: 2nd order, keeps det M in "
                       "incompressible flow), 'bdf2' (variable-step BDF2, first step BE) or 'backward_euler'",
                       choices=("midpoint", "bdf2", "backward_euler")),
+        "breakpoints": Key((list,), [], "times that steps end on exactly (e.g. where an expression of t "
+                           "switches)"),
         "max_cutbacks": Key((int,), 6, "how many times a step whose Newton solve fails is retried with dt/2",
                             check=_nonneg),
         "adaptive": Key((bool,), False, "adapt dt to a local error estimate (Milne's device: the step against a "
@@ -129,24 +180,36 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "dt_min": Key((float,), 1e-8, "adaptive: smallest step before the run stops", check=_positive),
         "dt_max": Key((float,), math.inf, "adaptive: largest step", check=_positive),
         "growth": Key((float,), 2.0, "adaptive: largest factor between successive steps", check=_gt_one),
+        "steady_tol": Key((float,), 0.0, "stop before t_end once max |M(t+dt) - M(t)| / (dt |M|) < steady_tol "
+                          "(a steady state; 0: always run to t_end)", check=_nonneg),
     },
     "discretisation": {
-        "frame": Key((str,), "lagrangian", "'lagrangian': the mesh moves with v (no advection term)",
-                     choices=("lagrangian",)),
+        "frame": Key((str,), "lagrangian", "'lagrangian': the mesh moves with v (no advection term); "
+                     "'eulerian': fixed mesh, M advected with SUPG stabilisation and a weak upwind inflow "
+                     "condition", choices=("lagrangian", "eulerian")),
+        "inflow_M": Key((str,), "homogeneous", "Eulerian frame: M carried in where v.n < 0: 'homogeneous' (the "
+                        "state of the same loading solved as a uniform field, step by step) or 'initial' (M0 I)",
+                        choices=("homogeneous", "initial")),
+        "supg": Key((float,), 1.0, "Eulerian frame: SUPG parameter scale (tau = supg / sqrt((2/dt)^2 + "
+                    "(2|v|/h)^2)); 0 switches stabilisation off", check=_nonneg),
         "M_degree": Key((int,), 1, "Lagrange degree of M (v is P2, p is P1)", choices=(1, 2)),
         "quadrature_degree": Key((int,), 4, "quadrature degree of the forms", check=_positive),
     },
     "solver": {
-        "kind": Key((str,), "fem", "'fem': 2D finite elements, one SNES solve per step", choices=("fem",)),
-        "linear": Key((str,), "mumps", "linear solver of each Newton iteration: 'mumps' (direct LU, the default "
-                      "for small runs) or 'fieldsplit' (GMRES with a Schur-complement fieldsplit: AMG on v, "
-                      "pressure mass and the M block on the complement; for large meshes, docs/performance.md)",
+        "kind": Key((str,), "fem", "'fem': 2D finite elements, one SNES solve per step; 'homogeneous': the "
+                    "scene as a spatially uniform field (ODEs in M with the loading's constraints on grad v "
+                    "and sigma, same model and time scheme), milliseconds per run", choices=("fem", "homogeneous")),
+        "linear": Key((str,), "mumps", "fem: linear solver of each Newton iteration: 'mumps' (direct LU, the "
+                      "default for small runs) or 'fieldsplit' (GMRES with a Schur-complement fieldsplit: AMG on "
+                      "v, pressure mass and the M block on the complement; for large meshes, docs/performance.md)",
                       choices=("mumps", "fieldsplit")),
-        "reuse_jacobian": Key((bool,), True, "modified Newton: keep the factorised Jacobian across iterations and "
-                              "steps while the residual falls by `reuse_rate` per iteration (same tolerances, "
-                              "~3x fewer factorisations; docs/performance.md)"),
-        "reuse_rate": Key((float,), 0.1, "reuse_jacobian: the least residual reduction per iteration that keeps "
-                          "the Jacobian", check=lambda v: None if 0 < v < 1 else "must be in (0, 1)"),
+        "reuse_jacobian": Key((bool,), True, "fem: keep the factorised Jacobian (MUMPS: modified Newton) or the "
+                              "AMG set-up (fieldsplit) across iterations and steps while they work (same "
+                              "tolerances, ~3x fewer factorisations; docs/performance.md)"),
+        "reuse_rate": Key((float,), 0.1, "reuse_jacobian with MUMPS: the least residual reduction per iteration "
+                          "that keeps the Jacobian", check=lambda v: None if 0 < v < 1 else "must be in (0, 1)"),
+        "newton_rtol": Key((float,), 1e-12, "homogeneous path: Newton tolerance on the scaled residual",
+                           check=_positive),
         "petsc_options": Key((dict,), {}, "PETSc options for the SNES (prefix added by epimech), e.g. "
                              "{ snes_rtol = 1e-10 }; they override those `linear` selects"),
     },
@@ -205,9 +268,26 @@ def _validate_table(section: str, table: Mapping[str, Any], keys: Mapping[str, K
     return out
 
 
-def _check_model(model: dict[str, Any]) -> None:
+def _check_field(where: str, v: Any, names: frozenset[str] = frozenset(FIELD_NAMES)) -> None:
+    """A region table must map names to numbers (region names are checked against the mesh); an
+    expression must parse and use only ``names`` and the expression functions."""
+    if isinstance(v, str):
+        try:
+            check_expression(v, names, where)
+        except ExpressionError as e:
+            raise SceneError(str(e)) from None
+    if isinstance(v, dict):
+        if not v:
+            raise SceneError(f"'{where}' is an empty region table")
+        for r, x in v.items():
+            if isinstance(x, bool) or not isinstance(x, (int, float)):
+                raise SceneError(f"'{where}.{r}' = {x!r}: a region table maps region names to numbers")
+
+
+def _check_model(model: dict[str, Any], names: frozenset[str]) -> None:
     for p in PARAMETERS:
         v = model[p.name]
+        _check_field(f"model.{p.name}", v, names)
         values = v.values() if isinstance(v, dict) else [v]
         for x in values:
             if isinstance(x, str):
@@ -220,9 +300,9 @@ def _check_model(model: dict[str, Any]) -> None:
 
 def _check_boundary(i: int, b: dict[str, Any]) -> None:
     where = f"boundary[{i}] ('{b['name']}')"
-    if b["type"] == "free":
+    if b["type"] in ("free", "anchored"):
         if b["value"] is not None:
-            raise SceneError(f"{where}: a 'free' boundary takes no 'value'")
+            raise SceneError(f"{where}: a '{b['type']}' boundary takes no 'value'")
         return
     v = b["value"]
     if v is None or len(v) != 2:
@@ -249,7 +329,17 @@ def validate(raw: Mapping[str, Any]) -> dict[str, Any]:
             data[section] = [_validate_table(section, e, keys, f"{section}[{i}]") for i, e in enumerate(entries)]
         else:
             data[section] = _validate_table(section, raw.get(section, {}), keys)
-    _check_model(data["model"])
+    names = frozenset(FIELD_NAMES) | set(LOADING_CONSTANTS.get(data["loading"]["type"], ()))
+    _check_model(data["model"], names)
+    _check_field("signal.phi", data["signal"]["phi"], names)
+    for j, t in enumerate(data["time"]["breakpoints"]):
+        if isinstance(t, bool) or not isinstance(t, (int, float)) or not t > 0:
+            raise SceneError(f"'time.breakpoints[{j}]' = {t!r}: a time > 0")
+    for j, r in enumerate(data["geometry"]["refine"]):
+        if not isinstance(r, str):
+            raise SceneError(f"'geometry.refine[{j}]' = {r!r}: a boundary name")
+    if data["initial"]["M"] == "file" and not data["initial"]["file"]:
+        raise SceneError("initial.M = 'file' needs initial.file (an HDF5 file of shape samples)")
     for i, b in enumerate(data["boundary"]):
         _check_boundary(i, b)
     return data
@@ -280,6 +370,16 @@ def apply_overrides(raw: dict[str, Any], overrides: Sequence[str]) -> dict[str, 
     return raw
 
 
+def read_toml(p: Path, what: str, error: type[EpimechError]) -> dict[str, Any]:
+    """The table of the TOML file ``p``; a missing or invalid file is an ``error`` naming ``what``."""
+    if not p.is_file():
+        raise error(f"{what} file '{p}' does not exist")
+    try:
+        return tomllib.loads(p.read_text())
+    except tomllib.TOMLDecodeError as e:
+        raise error(f"{what} file '{p}' is not valid TOML: {e}") from None
+
+
 def load_scene(path: str | Path | None = None, overrides: Sequence[str] = (),
                raw: Mapping[str, Any] | None = None) -> Scene:
     """Read, override and validate a scene (from a TOML file or a ready table ``raw``)."""
@@ -287,12 +387,7 @@ def load_scene(path: str | Path | None = None, overrides: Sequence[str] = (),
     if raw is None:
         if p is None:
             raise SceneError("no scene given")
-        if not p.is_file():
-            raise SceneError(f"scene file '{p}' does not exist")
-        try:
-            raw = tomllib.loads(p.read_text())
-        except tomllib.TOMLDecodeError as e:
-            raise SceneError(f"scene file '{p}' is not valid TOML: {e}") from None
+        raw = read_toml(p, "scene", SceneError)
     data = validate(apply_overrides(dict(raw), overrides))
     return Scene(data, p, list(overrides))
 

@@ -1,10 +1,13 @@
-"""A finite-element run of a scene: time loop, step control, checks, outputs, logging.
+"""A run of a scene: time loop, step control, checks, outputs, logging.
 
-Each step is one SNES solve of the monolithic (v, p, M) system (:mod:`epimech.problem`), tried
-and judged by :func:`epimech.stepping.take_step`. A step whose Newton solve fails is rejected and
-retried with dt/2 up to ``time.max_cutbacks`` times; with ``time.adaptive`` an error estimate
-also rejects steps and sets the next dt (:mod:`epimech.adaptive`), otherwise dt grows back by 2x
-per step after a cut-back. Loading breakpoints (the end of a stretch) are hit exactly. After every step M is checked for positive-definiteness and finiteness, and the mesh
+:class:`SceneRun` holds the loop every solver shares; :class:`Simulation` is the 2D finite-element
+run, where each step is one SNES solve of the monolithic (v, p, M) system (:mod:`epimech.problem`);
+the uniform-field run is :class:`epimech.homogeneous.HomogeneousRun`. Each step is tried and
+judged by :func:`epimech.stepping.take_step`: a step whose Newton solve fails is retried with dt/2
+up to ``time.max_cutbacks`` times; with ``time.adaptive`` an error estimate also rejects steps and
+sets the next dt (:mod:`epimech.adaptive`), otherwise dt grows back by 2x per step after a
+cut-back. Loading breakpoints (the end of a stretch) are hit exactly, and multistep schemes
+restart there. After every step M is checked for positive-definiteness and finiteness, and the mesh
 for inverted cells; a failure stops the run with a :class:`SimulationError` that names the
 cause, the time and the place, after the outputs written so far are closed.
 """
@@ -16,6 +19,7 @@ import math
 import platform
 import sys
 import time
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -30,15 +34,15 @@ from mpi4py import MPI
 from geometry import build_domain
 
 from .errors import EpimechError
+from .initial import SampledShape, shape_from_file
 from .couplings import entropy_production
 from .diagnostics import AreaAverages, check_shape
-from .loading import build_loading, merged_boundaries
+from .loading import Loading, build_loading, merged_boundaries
 from .output import FieldWriter, SeriesWriter, prepare_directory, write_json
-from .problem import StepProblem
+from .problem import StepProblem, StepResult
+from .stepping import StepFailure, make_control, take_step
 from .scene import Scene
-from .tensors import I2, dev, shape_anisotropy
-from .adaptive import AdaptiveStepControl
-from .stepping import FixedStepControl, StepFailure, take_step
+from .tensors import dev, shape_anisotropy
 
 log = logging.getLogger("epimech")
 
@@ -65,19 +69,220 @@ def elongation_tensor(M: ufl.core.expr.Expr) -> tuple[Any, Any, Any]:
     return c, theta, ratio * dev(M) / M0
 
 
-class Simulation:
-    """Set up a scene on its domain; :meth:`run` integrates it in time and writes the outputs."""
+class SceneRun:
+    """The time loop shared by every solver of a scene (2D finite elements, uniform field).
+
+    A subclass provides the state and one step: ``set_initial``, ``attempt(t, h, dt_prev)`` (one
+    implicit step, returns a :class:`StepResult`), ``rollback``, ``accept``, ``row`` (one line of
+    series.h5), ``check``, ``step_change`` (max |M(t+h) - M(t)| / (h |M|) of the last step),
+    ``open_fields``/``write_fields`` and ``info``. :meth:`run` does step control, breakpoints,
+    outputs and logging the same way for all of them.
+    """
+
+    scene: Scene
+    comm: MPI.Comm
+    loading: Loading
+    scheme: str
+    setup_time: float = 0.0
+    series_buffered = False  # uniform runs keep rows in memory and write series.h5 once
+    newton_label = "Newton (SNES)"  # how failures name the nonlinear solver
+
+    # --- to be provided by a solver ---------------------------------------------------
+    def load_inputs(self) -> None:
+        """Read input files the run needs (before the output directory is touched: a bad file loses nothing)."""
+
+    def set_initial(self) -> None:
+        raise NotImplementedError
+
+    def attempt(self, t: float, h: float, dt_prev: float | None) -> StepResult:
+        raise NotImplementedError
+
+    def rollback(self) -> None:
+        raise NotImplementedError
+
+    def accept(self) -> None:
+        raise NotImplementedError
+
+    def row(self, t: float, dt: float, t_eval: float, its: int, cutbacks: int, solved: bool) -> dict[str, Any]:
+        """One series.h5 row; ``t_eval``: where the step's rates and stresses were evaluated."""
+        raise NotImplementedError
+
+    def check(self, t: float) -> None:
+        pass
+
+    def step_change(self) -> float:
+        raise NotImplementedError
+
+    def state(self) -> list[np.ndarray]:
+        """The time-integrated state at t_n, as arrays of nodal values (for the adaptive control)."""
+        raise NotImplementedError
+
+    def step_state(self) -> list[np.ndarray]:
+        """The same for the step just attempted (at t_n + dt)."""
+        raise NotImplementedError
+
+    def open_fields(self, out: Path) -> Any:
+        return None
+
+    def write_fields(self, writer: Any, t: float) -> None:
+        pass
+
+    def info(self) -> dict[str, Any]:
+        raise NotImplementedError
+
+    def describe(self) -> str:
+        return ""
+
+    # --- the time loop ----------------------------------------------------------------
+    def run(self, out: Path, force: bool = False, progress: bool = True, quiet: bool = False,
+            observers: Sequence[Callable[[Any, float, int], None]] = ()) -> RunSummary:
+        """Integrate to time.t_end (or a steady state) writing into ``out``; ``quiet``: log to run.log
+        only; each observer is called as ``observer(run, t, step)`` at t = 0 and after every accepted step."""
+        comm = self.comm
+        s = self.scene.data
+        tcfg = s["time"]
+        t_end, dt0, steady_tol = tcfg["t_end"], tcfg["dt"], tcfg["steady_tol"]
+        self.load_inputs()
+        prepare_directory(out, comm, force)
+        _configure_logging(out / "run.log", comm, stderr=not quiet)
+        self.set_initial()
+        info = self.info()
+        log.info("epimech %s, DOLFINx %s, %d rank(s), %s, scheme %s, dt %g, t_end %g", __version__,
+                 dolfinx.__version__, comm.size, self.describe(), self.scheme, dt0, t_end)
+        log.info("active coefficients: %s", ", ".join(info["active_coefficients"]))
+        run_json = out / "run.json"
+        write_json(run_json, {**info, "status": "running"}, comm)
+
+        series = (SeriesWriter(out / "series.h5", comm, {"scene": self.scene.name}, buffered=self.series_buffered)
+                  if s["output"]["series"] else None)
+        fields = self.open_fields(out)
+        interval = s["output"]["interval"]
+        t, step, its_total = 0.0, 0, 0
+        dt_prev: float | None = None
+        control = make_control(tcfg, self.scheme, [*self.loading.breakpoints, *tcfg["breakpoints"]], comm)
+        control.start(t, self.state)
+        breakpoints = control.breakpoints
+        step_times: list[float] = []
+        wall0 = time.perf_counter()
+        bar = _progress(progress and comm.rank == 0, t_end)
+        status, error, steady = "completed", None, False
+        try:
+            if series:
+                series.append(self.row(0.0, 0.0, 0.0, 0, 0, solved=False))
+            self.write_fields(fields, 0.0)
+            for obs in observers:
+                obs(self, 0.0, 0)
+            while not control.done(t):
+                ts = time.perf_counter()
+                try:
+                    st = take_step(self, control, t, dt_prev, self.loading.update)
+                except StepFailure as e:
+                    raise SimulationError(str(e)) from None
+                its_total += st.iterations
+                h = st.h
+                self.accept()
+                t_eval = t + st.theta * h
+                t += h
+                step += 1
+                step_times.append(time.perf_counter() - ts)
+                self.check(t)
+                if series:
+                    series.append(self.row(t, h, t_eval, st.result.iterations, st.cutbacks, solved=True))
+                if interval and step % interval == 0:
+                    self.write_fields(fields, t)
+                for obs in observers:
+                    obs(self, t, step)
+                dt_prev = None if control.is_breakpoint(t) else h  # multistep schemes restart at a kink
+                if bar:
+                    bar.set_postfix_str(f"step {step}, dt {h:.3g}, Newton its {st.result.iterations}", refresh=False)
+                    bar.update(h)
+                if steady_tol > 0 and all(b <= t for b in breakpoints) and self.step_change() < steady_tol:
+                    steady = True
+                    log.info("steady state at t = %.6g (step change < %g)", t, steady_tol)
+                    break
+        except (SimulationError, KeyboardInterrupt) as e:
+            status, error = "failed", str(e) or type(e).__name__
+            raise
+        finally:
+            if status == "completed" and (not interval or step % interval):
+                self.write_fields(fields, t)
+            if fields is not None:
+                fields.close()
+            if series:
+                series.close()
+            if bar:
+                bar.close()
+            wall = time.perf_counter() - wall0
+            info.update({
+                "status": status, "error": error, "steps": step, "t_final": t, "wall_time": wall,
+                "time_per_step": float(np.mean(step_times)) if step_times else None,
+                "time_first_step": step_times[0] if step_times else None,  # + symbolic factorisation
+                "time_per_step_after_first": float(np.mean(step_times[1:])) if len(step_times) > 1 else None,
+                "newton_iterations": its_total, "cutbacks": control.total_cutbacks,
+                "rejections": control.total_rejections, "steady": steady,
+            })
+            write_json(run_json, info, comm)
+            if error:
+                log.error("run stopped: %s (outputs so far are in %s)", error, out)
+            else:
+                log.info("done: %d steps, %.3g s (%.3g s/step), %d Newton iterations; output in %s",
+                         step, wall, info["time_per_step"] or 0.0, its_total, out)
+        return RunSummary(out, step, t, its_total, control.total_cutbacks, info["wall_time"], info)
+
+    def base_info(self) -> dict[str, Any]:
+        """run.json entries every solver writes."""
+        return {
+            "epimech_version": __version__, "dolfinx_version": dolfinx.__version__,
+            "python": platform.python_version(), "ranks": self.comm.size,
+            "solver": self.scene["solver"]["kind"],
+            "scene_file": str(self.scene.path) if self.scene.path else None,
+            "overrides": self.scene.overrides, "scene": self.scene.to_dict(),
+            "loading": self.loading.info, "compile_time": self.setup_time,
+            "command": " ".join(sys.argv),
+        }
+
+
+def state_row(t: float, dt: float, t_eval: float, its: int, cutbacks: int, *, c: float, elongation: np.ndarray,
+              M: np.ndarray, step: Mapping[str, Any] | None, area: float, shape: Any) -> dict[str, Any]:
+    """One series.h5 row (the output contract); ``step`` holds grad_v, sigma, Dr, entropy_production
+    of the step just taken, evaluated at t_eval = t_n + theta dt (None before the first step)."""
+    nan22 = np.full((2, 2), np.nan)
+    return {
+        "t": t, "dt": dt, "t_eval": t_eval, "c": float(c),
+        "theta": _angle(elongation),
+        "elongation": elongation, "M": M,
+        "grad_v": step["grad_v"] if step else nan22, "sigma": step["sigma"] if step else nan22,
+        "Dr": step["Dr"] if step else nan22,
+        "entropy_production": float(step["entropy_production"]) if step else np.nan,
+        "area": float(area), "min_eig_M": shape.min_eigenvalue,
+        "det_M_min": shape.det_min, "det_M_max": shape.det_max,
+        "newton_iterations": int(its), "cutbacks": int(cutbacks),
+    }
+
+
+class Simulation(SceneRun):
+    """A scene in 2D finite elements; :meth:`run` integrates it in time and writes the outputs."""
 
     def __init__(self, scene: Scene, comm: MPI.Comm = MPI.COMM_WORLD, jit_options: dict | None = None) -> None:
         t0 = time.perf_counter()
         self.scene = scene
         self.comm = comm
         s = scene.data
-        self.domain = build_domain(s["geometry"], comm)
+        self.base_dir = scene.path.parent if scene.path is not None else Path.cwd()
+        self.domain = build_domain(s["geometry"], comm, base_dir=self.base_dir)
         mesh = self.domain.mesh
         self.loading = build_loading(s["loading"], mesh)
         entries = merged_boundaries(self.loading, s["boundary"], s["loading"]["type"])
-        self.problem = pb = StepProblem(self.domain, s, entries, self.loading.constants, jit_options=jit_options)
+        self.companion = None  # the uniform run that feeds the Eulerian inflow condition
+        disc = s["discretisation"]
+        if disc["frame"] == "eulerian" and disc["inflow_M"] == "homogeneous":
+            if self.loading.homogeneous is None:
+                raise SimulationError(f"discretisation.inflow_M = 'homogeneous' needs a loading with a uniform "
+                                      f"solution (loading.type = {s['loading']['type']!r} has none); use 'initial'")
+            from .homogeneous import HomogeneousRun
+            self.companion = HomogeneousRun(scene)
+        self.problem = pb = StepProblem(self.domain, s, entries, self.loading.constants, jit_options=jit_options,
+                                        points=self.loading.points, periodic_x=self.loading.periodic_x)
         self.scheme = s["time"]["scheme"]
 
         # Diagnostics. The state (M, c, theta, area) is averaged at the end of the step, on the moved
@@ -92,8 +297,14 @@ class Simulation:
             mesh, {"grad_v": pb.L, "sigma": pb.sigma, "Dr": fl.Dr,
                    "entropy_production": entropy_production(fl.D, fl.sigma_p, fl.sigma_e, fl.Dr)},
             volume_factor=pb.frame.volume_factor())
-        fl_end = pb.model.fluxes(ufl.grad(v), M1)  # fields: the step's v on the end-of-step mesh
+        self.region_cells = {r: self.domain.region_cells(r) for r in self.domain.regions}
+        self._rates: dict[str, Any] | None = None
+        self._shape: SampledShape | None = None
+        # fields: the step's v on the end-of-step mesh, with expressions of x, t evaluated there, at t_n + dt
+        end_model = pb.model_at(ufl.SpatialCoordinate(mesh), pb.sc.t + pb.sc.dt)
+        fl_end = end_model.fluxes(ufl.grad(v), M1)
         sigma = fl_end.stress(p)
+        self.quantities = {"c": c, "elongation": cT, "M": M1, "sigma": sigma, "Dr": fl_end.Dr}
 
         # output fields
         P1 = dolfinx.fem.functionspace(mesh, ("Lagrange", 1))
@@ -107,39 +318,93 @@ class Simulation:
         self.fields = []
         for name, V, e in spec:
             f = dolfinx.fem.Function(V, name=name)
-            self.fields.append((f, dolfinx.fem.Expression(e, V.element.interpolation_points)))
+            self.fields.append((f, dolfinx.fem.Expression(ufl.as_ufl(e), V.element.interpolation_points,
+                                                          comm=mesh.comm)))
         self.setup_time = time.perf_counter() - t0
 
     # ------------------------------------------------------------------------------------
-    def _write_fields(self, writer: FieldWriter, t: float) -> None:
+    def load_inputs(self) -> None:
+        self._shape = self.initial_shape()
+
+    def initial_shape(self) -> SampledShape | None:
+        """The initial M from [initial] (None: isotropic M0 I)."""
+        ini = self.scene.data["initial"]
+        if ini["M"] != "file":
+            return None
+        path = Path(ini["file"])
+        return shape_from_file(path if path.is_absolute() else self.base_dir / path)
+
+    def set_initial(self) -> None:
+        self.problem.set_initial(self.scene["model"]["M0"], self._shape)
+        if self.companion is not None:
+            self.companion.set_initial()
+
+    def attempt(self, t: float, h: float, dt_prev: float | None) -> StepResult:
+        pb = self.problem
+        if self.companion is not None:
+            res = self.companion.attempt(t, h, dt_prev)
+            if not res.converged:
+                return res
+            pb.set_inflow(self.companion.M_n, self.companion.M1)
+        pb.prepare(t, h, dt_prev)
+        return pb.solve()
+
+    def rollback(self) -> None:
+        self.problem.rollback()
+        if self.companion is not None:
+            self.companion.rollback()
+
+    def accept(self) -> None:
+        self._rates = self.rates()  # before the mesh moves: on x_e
+        self.problem.accept()
+        if self.companion is not None:
+            self.companion.accept()
+
+    def step_change(self) -> float:
+        return self.problem.step_change()
+
+    def state(self) -> list[np.ndarray]:
+        return self.problem.state()
+
+    def step_state(self) -> list[np.ndarray]:
+        return self.problem.step_state()
+
+    def open_fields(self, out: Path) -> FieldWriter:
+        return FieldWriter(out / "fields.xdmf", self.domain.mesh)
+
+    def write_fields(self, writer: FieldWriter, t: float) -> None:
         for f, e in self.fields:
             f.interpolate(e)
         writer.write(t, [f for f, _ in self.fields])
 
-    def _rates(self) -> dict[str, Any]:
-        """Rate/stress averages of the step just solved (call before the mesh moves)."""
+    def rates(self) -> dict[str, Any]:
+        """Rate/stress averages of the step just solved, over the domain and each region (call before
+        the mesh moves)."""
         r = self.rate_averages()
-        return {"grad_v": r["grad_v"], "sigma": r["sigma"], "Dr": r["Dr"],
-                "entropy_production": float(r["entropy_production"])}
+        out: dict[str, Any] = {"grad_v": r["grad_v"], "sigma": r["sigma"], "Dr": r["Dr"],
+                               "entropy_production": float(r["entropy_production"])}
+        for name, ar in self.rate_averages.by_region(self.region_cells).items():
+            out.update({f"regions/{name}/sigma": ar["sigma"], f"regions/{name}/Dr": ar["Dr"]})
+        return out
 
-    def _row(self, t: float, dt: float, t_eval: float, its: int, cutbacks: int,
-             rates: dict[str, Any] | None) -> dict[str, Any]:
+    def row(self, t: float, dt: float, t_eval: float, its: int, cutbacks: int, solved: bool) -> dict[str, Any]:
         a = self.state_averages()
-        chk = check_shape(self.problem.M_n)
-        cT = a["elongation"]
-        nan22 = np.full((2, 2), np.nan)
+        rates = self._rates if solved else None
         if rates is None:  # the initial row: nothing solved yet
-            rates = {"grad_v": nan22, "sigma": nan22, "Dr": nan22, "entropy_production": np.nan}
-        return {
-            "t": t, "dt": dt, "t_eval": t_eval, "c": float(a["c"]),
-            "theta": 0.5 * math.atan2(cT[0, 1], cT[0, 0]),
-            "elongation": cT, "M": a["M"], **rates,
-            "area": float(a["area"]), "min_eig_M": chk.min_eigenvalue,
-            "det_M_min": chk.det_min, "det_M_max": chk.det_max,
-            "newton_iterations": int(its), "cutbacks": int(cutbacks),
-        }
+            nan22 = np.full((2, 2), np.nan)
+            rates = {f"regions/{r}/{k}": nan22 for r in self.region_cells for k in ("sigma", "Dr")}
+        regions: dict[str, Any] = {}
+        for r, ar in self.state_averages.by_region(self.region_cells).items():
+            regions.update({f"regions/{r}/area": float(ar["area"]), f"regions/{r}/c": float(ar["c"]),
+                            f"regions/{r}/theta": _angle(ar["elongation"]),
+                            f"regions/{r}/elongation": ar["elongation"]})
+        row = state_row(t, dt, t_eval, its, cutbacks, c=a["c"], elongation=a["elongation"], M=a["M"],
+                        step=self._rates if solved else None, area=a["area"], shape=check_shape(self.problem.M_n))
+        row.update({k: v for k, v in rates.items() if k.startswith("regions/")})
+        row.update(regions)
+        return row
 
-    def _check(self, t: float) -> None:
+    def check(self, t: float) -> None:
         chk = check_shape(self.problem.M_n)
         if not chk.finite:
             raise SimulationError(f"NaN or Inf in M at t = {t:.6g}")
@@ -155,107 +420,23 @@ class Simulation:
             raise SimulationError(f"a mesh cell inverted at t = {t:.6g} near x = ({x}) (Lagrangian frame): "
                                   "reduce time.dt or refine the mesh")
 
-    def run(self, out: Path, force: bool = False, progress: bool = True) -> RunSummary:
-        comm = self.comm
-        s = self.scene.data
-        tcfg = s["time"]
-        t_end, dt0 = tcfg["t_end"], tcfg["dt"]
-        prepare_directory(out, comm, force)
-        _configure_logging(out / "run.log", comm)
-        pb = self.problem
-        pb.set_initial(s["model"]["M0"])
-        info = self._info()
-        log.info("epimech %s, DOLFINx %s, %d rank(s), %d dofs, scheme %s, dt %g, t_end %g",
-                 __version__, dolfinx.__version__, comm.size, pb.num_dofs, self.scheme, dt0, t_end)
-        log.info("active coefficients: %s", ", ".join(pb.model.info["active"]))
-        run_json = out / "run.json"
-        write_json(run_json, {**info, "status": "running"}, comm)
+    def describe(self) -> str:
+        return f"{self.problem.num_dofs} dofs, {self.problem.frame.name} frame"
 
-        series = SeriesWriter(out / "series.h5", comm, {"scene": self.scene.name}) if s["output"]["series"] else None
-        fields = FieldWriter(out / "fields.xdmf", self.domain.mesh)
-        interval = s["output"]["interval"]
-        t, step, its_total = 0.0, 0, 0
-        dt_prev: float | None = None
-        control = make_control(s["time"], self.scheme, self.loading.breakpoints, comm)
-        control.start(t, pb.state)
-        step_times: list[float] = []
-        wall0 = time.perf_counter()
-        bar = _progress(progress and comm.rank == 0, t_end)
-        status, error = "completed", None
-        try:
-            if series:
-                series.append(self._row(0.0, 0.0, 0.0, 0, 0, None))
-            self._write_fields(fields, 0.0)
-            while not control.done(t):
-                ts = time.perf_counter()
-                try:
-                    st = take_step(pb, control, t, dt_prev, self.loading.update)
-                except StepFailure as e:
-                    raise SimulationError(str(e)) from None
-                its_total += st.iterations
-                h = st.h
-                rates = self._rates() if series else None
-                pb.accept()
-                t_eval = t + st.theta * h
-                t += h
-                step += 1
-                step_times.append(time.perf_counter() - ts)
-                self._check(t)
-                if series:
-                    series.append(self._row(t, h, t_eval, st.result.iterations, st.cutbacks, rates))
-                if interval and step % interval == 0:
-                    self._write_fields(fields, t)
-                dt_prev = None if control.is_breakpoint(t) else h  # multistep schemes restart at a kink
-                if bar:
-                    bar.set_postfix_str(f"step {step}, dt {h:.3g}, Newton its {st.result.iterations}", refresh=False)
-                    bar.update(h)
-        except (SimulationError, KeyboardInterrupt) as e:
-            status, error = "failed", str(e) or type(e).__name__
-            raise
-        finally:
-            if status == "completed" and (not interval or step % interval):
-                self._write_fields(fields, t)
-            fields.close()
-            if bar:
-                bar.close()
-            wall = time.perf_counter() - wall0
-            info.update({
-                "status": status, "error": error, "steps": step, "t_final": t, "wall_time": wall,
-                "time_per_step": float(np.mean(step_times)) if step_times else None,
-                "time_first_step": step_times[0] if step_times else None,  # + symbolic factorisation
-                "time_per_step_after_first": float(np.mean(step_times[1:])) if len(step_times) > 1 else None,
-                "newton_iterations": its_total, "cutbacks": control.total_cutbacks,
-                "rejections": control.total_rejections,
-            })
-            write_json(run_json, info, comm)
-            if error:
-                log.error("run stopped: %s (outputs so far are in %s)", error, out)
-            else:
-                log.info("done: %d steps, %.3g s (%.3g s/step), %d Newton iterations; output in %s",
-                         step, wall, info["time_per_step"] or 0.0, its_total, out)
-        return RunSummary(out, step, t, its_total, control.total_cutbacks, info["wall_time"], info)
-
-    def _info(self) -> dict[str, Any]:
+    def info(self) -> dict[str, Any]:
         pb = self.problem
         return {
-            "epimech_version": __version__, "dolfinx_version": dolfinx.__version__,
-            "python": platform.python_version(), "ranks": self.comm.size,
+            **self.base_info(),
             "dofs": pb.num_dofs, "cells": self.domain.mesh.topology.index_map(2).size_global,
-            "scene_file": str(self.scene.path) if self.scene.path else None,
-            "overrides": self.scene.overrides, "scene": self.scene.to_dict(),
-            "active_coefficients": pb.model.info["active"], "pressure_pinned": pb.pressure_pinned,
-            "petsc_options": pb.petsc_options, "loading": self.loading.info,
-            "compile_time": self.setup_time,
-            "command": " ".join(sys.argv),
+            "frame": pb.frame.name, "active_coefficients": pb.model.info["active"],
+            "pressure_pinned": pb.pressure_pinned, "constraints": pb.constraint_info,
+            "petsc_options": pb.petsc_options,
         }
 
 
-def make_control(tcfg: dict[str, Any], scheme: str, breakpoints: list[float], comm: MPI.Comm) -> FixedStepControl:
-    """The step controller a scene's [time] table selects (``time.adaptive``)."""
-    if not tcfg["adaptive"]:
-        return FixedStepControl(tcfg["dt"], tcfg["t_end"], breakpoints, tcfg["max_cutbacks"])
-    return AdaptiveStepControl(scheme, tcfg["dt"], tcfg["t_end"], tcfg["tolerance"], comm, breakpoints,
-                               tcfg["max_cutbacks"], tcfg["dt_min"], tcfg["dt_max"], tcfg["growth"])
+def _angle(cT: np.ndarray) -> float:
+    """Major-axis angle of a (mean) elongation tensor c Theta."""
+    return 0.5 * math.atan2(cT[0, 1], cT[0, 0])
 
 
 def _progress(enabled: bool, total: float):
@@ -267,8 +448,8 @@ def _progress(enabled: bool, total: float):
                 bar_format="{l_bar}{bar}| t={n:.3g}/{total:.3g} [{elapsed}<{remaining}{postfix}]")
 
 
-def _configure_logging(path: Path, comm: MPI.Comm) -> None:
-    """INFO to run.log and to stderr, on rank 0 only."""
+def _configure_logging(path: Path, comm: MPI.Comm, stderr: bool = True) -> None:
+    """INFO to run.log and (unless ``stderr`` is false) to stderr, on rank 0 only."""
     log.setLevel(logging.INFO)
     for h in list(log.handlers):
         log.removeHandler(h)
@@ -281,6 +462,7 @@ def _configure_logging(path: Path, comm: MPI.Comm) -> None:
     fh = logging.FileHandler(path)
     fh.setFormatter(fmt)
     log.addHandler(fh)
-    sh = logging.StreamHandler(sys.stderr)
-    sh.setFormatter(logging.Formatter("epimech: %(message)s"))
-    log.addHandler(sh)
+    if stderr:
+        sh = logging.StreamHandler(sys.stderr)
+        sh.setFormatter(logging.Formatter("epimech: %(message)s"))
+        log.addHandler(sh)

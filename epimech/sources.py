@@ -7,8 +7,10 @@ A :class:`Sources` adds to the balance laws the step solves (see :mod:`epimech.p
     kinematics:     dM/dt = f(M, L) + S(x, t)                    (Eq. 2 with a source)
 
 each evaluated where and when the scheme evaluates the physics: at x_e and t_e = t_n + theta dt
-(in the Lagrangian frame x_e depends on the unknown velocity, so the Jacobian sees it). The
-method of manufactured solutions (:mod:`epimech.manufactured`) is the user; a scene never sets one.
+(in the Lagrangian frame x_e depends on the unknown velocity, so the Jacobian sees it).
+``StepProblem`` also takes a :data:`SourceFactory`, called with the problem's own model, so that
+sources derived from the model use its very coefficients. The method of manufactured solutions
+(:mod:`epimech.manufactured`) is the user; a scene never sets one.
 """
 
 from __future__ import annotations
@@ -16,7 +18,12 @@ from __future__ import annotations
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 
+from typing import TYPE_CHECKING
+
 from .tensors import Expr
+
+if TYPE_CHECKING:
+    from .model import TissueModel
 
 #: b(x, t) or S(x, t): UFL of the position vector x and the time t.
 Field = Callable[[Expr, Expr], Expr]
@@ -33,3 +40,7 @@ class Sources:
     @property
     def empty(self) -> bool:
         return self.force is None and self.shape is None and not self.traction
+
+
+#: Sources built from the problem's own model (its Constants and fields): ``factory(model)``.
+SourceFactory = Callable[["TissueModel"], Sources]

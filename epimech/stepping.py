@@ -13,16 +13,16 @@ cut-back, dt grows back by 2x per accepted step. The adaptive controller
 from __future__ import annotations
 
 import logging
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 
 from .timeschemes import weights
 
 if TYPE_CHECKING:
-    from .problem import StepProblem, StepResult
+    from .problem import StepResult
 
 log = logging.getLogger("epimech")
 
@@ -101,39 +101,59 @@ class Step:
     error: float | None  # the accepted error estimate / tolerance (adaptive control)
 
 
-def take_step(problem: "StepProblem", control: FixedStepControl, t: float, dt_prev: float | None,
+class Stepper(Protocol):
+    """What :func:`take_step` drives: a scene run (:class:`epimech.simulation.SceneRun`) or a bare
+    :class:`epimech.problem.StepProblem`."""
+
+    scheme: str
+
+    def attempt(self, t: float, h: float, dt_prev: float | None) -> "StepResult": ...
+    def rollback(self) -> None: ...
+    def step_state(self) -> Sequence[np.ndarray]: ...
+
+
+def take_step(run: Stepper, control: FixedStepControl, t: float, dt_prev: float | None,
               before_solve: Callable[[float], None] = lambda t_eval: None) -> Step:
     """Solve the step from t: propose dt, solve, let the controller judge; retry until accepted.
 
     ``dt_prev`` is the previous step (None at the start and after a breakpoint: BDF2 then takes a
     backward-Euler step). ``before_solve(t_eval)`` runs before each attempt (the loading's
-    time-dependent constants).
-    The problem is left with the accepted step's solution, not yet advanced (call
-    ``problem.accept()`` after the step's diagnostics). Raises :class:`StepFailure`.
+    time-dependent constants). The run is left with the accepted step's solution, not yet
+    advanced (call its ``accept()`` after the step's diagnostics). Raises :class:`StepFailure`.
     """
+    label = getattr(run, "newton_label", "Newton (SNES)")
     h = control.propose(t)
     its = cuts = rejections = 0
     while True:
-        theta = weights(problem.sc.scheme, h, dt_prev).theta
+        theta = weights(run.scheme, h, dt_prev).theta
         before_solve(t + theta * h)
-        problem.prepare(t, h, dt_prev)
-        res = problem.solve()
+        res = run.attempt(t, h, dt_prev)
         its += res.iterations
         if res.converged:
-            if control.check(t, h, problem.step_state):
+            if control.check(t, h, run.step_state):
                 break
             rejections += 1
-            problem.rollback()
+            run.rollback()
             h_new = control.propose(t)
             log.info("t = %.6g: step dt = %.3g rejected (error estimate %.3g x tolerance); retrying with "
                      "dt = %.3g", t, h, control.last_error or float("nan"), h_new)
             h = h_new
             continue
-        problem.rollback()
-        why = f"Newton (SNES) did not converge (reason {res.reason}, {res.iterations} iterations)"
+        run.rollback()
+        why = f"{label} did not converge (reason {res.reason}, {res.iterations} iterations)"
         h_new = control.reject(t, h, why)
         cuts += 1
         log.warning("t = %.6g: %s with dt = %.3g; retrying with dt = %.3g", t, why, h, h_new)
         h = h_new
     control.accept(t, h)
     return Step(h, theta, res, its, cuts, rejections, control.last_error)
+
+
+def make_control(tcfg: Mapping[str, Any], scheme: str, breakpoints: Sequence[float], comm) -> FixedStepControl:
+    """The step controller a scene's [time] table selects (``time.adaptive``)."""
+    if not tcfg["adaptive"]:
+        return FixedStepControl(tcfg["dt"], tcfg["t_end"], breakpoints, tcfg["max_cutbacks"])
+    from .adaptive import AdaptiveStepControl
+
+    return AdaptiveStepControl(scheme, tcfg["dt"], tcfg["t_end"], tcfg["tolerance"], comm, breakpoints,
+                               tcfg["max_cutbacks"], tcfg["dt_min"], tcfg["dt_max"], tcfg["growth"])

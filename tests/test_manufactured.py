@@ -87,17 +87,18 @@ def test_sources_match_finite_differences_of_the_exact_fields():
     """b = -div sigma and S = dM/dt + (v.grad) M - f(M, L) against central differences of the exact
     v, M, p and of the model's stress evaluated pointwise: an independent check of the symbolic sources
     (nested ufl.diff through the elastic stress, the variables x_e and t_e)."""
-    import ufl
-
-    from epimech.coefficients import CoefficientFactory
+    from epimech.model import TissueModel
+    from epimech.parameters import DEFAULTS
     from epimech.pointwise import PointwiseExpression
-    from epimech.scene import load_scene
+    from epimech.tensors import direction, signal_tensor
 
-    scene = load_scene(raw=mms.scene_table(2, 0.1, 0.1)).data
+    m = mms.MODEL
+    values = {**DEFAULTS, **{k: v for k, v in m.items() if k in DEFAULTS}}
     ex = mms.VortexSolution()
 
     def build(k):
-        model = CoefficientFactory(None).tissue_model(scene)  # numbers as UFL literals
+        model = TissueModel.from_values(values, lambda name, v: v, energy=m["energy"], incompressible=True,
+                                        Q=signal_tensor(direction(mms.SIGNAL_PHI)))  # numbers as literals
         x, t = k["x"], k["t"]
         fl = model.fluxes(k["L"], ex.shape(x, t))
         src = mms.sources(model, ex)

@@ -29,7 +29,8 @@ def test_unknown_key_is_named():
     ("eta", -1.0, r"'model\.eta' = -1\.0 is not physical"),
     ("eta1", 0.0, r"'model\.eta1' = 0\.0 is not physical"),
     ("M0", -0.1, r"'model\.M0'"),
-    ("eta", "fast", r"'model\.eta' must be a number"),
+    ("eta", "fast", r"'model\.eta' = 'fast': unknown name\(s\) \['fast'\]"),
+    ("eta", {"hinge": "fast"}, r"'model\.eta\.hinge' = 'fast': a region table maps region names to numbers"),
 ])
 def test_non_physical_parameter_is_named(key, value, pattern):
     with pytest.raises(SceneError, match=pattern):
