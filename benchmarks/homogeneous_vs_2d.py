@@ -1,8 +1,9 @@
 """The homogeneous (uniform-field) path against the 2D finite-element run at equal accuracy, on the
 stretch-relaxation scene (uniform flow: both solve the same problem; error: max over t of
 |c - c_ref| against the reduced equation). The 2D run is the scene as shipped (8 x 8, midpoint,
-dt = 0.02); the homogeneous run takes the largest dt (halving from 0.02) whose error is at most
-the 2D run's. Target: the homogeneous path >= 100x faster.
+dt = 0.02; also 32 x 32 in the full run); the homogeneous run takes the largest dt (halving from
+0.02) whose error is at most the 2D run's. Times: the time loops (run.json wall_time) and the
+whole runs. Target: the homogeneous path >= 100x faster.
 
 Needs ``solver.kind = "homogeneous"`` (issue 3); without it the script records that it was
 skipped and exits 0.
@@ -35,21 +36,21 @@ def error_of(out: Path) -> float:
     return float(np.max(np.abs(c - stretch_c(t, DEFAULTS, 1.0, 5.0))))
 
 
-def run(overrides: list[str], out: Path) -> tuple[float, float]:
-    """(error, wall time of the run) with the solver the scene names."""
+def run(overrides: list[str], out: Path) -> tuple[float, float, float]:
+    """(error, time loop, whole run incl. set-up and outputs) with the solver the scene names."""
     from epimech import runner
     from epimech.scene import load_scene
 
     scene = load_scene(common.ROOT / "demos/scenes/stretch_relaxation.toml", ["output.interval=0", *overrides])
     t0 = time.perf_counter()
-    runner.run_loaded(scene, out, force=True, progress=False)
-    return error_of(out), time.perf_counter() - t0
+    summary = runner.run_loaded(scene, out, force=True, progress=False)
+    return error_of(out), summary.wall_time, time.perf_counter() - t0
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true")
-    ap.parse_args()
+    args = ap.parse_args()
     started = common.machine()
     from epimech.scene import SCHEMA
 
@@ -63,29 +64,38 @@ def main() -> None:
     tmp = Path(tempfile.mkdtemp(prefix="epimech-hom-"))
     run([], tmp / "warm-up-2d")  # compile both paths once: timings below are warm
     run(["solver.kind='homogeneous'"], tmp / "warm-up-hom")
-    e2d, t2d = run([], tmp / "fem")
-    common.log(f"2D run: error {e2d:.3e}, {t2d:.2f} s")
+    fem = {}
+    for nx in ((8,) if args.quick else (8, 32)):
+        e, loop, total = run([f"geometry.nx={nx}", f"geometry.ny={nx}"], tmp / f"fem-{nx}")
+        fem[nx] = {"error": e, "time_loop": loop, "time_total": total}
+        common.log(f"2D run {nx} x {nx}: error {e:.3e}, time loop {loop:.2f} s, total {total:.2f} s")
+    e2d = fem[8]["error"]
     rows = []
     dt = 0.02
     while True:
-        e, t = run(["solver.kind='homogeneous'", f"time.dt={dt}"], tmp / f"hom-{dt}")
-        rows.append({"dt": dt, "error": e, "time": t})
-        common.log(f"homogeneous dt {dt:.4g}: error {e:.3e}, {t:.3f} s")
-        if e <= e2d or dt < 1e-4:
+        e, loop, total = run(["solver.kind='homogeneous'", f"time.dt={dt}"], tmp / f"hom-{dt}")
+        rows.append({"dt": dt, "error": e, "time_loop": loop, "time_total": total})
+        common.log(f"homogeneous dt {dt:.4g}: error {e:.3e}, time loop {loop:.3f} s, total {total:.3f} s")
+        if e <= e2d * (1 + 1e-6) or dt < 1e-4:
             break
         dt /= 2
     best = rows[-1]
-    ratio = t2d / best["time"]
-    common.write_result(NAME, {"status": "measured", "fem": {"error": e2d, "time": t2d}, "homogeneous": rows,
-                               "targets": [{"name": "homogeneous path vs 2D run at equal accuracy",
+    ratios = {f"{nx}x{nx}": {"time_loop": f["time_loop"] / best["time_loop"], "total": f["time_total"] / best["time_total"]}
+              for nx, f in fem.items()}
+    ratio = ratios["8x8"]["time_loop"]
+    common.write_result(NAME, {"status": "measured", "fem": fem, "homogeneous": rows, "ratios": ratios,
+                               "note": "the stretch flow is uniform: the 2D error is the same on any mesh; the "
+                                       "scene ships with 8 x 8",
+                               "targets": [{"name": "homogeneous path vs 2D run (scene's 8 x 8) at equal accuracy",
                                             "required": ">= 100x faster", "measured": ratio, "met": ratio >= 100}]},
                         started)
+    t2d = fem[8]["time_loop"]
     plt = common.pyplot()
 
     fig, ax = plt.subplots(figsize=(5, 3.6))
-    ax.loglog([r["time"] for r in rows], [r["error"] for r in rows], "o-", label="homogeneous (dt halved)")
+    ax.loglog([r["time_loop"] for r in rows], [r["error"] for r in rows], "o-", label="homogeneous (dt halved)")
     ax.loglog([t2d], [e2d], "s", label="2D, 8 x 8")
-    ax.set(xlabel="wall time (s)", ylabel="max_t |c - c_ref|", title=f"homogeneous vs 2D: x{ratio:.0f}")
+    ax.set(xlabel="time loop (s)", ylabel="max_t |c - c_ref|", title=f"homogeneous vs 2D: x{ratio:.0f}")
     ax.legend()
     common.save_figure(fig, NAME)
 

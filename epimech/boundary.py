@@ -52,6 +52,19 @@ class Boundaries:
             if d.expr is not None:
                 d.g.interpolate(d.expr, cells0=d.cells)
 
+    def mismatch(self, w: dolfinx.fem.Function) -> float:
+        """max |g - v| / max(|g|, 1) over the constrained dofs (0 when w satisfies every condition;
+        collective)."""
+        local = np.zeros(2)
+        arr = w.x.array
+        for d in self.dirichlet:
+            if len(d.dofs[0]):
+                g = d.g.x.array[d.dofs[1]]
+                local = np.maximum(local, [np.max(np.abs(g - arr[d.dofs[0]])), np.max(np.abs(g))])
+        glob = np.empty(2)
+        w.function_space.mesh.comm.Allreduce(local, glob, op=_max_op())
+        return float(glob[0] / max(glob[1], 1.0))
+
     def solve_fixed_point(self, w: dolfinx.fem.Function, rtol: float = 1e-14, max_it: int = 60) -> int:
         """Make the data g a fixed point v_b = g(x_e(v), t_e) at the constrained dofs, other dofs as in w.
 

@@ -14,6 +14,7 @@ An existing directory is never reused unless ``force`` is given.
 from __future__ import annotations
 
 import json
+import math
 import shutil
 import time
 from collections.abc import Mapping
@@ -91,28 +92,34 @@ def write_json(path: Path, data: Mapping[str, Any], comm: MPI.Comm) -> None:
 
 
 class SeriesWriter:
-    """Append-only HDF5 table, one row per step; the file is closed after each row (kill-safe).
+    """Append-only HDF5 table, one row per step; the file is closed after each write (kill-safe).
 
     ``buffered``: rows are kept in memory and written by :meth:`close` (for runs whose steps take
-    microseconds, where opening the file per row would dominate).
+    microseconds, where opening the file per row would dominate). Otherwise rows are written at
+    most every ``flush_interval`` seconds (0: every row), and by :meth:`close`: a killed run loses
+    at most that much of its series (opening the file per row was 40 % of a small 2D run).
     """
 
     def __init__(self, path: Path, comm: MPI.Comm, attrs: Mapping[str, Any] | None = None,
-                 buffered: bool = False) -> None:
+                 buffered: bool = False, flush_interval: float = 0.0) -> None:
         self.path = path
         self.comm = comm
         self.created = False
         self.attrs = dict(attrs or {})
         self.buffered = buffered
+        self.flush_interval = flush_interval
+        self._last_write = -math.inf
         self._rows: list[Mapping[str, Any]] = []
 
     def append(self, row: Mapping[str, Any]) -> None:
         if self.comm.rank != 0:
             return
-        if self.buffered:
-            self._rows.append(dict(row))
-            return
-        self._write([row])
+        self._rows.append(dict(row))
+        now = time.monotonic()
+        if not self.buffered and now - self._last_write >= self.flush_interval:
+            self._write(self._rows)
+            self._rows = []
+            self._last_write = now
 
     def close(self) -> None:
         """Write buffered rows (nothing to do for an unbuffered writer)."""

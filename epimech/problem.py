@@ -205,13 +205,14 @@ class StepProblem:
         # made a fixed point v = g(x_e(v), t_e) on the boundary, given the current iterate elsewhere
         # (the Jacobian's identity rows do not see dg/dv; without this Newton converges linearly at
         # the rate bv dt |dg/dx|, see Boundaries.solve_fixed_point).
-        ctx = {"u": self.w, "residual": self.problem.F, "jacobian": self.problem.J, "bcs": self.bcs}
+        self._residual_ctx = {"u": self.w, "residual": self.problem.F, "jacobian": self.problem.J,
+                              "bcs": self.bcs}
 
         def residual(snes: PETSc.SNES, x: PETSc.Vec, b: PETSc.Vec) -> None:
             x.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)
             dolfinx.fem.petsc.assign(x, self.w)
             self.boundaries.solve_fixed_point(self.w)
-            dolfinx.fem.petsc.assemble_residual(snes, x, b, **ctx)
+            self._assemble_residual(x, b)
 
         self.snes.setFunction(residual, self.problem.b)
 
@@ -290,6 +291,21 @@ class StepProblem:
                             f"v{'xy'[pc.slave]}({xs[0]:.4g}, {xs[1]:.4g}) = v{'xy'[pc.master]}({xm[0]:.4g}, {xm[1]:.4g})"))
             info["points"].append({"v": pc.slave, "at": xs.tolist(), "equals_v": pc.master, "at_master": xm.tolist()})
         return ties, info
+
+    def _assemble_residual(self, x: PETSc.Vec, b: PETSc.Vec) -> None:
+        """F(x) with the Dirichlet rows x - g, as dolfinx's assemble_residual; the lifting
+        -J_ib (g - x)_b of the other rows is skipped when it vanishes (x = g to round-off at every
+        constrained dof, as from the second Newton iteration of a step on), which saves assembling
+        J on the boundary cells at each residual."""
+        ctx = self._residual_ctx
+        with b.localForm() as b_local:
+            b_local.set(0.0)
+        dolfinx.fem.petsc.assemble_vector(b, ctx["residual"])
+        if self.boundaries.mismatch(self.w) > 1e-14:
+            dolfinx.fem.petsc.apply_lifting(b, [ctx["jacobian"]], bcs=[self.bcs], x0=[x], alpha=-1.0)
+        b.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
+        dolfinx.fem.petsc.set_bc(b, self.bcs, x0=x, alpha=-1.0)
+        b.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)
 
     # ------------------------------------------------------------------------------------
     @property
@@ -412,8 +428,7 @@ class StepProblem:
         if self.fieldsplit is not None:
             self.fieldsplit.mesh_moved()
         self.M_nm1.x.array[:] = self.M_n.x.array
-        M = self.shape()
-        self.M_n.x.array[:] = M.x.array
+        self.M_n.x.array[:] = self.w.x.array[self._M_dofs]
 
 
 def _land():

@@ -46,6 +46,9 @@ from .tensors import dev, shape_anisotropy
 
 log = logging.getLogger("epimech")
 
+#: series.h5 is written at most this often (seconds; rows in between are buffered)
+SERIES_FLUSH_INTERVAL = 1.0
+
 
 class SimulationError(EpimechError, RuntimeError):
     """A run that cannot continue; the message names the cause, the time and the place."""
@@ -153,8 +156,8 @@ class SceneRun:
         run_json = out / "run.json"
         write_json(run_json, {**info, "status": "running"}, comm)
 
-        series = (SeriesWriter(out / "series.h5", comm, {"scene": self.scene.name}, buffered=self.series_buffered)
-                  if s["output"]["series"] else None)
+        series = (SeriesWriter(out / "series.h5", comm, {"scene": self.scene.name}, buffered=self.series_buffered,
+                               flush_interval=SERIES_FLUSH_INTERVAL) if s["output"]["series"] else None)
         fields = self.open_fields(out)
         interval = s["output"]["interval"]
         t, step, its_total = 0.0, 0, 0

@@ -78,9 +78,9 @@ def test_adaptive_bdf2_meets_tolerance_and_gains_over_fixed_steps():
 def test_spatial_rates_eulerian():
     """The same on a fixed mesh (tangential vortex, v.n = 0): v ~ h^3, p ~ h^2; M (P1, SUPG) ~ h^2."""
     errs = [mms.run(nx, 0.025, 0.1, "midpoint", frame="eulerian").errors for nx in (4, 8, 16)]
-    assert min(rates(errs, "v")) > 2.5
-    assert min(rates(errs, "p")) > 1.7
-    assert min(rates(errs, "M")) > 1.5
+    assert min(rates(errs, "v")) > 2.8
+    assert min(rates(errs, "p")) > 1.95
+    assert min(rates(errs, "M")) > 1.9
 
 
 def test_sources_match_finite_differences_of_the_exact_fields():
