@@ -5,9 +5,11 @@ Residual on the mesh at t_n (pulled back from the evaluation configuration, see
 
     force balance (Eq. 17):  int sigma(L, M_e, p) : grad_e w  dx_e  -  int t . w  ds_e  = 0
     incompressibility:       -int q tr L  dx_e = 0
-    kinematics (Eq. 2):      int [ (a1 M1 + a0 M0 + am Mm)/dt - f(M_e, L) ] : N  dx_n = 0
+    kinematics (Eq. 2):      int [ (a1 q1 + a0 q0 + am qm)/dt - G(q_e, L) ] : N  dx_n = 0
 
-with f(M, L) = (L - D_r) M + M (L - D_r)^T. The Jacobian is UFL's exact derivative.
+where q is the shape unknown of the formulation (:mod:`epimech.formulations`): q = M with
+G = f(M_e, L) = (L - D_r) M_e + M_e (L - D_r)^T ('direct'), or q = log M with G its log-space
+form ('log'); M_e = M(q_e), q_e = theta q1 + (1 - theta) q0. The Jacobian is UFL's exact derivative.
 """
 
 from __future__ import annotations
@@ -27,9 +29,9 @@ from petsc4py import PETSc
 
 from geometry import Domain
 
-from . import kinematics
 from .boundary import Boundaries, build_boundaries, pressure_pin
 from .coefficients import CoefficientFactory
+from .formulations import make_formulation
 from .frames import make_frame
 from .model import TissueModel
 from .spaces import MixedSpace, mixed_space
@@ -75,13 +77,17 @@ class StepProblem:
         self.w_start = dolfinx.fem.Function(W)  # state at t_n (rollback of a failed step)
         self.VM = sp.collapse(sp.iM)
         self.Vv = sp.collapse(sp.iv)
-        self.M_n = dolfinx.fem.Function(self.VM, name="M_n")
-        self.M_nm1 = dolfinx.fem.Function(self.VM, name="M_nm1")
+        # the shape unknown q at t_n, t_{n-1} (q = M or log M) and M at t_n (M_n is q_n when q = M)
+        self.formulation = form = make_formulation(model_s["formulation"])
+        self.q_n = dolfinx.fem.Function(self.VM, name="q_n")
+        self.q_nm1 = dolfinx.fem.Function(self.VM, name="q_nm1")
+        self.M_n = self.q_n if form.is_direct else dolfinx.fem.Function(self.VM, name="M_n")
         self.sc = sc = SchemeConstants(mesh, scene["time"]["scheme"])
         self.jit_options = jit_options
 
-        v, p, M1 = sp.split(self.w)
-        self.v, self.p, self.M1 = v, p, M1
+        v, p, q1 = sp.split(self.w)
+        M1 = form.shape(q1)
+        self.v, self.p, self.q1, self.M1 = v, p, q1, M1
         self.frame = frame = make_frame(disc["frame"], mesh, sc, v)
         self.t_eval = sc.t_eval
         self.constants = dict(constants)
@@ -94,11 +100,12 @@ class StepProblem:
             Q=cf.signal(scene["signal"]))
 
         # kinematics of the step
-        M0 = symmetric_from_components(self.M_n)
-        Mm = symmetric_from_components(self.M_nm1)
-        self.M_e = M_e = sc.theta * M1 + (1.0 - sc.theta) * M0
+        q0 = symmetric_from_components(self.q_n)
+        qm = symmetric_from_components(self.q_nm1)
+        q_e = sc.theta * q1 + (1.0 - sc.theta) * q0
+        self.M_e = M_e = form.shape(q_e)
         self.L = L = frame.velocity_gradient(v)
-        rate = (sc.a1 * M1 + sc.a0 * M0 + sc.am * Mm) / sc.dt
+        rate = (sc.a1 * q1 + sc.a0 * q0 + sc.am * qm) / sc.dt
         self.fluxes = fl = self.model.fluxes(L, M_e)
         self.sigma = fl.stress(p)
 
@@ -123,8 +130,8 @@ class StepProblem:
                 R -= ufl.inner(tvec, wt) * frame.surface_factor() * ds(tag)
         if self.incompressible:
             R -= qt * ufl.tr(L) * Je * dx
-        Mrate = frame.material_rate(rate, M_e, v) - kinematics.shape_rate(M_e, L, fl.Dr)
-        R += ufl.inner(components_from_symmetric(Mrate), Nt) * dx
+        qrate = frame.material_rate(rate, q_e, v) - form.evolution(q_e, M_e, L, fl.Dr)
+        R += ufl.inner(components_from_symmetric(qrate), Nt) * dx
         self.residual = R
         self.jacobian = ufl.derivative(R, self.w, ufl.TrialFunction(W))
 
@@ -162,12 +169,13 @@ class StepProblem:
 
     def set_initial(self, M0: float) -> None:
         """Isotropic M = M0 I, v = 0, p = 0."""
-        self.M_n.interpolate(lambda x: np.vstack([np.full(x.shape[1], M0), np.zeros(x.shape[1]),
-                                                  np.full(x.shape[1], M0)]))
-        self.M_nm1.x.array[:] = self.M_n.x.array
+        m = np.tile([M0, 0.0, M0], (self.VM.dofmap.index_map.size_local + self.VM.dofmap.index_map.num_ghosts, 1))
+        self.q_n.x.array[:] = self.formulation.unknown_from_shape(m).ravel()
+        self.q_nm1.x.array[:] = self.q_n.x.array
         self.w.x.array[:] = 0.0
-        self._assign_M(self.M_n)
+        self._assign_M(self.q_n)
         self.w_start.x.array[:] = self.w.x.array
+        self.update_shape()
 
     def _assign_M(self, src: dolfinx.fem.Function) -> None:
         _, dofs = self.space.W.sub(self.space.iM).collapse()
@@ -176,8 +184,19 @@ class StepProblem:
     def velocity(self) -> dolfinx.fem.Function:
         return self.w.sub(self.space.iv).collapse()
 
-    def shape(self) -> dolfinx.fem.Function:
+    def unknown(self) -> dolfinx.fem.Function:
+        """The shape unknown q of the current state (M or log M), collapsed."""
         return self.w.sub(self.space.iM).collapse()
+
+    def update_shape(self) -> None:
+        """M_n from q_n (nodal exp for the log formulation; nothing to do when q = M)."""
+        if self.formulation.is_direct:
+            return
+        if not hasattr(self, "_M_from_q"):
+            M = self.formulation.shape(symmetric_from_components(self.q_n))
+            self._M_from_q = dolfinx.fem.Expression(components_from_symmetric(M),
+                                                    self.VM.element.interpolation_points)
+        self.M_n.interpolate(self._M_from_q)
 
     def prepare(self, t: float, dt: float, dt_prev: float | None) -> None:
         """Set the scheme for the step [t, t + dt] and refresh the Dirichlet data."""
@@ -202,9 +221,9 @@ class StepProblem:
     def accept(self) -> None:
         """After a converged step: move the mesh and shift the M history."""
         self.frame.advance(self.v)
-        self.M_nm1.x.array[:] = self.M_n.x.array
-        M = self.shape()
-        self.M_n.x.array[:] = M.x.array
+        self.q_nm1.x.array[:] = self.q_n.x.array
+        self.q_n.x.array[:] = self.unknown().x.array
+        self.update_shape()
 
 
 def _land():

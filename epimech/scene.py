@@ -72,6 +72,9 @@ def _model_keys() -> dict[str, Key]:
     keys["hexagon_factor"] = Key((bool,), False, "multiply the euler2 perimeter by c_h = (2 sqrt 3 / pi)^(1/2)")
     keys["incompressible"] = Key((bool,), True, "div v = 0 enforced by a pressure p (SI, 'Incompressible "
                                  "case'); false: compressible, area elasticity K, no p")
+    keys["formulation"] = Key((str,), "direct", "shape unknown: 'direct' (M itself, Eq. 2) or 'log' "
+                              "(log-conformation psi = log M, M = exp(psi): SPD by construction); see "
+                              "docs/robustness.md", choices=("direct", "log"))
     return keys
 
 

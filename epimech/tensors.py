@@ -89,3 +89,50 @@ def shape_anisotropy(M: Expr) -> tuple[Expr, Expr, Expr]:
 def cosh_c(M: Expr) -> Expr:
     """cosh c = tr M / (2 sqrt(det M))."""
     return ufl.tr(M) / (2.0 * ufl.sqrt(ufl.det(M)))
+
+
+#: Below this value of x = r^2 the series of :func:`_cosh_sqrt` etc. are used (5 terms: round-off exact).
+_SERIES_X = 1e-2
+
+
+def _series(x: Expr, coefficients: tuple[float, ...]) -> Expr:
+    out: Expr = ufl.as_ufl(coefficients[-1])
+    for a in reversed(coefficients[:-1]):
+        out = a + x * out
+    return out
+
+
+def _smooth_even(x: Expr, exact, coefficients: tuple[float, ...]) -> Expr:
+    """f(sqrt(x)) for an even analytic f: the exact form away from 0, its series in x near 0.
+
+    Written in x = r^2 so that the value and every derivative are finite at r = 0 (sqrt(x) is not
+    differentiable there); the branch not taken is never used.
+    """
+    safe = ufl.conditional(ufl.lt(x, _SERIES_X), _SERIES_X, x)
+    return ufl.conditional(ufl.lt(x, _SERIES_X), _series(x, coefficients), exact(ufl.sqrt(safe)))
+
+
+def deviator_norm2(A: Expr) -> Expr:
+    """r^2 = -det A' = ((Axx - Ayy)/2)^2 + Axy^2 for a symmetric 2x2 A: A'^2 = r^2 I, eigenvalues of A' are +-r."""
+    a = 0.5 * (A[0, 0] - A[1, 1])
+    b = 0.5 * (A[0, 1] + A[1, 0])
+    return a * a + b * b
+
+
+def expm_sym(psi: Expr) -> Expr:
+    """exp(psi) of a symmetric 2x2 tensor in closed form.
+
+    With psi = s I + psi', s = tr psi / 2 and psi'^2 = r^2 I (Cayley-Hamilton):
+    exp(psi) = e^s (cosh r I + (sinh r / r) psi'), SPD for every finite psi (eigenvalues e^(s +- r)).
+    In the paper's notation M = M0 exp(c Theta): M0 = e^s, c = r, Theta = psi' / r.
+    """
+    x = deviator_norm2(psi)
+    ch = _smooth_even(x, ufl.cosh, (1.0, 1 / 2, 1 / 24, 1 / 720, 1 / 40320))
+    shc = _smooth_even(x, lambda r: ufl.sinh(r) / r, (1.0, 1 / 6, 1 / 120, 1 / 5040, 1 / 362880))
+    return ufl.exp(0.5 * ufl.tr(psi)) * (ch * I2 + shc * dev(psi))
+
+
+def coth_factor(x: Expr) -> Expr:
+    """g(r) = (r coth r - 1) / r^2 as a function of x = r^2 (smooth, g(0) = 1/3)."""
+    return _smooth_even(x, lambda r: (r / ufl.tanh(r) - 1.0) / (r * r),
+                        (1 / 3, -1 / 45, 2 / 945, -1 / 4725, 2 / 93555))
