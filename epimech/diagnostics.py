@@ -60,6 +60,34 @@ class AreaAverages:
         return out
 
 
+class PointwiseMinimum:
+    """Smallest value of a scalar UFL expression over the quadrature points of the owned cells, and where.
+
+    ``position`` is the point the value belongs to (the mesh coordinates, or the evaluation
+    configuration x_e of the Lagrangian frame).
+    """
+
+    def __init__(self, mesh: dolfinx.mesh.Mesh, quantity: Expr, position: Expr | None = None, degree: int = 2) -> None:
+        self.mesh = mesh
+        pts, _ = basix.make_quadrature(mesh.basix_cell(), degree)
+        x = ufl.SpatialCoordinate(mesh) if position is None else position
+        self.expr = dolfinx.fem.Expression(ufl.as_vector([quantity, x[0], x[1]]), pts)
+        nloc = mesh.topology.index_map(mesh.topology.dim).size_local
+        self.cells = np.arange(nloc, dtype=np.int32)
+
+    def __call__(self) -> tuple[float, np.ndarray]:
+        comm = self.mesh.comm
+        vals = self.expr.eval(self.mesh, self.cells).reshape(-1, 3)
+        local = (np.inf, comm.rank)
+        where = np.zeros(2)
+        if len(vals):
+            v = np.where(np.isfinite(vals[:, 0]), vals[:, 0], -np.inf)
+            i = int(np.argmin(v))
+            local, where = (float(v[i]), comm.rank), vals[i, 1:]
+        value, owner = comm.allreduce(local, op=MPI.MINLOC)
+        return value, np.asarray(comm.bcast(where, root=owner))
+
+
 @dataclass
 class ShapeCheck:
     """Smallest eigenvalue and range of det M over the nodes of M (P1/P2 nodal values)."""

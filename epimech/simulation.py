@@ -30,7 +30,8 @@ from geometry import build_domain
 
 from .errors import EpimechError
 from .couplings import entropy_production
-from .diagnostics import AreaAverages, check_shape
+from .diagnostics import AreaAverages, PointwiseMinimum, check_shape
+from .entropy import EntropyMonitor, onsager_check
 from .loading import build_loading, merged_boundaries
 from .output import FieldWriter, SeriesWriter, prepare_directory, write_json
 from .problem import StepProblem
@@ -87,12 +88,15 @@ class Simulation:
         c, theta, cT = elongation_tensor(M1)
         self.state_averages = AreaAverages(mesh, {"c": c, "elongation": cT, "M": M1})
         fl = pb.fluxes
+        ts = entropy_production(fl.D, fl.sigma_p, fl.sigma_e, fl.Dr)
         self.rate_averages = AreaAverages(
-            mesh, {"grad_v": pb.L, "sigma": pb.sigma, "Dr": fl.Dr,
-                   "entropy_production": entropy_production(fl.D, fl.sigma_p, fl.sigma_e, fl.Dr)},
+            mesh, {"grad_v": pb.L, "sigma": pb.sigma, "Dr": fl.Dr, "entropy_production": ts},
             volume_factor=pb.frame.volume_factor())
+        self.entropy_minimum = PointwiseMinimum(mesh, ts, pb.frame.position())
+        self.entropy_monitor = EntropyMonitor(onsager_check(self.scene.model_values(), pb.incompressible))
         fl_end = pb.model.fluxes(ufl.grad(v), M1)  # fields: the step's v on the end-of-step mesh
         sigma = fl_end.stress(p)
+        ts_end = entropy_production(fl_end.D, fl_end.sigma_p, fl_end.sigma_e, fl_end.Dr)
 
         # output fields
         P1 = dolfinx.fem.functionspace(mesh, ("Lagrange", 1))
@@ -100,7 +104,8 @@ class Simulation:
         P1t = dolfinx.fem.functionspace(mesh, ("Lagrange", 1, (2, 2)))
         DG0t = dolfinx.fem.functionspace(mesh, ("DG", 0, (2, 2)))
         spec = [("v", P1v, v), ("M", P1t, M1), ("c", P1, c), ("theta", P1, theta),
-                ("sigma", DG0t, sigma), ("Dr", DG0t, fl_end.Dr)]
+                ("sigma", DG0t, sigma), ("Dr", DG0t, fl_end.Dr),
+                ("entropy_production", dolfinx.fem.functionspace(mesh, ("DG", 0)), ts_end)]
         if p is not None:
             spec.insert(1, ("p", P1, p))
         self.fields = []
@@ -115,11 +120,14 @@ class Simulation:
             f.interpolate(e)
         writer.write(t, [f for f, _ in self.fields])
 
-    def _rates(self) -> dict[str, Any]:
+    def _rates(self, t: float | None = None) -> dict[str, Any]:
         """Rate/stress averages of the step just solved (call before the mesh moves)."""
         r = self.rate_averages()
+        ts_min, where = self.entropy_minimum()
+        if t is not None and (msg := self.entropy_monitor.observe(t, ts_min, where, float(r["entropy_production"]))):
+            log.warning(msg)
         return {"grad_v": r["grad_v"], "sigma": r["sigma"], "Dr": r["Dr"],
-                "entropy_production": float(r["entropy_production"])}
+                "entropy_production": float(r["entropy_production"]), "entropy_production_min": ts_min}
 
     def _row(self, t: float, dt: float, t_eval: float, its: int, cutbacks: int,
              rates: dict[str, Any] | None) -> dict[str, Any]:
@@ -128,7 +136,8 @@ class Simulation:
         cT = a["elongation"]
         nan22 = np.full((2, 2), np.nan)
         if rates is None:  # the initial row: nothing solved yet
-            rates = {"grad_v": nan22, "sigma": nan22, "Dr": nan22, "entropy_production": np.nan}
+            rates = {"grad_v": nan22, "sigma": nan22, "Dr": nan22, "entropy_production": np.nan,
+                     "entropy_production_min": np.nan}
         return {
             "t": t, "dt": dt, "t_eval": t_eval, "c": float(a["c"]),
             "theta": 0.5 * math.atan2(cT[0, 1], cT[0, 0]),
@@ -167,6 +176,8 @@ class Simulation:
         log.info("epimech %s, DOLFINx %s, %d rank(s), %d dofs, scheme %s, dt %g, t_end %g",
                  __version__, dolfinx.__version__, comm.size, pb.num_dofs, self.scheme, dt0, t_end)
         log.info("active coefficients: %s", ", ".join(pb.model.info["active"]))
+        if not self.entropy_monitor.check.unconditional:
+            log.warning("entropy production: %s", self.entropy_monitor.check.describe())
         run_json = out / "run.json"
         write_json(run_json, {**info, "status": "running"}, comm)
 
@@ -205,7 +216,7 @@ class Simulation:
                     h = h_new
                 cut = control.cuts
                 control.accept(t, h)
-                rates = self._rates() if series else None
+                rates = self._rates(t + theta * h) if series else None
                 pb.accept()
                 t_eval = t + theta * h
                 t += h
