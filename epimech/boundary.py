@@ -86,10 +86,11 @@ def build_boundaries(domain: Domain, W: dolfinx.fem.FunctionSpace, iv: int, entr
             Vj, _ = sub.collapse()
             g = dolfinx.fem.Function(Vj)
             e = None
-            if isinstance(comp, (int, float)):
-                g.x.array[:] = float(comp)
+            value = comp if isinstance(comp, (int, float)) else to_ufl(comp, ns, f"{where}.value[{j}]")
+            if isinstance(value, (int, float)) or ufl.domain.extract_unique_domain(value) is None:
+                g.x.array[:] = float(value)  # a number, or an expression of numbers only ("-3", "2 * pi")
             else:
-                e = dolfinx.fem.Expression(to_ufl(comp, ns, f"{where}.value[{j}]"), Vj.element.interpolation_points)
+                e = dolfinx.fem.Expression(value, Vj.element.interpolation_points)
             dofs = dolfinx.fem.locate_dofs_topological((sub, Vj), fdim, facets)
             out.dirichlet.append(VelocityData(dolfinx.fem.dirichletbc(g, dofs, sub), g, e))
     all_ids = set(domain.boundaries)

@@ -35,7 +35,9 @@ def stretch(mesh: dolfinx.mesh.Mesh, rate: float, ratio: float) -> Loading:
     t_stop = math.log(ratio) / rate
 
     def update(t: float) -> None:
-        lam.value = rate if t < t_stop else 0.0
+        # t is the step's evaluation time; a step ending at t_stop (backward Euler, BDF2: t = t_n+1)
+        # still stretches: steps never straddle the breakpoint, so only t > t_stop is the hold
+        lam.value = rate if t <= t_stop * (1.0 + 1e-12) else 0.0
 
     b = [
         {"name": "left", "type": "velocity", "value": [0.0, "free"]},

@@ -3,7 +3,9 @@
 - ``run.json``: resolved scene, versions, ranks, dofs, steps, timings, Newton iterations;
 - ``series.h5``: one row per step of area averages (datasets ``t``, ``dt``, ``c``, ``theta``,
   ``M`` (n,2,2), ``grad_v`` (n,2,2), ``sigma`` (n,2,2), ``newton_iterations``, ...);
-- ``fields.xdmf`` (+ ``.h5``): v, p, M, c, theta, sigma, D_r on the (moving) mesh;
+- ``fields.xdmf``: v, p, M, c, theta, sigma, D_r, T s_dot on the (moving) mesh, one file pair
+  ``fields/NNNNNN.xdmf/.h5`` per output (see :class:`FieldWriter`);
+- ``checkpoint/``: the state to resume from (``epimech run --restart``, :mod:`epimech.checkpoint`);
 - ``run.log``: the log of the run.
 
 Only rank 0 writes ``run.json``/``series.h5``; ``fields.xdmf`` is written collectively.
@@ -13,6 +15,7 @@ An existing directory is never reused unless ``force`` is given.
 from __future__ import annotations
 
 import json
+import xml.etree.ElementTree as ET
 import shutil
 import time
 from collections.abc import Mapping
@@ -92,10 +95,31 @@ class SeriesWriter:
         self.created = False
         self.attrs = dict(attrs or {})
 
+    def resume(self, rows: int) -> None:
+        """Continue an existing table after its first ``rows`` rows (a restart drops the later ones)."""
+        err = None
+        if self.comm.rank == 0:
+            try:
+                with h5py.File(self.path, "a") as f:
+                    n = min((f[k].shape[0] for k in f), default=0)
+                    if n < rows:
+                        raise OutputError(f"'{self.path}' has {n} rows, the checkpoint needs {rows}")
+                    for k in f:
+                        f[k].resize(rows, axis=0)
+            except OSError as e:
+                err = f"cannot continue '{self.path}': {e}"
+            except OutputError as e:
+                err = str(e)
+        err = self.comm.bcast(err, root=0)
+        if err:
+            raise OutputError(err)
+        self.created = True
+
     def append(self, row: Mapping[str, Any]) -> None:
         if self.comm.rank != 0:
             return
-        with h5py.File(self.path, "a") as f:
+        # no HDF5 file lock: a reader that has series.h5 open (monitoring a run) must not crash the run
+        with h5py.File(self.path, "a", locking=False) as f:
             if not self.created:
                 for k, v in self.attrs.items():
                     f.attrs[k] = v
@@ -110,22 +134,89 @@ class SeriesWriter:
                 d[-1] = v
 
 
-class FieldWriter:
-    """XDMF output on a moving mesh: each output writes the current mesh under a new name."""
+ET.register_namespace("xi", "https://www.w3.org/2001/XInclude")  # keep DOLFINx's xi:include prefix
 
-    def __init__(self, path: Path, mesh: dolfinx.mesh.Mesh) -> None:
+
+class FieldWriter:
+    """XDMF output on a moving mesh that survives a killed run.
+
+    Each output (the current mesh and the fields on it) is its own XDMF/HDF5 pair
+    ``fields/NNNNNN.xdmf`` + ``.h5``, closed as soon as it is written: a killed run cannot leave an
+    HDF5 file open (an HDF5 file open at SIGKILL is unreadable, earlier steps included).
+    ``fields.xdmf`` collects them as one temporal series for ParaView; rank 0 rewrites it
+    atomically after each output. ``start`` > 0 continues a run (restart): outputs numbered
+    ``start`` and above (written after the checkpoint) are removed first.
+    """
+
+    def __init__(self, path: Path, mesh: dolfinx.mesh.Mesh, start: int = 0) -> None:
         self.mesh = mesh
-        self.file = dolfinx.io.XDMFFile(mesh.comm, str(path), "w")
-        self.count = 0
+        self.path = path
+        self.dir = path.with_suffix("")
+        self.count = start
+        self._meshes: list[ET.Element] = []
+        self._series: dict[str, list[ET.Element]] = {}
+        comm = mesh.comm
+        if comm.rank == 0:
+            self.dir.mkdir(exist_ok=True)
+            for part in sorted(self.dir.glob("*.xdmf")):
+                if int(part.stem) >= start:
+                    part.unlink()
+                    part.with_suffix(".h5").unlink(missing_ok=True)
+                else:
+                    self._collect(part)
+            if start:
+                self._write_index()
+        comm.barrier()
 
     def write(self, t: float, functions: list[dolfinx.fem.Function]) -> None:
         name = f"mesh_{self.count}"
+        part = self.dir / f"{self.count:06d}.xdmf"
         self.mesh.name = name
-        self.file.write_mesh(self.mesh)
         xpath = f"/Xdmf/Domain/Grid[@Name='{name}']"
-        for f in functions:
-            self.file.write_function(f, t, mesh_xpath=xpath)
+        with dolfinx.io.XDMFFile(self.mesh.comm, str(part), "w") as f:
+            f.write_mesh(self.mesh)
+            for fn in functions:
+                f.write_function(fn, t, mesh_xpath=xpath)
+        if self.mesh.comm.rank == 0:
+            self._collect(part)
+            self._write_index()
         self.count += 1
 
+    def _collect(self, part: Path) -> None:
+        """Add one output file's grids, with their HDF5 paths made relative to fields.xdmf."""
+        domain = ET.parse(part).getroot().find("Domain")
+        prefix = f"{self.dir.name}/"
+        for item in domain.iter("DataItem"):
+            if item.get("Format") == "HDF" and item.text:
+                item.text = prefix + item.text.strip()
+        for grid in domain.findall("Grid"):
+            if grid.get("GridType") == "Collection":
+                self._series.setdefault(grid.get("Name"), []).extend(grid.findall("Grid"))
+            else:
+                self._meshes.append(grid)
+
+    def _write_index(self) -> None:
+        root = ET.Element("Xdmf", {"Version": "3.0"})
+        domain = ET.SubElement(root, "Domain")
+        domain.extend(self._meshes)
+        for name, grids in self._series.items():
+            coll = ET.SubElement(domain, "Grid", {"Name": name, "GridType": "Collection",
+                                                  "CollectionType": "Temporal"})
+            coll.extend(grids)
+        ET.indent(root)
+        tmp = self.path.with_suffix(".xdmf.tmp")
+        tmp.write_text('<?xml version="1.0"?>\n<!DOCTYPE Xdmf SYSTEM "Xdmf.dtd" []>\n'
+                       + ET.tostring(root, encoding="unicode") + "\n")
+        tmp.replace(self.path)
+
+    @property
+    def last_time(self) -> float | None:
+        """The time of the last output (None before the first), on every rank."""
+        t = None
+        if self.mesh.comm.rank == 0 and self._series:
+            grids = next(iter(self._series.values()))
+            t = float(grids[-1].find("Time").get("Value")) if grids else None
+        return self.mesh.comm.bcast(t, root=0)
+
     def close(self) -> None:
-        self.file.close()
+        """Nothing stays open between outputs."""

@@ -31,6 +31,7 @@ from geometry import Domain
 
 from .boundary import Boundaries, build_boundaries, pressure_pin
 from .coefficients import CoefficientFactory
+from .failures import EXPLANATIONS, NAN_REASONS, DofLocator, reason_name
 from .formulations import make_formulation
 from .frames import make_frame
 from .model import TissueModel
@@ -58,6 +59,7 @@ class StepResult:
     converged: bool
     iterations: int
     reason: int
+    detail: str = ""  # why it failed: the reason's name, and where a residual/iterate is not finite
 
 
 class StepProblem:
@@ -211,9 +213,29 @@ class StepProblem:
         except RuntimeError:
             reason = -100
         its = self.snes.getIterationNumber()
-        ok = reason > 0 and bool(np.all(np.isfinite(self.w.x.array)))
-        ok = self.domain.mesh.comm.allreduce(ok, op=_land())
-        return StepResult(ok, its, reason)
+        finite = self.domain.mesh.comm.allreduce(bool(np.all(np.isfinite(self.w.x.array))), op=_land())
+        ok = reason > 0 and finite
+        return StepResult(ok, its, reason, "" if ok else self._failure_detail(reason, finite))
+
+    def _failure_detail(self, reason: int, finite: bool) -> str:
+        """The reason's name and meaning; for NaN/Inf, the first field and point that has one."""
+        name = reason_name(reason)
+        text = f"{name}: {EXPLANATIONS[name]}" if name in EXPLANATIONS else name
+        if not hasattr(self, "_locator"):
+            sp = self.space
+            names = ["v"] + (["p"] if sp.incompressible else []) + \
+                    ["M" if self.formulation.is_direct else "log M"]
+            self._locator = DofLocator(sp.W, names)
+        where = None
+        if name in NAN_REASONS:
+            where = self._locator.first_nonfinite(self.problem.b.array_r)
+            if where is not None:
+                text += f", first in the {where.field} equation at x = ({', '.join(f'{c:.4g}' for c in where.x)})"
+        if not finite:
+            where = self._locator.first_nonfinite(self.w.x.array)
+            if where is not None:
+                text += f"; NaN or Inf in the iterate, first in {where}"
+        return text
 
     def rollback(self) -> None:
         self.w.x.array[:] = self.w_start.x.array

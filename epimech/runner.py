@@ -21,3 +21,14 @@ def run_scene(path: Path, overrides: Sequence[str] = (), out: Path | None = None
         out = comm.bcast(default_directory(scene.name) if comm.rank == 0 else None, root=0)
     sim = Simulation(scene, comm)
     return sim.run(Path(out), force=force, progress=progress)
+
+
+def restart_run(out: Path, overrides: Sequence[str] = (), *, progress: bool = True,
+                comm: MPI.Comm = MPI.COMM_WORLD):
+    """Continue the run in directory ``out`` from its checkpoint (the scene stored with it)."""
+    from .checkpoint import check_restart_overrides, read_scene
+    from .simulation import Simulation
+
+    check_restart_overrides(list(overrides))
+    scene = load_scene(raw=read_scene(Path(out), comm), overrides=overrides)
+    return Simulation(scene, comm).run(Path(out), progress=progress, restart=True)

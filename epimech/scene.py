@@ -141,6 +141,9 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "interval": Key((int,), 10, "write fields.xdmf every `interval` steps (0: initial and final only)",
                         check=_nonneg),
         "series": Key((bool,), True, "write series.h5 (area averages each step)"),
+        "checkpoint_interval": Key((int,), 100, "write a checkpoint (checkpoint/state.h5, for `epimech run "
+                                   "--restart`) every `checkpoint_interval` steps and at the end (0: only at the "
+                                   "end and on SIGTERM/SIGINT)", check=_nonneg),
     },
 }
 

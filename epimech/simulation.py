@@ -10,6 +10,7 @@ cause, the time and the place, after the outputs written so far are closed.
 
 from __future__ import annotations
 
+import json
 import logging
 import math
 import platform
@@ -28,6 +29,8 @@ from mpi4py import MPI
 
 from geometry import build_domain
 
+from .checkpoint import (CheckpointError, LoopState, RunInterrupted, geometry_rows, read_checkpoint,
+                         stop_on_signals, write_checkpoint)
 from .errors import EpimechError
 from .couplings import entropy_production
 from .diagnostics import AreaAverages, PointwiseMinimum, check_shape
@@ -78,6 +81,7 @@ class Simulation:
         self.loading = build_loading(s["loading"], mesh)
         entries = merged_boundaries(self.loading, s["boundary"], s["loading"]["type"])
         self.problem = pb = StepProblem(self.domain, s, entries, self.loading.constants, jit_options=jit_options)
+        self.geometry0 = geometry_rows(mesh).copy()  # the mesh as built, to check a checkpoint against
         self.scheme = s["time"]["scheme"]
 
         # Diagnostics. The state (M, c, theta, area) is averaged at the end of the step, on the moved
@@ -163,96 +167,151 @@ class Simulation:
             raise SimulationError(f"a mesh cell inverted at t = {t:.6g} near x = ({x}) (Lagrangian frame): "
                                   "reduce time.dt or refine the mesh")
 
-    def run(self, out: Path, force: bool = False, progress: bool = True) -> RunSummary:
+    def run(self, out: Path, force: bool = False, progress: bool = True, restart: bool = False) -> RunSummary:
+        """Integrate from t = 0 into the new directory ``out``, or (``restart``) continue the run in
+        ``out`` from its checkpoint: series.h5 drops the rows written after it, fields.xdmf the
+        outputs, and the run goes on as if never stopped."""
         comm = self.comm
         s = self.scene.data
         tcfg = s["time"]
         t_end, dt0 = tcfg["t_end"], tcfg["dt"]
-        prepare_directory(out, comm, force)
-        _configure_logging(out / "run.log", comm)
         pb = self.problem
-        pb.set_initial(s["model"]["M0"])
-        info = self._info()
-        log.info("epimech %s, DOLFINx %s, %d rank(s), %d dofs, scheme %s, dt %g, t_end %g",
-                 __version__, dolfinx.__version__, comm.size, pb.num_dofs, self.scheme, dt0, t_end)
+        run_json = out / "run.json"
+        if restart:
+            info, st = self._resume(out)
+        else:
+            prepare_directory(out, comm, force)
+            _configure_logging(out / "run.log", comm)
+            pb.set_initial(s["model"]["M0"])
+            info, st = self._info(), LoopState()
+        log.info("epimech %s, DOLFINx %s, %d rank(s), %d dofs, scheme %s, formulation %s, dt %g, t_end %g",
+                 __version__, dolfinx.__version__, comm.size, pb.num_dofs, self.scheme, pb.formulation.name,
+                 dt0, t_end)
         log.info("active coefficients: %s", ", ".join(pb.model.info["active"]))
         if not self.entropy_monitor.check.unconditional:
             log.warning("entropy production: %s", self.entropy_monitor.check.describe())
-        run_json = out / "run.json"
         write_json(run_json, {**info, "status": "running"}, comm)
 
         series = SeriesWriter(out / "series.h5", comm, {"scene": self.scene.name}) if s["output"]["series"] else None
-        fields = FieldWriter(out / "fields.xdmf", self.domain.mesh)
+        if series and restart:
+            series.resume(st.series_rows)
+        fields = FieldWriter(out / "fields.xdmf", self.domain.mesh, start=st.fields_written)
         interval = s["output"]["interval"]
-        t, step, its_total = 0.0, 0, 0
-        dt_prev: float | None = None
+        ckpt_interval = s["output"]["checkpoint_interval"]
+        t, step, its_total, dt_prev = st.t, st.step, st.newton_iterations, st.dt_prev
         control = FixedStepControl(dt0, t_end, self.loading.breakpoints, tcfg["max_cutbacks"])
+        if restart:
+            control.restore(st.control)
+
+        def state() -> LoopState:
+            return LoopState(t, step, dt_prev, its_total, control.state(), fields.count,
+                             step + 1 if series else 0)
+
         step_times: list[float] = []
         wall0 = time.perf_counter()
         bar = _progress(progress and comm.rank == 0, t_end)
+        if bar and t:
+            bar.update(t)
         status, error = "completed", None
         try:
-            if series:
-                series.append(self._row(0.0, 0.0, 0.0, 0, 0, None))
-            self._write_fields(fields, 0.0)
-            while not control.done(t):
-                h = control.propose(t)
-                ts = time.perf_counter()
-                while True:
-                    theta = weights(self.scheme, h, dt_prev).theta
-                    self.loading.update(t + theta * h)
-                    pb.prepare(t, h, dt_prev)
-                    res = pb.solve()
-                    its_total += res.iterations
-                    if res.converged:
-                        break
-                    pb.rollback()
-                    why = f"Newton (SNES) did not converge (reason {res.reason}, {res.iterations} iterations)"
-                    try:
-                        h_new = control.reject(t, h, why)
-                    except StepFailure as e:
-                        raise SimulationError(str(e)) from None
-                    log.warning("t = %.6g: %s with dt = %.3g; retrying with dt = %.3g", t, why, h, h_new)
-                    h = h_new
-                cut = control.cuts
-                control.accept(t, h)
-                rates = self._rates(t + theta * h) if series else None
-                pb.accept()
-                t_eval = t + theta * h
-                t += h
-                step += 1
-                step_times.append(time.perf_counter() - ts)
-                self._check(t)
-                if series:
-                    series.append(self._row(t, h, t_eval, res.iterations, cut, rates))
-                if interval and step % interval == 0:
+            with stop_on_signals() as stop:
+                if not restart:
+                    if series:
+                        series.append(self._row(0.0, 0.0, 0.0, 0, 0, None))
+                    self._write_fields(fields, 0.0)
+                while not control.done(t):
+                    h = control.propose(t)
+                    ts = time.perf_counter()
+                    while True:
+                        theta = weights(self.scheme, h, dt_prev).theta
+                        self.loading.update(t + theta * h)
+                        pb.prepare(t, h, dt_prev)
+                        res = pb.solve()
+                        its_total += res.iterations
+                        if res.converged:
+                            break
+                        pb.rollback()
+                        why = f"Newton (SNES) did not converge ({res.detail}; {res.iterations} iterations)"
+                        try:
+                            h_new = control.reject(t, h, why)
+                        except StepFailure as e:
+                            raise SimulationError(str(e)) from None
+                        log.warning("t = %.6g: %s with dt = %.3g; retrying with dt = %.3g", t, why, h, h_new)
+                        h = h_new
+                    cut = control.cuts
+                    control.accept(t, h)
+                    rates = self._rates(t + theta * h) if series else None
+                    pb.accept()
+                    t_eval = t + theta * h
+                    t += h
+                    step += 1
+                    step_times.append(time.perf_counter() - ts)
+                    self._check(t)
+                    if series:
+                        series.append(self._row(t, h, t_eval, res.iterations, cut, rates))
+                    if interval and step % interval == 0:
+                        self._write_fields(fields, t)
+                    dt_prev = h
+                    if ckpt_interval and step % ckpt_interval == 0:
+                        self._checkpoint(out, state())
+                    if bar:
+                        bar.set_postfix_str(f"step {step}, Newton its {res.iterations}", refresh=False)
+                        bar.update(h)
+                    if (sig := stop.requested(comm)) and not control.done(t):
+                        self._checkpoint(out, state())
+                        raise RunInterrupted(f"stopped by {sig} at t = {t:.6g} (step {step}) after writing a "
+                                             f"checkpoint; resume with: epimech run --restart {out}")
+                if fields.last_time is None or fields.last_time < t:
                     self._write_fields(fields, t)
-                dt_prev = h
-                if bar:
-                    bar.set_postfix_str(f"step {step}, Newton its {res.iterations}", refresh=False)
-                    bar.update(h)
+                self._checkpoint(out, state())  # a completed run can be extended (--set time.t_end=...)
+        except RunInterrupted as e:
+            status, error = "interrupted", str(e)
+            raise
         except (SimulationError, KeyboardInterrupt) as e:
             status, error = "failed", str(e) or type(e).__name__
             raise
         finally:
-            if status == "completed" and (not interval or step % interval):
-                self._write_fields(fields, t)
             fields.close()
             if bar:
                 bar.close()
             wall = time.perf_counter() - wall0
             info.update({
-                "status": status, "error": error, "steps": step, "t_final": t, "wall_time": wall,
+                "status": status, "error": error, "steps": step, "t_final": t,
+                "wall_time": info.get("wall_time_before_restart", 0.0) + wall,
                 "time_per_step": float(np.mean(step_times)) if step_times else None,
                 "newton_iterations": its_total, "cutbacks": control.total_cutbacks,
             })
             write_json(run_json, info, comm)
-            if error:
+            if status == "interrupted":
+                log.warning("%s", error)
+            elif error:
                 log.error("run stopped: %s (outputs so far are in %s)", error, out)
             else:
                 log.info("done: %d steps, %.3g s (%.3g s/step), %d Newton iterations; output in %s",
                          step, wall, info["time_per_step"] or 0.0, its_total, out)
         return RunSummary(out, step, t, its_total, control.total_cutbacks, info["wall_time"], info)
+
+    def _checkpoint(self, out: Path, state: LoopState) -> None:
+        write_checkpoint(out, self.problem, state, self.scene.to_dict(), self.geometry0)
+        log.info("checkpoint at t = %.6g (step %d)", state.t, state.step)
+
+    def _resume(self, out: Path) -> tuple[dict[str, Any], LoopState]:
+        """Load the checkpoint of ``out``; the run's info with this restart recorded."""
+        comm = self.comm
+        if not (out / "run.json").is_file():
+            raise CheckpointError(f"'{out}' is not a run directory (no run.json)")
+        _configure_logging(out / "run.log", comm, append=True)
+        st = read_checkpoint(out, self.problem, self.geometry0)
+        info = comm.bcast(json.loads((out / "run.json").read_text()) if comm.rank == 0 else None, root=0)
+        restarts = info.get("restarts", [])
+        restarts.append({"t": st.t, "step": st.step, "previous_status": info.get("status"),
+                         "previous_t_final": info.get("t_final"), "ranks": comm.size,
+                         "overrides": self.scene.overrides, "command": " ".join(sys.argv)})
+        info.update({"restarts": restarts, "ranks": comm.size, "scene": self.scene.to_dict(),
+                     "wall_time_before_restart": info.get("wall_time") or 0.0})
+        log.info("restart %d from the checkpoint at t = %.6g (step %d); the previous run was '%s' at t = %s",
+                 len(restarts), st.t, st.step, info.get("status"), info.get("t_final"))
+        return info, st
 
     def _info(self) -> dict[str, Any]:
         pb = self.problem
@@ -278,8 +337,8 @@ def _progress(enabled: bool, total: float):
                 bar_format="{l_bar}{bar}| t={n:.3g}/{total:.3g} [{elapsed}<{remaining}{postfix}]")
 
 
-def _configure_logging(path: Path, comm: MPI.Comm) -> None:
-    """INFO to run.log and to stderr, on rank 0 only."""
+def _configure_logging(path: Path, comm: MPI.Comm, append: bool = False) -> None:
+    """INFO to run.log (appended to on a restart) and to stderr, on rank 0 only."""
     log.setLevel(logging.INFO)
     for h in list(log.handlers):
         log.removeHandler(h)
@@ -289,7 +348,7 @@ def _configure_logging(path: Path, comm: MPI.Comm) -> None:
         log.addHandler(logging.NullHandler())
         return
     fmt = logging.Formatter("%(asctime)s %(levelname)s %(message)s")
-    fh = logging.FileHandler(path)
+    fh = logging.FileHandler(path, mode="a" if append else "w")
     fh.setFormatter(fmt)
     log.addHandler(fh)
     sh = logging.StreamHandler(sys.stderr)

@@ -45,6 +45,16 @@ class FixedStepControl:
         self.dt = h / 2.0
         return self.dt
 
+    #: Attributes that change during a run (what a checkpoint must keep); the rest comes from the scene.
+    state_keys = ("dt", "cuts", "total_cutbacks")
+
+    def state(self) -> dict[str, float | int]:
+        return {k: getattr(self, k) for k in self.state_keys}
+
+    def restore(self, state: dict[str, float | int]) -> None:
+        for k in self.state_keys:
+            setattr(self, k, state[k])
+
     def accept(self, t: float, h: float) -> None:
         """A step of size h from t was accepted."""
         self.cuts = 0

@@ -1,4 +1,9 @@
-"""``epimech run SCENE.toml [--out DIR] [--set section.key=value ...] [--force]``."""
+"""``epimech run SCENE.toml [--out DIR] [--set section.key=value ...] [--force]``, or
+``epimech run --restart DIR [--set time.t_end=...]`` to continue a run from its checkpoint.
+
+Exit status: 0 completed, 2 an error (bad input or a named run failure), 143 stopped by SIGTERM or
+SIGINT after writing a checkpoint (resume with --restart).
+"""
 
 from __future__ import annotations
 
@@ -9,7 +14,9 @@ from pathlib import Path
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("run", help="run a scene", description=__doc__)
-    p.add_argument("scene", type=Path, help="scene TOML file")
+    p.add_argument("scene", type=Path, nargs="?", help="scene TOML file (not with --restart)")
+    p.add_argument("--restart", type=Path, default=None, metavar="DIR",
+                   help="continue the run in DIR from its checkpoint (same directory; the scene stored there)")
     p.add_argument("--out", type=Path, default=None,
                    help="output directory (default: results/<scene>-<date-time>); must not exist")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="SECTION.KEY=VALUE",
@@ -22,13 +29,27 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     from mpi4py import MPI
 
+    from ..checkpoint import RunInterrupted
     from ..errors import EpimechError
-    from ..runner import run_scene
+    from ..runner import restart_run, run_scene
 
     comm = MPI.COMM_WORLD
+    if (args.restart is None) == (args.scene is None):
+        if comm.rank == 0:
+            print("epimech: error: give a scene file or --restart DIR (not both)", file=sys.stderr)
+        return 2
     try:
-        summary = run_scene(args.scene, args.overrides, args.out, force=args.force,
-                            progress=not args.no_progress, comm=comm)
+        if args.restart is not None:
+            if args.out is not None or args.force:
+                raise EpimechError("--restart continues in its own directory: --out/--force do not apply")
+            summary = restart_run(args.restart, args.overrides, progress=not args.no_progress, comm=comm)
+        else:
+            summary = run_scene(args.scene, args.overrides, args.out, force=args.force,
+                                progress=not args.no_progress, comm=comm)
+    except RunInterrupted as e:
+        if comm.rank == 0:
+            print(f"epimech: {e}", file=sys.stderr)
+        return 143
     except EpimechError as e:
         if comm.rank == 0:
             print(f"epimech: error: {e}", file=sys.stderr)

@@ -1,0 +1,164 @@
+"""Checkpoint/restart: a run killed (SIGTERM, SIGKILL) and resumed, on the same or another rank count,
+reproduces the uninterrupted run to 1e-12; outputs of a killed run stay readable."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+import xml.etree.ElementTree as ET
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pytest
+
+from epimech.checkpoint import CheckpointError
+from epimech.scene import SceneError
+from runs import read_series, run_raw
+
+pytestmark = pytest.mark.skipif(int(os.environ.get("PMI_SIZE", "1")) > 1, reason="spawns its own runs")
+
+BIN = Path(sys.executable).parent
+ENV = {**os.environ, "OMP_NUM_THREADS": "1"}
+
+SCENE = """
+[geometry]
+nx = 4
+ny = 4
+[model]
+formulation = "{formulation}"
+[[boundary]]
+name = "left"
+type = "velocity"
+value = [0.0, 0.0]
+[[boundary]]
+name = "right"
+type = "velocity"
+value = ["1.0 * x", 0.0]
+[time]
+t_end = {t_end}
+dt = 0.02
+scheme = "{scheme}"
+[output]
+interval = 3
+checkpoint_interval = 4
+"""
+
+
+def command(ranks: int, *args: str) -> list[str]:
+    cli = [sys.executable, "-m", "epimech.cli", "run", *args, "--no-progress"]
+    return cli if ranks == 1 else [str(BIN / "mpiexec"), "-n", str(ranks), *cli]
+
+
+def start_and_kill(scene: Path, out: Path, ranks: int, sig: int, after_checkpoints: int = 2) -> int:
+    """Start a run, send ``sig`` once run.log shows ``after_checkpoints`` checkpoints; its exit status."""
+    p = subprocess.Popen(command(ranks, str(scene), "--out", str(out)), env=ENV,
+                         stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    log = out / "run.log"
+    deadline = time.monotonic() + 300
+    while time.monotonic() < deadline and p.poll() is None:
+        if log.exists() and log.read_text().count("checkpoint at") >= after_checkpoints:
+            break
+        time.sleep(0.02)
+    assert p.poll() is None, f"the run ended before it could be killed: {p.stderr.read()}"
+    p.send_signal(sig)
+    p.wait(timeout=300)
+    return p.returncode
+
+
+def restart(out: Path, ranks: int) -> subprocess.CompletedProcess:
+    return subprocess.run(command(ranks, "--restart", str(out)), env=ENV, capture_output=True, text=True,
+                          timeout=600)
+
+
+def assert_same_series(a: dict, b: dict, atol: float = 1e-12) -> None:
+    assert a["t"].shape == b["t"].shape
+    for k in a:
+        x, y = a[k], b[k]
+        scale = max(1.0, float(np.nanmax(np.abs(x)))) if x.dtype.kind == "f" else 1.0
+        assert np.allclose(x, y, rtol=0, atol=atol * scale, equal_nan=True), (k, np.nanmax(np.abs(x - y)))
+
+
+def check_outputs_readable(out: Path) -> int:
+    """series.h5 opens; every HDF5 dataset fields.xdmf points to exists; DOLFINx reads the last output."""
+    with h5py.File(out / "series.h5", "r") as f:
+        rows = f["t"].shape[0]
+        assert np.all(np.isfinite(f["c"][...]))
+    root = ET.parse(out / "fields.xdmf").getroot()
+    items = [i.text.strip() for i in root.iter("DataItem") if i.get("Format") == "HDF"]
+    assert items
+    for item in items:
+        file, _, dset = item.partition(":")
+        with h5py.File(out / file, "r") as f:
+            assert dset in f
+    meshes = [g.get("Name") for g in root.find("Domain").findall("Grid") if g.get("GridType") == "Uniform"]
+    import dolfinx_solver  # noqa: F401
+    import dolfinx
+    from mpi4py import MPI
+
+    last = out / "fields" / f"{int(meshes[-1].split('_')[1]):06d}.xdmf"  # one closed file pair per output
+    with dolfinx.io.XDMFFile(MPI.COMM_SELF, str(last), "r") as f:
+        mesh = f.read_mesh(name=meshes[-1])
+    assert mesh.topology.index_map(2).size_global == 64
+    return rows
+
+
+@pytest.mark.parametrize("formulation,scheme,ranks_killed,ranks_resumed,sig", [
+    ("log", "bdf2", 2, 1, signal.SIGTERM),
+    ("direct", "midpoint", 1, 2, signal.SIGKILL),
+])
+def test_killed_run_resumes_to_the_uninterrupted_result(tmp_path, formulation, scheme, ranks_killed,
+                                                        ranks_resumed, sig):
+    scene = tmp_path / "clamped.toml"
+    scene.write_text(SCENE.format(formulation=formulation, scheme=scheme, t_end=0.8))
+    ref = tmp_path / "ref"
+    r = subprocess.run(command(1, str(scene), "--out", str(ref)), env=ENV, capture_output=True, text=True,
+                       timeout=600)
+    assert r.returncode == 0, r.stderr
+
+    out = tmp_path / "run"
+    rc = start_and_kill(scene, out, ranks_killed, sig)
+    info = json.loads((out / "run.json").read_text())
+    if sig == signal.SIGTERM:
+        assert rc == 143
+        assert info["status"] == "interrupted" and "resume with: epimech run --restart" in info["error"]
+    else:
+        assert rc in (-9, 137)  # killed: run.json still says running
+        assert info["status"] == "running"
+    rows_before = check_outputs_readable(out)
+    assert 1 < rows_before < 41
+
+    r = restart(out, ranks_resumed)
+    assert r.returncode == 0, r.stderr
+    info = json.loads((out / "run.json").read_text())
+    assert info["status"] == "completed" and info["ranks"] == ranks_resumed
+    assert info["restarts"][0]["previous_status"] == ("interrupted" if sig == signal.SIGTERM else "running")
+    assert_same_series(read_series(ref), read_series(out))
+    assert check_outputs_readable(out) == 41
+    times = [float(g.find("Time").get("Value")) for g in
+             ET.parse(out / "fields.xdmf").getroot().find("Domain").findall("Grid[@Name='v']/Grid")]
+    ref_times = [float(g.find("Time").get("Value")) for g in
+                 ET.parse(ref / "fields.xdmf").getroot().find("Domain").findall("Grid[@Name='v']/Grid")]
+    assert np.allclose(times, ref_times, rtol=0, atol=1e-12)  # no output lost or duplicated
+
+
+def test_completed_run_can_be_extended_and_restart_checks(tmp_path):
+    raw = {"geometry": {"nx": 2, "ny": 2}, "loading": {"type": "stretch", "rate": 1.0, "ratio": 5.0},
+           "time": {"t_end": 0.2, "dt": 0.05, "scheme": "bdf2"}, "output": {"interval": 0, "checkpoint_interval": 0}}
+    out = tmp_path / "a"
+    run_raw(raw, out)
+    from epimech.runner import restart_run
+
+    with pytest.raises(SceneError, match=r"'model\.eta' cannot be changed on a restart"):
+        restart_run(out, ["model.eta=2.0"], progress=False)
+    summary = restart_run(out, ["time.t_end=0.4"], progress=False)
+    assert summary.t == pytest.approx(0.4) and summary.steps == 8
+    ref = tmp_path / "ref"
+    run_raw({**raw, "time": {**raw["time"], "t_end": 0.4}}, ref)
+    assert_same_series(read_series(ref), read_series(out))
+    with pytest.raises(CheckpointError, match="no checkpoint in"):
+        restart_run(tmp_path, progress=False)
