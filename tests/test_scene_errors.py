@@ -63,10 +63,10 @@ def test_unknown_expression_name_is_named(tmp_path):
 def test_existing_output_folder_is_not_overwritten(tmp_path):
     out = tmp_path / "run"
     run_raw(stretch_scene(nx=1, t_end=0.04), out)
-    before = {p.name: p.read_bytes() for p in out.iterdir()}
+    before = {p: p.read_bytes() for p in out.rglob("*") if p.is_file()}
     with pytest.raises(OutputError, match=r"already exists.*--force"):
         run_raw(stretch_scene(nx=1, t_end=0.08), out)
-    assert {p.name: p.read_bytes() for p in out.iterdir()} == before
+    assert {p: p.read_bytes() for p in out.rglob("*") if p.is_file()} == before
 
 
 def test_cli_reports_errors_without_traceback(tmp_path):

@@ -1,0 +1,104 @@
+"""Named failures: scenes that really trigger each one stop with a message naming the cause, the time
+and the place, and keep the outputs written so far (run.json says why)."""
+
+from __future__ import annotations
+
+import json
+import xml.etree.ElementTree as ET
+
+import h5py
+import numpy as np
+import pytest
+
+from epimech.scene import SceneError, load_scene
+from epimech.simulation import SimulationError
+from runs import read_series, run_raw, stretch_scene
+
+
+def assert_outputs_kept(out, rows: int, error: str) -> None:
+    info = json.loads((out / "run.json").read_text())
+    assert info["status"] == "failed" and info["error"] == error
+    with h5py.File(out / "series.h5", "r") as f:
+        assert f["t"].shape == (rows,)
+    for item in ET.parse(out / "fields.xdmf").getroot().iter("DataItem"):
+        file, _, dset = item.text.strip().partition(":")
+        with h5py.File(out / file, "r") as f:
+            assert dset in f
+
+
+def clamped(formulation: str, **time) -> dict:
+    """Clamped grips pulled at lam = 5 (non-uniform flow, strongest at the grips' corners)."""
+    return {
+        "geometry": {"nx": 4, "ny": 4},
+        "model": {"formulation": formulation, "eta": 0.1, "nu1": 0.0},
+        "boundary": [{"name": "left", "type": "velocity", "value": [0.0, 0.0]},
+                     {"name": "right", "type": "velocity", "value": ["5 * x", 0.0]}],
+        "time": {"t_end": 0.15, "dt": 0.05, "scheme": "backward_euler", "max_cutbacks": 0, **time},
+        "solver": {"petsc_options": {"snes_linesearch_type": "bt"}},
+        "output": {"interval": 1},
+    }
+
+
+def test_direct_formulation_losing_spd_is_named_and_log_keeps_it(tmp_path):
+    """Backward Euler at lam dt = 0.25: the direct M becomes indefinite at a node; log M cannot."""
+    with pytest.raises(SimulationError, match=r"M lost positive-definiteness at t = 0\.15, x = \(2\.\d+, [-\d.e]+\): "
+                                              r"smallest eigenvalue -\d"):
+        run_raw(clamped("direct"), tmp_path / "direct")
+    s = read_series(tmp_path / "direct")
+    assert np.all(s["min_eig_M"] > 0)  # the rows before the failure: all SPD
+    info = json.loads((tmp_path / "direct" / "run.json").read_text())
+    assert_outputs_kept(tmp_path / "direct", 3, info["error"])
+    run_raw(clamped("log"), tmp_path / "log")
+    s = read_series(tmp_path / "log")
+    assert len(s["t"]) == 4 and np.all(s["min_eig_M"] > 0)
+
+
+def test_nan_in_the_residual_is_named_with_field_and_place(tmp_path):
+    """A traction that is NaN on the top boundary: the step fails naming NaN, the equation and the point
+    (a dof of a cell on the top: the test functions that vanish there still get 0 * NaN)."""
+    raw = {"geometry": {"nx": 2, "ny": 2},
+           "boundary": [{"name": "bottom", "type": "velocity", "value": [0.0, 0.0]},
+                        {"name": "top", "type": "traction", "value": [0.0, "sqrt(x - 2)"]}],
+           "time": {"t_end": 0.1, "dt": 0.01, "max_cutbacks": 1}, "output": {"interval": 1}}
+    with pytest.raises(SimulationError, match=r"DIVERGED_FUNCTION_NANORINF: NaN or Inf in the residual, first in "
+                                              r"the v\[1\] equation at x = \([\d.]+, (0\.75|1)\).* at t = 0 with dt = "
+                                              r"0\.005 after 1 cut-backs"):
+        run_raw(raw, tmp_path / "nan")
+    info = json.loads((tmp_path / "nan" / "run.json").read_text())
+    assert_outputs_kept(tmp_path / "nan", 1, info["error"])
+
+
+def test_inverted_cell_is_named(tmp_path):
+    """The right side pushed left by 1.2 in one midpoint step (the midpoint configuration is still
+    valid, the end one is folded): the run stops naming the inverted cell's place."""
+    raw = {"geometry": {"nx": 2, "ny": 2},
+           "model": {"formulation": "log", "incompressible": False},
+           "boundary": [{"name": "left", "type": "velocity", "value": [0.0, 0.0]},
+                        {"name": "right", "type": "velocity", "value": [-2.4, 0.0]}],
+           "time": {"t_end": 0.5, "dt": 0.5, "max_cutbacks": 0},
+           "output": {"interval": 1}}
+    with pytest.raises(SimulationError, match=r"a mesh cell inverted at t = 0\.5 near x = \(-?[\d.]+, [\d.]+\) "
+                                              r"\(Lagrangian frame\): reduce time\.dt"):
+        run_raw(raw, tmp_path / "fold")
+    info = json.loads((tmp_path / "fold" / "run.json").read_text())
+    assert_outputs_kept(tmp_path / "fold", 1, info["error"])
+
+
+def test_divergence_names_the_reason(tmp_path):
+    raw = stretch_scene(nx=1, t_end=0.1)
+    raw["solver"] = {"petsc_options": {"snes_max_it": 1}}
+    raw["time"]["max_cutbacks"] = 1
+    with pytest.raises(SimulationError, match=r"DIVERGED_MAX_IT: no convergence within snes_max_it iterations; "
+                                              r"1 iterations\) at t = 0 with dt = 0\.01 after 1 cut-backs"):
+        run_raw(raw, tmp_path / "x")
+
+
+def test_bad_toml_and_bad_formulation_are_named(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[model\neta = 1\n")
+    with pytest.raises(SceneError, match=r"is not valid TOML"):
+        load_scene(bad)
+    with pytest.raises(SceneError, match=r"'model\.formulation' = 'exp': expected one of \['direct', 'log'\]"):
+        load_scene(raw={"model": {"formulation": "exp"}})
+    with pytest.raises(SceneError, match=r"'output\.checkpoint_interval' = -1: must be >= 0"):
+        load_scene(raw={"output": {"checkpoint_interval": -1}})
