@@ -32,6 +32,7 @@ from geometry import build_domain
 from .checkpoint import (CheckpointError, LoopState, RunInterrupted, geometry_rows, read_checkpoint,
                          stop_on_signals, write_checkpoint)
 from .errors import EpimechError
+from .failures import first_nonfinite_node, format_point
 from .couplings import entropy_production
 from .diagnostics import AreaAverages, PointwiseMinimum, check_shape
 from .entropy import EntropyMonitor, onsager_check
@@ -154,7 +155,8 @@ class Simulation:
     def _check(self, t: float) -> None:
         chk = check_shape(self.problem.M_n)
         if not chk.finite:
-            raise SimulationError(f"NaN or Inf in M at t = {t:.6g}")
+            x = first_nonfinite_node(self.problem.M_n)
+            raise SimulationError(f"NaN or Inf in M at t = {t:.6g}" + (f", x = {format_point(x)}" if x is not None else ""))
         if chk.min_eigenvalue <= 0.0:
             x = ", ".join(f"{c:.4g}" for c in chk.where)
             raise SimulationError(f"M lost positive-definiteness at t = {t:.6g}, x = ({x}): smallest "

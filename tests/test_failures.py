@@ -102,3 +102,16 @@ def test_bad_toml_and_bad_formulation_are_named(tmp_path):
         load_scene(raw={"model": {"formulation": "exp"}})
     with pytest.raises(SceneError, match=r"'output\.checkpoint_interval' = -1: must be >= 0"):
         load_scene(raw={"output": {"checkpoint_interval": -1}})
+
+
+def test_nonfinite_m_names_the_node():
+    """The end-of-step check: a NaN in the nodal M is reported with that node's position."""
+    from epimech.simulation import Simulation
+
+    sim = Simulation(load_scene(raw={"geometry": {"nx": 1, "ny": 1}}))
+    pb = sim.problem
+    pb.set_initial(0.3)
+    x = pb.M_n.function_space.tabulate_dof_coordinates()
+    pb.M_n.x.array[3 * 2 + 1] = np.inf
+    with pytest.raises(SimulationError, match=rf"NaN or Inf in M at t = 0\.3, x = \({x[2, 0]:.4g}, {x[2, 1]:.4g}\)"):
+        sim._check(0.3)
