@@ -44,9 +44,16 @@ class Weights:
     gd: float
 
 
+#: Variable-step BDF2 is zero-stable only for step ratios dt/dt_prev < 1 + sqrt(2) (the parasitic root
+#: w^2/(1 + 2w) of its recursion exceeds 1 beyond); a larger ratio (e.g. the step after one clipped to
+#: a loading breakpoint) takes a backward-Euler step instead.
+BDF2_MAX_RATIO = 1.0 + 2.0**0.5 - 1e-6
+
+
 def weights(scheme: str, dt: float, dt_prev: float | None) -> Weights:
-    """Coefficients of one step; BDF2 starts with a backward-Euler step (``dt_prev`` None)."""
-    if scheme == "backward_euler" or (scheme == "bdf2" and dt_prev is None):
+    """Coefficients of one step; BDF2 starts with a backward-Euler step (``dt_prev`` None), and takes one
+    where the step ratio would make it unstable (:data:`BDF2_MAX_RATIO`)."""
+    if scheme == "backward_euler" or (scheme == "bdf2" and (dt_prev is None or dt > BDF2_MAX_RATIO * dt_prev)):
         return Weights(1.0, -1.0, 0.0, 1.0, 1.0, 0.0, 1.0, 0.0)
     if scheme == "midpoint":
         return Weights(1.0, -1.0, 0.0, 0.5, 0.5, 0.0, 1.0, 0.0)

@@ -84,15 +84,6 @@ def test_inverted_cell_is_named(tmp_path):
     assert_outputs_kept(tmp_path / "fold", 1, info["error"])
 
 
-def test_divergence_names_the_reason(tmp_path):
-    raw = stretch_scene(nx=1, t_end=0.1)
-    raw["solver"] = {"petsc_options": {"snes_max_it": 1}}
-    raw["time"]["max_cutbacks"] = 1
-    with pytest.raises(SimulationError, match=r"DIVERGED_MAX_IT: no convergence within snes_max_it iterations; "
-                                              r"1 iterations\) at t = 0 with dt = 0\.01 after 1 cut-backs"):
-        run_raw(raw, tmp_path / "x")
-
-
 def test_bad_toml_and_bad_formulation_are_named(tmp_path):
     bad = tmp_path / "bad.toml"
     bad.write_text("[model\neta = 1\n")

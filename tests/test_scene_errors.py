@@ -101,8 +101,9 @@ def test_diverging_newton_is_named_and_outputs_kept(tmp_path):
     raw = stretch_scene(nx=1, t_end=0.1)
     raw["solver"] = {"petsc_options": {"snes_max_it": 1}}
     raw["time"]["max_cutbacks"] = 2
-    with pytest.raises(SimulationError, match=r"Newton \(SNES\) did not converge .* at t = 0 with dt = 0\.005 "
-                                              r"after 2 cut-backs"):
+    with pytest.raises(SimulationError, match=r"Newton \(SNES\) did not converge \(DIVERGED_MAX_IT: no convergence "
+                                              r"within snes_max_it iterations; 1 iterations\) at t = 0 with "
+                                              r"dt = 0\.005 after 2 cut-backs"):
         run_raw(raw, tmp_path / "x")
     info = json.loads((tmp_path / "x" / "run.json").read_text())
     assert info["status"] == "failed" and "did not converge" in info["error"]

@@ -1,0 +1,86 @@
+"""The fast subset of the stress-test suite (benchmarks/stress_suite.py): every run completes with a
+finite SPD M or stops with a named failure; the log formulation never loses SPD and is the more
+accurate one at large deformation; the thresholds behave as derived."""
+
+from __future__ import annotations
+
+import importlib.util
+import math
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def load_suite():
+    spec = importlib.util.spec_from_file_location("stress_suite", ROOT / "benchmarks" / "stress_suite.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+suite = load_suite()
+
+
+def test_thresholds_as_derived():
+    """Shape: Gamma(0) = gamma0 / (2 sqrt M0) + 2 pi kappa0 = 0; area: dP/dA = 0 with P = -df/dA by
+    finite differences of f(A) = K/2 (A - A0)^2 + gamma0 sqrt(pi A cosh c) + 2 pi kappa0 A cosh c."""
+    from epimech.parameters import junction_strength
+
+    g = suite.shape_threshold()
+    assert junction_strength(0.0, {"gamma0": g, "M0": suite.M0, "kappa0": suite.KAPPA0}) == pytest.approx(0, abs=1e-15)
+    for c in (0.0, 0.7):
+        g_a = suite.area_threshold(c=c)
+        A0 = suite.rest_area_A0(g_a)
+
+        def f(A):
+            return (0.5 * suite.K_AREA * (A - A0) ** 2 + g_a * math.sqrt(math.pi * A * math.cosh(c))
+                    + 2 * math.pi * suite.KAPPA0 * A * math.cosh(c))
+
+        h = 1e-4
+        if c == 0.0:
+            assert (f(1 + h) - f(1 - h)) / (2 * h) == pytest.approx(0.0, abs=1e-6)  # P(A = 1) = 0: at rest
+        assert (f(1 + h) - 2 * f(1) + f(1 - h)) / h**2 == pytest.approx(0.0, abs=1e-5)  # dP/dA = -f''(A) = 0
+
+
+@pytest.fixture(scope="module")
+def outcomes(tmp_path_factory):
+    work = tmp_path_factory.mktemp("stress")
+    out = {}
+    for case in suite.cases(fast=True, schemes=("midpoint", "backward_euler")):
+        for form in ("direct", "log"):
+            out[(case.group, case.name, form)] = suite.run_case(case, form, work)
+    return out
+
+
+def test_every_run_completes_spd_or_stops_with_a_named_failure(outcomes):
+    for key, o in outcomes.items():
+        assert not o.violation, (key, o.violation)
+        assert o.outcome == "completed" or o.message, key
+        if o.formulation == "log":
+            assert o.spd and o.min_eig_M > 0, key  # every row of every log run, failed ones included
+
+
+def test_log_formulation_more_accurate_at_large_stretch(outcomes):
+    """a = 20 at lambda tau_r = 50 (c up to ~5): log M is integrated as c itself, M by its Cayley map."""
+    key = ("stretch", "a=20 lam=50 dt=0.1 midpoint")
+    d, g = outcomes[(*key, "direct")], outcomes[(*key, "log")]
+    assert d.outcome == g.outcome == "completed"
+    assert g.c_max > 4.5
+    assert g.error_c < 0.5 * d.error_c
+
+
+def test_below_the_shape_threshold_follows_the_reduced_equation(outcomes):
+    """gamma0 = 1.1 x threshold: c relaxes towards c* > 0, as the reduced equation (Gamma(c) < 0 near 0)."""
+    for form in ("direct", "log"):
+        o = outcomes[("shape", "gamma0 = 1.1 x threshold (below)", form)]
+        assert o.outcome == "completed" and o.error_c < 5e-3
+
+
+def test_above_the_area_threshold_the_area_runs_away(outcomes):
+    """Compressible, gamma0 = 1.1 x the area threshold: the small stretch's area perturbation grows."""
+    for form in ("direct", "log"):
+        o = outcomes[("area", "gamma0 = 1.1 x threshold (above)", form)]
+        assert o.outcome == "completed" or o.message
+        assert abs(o.area_change) > 0.05
