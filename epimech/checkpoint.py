@@ -130,10 +130,11 @@ def checkpoint_path(out: Path) -> Path:
 
 
 def write_checkpoint(out: Path, problem: Any, state: LoopState, scene: Mapping[str, Any],
-                     geometry0: np.ndarray) -> Path:
+                     geometry0: np.ndarray, scene_file: Path | None = None) -> Path:
     """Write the state of ``problem`` (a :class:`epimech.problem.StepProblem`) and the loop (collective).
 
-    ``geometry0``: :func:`geometry_rows` of the mesh as the scene built it (before it moved).
+    ``geometry0``: :func:`geometry_rows` of the mesh as the scene built it (before it moved);
+    ``scene_file``: the scene's TOML file (relative paths in the scene are relative to its folder).
     """
     mesh = problem.domain.mesh
     comm = mesh.comm
@@ -155,7 +156,8 @@ def write_checkpoint(out: Path, problem: Any, state: LoopState, scene: Mapping[s
                 for k, v in tables.items():
                     f.create_dataset(k, data=v)
                 meta = {**asdict(state), "format": FORMAT_VERSION, "ranks": comm.size,
-                        "formulation": problem.formulation.name, "dofs": problem.num_dofs}
+                        "formulation": problem.formulation.name, "dofs": problem.num_dofs,
+                        "scene_file": str(Path(scene_file).resolve()) if scene_file else None}
                 f.attrs["state"] = json.dumps(meta)
                 f.attrs["scene"] = json.dumps(scene)
             tmp.replace(path)
@@ -171,14 +173,17 @@ def write_checkpoint(out: Path, problem: Any, state: LoopState, scene: Mapping[s
 RESTART_OVERRIDES = ("time.t_end", "time.max_cutbacks", "output.interval", "output.checkpoint_interval")
 
 
-def read_scene(out: Path, comm: MPI.Comm) -> dict[str, Any]:
-    """The resolved scene stored with the checkpoint of run directory ``out``, as a raw scene table."""
+def read_scene(out: Path, comm: MPI.Comm) -> tuple[dict[str, Any], Path | None]:
+    """The resolved scene stored with the checkpoint of run directory ``out``, as a raw scene table,
+    and the scene file it came from (None for a scene given as a table)."""
     data = _read_attr(out, comm, "scene")
+    scene_file = _read_attr(out, comm, "state").get("scene_file")
 
     def strip(table: dict[str, Any]) -> dict[str, Any]:
         return {k: v for k, v in table.items() if v is not None}  # unset optional keys
 
-    return {sec: [strip(e) for e in tbl] if isinstance(tbl, list) else strip(tbl) for sec, tbl in data.items()}
+    raw = {sec: [strip(e) for e in tbl] if isinstance(tbl, list) else strip(tbl) for sec, tbl in data.items()}
+    return raw, Path(scene_file) if scene_file else None
 
 
 def check_restart_overrides(overrides: list[str]) -> None:

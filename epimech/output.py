@@ -2,7 +2,8 @@
 
 - ``run.json``: resolved scene, versions, ranks, dofs, steps, timings, Newton iterations;
 - ``series.h5``: one row per step of area averages (datasets ``t``, ``dt``, ``c``, ``theta``,
-  ``M`` (n,2,2), ``grad_v`` (n,2,2), ``sigma`` (n,2,2), ``newton_iterations``, ...);
+  ``M`` (n,2,2), ``grad_v`` (n,2,2), ``sigma`` (n,2,2), ``newton_iterations``, ...), and per region
+  r of the mesh the group ``regions/<r>/`` (``area``, ``c``, ``theta``, ``elongation``, ``sigma``, ``Dr``);
 - ``fields.xdmf``: v, p, M, c, theta, sigma, D_r, T s_dot on the (moving) mesh, one file pair
   ``fields/NNNNNN.xdmf/.h5`` per output (see :class:`FieldWriter`);
 - ``checkpoint/``: the state to resume from (``epimech run --restart``, :mod:`epimech.checkpoint`);
@@ -66,17 +67,23 @@ def default_directory(name: str) -> Path:
 
 
 def _jsonable(x: Any) -> Any:
+    if isinstance(x, np.ndarray):
+        return _jsonable(x.tolist())
     if isinstance(x, dict):
         return {k: _jsonable(v) for k, v in x.items()}
     if isinstance(x, (list, tuple)):
         return [_jsonable(v) for v in x]
     if isinstance(x, float) and not np.isfinite(x):
         return str(x)
-    if isinstance(x, (np.floating, np.integer)):
+    if isinstance(x, (np.floating, np.integer, np.bool_)):
         return x.item()
     if isinstance(x, Path):
         return str(x)
     return x
+
+
+#: Public name: data made JSON-serialisable (arrays to lists, non-finite floats to strings).
+jsonable = _jsonable
 
 
 def write_json(path: Path, data: Mapping[str, Any], comm: MPI.Comm) -> None:
@@ -101,11 +108,13 @@ class SeriesWriter:
         if self.comm.rank == 0:
             try:
                 with h5py.File(self.path, "a") as f:
-                    n = min((f[k].shape[0] for k in f), default=0)
+                    dsets: list[h5py.Dataset] = []
+                    f.visititems(lambda _, obj: dsets.append(obj) if isinstance(obj, h5py.Dataset) else None)
+                    n = min((d.shape[0] for d in dsets), default=0)
                     if n < rows:
                         raise OutputError(f"'{self.path}' has {n} rows, the checkpoint needs {rows}")
-                    for k in f:
-                        f[k].resize(rows, axis=0)
+                    for d in dsets:
+                        d.resize(rows, axis=0)
             except OSError as e:
                 err = f"cannot continue '{self.path}': {e}"
             except OutputError as e:

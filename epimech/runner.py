@@ -30,5 +30,6 @@ def restart_run(out: Path, overrides: Sequence[str] = (), *, progress: bool = Tr
     from .simulation import Simulation
 
     check_restart_overrides(list(overrides))
-    scene = load_scene(raw=read_scene(Path(out), comm), overrides=overrides)
+    raw, scene_file = read_scene(Path(out), comm)
+    scene = load_scene(scene_file, overrides=overrides, raw=raw)  # the file only places relative paths
     return Simulation(scene, comm).run(Path(out), progress=progress, restart=True)

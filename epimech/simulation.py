@@ -16,6 +16,7 @@ import math
 import platform
 import sys
 import time
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -33,6 +34,7 @@ from .checkpoint import (CheckpointError, LoopState, RunInterrupted, geometry_ro
                          stop_on_signals, write_checkpoint)
 from .errors import EpimechError
 from .failures import first_nonfinite_node, format_point
+from .initial import SampledShape, shape_from_file
 from .couplings import entropy_production
 from .diagnostics import AreaAverages, PointwiseMinimum, check_shape
 from .entropy import EntropyMonitor, onsager_check
@@ -40,7 +42,7 @@ from .loading import build_loading, merged_boundaries
 from .output import FieldWriter, SeriesWriter, prepare_directory, write_json
 from .problem import StepProblem
 from .scene import Scene
-from .tensors import I2, dev, shape_anisotropy
+from .tensors import dev, shape_anisotropy
 from .stepping import FixedStepControl, StepFailure
 from .timeschemes import weights
 
@@ -77,7 +79,8 @@ class Simulation:
         self.scene = scene
         self.comm = comm
         s = scene.data
-        self.domain = build_domain(s["geometry"], comm)
+        self.base_dir = scene.path.parent if scene.path is not None else Path.cwd()
+        self.domain = build_domain(s["geometry"], comm, base_dir=self.base_dir)
         mesh = self.domain.mesh
         self.loading = build_loading(s["loading"], mesh)
         entries = merged_boundaries(self.loading, s["boundary"], s["loading"]["type"])
@@ -99,9 +102,13 @@ class Simulation:
             volume_factor=pb.frame.volume_factor())
         self.entropy_minimum = PointwiseMinimum(mesh, ts, pb.frame.position())
         self.entropy_monitor = EntropyMonitor(onsager_check(self.scene.model_values(), pb.incompressible))
-        fl_end = pb.model.fluxes(ufl.grad(v), M1)  # fields: the step's v on the end-of-step mesh
+        self.region_cells = {r: self.domain.region_cells(r) for r in self.domain.regions}
+        # fields: the step's v on the end-of-step mesh, with expressions of x, t evaluated there, at t_n + dt
+        end_model = pb.model_at(ufl.SpatialCoordinate(mesh), pb.sc.t + pb.sc.dt)
+        fl_end = end_model.fluxes(ufl.grad(v), M1)
         sigma = fl_end.stress(p)
         ts_end = entropy_production(fl_end.D, fl_end.sigma_p, fl_end.sigma_e, fl_end.Dr)
+        self.quantities = {"c": c, "elongation": cT, "M": M1, "sigma": sigma, "Dr": fl_end.Dr}
 
         # output fields
         P1 = dolfinx.fem.functionspace(mesh, ("Lagrange", 1))
@@ -116,7 +123,8 @@ class Simulation:
         self.fields = []
         for name, V, e in spec:
             f = dolfinx.fem.Function(V, name=name)
-            self.fields.append((f, dolfinx.fem.Expression(e, V.element.interpolation_points)))
+            self.fields.append((f, dolfinx.fem.Expression(ufl.as_ufl(e), V.element.interpolation_points,
+                                                          comm=mesh.comm)))
         self.setup_time = time.perf_counter() - t0
 
     # ------------------------------------------------------------------------------------
@@ -126,13 +134,18 @@ class Simulation:
         writer.write(t, [f for f, _ in self.fields])
 
     def _rates(self, t: float | None = None) -> dict[str, Any]:
-        """Rate/stress averages of the step just solved (call before the mesh moves)."""
+        """Rate/stress averages of the step just solved, over the domain and each region (call before
+        the mesh moves); the pointwise minimum of T s_dot, warned about in a passive run if < 0."""
         r = self.rate_averages()
         ts_min, where = self.entropy_minimum()
         if t is not None and (msg := self.entropy_monitor.observe(t, ts_min, where, float(r["entropy_production"]))):
             log.warning(msg)
-        return {"grad_v": r["grad_v"], "sigma": r["sigma"], "Dr": r["Dr"],
-                "entropy_production": float(r["entropy_production"]), "entropy_production_min": ts_min}
+        out: dict[str, Any] = {"grad_v": r["grad_v"], "sigma": r["sigma"], "Dr": r["Dr"],
+                               "entropy_production": float(r["entropy_production"]),
+                               "entropy_production_min": ts_min}
+        for name, ar in self.rate_averages.by_region(self.region_cells).items():
+            out.update({f"regions/{name}/sigma": ar["sigma"], f"regions/{name}/Dr": ar["Dr"]})
+        return out
 
     def _row(self, t: float, dt: float, t_eval: float, its: int, cutbacks: int,
              rates: dict[str, Any] | None) -> dict[str, Any]:
@@ -143,13 +156,20 @@ class Simulation:
         if rates is None:  # the initial row: nothing solved yet
             rates = {"grad_v": nan22, "sigma": nan22, "Dr": nan22, "entropy_production": np.nan,
                      "entropy_production_min": np.nan}
+            rates.update({f"regions/{r}/{k}": nan22 for r in self.region_cells for k in ("sigma", "Dr")})
+        regions: dict[str, Any] = {}
+        for r, ar in self.state_averages.by_region(self.region_cells).items():
+            regions.update({f"regions/{r}/area": float(ar["area"]), f"regions/{r}/c": float(ar["c"]),
+                            f"regions/{r}/theta": _angle(ar["elongation"]),
+                            f"regions/{r}/elongation": ar["elongation"]})
         return {
             "t": t, "dt": dt, "t_eval": t_eval, "c": float(a["c"]),
-            "theta": 0.5 * math.atan2(cT[0, 1], cT[0, 0]),
+            "theta": _angle(cT),
             "elongation": cT, "M": a["M"], **rates,
             "area": float(a["area"]), "min_eig_M": chk.min_eigenvalue,
             "det_M_min": chk.det_min, "det_M_max": chk.det_max,
             "newton_iterations": int(its), "cutbacks": int(cutbacks),
+            **regions,
         }
 
     def _check(self, t: float) -> None:
@@ -169,10 +189,20 @@ class Simulation:
             raise SimulationError(f"a mesh cell inverted at t = {t:.6g} near x = ({x}) (Lagrangian frame): "
                                   "reduce time.dt or refine the mesh")
 
-    def run(self, out: Path, force: bool = False, progress: bool = True, restart: bool = False) -> RunSummary:
-        """Integrate from t = 0 into the new directory ``out``, or (``restart``) continue the run in
-        ``out`` from its checkpoint: series.h5 drops the rows written after it, fields.xdmf the
-        outputs, and the run goes on as if never stopped."""
+    def initial_shape(self) -> SampledShape | None:
+        """The initial M from [initial] (None: isotropic M0 I)."""
+        ini = self.scene.data["initial"]
+        if ini["M"] != "file":
+            return None
+        path = Path(ini["file"])
+        return shape_from_file(path if path.is_absolute() else self.base_dir / path)
+
+    def run(self, out: Path, force: bool = False, progress: bool = True,
+            observers: Sequence[Callable[["Simulation", float, int], None]] = (), restart: bool = False) -> RunSummary:
+        """Integrate to time.t_end writing into ``out``; each observer is called as
+        ``observer(simulation, t, step)`` at t = 0 and after every accepted step. ``restart``: continue
+        the run in ``out`` from its checkpoint (series.h5 drops the rows written after it, fields.xdmf
+        the outputs) as if it had never stopped."""
         comm = self.comm
         s = self.scene.data
         tcfg = s["time"]
@@ -182,9 +212,10 @@ class Simulation:
         if restart:
             info, st = self._resume(out)
         else:
+            shape = self.initial_shape()  # before touching the output directory: a bad file loses nothing
             prepare_directory(out, comm, force)
             _configure_logging(out / "run.log", comm)
-            pb.set_initial(s["model"]["M0"])
+            pb.set_initial(s["model"]["M0"], shape)
             info, st = self._info(), LoopState()
         log.info("epimech %s, DOLFINx %s, %d rank(s), %d dofs, scheme %s, formulation %s, dt %g, t_end %g",
                  __version__, dolfinx.__version__, comm.size, pb.num_dofs, self.scheme, pb.formulation.name,
@@ -201,7 +232,8 @@ class Simulation:
         interval = s["output"]["interval"]
         ckpt_interval = s["output"]["checkpoint_interval"]
         t, step, its_total, dt_prev = st.t, st.step, st.newton_iterations, st.dt_prev
-        control = FixedStepControl(dt0, t_end, self.loading.breakpoints, tcfg["max_cutbacks"])
+        control = FixedStepControl(dt0, t_end, [*self.loading.breakpoints, *tcfg["breakpoints"]],
+                                   tcfg["max_cutbacks"])
         if restart:
             control.restore(st.control)
 
@@ -221,6 +253,8 @@ class Simulation:
                     if series:
                         series.append(self._row(0.0, 0.0, 0.0, 0, 0, None))
                     self._write_fields(fields, 0.0)
+                    for obs in observers:
+                        obs(self, 0.0, 0)
                 while not control.done(t):
                     h = control.propose(t)
                     ts = time.perf_counter()
@@ -253,6 +287,8 @@ class Simulation:
                         series.append(self._row(t, h, t_eval, res.iterations, cut, rates))
                     if interval and step % interval == 0:
                         self._write_fields(fields, t)
+                    for obs in observers:
+                        obs(self, t, step)
                     dt_prev = h
                     if ckpt_interval and step % ckpt_interval == 0:
                         self._checkpoint(out, state())
@@ -294,7 +330,7 @@ class Simulation:
         return RunSummary(out, step, t, its_total, control.total_cutbacks, info["wall_time"], info)
 
     def _checkpoint(self, out: Path, state: LoopState) -> None:
-        write_checkpoint(out, self.problem, state, self.scene.to_dict(), self.geometry0)
+        write_checkpoint(out, self.problem, state, self.scene.to_dict(), self.geometry0, self.scene.path)
         log.info("checkpoint at t = %.6g (step %d)", state.t, state.step)
 
     def _resume(self, out: Path) -> tuple[dict[str, Any], LoopState]:
@@ -328,6 +364,11 @@ class Simulation:
             "compile_time": self.setup_time,
             "command": " ".join(sys.argv),
         }
+
+
+def _angle(cT: np.ndarray) -> float:
+    """Major-axis angle of a (mean) elongation tensor c Theta."""
+    return 0.5 * math.atan2(cT[0, 1], cT[0, 0])
 
 
 def _progress(enabled: bool, total: float):

@@ -20,11 +20,13 @@ def run_raw(raw: dict[str, Any], out: Path, overrides: tuple[str, ...] = (), com
 
 
 def read_series(out: Path, comm: MPI.Comm = MPI.COMM_WORLD) -> dict[str, np.ndarray]:
-    """series.h5 as arrays, on every rank (read on rank 0, broadcast)."""
+    """series.h5 as arrays by dataset path (``c``, ``regions/blade/c``, ...), on every rank (read on
+    rank 0, broadcast)."""
     data = None
     if comm.rank == 0:
+        data = {}
         with h5py.File(out / "series.h5", "r") as f:
-            data = {k: f[k][...] for k in f}
+            f.visititems(lambda k, d: data.__setitem__(k, d[...]) if isinstance(d, h5py.Dataset) else None)
     return comm.bcast(data, root=0)
 
 
