@@ -182,7 +182,7 @@ def run_case(case: Case, formulation: str, work: Path) -> Outcome:
         outcome, violation = "unnamed exception", message
     wall = time.perf_counter() - t0
     with h5py.File(out / "series.h5", "r") as f:
-        s = {k: f[k][...] for k in f}
+        s = {k: f[k][...] for k in f if isinstance(f[k], h5py.Dataset)}
     lam = s["min_eig_M"]
     spd = bool(np.all(lam > 0))
     finite = all(np.all(np.isfinite(s[k])) for k in ("c", "M", "min_eig_M", "area"))
