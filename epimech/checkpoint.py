@@ -26,8 +26,7 @@ from __future__ import annotations
 
 import json
 import signal
-from collections.abc import Iterator, Mapping
-from contextlib import contextmanager
+from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -254,6 +253,7 @@ class StopRequest:
 
     def __init__(self) -> None:
         self.signal: int | None = None
+        self.previous: dict[int, Any] = {}
 
     def handler(self, signum: int, frame: Any) -> None:
         if self.signal is not None:  # a second signal: stop now
@@ -265,19 +265,18 @@ class StopRequest:
         s = comm.allreduce(self.signal or 0, op=MPI.MAX)
         return signal.Signals(s).name if s else None
 
-
-@contextmanager
-def stop_on_signals(signals: tuple[int, ...] = (signal.SIGTERM, signal.SIGINT)) -> Iterator[StopRequest]:
-    """Install handlers that turn the signals into a stop request; restore the old ones on exit."""
-    req = StopRequest()
-    old = {}
-    try:
-        for s in signals:
-            try:
-                old[s] = signal.signal(s, req.handler)
-            except ValueError:  # not the main thread: signals stay as they are
-                pass
-        yield req
-    finally:
-        for s, h in old.items():
+    def restore(self) -> None:
+        for s, h in self.previous.items():
             signal.signal(s, h)
+        self.previous = {}
+
+
+def stop_on_signals(signals: tuple[int, ...] = (signal.SIGTERM, signal.SIGINT)) -> StopRequest:
+    """Install handlers that turn the signals into a stop request; ``restore()`` puts the old ones back."""
+    req = StopRequest()
+    for s in signals:
+        try:
+            req.previous[s] = signal.signal(s, req.handler)
+        except ValueError:  # not the main thread: signals stay as they are
+            pass
+    return req

@@ -202,13 +202,12 @@ class Simulation:
         """Integrate to time.t_end writing into ``out``; each observer is called as
         ``observer(simulation, t, step)`` at t = 0 and after every accepted step. ``restart``: continue
         the run in ``out`` from its checkpoint (series.h5 drops the rows written after it, fields.xdmf
-        the outputs) as if it had never stopped."""
+        the outputs) as if it had never stopped; SIGTERM/SIGINT end the run with a checkpoint."""
         comm = self.comm
         s = self.scene.data
         tcfg = s["time"]
         t_end, dt0 = tcfg["t_end"], tcfg["dt"]
         pb = self.problem
-        run_json = out / "run.json"
         if restart:
             info, st = self._resume(out)
         else:
@@ -223,14 +222,14 @@ class Simulation:
         log.info("active coefficients: %s", ", ".join(pb.model.info["active"]))
         if not self.entropy_monitor.check.unconditional:
             log.warning("entropy production: %s", self.entropy_monitor.check.describe())
+        run_json = out / "run.json"
         write_json(run_json, {**info, "status": "running"}, comm)
 
         series = SeriesWriter(out / "series.h5", comm, {"scene": self.scene.name}) if s["output"]["series"] else None
         if series and restart:
             series.resume(st.series_rows)
         fields = FieldWriter(out / "fields.xdmf", self.domain.mesh, start=st.fields_written)
-        interval = s["output"]["interval"]
-        ckpt_interval = s["output"]["checkpoint_interval"]
+        interval, ckpt_interval = s["output"]["interval"], s["output"]["checkpoint_interval"]
         t, step, its_total, dt_prev = st.t, st.step, st.newton_iterations, st.dt_prev
         control = FixedStepControl(dt0, t_end, [*self.loading.breakpoints, *tcfg["breakpoints"]],
                                    tcfg["max_cutbacks"])
@@ -238,8 +237,7 @@ class Simulation:
             control.restore(st.control)
 
         def state() -> LoopState:
-            return LoopState(t, step, dt_prev, its_total, control.state(), fields.count,
-                             step + 1 if series else 0)
+            return LoopState(t, step, dt_prev, its_total, control.state(), fields.count, step + 1 if series else 0)
 
         step_times: list[float] = []
         wall0 = time.perf_counter()
@@ -247,61 +245,61 @@ class Simulation:
         if bar and t:
             bar.update(t)
         status, error = "completed", None
+        stop = stop_on_signals()
         try:
-            with stop_on_signals() as stop:
-                if not restart:
-                    if series:
-                        series.append(self._row(0.0, 0.0, 0.0, 0, 0, None))
-                    self._write_fields(fields, 0.0)
-                    for obs in observers:
-                        obs(self, 0.0, 0)
-                while not control.done(t):
-                    h = control.propose(t)
-                    ts = time.perf_counter()
-                    while True:
-                        theta = weights(self.scheme, h, dt_prev).theta
-                        self.loading.update(t + theta * h)
-                        pb.prepare(t, h, dt_prev)
-                        res = pb.solve()
-                        its_total += res.iterations
-                        if res.converged:
-                            break
-                        pb.rollback()
-                        why = f"Newton (SNES) did not converge ({res.detail}; {res.iterations} iterations)"
-                        try:
-                            h_new = control.reject(t, h, why)
-                        except StepFailure as e:
-                            raise SimulationError(str(e)) from None
-                        log.warning("t = %.6g: %s with dt = %.3g; retrying with dt = %.3g", t, why, h, h_new)
-                        h = h_new
-                    cut = control.cuts
-                    control.accept(t, h)
-                    rates = self._rates(t + theta * h) if series else None
-                    pb.accept()
-                    t_eval = t + theta * h
-                    t += h
-                    step += 1
-                    step_times.append(time.perf_counter() - ts)
-                    self._check(t)
-                    if series:
-                        series.append(self._row(t, h, t_eval, res.iterations, cut, rates))
-                    if interval and step % interval == 0:
-                        self._write_fields(fields, t)
-                    for obs in observers:
-                        obs(self, t, step)
-                    dt_prev = h
-                    if ckpt_interval and step % ckpt_interval == 0:
-                        self._checkpoint(out, state())
-                    if bar:
-                        bar.set_postfix_str(f"step {step}, Newton its {res.iterations}", refresh=False)
-                        bar.update(h)
-                    if (sig := stop.requested(comm)) and not control.done(t):
-                        self._checkpoint(out, state())
-                        raise RunInterrupted(f"stopped by {sig} at t = {t:.6g} (step {step}) after writing a "
-                                             f"checkpoint; resume with: epimech run --restart {out}")
-                if fields.last_time is None or fields.last_time < t:
+            if series and not restart:
+                series.append(self._row(0.0, 0.0, 0.0, 0, 0, None))
+            if not restart:
+                self._write_fields(fields, 0.0)
+            for obs in observers:
+                obs(self, t, step)
+            while not control.done(t):
+                h = control.propose(t)
+                ts = time.perf_counter()
+                while True:
+                    theta = weights(self.scheme, h, dt_prev).theta
+                    self.loading.update(t + theta * h)
+                    pb.prepare(t, h, dt_prev)
+                    res = pb.solve()
+                    its_total += res.iterations
+                    if res.converged:
+                        break
+                    pb.rollback()
+                    why = f"Newton (SNES) did not converge ({res.detail}; {res.iterations} iterations)"
+                    try:
+                        h_new = control.reject(t, h, why)
+                    except StepFailure as e:
+                        raise SimulationError(str(e)) from None
+                    log.warning("t = %.6g: %s with dt = %.3g; retrying with dt = %.3g", t, why, h, h_new)
+                    h = h_new
+                cut = control.cuts
+                control.accept(t, h)
+                rates = self._rates(t + theta * h) if series else None
+                pb.accept()
+                t_eval = t + theta * h
+                t += h
+                step += 1
+                step_times.append(time.perf_counter() - ts)
+                self._check(t)
+                if series:
+                    series.append(self._row(t, h, t_eval, res.iterations, cut, rates))
+                if interval and step % interval == 0:
                     self._write_fields(fields, t)
-                self._checkpoint(out, state())  # a completed run can be extended (--set time.t_end=...)
+                for obs in observers:
+                    obs(self, t, step)
+                dt_prev = h
+                if ckpt_interval and step % ckpt_interval == 0:
+                    self._checkpoint(out, state())
+                if bar:
+                    bar.set_postfix_str(f"step {step}, Newton its {res.iterations}", refresh=False)
+                    bar.update(h)
+                if (sig := stop.requested(comm)) and not control.done(t):
+                    self._checkpoint(out, state())
+                    raise RunInterrupted(f"stopped by {sig} at t = {t:.6g} (step {step}) after writing a "
+                                         f"checkpoint; resume with: epimech run --restart {out}")
+            if fields.last_time is None or fields.last_time < t:
+                self._write_fields(fields, t)
+            self._checkpoint(out, state())  # a completed run can be extended (--set time.t_end=...)
         except RunInterrupted as e:
             status, error = "interrupted", str(e)
             raise
@@ -309,6 +307,7 @@ class Simulation:
             status, error = "failed", str(e) or type(e).__name__
             raise
         finally:
+            stop.restore()
             fields.close()
             if bar:
                 bar.close()
@@ -328,6 +327,7 @@ class Simulation:
                 log.info("done: %d steps, %.3g s (%.3g s/step), %d Newton iterations; output in %s",
                          step, wall, info["time_per_step"] or 0.0, its_total, out)
         return RunSummary(out, step, t, its_total, control.total_cutbacks, info["wall_time"], info)
+
 
     def _checkpoint(self, out: Path, state: LoopState) -> None:
         write_checkpoint(out, self.problem, state, self.scene.to_dict(), self.geometry0, self.scene.path)
