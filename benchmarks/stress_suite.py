@@ -31,6 +31,7 @@ import csv
 import itertools
 import json
 import math
+import shutil
 import sys
 import time
 from dataclasses import asdict, dataclass, field
@@ -181,6 +182,10 @@ def run_case(case: Case, formulation: str, work: Path) -> Outcome:
         message = f"{type(e).__name__}: {e}"
         outcome, violation = "unnamed exception", message
     wall = time.perf_counter() - t0
+    if not (out / "series.h5").is_file():  # stopped before its first row (a setup error)
+        return Outcome(case.group, case.name, formulation, raw["time"].get("scheme", "midpoint"), raw["time"]["dt"],
+                       outcome, message, False, math.nan, math.nan, math.nan, 0.0, 0, 0, 0, 0, None, wall,
+                       violation or f"no series.h5: {message}")
     with h5py.File(out / "series.h5", "r") as f:
         s = {k: f[k][...] for k in f if isinstance(f[k], h5py.Dataset)}
     lam = s["min_eig_M"]
@@ -279,6 +284,7 @@ def main(argv: list[str] | None = None) -> int:
     import logging
 
     logging.getLogger("epimech").setLevel(logging.ERROR)
+    shutil.rmtree(args.work, ignore_errors=True)  # the suite's own scratch runs
     todo = [c for c in cases(args.fast, tuple(args.schemes.split(","))) if args.only in f"{c.group} {c.name}"]
     outcomes = []
     t0 = time.perf_counter()
