@@ -161,10 +161,15 @@ class StepProblem:
         # (the identity rows of the Jacobian make this a fixed point with rate ~ dt |dg/dx|).
         ctx = {"u": self.w, "residual": self.problem.F, "jacobian": self.problem.J, "bcs": self.bcs}
 
+        # The SNES keeps this callback alive from C, where Python's garbage collector cannot see the
+        # cycle problem -> SNES -> callback -> problem: hold the problem weakly, or every StepProblem
+        # (~20 MPI communicators each) would live until exit.
+        boundaries, w = self.boundaries, self.w
+
         def residual(snes: PETSc.SNES, x: PETSc.Vec, b: PETSc.Vec) -> None:
             x.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)
-            dolfinx.fem.petsc.assign(x, self.w)
-            self.boundaries.update()
+            dolfinx.fem.petsc.assign(x, w)
+            boundaries.update()
             dolfinx.fem.petsc.assemble_residual(snes, x, b, **ctx)
 
         self.snes.setFunction(residual, self.problem.b)
