@@ -106,3 +106,20 @@ def test_nonfinite_m_names_the_node():
     pb.M_n.x.array[3 * 2 + 1] = np.inf
     with pytest.raises(SimulationError, match=rf"NaN or Inf in M at t = 0\.3, x = \({x[2, 0]:.4g}, {x[2, 1]:.4g}\)"):
         sim._check(0.3)
+
+
+def test_finished_simulation_is_freed(tmp_path):
+    """Nothing keeps a run alive after it is dropped (a leak held ~20 MPI communicators per run, and
+    MPICH has 2048: a batch of ~100 runs in one process aborted with 'Too many communicators')."""
+    import gc
+    import weakref
+
+    from epimech.simulation import Simulation
+
+    sim = Simulation(load_scene(raw={"geometry": {"nx": 1, "ny": 1}, "time": {"t_end": 0.02},
+                                     "output": {"interval": 0}}))
+    sim.run(tmp_path / "a", progress=False)
+    refs = [weakref.ref(sim.domain.mesh), weakref.ref(sim.problem)]
+    del sim
+    gc.collect()
+    assert all(r() is None for r in refs)
