@@ -287,7 +287,9 @@ class Simulation:
                     self._write_fields(fields, t)
                 for obs in observers:
                     obs(self, t, step)
-                dt_prev = h
+                # BDF2 restarts (a backward-Euler step) at a breakpoint: its history would carry the motion
+                # before the kink on (a stretch held after t_stop kept moving, losing tissue area)
+                dt_prev = None if control.at_breakpoint(t) else h
                 if ckpt_interval and step % ckpt_interval == 0:
                     self._checkpoint(out, state())
                 if bar:

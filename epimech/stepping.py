@@ -36,6 +36,11 @@ class FixedStepControl:
             h = nxt - t
         return h
 
+    def at_breakpoint(self, t: float) -> bool:
+        """Whether t is one of the breakpoints (where the loading rate jumps: multistep history across it
+        is wrong, so a step from there starts afresh)."""
+        return any(abs(t - b) <= 1e-12 * max(1.0, abs(b)) for b in self.breakpoints)
+
     def reject(self, t: float, h: float, why: str) -> float:
         """A failed solve: the smaller step to retry with, or StepFailure after max_cutbacks."""
         if self.cuts >= self.max_cutbacks:
