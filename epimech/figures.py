@@ -51,10 +51,12 @@ GALLERY: tuple[FigureDemo, ...] = (
     FigureDemo("3b", ("3b",), "fig3_stretch_relaxation.py", True,
                "cell anisotropy c(t) during a uniaxial stretch to a = 5 and the passive relaxation", "core",
                ("fig3_stretch_relaxation.png", "fig3_stretch_relaxation.json")),
-    FigureDemo("4b", ("4b",), "fig4b_phase_diagram.py", False,
-               "active contraction-elongation: c and d_x v_x against zetaQ dmu and betaQ dmu", "issue 3"),
+    FigureDemo("4b", ("4b",), "fig4b_phase_diagram.py", True,
+               "active contraction-elongation: c and d_x v_x against zetaQ dmu and betaQ dmu", "issue 3",
+               ("fig4b_phase_diagram.png", "fig4b_phase_diagram.csv")),
     FigureDemo("5b-f", ("5b", "5c", "5d", "5e", "5f"), "fig5_shear_thinning.py", True,
-               "shear flow: shear rate, effective viscosity, c and theta against the driving stress", "issue 3"),
+               "shear flow: shear rate, effective viscosity, c and theta against the driving stress", "issue 3",
+               ("fig5_shear_thinning.png", "fig5_shear_thinning.csv")),
     FigureDemo("S1", ("S1",), "figS1_euler_perimeter.py", False,
                "ellipse perimeter: Euler's zero- and second-order formulas vs the exact value, a = 1",
                "issue 8", ("figS1.png", "figS1.json")),
@@ -62,7 +64,8 @@ GALLERY: tuple[FigureDemo, ...] = (
                "macroscopic vs CVM stress for kappa0/(K A0) = 0.02, 0.04 and three external stresses", "issue 7",
                ("figS2_vertex_stress.png", "figS2_vertex_stress.json", "figS2_vertex_stress.csv")),
     FigureDemo("S3", ("S3",), "figS3_shear_thinning.py", True,
-               "shear thinning: eta_eff - eta_eff^inf against the shear rate (log-log, slope -2)", "issue 3"),
+               "shear thinning: eta_eff - eta_eff^inf against the shear rate (log-log, slope -2)", "issue 3",
+               ("figS3_shear_thinning.png", "figS3_shear_thinning.json")),
 )
 
 
@@ -215,4 +218,30 @@ def demo_arguments(description: str, argv: Sequence[str] | None = None):
 def save_png(fig, path: Path, dpi: int = 110) -> Path:
     """Write a matplotlib figure as a compact PNG (the gallery keeps each under 300 kB)."""
     fig.savefig(path, dpi=dpi, bbox_inches="tight", metadata={"Software": None})
+    return path
+
+
+def sweep_rows(scene: str, overrides: Sequence[str], grid: dict, name: str, comm=None) -> list[dict]:
+    """Run a sweep (:mod:`epimech.sweep`) of ``demos/scenes/<scene>`` in a temporary directory; the
+    gathered rows, on every rank (the demos' way to run a parameter grid, also under mpiexec)."""
+    import tempfile
+
+    from mpi4py import MPI
+
+    from .sweep import parse_sweep, run_sweep
+
+    comm = comm or MPI.COMM_WORLD
+    raw = {"sweep": {"name": name, "scene": str(demos_dir() / "scenes" / scene), "set": list(overrides)},
+           "grid": dict(grid)}
+    tmp = comm.bcast(tempfile.mkdtemp(prefix=f"epimech-{name}-") if comm.rank == 0 else None, root=0)
+    return run_sweep(parse_sweep(raw), Path(tmp) / "sweep", comm, progress=False)
+
+
+def save_csv(path: Path, columns: dict) -> Path:
+    """Columns of equal length as a CSV file with a header line."""
+    import numpy as np
+
+    keys = list(columns)
+    arr = np.column_stack([np.asarray(columns[k], dtype=float) for k in keys])
+    np.savetxt(path, arr, delimiter=",", header=",".join(keys), comments="")
     return path

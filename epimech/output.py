@@ -37,8 +37,8 @@ class OutputError(EpimechError, RuntimeError):
     """The output directory cannot be used."""
 
 
-def prepare_directory(path: Path, comm: MPI.Comm, force: bool = False) -> Path:
-    """Create ``path``; refuse an existing one unless ``force`` (then it is emptied)."""
+def prepare_directory(path: Path, comm: MPI.Comm, force: bool = False, marker: str = "run.json") -> Path:
+    """Create ``path``; refuse an existing one unless ``force`` (then it is emptied if it holds ``marker``)."""
     err = None
     if comm.rank == 0:
         try:
@@ -46,9 +46,9 @@ def prepare_directory(path: Path, comm: MPI.Comm, force: bool = False) -> Path:
                 if not force:
                     raise OutputError(f"output directory '{path}' already exists; choose another --out or "
                                       "pass --force to overwrite it")
-                if not (path / "run.json").exists() and any(path.iterdir()):
-                    raise OutputError(f"'{path}' exists and does not look like an epimech run directory "
-                                      "(no run.json); refusing to empty it even with --force")
+                if not (path / marker).exists() and any(path.iterdir()):
+                    raise OutputError(f"'{path}' exists and does not look like an epimech output directory "
+                                      f"(no {marker}); refusing to empty it even with --force")
                 shutil.rmtree(path)
             path.mkdir(parents=True)
         except OutputError as e:
@@ -94,13 +94,20 @@ def write_json(path: Path, data: Mapping[str, Any], comm: MPI.Comm) -> None:
 
 
 class SeriesWriter:
-    """Append-only HDF5 table, one row per step; the file is closed after each row (kill-safe)."""
+    """Append-only HDF5 table, one row per step; the file is closed after each row (kill-safe).
 
-    def __init__(self, path: Path, comm: MPI.Comm, attrs: Mapping[str, Any] | None = None) -> None:
+    ``buffered``: rows are kept in memory and written by :meth:`close` (for runs whose steps take
+    microseconds, where opening the file per row would dominate).
+    """
+
+    def __init__(self, path: Path, comm: MPI.Comm, attrs: Mapping[str, Any] | None = None,
+                 buffered: bool = False) -> None:
         self.path = path
         self.comm = comm
         self.created = False
         self.attrs = dict(attrs or {})
+        self.buffered = buffered
+        self._rows: list[Mapping[str, Any]] = []
 
     def resume(self, rows: int) -> None:
         """Continue an existing table after its first ``rows`` rows (a restart drops the later ones)."""
@@ -127,6 +134,19 @@ class SeriesWriter:
     def append(self, row: Mapping[str, Any]) -> None:
         if self.comm.rank != 0:
             return
+        if self.buffered:
+            self._rows.append(dict(row))
+            return
+        self._write([row])
+
+    def close(self) -> None:
+        """Write buffered rows (nothing to do for an unbuffered writer)."""
+        if self.comm.rank == 0 and self._rows:
+            self._write(self._rows)
+            self._rows = []
+
+    def _write(self, rows: list[Mapping[str, Any]]) -> None:
+        row = rows[0]
         # no HDF5 file lock: a reader that has series.h5 open (monitoring a run) must not crash the run
         with h5py.File(self.path, "a", locking=False) as f:
             if not self.created:
@@ -137,10 +157,11 @@ class SeriesWriter:
                     f.create_dataset(k, shape=(0, *a.shape), maxshape=(None, *a.shape), dtype=a.dtype,
                                      chunks=(64, *a.shape))
                 self.created = True
-            for k, v in row.items():
+            for k in row:
                 d = f[k]
-                d.resize(d.shape[0] + 1, axis=0)
-                d[-1] = v
+                n = d.shape[0]
+                d.resize(n + len(rows), axis=0)
+                d[n:] = np.asarray([r[k] for r in rows], dtype=d.dtype)
 
 
 ET.register_namespace("xi", "https://www.w3.org/2001/XInclude")  # keep DOLFINx's xi:include prefix

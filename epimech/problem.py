@@ -15,7 +15,7 @@ form ('log'); M_e = M(q_e), q_e = theta q1 + (1 - theta) q0. The Jacobian is UFL
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -31,14 +31,17 @@ from geometry import Domain
 
 from .boundary import Boundaries, build_boundaries, pressure_pin
 from .coefficients import CoefficientFactory
+from .constraints import ReducedSystem, Tie, nearest_dof_position, periodic_x_ties
 from .failures import EXPLANATIONS, NAN_REASONS, DofLocator, reason_name
 from .formulations import make_formulation
 from .initial import InitialShapeError
 from .frames import make_frame
+from .loading import PointConstraint
+from .scene import SceneError
 from .model import TissueModel
 from .spaces import MixedSpace, mixed_space
 from .tensors import components_from_symmetric, symmetric_from_components
-from .timeschemes import SchemeConstants
+from .timeschemes import SchemeConstants, evaluation_state, step_rate
 
 DEFAULT_PETSC_OPTIONS: dict[str, Any] = {
     "snes_type": "newtonls",
@@ -68,7 +71,8 @@ class StepProblem:
 
     def __init__(self, domain: Domain, scene: Mapping[str, Any], boundaries: list[dict[str, Any]],
                  constants: Mapping[str, dolfinx.fem.Constant], prefix: str = "epimech_",
-                 jit_options: dict | None = None) -> None:
+                 jit_options: dict | None = None, points: Sequence[PointConstraint] = (),
+                 periodic_x: bool = False) -> None:
         mesh = domain.mesh
         self.domain = domain
         model_s = scene["model"]
@@ -91,7 +95,8 @@ class StepProblem:
         v, p, q1 = sp.split(self.w)
         M1 = form.shape(q1)
         self.v, self.p, self.q1, self.M1 = v, p, q1, M1
-        self.frame = frame = make_frame(disc["frame"], mesh, sc, v)
+        self.frame = frame = make_frame(disc["frame"], mesh, sc, v,
+                                        **({"supg": disc["supg"]} if disc["frame"] == "eulerian" else {}))
         self.t_eval = sc.t_eval
         self.constants = dict(constants)
 
@@ -107,10 +112,10 @@ class StepProblem:
         # kinematics of the step
         q0 = symmetric_from_components(self.q_n)
         qm = symmetric_from_components(self.q_nm1)
-        q_e = sc.theta * q1 + (1.0 - sc.theta) * q0
+        q_e = evaluation_state(sc, q1, q0)
         self.M_e = M_e = form.shape(q_e)
         self.L = L = frame.velocity_gradient(v)
-        rate = (sc.a1 * q1 + sc.a0 * q0 + sc.am * qm) / sc.dt
+        rate = step_rate(sc, q1, q0, qm, sc.dt)
         self.fluxes = fl = self.model.fluxes(L, M_e)
         self.sigma = fl.stress(p)
 
@@ -122,6 +127,16 @@ class StepProblem:
         if self.incompressible and not self.boundaries.has_natural:
             self.bcs.append(pressure_pin(W, sp.ip))
             self.pressure_pinned = True
+        ties, self.constraint_info = self._point_constraints(points, scene["geometry"])
+        if periodic_x:
+            if disc["frame"] != "eulerian":
+                raise SceneError("a loading periodic in x needs discretisation.frame = 'eulerian' (a Lagrangian "
+                                 "mesh would be sheared by the flow)")
+            fields = [(sp.iv, 0), (sp.iv, 1)] + ([(sp.ip,)] if self.incompressible else []) + \
+                     [(sp.iM, j) for j in range(3)]
+            lo, hi = self._bounding_box()
+            ties += periodic_x_ties(W, fields, lo[0], hi[0])
+            self.constraint_info["periodic"] = "x"
 
         # residual
         wt, qt, Nt = sp.split_components(ufl.TestFunction(W))
@@ -139,7 +154,16 @@ class StepProblem:
         if self.incompressible:
             R -= qt * ufl.tr(L) * Je * dx
         qrate = frame.material_rate(rate, q_e, v) - form.evolution(q_e, M_e, L, fl.Dr)
-        R += ufl.inner(components_from_symmetric(qrate), Nt) * dx
+        R += ufl.inner(components_from_symmetric(qrate), frame.shape_test(Nt, v)) * dx
+        # material entering a fixed mesh carries M_in (evaluated like M_e: theta M_in1 + (1-theta) M_in0);
+        # the weak inflow condition compares M itself for both formulations (M_e = M_in <=> q_e = q(M_in))
+        self.M_in0 = dolfinx.fem.Constant(mesh, np.zeros(3))
+        self.M_in1 = dolfinx.fem.Constant(mesh, np.zeros(3))
+        M_in = evaluation_state(sc, symmetric_from_components(self.M_in1), symmetric_from_components(self.M_in0))
+        inflow = frame.inflow(components_from_symmetric(M_e - M_in), Nt, v)
+        if inflow is not None:
+            ds_all = ufl.Measure("ds", domain=mesh, metadata={"quadrature_degree": q})
+            R += inflow * ds_all
         self.residual = R
         self.jacobian = ufl.derivative(R, self.w, ufl.TrialFunction(W))
 
@@ -173,6 +197,77 @@ class StepProblem:
             dolfinx.fem.petsc.assemble_residual(snes, x, b, **ctx)
 
         self.snes.setFunction(residual, self.problem.b)
+
+        # constrained dofs (periodicity, rigid rotation): Newton on the reduced unknowns
+        self.reduced: ReducedSystem | None = None
+        if ties:
+            bc_dofs = np.unique(np.concatenate([bc.dof_indices()[0] for bc in self.bcs])) if self.bcs \
+                else np.zeros(0, dtype=np.int32)
+            self.reduced = red = ReducedSystem(W, ties, bc_dofs)
+            A, x, b = self.problem.A, self.problem.x, self.problem.b
+            jctx = {"u": self.w, "jacobian": self.problem.J, "preconditioner": None, "bcs": self.bcs}
+
+            def reduced_residual(snes: PETSc.SNES, xr: PETSc.Vec, fr: PETSc.Vec) -> None:
+                red.prolong(xr, x)
+                residual(snes, x, b)
+                red.P.multTranspose(b, fr)
+
+            def reduced_jacobian(snes: PETSc.SNES, xr: PETSc.Vec, Jr: PETSc.Mat, Pr: PETSc.Mat) -> None:
+                red.prolong(xr, x)
+                dolfinx.fem.petsc.assemble_jacobian(snes, x, A, A, **jctx)
+                red.reduce_matrix(A)
+
+            dolfinx.fem.petsc.assemble_jacobian(self.snes, x, A, A, **jctx)
+            Jr = red.reduce_matrix(A)
+            self.xr, self.fr = Jr.createVecRight(), Jr.createVecLeft()
+            self.snes = PETSc.SNES().create(mesh.comm)
+            self.snes.setOptionsPrefix(prefix)
+            self.snes.setFunction(reduced_residual, self.fr)
+            self.snes.setJacobian(reduced_jacobian, Jr, Jr)
+            self.snes.setFromOptions()
+            self.constraint_info["reduced_dofs"] = red.n_red_global
+            self.constraint_info.update(red.counts)
+
+    def _bounding_box(self) -> tuple[np.ndarray, np.ndarray]:
+        """Corners of the mesh's bounding box (over all ranks)."""
+        from mpi4py import MPI
+
+        x = self.domain.mesh.geometry.x[:, :2]
+        comm = self.domain.mesh.comm
+        lo = np.array(x.min(axis=0) if len(x) else np.full(2, np.inf), dtype=float)
+        hi = np.array(x.max(axis=0) if len(x) else np.full(2, -np.inf), dtype=float)
+        comm.Allreduce(MPI.IN_PLACE, lo, op=MPI.MIN)
+        comm.Allreduce(MPI.IN_PLACE, hi, op=MPI.MAX)
+        return lo, hi
+
+    def _point_constraints(self, points: Sequence[PointConstraint], geometry: Mapping[str, Any]) -> tuple[list[Tie], dict[str, Any]]:
+        """Zero velocity components at nodes (Dirichlet) and ties between two nodes (reduction)."""
+        sp, W = self.space, self.space.W
+        ties: list[Tie] = []
+        info: dict[str, Any] = {"points": []}
+        if not points:
+            return ties, info
+        lo, hi = self._bounding_box()
+        size = hi - lo
+        for pc in points:
+            path = (sp.iv, pc.slave)
+            xs = nearest_dof_position(W, path, lo + np.asarray(pc.where) * size)
+            if pc.master is None:
+                sub = W.sub(sp.iv).sub(pc.slave)
+                Vj, _ = sub.collapse()
+                dofs = dolfinx.fem.locate_dofs_geometrical(
+                    (sub, Vj), lambda x, xs=xs: np.isclose(x[0], xs[0]) & np.isclose(x[1], xs[1]))
+                zero = dolfinx.fem.Function(Vj)
+                self.bcs.append(dolfinx.fem.dirichletbc(zero, dofs, sub))
+                info["points"].append({"v": pc.slave, "at": xs.tolist(), "value": 0.0})
+                continue
+            xm = nearest_dof_position(W, (sp.iv, pc.master), lo + np.asarray(pc.master_where) * size)
+            ties.append(Tie(path, (sp.iv, pc.master),
+                            lambda x, xs=xs: np.isclose(x[:, 0], xs[0]) & np.isclose(x[:, 1], xs[1]),
+                            lambda x, xm=xm: np.tile(xm, (len(x), 1)), 1.0,
+                            f"v{'xy'[pc.slave]}({xs[0]:.4g}, {xs[1]:.4g}) = v{'xy'[pc.master]}({xm[0]:.4g}, {xm[1]:.4g})"))
+            info["points"].append({"v": pc.slave, "at": xs.tolist(), "equals_v": pc.master, "at_master": xm.tolist()})
+        return ties, info
 
     # ------------------------------------------------------------------------------------
     @property
@@ -209,6 +304,8 @@ class StepProblem:
         self._assign_M(self.q_n)
         self.w_start.x.array[:] = self.w.x.array
         self.update_shape()
+        iso = M0 * np.eye(2)
+        self.set_inflow(iso, iso)  # discretisation.inflow_M = 'initial'; a uniform companion run overrides it
 
     def _assign_M(self, src: dolfinx.fem.Function) -> None:
         _, dofs = self.space.W.sub(self.space.iM).collapse()
@@ -236,10 +333,36 @@ class StepProblem:
         self.sc.set(t, dt, dt_prev)
         self.boundaries.update()
 
+    def set_inflow(self, M0: np.ndarray, M1: np.ndarray) -> None:
+        """The inflow state at t_n and t_n + dt (2x2 arrays), for the Eulerian frame."""
+        for c, M in ((self.M_in0, M0), (self.M_in1, M1)):
+            c.value[:] = [M[0, 0], 0.5 * (M[0, 1] + M[1, 0]), M[1, 1]]
+
+    def step_change(self) -> float:
+        """max |q_n - q_{n-1}| / (dt max|q_n|) over the nodes (q = M, or log M): a relative rate, ~0 at a
+        steady state."""
+        nloc = self.VM.dofmap.index_map.size_local * 3
+        d = np.abs(self.q_n.x.array[:nloc] - self.q_nm1.x.array[:nloc])
+        m = np.abs(self.q_n.x.array[:nloc])
+        comm = self.domain.mesh.comm
+        dmax = comm.allreduce(float(d.max()) if len(d) else 0.0, op=_max())
+        mmax = comm.allreduce(float(m.max()) if len(m) else 0.0, op=_max())
+        return dmax / (float(self.sc.dt.value) * mmax)
+
+    def _solve_reduced(self) -> None:
+        red = self.reduced
+        red.restrict(self.w, self.xr)
+        self.snes.solve(None, self.xr)
+        red.prolong(self.xr, self.problem.x)
+        dolfinx.fem.petsc.assign(self.problem.x, self.w)
+
     def solve(self) -> StepResult:
         self.w_start.x.array[:] = self.w.x.array
         try:
-            self.problem.solve()
+            if self.reduced is not None:
+                self._solve_reduced()
+            else:
+                self.problem.solve()
             reason = self.snes.getConvergedReason()
         except RuntimeError:
             reason = -100
@@ -282,3 +405,8 @@ class StepProblem:
 def _land():
     from mpi4py import MPI
     return MPI.LAND
+
+
+def _max():
+    from mpi4py import MPI
+    return MPI.MAX

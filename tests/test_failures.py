@@ -105,7 +105,7 @@ def test_nonfinite_m_names_the_node():
     x = pb.M_n.function_space.tabulate_dof_coordinates()
     pb.M_n.x.array[3 * 2 + 1] = np.inf
     with pytest.raises(SimulationError, match=rf"NaN or Inf in M at t = 0\.3, x = \({x[2, 0]:.4g}, {x[2, 1]:.4g}\)"):
-        sim._check(0.3)
+        sim.check(0.3)
 
 
 def test_finished_simulation_is_freed(tmp_path):

@@ -8,8 +8,9 @@ SIGINT after writing a checkpoint (resume with --restart).
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
+
+from . import run_reporting
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -29,31 +30,19 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     from mpi4py import MPI
 
-    from ..checkpoint import RunInterrupted
     from ..errors import EpimechError
     from ..runner import restart_run, run_scene
 
     comm = MPI.COMM_WORLD
-    if (args.restart is None) == (args.scene is None):
-        if comm.rank == 0:
-            print("epimech: error: give a scene file or --restart DIR (not both)", file=sys.stderr)
-        return 2
-    try:
+
+    def action():
+        if (args.restart is None) == (args.scene is None):
+            raise EpimechError("give a scene file or --restart DIR (not both)")
         if args.restart is not None:
             if args.out is not None or args.force:
                 raise EpimechError("--restart continues in its own directory: --out/--force do not apply")
-            summary = restart_run(args.restart, args.overrides, progress=not args.no_progress, comm=comm)
-        else:
-            summary = run_scene(args.scene, args.overrides, args.out, force=args.force,
-                                progress=not args.no_progress, comm=comm)
-    except RunInterrupted as e:
-        if comm.rank == 0:
-            print(f"epimech: {e}", file=sys.stderr)
-        return 143
-    except EpimechError as e:
-        if comm.rank == 0:
-            print(f"epimech: error: {e}", file=sys.stderr)
-        return 2
-    if comm.rank == 0:
-        print(f"epimech: output written to {summary.out}")
-    return 0
+            return restart_run(args.restart, args.overrides, progress=not args.no_progress, comm=comm).out
+        return run_scene(args.scene, args.overrides, args.out, force=args.force,
+                         progress=not args.no_progress, comm=comm).out
+
+    return run_reporting(action, "output written to")
