@@ -130,6 +130,11 @@ class SceneRun:
     def describe(self) -> str:
         return ""
 
+    @property
+    def restartable(self) -> bool:
+        """Whether :meth:`save_state` writes checkpoints that :meth:`load_state` can resume from."""
+        return False
+
     def save_state(self, out: Path, state: LoopState) -> None:
         """Write a checkpoint of the run's state and ``state`` (see :mod:`epimech.checkpoint`)."""
 
@@ -242,8 +247,9 @@ class SceneRun:
                     break
                 if (sig := stop.requested(comm)) and not control.done(t):
                     self.save_state(out, state())
-                    raise RunInterrupted(f"stopped by {sig} at t = {t:.6g} (step {step}) after writing a "
-                                         f"checkpoint; resume with: epimech run --restart {out}")
+                    raise RunInterrupted(f"stopped by {sig} at t = {t:.6g} (step {step}) " + (
+                        f"after writing a checkpoint; resume with: epimech run --restart {out}" if self.restartable
+                        else "(this run cannot be restarted: no checkpoint)"))
             if fields is not None and (fields.last_time is None or fields.last_time < t):
                 self.write_fields(fields, t)
             self.save_state(out, state())  # a completed run can be extended (--set time.t_end=...)
@@ -505,9 +511,13 @@ class Simulation(SceneRun):
         if not self.entropy_monitor.check.unconditional:
             log.warning("entropy production: %s", self.entropy_monitor.check.describe())
 
+    @property
+    def restartable(self) -> bool:
+        return self.companion is None  # the uniform companion's state is not checkpointed
+
     def save_state(self, out: Path, state: LoopState) -> None:
-        if self.companion is not None:
-            return  # the uniform companion's state is not checkpointed (see load_state)
+        if not self.restartable:
+            return
         write_checkpoint(out, self.problem, state, self.scene.to_dict(), self.geometry0, self.scene.path)
         log.info("checkpoint at t = %.6g (step %d)", state.t, state.step)
 
