@@ -143,8 +143,9 @@ def write_checkpoint(out: Path, problem: Any, state: LoopState, scene: Mapping[s
         "w": _gather_rows(mesh, function_rows(problem.w)),
         "q_n": _gather_rows(mesh, function_rows(problem.q_n)),
         "q_nm1": _gather_rows(mesh, function_rows(problem.q_nm1)),
-        "d_prev": _gather_rows(mesh, function_rows(problem.frame.d_prev)),
     }
+    if (d_prev := getattr(problem.frame, "d_prev", None)) is not None:  # moving-mesh frames only
+        tables["d_prev"] = _gather_rows(mesh, function_rows(d_prev))
     path = checkpoint_path(out)
     err = None
     if comm.rank == 0:
@@ -225,7 +226,7 @@ def read_checkpoint(out: Path, problem: Any, geometry0: np.ndarray | None = None
         raise CheckpointError(f"the checkpoint holds model.formulation = '{meta['formulation']}', "
                               f"the scene asks for '{problem.formulation.name}'")
     with h5py.File(checkpoint_path(out), "r") as f:
-        tables = {k: f[k][...] for k in ("geometry", "geometry0", "w", "q_n", "q_nm1", "d_prev")}
+        tables = {k: f[k][...] for k in ("geometry", "geometry0", "w", "q_n", "q_nm1", "d_prev") if k in f}
     n_cells = mesh.topology.index_map(mesh.topology.dim).size_global
     ok = tables["geometry"].shape[0] == n_cells and tables["w"].shape[1:] == function_rows(problem.w).shape[1:]
     if ok and geometry0 is not None:
@@ -239,7 +240,11 @@ def read_checkpoint(out: Path, problem: Any, geometry0: np.ndarray | None = None
     set_geometry(mesh, tables["geometry"])
     for name in ("w", "q_n", "q_nm1"):
         set_function(getattr(problem, name), tables[name])
-    set_function(problem.frame.d_prev, tables["d_prev"])
+    if (d_prev := getattr(problem.frame, "d_prev", None)) is not None:
+        if "d_prev" not in tables:
+            raise CheckpointError(f"the checkpoint in '{out}' has no mesh displacement for the "
+                                  f"{problem.frame.name} frame")
+        set_function(d_prev, tables["d_prev"])
     problem.w_start.x.array[:] = problem.w.x.array
     problem.update_shape()
     keys = {k: meta[k] for k in LoopState.__dataclass_fields__}

@@ -525,7 +525,10 @@ class Simulation(SceneRun):
         if self.companion is not None:
             raise CheckpointError("an Eulerian run with discretisation.inflow_M = 'homogeneous' cannot be restarted "
                                   "(its uniform companion run is not checkpointed)")
-        return read_checkpoint(out, self.problem, self.geometry0)
+        st = read_checkpoint(out, self.problem, self.geometry0)
+        iso = self.scene["model"]["M0"] * np.eye(2)
+        self.problem.set_inflow(iso, iso)  # as set_initial: the Eulerian inflow state (inflow_M = 'initial')
+        return st
 
     def info(self) -> dict[str, Any]:
         pb = self.problem

@@ -162,3 +162,20 @@ def test_completed_run_can_be_extended_and_restart_checks(tmp_path):
     assert_same_series(read_series(ref), read_series(out))
     with pytest.raises(CheckpointError, match="no checkpoint in"):
         restart_run(tmp_path, progress=False)
+
+
+def test_eulerian_periodic_run_restarts(tmp_path):
+    """The Eulerian frame (fixed mesh, no displacement history) and the periodic reduced system restart too."""
+    import tomllib
+
+    from epimech.runner import make_run, restart_run
+    from epimech.scene import load_scene
+
+    raw = tomllib.loads((Path(__file__).resolve().parents[1] / "demos" / "scenes" / "shear_flow.toml").read_text())
+    raw.setdefault("discretisation", {})["inflow_M"] = "initial"
+    raw["output"] = {"interval": 0, "checkpoint_interval": 0}
+    for name, t_end in (("a", 0.5), ("ref", 1.0)):
+        raw["time"]["t_end"] = t_end
+        make_run(load_scene(raw=raw)).run(tmp_path / name, progress=False)
+    restart_run(tmp_path / "a", ["time.t_end=1.0"], progress=False)
+    assert_same_series(read_series(tmp_path / "ref"), read_series(tmp_path / "a"))
