@@ -75,7 +75,13 @@ def predictor_error(past: Sequence[float], p: int) -> float:
 
 
 class AdaptiveStepControl(FixedStepControl):
-    """Error-controlled steps for the scheme of order p (1: backward Euler, 2: BDF2, midpoint)."""
+    """Error-controlled steps for the scheme of order p (1: backward Euler, 2: BDF2, midpoint).
+
+    A checkpoint keeps dt and the counters (``state``); a restart begins a new history (its first
+    p steps are unchecked, as at the start).
+    """
+
+    state_keys = (*FixedStepControl.state_keys, "total_rejections")
 
     def __init__(self, scheme: str, dt: float, t_end: float, tolerance: float, comm: MPI.Comm,
                  breakpoints: Sequence[float] = (), max_cutbacks: int = 6, dt_min: float = 1e-10,
@@ -156,7 +162,7 @@ class AdaptiveStepControl(FixedStepControl):
         t1 = t + h
         if self.last_error is not None:
             self.errors.append(self.last_error)
-        if self.is_breakpoint(t1):  # the solution has a kink: restart the history and the initial dt
+        if self.at_breakpoint(t1):  # the solution has a kink: restart the history and the initial dt
             self.history = [(t1, self._candidate)]
             self.dt = self.dt_target
             return

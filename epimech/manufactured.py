@@ -277,7 +277,7 @@ def run(nx: int, dt: float, t_end: float, scheme: str = "midpoint", M_degree: in
             e_solved = err.of_solved_step()
         pb.accept()
         t += st.h
-        dt_prev = None if control.is_breakpoint(t) else st.h
+        dt_prev = None if control.at_breakpoint(t) else st.h
         steps += 1
     wall = time.perf_counter() - w0
     errors = {**e_solved, **err.of_state(t)}

@@ -5,11 +5,13 @@ Residual on the mesh at t_n (pulled back from the evaluation configuration, see
 
     force balance (Eq. 17):  int sigma(L, M_e, p) : grad_e w  dx_e  -  int t . w  ds_e  = 0
     incompressibility:       -int q tr L  dx_e = 0
-    kinematics (Eq. 2):      int [ (a1 M1 + a0 M0 + am Mm)/dt - f(M_e, L) ] : N  dx_n = 0
+    kinematics (Eq. 2):      int [ (a1 q1 + a0 q0 + am qm)/dt - G(q_e, L) ] : N  dx_n = 0
 
-with f(M, L) = (L - D_r) M + M (L - D_r)^T. The Jacobian is UFL's exact derivative. Optional
-:class:`~epimech.sources.Sources` add a body force, tractions and a source of the M equation
-(manufactured solutions); none by default.
+where q is the shape unknown of the formulation (:mod:`epimech.formulations`): q = M with
+G = f(M_e, L) = (L - D_r) M_e + M_e (L - D_r)^T ('direct'), or q = log M with G its log-space
+form ('log'); M_e = M(q_e), q_e = theta q1 + (1 - theta) q0. The Jacobian is UFL's exact derivative.
+Optional :class:`~epimech.sources.Sources` add a body force, tractions and a source of the M
+equation (manufactured solutions); none by default.
 """
 
 from __future__ import annotations
@@ -29,10 +31,12 @@ from petsc4py import PETSc
 
 from geometry import Domain
 
-from . import kinematics
 from .boundary import Boundaries, build_boundaries, pressure_pin
 from .coefficients import CoefficientFactory
 from .constraints import ReducedSystem, Tie, nearest_dof_position, periodic_x_ties
+from .failures import EXPLANATIONS, NAN_REASONS, DofLocator, reason_name
+from .formulations import make_formulation
+from .initial import InitialShapeError
 from .frames import make_frame
 from .jacobian import JacobianReuse
 from .linear_solvers import MUMPS_OPTIONS, SchurFieldSplit, default_options
@@ -61,6 +65,7 @@ class StepResult:
     converged: bool
     iterations: int
     reason: int
+    detail: str = ""  # why it failed: the reason's name, and where a residual/iterate is not finite
     linear_iterations: int = 0  # Krylov iterations of the solve (1 per Newton iteration with LU)
 
 
@@ -82,13 +87,17 @@ class StepProblem:
         self.w_start = dolfinx.fem.Function(W)  # state at t_n (rollback of a failed step)
         self.VM, self._M_dofs = sp.collapse_with_dofs(sp.iM)
         self.Vv = sp.collapse(sp.iv)
-        self.M_n = dolfinx.fem.Function(self.VM, name="M_n")
-        self.M_nm1 = dolfinx.fem.Function(self.VM, name="M_nm1")
+        # the shape unknown q at t_n, t_{n-1} (q = M or log M) and M at t_n (M_n is q_n when q = M)
+        self.formulation = form = make_formulation(model_s["formulation"])
+        self.q_n = dolfinx.fem.Function(self.VM, name="q_n")
+        self.q_nm1 = dolfinx.fem.Function(self.VM, name="q_nm1")
+        self.M_n = self.q_n if form.is_direct else dolfinx.fem.Function(self.VM, name="M_n")
         self.sc = sc = SchemeConstants(mesh, scene["time"]["scheme"])
         self.jit_options = jit_options
 
-        v, p, M1 = sp.split(self.w)
-        self.v, self.p, self.M1 = v, p, M1
+        v, p, q1 = sp.split(self.w)
+        M1 = form.shape(q1)
+        self.v, self.p, self.q1, self.M1 = v, p, q1, M1
         self.frame = frame = make_frame(disc["frame"], mesh, sc, v,
                                         **({"supg": disc["supg"]} if disc["frame"] == "eulerian" else {}))
         self.t_eval = sc.t_eval
@@ -104,11 +113,12 @@ class StepProblem:
         self.model = self._build_model(cf)
 
         # kinematics of the step
-        M0 = symmetric_from_components(self.M_n)
-        Mm = symmetric_from_components(self.M_nm1)
-        self.M_e = M_e = evaluation_state(sc, M1, M0)
+        q0 = symmetric_from_components(self.q_n)
+        qm = symmetric_from_components(self.q_nm1)
+        q_e = evaluation_state(sc, q1, q0)
+        self.M_e = M_e = form.shape(q_e)
         self.L = L = frame.velocity_gradient(v)
-        rate = step_rate(sc, M1, M0, Mm, sc.dt)
+        rate = step_rate(sc, q1, q0, qm, sc.dt)
         self.fluxes = fl = self.model.fluxes(L, M_e)
         self.sigma = fl.stress(p)
 
@@ -146,7 +156,7 @@ class StepProblem:
                 R -= ufl.inner(tvec, wt) * frame.surface_factor() * ds(tag)
         if self.incompressible:
             R -= qt * ufl.tr(L) * Je * dx
-        Mrate = frame.material_rate(rate, M_e, v) - kinematics.shape_rate(M_e, L, fl.Dr)
+        qrate = frame.material_rate(rate, q_e, v) - form.evolution(q_e, M_e, L, fl.Dr)
         if sources is not None:
             if callable(sources):
                 sources = sources(self.model)
@@ -154,13 +164,16 @@ class StepProblem:
             if sources.force is not None:
                 R -= ufl.inner(sources.force(x_e, t_e), wt) * Je * dx
             if sources.shape is not None:
-                Mrate = Mrate - sources.shape(x_e, t_e)
+                if not form.is_direct:
+                    raise ValueError("a source of dM/dt (Sources.shape) needs model.formulation = 'direct'")
+                qrate = qrate - sources.shape(x_e, t_e)
             if sources.traction:  # (a fixed mesh's normal is the facet normal)
                 n_e = frame.normal() if hasattr(frame, "normal") else ufl.FacetNormal(mesh)
                 for name, g in sources.traction.items():
                     R -= ufl.inner(g(x_e, t_e, n_e), wt) * frame.surface_factor() * ds(domain.boundary_id(name))
-        R += ufl.inner(components_from_symmetric(Mrate), frame.shape_test(Nt, v)) * dx
-        # material entering a fixed mesh carries M_in (evaluated like M_e: theta M_in1 + (1-theta) M_in0)
+        R += ufl.inner(components_from_symmetric(qrate), frame.shape_test(Nt, v)) * dx
+        # material entering a fixed mesh carries M_in (evaluated like M_e: theta M_in1 + (1-theta) M_in0);
+        # the weak inflow condition compares M itself for both formulations (M_e = M_in <=> q_e = q(M_in))
         self.M_in0 = dolfinx.fem.Constant(mesh, np.zeros(3))
         self.M_in1 = dolfinx.fem.Constant(mesh, np.zeros(3))
         M_in = evaluation_state(sc, symmetric_from_components(self.M_in1), symmetric_from_components(self.M_in0))
@@ -205,14 +218,18 @@ class StepProblem:
         # made a fixed point v = g(x_e(v), t_e) on the boundary, given the current iterate elsewhere
         # (the Jacobian's identity rows do not see dg/dv; without this Newton converges linearly at
         # the rate bv dt |dg/dx|, see Boundaries.solve_fixed_point).
-        self._residual_ctx = {"u": self.w, "residual": self.problem.F, "jacobian": self.problem.J,
-                              "bcs": self.bcs}
+        ctx = {"u": self.w, "residual": self.problem.F, "jacobian": self.problem.J, "bcs": self.bcs}
+
+        # The SNES keeps this callback alive from C, where Python's garbage collector cannot see the
+        # cycle problem -> SNES -> callback -> problem: hold the problem weakly, or every StepProblem
+        # (~20 MPI communicators each) would live until exit.
+        boundaries, w = self.boundaries, self.w
 
         def residual(snes: PETSc.SNES, x: PETSc.Vec, b: PETSc.Vec) -> None:
             x.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)
-            dolfinx.fem.petsc.assign(x, self.w)
-            self.boundaries.solve_fixed_point(self.w)
-            self._assemble_residual(x, b)
+            dolfinx.fem.petsc.assign(x, w)
+            boundaries.solve_fixed_point(w)
+            assemble_residual_lifted(x, b, ctx, boundaries, w)
 
         self.snes.setFunction(residual, self.problem.b)
 
@@ -292,21 +309,6 @@ class StepProblem:
             info["points"].append({"v": pc.slave, "at": xs.tolist(), "equals_v": pc.master, "at_master": xm.tolist()})
         return ties, info
 
-    def _assemble_residual(self, x: PETSc.Vec, b: PETSc.Vec) -> None:
-        """F(x) with the Dirichlet rows x - g, as dolfinx's assemble_residual; the lifting
-        -J_ib (g - x)_b of the other rows is skipped when it vanishes (x = g to round-off at every
-        constrained dof, as from the second Newton iteration of a step on), which saves assembling
-        J on the boundary cells at each residual."""
-        ctx = self._residual_ctx
-        with b.localForm() as b_local:
-            b_local.set(0.0)
-        dolfinx.fem.petsc.assemble_vector(b, ctx["residual"])
-        if self.boundaries.mismatch(self.w) > 1e-14:
-            dolfinx.fem.petsc.apply_lifting(b, [ctx["jacobian"]], bcs=[self.bcs], x0=[x], alpha=-1.0)
-        b.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
-        dolfinx.fem.petsc.set_bc(b, self.bcs, x0=x, alpha=-1.0)
-        b.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)
-
     # ------------------------------------------------------------------------------------
     @property
     def num_dofs(self) -> int:
@@ -325,21 +327,27 @@ class StepProblem:
 
     def set_initial(self, M0: float, shape: Callable[[np.ndarray], np.ndarray] | ufl.core.expr.Expr | None = None) -> None:
         """v = 0, p = 0 and M = M0 I, or M = shape(x) ((3, n) values (Mxx, Mxy, Myy) at points x (3, n)),
-        or M = shape, a symmetric 2x2 UFL tensor (e.g. of the mesh's coordinates)."""
+        or M = shape, a symmetric 2x2 UFL tensor (e.g. of the mesh's coordinates); the unknown q_n is
+        that M's nodal values, or their logarithm (log formulation)."""
+        M = dolfinx.fem.Function(self.VM)
         if shape is None:
-            self.M_n.interpolate(lambda x: np.vstack([np.full(x.shape[1], M0), np.zeros(x.shape[1]),
-                                                      np.full(x.shape[1], M0)]))
+            M.interpolate(lambda x: np.vstack([np.full(x.shape[1], M0), np.zeros(x.shape[1]),
+                                               np.full(x.shape[1], M0)]))
         elif isinstance(shape, ufl.core.expr.Expr):
-            self.M_n.interpolate(dolfinx.fem.Expression(components_from_symmetric(shape),
-                                                        self.VM.element.interpolation_points,
-                                                        comm=self.domain.mesh.comm))
+            M.interpolate(dolfinx.fem.Expression(components_from_symmetric(shape), self.VM.element.interpolation_points,
+                                                 comm=self.domain.mesh.comm))
         else:
-            self.M_n.interpolate(shape)
-        self.M_n.x.scatter_forward()
-        self.M_nm1.x.array[:] = self.M_n.x.array
+            M.interpolate(shape)
+        M.x.scatter_forward()
+        try:
+            self.q_n.x.array[:] = self.formulation.unknown_from_shape(M.x.array).ravel()
+        except ValueError as e:
+            raise InitialShapeError(f"initial M: {e}") from None
+        self.q_nm1.x.array[:] = self.q_n.x.array
         self.w.x.array[:] = 0.0
-        self._assign_M(self.M_n)
+        self._assign_M(self.q_n)
         self.w_start.x.array[:] = self.w.x.array
+        self.update_shape()
         iso = M0 * np.eye(2)
         self.set_inflow(iso, iso)  # discretisation.inflow_M = 'initial'; a uniform companion run overrides it
 
@@ -347,8 +355,9 @@ class StepProblem:
         self.w.x.array[self._M_dofs] = src.x.array
 
     def state(self) -> list[np.ndarray]:
-        """The time-integrated state at t_n: nodal values of M and, on a moving mesh, node positions."""
-        out = [self.M_n.x.array]
+        """The time-integrated state at t_n: nodal values of the shape unknown q (M or log M) and, on a
+        moving mesh, the node positions."""
+        out = [self.q_n.x.array]
         if hasattr(self.frame, "positions"):
             out.append(self.frame.positions().ravel())
         return out
@@ -363,7 +372,8 @@ class StepProblem:
     def velocity(self) -> dolfinx.fem.Function:
         return self.w.sub(self.space.iv).collapse()
 
-    def shape(self) -> dolfinx.fem.Function:
+    def unknown(self) -> dolfinx.fem.Function:
+        """The shape unknown q of the current state (M or log M), collapsed."""
         return self.w.sub(self.space.iM).collapse()
 
     @property
@@ -374,6 +384,16 @@ class StepProblem:
         """Prepare and solve the step [t, t + dt] (the stepping protocol, see :func:`epimech.stepping.take_step`)."""
         self.prepare(t, dt, dt_prev)
         return self.solve()
+
+    def update_shape(self) -> None:
+        """M_n from q_n (nodal exp for the log formulation; nothing to do when q = M)."""
+        if self.formulation.is_direct:
+            return
+        if not hasattr(self, "_M_from_q"):
+            M = self.formulation.shape(symmetric_from_components(self.q_n))
+            self._M_from_q = dolfinx.fem.Expression(components_from_symmetric(M),
+                                                    self.VM.element.interpolation_points)
+        self.M_n.interpolate(self._M_from_q)
 
     def prepare(self, t: float, dt: float, dt_prev: float | None) -> None:
         """Set the scheme for the step [t, t + dt] and refresh the Dirichlet data."""
@@ -387,10 +407,11 @@ class StepProblem:
             c.value[:] = [M[0, 0], 0.5 * (M[0, 1] + M[1, 0]), M[1, 1]]
 
     def step_change(self) -> float:
-        """max |M_n - M_{n-1}| / (dt max|M_n|) over the nodes: a relative rate, ~0 at a steady state."""
+        """max |q_n - q_{n-1}| / (dt max|q_n|) over the nodes (q = M, or log M): a relative rate, ~0 at a
+        steady state."""
         nloc = self.VM.dofmap.index_map.size_local * 3
-        d = np.abs(self.M_n.x.array[:nloc] - self.M_nm1.x.array[:nloc])
-        m = np.abs(self.M_n.x.array[:nloc])
+        d = np.abs(self.q_n.x.array[:nloc] - self.q_nm1.x.array[:nloc])
+        m = np.abs(self.q_n.x.array[:nloc])
         comm = self.domain.mesh.comm
         dmax = comm.allreduce(float(d.max()) if len(d) else 0.0, op=_max())
         mmax = comm.allreduce(float(m.max()) if len(m) else 0.0, op=_max())
@@ -414,9 +435,30 @@ class StepProblem:
         except RuntimeError:
             reason = -100
         its = self.snes.getIterationNumber()
-        ok = reason > 0 and bool(np.all(np.isfinite(self.w.x.array)))
-        ok = self.domain.mesh.comm.allreduce(ok, op=_land())
-        return StepResult(ok, its, reason, self.snes.getLinearSolveIterations())
+        finite = self.domain.mesh.comm.allreduce(bool(np.all(np.isfinite(self.w.x.array))), op=_land())
+        ok = reason > 0 and finite
+        return StepResult(ok, its, reason, detail="" if ok else self._failure_detail(reason, finite),
+                          linear_iterations=self.snes.getLinearSolveIterations())
+
+    def _failure_detail(self, reason: int, finite: bool) -> str:
+        """The reason's name and meaning; for NaN/Inf, the first field and point that has one."""
+        name = reason_name(reason)
+        text = f"{name}: {EXPLANATIONS[name]}" if name in EXPLANATIONS else name
+        if not hasattr(self, "_locator"):
+            sp = self.space
+            names = ["v"] + (["p"] if sp.incompressible else []) + \
+                    ["M" if self.formulation.is_direct else "log M"]
+            self._locator = DofLocator(sp.W, names)
+        where = None
+        if name in NAN_REASONS:
+            where = self._locator.first_nonfinite(self.problem.b.array_r)
+            if where is not None:
+                text += f", first in the {where.field} equation at x = ({', '.join(f'{c:.4g}' for c in where.x)})"
+        if not finite:
+            where = self._locator.first_nonfinite(self.w.x.array)
+            if where is not None:
+                text += f"; NaN or Inf in the iterate, first in {where}"
+        return text
 
     def rollback(self) -> None:
         self.w.x.array[:] = self.w_start.x.array
@@ -427,8 +469,26 @@ class StepProblem:
         self.frame.advance(self.v)
         if self.fieldsplit is not None:
             self.fieldsplit.mesh_moved()
-        self.M_nm1.x.array[:] = self.M_n.x.array
-        self.M_n.x.array[:] = self.w.x.array[self._M_dofs]
+        self.q_nm1.x.array[:] = self.q_n.x.array
+        self.q_n.x.array[:] = self.w.x.array[self._M_dofs]
+        self.update_shape()
+
+
+def assemble_residual_lifted(x: PETSc.Vec, b: PETSc.Vec, ctx: Mapping[str, Any], boundaries: Boundaries,
+                             w: dolfinx.fem.Function) -> None:
+    """F(x) with the Dirichlet rows x - g, as dolfinx's assemble_residual; the lifting
+    -J_ib (g - x)_b of the other rows is skipped when it vanishes (x = g to round-off at every
+    constrained dof, as from the second Newton iteration of a step on), which saves assembling J on
+    the boundary cells at each residual."""
+    bcs = ctx["bcs"]
+    with b.localForm() as b_local:
+        b_local.set(0.0)
+    dolfinx.fem.petsc.assemble_vector(b, ctx["residual"])
+    if boundaries.mismatch(w) > 1e-14:
+        dolfinx.fem.petsc.apply_lifting(b, [ctx["jacobian"]], bcs=[bcs], x0=[x], alpha=-1.0)
+    b.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
+    dolfinx.fem.petsc.set_bc(b, bcs, x0=x, alpha=-1.0)
+    b.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)
 
 
 def _land():

@@ -20,6 +20,17 @@ def run_scene(path: Path, overrides: Sequence[str] = (), out: Path | None = None
     return run_loaded(scene, Path(out), force=force, progress=progress, comm=comm)
 
 
+def restart_run(out: Path, overrides: Sequence[str] = (), *, progress: bool = True,
+                comm: MPI.Comm = MPI.COMM_WORLD):
+    """Continue the run in directory ``out`` from its checkpoint (the scene stored with it)."""
+    from .checkpoint import check_restart_overrides, read_scene
+
+    check_restart_overrides(list(overrides))
+    raw, scene_file = read_scene(Path(out), comm)
+    scene = load_scene(scene_file, overrides=overrides, raw=raw)  # the file only places relative paths
+    return make_run(scene, comm).run(Path(out), progress=progress, restart=True)
+
+
 def make_run(scene: Scene, comm: MPI.Comm = MPI.COMM_WORLD, cache: dict | None = None):
     """The run object for ``solver.kind``: 'fem' (2D finite elements) or 'homogeneous' (uniform field).
 

@@ -86,6 +86,9 @@ def _model_keys() -> dict[str, Key]:
     keys["hexagon_factor"] = Key((bool,), False, "multiply the euler2 perimeter by c_h = (2 sqrt 3 / pi)^(1/2)")
     keys["incompressible"] = Key((bool,), True, "div v = 0 enforced by a pressure p (SI, 'Incompressible "
                                  "case'); false: compressible, area elasticity K, no p")
+    keys["formulation"] = Key((str,), "direct", "shape unknown: 'direct' (M itself, Eq. 2) or 'log' "
+                              "(log-conformation psi = log M, M = exp(psi): SPD by construction); see "
+                              "docs/robustness.md", choices=("direct", "log"))
     return keys
 
 
@@ -217,6 +220,9 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "interval": Key((int,), 10, "write fields.xdmf every `interval` steps (0: initial and final only)",
                         check=_nonneg),
         "series": Key((bool,), True, "write series.h5 (area averages each step)"),
+        "checkpoint_interval": Key((int,), 100, "write a checkpoint (checkpoint/state.h5, for `epimech run "
+                                   "--restart`) every `checkpoint_interval` steps and at the end (0: only at the "
+                                   "end and on SIGTERM/SIGINT)", check=_nonneg),
     },
 }
 

@@ -14,6 +14,7 @@ cause, the time and the place, after the outputs written so far are closed.
 
 from __future__ import annotations
 
+import json
 import logging
 import math
 import platform
@@ -33,10 +34,14 @@ from mpi4py import MPI
 
 from geometry import build_domain
 
+from .checkpoint import (CheckpointError, LoopState, RunInterrupted, geometry_rows, read_checkpoint,
+                         stop_on_signals, write_checkpoint)
 from .errors import EpimechError
+from .failures import first_nonfinite_node, format_point
+from .entropy import EntropyMonitor, onsager_check
 from .initial import SampledShape, shape_from_file
 from .couplings import entropy_production
-from .diagnostics import AreaAverages, check_shape
+from .diagnostics import AreaAverages, PointwiseMinimum, check_shape
 from .loading import Loading, build_loading, merged_boundaries
 from .output import FieldWriter, SeriesWriter, prepare_directory, write_json
 from .problem import StepProblem, StepResult
@@ -124,7 +129,8 @@ class SceneRun:
         """The same for the step just attempted (at t_n + dt)."""
         raise NotImplementedError
 
-    def open_fields(self, out: Path) -> Any:
+    def open_fields(self, out: Path, start: int = 0) -> Any:
+        """The field writer (None: no fields); ``start``: outputs already written (restart)."""
         return None
 
     def write_fields(self, writer: Any, t: float) -> None:
@@ -136,79 +142,133 @@ class SceneRun:
     def describe(self) -> str:
         return ""
 
+    @property
+    def restartable(self) -> bool:
+        """Whether :meth:`save_state` writes checkpoints that :meth:`load_state` can resume from."""
+        return False
+
+    def save_state(self, out: Path, state: LoopState) -> None:
+        """Write a checkpoint of the run's state and ``state`` (see :mod:`epimech.checkpoint`)."""
+
+    def fresh_start(self) -> None:
+        """Drop what a restart could not restore (e.g. a kept Jacobian)."""
+
+    def load_state(self, out: Path) -> LoopState:
+        """Load the checkpoint in ``out``; the loop state to continue from."""
+        raise CheckpointError(f"solver.kind = {self.scene['solver']['kind']!r} runs cannot be restarted")
+
     # --- the time loop ----------------------------------------------------------------
     def run(self, out: Path, force: bool = False, progress: bool = True, quiet: bool = False,
-            observers: Sequence[Callable[[Any, float, int], None]] = ()) -> RunSummary:
+            observers: Sequence[Callable[[Any, float, int], None]] = (), restart: bool = False) -> RunSummary:
         """Integrate to time.t_end (or a steady state) writing into ``out``; ``quiet``: log to run.log
-        only; each observer is called as ``observer(run, t, step)`` at t = 0 and after every accepted step."""
+        only; each observer is called as ``observer(run, t, step)`` at t = 0 and after every accepted step.
+        ``restart``: continue the run in ``out`` from its checkpoint (series.h5 drops the rows written
+        after it, fields.xdmf the outputs) as if it had never stopped. SIGTERM/SIGINT end a run after
+        the current step with a checkpoint (:class:`RunInterrupted`)."""
         comm = self.comm
         s = self.scene.data
         tcfg = s["time"]
         t_end, dt0, steady_tol = tcfg["t_end"], tcfg["dt"], tcfg["steady_tol"]
-        self.load_inputs()
-        prepare_directory(out, comm, force)
-        _configure_logging(out / "run.log", comm, stderr=not quiet)
-        self.set_initial()
-        info = self.info()
+        if restart:
+            info, st = self._resume(out, quiet)
+        else:
+            self.load_inputs()
+            prepare_directory(out, comm, force)
+            _configure_logging(out / "run.log", comm, stderr=not quiet)
+            self.set_initial()
+            info, st = self.info(), LoopState()
         log.info("epimech %s, DOLFINx %s, %d rank(s), %s, scheme %s, dt %g, t_end %g", __version__,
                  dolfinx.__version__, comm.size, self.describe(), self.scheme, dt0, t_end)
         log.info("active coefficients: %s", ", ".join(info["active_coefficients"]))
+        self.log_warnings()
         run_json = out / "run.json"
         write_json(run_json, {**info, "status": "running"}, comm)
 
         series = (SeriesWriter(out / "series.h5", comm, {"scene": self.scene.name}, buffered=self.series_buffered,
                                flush_interval=SERIES_FLUSH_INTERVAL) if s["output"]["series"] else None)
-        fields = self.open_fields(out)
-        interval = s["output"]["interval"]
-        t, step, its_total = 0.0, 0, 0
-        dt_prev: float | None = None
+        if series and restart:
+            series.resume(st.series_rows)
+        fields = self.open_fields(out, st.fields_written)
+        interval, ckpt_interval = s["output"]["interval"], s["output"]["checkpoint_interval"]
+        t, step, its_total, dt_prev = st.t, st.step, st.newton_iterations, st.dt_prev
         control = make_control(tcfg, self.scheme, [*self.loading.breakpoints, *tcfg["breakpoints"]], comm)
+        if restart:
+            control.restore(st.control)
         control.start(t, self.state)
         breakpoints = control.breakpoints
+
+        def state() -> LoopState:
+            return LoopState(t, step, dt_prev, its_total, control.state(),
+                             fields.count if fields is not None else 0, step + 1 if series else 0)
+
         step_times: list[float] = []
         wall0 = time.perf_counter()
         bar = _progress(progress and comm.rank == 0, t_end)
+        if bar and t:
+            bar.update(t)
         status, error, steady = "completed", None, False
+        stop = stop_on_signals()
         try:
-            if series:
+            if series and not restart:
                 series.append(self.row(0.0, 0.0, 0.0, 0, 0, solved=False))
-            self.write_fields(fields, 0.0)
+            if not restart:
+                self.write_fields(fields, 0.0)
             for obs in observers:
-                obs(self, 0.0, 0)
+                obs(self, t, step)
             while not control.done(t):
                 ts = time.perf_counter()
                 try:
-                    st = take_step(self, control, t, dt_prev, self.loading.update)
+                    stp = take_step(self, control, t, dt_prev, self.loading.update)
                 except StepFailure as e:
                     raise SimulationError(str(e)) from None
-                its_total += st.iterations
-                h = st.h
+                its_total += stp.iterations
+                h = stp.h
                 self.accept()
-                t_eval = t + st.theta * h
+                t_eval = t + stp.theta * h
                 t += h
                 step += 1
                 step_times.append(time.perf_counter() - ts)
                 self.check(t)
                 if series:
-                    series.append(self.row(t, h, t_eval, st.result.iterations, st.cutbacks, solved=True))
+                    series.append(self.row(t, h, t_eval, stp.result.iterations, stp.cutbacks, solved=True))
                 if interval and step % interval == 0:
                     self.write_fields(fields, t)
                 for obs in observers:
                     obs(self, t, step)
-                dt_prev = None if control.is_breakpoint(t) else h  # multistep schemes restart at a kink
+                # BDF2 restarts (a backward-Euler step) at a breakpoint: its history would carry the motion
+                # before the kink on (a stretch held after t_stop kept moving, losing tissue area)
+                dt_prev = None if control.at_breakpoint(t) else h
+                if ckpt_interval and step % ckpt_interval == 0:
+                    if series:
+                        series.flush()  # the checkpoint counts the rows on disk
+                    self.save_state(out, state())
+                    # a restart from here must repeat this run exactly: both start afresh (the kept
+                    # Jacobian, the adaptive step history)
+                    self.fresh_start()
+                    control.start(t, self.state)
                 if bar:
-                    bar.set_postfix_str(f"step {step}, dt {h:.3g}, Newton its {st.result.iterations}", refresh=False)
+                    bar.set_postfix_str(f"step {step}, dt {h:.3g}, Newton its {stp.result.iterations}", refresh=False)
                     bar.update(h)
                 if steady_tol > 0 and all(b <= t for b in breakpoints) and self.step_change() < steady_tol:
                     steady = True
                     log.info("steady state at t = %.6g (step change < %g)", t, steady_tol)
                     break
+                if (sig := stop.requested(comm)) and not control.done(t):
+                    self.save_state(out, state())
+                    raise RunInterrupted(f"stopped by {sig} at t = {t:.6g} (step {step}) " + (
+                        f"after writing a checkpoint; resume with: epimech run --restart {out}" if self.restartable
+                        else "(this run cannot be restarted: no checkpoint)"))
+            if fields is not None and (fields.last_time is None or fields.last_time < t):
+                self.write_fields(fields, t)
+            self.save_state(out, state())  # a completed run can be extended (--set time.t_end=...)
+        except RunInterrupted as e:
+            status, error = "interrupted", str(e)
+            raise
         except (SimulationError, KeyboardInterrupt) as e:
             status, error = "failed", str(e) or type(e).__name__
             raise
         finally:
-            if status == "completed" and (not interval or step % interval):
-                self.write_fields(fields, t)
+            stop.restore()
             if fields is not None:
                 fields.close()
             if series:
@@ -217,7 +277,8 @@ class SceneRun:
                 bar.close()
             wall = time.perf_counter() - wall0
             info.update({
-                "status": status, "error": error, "steps": step, "t_final": t, "wall_time": wall,
+                "status": status, "error": error, "steps": step, "t_final": t,
+                "wall_time": info.get("wall_time_before_restart", 0.0) + wall,
                 "time_per_step": float(np.mean(step_times)) if step_times else None,
                 "time_first_step": step_times[0] if step_times else None,  # + symbolic factorisation
                 "time_per_step_after_first": float(np.mean(step_times[1:])) if len(step_times) > 1 else None,
@@ -225,12 +286,35 @@ class SceneRun:
                 "rejections": control.total_rejections, "steady": steady,
             })
             write_json(run_json, info, comm)
-            if error:
+            if status == "interrupted":
+                log.warning("%s", error)
+            elif error:
                 log.error("run stopped: %s (outputs so far are in %s)", error, out)
             else:
                 log.info("done: %d steps, %.3g s (%.3g s/step), %d Newton iterations; output in %s",
                          step, wall, info["time_per_step"] or 0.0, its_total, out)
         return RunSummary(out, step, t, its_total, control.total_cutbacks, info["wall_time"], info)
+
+    def log_warnings(self) -> None:
+        """Warnings about the scene, logged at the start of a run."""
+
+    def _resume(self, out: Path, quiet: bool) -> tuple[dict[str, Any], LoopState]:
+        """Load the checkpoint of ``out``; the run's info with this restart recorded."""
+        comm = self.comm
+        if not (out / "run.json").is_file():
+            raise CheckpointError(f"'{out}' is not a run directory (no run.json)")
+        _configure_logging(out / "run.log", comm, stderr=not quiet, append=True)
+        st = self.load_state(out)
+        info = comm.bcast(json.loads((out / "run.json").read_text()) if comm.rank == 0 else None, root=0)
+        restarts = info.get("restarts", [])
+        restarts.append({"t": st.t, "step": st.step, "previous_status": info.get("status"),
+                         "previous_t_final": info.get("t_final"), "ranks": comm.size,
+                         "overrides": self.scene.overrides, "command": " ".join(sys.argv)})
+        info.update({"restarts": restarts, "ranks": comm.size, "scene": self.scene.to_dict(),
+                     "wall_time_before_restart": info.get("wall_time") or 0.0})
+        log.info("restart %d from the checkpoint at t = %.6g (step %d); the previous run was '%s' at t = %s",
+                 len(restarts), st.t, st.step, info.get("status"), info.get("t_final"))
+        return info, st
 
     def base_info(self) -> dict[str, Any]:
         """run.json entries every solver writes."""
@@ -286,6 +370,7 @@ class Simulation(SceneRun):
             self.companion = HomogeneousRun(scene)
         self.problem = pb = StepProblem(self.domain, s, entries, self.loading.constants, jit_options=jit_options,
                                         points=self.loading.points, periodic_x=self.loading.periodic_x)
+        self.geometry0 = geometry_rows(mesh).copy()  # the mesh as built, to check a checkpoint against
         self.scheme = s["time"]["scheme"]
 
         # Diagnostics. The state (M, c, theta, area) is averaged at the end of the step, on the moved
@@ -296,10 +381,12 @@ class Simulation(SceneRun):
         c, theta, cT = elongation_tensor(M1)
         self.state_averages = AreaAverages(mesh, {"c": c, "elongation": cT, "M": M1})
         fl = pb.fluxes
+        ts = entropy_production(fl.D, fl.sigma_p, fl.sigma_e, fl.Dr)
         self.rate_averages = AreaAverages(
-            mesh, {"grad_v": pb.L, "sigma": pb.sigma, "Dr": fl.Dr,
-                   "entropy_production": entropy_production(fl.D, fl.sigma_p, fl.sigma_e, fl.Dr)},
+            mesh, {"grad_v": pb.L, "sigma": pb.sigma, "Dr": fl.Dr, "entropy_production": ts},
             volume_factor=pb.frame.volume_factor())
+        self.entropy_minimum = PointwiseMinimum(mesh, ts, pb.frame.position())
+        self.entropy_monitor = EntropyMonitor(onsager_check(self.scene.model_values(), pb.incompressible))
         self.region_cells = {r: self.domain.region_cells(r) for r in self.domain.regions}
         self._rates: dict[str, Any] | None = None
         self._shape: SampledShape | None = None
@@ -307,6 +394,7 @@ class Simulation(SceneRun):
         end_model = pb.model_at(ufl.SpatialCoordinate(mesh), pb.sc.t + pb.sc.dt)
         fl_end = end_model.fluxes(ufl.grad(v), M1)
         sigma = fl_end.stress(p)
+        ts_end = entropy_production(fl_end.D, fl_end.sigma_p, fl_end.sigma_e, fl_end.Dr)
         self.quantities = {"c": c, "elongation": cT, "M": M1, "sigma": sigma, "Dr": fl_end.Dr}
 
         # output fields
@@ -315,7 +403,8 @@ class Simulation(SceneRun):
         P1t = dolfinx.fem.functionspace(mesh, ("Lagrange", 1, (2, 2)))
         DG0t = dolfinx.fem.functionspace(mesh, ("DG", 0, (2, 2)))
         spec = [("v", P1v, v), ("M", P1t, M1), ("c", P1, c), ("theta", P1, theta),
-                ("sigma", DG0t, sigma), ("Dr", DG0t, fl_end.Dr)]
+                ("sigma", DG0t, sigma), ("Dr", DG0t, fl_end.Dr),
+                ("entropy_production", dolfinx.fem.functionspace(mesh, ("DG", 0)), ts_end)]
         if p is not None:
             spec.insert(1, ("p", P1, p))
         self.fields = []
@@ -372,8 +461,8 @@ class Simulation(SceneRun):
     def step_state(self) -> list[np.ndarray]:
         return self.problem.step_state()
 
-    def open_fields(self, out: Path) -> FieldWriter:
-        return FieldWriter(out / "fields.xdmf", self.domain.mesh)
+    def open_fields(self, out: Path, start: int = 0) -> FieldWriter:
+        return FieldWriter(out / "fields.xdmf", self.domain.mesh, start=start)
 
     def write_fields(self, writer: FieldWriter, t: float) -> None:
         for f, e in self.fields:
@@ -384,8 +473,14 @@ class Simulation(SceneRun):
         """Rate/stress averages of the step just solved, over the domain and each region (call before
         the mesh moves)."""
         r = self.rate_averages()
+        ts_min, where = self.entropy_minimum()
+        sc = self.problem.sc
+        t_eval = float(sc.t.value + sc.theta.value * sc.dt.value)
+        if msg := self.entropy_monitor.observe(t_eval, ts_min, where, float(r["entropy_production"])):
+            log.warning(msg)
         out: dict[str, Any] = {"grad_v": r["grad_v"], "sigma": r["sigma"], "Dr": r["Dr"],
-                               "entropy_production": float(r["entropy_production"])}
+                               "entropy_production": float(r["entropy_production"]),
+                               "entropy_production_min": ts_min}
         for name, ar in self.rate_averages.by_region(self.region_cells).items():
             out.update({f"regions/{name}/sigma": ar["sigma"], f"regions/{name}/Dr": ar["Dr"]})
         return out
@@ -403,6 +498,7 @@ class Simulation(SceneRun):
                             f"regions/{r}/elongation": ar["elongation"]})
         row = state_row(t, dt, t_eval, its, cutbacks, c=a["c"], elongation=a["elongation"], M=a["M"],
                         step=self._rates if solved else None, area=a["area"], shape=check_shape(self.problem.M_n))
+        row["entropy_production_min"] = rates.get("entropy_production_min", np.nan)
         row.update({k: v for k, v in rates.items() if k.startswith("regions/")})
         row.update(regions)
         return row
@@ -410,7 +506,8 @@ class Simulation(SceneRun):
     def check(self, t: float) -> None:
         chk = check_shape(self.problem.M_n)
         if not chk.finite:
-            raise SimulationError(f"NaN or Inf in M at t = {t:.6g}")
+            x = first_nonfinite_node(self.problem.M_n)
+            raise SimulationError(f"NaN or Inf in M at t = {t:.6g}" + (f", x = {format_point(x)}" if x is not None else ""))
         if chk.min_eigenvalue <= 0.0:
             x = ", ".join(f"{c:.4g}" for c in chk.where)
             raise SimulationError(f"M lost positive-definiteness at t = {t:.6g}, x = ({x}): smallest "
@@ -424,7 +521,34 @@ class Simulation(SceneRun):
                                   "reduce time.dt or refine the mesh")
 
     def describe(self) -> str:
-        return f"{self.problem.num_dofs} dofs, {self.problem.frame.name} frame"
+        return (f"{self.problem.num_dofs} dofs, {self.problem.frame.name} frame, "
+                f"formulation {self.problem.formulation.name}")
+
+    def log_warnings(self) -> None:
+        if not self.entropy_monitor.check.unconditional:
+            log.warning("entropy production: %s", self.entropy_monitor.check.describe())
+
+    @property
+    def restartable(self) -> bool:
+        return self.companion is None  # the uniform companion's state is not checkpointed
+
+    def fresh_start(self) -> None:
+        self.problem.jacobian_policy.invalidate()
+
+    def save_state(self, out: Path, state: LoopState) -> None:
+        if not self.restartable:
+            return
+        write_checkpoint(out, self.problem, state, self.scene.to_dict(), self.geometry0, self.scene.path)
+        log.info("checkpoint at t = %.6g (step %d)", state.t, state.step)
+
+    def load_state(self, out: Path) -> LoopState:
+        if self.companion is not None:
+            raise CheckpointError("an Eulerian run with discretisation.inflow_M = 'homogeneous' cannot be restarted "
+                                  "(its uniform companion run is not checkpointed)")
+        st = read_checkpoint(out, self.problem, self.geometry0)
+        iso = self.scene["model"]["M0"] * np.eye(2)
+        self.problem.set_inflow(iso, iso)  # as set_initial: the Eulerian inflow state (inflow_M = 'initial')
+        return st
 
     def info(self) -> dict[str, Any]:
         pb = self.problem
@@ -451,8 +575,8 @@ def _progress(enabled: bool, total: float):
                 bar_format="{l_bar}{bar}| t={n:.3g}/{total:.3g} [{elapsed}<{remaining}{postfix}]")
 
 
-def _configure_logging(path: Path, comm: MPI.Comm, stderr: bool = True) -> None:
-    """INFO to run.log and (unless ``stderr`` is false) to stderr, on rank 0 only."""
+def _configure_logging(path: Path, comm: MPI.Comm, stderr: bool = True, append: bool = False) -> None:
+    """INFO to run.log (appended to on a restart) and (unless ``stderr`` is false) to stderr, on rank 0 only."""
     log.setLevel(logging.INFO)
     for h in list(log.handlers):
         log.removeHandler(h)
@@ -462,7 +586,7 @@ def _configure_logging(path: Path, comm: MPI.Comm, stderr: bool = True) -> None:
         log.addHandler(logging.NullHandler())
         return
     fmt = logging.Formatter("%(asctime)s %(levelname)s %(message)s")
-    fh = logging.FileHandler(path)
+    fh = logging.FileHandler(path, mode="a" if append else "w")
     fh.setFormatter(fmt)
     log.addHandler(fh)
     if stderr:

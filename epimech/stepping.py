@@ -49,11 +49,6 @@ class FixedStepControl:
     def done(self, t: float) -> bool:
         return t >= self.t_end * (1.0 - 1e-12)
 
-    def is_breakpoint(self, t: float) -> bool:
-        """Whether t is a loading breakpoint: multistep schemes restart there (the solution has a kink,
-        and BDF2's history across it would make the step first order)."""
-        return any(abs(t - b) <= 1e-12 * max(1.0, abs(b)) for b in self.breakpoints)
-
     def next_breakpoint(self, t: float) -> float | None:
         return next((b for b in self.breakpoints if b > t * (1.0 + 1e-12) + 1e-14), None)
 
@@ -72,6 +67,11 @@ class FixedStepControl:
         """Whether a converged step of size h from t is accepted (always, at a fixed step)."""
         return True
 
+    def at_breakpoint(self, t: float) -> bool:
+        """Whether t is one of the breakpoints (where the loading rate jumps: multistep history across it
+        is wrong, so a step from there starts afresh)."""
+        return any(abs(t - b) <= 1e-12 * max(1.0, abs(b)) for b in self.breakpoints)
+
     def reject(self, t: float, h: float, why: str) -> float:
         """A failed solve: the smaller step to retry with, or StepFailure after max_cutbacks."""
         if self.cuts >= self.max_cutbacks:
@@ -80,6 +80,16 @@ class FixedStepControl:
         self.total_cutbacks += 1
         self.dt = h / 2.0
         return self.dt
+
+    #: Attributes that change during a run (what a checkpoint must keep); the rest comes from the scene.
+    state_keys = ("dt", "cuts", "total_cutbacks")
+
+    def state(self) -> dict[str, float | int]:
+        return {k: getattr(self, k) for k in self.state_keys}
+
+    def restore(self, state: dict[str, float | int]) -> None:
+        for k in self.state_keys:
+            setattr(self, k, state[k])
 
     def accept(self, t: float, h: float) -> None:
         """A step of size h from t was accepted."""
@@ -140,7 +150,8 @@ def take_step(run: Stepper, control: FixedStepControl, t: float, dt_prev: float 
             h = h_new
             continue
         run.rollback()
-        why = f"{label} did not converge (reason {res.reason}, {res.iterations} iterations)"
+        detail = getattr(res, "detail", "") or f"reason {res.reason}"
+        why = f"{label} did not converge ({detail}; {res.iterations} iterations)"
         h_new = control.reject(t, h, why)
         cuts += 1
         log.warning("t = %.6g: %s with dt = %.3g; retrying with dt = %.3g", t, why, h, h_new)

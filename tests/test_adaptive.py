@@ -75,3 +75,20 @@ def test_adaptive_stretch_hits_the_breakpoint_and_meets_the_tolerance(tmp_path):
         res[tol] = (float(np.max(np.abs(s["c"] - stretch_c(t, DEFAULTS, 1.0, 5.0)))), len(t))
     (e3, n3), (e4, n4) = res[1e-3], res[1e-4]
     assert e4 < e3 / 2.5 and n4 > n3
+
+
+def test_restart_with_a_kept_jacobian_agrees_to_the_newton_tolerance(tmp_path):
+    """A kept Jacobian is not checkpointed: a restart begins with a fresh one, so the continued run
+    follows other Newton iterates than the uninterrupted one, and agrees with it to the Newton
+    tolerance (rtol 1e-10), not bitwise."""
+    from epimech.runner import restart_run
+
+    raw = {"geometry": {"nx": 2, "ny": 2}, "loading": {"type": "stretch", "rate": 1.0, "ratio": 5.0},
+           "time": {"t_end": 0.2, "dt": 0.05, "scheme": "bdf2"}, "output": {"interval": 0, "checkpoint_interval": 0}}
+    run_raw(raw, tmp_path / "a")
+    restart_run(tmp_path / "a", ["time.t_end=0.4"], progress=False)
+    run_raw({**raw, "time": {**raw["time"], "t_end": 0.4}}, tmp_path / "ref")
+    a, ref = read_series(tmp_path / "a"), read_series(tmp_path / "ref")
+    assert np.allclose(a["t"], ref["t"], rtol=0, atol=1e-14)
+    assert np.max(np.abs(a["M"] - ref["M"])) < 1e-9
+    assert np.max(np.abs(a["c"] - ref["c"])) < 1e-8

@@ -12,11 +12,16 @@ def run_reporting(action: Callable[[], Path], done: str) -> int:
     :class:`~epimech.errors.EpimechError` it raised as one line on stderr (exit status 2)."""
     from mpi4py import MPI
 
+    from ..checkpoint import RunInterrupted
     from ..errors import EpimechError
 
     comm = MPI.COMM_WORLD
     try:
         out = action()
+    except RunInterrupted as e:  # SIGTERM/SIGINT: a checkpoint was written; 128 + SIGTERM
+        if comm.rank == 0:
+            print(f"epimech: {e}", file=sys.stderr)
+        return 143
     except EpimechError as e:
         if comm.rank == 0:
             print(f"epimech: error: {e}", file=sys.stderr)
