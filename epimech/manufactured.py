@@ -15,7 +15,8 @@ the points where the step evaluates them (in the Lagrangian frame x_e depends on
 and the Jacobian differentiates through it). The Dirichlet data on left, right and bottom are
 v(x_e, t_e), through the same boundary path scenes use. :func:`run` integrates one case and
 returns the L2 errors of v and p (on the last step's evaluation configuration, at t_e) and of M
-(on the final mesh, at t_end). See docs/verification.md for the measured rates.
+(on the final mesh, at t_end). The M source is one of dM/dt: it needs model.formulation =
+'direct' (the default). See docs/verification.md for the measured rates.
 """
 
 from __future__ import annotations
