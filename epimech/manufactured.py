@@ -183,7 +183,7 @@ def dirichlet_entries(exact: ExactSolution, names: tuple[str, ...] = ("left", "r
 def scene_table(nx: int, dt: float, t_end: float, scheme: str = "midpoint", M_degree: int = 1,
                 frame: str = "lagrangian", linear: str = "mumps", adaptive: bool = False,
                 tolerance: float = 1e-4, petsc_options: Mapping[str, Any] | None = None,
-                reuse_jacobian: bool = True) -> dict[str, Any]:
+                reuse_jacobian: bool = True, v_degree: int = 2) -> dict[str, Any]:
     """The raw scene of one MMS case (model :data:`MODEL`, unit square, nx x nx 'right' triangles)."""
     return {
         "scene": {"name": "mms"},
@@ -191,7 +191,8 @@ def scene_table(nx: int, dt: float, t_end: float, scheme: str = "midpoint", M_de
         "model": dict(MODEL),
         "signal": {"phi": SIGNAL_PHI},
         "time": {"t_end": t_end, "dt": dt, "scheme": scheme, "adaptive": adaptive, "tolerance": tolerance},
-        "discretisation": {"frame": frame, "M_degree": M_degree, "quadrature_degree": 6},
+        "discretisation": {"frame": frame, "M_degree": M_degree, "v_degree": v_degree,
+                           "quadrature_degree": 6},
         "solver": {"linear": linear, "petsc_options": dict(petsc_options or {}), "reuse_jacobian": reuse_jacobian},
         "output": {"interval": 0, "series": False},
     }
@@ -250,13 +251,14 @@ class ErrorForms:
 def run(nx: int, dt: float, t_end: float, scheme: str = "midpoint", M_degree: int = 1,
         frame: str = "lagrangian", linear: str = "mumps", adaptive: bool = False, tolerance: float = 1e-4,
         exact: ExactSolution | None = None, petsc_options: Mapping[str, Any] | None = None,
-        reuse_jacobian: bool = True, comm: MPI.Comm = MPI.COMM_WORLD, jit_options: dict | None = None) -> Result:
+        reuse_jacobian: bool = True, comm: MPI.Comm = MPI.COMM_WORLD, jit_options: dict | None = None,
+        v_degree: int = 2) -> Result:
     """Integrate one MMS case from the exact initial M to t_end; errors at the end."""
     start = time.perf_counter()
     if exact is None:  # on a fixed mesh, a flow with v.n = 0: no material enters
         exact = VortexSolution() if frame == "lagrangian" else VortexSolution.tangential()
     scene = load_scene(raw=scene_table(nx, dt, t_end, scheme, M_degree, frame, linear, adaptive, tolerance,
-                                       petsc_options, reuse_jacobian))
+                                       petsc_options, reuse_jacobian, v_degree))
     s = scene.data
     domain = build_domain(s["geometry"], comm)
     pb = StepProblem(domain, s, dirichlet_entries(exact), {}, jit_options=jit_options,
@@ -283,6 +285,6 @@ def run(nx: int, dt: float, t_end: float, scheme: str = "midpoint", M_degree: in
     wall = time.perf_counter() - w0
     errors = {**e_solved, **err.of_state(t)}
     return Result(errors, pb.num_dofs, steps, its, lin, control.total_rejections, wall, setup,
-                  {"nx": nx, "dt": dt, "t_end": t_end, "scheme": scheme, "M_degree": M_degree, "frame": frame,
-                   "linear": linear, "adaptive": adaptive, "tolerance": tolerance if adaptive else None,
+                  {"nx": nx, "dt": dt, "t_end": t_end, "scheme": scheme, "M_degree": M_degree, "v_degree": v_degree,
+                   "frame": frame, "linear": linear, "adaptive": adaptive, "tolerance": tolerance if adaptive else None,
                    "ranks": comm.size, "jacobian_assemblies": pb.jacobian_policy.assembled})

@@ -81,7 +81,7 @@ class StepProblem:
         model_s = scene["model"]
         disc = scene["discretisation"]
         self.incompressible = bool(model_s["incompressible"])
-        self.space = sp = mixed_space(mesh, self.incompressible, disc["M_degree"])
+        self.space = sp = mixed_space(mesh, self.incompressible, disc["M_degree"], disc["v_degree"])
         W = sp.W
         self.w = dolfinx.fem.Function(W, name="state")
         self.w_start = dolfinx.fem.Function(W)  # state at t_n (rollback of a failed step)

@@ -1,4 +1,4 @@
-"""Function spaces: one mixed space for (v, p, M) (v P2, p P1, M P1 or P2), M as (Mxx, Mxy, Myy)."""
+"""Function spaces: one mixed space for (v, p, M) (Taylor-Hood v P2-P1 or P3-P2, M P1 or P2), M as (Mxx, Mxy, Myy)."""
 
 from __future__ import annotations
 

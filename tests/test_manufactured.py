@@ -83,6 +83,16 @@ def test_spatial_rates_eulerian():
     assert min(rates(errs, "M")) > 1.9
 
 
+def test_spatial_rates_taylor_hood_p3_p2():
+    """discretisation.v_degree = 3 (P3-P2 Taylor-Hood) on the fixed mesh: v ~ h^4, p ~ h^3 and M in P2
+    better than second order (SUPG advection of P2: h^2.5 in theory)."""
+    errs = [mms.run(nx, 0.0125, 0.1, "midpoint", M_degree=2, frame="eulerian", v_degree=3).errors
+            for nx in (4, 8, 16)]
+    assert min(rates(errs, "v")) > 3.8
+    assert min(rates(errs, "p")) > 2.9
+    assert min(rates(errs, "M")) > 2.4  # (v P2: 1.8-2.0, limited by grad v)
+
+
 def test_sources_match_finite_differences_of_the_exact_fields():
     """b = -div sigma and S = dM/dt + (v.grad) M - f(M, L) against central differences of the exact
     v, M, p and of the model's stress evaluated pointwise: an independent check of the symbolic sources
