@@ -196,7 +196,8 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "supg": Key((float,), 1.0, "Eulerian frame: SUPG parameter scale (tau = supg / sqrt((2/dt)^2 + "
                     "(2|v|/h)^2)); 0 switches stabilisation off", check=_nonneg),
         "v_degree": Key((int,), 2, "Lagrange degree of v; p has one degree less (Taylor-Hood P2-P1 or P3-P2). "
-                        "P3 makes grad v, and with it M in P2, third-order accurate (docs/verification.md)",
+                        "P3 makes grad v third-order accurate, so that M in P2 converges faster than h^2; raise "
+                        "quadrature_degree to 6 with it (docs/verification.md)",
                         choices=(2, 3)),
         "M_degree": Key((int,), 1, "Lagrange degree of M", choices=(1, 2)),
         "quadrature_degree": Key((int,), 4, "quadrature degree of the forms", check=_positive),

@@ -85,7 +85,7 @@ def test_spatial_rates_eulerian():
 
 def test_spatial_rates_taylor_hood_p3_p2():
     """discretisation.v_degree = 3 (P3-P2 Taylor-Hood) on the fixed mesh: v ~ h^4, p ~ h^3 and M in P2
-    better than second order (SUPG advection of P2: h^2.5 in theory)."""
+    better than second order (what is left is the SUPG advection with tau capped by dt/2)."""
     errs = [mms.run(nx, 0.0125, 0.1, "midpoint", M_degree=2, frame="eulerian", v_degree=3).errors
             for nx in (4, 8, 16)]
     assert min(rates(errs, "v")) > 3.8
