@@ -23,6 +23,7 @@ import dolfinx_solver  # noqa: F401  (before dolfinx)
 import dolfinx
 from mpi4py import MPI
 
+from epimech.jit import expression
 from epimech.parameters import relaxation_time
 from epimech.plotting import gather_triangles, gather_cell_values, plot_bars, plot_cells
 from epimech.scene import load_scene
@@ -52,7 +53,7 @@ class Snapshots:
             e = ufl.as_vector([q["c"], q["elongation"][0, 0], q["elongation"][0, 1], q["sigma"][0, 0], q["Dr"][0, 0]])
             V = dolfinx.fem.functionspace(mesh, ("DG", 0, (5,)))
             self.f = dolfinx.fem.Function(V)
-            self.expr = dolfinx.fem.Expression(e, V.element.interpolation_points)
+            self.expr = expression(e, V.element.interpolation_points)
         self.f.interpolate(self.expr)
         vals = gather_cell_values(mesh, self.f.x.array.reshape(-1, 5))
         tris = gather_triangles(mesh)

@@ -21,6 +21,7 @@ import ufl
 
 from geometry import Domain
 
+from . import jit
 from .expressions import to_ufl
 from .tensors import Expr
 
@@ -156,7 +157,7 @@ def build_boundaries(domain: Domain, W: dolfinx.fem.FunctionSpace, iv: int, entr
             if isinstance(value, (int, float)) or ufl.domain.extract_unique_domain(value) is None:
                 g.x.array[:] = float(value)  # a number, or an expression of numbers only ("-3", "2 * pi")
             else:
-                e = dolfinx.fem.Expression(value, Vj.element.interpolation_points)
+                e = jit.expression(value, Vj.element.interpolation_points)
             dofs = dolfinx.fem.locate_dofs_topological((sub, Vj), fdim, facets)
             out.dirichlet.append(VelocityData(dolfinx.fem.dirichletbc(g, dofs, sub), g, e, cells,
                                               (np.asarray(dofs[0]), np.asarray(dofs[1]))))

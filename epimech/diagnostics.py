@@ -17,6 +17,7 @@ import dolfinx
 import ufl
 from mpi4py import MPI
 
+from . import jit
 from .tensors import Expr
 
 
@@ -37,7 +38,7 @@ class AreaAverages:
             e = ufl.as_ufl(quantities[k])
             idx = np.ndindex(*self.shapes[k]) if self.shapes[k] else [()]
             flat += [e[i] if i else e for i in idx]
-        self.expr = dolfinx.fem.Expression(ufl.as_vector(flat), pts)
+        self.expr = jit.expression(ufl.as_vector(flat), pts)
         nloc = mesh.topology.index_map(mesh.topology.dim).size_local
         self.cells = np.arange(nloc, dtype=np.int32)
 
@@ -81,7 +82,7 @@ class PointwiseMinimum:
         self.mesh = mesh
         pts, _ = basix.make_quadrature(mesh.basix_cell(), degree)
         x = ufl.SpatialCoordinate(mesh) if position is None else position
-        self.expr = dolfinx.fem.Expression(ufl.as_vector([quantity, x[0], x[1]]), pts)
+        self.expr = jit.expression(ufl.as_vector([quantity, x[0], x[1]]), pts)
         nloc = mesh.topology.index_map(mesh.topology.dim).size_local
         self.cells = np.arange(nloc, dtype=np.int32)
 

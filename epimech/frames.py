@@ -25,6 +25,7 @@ from . import _dolfinx  # noqa: F401
 import dolfinx
 import ufl
 
+from . import jit
 from .tensors import I2, Expr
 from .timeschemes import SchemeConstants
 
@@ -48,8 +49,8 @@ class LagrangianFrame:
         self.X = ufl.SpatialCoordinate(mesh)
         self._node_map = _geometry_to_dofs(mesh, P1)
         self._step = dolfinx.fem.Function(P1)
-        self._step_expr = dolfinx.fem.Expression(sc.gv * sc.dt * v + sc.gd * self.d_prev,
-                                                 P1.element.interpolation_points)
+        self._step_expr = jit.expression(sc.gv * sc.dt * v + sc.gd * self.d_prev,
+                                          P1.element.interpolation_points)
         self._area0 = _signed_areas(mesh)  # reference orientation of each owned cell
 
     # --- kinematics on the evaluation configuration -----------------------------------

@@ -17,6 +17,7 @@ import dolfinx
 import ufl
 from mpi4py import MPI
 
+from . import jit
 from .tensors import Expr
 
 Build = Callable[[Mapping[str, Expr]], "Expr | Mapping[str, Expr]"]
@@ -38,7 +39,7 @@ class PointwiseExpression:
         self._single = not isinstance(out, Mapping)
         exprs = {"_": out} if self._single else dict(out)
         X = np.array([[1.0 / 3.0, 1.0 / 3.0]])
-        self._compiled = {k: dolfinx.fem.Expression(ufl.as_ufl(e), X, comm=MPI.COMM_SELF, jit_options=jit_options)
+        self._compiled = {k: jit.expression(e, X, comm=MPI.COMM_SELF, jit_options=jit_options)
                           for k, e in exprs.items()}
         self._shapes = {k: ufl.as_ufl(e).ufl_shape for k, e in exprs.items()}
         self._cells = np.array([0], dtype=np.int32)

@@ -31,6 +31,7 @@ from petsc4py import PETSc
 
 from geometry import Domain
 
+from . import jit
 from .boundary import Boundaries, build_boundaries, pressure_pin
 from .coefficients import CoefficientFactory
 from .constraints import ReducedSystem, Tie, nearest_dof_position, periodic_x_ties
@@ -334,8 +335,8 @@ class StepProblem:
             M.interpolate(lambda x: np.vstack([np.full(x.shape[1], M0), np.zeros(x.shape[1]),
                                                np.full(x.shape[1], M0)]))
         elif isinstance(shape, ufl.core.expr.Expr):
-            M.interpolate(dolfinx.fem.Expression(components_from_symmetric(shape), self.VM.element.interpolation_points,
-                                                 comm=self.domain.mesh.comm))
+            M.interpolate(jit.expression(components_from_symmetric(shape), self.VM.element.interpolation_points,
+                                         comm=self.domain.mesh.comm))
         else:
             M.interpolate(shape)
         M.x.scatter_forward()
@@ -391,8 +392,8 @@ class StepProblem:
             return
         if not hasattr(self, "_M_from_q"):
             M = self.formulation.shape(symmetric_from_components(self.q_n))
-            self._M_from_q = dolfinx.fem.Expression(components_from_symmetric(M),
-                                                    self.VM.element.interpolation_points)
+            self._M_from_q = jit.expression(components_from_symmetric(M),
+                                            self.VM.element.interpolation_points)
         self.M_n.interpolate(self._M_from_q)
 
     def prepare(self, t: float, dt: float, dt_prev: float | None) -> None:

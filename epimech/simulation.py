@@ -34,6 +34,7 @@ from mpi4py import MPI
 
 from geometry import build_domain
 
+from . import jit
 from .checkpoint import (CheckpointError, LoopState, RunInterrupted, geometry_rows, read_checkpoint,
                          stop_on_signals, write_checkpoint)
 from .errors import EpimechError
@@ -410,8 +411,7 @@ class Simulation(SceneRun):
         self.fields = []
         for name, V, e in spec:
             f = dolfinx.fem.Function(V, name=name)
-            self.fields.append((f, dolfinx.fem.Expression(ufl.as_ufl(e), V.element.interpolation_points,
-                                                          comm=mesh.comm)))
+            self.fields.append((f, jit.expression(e, V.element.interpolation_points, comm=mesh.comm)))
         self.setup_time = time.perf_counter() - t0
 
     # ------------------------------------------------------------------------------------
