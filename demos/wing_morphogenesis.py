@@ -12,6 +12,7 @@ OUT/fields.xdmf, averages in OUT/series.h5 (regions/<name>/c, ...), the numbers 
 from __future__ import annotations
 
 import argparse
+import gc
 import json
 import math
 import sys
@@ -186,12 +187,17 @@ def main(argv: list[str] | None = None) -> int:
     snaps = Snapshots([s for s in args.snapshots if s <= scene["time"]["t_end"] + 1e-12])
     sim = Simulation(scene, comm)
     summary = sim.run(args.out, force=args.force, progress=False, observers=[snaps])
+    cells = sim.domain.mesh.topology.index_map(2).size_global
+    # Destroying the solver (MUMPS, SNES) is collective: do it here on every rank, not whenever each
+    # rank's garbage collector gets to it (rank 1 at its early return, rank 0 after the plots: a deadlock)
+    del sim
+    gc.collect()
     if comm.rank != 0:
         return 0
     res, t, regions, hom, i_hold = analyse(args.out, scene, t_hold, args.skip)
     res.update({"ranks": comm.size, "steps": summary.steps, "wall_time": summary.wall_time,
                 "newton_iterations": summary.newton_iterations, "cutbacks": summary.cutbacks,
-                "cells": sim.domain.mesh.topology.index_map(2).size_global, "dt": scene["time"]["dt"]})
+                "cells": cells, "dt": scene["time"]["dt"]})
     (args.out / "summary.json").write_text(json.dumps(res, indent=2) + "\n")
     args.figures.mkdir(parents=True, exist_ok=True)
     plot_series(args.figures / "wing_elongation.png", t, regions, hom, i_hold, res)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 import shutil
 import subprocess
@@ -66,3 +67,23 @@ def test_wing_elongates_along_pd_and_agrees_on_1_and_2_ranks(tmp_path):
     assert a["regions/hinge/c"][i_hold] > c[i_hold]  # the narrow hinge is stretched most
     # incompressible up to the P1 mesh motion of the P2 velocity: O(h^2), 0.9 % at this h, 0.1 % in the demo
     assert abs(a["area"][-1] / a["area"][0] - 1) < 1.5e-2
+
+
+def test_wing_demo_on_2_ranks_finishes_and_relaxes_with_tau_r(tmp_path):
+    """The driver script under mpiexec -n 2: rank 0 analyses and plots while rank 1 has finished (the
+    collective solver teardown must not deadlock), and the blade's fitted relaxation time is tau_r."""
+    mpiexec = _mpiexec()
+    if mpiexec is None:
+        pytest.skip("no mpiexec")
+    env = {k: v for k, v in os.environ.items() if not k.startswith(("PMI_", "PMIX_", "HYDRA_", "MPI_"))}
+    env["OMP_NUM_THREADS"] = "1"
+    out, figs = tmp_path / "wing", tmp_path / "figures"
+    cmd = [mpiexec, "-n", "2", sys.executable, str(ROOT / "demos" / "wing_morphogenesis.py"), "--out", str(out),
+           "--figures", str(figs), "--set", "geometry.mesh_size=0.35", "--set", "geometry.refine=[]",
+           "--set", "time.dt=0.05", "--set", "time.t_end=3.0"]
+    r = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=240)
+    assert r.returncode == 0, r.stderr[-3000:]
+    res = json.loads((out / "summary.json").read_text())
+    assert res["ranks"] == 2
+    assert abs(res["relative_difference_to_tau_r"]) < 0.05
+    assert (figs / "wing_maps.png").stat().st_size > 0 and (figs / "wing_elongation.png").stat().st_size > 0
