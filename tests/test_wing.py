@@ -41,12 +41,17 @@ def _mpiexec() -> str | None:
     return str(exe) if exe.exists() else shutil.which("mpiexec")
 
 
+def _child_env() -> dict[str, str]:
+    """The environment for a child mpiexec: none of this process's MPI launcher variables."""
+    env = {k: v for k, v in os.environ.items() if not k.startswith(("PMI_", "PMIX_", "HYDRA_", "MPI_"))}
+    return env | {"OMP_NUM_THREADS": "1"}
+
+
 def test_wing_elongates_along_pd_and_agrees_on_1_and_2_ranks(tmp_path):
     mpiexec = _mpiexec()
     if mpiexec is None:
         pytest.skip("no mpiexec")
-    env = {k: v for k, v in os.environ.items() if not k.startswith(("PMI_", "PMIX_", "HYDRA_", "MPI_"))}
-    env["OMP_NUM_THREADS"] = "1"
+    env = _child_env()
     script = tmp_path / "run.py"
     script.write_text(RUN)
     outs = {}
@@ -75,8 +80,7 @@ def test_wing_demo_on_2_ranks_finishes_and_relaxes_with_tau_r(tmp_path):
     mpiexec = _mpiexec()
     if mpiexec is None:
         pytest.skip("no mpiexec")
-    env = {k: v for k, v in os.environ.items() if not k.startswith(("PMI_", "PMIX_", "HYDRA_", "MPI_"))}
-    env["OMP_NUM_THREADS"] = "1"
+    env = _child_env()
     out, figs = tmp_path / "wing", tmp_path / "figures"
     cmd = [mpiexec, "-n", "2", sys.executable, str(ROOT / "demos" / "wing_morphogenesis.py"), "--out", str(out),
            "--figures", str(figs), "--set", "geometry.mesh_size=0.35", "--set", "geometry.refine=[]",
