@@ -71,7 +71,10 @@ def main() -> None:
     if unknown:
         ap.error(f"unknown case(s) {unknown}; known: {sorted(cases)}")
     if args.case is not None:
-        previous = json.loads((common.RESULTS / f"{NAME}.json").read_text())
+        existing = common.RESULTS / f"{NAME}.json"
+        if not existing.exists():
+            ap.error(f"--case merges into {existing}, which does not exist yet: run without --case first")
+        previous = json.loads(existing.read_text())
         spatial = previous["spatial"] | {k: spatial_study(k, cases[k], grid) for k in args.case}
         doc = {k: v for k, v in previous.items() if k not in ("benchmark", "command", "machine_start",
                                                                   "load_average_end")}
