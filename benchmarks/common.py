@@ -122,7 +122,7 @@ def stokes_solve(nx: int, linear: str = "mumps", repeats: int = 3, comm: MPI.Com
     re-assembling and re-factorising) is the floor a time step is compared with.
     """
     from geometry.domain import rectangle
-    from epimech.linear_solvers import MUMPS_OPTIONS, owned_global
+    from epimech.discretisation.linear_solvers import MUMPS_OPTIONS, owned_global
 
     dom = rectangle(comm, 1.0, 1.0, nx, nx, "crossed")
     mesh = dom.mesh
@@ -157,7 +157,7 @@ def stokes_solve(nx: int, linear: str = "mumps", repeats: int = 3, comm: MPI.Com
     ksp.setOperators(A, P if P is not None else A)
     ksp.setFromOptions()
     if linear == "fieldsplit":
-        from epimech.linear_solvers import SchurFieldSplit
+        from epimech.discretisation.linear_solvers import SchurFieldSplit
         _, v_dofs = W.sub(0).collapse()
         v_dofs = np.asarray(v_dofs, dtype=np.int32).ravel()
         is_v = PETSc.IS().createGeneral(owned_global(W, v_dofs), comm=comm)
@@ -199,8 +199,8 @@ def stokes_solve(nx: int, linear: str = "mumps", repeats: int = 3, comm: MPI.Com
 def timed_run(overrides: list[str], out: Path, scene: str = "demos/scenes/stretch_relaxation.toml",
               comm: MPI.Comm = MPI.COMM_WORLD) -> dict[str, Any]:
     """Run a scene (no outputs but run.json) and return run.json's numbers."""
-    from epimech.scene import load_scene
-    from epimech.simulation import Simulation
+    from epimech.scene.schema import load_scene
+    from epimech.run.simulation import Simulation
 
     sc = load_scene(ROOT / scene, ["output.interval=0", "output.series=false", *overrides])
     sim = Simulation(sc, comm)

@@ -28,8 +28,8 @@ NAME = "homogeneous_vs_2d"
 def error_of(out: Path) -> float:
     import h5py
 
-    from epimech.parameters import DEFAULTS
-    from epimech.reference import stretch_c
+    from epimech.physics.parameters import DEFAULTS
+    from epimech.analysis.closed_forms import stretch_c
 
     with h5py.File(out / "series.h5") as f:
         t, c = f["t"][...], f["c"][...]
@@ -38,8 +38,8 @@ def error_of(out: Path) -> float:
 
 def run(overrides: list[str], out: Path) -> tuple[float, float, float]:
     """(error, time loop, whole run incl. set-up and outputs) with the solver the scene names."""
-    from epimech import runner
-    from epimech.scene import load_scene
+    from epimech.run import runner
+    from epimech.scene.schema import load_scene
 
     scene = load_scene(common.ROOT / "demos/scenes/stretch_relaxation.toml", ["output.interval=0", *overrides])
     t0 = time.perf_counter()
@@ -52,7 +52,7 @@ def main() -> None:
     ap.add_argument("--quick", action="store_true")
     args = ap.parse_args()
     started = common.machine()
-    from epimech.scene import SCHEMA
+    from epimech.scene.schema import SCHEMA
 
     if "homogeneous" not in (SCHEMA["solver"]["kind"].choices or ()):
         common.log("solver.kind = 'homogeneous' is not on this branch (issue 3): skipped")

@@ -38,7 +38,7 @@ def spatial_cases(frames: list[str]) -> dict[str, dict]:
 
 
 def spatial_study(key: str, case: dict, grid: tuple[int, ...]) -> dict:
-    from epimech import manufactured as mms
+    from epimech.analysis import manufactured as mms
 
     kw = dict(case)
     if kw.pop("affine", False):
@@ -62,7 +62,7 @@ def main() -> None:
                     help="run only these spatial studies and merge them into the existing results (no temporal)")
     args = ap.parse_args()
     started = common.machine()
-    from epimech import manufactured as mms
+    from epimech.analysis import manufactured as mms
 
     grid = (4, 8, 16, 32) if args.quick else (4, 8, 16, 32, 64)
     frames = ["lagrangian"] + (["eulerian"] if mms.frame_available("eulerian") else [])

@@ -77,8 +77,8 @@ def main() -> None:
 
 def _krylov_per_newton(nx: int, tmp: Path) -> float:
     """Krylov iterations per Newton iteration of the fieldsplit solver (a short run, counted)."""
-    from epimech.scene import load_scene
-    from epimech.simulation import Simulation
+    from epimech.scene.schema import load_scene
+    from epimech.run.simulation import Simulation
 
     sc = load_scene(common.ROOT / "demos/scenes/stretch_relaxation.toml",
                     [f"geometry.nx={nx}", f"geometry.ny={nx}", "solver.linear='fieldsplit'", "time.t_end=0.06",

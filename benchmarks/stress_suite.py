@@ -5,7 +5,7 @@
 Every case is a small scene run in this process for both shape formulations (``direct``, ``log``).
 The table (CSV + JSON + markdown) lists per run: the outcome (completed, or the named failure), whether
 M stayed SPD, its smallest eigenvalue, Newton iterations, dt cut-backs, and the error against the
-reduced stretch equation (:func:`epimech.reference.stretch_c`) where it applies. The suite's own
+reduced stretch equation (:func:`epimech.analysis.closed_forms.stretch_c`) where it applies. The suite's own
 check: every run either completes with a finite, SPD M or stops with a named failure
 (:class:`epimech.errors.EpimechError`); anything else (a silent NaN, an indefinite M in a completed
 run, an unnamed exception) is a violation and the script exits with status 1.
@@ -157,12 +157,12 @@ def failure_name(message: str) -> str:
 
 
 def run_case(case: Case, formulation: str, work: Path) -> Outcome:
-    from epimech.checkpoint import RunInterrupted
+    from epimech.run.checkpoint import RunInterrupted
     from epimech.errors import EpimechError
-    from epimech.parameters import DEFAULTS
-    from epimech.reference import stretch_c
-    from epimech.scene import load_scene
-    from epimech.simulation import Simulation
+    from epimech.physics.parameters import DEFAULTS
+    from epimech.analysis.closed_forms import stretch_c
+    from epimech.scene.schema import load_scene
+    from epimech.run.simulation import Simulation
     import h5py
 
     raw = json.loads(json.dumps(case.raw))

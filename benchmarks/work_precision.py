@@ -27,8 +27,8 @@ NAME = "work_precision"
 def stretch_case(label: str, overrides: list[str], tmp: Path) -> dict:
     import h5py
 
-    from epimech.parameters import DEFAULTS
-    from epimech.reference import stretch_c
+    from epimech.physics.parameters import DEFAULTS
+    from epimech.analysis.closed_forms import stretch_c
 
     out = tmp / label.replace(" ", "_").replace("=", "")
     t0 = time.perf_counter()
@@ -44,7 +44,7 @@ def stretch_case(label: str, overrides: list[str], tmp: Path) -> dict:
 
 
 def mms_case(label: str, **kw) -> dict:
-    from epimech import manufactured as mms
+    from epimech.analysis import manufactured as mms
 
     r = mms.run(**kw)
     row = {"label": label, **{k: v for k, v in kw.items() if k != "exact"}, "error_M": r.errors["M"],

@@ -12,7 +12,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from epimech.vertex_validation import run_demo
+from epimech.vertex.validation import run_demo
 
 
 def main(argv: list[str] | None = None, out: Path | None = None, quick: bool = False) -> list[Path]:

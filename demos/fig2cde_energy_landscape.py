@@ -1,7 +1,7 @@
 """Paper Fig. 2c-e: energy per cell f(A), energy density F(c) and the ground-state phase diagram.
 
-Every curve is the energy density of epimech.energy (the one the FE forms use) evaluated at
-M = (A/pi) e^{c Theta} by epimech.stability.EnergyLandscape; thresholds and ground states are found
+Every curve is the energy density of epimech.physics.energy (the one the FE forms use) evaluated at
+M = (A/pi) e^{c Theta} by epimech.analysis.stability.EnergyLandscape; thresholds and ground states are found
 from that energy numerically (ufl.diff curvatures, minimisation over c) and compared with the closed
 forms of docs/stability.md.
 
@@ -35,9 +35,9 @@ import scipy.optimize
 from matplotlib.colors import ListedColormap
 from mpi4py import MPI
 
-from epimech import stability as st
-from epimech.figures import demo_arguments, save_png
-from epimech.output import write_json
+from epimech.analysis import stability as st
+from epimech.gallery.figures import demo_arguments, save_png
+from epimech.run.output import write_json
 
 SQRT_PI = math.sqrt(math.pi)
 REGIME_COLOURS = ("#d9ead3", "#f4cccc", "#cfe2f3")  # homogeneous, area-unstable, elongated

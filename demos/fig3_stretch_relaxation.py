@@ -20,10 +20,10 @@ import numpy as np
 import dolfinx_solver  # noqa: F401
 from mpi4py import MPI
 
-from epimech.parameters import relaxation_time
-from epimech.reference import stretch_c
-from epimech.scene import load_scene
-from epimech.simulation import Simulation
+from epimech.physics.parameters import relaxation_time
+from epimech.analysis.closed_forms import stretch_c
+from epimech.scene.schema import load_scene
+from epimech.run.simulation import Simulation
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENE = ROOT / "demos" / "scenes" / "stretch_relaxation.toml"

@@ -1,7 +1,7 @@
 """Fig. 4b: steady cell shape (ellipses) and tissue flow (arrows) of active contraction-elongation
 over the plane (-zetaQ dmu, betaQ dmu), with the lines c = 0 (slope (1 - nu1)/eta, the paper's
 green line) and d_x v_x = 0. Every point is a uniform-field run of
-demos/scenes/contraction_elongation.toml through `epimech.sweep` (MPI: `mpiexec -n 2 python ...`);
+demos/scenes/contraction_elongation.toml through `epimech.run.sweep` (MPI: `mpiexec -n 2 python ...`);
 the closed forms of docs/applications.md are checked at every point.
 
     python demos/fig4b_phase_diagram.py [--out DIR] [--quick]
@@ -12,11 +12,11 @@ from __future__ import annotations
 import numpy as np
 from mpi4py import MPI
 
-from epimech import reference as cf
-from epimech.figures import demo_arguments, save_csv, save_png, sweep_rows
+from epimech.analysis import closed_forms as cf
+from epimech.gallery.figures import demo_arguments, save_csv, save_png, sweep_rows
 from epimech.plotting import draw_cell, draw_flow
-from epimech.scene import load_scene
-from epimech.sweep import tensors
+from epimech.scene.schema import load_scene
+from epimech.run.sweep import tensors
 
 args = demo_arguments(__doc__.splitlines()[0])
 n = 5 if args.quick else 9

@@ -1,7 +1,7 @@
 """Fig. 5 (b-f): the tissue as a shear-thinning fluid in plane Couette flow. Shear rate against the
 driving stress (b), effective viscosity 2 sigma_b / gamma_dot against the shear rate (c), cell
 anisotropy c (d) and orientation theta (e) against sigma_b, and cell shapes (f). Markers: uniform-field
-runs of demos/scenes/shear_flow.toml through `epimech.sweep`; lines: the re-derived closed form
+runs of demos/scenes/shear_flow.toml through `epimech.run.sweep`; lines: the re-derived closed form
 (docs/applications.md), checked at every point.
 
     python demos/fig5_shear_thinning.py [--out DIR] [--quick]
@@ -14,11 +14,11 @@ import math
 import numpy as np
 from mpi4py import MPI
 
-from epimech import reference as cf
-from epimech.figures import demo_arguments, save_csv, save_png, sweep_rows
+from epimech.analysis import closed_forms as cf
+from epimech.gallery.figures import demo_arguments, save_csv, save_png, sweep_rows
 from epimech.plotting import draw_cell
-from epimech.scene import load_scene
-from epimech.sweep import tensors
+from epimech.scene.schema import load_scene
+from epimech.run.sweep import tensors
 
 args = demo_arguments(__doc__.splitlines()[0])
 n = 8 if args.quick else 24

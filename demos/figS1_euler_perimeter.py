@@ -1,7 +1,7 @@
 """Paper Fig. S1: Euler's approximations of the ellipse perimeter against the exact value.
 
 Semi-axes a = 1 and b in [0, 1], plotted against 1 - b. All three perimeters are the functions the
-energy densities use (epimech.energy: perimeter_isotropic = zero order, perimeter_euler2 = second
+energy densities use (epimech.physics.energy: perimeter_isotropic = zero order, perimeter_euler2 = second
 order, perimeter_exact = AGM), evaluated at M = diag(a^2, b^2). The exact value is cross-checked
 against 4 a E(1 - b^2/a^2) (scipy). At b = 0 exactly M is singular and the AGM form is undefined,
 so the first point is evaluated at b = 1e-9 (where the exact perimeter is 4a to 1e-15).
@@ -24,10 +24,10 @@ import scipy.special
 import ufl
 from mpi4py import MPI
 
-from epimech.energy import perimeter_euler2, perimeter_exact, perimeter_isotropic
-from epimech.figures import demo_arguments, save_png
-from epimech.output import write_json
-from epimech.pointwise import PointwiseExpression
+from epimech.physics.energy import perimeter_euler2, perimeter_exact, perimeter_isotropic
+from epimech.gallery.figures import demo_arguments, save_png
+from epimech.run.output import write_json
+from epimech.physics.pointwise import PointwiseExpression
 
 B_MIN = 1e-9
 

@@ -13,10 +13,10 @@ import json
 import numpy as np
 from mpi4py import MPI
 
-from epimech import reference as cf
-from epimech.figures import demo_arguments, save_png, sweep_rows
-from epimech.output import jsonable
-from epimech.scene import load_scene
+from epimech.analysis import closed_forms as cf
+from epimech.gallery.figures import demo_arguments, save_png, sweep_rows
+from epimech.run.output import jsonable
+from epimech.scene.schema import load_scene
 
 args = demo_arguments(__doc__.splitlines()[0])
 n = 6 if args.quick else 14

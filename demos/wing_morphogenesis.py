@@ -24,11 +24,11 @@ import dolfinx_solver  # noqa: F401  (before dolfinx)
 import dolfinx
 from mpi4py import MPI
 
-from epimech.jit import expression
-from epimech.parameters import relaxation_time
+from epimech.discretisation.jit import expression
+from epimech.physics.parameters import relaxation_time
 from epimech.plotting import gather_triangles, gather_cell_values, plot_bars, plot_cells
-from epimech.scene import load_scene
-from epimech.simulation import Simulation
+from epimech.scene.schema import load_scene
+from epimech.run.simulation import Simulation
 
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent

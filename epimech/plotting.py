@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import _dolfinx  # noqa: F401
+from epimech import _dolfinx  # noqa: F401
 import dolfinx
 from mpi4py import MPI
 

@@ -9,8 +9,8 @@ import h5py
 import numpy as np
 from mpi4py import MPI
 
-from epimech.scene import load_scene
-from epimech.simulation import Simulation
+from epimech.scene.schema import load_scene
+from epimech.run.simulation import Simulation
 
 
 def run_raw(raw: dict[str, Any], out: Path, overrides: tuple[str, ...] = (), comm: MPI.Comm = MPI.COMM_WORLD):

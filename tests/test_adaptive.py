@@ -8,8 +8,8 @@ import math
 import numpy as np
 import pytest
 
-from epimech.adaptive import corrector_error, extrapolation_weights, predictor_error
-from epimech.timeschemes import weights
+from epimech.run.adaptive import corrector_error, extrapolation_weights, predictor_error
+from epimech.discretisation.schemes import weights
 from runs import read_series, run_raw, stretch_scene
 
 
@@ -58,8 +58,8 @@ def test_estimate_is_the_exact_local_error_of_a_polynomial(scheme, p):
 def test_adaptive_stretch_hits_the_breakpoint_and_meets_the_tolerance(tmp_path):
     """Adaptive BDF2 on the stretch scene: t_stop = ln 5 is a step end, the step after it restarts at
     time.dt, and 10x less tolerance gives a smaller error with more steps."""
-    from epimech.parameters import DEFAULTS
-    from epimech.reference import stretch_c
+    from epimech.physics.parameters import DEFAULTS
+    from epimech.analysis.closed_forms import stretch_c
 
     res = {}
     for tol in (1e-3, 1e-4):
@@ -81,7 +81,7 @@ def test_restart_with_a_kept_jacobian_agrees_to_the_newton_tolerance(tmp_path):
     """A kept Jacobian is not checkpointed: a restart begins with a fresh one, so the continued run
     follows other Newton iterates than the uninterrupted one, and agrees with it to the Newton
     tolerance (rtol 1e-10), not bitwise."""
-    from epimech.runner import restart_run
+    from epimech.run.runner import restart_run
 
     raw = {"geometry": {"nx": 2, "ny": 2}, "loading": {"type": "stretch", "rate": 1.0, "ratio": 5.0},
            "time": {"t_end": 0.2, "dt": 0.05, "scheme": "bdf2"}, "output": {"interval": 0, "checkpoint_interval": 0}}

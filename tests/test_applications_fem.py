@@ -17,10 +17,10 @@ import numpy as np
 import pytest
 from mpi4py import MPI
 
-from epimech import reference as cf
-from epimech.parameters import junction_strength
-from epimech.runner import run_loaded
-from epimech.scene import load_scene
+from epimech.analysis import closed_forms as cf
+from epimech.physics.parameters import junction_strength
+from epimech.run.runner import run_loaded
+from epimech.scene.schema import load_scene
 
 CE = "demos/scenes/contraction_elongation.toml"
 SHEAR = "demos/scenes/shear_flow.toml"

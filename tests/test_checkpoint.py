@@ -16,8 +16,8 @@ import h5py
 import numpy as np
 import pytest
 
-from epimech.checkpoint import CheckpointError
-from epimech.scene import SceneError
+from epimech.run.checkpoint import CheckpointError
+from epimech.scene.schema import SceneError
 from runs import read_series, run_raw
 
 pytestmark = pytest.mark.skipif(int(os.environ.get("PMI_SIZE", "1")) > 1, reason="spawns its own runs")
@@ -154,7 +154,7 @@ def test_completed_run_can_be_extended_and_restart_checks(tmp_path):
            "solver": {"reuse_jacobian": False}}  # exact Newton: the restart repeats the run to 1e-12
     out = tmp_path / "a"
     run_raw(raw, out)
-    from epimech.runner import restart_run
+    from epimech.run.runner import restart_run
 
     with pytest.raises(SceneError, match=r"'model\.eta' cannot be changed on a restart"):
         restart_run(out, ["model.eta=2.0"], progress=False)
@@ -171,8 +171,8 @@ def test_eulerian_periodic_run_restarts(tmp_path):
     """The Eulerian frame (fixed mesh, no displacement history) and the periodic reduced system restart too."""
     import tomllib
 
-    from epimech.runner import make_run, restart_run
-    from epimech.scene import load_scene
+    from epimech.run.runner import make_run, restart_run
+    from epimech.scene.schema import load_scene
 
     raw = tomllib.loads((Path(__file__).resolve().parents[1] / "demos" / "scenes" / "shear_flow.toml").read_text())
     raw.setdefault("discretisation", {})["inflow_M"] = "initial"

@@ -7,10 +7,10 @@ import math
 import numpy as np
 import pytest
 
-from epimech.entropy import onsager_check
-from epimech.model import TissueModel
-from epimech.parameters import DEFAULTS, junction_strength
-from epimech.pointwise import PointwiseExpression
+from epimech.physics.entropy import onsager_check
+from epimech.physics.model import TissueModel
+from epimech.physics.parameters import DEFAULTS, junction_strength
+from epimech.physics.pointwise import PointwiseExpression
 from runs import read_series, run_raw, stretch_scene
 
 RNG = np.random.default_rng(12)

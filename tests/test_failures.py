@@ -10,8 +10,8 @@ import h5py
 import numpy as np
 import pytest
 
-from epimech.scene import SceneError, load_scene
-from epimech.simulation import SimulationError
+from epimech.scene.schema import SceneError, load_scene
+from epimech.run.simulation import SimulationError
 from runs import read_series, run_raw, stretch_scene
 
 
@@ -98,7 +98,7 @@ def test_bad_toml_and_bad_formulation_are_named(tmp_path):
 
 def test_nonfinite_m_names_the_node():
     """The end-of-step check: a NaN in the nodal M is reported with that node's position."""
-    from epimech.simulation import Simulation
+    from epimech.run.simulation import Simulation
 
     sim = Simulation(load_scene(raw={"geometry": {"nx": 1, "ny": 1}}))
     pb = sim.problem
@@ -115,7 +115,7 @@ def test_finished_simulation_is_freed(tmp_path):
     import gc
     import weakref
 
-    from epimech.simulation import Simulation
+    from epimech.run.simulation import Simulation
 
     sim = Simulation(load_scene(raw={"geometry": {"nx": 1, "ny": 1}, "time": {"t_end": 0.02},
                                      "output": {"interval": 0}}))

@@ -13,9 +13,9 @@ import dolfinx_solver  # noqa: F401
 import dolfinx
 from mpi4py import MPI
 
-from epimech.initial import InitialShapeError, gather_shape_samples, read_shape_samples, write_shape_samples
-from epimech.scene import SceneError, load_scene
-from epimech.simulation import Simulation
+from epimech.discretisation.initial_data import InitialShapeError, gather_shape_samples, read_shape_samples, write_shape_samples
+from epimech.scene.schema import SceneError, load_scene
+from epimech.run.simulation import Simulation
 from geometry import GeometryError
 
 COMM = MPI.COMM_WORLD

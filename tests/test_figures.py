@@ -11,7 +11,7 @@ import pytest
 import scipy.special
 from PIL import Image
 
-from epimech import figures as fg
+from epimech.gallery import figures as fg
 from epimech.cli import main as cli_main
 
 

@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 from scipy.linalg import expm, logm
 
-from epimech.formulations import log_spd_components
-from epimech.kinematics import log_shape_rate, shape_rate
-from epimech.pointwise import PointwiseExpression
-from epimech.tensors import expm_sym, sym
+from epimech.discretisation.formulations import log_spd_components
+from epimech.physics.kinematics import log_shape_rate, shape_rate
+from epimech.physics.pointwise import PointwiseExpression
+from epimech.physics.tensors import expm_sym, sym
 
 RNG = np.random.default_rng(6)
 

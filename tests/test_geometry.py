@@ -14,7 +14,7 @@ import dolfinx
 from mpi4py import MPI
 
 from epimech.plotting import tag_summary
-from epimech.scene import load_scene
+from epimech.scene.schema import load_scene
 from geometry import GeometryError, MeshSize, build_domain, generate_shape, load_msh
 from geometry.gmsh_shapes import gmsh_session, wing_half_width
 

@@ -1,7 +1,7 @@
 """The JIT cache: a scene built again in the same process compiles nothing new.
 
 The elastic stress is a ``ufl.diff`` with respect to a ``ufl.variable``, whose label counter grows
-with every model built in a process; without :mod:`epimech.jit` every such model gave its
+with every model built in a process; without :mod:`epimech.discretisation.jit` every such model gave its
 expressions a new FFCx signature and recompiled them (docs/performance.md, "JIT cache").
 """
 
@@ -12,8 +12,8 @@ from pathlib import Path
 import dolfinx.jit
 import pytest
 
-from epimech.homogeneous import HomogeneousRun
-from epimech.scene import load_scene
+from epimech.run.homogeneous import HomogeneousRun
+from epimech.scene.schema import load_scene
 from runs import run_raw, stretch_scene
 
 

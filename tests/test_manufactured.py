@@ -1,7 +1,7 @@
 """Manufactured solutions for the full (v, p, M) system: spatial rates and time orders (coarse, CI).
 
 Every active coupling is on (zetaQ, betaQ, zeta2, beta2 with dmu; nu1, eta1, the euler2 energy),
-the sources are derived from the same UFL model the solver assembles (epimech.manufactured).
+the sources are derived from the same UFL model the solver assembles (epimech.analysis.manufactured).
 The fine versions are benchmarks/mms_convergence.py.
 """
 
@@ -12,7 +12,7 @@ import math
 import numpy as np
 import pytest
 
-from epimech import manufactured as mms
+from epimech.analysis import manufactured as mms
 
 pytestmark = pytest.mark.convergence
 
@@ -97,10 +97,10 @@ def test_sources_match_finite_differences_of_the_exact_fields():
     """b = -div sigma and S = dM/dt + (v.grad) M - f(M, L) against central differences of the exact
     v, M, p and of the model's stress evaluated pointwise: an independent check of the symbolic sources
     (nested ufl.diff through the elastic stress, the variables x_e and t_e)."""
-    from epimech.model import TissueModel
-    from epimech.parameters import DEFAULTS
-    from epimech.pointwise import PointwiseExpression
-    from epimech.tensors import direction, signal_tensor
+    from epimech.physics.model import TissueModel
+    from epimech.physics.parameters import DEFAULTS
+    from epimech.physics.pointwise import PointwiseExpression
+    from epimech.physics.tensors import direction, signal_tensor
 
     m = mms.MODEL
     values = {**DEFAULTS, **{k: v for k, v in m.items() if k in DEFAULTS}}

@@ -9,11 +9,11 @@ import pytest
 import ufl
 from scipy.special import ellipe
 
-from epimech.energy import perimeter_euler2, perimeter_exact, perimeter_isotropic
-from epimech.model import TissueModel
-from epimech.parameters import DEFAULTS
-from epimech.pointwise import PointwiseExpression
-from epimech.tensors import dev
+from epimech.physics.energy import perimeter_euler2, perimeter_exact, perimeter_isotropic
+from epimech.physics.model import TissueModel
+from epimech.physics.parameters import DEFAULTS
+from epimech.physics.pointwise import PointwiseExpression
+from epimech.physics.tensors import dev
 
 RNG = np.random.default_rng(20170101)
 
@@ -113,7 +113,7 @@ def test_2d_identity_eta2_term_vanishes():
 
 def test_shape_rate_of_uniform_stretch_is_reduced_equation():
     """M = M0 diag(e^c, e^-c), L = diag(lam, -lam): dc/dt = 2(1-nu1) lam - 2 Gamma(c) sinh(c) / eta1."""
-    from epimech.parameters import junction_strength
+    from epimech.physics.parameters import junction_strength
 
     p = dict(DEFAULTS)
     ev = model_evaluator("isotropic", incompressible=True)

@@ -8,8 +8,8 @@ from pathlib import Path
 
 import pytest
 
-from epimech.output import OutputError
-from epimech.scene import SceneError, load_scene, schema_markdown
+from epimech.run.output import OutputError
+from epimech.scene.schema import SceneError, load_scene, schema_markdown
 from geometry import GeometryError
 from runs import run_raw, stretch_scene
 
@@ -56,7 +56,7 @@ def test_missing_boundary_tag_is_named(tmp_path):
 def test_unknown_expression_name_is_named(tmp_path):
     raw = {"geometry": {"nx": 1, "ny": 1}, "time": {"t_end": 0.02},
            "boundary": [{"name": "left", "type": "velocity", "value": ["2 * z", 0.0]}]}
-    from epimech.expressions import ExpressionError
+    from epimech.scene.expressions import ExpressionError
     with pytest.raises(ExpressionError, match=r"boundary\[0\] \('left'\)\.value\[0\].*unknown name\(s\) \['z'\]"):
         run_raw(raw, tmp_path / "x")
 
@@ -83,7 +83,7 @@ def test_cli_reports_errors_without_traceback(tmp_path):
 
 def test_scene_docs_are_in_sync_with_schema():
     assert (ROOT / "docs" / "scene.md").read_text().strip() == schema_markdown().strip(), \
-        "regenerate with: python -m epimech.scene > docs/scene.md"
+        "regenerate with: python -m epimech.scene.schema > docs/scene.md"
 
 
 def test_demo_scenes_validate():
@@ -97,7 +97,7 @@ def test_diverging_newton_is_named_and_outputs_kept(tmp_path):
 
     import h5py
 
-    from epimech.simulation import SimulationError
+    from epimech.run.simulation import SimulationError
 
     raw = stretch_scene(nx=1, t_end=0.1)
     raw["solver"] = {"petsc_options": {"snes_max_it": 1}}
@@ -113,7 +113,7 @@ def test_diverging_newton_is_named_and_outputs_kept(tmp_path):
 
 
 def test_cutback_recovers_and_grows_back():
-    from epimech.stepping import FixedStepControl, StepFailure
+    from epimech.run.step_control import FixedStepControl, StepFailure
 
     c = FixedStepControl(0.1, 1.0, breakpoints=[0.25], max_cutbacks=2)
     assert c.propose(0.0) == 0.1

@@ -1,4 +1,4 @@
-"""Stability analysis (epimech.stability): closed forms derived in docs/stability.md vs the energy itself."""
+"""Stability analysis (epimech.analysis.stability): closed forms derived in docs/stability.md vs the energy itself."""
 
 from __future__ import annotations
 
@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 import ufl
 
-from epimech import stability as st
+from epimech.analysis import stability as st
 from epimech.cli import main as cli_main
-from epimech.energy import HEXAGON_FACTOR, energy_density_from_perimeter, perimeter_euler2, perimeter_exact, perimeter_isotropic
-from epimech.pointwise import PointwiseExpression
+from epimech.physics.energy import HEXAGON_FACTOR, energy_density_from_perimeter, perimeter_euler2, perimeter_exact, perimeter_isotropic
+from epimech.physics.pointwise import PointwiseExpression
 
 SQRT_PI = math.sqrt(math.pi)
 NAMED = [("isotropic", False), ("euler2", False), ("euler2", True), ("exact", False)]
@@ -168,7 +168,7 @@ def test_phase_diagram_grid_matches_closed_form(lands):
 # --- scene report and CLI --------------------------------------------------------------------------
 
 def model(**kw):
-    from epimech.scene import load_scene
+    from epimech.scene.schema import load_scene
     return load_scene(raw={}, overrides=[f"model.{k}={v}" for k, v in kw.items()])["model"]
 
 
@@ -223,9 +223,9 @@ def test_euler_perimeters_at_b_to_zero():
 @pytest.mark.parametrize("name", ["isotropic", "euler2", "exact"])
 def test_pressure_and_shear_stress_are_the_landscape_slopes(lands, name):
     """tr(sigma_e)/2 = df/dA (P = -df/dA, SI Eq. S11) and sigma_e : Theta / 2 = dF/dc, with sigma_e from stress.py."""
-    from epimech.energy import resolve_energy
-    from epimech.stress import elastic_stress
-    from epimech.tensors import shape_tensor
+    from epimech.physics.energy import resolve_energy
+    from epimech.physics.stress import elastic_stress
+    from epimech.physics.tensors import shape_tensor
 
     energy = resolve_energy(name)
     names = ("K", "A0", "gamma0", "kappa0")
@@ -249,8 +249,8 @@ def test_rearrangement_relaxation_ends_in_the_ground_state(g_sqrt_pi):
     c(t) must end at the ground state c* of Fig. 2d's parameters (A = 1, 2 pi kappa0 = 0.6)."""
     import scipy.integrate
 
-    from epimech.model import TissueModel
-    from epimech.tensors import shape_anisotropy, shape_tensor
+    from epimech.physics.model import TissueModel
+    from epimech.physics.tensors import shape_anisotropy, shape_tensor
 
     def build(x):
         m = TissueModel.from_values({"gamma0": 1.0, "kappa0": 1.0, "eta1": 1.0}, lambda n, v: x[n], energy="isotropic")
@@ -287,7 +287,7 @@ def test_analysis_is_rank_local_and_identical_on_every_rank():
 
 def test_shape_slope_is_junction_strength_times_sinh(lands):
     """dF/dc = Gamma(c) sinh c for the isotropic energy (Eq. 23's Gamma, parameters.junction_strength)."""
-    from epimech.parameters import junction_strength
+    from epimech.physics.parameters import junction_strength
 
     p = {"gamma0": -0.2, "kappa0": 0.07, "M0": 0.4}
     A = math.pi * p["M0"]

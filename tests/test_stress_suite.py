@@ -28,7 +28,7 @@ suite = load_suite()
 def test_thresholds_as_derived():
     """Shape: Gamma(0) = gamma0 / (2 sqrt M0) + 2 pi kappa0 = 0; area: dP/dA = 0 with P = -df/dA by
     finite differences of f(A) = K/2 (A - A0)^2 + gamma0 sqrt(pi A cosh c) + 2 pi kappa0 A cosh c."""
-    from epimech.parameters import junction_strength
+    from epimech.physics.parameters import junction_strength
 
     g = suite.shape_threshold()
     assert junction_strength(0.0, {"gamma0": g, "M0": suite.M0, "kappa0": suite.KAPPA0}) == pytest.approx(0, abs=1e-15)

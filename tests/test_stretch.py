@@ -7,8 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from epimech.parameters import DEFAULTS
-from epimech.reference import stretch_c
+from epimech.physics.parameters import DEFAULTS
+from epimech.analysis.closed_forms import stretch_c
 from runs import read_series, run_raw, stretch_scene
 
 
@@ -33,7 +33,7 @@ def test_stretch_relaxation_matches_reduced_equation(shared_tmp):
 
 def test_stretch_stress_difference(tmp_path):
     """sigma_xx - sigma_yy = 2 eta lam + 2 (1 - nu1) Gamma(c) sinh(c) (Eqs. 21-22 with sigma' parts)."""
-    from epimech.parameters import junction_strength
+    from epimech.physics.parameters import junction_strength
 
     out = tmp_path / "s"
     run_raw(stretch_scene(nx=2, dt=0.02, t_end=1.0, scheme="backward_euler"), out)  # sigma at t_{n+1}
@@ -90,7 +90,7 @@ def test_traction_creep_reaches_maxwell_steady_state(tmp_path):
     (dc/dt = 0 in Eq. 23 and sigma_xx = sigma0, sigma_yy = 0)."""
     from scipy.optimize import brentq
 
-    from epimech.parameters import junction_strength
+    from epimech.physics.parameters import junction_strength
 
     sigma0 = 1.0
     raw = {

@@ -10,9 +10,9 @@ import pytest
 from mpi4py import MPI
 
 from epimech.cli import main
-from epimech.runner import run_loaded
-from epimech.scene import load_scene
-from epimech.sweep import SweepError, load_sweep, parse_sweep, read_table, run_sweep
+from epimech.run.runner import run_loaded
+from epimech.scene.schema import load_scene
+from epimech.run.sweep import SweepError, load_sweep, parse_sweep, read_table, run_sweep
 
 SCENE = Path("demos/scenes/contraction_elongation.toml").resolve()
 comm = MPI.COMM_WORLD

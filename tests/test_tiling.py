@@ -7,10 +7,10 @@ import math
 import numpy as np
 import pytest
 
-from epimech.coarse_graining import MacroscopicStress, aspect_ratio, cell_geometry, microscopic_stress, shape_tensor
-from epimech.tiling import PolygonTiling, TilingError
-from epimech.vertex_model import VertexParameters
-from epimech.voronoi import hexagonal_tiling, lloyd_voronoi
+from epimech.vertex.coarse_graining import MacroscopicStress, aspect_ratio, cell_geometry, microscopic_stress, shape_tensor
+from epimech.vertex.tiling import PolygonTiling, TilingError
+from epimech.vertex.vertex_model import VertexParameters
+from epimech.vertex.voronoi import hexagonal_tiling, lloyd_voronoi
 
 C_H = math.sqrt(2.0 * math.sqrt(3.0) / math.pi)  # perimeter of a hexagon / of a circle of the same area
 

@@ -8,11 +8,11 @@ import numpy as np
 import pytest
 from scipy.optimize import brentq
 
-from epimech.coarse_graining import MacroscopicStress, compare_stress, microscopic_stress
-from epimech.relaxation import Enthalpy, TanglingError, load, relax
-from epimech.vertex_model import VertexEnergy, VertexParameters
-from epimech.voronoi import hexagonal_tiling, lloyd_voronoi
-from epimech.vertex_validation import gamma_grid
+from epimech.vertex.coarse_graining import MacroscopicStress, compare_stress, microscopic_stress
+from epimech.vertex.relaxation import Enthalpy, TanglingError, load, relax
+from epimech.vertex.vertex_model import VertexEnergy, VertexParameters
+from epimech.vertex.voronoi import hexagonal_tiling, lloyd_voronoi
+from epimech.vertex.validation import gamma_grid
 
 PARAMS = VertexParameters(K=10.0, A0=1.0, gamma0=0.3, kappa0=0.4)
 
@@ -176,7 +176,7 @@ def test_demo_quick_run_writes_figure_and_data(tmp_path):
 
 def test_free_patch_relaxes_to_zero_mean_stress():
     """A force-free patch (no box) at equilibrium has zero Batchelor stress, boundary edges counted once."""
-    from epimech.tiling import PolygonTiling
+    from epimech.vertex.tiling import PolygonTiling
 
     v = np.array([[0, 0], [1, 0], [2, 0], [2, 1], [1, 1], [0, 1]], dtype=float)
     t = PolygonTiling.from_faces(v, [[0, 1, 4, 5], [1, 2, 3, 4]])

@@ -24,8 +24,8 @@ RUN = """
 import sys
 from pathlib import Path
 from mpi4py import MPI
-from epimech.scene import load_scene
-from epimech.simulation import Simulation
+from epimech.scene.schema import load_scene
+from epimech.run.simulation import Simulation
 sim = Simulation(load_scene(sys.argv[1], sys.argv[3:]), MPI.COMM_WORLD)
 sim.run(Path(sys.argv[2]), progress=False)
 """

@@ -12,8 +12,8 @@ def run_reporting(action: Callable[[], Path], done: str) -> int:
     :class:`~epimech.errors.EpimechError` it raised as one line on stderr (exit status 2)."""
     from mpi4py import MPI
 
-    from ..checkpoint import RunInterrupted
-    from ..errors import EpimechError
+    from epimech.run.checkpoint import RunInterrupted
+    from epimech.errors import EpimechError
 
     comm = MPI.COMM_WORLD
     try:

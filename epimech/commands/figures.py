@@ -20,7 +20,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from .. import figures as fg
+    from epimech.gallery import figures as fg
 
     try:
         demos = fg.select(args.only)

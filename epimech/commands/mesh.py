@@ -27,8 +27,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     from mpi4py import MPI
 
-    from ..errors import EpimechError
-    from ..scene import load_scene
+    from epimech.errors import EpimechError
+    from epimech.scene.schema import load_scene
 
     comm = MPI.COMM_WORLD
     try:
@@ -51,12 +51,12 @@ def run(args: argparse.Namespace) -> int:
 
 def write_mesh_preview(scene, out: Path, comm) -> dict:
     """Build the scene's domain and write mesh.xdmf, tags.json and mesh.png into ``out`` (collective)."""
-    from .. import _dolfinx  # noqa: F401
+    from epimech import _dolfinx  # noqa: F401
     import dolfinx
 
     from geometry import build_domain
 
-    from ..plotting import plot_domain, tag_summary
+    from epimech.plotting import plot_domain, tag_summary
 
     base = scene.path.parent if scene.path is not None else Path.cwd()
     domain = build_domain(scene["geometry"], comm, base_dir=base)

@@ -10,7 +10,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from . import run_reporting
+from epimech.commands import run_reporting
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -30,8 +30,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     from mpi4py import MPI
 
-    from ..errors import EpimechError
-    from ..runner import restart_run, run_scene
+    from epimech.errors import EpimechError
+    from epimech.run.runner import restart_run, run_scene
 
     comm = MPI.COMM_WORLD
 

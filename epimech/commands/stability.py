@@ -15,7 +15,7 @@ from pathlib import Path
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
-    from ..stability import NEAR_DEFAULT
+    from epimech.analysis.stability import NEAR_DEFAULT
 
     p = sub.add_parser("stability", help="which stability regime a scene's parameters fall in",
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -58,9 +58,9 @@ def format_report(rep, source: str) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..errors import EpimechError
-    from ..scene import load_scene
-    from ..stability import analyse
+    from epimech.errors import EpimechError
+    from epimech.scene.schema import load_scene
+    from epimech.analysis.stability import analyse
 
     try:
         if args.near < 0:
@@ -74,7 +74,7 @@ def run(args: argparse.Namespace) -> int:
     if args.overrides:
         source += " with " + " ".join(f"--set {o}" for o in args.overrides)
     if args.json:
-        from ..output import jsonable
+        from epimech.run.output import jsonable
 
         print(json.dumps(jsonable({"scene": source, **rep.as_dict()}), indent=2))
     else:

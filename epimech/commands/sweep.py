@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from . import run_reporting
+from epimech.commands import run_reporting
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -21,8 +21,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     from mpi4py import MPI
 
-    from ..output import default_directory
-    from ..sweep import load_sweep, run_sweep
+    from epimech.run.output import default_directory
+    from epimech.run.sweep import load_sweep, run_sweep
 
     def action() -> Path:
         comm = MPI.COMM_WORLD

@@ -1,0 +1,1 @@
+"""Analysis: stability of the energy, closed-form solutions, manufactured solutions."""

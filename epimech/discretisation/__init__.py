@@ -1,0 +1,1 @@
+"""Discretisation layer: spaces, frames, time schemes, the step residual and its solver."""

@@ -1,0 +1,190 @@
+"""Boundary conditions on named boundaries: velocity (Dirichlet, per component), anchored (v = 0),
+traction, free.
+
+Velocity data and tractions (force per current length) are expressions of (x, y, t) (a velocity
+component may also be a Python callable ``(x, t) -> UFL``, for verification) evaluated at
+the scheme's evaluation time and configuration x_e (which depends on the unknown velocity in the
+Lagrangian frame: the velocity data are refreshed from the current iterate before each residual).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from epimech import _dolfinx  # noqa: F401
+import dolfinx
+import ufl
+
+from geometry import Domain
+
+from epimech.discretisation import jit
+from epimech.scene.expressions import to_ufl
+from epimech.physics.tensors import Expr
+
+
+@dataclass
+class VelocityData:
+    """One Dirichlet component: the function holding its values and how to refresh them."""
+
+    bc: dolfinx.fem.DirichletBC
+    g: dolfinx.fem.Function
+    expr: dolfinx.fem.Expression | None  # None: a constant number, set once
+    cells: np.ndarray | None = None  # the cells next to the boundary (g is only read there)
+    dofs: tuple[np.ndarray, np.ndarray] | None = None  # (mixed-space dofs, dofs of g) of the condition
+
+
+@dataclass
+class Boundaries:
+    dirichlet: list[VelocityData] = field(default_factory=list)
+    traction: list[tuple[int, Expr]] = field(default_factory=list)  # (facet tag, traction vector)
+    has_natural: bool = False  # a traction or free boundary exists (fixes the pressure level)
+
+    @property
+    def bcs(self) -> list[dolfinx.fem.DirichletBC]:
+        return [d.bc for d in self.dirichlet]
+
+    def update(self) -> None:
+        """Re-evaluate the Dirichlet data (time and predicted positions have changed)."""
+        for d in self.dirichlet:
+            if d.expr is not None:
+                d.g.interpolate(d.expr, cells0=d.cells)
+
+    def mismatch(self, w: dolfinx.fem.Function) -> float:
+        """max |g - v| / max(|g|, 1) over the constrained dofs (0 when w satisfies every condition;
+        collective)."""
+        local = np.zeros(2)
+        arr = w.x.array
+        for d in self.dirichlet:
+            if len(d.dofs[0]):
+                g = d.g.x.array[d.dofs[1]]
+                local = np.maximum(local, [np.max(np.abs(g - arr[d.dofs[0]])), np.max(np.abs(g))])
+        glob = np.empty(2)
+        w.function_space.mesh.comm.Allreduce(local, glob, op=_max_op())
+        return float(glob[0] / max(glob[1], 1.0))
+
+    def solve_fixed_point(self, w: dolfinx.fem.Function, rtol: float = 1e-14, max_it: int = 60) -> int:
+        """Make the data g a fixed point v_b = g(x_e(v), t_e) at the constrained dofs, other dofs as in w.
+
+        In the Lagrangian frame x_e = x_n + bv dt v depends on v, and the Jacobian's identity rows do
+        not see that: Newton would then converge only linearly, at the rate bv dt |dg/dx|. The
+        constrained values enter x_e at their own nodes, so iterating v_b <- g(x_e(v_b)) on the
+        boundary alone (cheap: boundary cells) converges at that rate to round-off, and Newton stays
+        quadratic. ``w`` is left as it was; returns the iterations (a diverging iteration, for
+        bv dt |dg/dx| >= 1, stops and keeps the plain refresh).
+        """
+        moving = [d for d in self.dirichlet if d.expr is not None]
+        if not moving:
+            return 0
+        comm = w.function_space.mesh.comm
+        arr = w.x.array
+        saved = [arr[d.dofs[0]].copy() for d in moving]
+        last = np.inf
+        it = 0
+        try:
+            for it in range(1, max_it + 1):
+                self.update()
+                change = scale = 0.0
+                for d in moving:
+                    new = d.g.x.array[d.dofs[1]]
+                    if len(new):
+                        change = max(change, float(np.max(np.abs(new - arr[d.dofs[0]]))))
+                        scale = max(scale, float(np.max(np.abs(new))))
+                    arr[d.dofs[0]] = new
+                glob = np.empty(2)
+                comm.Allreduce(np.array([change, scale]), glob, op=_max_op())
+                change, scale = glob
+                if change <= rtol * scale or change == 0.0:
+                    break
+                if change >= last:  # not contracting: keep the first refresh
+                    for d, old in zip(moving, saved):
+                        arr[d.dofs[0]] = old
+                    self.update()
+                    break
+                last = change
+        finally:
+            for d, old in zip(moving, saved):
+                arr[d.dofs[0]] = old
+        return it
+
+
+def namespace(x: Expr, t: Expr, constants: Mapping[str, Any]) -> dict[str, Any]:
+    """Names available to boundary expressions."""
+    return {"x": x[0], "y": x[1], "t": t, **constants}
+
+
+def build_boundaries(domain: Domain, W: dolfinx.fem.FunctionSpace, iv: int, entries: list[dict[str, Any]],
+                     x: Expr, t: Expr, constants: Mapping[str, Any]) -> Boundaries:
+    """Dirichlet conditions and traction terms for the velocity block ``W.sub(iv)``."""
+    mesh = domain.mesh
+    fdim = mesh.topology.dim - 1
+    mesh.topology.create_connectivity(fdim, mesh.topology.dim)
+    out = Boundaries()
+    named = set()
+    for i, b in enumerate(entries):
+        name = b["name"]
+        tag = domain.boundary_id(name)
+        named.add(name)
+        where = f"boundary[{i}] ('{name}')"
+        if b["type"] == "free":
+            out.has_natural = True
+            continue
+        if b["type"] == "traction":
+            ns = namespace(x, t, constants)
+            out.traction.append((tag, ufl.as_vector([to_ufl(c, ns, f"{where}.value[{j}]")
+                                                     for j, c in enumerate(b["value"])])))
+            out.has_natural = True
+            continue
+        facets = domain.boundary_facets(name)
+        cells = dolfinx.mesh.compute_incident_entities(mesh.topology, facets, fdim, fdim + 1)
+        ns = namespace(x, t, constants)
+        value = [0.0, 0.0] if b["type"] == "anchored" else b["value"]
+        for j, comp in enumerate(value):
+            if comp == "free":
+                out.has_natural = True
+                continue
+            sub = W.sub(iv).sub(j)
+            Vj, _ = sub.collapse()
+            g = dolfinx.fem.Function(Vj)
+            e = None
+            if callable(comp):
+                value = comp(x, t)
+            else:
+                value = comp if isinstance(comp, (int, float)) else to_ufl(comp, ns, f"{where}.value[{j}]")
+            if isinstance(value, (int, float)) or ufl.domain.extract_unique_domain(value) is None:
+                g.x.array[:] = float(value)  # a number, or an expression of numbers only ("-3", "2 * pi")
+            else:
+                e = jit.expression(value, Vj.element.interpolation_points)
+            dofs = dolfinx.fem.locate_dofs_topological((sub, Vj), fdim, facets)
+            out.dirichlet.append(VelocityData(dolfinx.fem.dirichletbc(g, dofs, sub), g, e, cells,
+                                              (np.asarray(dofs[0]), np.asarray(dofs[1]))))
+    all_ids = set(domain.boundaries)
+    if all_ids - named:
+        out.has_natural = True  # unnamed boundaries are traction-free
+    return out
+
+
+def pressure_pin(W: dolfinx.fem.FunctionSpace, ip: int) -> dolfinx.fem.DirichletBC:
+    """p = 0 at one dof (the pressure level is otherwise free when no boundary is natural).
+
+    The dof is the pressure node with the lexicographically smallest (x, y) over all ranks: a node of
+    the mesh whatever its shape (the corner of the bounding box need not be one).
+    """
+    sub = W.sub(ip)
+    Vp, _ = sub.collapse()
+    nloc = Vp.dofmap.index_map.size_local
+    xs = Vp.tabulate_dof_coordinates()[:nloc, :2]
+    local = tuple(map(float, xs[np.lexsort((xs[:, 1], xs[:, 0]))[0]])) if nloc else (np.inf, np.inf)
+    gx0 = min(W.mesh.comm.allgather(local))
+    dofs = dolfinx.fem.locate_dofs_geometrical(
+        (sub, Vp), lambda x: np.isclose(x[0], gx0[0], rtol=0, atol=1e-13) & np.isclose(x[1], gx0[1], rtol=0, atol=1e-13))
+    zero = dolfinx.fem.Function(Vp)
+    return dolfinx.fem.dirichletbc(zero, dofs, sub)
+
+
+def _max_op():
+    from mpi4py import MPI
+    return MPI.MAX

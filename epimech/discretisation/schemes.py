@@ -1,0 +1,105 @@
+"""Implicit time schemes as coefficient sets, so that switching scheme or dt never recompiles a form.
+
+One step from t_n to t_n + dt solves, for M1 = M(t_n + dt) and the step velocity v,
+
+    (a1 M1 + a0 M0 + am Mm) / dt = f(M_e, L),  M_e = theta M1 + (1 - theta) M0,
+
+where f is the right-hand side of Eq. 2 and L the velocity gradient on the configuration
+x_e = x_n + dx_e at time t_n + theta dt. In the Lagrangian frame the material points move by
+
+    dx_e = bv dt v + bd d,  dx_step = gv dt v + gd d,   d = x_n - x_{n-1}.
+
+| scheme | a1, a0, am | theta | bv, bd | gv, gd |
+|---|---|---|---|---|
+| backward Euler | 1, -1, 0 | 1 | 1, 0 | 1, 0 |
+| implicit midpoint | 1, -1, 0 | 1/2 | 1/2, 0 | 1, 0 |
+| BDF2 (step ratio w) | (1+2w)/(1+w), -(1+w), w^2/(1+w) | 1 | 1/a1, am/a1 | 1/a1, am/a1 |
+
+The implicit midpoint rule keeps every quadratic invariant of the ODE; det M of a 2x2 tensor is
+one, so det M is conserved to round-off where tr(L - D_r) = 0 (incompressible flow).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from epimech import _dolfinx  # noqa: F401
+import dolfinx
+
+SCHEMES = ("midpoint", "bdf2", "backward_euler")
+ORDER = {"midpoint": 2, "bdf2": 2, "backward_euler": 1}
+
+
+@dataclass(frozen=True)
+class Weights:
+    a1: float
+    a0: float
+    am: float
+    theta: float
+    bv: float
+    bd: float
+    gv: float
+    gd: float
+
+
+#: Variable-step BDF2 is zero-stable only for step ratios dt/dt_prev < 1 + sqrt(2) (the parasitic root
+#: w^2/(1 + 2w) of its recursion exceeds 1 beyond); a larger ratio (e.g. the step after one clipped to
+#: a loading breakpoint) takes a backward-Euler step instead.
+BDF2_MAX_RATIO = 1.0 + 2.0**0.5 - 1e-6
+
+
+def weights(scheme: str, dt: float, dt_prev: float | None) -> Weights:
+    """Coefficients of one step; BDF2 starts with a backward-Euler step (``dt_prev`` None), and takes one
+    where the step ratio would make it unstable (:data:`BDF2_MAX_RATIO`)."""
+    if scheme == "backward_euler" or (scheme == "bdf2" and (dt_prev is None or dt > BDF2_MAX_RATIO * dt_prev)):
+        return Weights(1.0, -1.0, 0.0, 1.0, 1.0, 0.0, 1.0, 0.0)
+    if scheme == "midpoint":
+        return Weights(1.0, -1.0, 0.0, 0.5, 0.5, 0.0, 1.0, 0.0)
+    if scheme == "bdf2":
+        w = dt / dt_prev
+        a1, a0, am = (1 + 2 * w) / (1 + w), -(1 + w), w * w / (1 + w)
+        return Weights(a1, a0, am, 1.0, 1.0 / a1, am / a1, 1.0 / a1, am / a1)
+    raise ValueError(f"time.scheme = {scheme!r}: expected one of {SCHEMES}")
+
+
+def step_rate(w, M1, M0, Mm, dt):
+    """The scheme's discrete rate (a1 M1 + a0 M0 + am Mm) / dt; ``w`` holds a1, a0, am (numbers or UFL)."""
+    return (w.a1 * M1 + w.a0 * M0 + w.am * Mm) / dt
+
+
+def evaluation_state(w, M1, M0):
+    """M_e = theta M1 + (1 - theta) M0, where the scheme evaluates the right-hand side."""
+    return w.theta * M1 + (1.0 - w.theta) * M0
+
+
+class SchemeConstants:
+    """The scheme's coefficients, dt and t_n as DOLFINx Constants on a mesh."""
+
+    names = ("a1", "a0", "am", "theta", "bv", "bd", "gv", "gd")
+
+    def __init__(self, mesh: dolfinx.mesh.Mesh, scheme: str) -> None:
+        if scheme not in SCHEMES:
+            raise ValueError(f"time.scheme = {scheme!r}: expected one of {SCHEMES}")
+        self.scheme = scheme
+        self.dt = dolfinx.fem.Constant(mesh, 0.0)
+        self.t = dolfinx.fem.Constant(mesh, 0.0)  # t_n, start of the step
+        for n in self.names:
+            setattr(self, n, dolfinx.fem.Constant(mesh, 0.0))
+
+    def set(self, t: float, dt: float, dt_prev: float | None) -> Weights:
+        w = weights(self.scheme, dt, dt_prev)
+        self.t.value = t
+        self.dt.value = dt
+        for n in self.names:
+            getattr(self, n).value = getattr(w, n)
+        return w
+
+    @property
+    def t_eval(self):
+        """t_n + theta dt (UFL), the time at which f and the loads are evaluated."""
+        return self.t + self.theta * self.dt
+
+    def current(self) -> Weights:
+        return Weights(*(float(np.asarray(getattr(self, n).value)) for n in self.names))

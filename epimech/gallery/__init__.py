@@ -1,0 +1,1 @@
+"""The figure gallery: which demo reproduces which paper figure, and the runner."""

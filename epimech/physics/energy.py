@@ -1,0 +1,143 @@
+"""Coarse-grained vertex-model energy density F(M) (paper Eqs. 5-7, SI Sec. 1.2).
+
+Every function here is a pure UFL function of the shape tensor ``M`` and of a coefficient
+mapping ``c`` (name -> UFL scalar; an absent name is an inactive term, see
+:mod:`epimech.discretisation.coefficients`). Nothing here knows about meshes or function spaces.
+"""
+
+from __future__ import annotations
+
+import functools
+import importlib
+import math
+from collections.abc import Callable, Mapping
+
+import ufl
+
+from epimech.physics.tensors import Expr
+
+Coeffs = Mapping[str, Expr]
+Perimeter = Callable[[Expr], Expr]
+EnergyDensity = Callable[[Expr, Coeffs], Expr]
+
+#: Ratio of the perimeters of a regular hexagon and a circle of equal area, sqrt(2 sqrt 3 / pi).
+HEXAGON_FACTOR = math.sqrt(2.0 * math.sqrt(3.0) / math.pi)
+
+#: AGM iterations of :func:`perimeter_exact`; 7 reach round-off for axis ratios up to ~1e3.
+AGM_ITERATIONS = 7
+
+
+def perimeter_isotropic(M: Expr) -> Expr:
+    """Zero-order Euler perimeter L = pi sqrt(2 tr M) (the prefactor of Eq. 6, used in Eq. 7)."""
+    return math.pi * ufl.sqrt(2.0 * ufl.tr(M))
+
+
+def euler_h2(M: Expr) -> Expr:
+    """h^2 = ((a^2 - b^2)/(a^2 + b^2))^2 = 1 - 4 det M / (tr M)^2 (Eq. 6)."""
+    return 1.0 - 4.0 * ufl.det(M) / ufl.tr(M) ** 2
+
+
+def perimeter_euler2(M: Expr, hexagon_factor: bool = False) -> Expr:
+    """Second-order Euler perimeter L = c_h pi sqrt(2 tr M) (1 - h^2/16) (SI Sec. 1.2).
+
+    ``hexagon_factor`` multiplies by c_h = sqrt(2 sqrt(3)/pi), as the paper does for its CVM comparison.
+    """
+    L = perimeter_isotropic(M) * (1.0 - euler_h2(M) / 16.0)
+    return HEXAGON_FACTOR * L if hexagon_factor else L
+
+
+def perimeter_exact(M: Expr, iterations: int = AGM_ITERATIONS) -> Expr:
+    """Exact ellipse perimeter by the arithmetic-geometric mean (Gauss), written to be smooth at a = b.
+
+    With semi-axes a >= b (a^2, b^2 the eigenvalues of M),
+    ``L = 2 pi / AGM(a, b) * [a^2 - sum_{n>=0} 2^(n-1) c_n^2]``, c_0^2 = a^2 - b^2,
+    c_{n+1} = (a_n - b_n)/2. The n = 0 part gives a^2 - c_0^2/2 = tr M / 2, and after one AGM step
+    everything is a smooth function of tr M and det M: a_1 = sqrt(tr M + 2 sqrt(det M))/2,
+    b_1 = det(M)^(1/4), c_1^2 = (tr M - 2 sqrt(det M))/4. So no eigenvalue (whose derivative is
+    singular at isotropy) is ever formed, and ufl.diff gives the exact stress at c = 0 too.
+    """
+    trM = ufl.tr(M)
+    sdet = ufl.sqrt(ufl.det(M))
+    a = 0.5 * ufl.sqrt(trM + 2.0 * sdet)  # a_1
+    b = ufl.sqrt(sdet)  # b_1
+    total = 0.5 * trM - 0.25 * (trM - 2.0 * sdet)  # a^2 - c_0^2/2 - c_1^2
+    weight = 1.0
+    for _ in range(iterations):
+        cn = 0.5 * (a - b)  # c_{n+1}
+        a, b = 0.5 * (a + b), ufl.sqrt(a * b)
+        weight *= 2.0  # 2^n
+        total -= weight * cn * cn
+    return 2.0 * math.pi * total / a
+
+
+def _perimeter_terms(L: Expr, c: Coeffs) -> Expr:
+    """gamma0 L / 2 + kappa0 L^2 / 2: junction tension shared by two cells, perimeter contractility (Eq. 5)."""
+    terms = []
+    if c.get("gamma0") is not None:
+        terms.append(0.5 * c["gamma0"] * L)
+    if c.get("kappa0") is not None:
+        terms.append(0.5 * c["kappa0"] * L * L)
+    return sum(terms[1:], terms[0]) if terms else ufl.as_ufl(0.0)
+
+
+def cell_area(M: Expr) -> Expr:
+    """A = pi |M|^(1/2)."""
+    return math.pi * ufl.sqrt(ufl.det(M))
+
+
+def energy_density_from_perimeter(M: Expr, c: Coeffs, perimeter: Perimeter) -> Expr:
+    """F = [K/2 (A - A0)^2 + gamma0 L/2 + kappa0 L^2/2] / A, A = pi |M|^(1/2) (Eq. 5).
+
+    The area term is present only where ``c`` holds K (the compressible model; in the
+    incompressible one it is a pure pressure and is absorbed into p).
+    """
+    A = cell_area(M)
+    per_cell = _perimeter_terms(perimeter(M), c)
+    if c.get("K") is not None:
+        per_cell = per_cell + 0.5 * c["K"] * (A - c["A0"]) ** 2
+    return per_cell / A
+
+
+def energy_isotropic(M: Expr, c: Coeffs) -> Expr:
+    """Eq. 7: zero-order Euler perimeter."""
+    return energy_density_from_perimeter(M, c, perimeter_isotropic)
+
+
+def energy_euler2(M: Expr, c: Coeffs, hexagon_factor: bool = False) -> Expr:
+    """Second-order Euler perimeter, optionally with the hexagon factor c_h (SI Sec. 1.2)."""
+    return energy_density_from_perimeter(M, c, lambda m: perimeter_euler2(m, hexagon_factor))
+
+
+def energy_exact(M: Expr, c: Coeffs) -> Expr:
+    """Eq. 5 with the exact ellipse perimeter (Eq. 6)."""
+    return energy_density_from_perimeter(M, c, perimeter_exact)
+
+
+ENERGIES: dict[str, EnergyDensity] = {
+    "isotropic": energy_isotropic,
+    "euler2": energy_euler2,
+    "exact": energy_exact,
+}
+
+
+def resolve_energy(spec: str | EnergyDensity, hexagon_factor: bool = False) -> EnergyDensity:
+    """An energy F(M, c) by name (``isotropic``, ``euler2``, ``exact``), ``"module:function"`` or callable.
+
+    ``hexagon_factor`` applies to ``euler2`` only (the paper's CVM comparison, SI Sec. 1.2).
+    """
+    if callable(spec):
+        return spec
+    if spec == "euler2":
+        return functools.partial(energy_euler2, hexagon_factor=hexagon_factor)
+    if spec in ENERGIES:
+        return ENERGIES[spec]
+    if isinstance(spec, str) and ":" in spec:
+        mod, _, fn = spec.partition(":")
+        try:
+            f = getattr(importlib.import_module(mod), fn)
+        except (ImportError, AttributeError) as e:
+            raise ValueError(f"model.energy = {spec!r}: cannot import {fn!r} from {mod!r} ({e})") from e
+        if not callable(f):
+            raise ValueError(f"model.energy = {spec!r} is not callable")
+        return f
+    raise ValueError(f"model.energy = {spec!r}: expected one of {sorted(ENERGIES)} or 'module:function'")

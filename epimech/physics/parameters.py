@@ -1,0 +1,126 @@
+"""Model parameters: names, meaning, defaults and the physical constraints they must satisfy.
+
+Defaults are the paper's Fig. 3 values in the reduced units used throughout epimech:
+the cell area is 1 (M0 = 1/pi), the stress unit makes Gamma(0) = gamma0 / (2 sqrt(M0)) + 2 pi kappa0
+= 0.1 + 0.4 = 0.5, and eta1 = 1 so that the rearrangement time tau_r = eta1 / (2 Gamma(0)) = 1.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from typing import Any
+
+from epimech.errors import EpimechError
+
+
+class ParameterError(EpimechError, ValueError):
+    """A parameter value that is not physical or not understood; the message names it."""
+
+
+@dataclass(frozen=True)
+class Parameter:
+    name: str
+    default: float
+    doc: str
+    check: Callable[[float], bool] | None = None
+    requirement: str = ""
+
+
+def _nonneg(x: float) -> bool:
+    return x >= 0.0
+
+
+def _pos(x: float) -> bool:
+    return x > 0.0
+
+
+def _pos_or_inf(x: float) -> bool:
+    return x > 0.0  # math.inf allowed: removes the term
+
+
+def _finite(x: float) -> bool:
+    return math.isfinite(x)
+
+
+M0_DEFAULT = 1.0 / math.pi
+
+#: Every scalar coefficient of the model (paper Eqs. 3, 6, 15, 16, 24, 25), in the order of the docs.
+PARAMETERS: tuple[Parameter, ...] = (
+    Parameter("K", 10.0, "area elasticity modulus K (Eq. 3); compressible model only", _nonneg, ">= 0"),
+    Parameter("A0", 1.0, "preferred cell area A0 (Eq. 3)", _pos, "> 0"),
+    Parameter("gamma0", 0.2 * math.sqrt(M0_DEFAULT), "junction line tension gamma0 (Eq. 3); may be negative", _finite, "finite"),
+    Parameter("kappa0", 0.4 / (2.0 * math.pi), "perimeter contractility kappa0 (Eq. 3)", _nonneg, ">= 0"),
+    Parameter("M0", M0_DEFAULT, "initial isotropic shape M = M0 I (cell area pi M0)", _pos, "> 0"),
+    Parameter("eta", 5.0, "shear viscosity eta (Eq. 15)", _nonneg, ">= 0 (Onsager)"),
+    Parameter("eta_bulk", 0.0, "bulk viscosity eta' (Eq. 15); compressible model only", _nonneg, ">= 0 (Onsager)"),
+    Parameter("mu", 0.0, "anisotropic viscosity mu (Eq. 15)", _finite, "finite"),
+    Parameter("mu1", 0.0, "anisotropic viscosity mu' (Eq. 15)", _finite, "finite"),
+    Parameter("mu2", 0.0, "anisotropic viscosity mu'' (Eq. 15)", _finite, "finite"),
+    Parameter("nu1", 0.1, "flow-rearrangement coupling nu1 (Eqs. 15-16)", _finite, "finite"),
+    Parameter("nu2", 0.0, "flow-rearrangement coupling nu2 (Eqs. 15-16)", _finite, "finite"),
+    Parameter("nu3", 0.0, "flow-rearrangement coupling nu3 (Eqs. 15-16)", _finite, "finite"),
+    Parameter("eta1", 1.0, "rearrangement viscosity eta1 (Eq. 16); inf removes the term", _pos_or_inf, "> 0 (inf allowed)"),
+    Parameter("eta2", math.inf, "rearrangement viscosity eta2 (Eq. 16); inf removes the term", lambda x: x != 0.0, "non-zero (inf allowed)"),
+    Parameter("zeta1", 0.0, "isotropic active stress zeta1 (Eq. 15)", _finite, "finite"),
+    Parameter("zeta2", 0.0, "shape-aligned active stress zeta2 (Eq. 15)", _finite, "finite"),
+    Parameter("beta2", 0.0, "shape-aligned active rearrangement beta2 (Eq. 16)", _finite, "finite"),
+    Parameter("zetaQ", 0.0, "signal-oriented active stress zetaQ (Eq. 24)", _finite, "finite"),
+    Parameter("betaQ", 0.0, "signal-oriented active rearrangement betaQ (Eq. 25)", _finite, "finite"),
+    Parameter("xi", 0.0, "substrate friction xi: external force f_ex = -xi v in the force balance (Eq. 17)", _nonneg, ">= 0"),
+    Parameter("dmu", 0.0, "chemical potential difference Delta mu driving all active terms", _finite, "finite"),
+)
+
+PARAMETER_NAMES: tuple[str, ...] = tuple(p.name for p in PARAMETERS)
+DEFAULTS: dict[str, float] = {p.name: p.default for p in PARAMETERS}
+_BY_NAME: dict[str, Parameter] = {p.name: p for p in PARAMETERS}
+
+#: Viscosities that enter through their inverse: inf (or absent) removes the term.
+INVERSE_COEFFICIENTS = ("eta1", "eta2")
+
+#: Active coefficients; each term is (coefficient * dmu).
+ACTIVE_COEFFICIENTS = ("zeta1", "zeta2", "beta2", "zetaQ", "betaQ")
+
+
+def check_parameter(name: str, value: Any, where: str = "model") -> float:
+    """Return ``value`` as float, or raise :class:`ParameterError` naming ``where.name``."""
+    if name not in _BY_NAME:
+        raise ParameterError(f"unknown parameter '{where}.{name}'")
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ParameterError(f"'{where}.{name}' must be a number, got {value!r}")
+    x = float(value)
+    if math.isnan(x):
+        raise ParameterError(f"'{where}.{name}' is NaN")
+    p = _BY_NAME[name]
+    if p.check is not None and not p.check(x):
+        raise ParameterError(f"'{where}.{name}' = {x!r} is not physical: {p.doc} must be {p.requirement}")
+    return x
+
+
+def is_active(name: str, value: float) -> bool:
+    """Whether a scalar coefficient contributes a term (0, or inf for inverse viscosities, does not)."""
+    if name in INVERSE_COEFFICIENTS:
+        return math.isfinite(value)
+    return value != 0.0
+
+
+def resolved(values: Mapping[str, Any]) -> dict[str, float]:
+    """Defaults overridden by ``values``, each checked."""
+    out = dict(DEFAULTS)
+    for k, v in values.items():
+        out[k] = check_parameter(k, v)
+    return out
+
+
+def junction_strength(c: float, p: Mapping[str, float]) -> float:
+    """Gamma(c) = gamma0 / (2 sqrt(M0 cosh c)) + 2 pi kappa0 (Eq. 23 as derived; printed ambiguously).
+
+    sigma_e' = Gamma(c) sinh(c) Theta for the isotropic energy (Eq. 8 with M = M0 e^{c Theta}).
+    """
+    return p["gamma0"] / (2.0 * math.sqrt(p["M0"] * math.cosh(c))) + 2.0 * math.pi * p["kappa0"]
+
+
+def relaxation_time(p: Mapping[str, float]) -> float:
+    """tau_r = eta1 / (2 Gamma(0)) (Eq. 23 linearised about c = 0)."""
+    return p["eta1"] / (2.0 * junction_strength(0.0, p))

@@ -1,0 +1,1 @@
+"""Run layer: the shared time loop, the 2D and uniform runs, step control, checkpoints, output, sweeps."""

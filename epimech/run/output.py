@@ -1,0 +1,264 @@
+"""The output contract of a run directory (documented in the README):
+
+- ``run.json``: resolved scene, versions, ranks, dofs, steps, timings, Newton iterations;
+- ``series.h5``: one row per step of area averages (datasets ``t``, ``dt``, ``c``, ``theta``,
+  ``M`` (n,2,2), ``grad_v`` (n,2,2), ``sigma`` (n,2,2), ``newton_iterations``, ...), and per region
+  r of the mesh the group ``regions/<r>/`` (``area``, ``c``, ``theta``, ``elongation``, ``sigma``, ``Dr``);
+- ``fields.xdmf``: v, p, M, c, theta, sigma, D_r, T s_dot on the (moving) mesh, one file pair
+  ``fields/NNNNNN.xdmf/.h5`` per output (see :class:`FieldWriter`);
+- ``checkpoint/``: the state to resume from (``epimech run --restart``, :mod:`epimech.run.checkpoint`);
+- ``run.log``: the log of the run.
+
+Only rank 0 writes ``run.json``/``series.h5``; ``fields.xdmf`` is written collectively.
+An existing directory is never reused unless ``force`` is given.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import xml.etree.ElementTree as ET
+import shutil
+import time
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import h5py
+import numpy as np
+
+from epimech import _dolfinx  # noqa: F401
+import dolfinx
+from mpi4py import MPI
+
+from epimech.errors import EpimechError
+
+
+class OutputError(EpimechError, RuntimeError):
+    """The output directory cannot be used."""
+
+
+def prepare_directory(path: Path, comm: MPI.Comm, force: bool = False, marker: str = "run.json") -> Path:
+    """Create ``path``; refuse an existing one unless ``force`` (then it is emptied if it holds ``marker``)."""
+    err = None
+    if comm.rank == 0:
+        try:
+            if path.exists():
+                if not force:
+                    raise OutputError(f"output directory '{path}' already exists; choose another --out or "
+                                      "pass --force to overwrite it")
+                if not (path / marker).exists() and any(path.iterdir()):
+                    raise OutputError(f"'{path}' exists and does not look like an epimech output directory "
+                                      f"(no {marker}); refusing to empty it even with --force")
+                shutil.rmtree(path)
+            path.mkdir(parents=True)
+        except OutputError as e:
+            err = str(e)
+        except OSError as e:
+            err = f"cannot create output directory '{path}': {e}"
+    err = comm.bcast(err, root=0)
+    if err:
+        raise OutputError(err)
+    return path
+
+
+def default_directory(name: str) -> Path:
+    """results/<scene>-<YYYYmmdd-HHMMSS>: a fresh folder per run when --out is not given."""
+    return Path("results") / f"{name}-{time.strftime('%Y%m%d-%H%M%S')}"
+
+
+def _jsonable(x: Any) -> Any:
+    if isinstance(x, np.ndarray):
+        return _jsonable(x.tolist())
+    if isinstance(x, dict):
+        return {k: _jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_jsonable(v) for v in x]
+    if isinstance(x, float) and not np.isfinite(x):
+        return str(x)
+    if isinstance(x, (np.floating, np.integer, np.bool_)):
+        return x.item()
+    if isinstance(x, Path):
+        return str(x)
+    return x
+
+
+#: Public name: data made JSON-serialisable (arrays to lists, non-finite floats to strings).
+jsonable = _jsonable
+
+
+def write_json(path: Path, data: Mapping[str, Any], comm: MPI.Comm) -> None:
+    if comm.rank == 0:
+        tmp = path.with_suffix(".json.tmp")
+        tmp.write_text(json.dumps(_jsonable(dict(data)), indent=2, sort_keys=False) + "\n")
+        tmp.replace(path)
+
+
+class SeriesWriter:
+    """Append-only HDF5 table, one row per step; the file is closed after each write (kill-safe).
+
+    ``buffered``: rows are kept in memory and written by :meth:`close` (for runs whose steps take
+    microseconds, where opening the file per row would dominate). Otherwise rows are written at
+    most every ``flush_interval`` seconds (0: every row), and by :meth:`close`: a killed run loses
+    at most that much of its series (opening the file per row was 40 % of a small 2D run).
+    """
+
+    def __init__(self, path: Path, comm: MPI.Comm, attrs: Mapping[str, Any] | None = None,
+                 buffered: bool = False, flush_interval: float = 0.0) -> None:
+        self.path = path
+        self.comm = comm
+        self.created = False
+        self.attrs = dict(attrs or {})
+        self.buffered = buffered
+        self.flush_interval = flush_interval
+        self._last_write = -math.inf
+        self._rows: list[Mapping[str, Any]] = []
+
+    def resume(self, rows: int) -> None:
+        """Continue an existing table after its first ``rows`` rows (a restart drops the later ones)."""
+        err = None
+        if self.comm.rank == 0:
+            try:
+                with h5py.File(self.path, "a") as f:
+                    dsets: list[h5py.Dataset] = []
+                    f.visititems(lambda _, obj: dsets.append(obj) if isinstance(obj, h5py.Dataset) else None)
+                    n = min((d.shape[0] for d in dsets), default=0)
+                    if n < rows:
+                        raise OutputError(f"'{self.path}' has {n} rows, the checkpoint needs {rows}")
+                    for d in dsets:
+                        d.resize(rows, axis=0)
+            except OSError as e:
+                err = f"cannot continue '{self.path}': {e}"
+            except OutputError as e:
+                err = str(e)
+        err = self.comm.bcast(err, root=0)
+        if err:
+            raise OutputError(err)
+        self.created = True
+
+    def append(self, row: Mapping[str, Any]) -> None:
+        if self.comm.rank != 0:
+            return
+        self._rows.append(dict(row))
+        now = time.monotonic()
+        if not self.buffered and now - self._last_write >= self.flush_interval:
+            self._write(self._rows)
+            self._rows = []
+            self._last_write = now
+
+    def flush(self) -> None:
+        """Write the rows kept so far (before a checkpoint, which counts the rows on disk)."""
+        if self.comm.rank == 0 and self._rows:
+            self._write(self._rows)
+            self._rows = []
+            self._last_write = time.monotonic()
+
+    def close(self) -> None:
+        """Write the rows kept so far."""
+        self.flush()
+
+    def _write(self, rows: list[Mapping[str, Any]]) -> None:
+        row = rows[0]
+        # no HDF5 file lock: a reader that has series.h5 open (monitoring a run) must not crash the run
+        with h5py.File(self.path, "a", locking=False) as f:
+            if not self.created:
+                for k, v in self.attrs.items():
+                    f.attrs[k] = v
+                for k, v in row.items():
+                    a = np.asarray(v, dtype=np.int64 if isinstance(v, (int, np.integer)) else np.float64)
+                    f.create_dataset(k, shape=(0, *a.shape), maxshape=(None, *a.shape), dtype=a.dtype,
+                                     chunks=(64, *a.shape))
+                self.created = True
+            for k in row:
+                d = f[k]
+                n = d.shape[0]
+                d.resize(n + len(rows), axis=0)
+                d[n:] = np.asarray([r[k] for r in rows], dtype=d.dtype)
+
+
+ET.register_namespace("xi", "https://www.w3.org/2001/XInclude")  # keep DOLFINx's xi:include prefix
+
+
+class FieldWriter:
+    """XDMF output on a moving mesh that survives a killed run.
+
+    Each output (the current mesh and the fields on it) is its own XDMF/HDF5 pair
+    ``fields/NNNNNN.xdmf`` + ``.h5``, closed as soon as it is written: a killed run cannot leave an
+    HDF5 file open (an HDF5 file open at SIGKILL is unreadable, earlier steps included).
+    ``fields.xdmf`` collects them as one temporal series for ParaView; rank 0 rewrites it
+    atomically after each output. ``start`` > 0 continues a run (restart): outputs numbered
+    ``start`` and above (written after the checkpoint) are removed first.
+    """
+
+    def __init__(self, path: Path, mesh: dolfinx.mesh.Mesh, start: int = 0) -> None:
+        self.mesh = mesh
+        self.path = path
+        self.dir = path.with_suffix("")
+        self.count = start
+        self._meshes: list[ET.Element] = []
+        self._series: dict[str, list[ET.Element]] = {}
+        comm = mesh.comm
+        if comm.rank == 0:
+            self.dir.mkdir(exist_ok=True)
+            for part in sorted(self.dir.glob("*.xdmf")):
+                if int(part.stem) >= start:
+                    part.unlink()
+                    part.with_suffix(".h5").unlink(missing_ok=True)
+                else:
+                    self._collect(part)
+            if start:
+                self._write_index()
+        comm.barrier()
+
+    def write(self, t: float, functions: list[dolfinx.fem.Function]) -> None:
+        name = f"mesh_{self.count}"
+        part = self.dir / f"{self.count:06d}.xdmf"
+        self.mesh.name = name
+        xpath = f"/Xdmf/Domain/Grid[@Name='{name}']"
+        with dolfinx.io.XDMFFile(self.mesh.comm, str(part), "w") as f:
+            f.write_mesh(self.mesh)
+            for fn in functions:
+                f.write_function(fn, t, mesh_xpath=xpath)
+        if self.mesh.comm.rank == 0:
+            self._collect(part)
+            self._write_index()
+        self.count += 1
+
+    def _collect(self, part: Path) -> None:
+        """Add one output file's grids, with their HDF5 paths made relative to fields.xdmf."""
+        domain = ET.parse(part).getroot().find("Domain")
+        prefix = f"{self.dir.name}/"
+        for item in domain.iter("DataItem"):
+            if item.get("Format") == "HDF" and item.text:
+                item.text = prefix + item.text.strip()
+        for grid in domain.findall("Grid"):
+            if grid.get("GridType") == "Collection":
+                self._series.setdefault(grid.get("Name"), []).extend(grid.findall("Grid"))
+            else:
+                self._meshes.append(grid)
+
+    def _write_index(self) -> None:
+        root = ET.Element("Xdmf", {"Version": "3.0"})
+        domain = ET.SubElement(root, "Domain")
+        domain.extend(self._meshes)
+        for name, grids in self._series.items():
+            coll = ET.SubElement(domain, "Grid", {"Name": name, "GridType": "Collection",
+                                                  "CollectionType": "Temporal"})
+            coll.extend(grids)
+        ET.indent(root)
+        tmp = self.path.with_suffix(".xdmf.tmp")
+        tmp.write_text('<?xml version="1.0"?>\n<!DOCTYPE Xdmf SYSTEM "Xdmf.dtd" []>\n'
+                       + ET.tostring(root, encoding="unicode") + "\n")
+        tmp.replace(self.path)
+
+    @property
+    def last_time(self) -> float | None:
+        """The time of the last output (None before the first), on every rank."""
+        t = None
+        if self.mesh.comm.rank == 0 and self._series:
+            grids = next(iter(self._series.values()))
+            t = float(grids[-1].find("Time").get("Value")) if grids else None
+        return self.mesh.comm.bcast(t, root=0)
+
+    def close(self) -> None:
+        """Nothing stays open between outputs."""

@@ -1,0 +1,49 @@
+"""Run a scene by path: load and validate it, pick the solver (``solver.kind``), run, report."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+
+from mpi4py import MPI
+
+from epimech.run.output import default_directory
+from epimech.scene.schema import Scene, load_scene
+
+
+def run_scene(path: Path, overrides: Sequence[str] = (), out: Path | None = None, *, force: bool = False,
+              progress: bool = True, comm: MPI.Comm = MPI.COMM_WORLD):
+    """Load, validate and run the scene at ``path``; returns the run summary."""
+    scene = load_scene(path, overrides)
+    if out is None:
+        out = comm.bcast(default_directory(scene.name) if comm.rank == 0 else None, root=0)
+    return run_loaded(scene, Path(out), force=force, progress=progress, comm=comm)
+
+
+def restart_run(out: Path, overrides: Sequence[str] = (), *, progress: bool = True,
+                comm: MPI.Comm = MPI.COMM_WORLD):
+    """Continue the run in directory ``out`` from its checkpoint (the scene stored with it)."""
+    from epimech.run.checkpoint import check_restart_overrides, read_scene
+
+    check_restart_overrides(list(overrides))
+    raw, scene_file = read_scene(Path(out), comm)
+    scene = load_scene(scene_file, overrides=overrides, raw=raw)  # the file only places relative paths
+    return make_run(scene, comm).run(Path(out), progress=progress, restart=True)
+
+
+def make_run(scene: Scene, comm: MPI.Comm = MPI.COMM_WORLD, cache: dict | None = None):
+    """The run object for ``solver.kind``: 'fem' (2D finite elements) or 'homogeneous' (uniform field).
+
+    ``cache``: a dict in which uniform runs keep their compiled problems for reuse (sweeps)."""
+    kind = scene["solver"]["kind"]
+    if kind == "homogeneous":
+        from epimech.run.homogeneous import HomogeneousRun
+        return HomogeneousRun(scene, comm, problems=cache)
+    from epimech.run.simulation import Simulation
+    return Simulation(scene, comm)
+
+
+def run_loaded(scene: Scene, out: Path, *, force: bool = False, progress: bool = True,
+               comm: MPI.Comm = MPI.COMM_WORLD, quiet: bool = False, cache: dict | None = None):
+    """Run a validated scene into ``out`` with the solver it names."""
+    return make_run(scene, comm, cache).run(Path(out), force=force, progress=progress, quiet=quiet)

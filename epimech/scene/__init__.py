@@ -1,0 +1,1 @@
+"""Scene layer: TOML scenes turned into typed, validated configuration."""

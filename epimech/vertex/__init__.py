@@ -1,0 +1,1 @@
+"""Vertex-model validation of the coarse-grained stress (tilings, relaxation, coarse-graining)."""
