@@ -125,3 +125,79 @@ def test_cutback_recovers_and_grows_back():
     c.reject(0.1, 0.05, "x")
     with pytest.raises(StepFailure, match="after 2 cut-backs"):
         c.reject(0.1, 0.025, "x")
+
+
+@pytest.mark.parametrize("raw,pattern", [
+    ({"time": {"dt": "fast"}}, r"'time\.dt' must be a number, got 'fast'"),
+    ({"geometry": {"nx": 2.5}}, r"'geometry\.nx' must be an integer, got 2\.5"),
+    ({"solver": {"reuse_jacobian": 1}}, r"'solver\.reuse_jacobian' must be true/false, got 1"),
+    ({"boundary": [{"name": "top", "typ": "free"}]}, r"unknown key 'boundary\[0\]\.typ'"),
+    ({"boundary": [{"type": "free"}]}, r"'boundary\[0\]' needs a 'name'"),
+    ({"model": {"eta": "2 * pi - 7"}}, r"'model\.eta' = -0\.7168.* is not physical"),
+])
+def test_wrong_type_or_key_is_named(raw, pattern):
+    with pytest.raises(SceneError, match=pattern):
+        load_scene(raw=raw)
+
+
+def test_sections_are_frozen_keyword_only_dataclasses_and_the_docs_come_from_them():
+    import dataclasses
+
+    from epimech.physics.parameters import PARAMETER_NAMES
+    from epimech.scene import Scene
+    from epimech.scene.schema import SCHEMA, SECTIONS
+
+    scene = load_scene(raw={})
+    assert dataclasses.is_dataclass(scene) and type(scene).__dataclass_params__.frozen
+    for section, attr, cls in SECTIONS:
+        params = cls.__dataclass_params__
+        assert params.frozen and params.kw_only, cls
+        names = [f.name for f in dataclasses.fields(cls)]
+        assert list(SCHEMA[section]) == names  # one declaration: the fields
+        for name in names:
+            assert f"| `{name}` |" in schema_markdown()
+        value = getattr(scene, attr)
+        assert isinstance(value, tuple if section == "boundary" else cls)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        scene.time.dt = 1.0  # type: ignore[misc]
+    with pytest.raises(TypeError):
+        type(scene.time)(1.0)  # keyword-only
+    model_fields = [f.name for f in dataclasses.fields(type(scene.model))]
+    assert tuple(model_fields[:len(PARAMETER_NAMES)]) == PARAMETER_NAMES
+    assert set(model_fields[len(PARAMETER_NAMES):]) == {"energy", "hexagon_factor", "incompressible", "formulation"}
+    assert Scene is type(scene)
+
+
+def test_typed_sections_and_the_resolved_dict_agree():
+    """to_dict() (run.json, checkpoints) is the validated table; the transitional [] reads the same."""
+    from epimech.scene.schema import apply_overrides, read_toml, validate
+
+    for path in sorted((ROOT / "demos" / "scenes").glob("*.toml")):
+        scene = load_scene(path, overrides=["time.dt=0.02"])
+        expected = validate(apply_overrides(read_toml(path, "scene", SceneError), ["time.dt=0.02"]))
+        assert scene.to_dict() == expected
+        assert scene["time"] == expected["time"] and scene.time.dt == 0.02
+        raw = scene.to_dict()
+        raw["boundary"] = [{k: v for k, v in b.items() if v is not None} for b in raw["boundary"]]  # TOML has no None
+        assert load_scene(raw=raw) == dataclasses_replace_path(scene)
+        for b, d in zip(scene.boundaries, expected["boundary"]):
+            assert (b.name, b.type) == (d["name"], d["type"])
+            assert b.value == (None if d["value"] is None else tuple(d["value"]))
+
+
+def dataclasses_replace_path(scene):
+    import dataclasses
+    return dataclasses.replace(scene, path=None, overrides=())
+
+
+def test_choice_lists_come_from_their_owners():
+    from epimech.discretisation.formulations import FORMULATIONS
+    from epimech.discretisation.linear_solvers import LINEAR_SOLVERS
+    from epimech.discretisation.schemes import SCHEMES
+    from epimech.scene.loadings import LOADINGS
+    from epimech.scene.schema import SCHEMA
+
+    assert SCHEMA["time"]["scheme"].choices is SCHEMES
+    assert SCHEMA["solver"]["linear"].choices is LINEAR_SOLVERS
+    assert SCHEMA["model"]["formulation"].choices is FORMULATIONS
+    assert SCHEMA["loading"]["type"].choices == tuple(LOADINGS)

@@ -9,7 +9,7 @@ Lagrangian frame: the velocity data are refreshed from the current iterate befor
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -22,8 +22,73 @@ import ufl
 from geometry import Domain
 
 from epimech.discretisation import jit
-from epimech.scene.expressions import to_ufl
 from epimech.physics.tensors import Expr
+from epimech.scene.expressions import to_ufl
+from epimech.scene.keys import BoundaryConfig
+from epimech.scene.loadings import HomogeneousConstraints, Loading, PointConstraint, make_loading
+from epimech.scene.schema import LoadingConfig
+
+
+@dataclass
+class MeshLoading:
+    """A loading (:class:`epimech.scene.loadings.Loading`) with its named constants as
+    ``dolfinx.fem.Constant`` objects on a mesh, so that changing them never recompiles a form."""
+
+    spec: Loading
+    constants: dict[str, dolfinx.fem.Constant]
+
+    @property
+    def boundaries(self) -> tuple[BoundaryConfig, ...]:
+        return self.spec.boundaries
+
+    @property
+    def breakpoints(self) -> tuple[float, ...]:
+        return self.spec.breakpoints
+
+    @property
+    def info(self) -> dict[str, Any]:
+        return dict(self.spec.info)
+
+    @property
+    def homogeneous(self) -> HomogeneousConstraints | None:
+        return self.spec.homogeneous
+
+    @property
+    def points(self) -> tuple[PointConstraint, ...]:
+        return self.spec.points
+
+    @property
+    def periodic_x(self) -> bool:
+        return self.spec.periodic_x
+
+    def update(self, t: float) -> None:
+        """Set the constants to their values at the step's evaluation time t (before each step)."""
+        for name, c in self.spec.constants.items():
+            if c.at is not None:
+                self.constants[name].value = c.at(t)
+
+    def values(self) -> dict[str, float]:
+        """The current numbers of the named constants."""
+        return {k: float(c.value) for k, c in self.constants.items()}
+
+
+def build_loading(loading: LoadingConfig, mesh: dolfinx.mesh.Mesh) -> MeshLoading:
+    """The loading ``[loading]`` describes, its constants as Constants on ``mesh``."""
+    spec = make_loading(loading)
+    return MeshLoading(spec, {k: dolfinx.fem.Constant(mesh, c.initial) for k, c in spec.constants.items()})
+
+
+#: A velocity component given as a Python callable (x, t) -> UFL, for verification.
+ComponentFunction = Callable[[Expr, Expr], Expr]
+
+
+def as_boundary(b: BoundaryConfig | Mapping[str, Any]) -> BoundaryConfig:
+    """A boundary entry; a mapping (a hand-built entry, e.g. with callable components) is converted."""
+    if isinstance(b, BoundaryConfig):
+        return b
+    value = b.get("value")
+    return BoundaryConfig(name=b["name"], type=b.get("type", "free"),
+                          value=None if value is None else tuple(value))
 
 
 @dataclass
@@ -116,7 +181,8 @@ def namespace(x: Expr, t: Expr, constants: Mapping[str, Any]) -> dict[str, Any]:
     return {"x": x[0], "y": x[1], "t": t, **constants}
 
 
-def build_boundaries(domain: Domain, W: dolfinx.fem.FunctionSpace, iv: int, entries: list[dict[str, Any]],
+def build_boundaries(domain: Domain, W: dolfinx.fem.FunctionSpace, iv: int,
+                     entries: Sequence[BoundaryConfig | Mapping[str, Any]],
                      x: Expr, t: Expr, constants: Mapping[str, Any]) -> Boundaries:
     """Dirichlet conditions and traction terms for the velocity block ``W.sub(iv)``."""
     mesh = domain.mesh
@@ -124,24 +190,24 @@ def build_boundaries(domain: Domain, W: dolfinx.fem.FunctionSpace, iv: int, entr
     mesh.topology.create_connectivity(fdim, mesh.topology.dim)
     out = Boundaries()
     named = set()
-    for i, b in enumerate(entries):
-        name = b["name"]
+    for i, b in enumerate(map(as_boundary, entries)):
+        name = b.name
         tag = domain.boundary_id(name)
         named.add(name)
         where = f"boundary[{i}] ('{name}')"
-        if b["type"] == "free":
+        if b.type == "free":
             out.has_natural = True
             continue
-        if b["type"] == "traction":
+        if b.type == "traction":
             ns = namespace(x, t, constants)
             out.traction.append((tag, ufl.as_vector([to_ufl(c, ns, f"{where}.value[{j}]")
-                                                     for j, c in enumerate(b["value"])])))
+                                                     for j, c in enumerate(b.value)])))
             out.has_natural = True
             continue
         facets = domain.boundary_facets(name)
         cells = dolfinx.mesh.compute_incident_entities(mesh.topology, facets, fdim, fdim + 1)
         ns = namespace(x, t, constants)
-        value = [0.0, 0.0] if b["type"] == "anchored" else b["value"]
+        value = (0.0, 0.0) if b.type == "anchored" else b.value
         for j, comp in enumerate(value):
             if comp == "free":
                 out.has_natural = True
@@ -151,13 +217,13 @@ def build_boundaries(domain: Domain, W: dolfinx.fem.FunctionSpace, iv: int, entr
             g = dolfinx.fem.Function(Vj)
             e = None
             if callable(comp):
-                value = comp(x, t)
+                data = comp(x, t)
             else:
-                value = comp if isinstance(comp, (int, float)) else to_ufl(comp, ns, f"{where}.value[{j}]")
-            if isinstance(value, (int, float)) or ufl.domain.extract_unique_domain(value) is None:
-                g.x.array[:] = float(value)  # a number, or an expression of numbers only ("-3", "2 * pi")
+                data = comp if isinstance(comp, (int, float)) else to_ufl(comp, ns, f"{where}.value[{j}]")
+            if isinstance(data, (int, float)) or ufl.domain.extract_unique_domain(data) is None:
+                g.x.array[:] = float(data)  # a number, or an expression of numbers only ("-3", "2 * pi")
             else:
-                e = jit.expression(value, Vj.element.interpolation_points)
+                e = jit.expression(data, Vj.element.interpolation_points)
             dofs = dolfinx.fem.locate_dofs_topological((sub, Vj), fdim, facets)
             out.dirichlet.append(VelocityData(dolfinx.fem.dirichletbc(g, dofs, sub), g, e, cells,
                                               (np.asarray(dofs[0]), np.asarray(dofs[1]))))

@@ -3,7 +3,7 @@
 A scene value is one of (docs/geometry.md):
 
 - a number: a ``dolfinx.fem.Constant`` (changing it never recompiles a form); a number that makes
-  its term vanish stays a number, so :func:`epimech.physics.model.coefficient_map` leaves the term out;
+  its term vanish stays a number, so :func:`epimech.physics.model.coefficients` leaves the term out;
 - a table ``{region = number}``: a DG0 field built from the cell tags (cells of unlisted regions
   take the parameter's default); a table whose values are all equal is that number;
 - an expression string of ``x, y`` (the configuration where the physics is evaluated), ``X, Y``
@@ -26,7 +26,8 @@ import ufl
 from geometry import Domain, GeometryError
 
 from epimech.scene.expressions import FIELD_NAMES, ExpressionError, names_in, to_ufl
-from epimech.physics.parameters import DEFAULTS, PARAMETER_NAMES, check_parameter
+from epimech.physics.parameters import DEFAULTS, PARAMETER_NAMES
+from epimech.scene.schema import ModelConfig, SignalConfig
 from epimech.physics.tensors import Expr, direction, signal_tensor
 
 
@@ -63,30 +64,24 @@ class CoefficientFactory:
     def expression_namespace(self) -> dict[str, Any]:
         return {**self.namespace, "x": self.x[0], "y": self.x[1], "X": self.X[0], "Y": self.X[1], "t": self.t}
 
-    def value(self, name: str, v: Any, default: float | None = None, check: bool = True) -> float | Expr:
-        """A scene value as a float (uniform) or a UFL expression (a field); ``name`` is its scene key."""
+    def value(self, name: str, v: Any, default: float | None = None) -> float | Expr:
+        """A scene value as a float (uniform) or a UFL expression (a field); ``name`` is its scene key.
+
+        The values were validated when the scene was loaded (epimech.scene.schema); they are not
+        checked again here.
+        """
         if isinstance(v, Mapping):
-            return self.region_field(name, v, default, check)
+            return self.region_field(name, v, default)
         if isinstance(v, str):
             if not set(names_in(v)) & (set(FIELD_NAMES) | set(self.namespace)):
-                const = to_ufl(v, {}, name)
                 try:
-                    return self._checked(name, float(const), check)
+                    return float(to_ufl(v, {}, name))
                 except (TypeError, ValueError):
                     raise ExpressionError(f"'{name}' = {v!r} does not evaluate to a number") from None
             return to_ufl(v, self.expression_namespace(), name)
-        return self._checked(name, float(v), check)
+        return float(v)
 
-    @staticmethod
-    def _checked(name: str, v: float, check: bool) -> float:
-        """``v`` checked as the model parameter that ``name`` ('model.<parameter>') is."""
-        section, _, short = name.partition(".")
-        if check and section == "model" and short in PARAMETER_NAMES:
-            return check_parameter(short, v)
-        return v
-
-    def region_field(self, name: str, table: Mapping[str, Any], default: float | None,
-                     check: bool = True) -> float | Expr:
+    def region_field(self, name: str, table: Mapping[str, Any], default: float | None) -> float | Expr:
         """A DG0 field with one value per region (cell tags); unlisted regions take ``default``.
 
         A field is made once per scene key and shared by every factory made by :meth:`with_configuration`.
@@ -95,7 +90,7 @@ class CoefficientFactory:
             return self.fields[name]
         d = self.domain
         ids = {r: d.region_id(r) for r in table}  # GeometryError names an unknown region
-        values = {r: self._checked(name, float(x), check) for r, x in table.items()}
+        values = {r: float(x) for r, x in table.items()}
         unlisted = sorted(set(d.regions) - set(table))
         if unlisted and default is None:
             raise GeometryError(f"'{name}': no value for region(s) {unlisted} and no default")
@@ -112,12 +107,13 @@ class CoefficientFactory:
         return f
 
     # ------------------------------------------------------------------------------------
-    def model_values(self, model: Mapping[str, Any]) -> dict[str, Any]:
+    def model_values(self, model: ModelConfig | Mapping[str, Any]) -> dict[str, float | Expr]:
         """The [model] coefficients by name: floats stay floats (zero terms are then left out),
         region tables and expressions become UFL fields."""
-        return {k: self.value(f"model.{k}", model[k], DEFAULTS[k]) for k in PARAMETER_NAMES}
+        values = model.coefficient_values() if isinstance(model, ModelConfig) else model
+        return {k: self.value(f"model.{k}", values[k], DEFAULTS[k]) for k in PARAMETER_NAMES}
 
-    def signal(self, signal: Mapping[str, Any]) -> Expr:
-        """Q = n (x) n - I/2 with n = (cos phi, sin phi) (Eq. 24); phi a number or a field."""
-        phi = self.value("signal.phi", signal["phi"], np.pi / 2, check=False)
-        return signal_tensor(direction(ufl.as_ufl(phi)))
+    def signal(self, signal: SignalConfig | Mapping[str, Any]) -> Expr:
+        """Q = n (x) n - I/2 with n = (cos phi, sin phi) (Eq. 22); phi a number or a field."""
+        phi = signal.phi if isinstance(signal, SignalConfig) else signal["phi"]
+        return signal_tensor(direction(ufl.as_ufl(self.value("signal.phi", phi, np.pi / 2))))

@@ -27,7 +27,8 @@ import numpy as np
 from epimech.physics import kinematics
 from epimech.physics.tensors import Expr, expm_sym
 
-FORMULATIONS = ("direct", "log")
+from epimech.scene.choices import FORMULATIONS
+
 
 
 @dataclass(frozen=True)

@@ -42,7 +42,8 @@ from petsc4py import PETSc
 
 from epimech.discretisation.spaces import MixedSpace
 
-LINEAR_SOLVERS = ("mumps", "fieldsplit")
+from epimech.scene.choices import LINEAR_SOLVERS
+
 
 MUMPS_OPTIONS: dict[str, Any] = {
     "ksp_type": "preonly",

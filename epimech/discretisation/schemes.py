@@ -28,7 +28,8 @@ import numpy as np
 from epimech import _dolfinx  # noqa: F401
 import dolfinx
 
-SCHEMES = ("midpoint", "bdf2", "backward_euler")
+from epimech.scene.choices import SCHEMES
+
 ORDER = {"midpoint": 2, "bdf2": 2, "backward_euler": 1}
 
 

@@ -74,7 +74,7 @@ PARAMETERS: tuple[Parameter, ...] = (
 
 PARAMETER_NAMES: tuple[str, ...] = tuple(p.name for p in PARAMETERS)
 DEFAULTS: dict[str, float] = {p.name: p.default for p in PARAMETERS}
-_BY_NAME: dict[str, Parameter] = {p.name: p for p in PARAMETERS}
+PARAMETER_BY_NAME: dict[str, Parameter] = {p.name: p for p in PARAMETERS}
 
 #: Viscosities that enter through their inverse: inf (or absent) removes the term.
 INVERSE_COEFFICIENTS = ("eta1", "eta2")
@@ -85,14 +85,14 @@ ACTIVE_COEFFICIENTS = ("zeta1", "zeta2", "beta2", "zetaQ", "betaQ")
 
 def check_parameter(name: str, value: Any, where: str = "model") -> float:
     """Return ``value`` as float, or raise :class:`ParameterError` naming ``where.name``."""
-    if name not in _BY_NAME:
+    if name not in PARAMETER_BY_NAME:
         raise ParameterError(f"unknown parameter '{where}.{name}'")
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise ParameterError(f"'{where}.{name}' must be a number, got {value!r}")
     x = float(value)
     if math.isnan(x):
         raise ParameterError(f"'{where}.{name}' is NaN")
-    p = _BY_NAME[name]
+    p = PARAMETER_BY_NAME[name]
     if p.check is not None and not p.check(x):
         raise ParameterError(f"'{where}.{name}' = {x!r} is not physical: {p.doc} must be {p.requirement}")
     return x

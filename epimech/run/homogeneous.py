@@ -34,7 +34,8 @@ from mpi4py import MPI
 from epimech.physics.couplings import entropy_production
 from epimech.discretisation.diagnostics import ShapeCheck
 from epimech.scene.expressions import to_ufl
-from epimech.scene.loadings import Loading, build_loading
+from epimech.discretisation.boundaries import MeshLoading as Loading
+from epimech.discretisation.boundaries import build_loading
 from epimech.physics.model import TissueModel
 from epimech.physics.parameters import PARAMETER_NAMES
 from epimech.physics.pointwise import PointwiseExpression
@@ -193,7 +194,7 @@ class HomogeneousRun(SceneRun):
             raise SimulationError(f"time.scheme = {self.scheme!r} is not known")
         # the loading's constants live on a one-cell mesh; their numbers are read each step
         self._mesh = dolfinx.mesh.create_unit_square(MPI.COMM_SELF, 1, 1)
-        self.loading = build_loading(s["loading"], self._mesh)
+        self.loading = build_loading(scene.loading, self._mesh)
         key = HomogeneousProblem.structure(s) if self.loading.homogeneous is not None else None
         if problems is not None and key in problems:
             self.problem = problems[key]

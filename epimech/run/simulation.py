@@ -44,7 +44,9 @@ from epimech.physics.entropy import EntropyMonitor, onsager_check
 from epimech.discretisation.initial_data import SampledShape, shape_from_file
 from epimech.physics.couplings import entropy_production
 from epimech.discretisation.diagnostics import AreaAverages, PointwiseMinimum, check_shape
-from epimech.scene.loadings import Loading, build_loading, merged_boundaries
+from epimech.discretisation.boundaries import MeshLoading as Loading
+from epimech.discretisation.boundaries import build_loading
+from epimech.scene.loadings import merged_boundaries
 from epimech.run.output import FieldWriter, SeriesWriter, prepare_directory, write_json
 from epimech.discretisation.problem import StepProblem, StepResult
 from epimech.run.step_control import StepFailure, make_control, take_step
@@ -360,8 +362,8 @@ class Simulation(SceneRun):
         self.base_dir = scene.path.parent if scene.path is not None else Path.cwd()
         self.domain = build_domain(s["geometry"], comm, base_dir=self.base_dir)
         mesh = self.domain.mesh
-        self.loading = build_loading(s["loading"], mesh)
-        entries = merged_boundaries(self.loading, s["boundary"], s["loading"]["type"])
+        self.loading = build_loading(scene.loading, mesh)
+        entries = merged_boundaries(self.loading.spec, scene.boundaries, scene.loading.type)
         self.companion = None  # the uniform run that feeds the Eulerian inflow condition
         disc = s["discretisation"]
         if disc["frame"] == "eulerian" and disc["inflow_M"] == "homogeneous":

@@ -7,20 +7,23 @@ Each loading defines the same experiment twice (paper Sec. III):
 - for the homogeneous (uniform-field) run: :class:`HomogeneousConstraints`, which components of
   grad v are prescribed and which stress components are (the rest is solved for).
 
-Values are numbers or expressions of ``t`` and of the loading's named constants.
+Values are numbers or expressions of ``t`` and of the loading's named constants. This module is
+dolfinx-free: a named constant is a number and a function of time; the discretisation turns it into
+a ``dolfinx.fem.Constant`` (:func:`epimech.discretisation.boundaries.build_loading`).
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from types import MappingProxyType
+from typing import TYPE_CHECKING, Any
 
-from epimech import _dolfinx  # noqa: F401
-import dolfinx
+from epimech.scene.keys import BoundaryConfig, SceneError
 
-from epimech.scene.schema import SceneError
+if TYPE_CHECKING:
+    from epimech.scene.schema import LoadingConfig
 
 Matrix = tuple[tuple[float, float], tuple[float, float]]
 
@@ -64,25 +67,35 @@ class PointConstraint:
     master_where: tuple[float, float] | None = None
 
 
-@dataclass
+@dataclass(frozen=True)
+class LoadingConstant:
+    """A named constant of the loading's expressions: its value before the first step and at time t."""
+
+    initial: float
+    at: Callable[[float], float] | None = None  # None: the value never changes
+
+    def value(self, t: float) -> float:
+        return self.initial if self.at is None else self.at(t)
+
+
+@dataclass(frozen=True)
 class Loading:
     """Boundary entries (as in [[boundary]]), named constants for expressions, and breakpoints."""
 
-    boundaries: list[dict[str, Any]] = field(default_factory=list)
-    constants: dict[str, dolfinx.fem.Constant] = field(default_factory=dict)
-    breakpoints: list[float] = field(default_factory=list)
-    update: Callable[[float], None] = lambda t: None  # called with t_n + theta dt before each step
-    info: dict[str, Any] = field(default_factory=dict)
+    boundaries: tuple[BoundaryConfig, ...] = ()
+    constants: Mapping[str, LoadingConstant] = field(default_factory=lambda: MappingProxyType({}))
+    breakpoints: tuple[float, ...] = ()
+    info: Mapping[str, Any] = field(default_factory=lambda: MappingProxyType({}))
     homogeneous: HomogeneousConstraints | None = None
-    points: list[PointConstraint] = field(default_factory=list)
+    points: tuple[PointConstraint, ...] = ()
     periodic_x: bool = False
 
-    def values(self) -> dict[str, float]:
-        """The current numbers of the named constants."""
-        return {k: float(c.value) for k, c in self.constants.items()}
+    def values(self, t: float) -> dict[str, float]:
+        """The named constants at the step's evaluation time ``t``."""
+        return {k: c.value(t) for k, c in self.constants.items()}
 
 
-def stretch(mesh: dolfinx.mesh.Mesh, rate: float, ratio: float) -> Loading:
+def stretch(rate: float, ratio: float) -> Loading:
     """Uniaxial stretch at constant area (paper Fig. 3a): d_x v_x = rate until L_x = ratio L0, then held.
 
     The rectangle [0, L0]^2 keeps x = 0 (left) and y = 0 (bottom) fixed in the normal direction and
@@ -90,26 +103,24 @@ def stretch(mesh: dolfinx.mesh.Mesh, rate: float, ratio: float) -> Loading:
     uniform flow v = lam(t) (x, -y) satisfies these conditions exactly; as a uniform run:
     d_x v_x = lam, d_y v_x = d_x v_y = 0, sigma_yy = 0.
     """
-    lam = dolfinx.fem.Constant(mesh, 0.0)
     t_stop = math.log(ratio) / rate
 
-    def update(t: float) -> None:
+    def lam(t: float) -> float:
         # t is the step's evaluation time; a step ending at t_stop (backward Euler, BDF2: t = t_n+1)
         # still stretches: steps never straddle the breakpoint, so only t > t_stop is the hold
-        lam.value = rate if t <= t_stop * (1.0 + 1e-12) else 0.0
+        return rate if t <= t_stop * (1.0 + 1e-12) else 0.0
 
-    b = [
-        {"name": "left", "type": "velocity", "value": [0.0, "free"]},
-        {"name": "right", "type": "velocity", "value": ["lam * x", "free"]},
-        {"name": "bottom", "type": "velocity", "value": ["free", 0.0]},
-        {"name": "top", "type": "free", "value": None},
-    ]
+    b = (BoundaryConfig(name="left", type="velocity", value=(0.0, "free")),
+         BoundaryConfig(name="right", type="velocity", value=("lam * x", "free")),
+         BoundaryConfig(name="bottom", type="velocity", value=("free", 0.0)),
+         BoundaryConfig(name="top", type="free", value=None))
     hom = HomogeneousConstraints(velocity=((XX, "lam"), (XY, 0.0), (YX, 0.0)), stress=((YY, 0.0),))
-    return Loading(b, {"lam": lam}, [t_stop], update, {"t_stop": t_stop, "rate": rate, "ratio": ratio}, hom)
+    return Loading(b, MappingProxyType({"lam": LoadingConstant(0.0, lam)}), (t_stop,),
+                   MappingProxyType({"t_stop": t_stop, "rate": rate, "ratio": ratio}), hom)
 
 
-def contraction_elongation(mesh: dolfinx.mesh.Mesh) -> Loading:
-    """Active contraction-elongation of a free tissue (paper Sec. III B, Eqs. 24-29, Fig. 4).
+def contraction_elongation() -> Loading:
+    """Active contraction-elongation of a free tissue (paper Sec. III B, Eqs. 24-28, Fig. 4).
 
     All sides are traction-free (no boundary is named, so any geometry works), so the stress is zero
     (isotropic: p absorbs the rest). A free body has rigid-body modes that no stress sees: the node
@@ -120,52 +131,68 @@ def contraction_elongation(mesh: dolfinx.mesh.Mesh) -> Loading:
     As a uniform run: sigma = 0 and L_xy = L_yx.
     """
     hom = HomogeneousConstraints(velocity=((SKEW, 0.0),), stress=((XX, 0.0), (YY, 0.0), (XY, 0.0)))
-    points = [PointConstraint((0.5, 0.5), 0), PointConstraint((0.5, 0.5), 1),
-              PointConstraint((0.75, 0.5), 1, master=0, master_where=(0.5, 0.75))]
-    return Loading([], {}, [], lambda t: None, {}, hom, points)
+    points = (PointConstraint((0.5, 0.5), 0), PointConstraint((0.5, 0.5), 1),
+              PointConstraint((0.75, 0.5), 1, master=0, master_where=(0.5, 0.75)))
+    return Loading(homogeneous=hom, points=points)
 
 
-def shear(mesh: dolfinx.mesh.Mesh, sigma_b: float) -> Loading:
-    """Plane Couette flow driven by a boundary shear stress (paper Sec. III C, Eqs. 30-31, Fig. 5).
+def shear(sigma_b: float) -> Loading:
+    """Plane Couette flow driven by a boundary shear stress (paper Sec. III C, Eqs. 29-30, Fig. 5).
 
     Traction (sigma_b, 0) on the top and (-sigma_b, 0) on the bottom, i.e. sigma_xy = sigma_b and
     sigma_yy = 0 there; the sides x = 0 and x = L are periodic; the centre node is pinned
     (translations). As a uniform run: d_x v_x = d_x v_y = 0 (periodicity), sigma_xy = sigma_b,
     sigma_yy = 0; gamma_dot = d_y v_x is solved for.
     """
-    sb = dolfinx.fem.Constant(mesh, float(sigma_b))
-    b = [{"name": "top", "type": "traction", "value": ["sigma_b", 0.0]},
-         {"name": "bottom", "type": "traction", "value": ["-sigma_b", 0.0]}]
+    b = (BoundaryConfig(name="top", type="traction", value=("sigma_b", 0.0)),
+         BoundaryConfig(name="bottom", type="traction", value=("-sigma_b", 0.0)))
     hom = HomogeneousConstraints(velocity=((XX, 0.0), (YX, 0.0)), stress=((XY, "sigma_b"), (YY, 0.0)))
-    points = [PointConstraint((0.5, 0.5), 0), PointConstraint((0.5, 0.5), 1)]
-    return Loading(b, {"sigma_b": sb}, [], lambda t: None, {"sigma_b": sigma_b}, hom, points, periodic_x=True)
+    points = (PointConstraint((0.5, 0.5), 0), PointConstraint((0.5, 0.5), 1))
+    return Loading(b, MappingProxyType({"sigma_b": LoadingConstant(float(sigma_b))}), (),
+                   MappingProxyType({"sigma_b": sigma_b}), hom, points, periodic_x=True)
 
 
-LOADINGS: dict[str, Callable[[dolfinx.mesh.Mesh, Mapping[str, Any]], Loading]] = {
-    "none": lambda mesh, c: Loading(),
-    "stretch": lambda mesh, c: stretch(mesh, c["rate"], c["ratio"]),
-    "contraction_elongation": lambda mesh, c: contraction_elongation(mesh),
-    "shear": lambda mesh, c: shear(mesh, c["sigma_b"]),
-}
+@dataclass(frozen=True)
+class LoadingKind:
+    """A loading.type: how to build it from [loading], and the constants its expressions provide."""
+
+    build: Callable[[LoadingConfig], Loading]
+    constants: tuple[str, ...] = ()
 
 
-def build_loading(loading: Mapping[str, Any], mesh: dolfinx.mesh.Mesh) -> Loading:
-    kind = loading["type"]
-    if kind not in LOADINGS:
-        raise SceneError(f"loading.type = {kind!r} is not known (known: {sorted(LOADINGS)})")
-    out = LOADINGS[kind](mesh, loading)
+LOADINGS: Mapping[str, LoadingKind] = MappingProxyType({
+    "none": LoadingKind(lambda c: Loading()),
+    "stretch": LoadingKind(lambda c: stretch(c.rate, c.ratio), ("lam",)),
+    "contraction_elongation": LoadingKind(lambda c: contraction_elongation()),
+    "shear": LoadingKind(lambda c: shear(c.sigma_b), ("sigma_b",)),
+})
+
+#: The values of loading.type.
+LOADING_TYPES: tuple[str, ...] = tuple(LOADINGS)
+
+
+def loading_constant_names(kind: str) -> tuple[str, ...]:
+    """The names that scene expressions may use under ``loading.type = kind``."""
+    return LOADINGS[kind].constants if kind in LOADINGS else ()
+
+
+def make_loading(loading: LoadingConfig) -> Loading:
+    """The loading that ``[loading]`` describes (its constraint count checked)."""
+    if loading.type not in LOADINGS:
+        raise SceneError(f"loading.type = {loading.type!r} is not known (known: {sorted(LOADINGS)})")
+    out = LOADINGS[loading.type].build(loading)
     if out.homogeneous is not None:
-        out.homogeneous.check_count(kind)
+        out.homogeneous.check_count(loading.type)
     return out
 
 
-def merged_boundaries(loading: Loading, user: list[dict[str, Any]], kind: str) -> list[dict[str, Any]]:
+def merged_boundaries(loading: Loading, user: Sequence[BoundaryConfig], kind: str) -> tuple[BoundaryConfig, ...]:
     """The loading's boundary entries plus the scene's [[boundary]] list; a boundary set twice is an error."""
-    seen = {b["name"] for b in loading.boundaries}
+    seen = {b.name for b in loading.boundaries}
     for b in user:
-        if b["name"] in seen:
-            raise SceneError(f"boundary '{b['name']}' is set by loading.type = '{kind}' and again in [[boundary]]")
-        seen.add(b["name"])
-        if loading.periodic_x and b["name"] in ("left", "right"):
-            raise SceneError(f"boundary '{b['name']}' is periodic under loading.type = '{kind}'; it takes no [[boundary]]")
-    return loading.boundaries + list(user)
+        if b.name in seen:
+            raise SceneError(f"boundary '{b.name}' is set by loading.type = '{kind}' and again in [[boundary]]")
+        seen.add(b.name)
+        if loading.periodic_x and b.name in ("left", "right"):
+            raise SceneError(f"boundary '{b.name}' is periodic under loading.type = '{kind}'; it takes no [[boundary]]")
+    return (*loading.boundaries, *user)

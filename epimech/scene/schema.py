@@ -1,284 +1,317 @@
-"""Scenes: a TOML file (+ the geometry it names) that selects what a run contains.
+"""Scenes: a TOML file (+ the geometry it names) turned into a typed, validated :class:`Scene`.
 
-Every valid key is declared in :data:`SCHEMA` (section -> key -> :class:`Key`); ``docs/scene.md``
-is generated from it (``python -m epimech.scene.schema``) and a test keeps the two in sync. Loading a
-scene validates it completely: an unknown section or key, a value of the wrong type, or a
-non-physical parameter is a :class:`SceneError` that names ``section.key``.
+Each TOML section is a frozen, keyword-only dataclass (``GeometryConfig``, ``ModelConfig``, ...)
+whose fields are declared once with :func:`epimech.scene.keys.key` (type, default, documentation,
+choices, check); :data:`SCHEMA` and ``docs/scene.md`` (``python -m epimech.scene``) are read
+from those fields, and a test keeps the docs in sync. Loading a scene validates it completely, once:
+an unknown section or key, a value of the wrong type, or a non-physical parameter is a
+:class:`SceneError` that names ``section.key``.
 """
 
 from __future__ import annotations
 
 import copy
+import functools
 import math
 import tomllib
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from epimech.errors import EpimechError
-from epimech.scene.expressions import FIELD_NAMES, ExpressionError, check_expression
-from epimech.physics.parameters import PARAMETERS, ParameterError, check_parameter
+from epimech.physics.parameters import PARAMETER_BY_NAME, PARAMETER_NAMES, PARAMETERS, ParameterError, check_parameter
+from epimech.scene.choices import FORMULATIONS, FRAMES, GEOMETRY_SHAPES, LINEAR_SOLVERS, SCHEMES, SOLVER_KINDS
+from epimech.scene.expressions import FIELD_NAMES, ExpressionError, check_expression, names_in, to_ufl
+from epimech.scene.keys import (BOUNDARY_TYPES, REQUIRED, BoundaryConfig, Key, SceneError, finite, gt_one, key,
+                                nonneg, positive, section_from_table, section_keys, section_to_table, unit_interval,
+                                validate_table)
+from epimech.scene.loadings import LOADING_TYPES, loading_constant_names
 
-
-class SceneError(EpimechError, ValueError):
-    """A scene that cannot be run; the message names the offending key."""
-
-
-@dataclass(frozen=True)
-class Key:
-    """One scene key: its type(s), default, documentation and an optional check."""
-
-    types: tuple[type, ...]
-    default: Any
-    doc: str
-    choices: tuple[Any, ...] | None = None
-    check: Callable[[Any], str | None] | None = None  # returns an error text or None
-
-    def validate(self, where: str, value: Any) -> Any:
-        if float in self.types and isinstance(value, int) and not isinstance(value, bool):
-            value = float(value)
-        if isinstance(value, bool) and bool not in self.types:
-            raise SceneError(f"'{where}' must be {self.type_name()}, got {value!r}")
-        if not isinstance(value, self.types):
-            raise SceneError(f"'{where}' must be {self.type_name()}, got {value!r}")
-        if self.choices is not None and value not in self.choices:
-            raise SceneError(f"'{where}' = {value!r}: expected one of {list(self.choices)}")
-        if self.check is not None and (msg := self.check(value)):
-            raise SceneError(f"'{where}' = {value!r}: {msg}")
-        return value
-
-    def type_name(self) -> str:
-        names = {float: "a number", int: "an integer", str: "a string", bool: "true/false",
-                 list: "a list", dict: "a table"}
-        return " or ".join(names.get(t, t.__name__) for t in self.types)
-
-
-def _positive(v: float) -> str | None:
-    return None if v > 0 else "must be > 0"
-
-
-def _nonneg(v: float) -> str | None:
-    return None if v >= 0 else "must be >= 0"
-
-
-def _finite(v: float) -> str | None:
-    return None if math.isfinite(v) else "must be finite"
-
-
-def _gt_one(v: float) -> str | None:
-    return None if v > 1 else "must be > 1"
-
-
-GEOMETRY_SHAPES = ("rectangle", "channel", "ellipse", "disk", "wing", "file")
+__all__ = ["ARRAY_SECTIONS", "BOUNDARY_TYPES", "SCHEMA", "SECTIONS", "BoundaryConfig", "DiscretisationConfig",
+           "GeometryConfig", "InitialConfig", "Key", "LoadingConfig", "ModelConfig", "OutputConfig", "Scene",
+           "SceneError", "SceneMeta", "SignalConfig", "SolverConfig", "TimeConfig", "load_scene",
+           "schema_markdown"]
 
 #: What a spatially varying scene value may be (docs/geometry.md): a number, an expression of
 #: x, y (evaluation configuration), X, Y (initial positions) and t, or a table region -> number.
 FIELD_DOC = ("; a number, an expression of x, y, X, Y, t, or a table {region = number} (unlisted regions "
              "take the default)")
 
-
-def _model_keys() -> dict[str, Key]:
-    keys = {p.name: Key((float,) if p.name == "M0" else (float, str, dict), p.default,
-                        p.doc + ("" if p.name == "M0" else FIELD_DOC)) for p in PARAMETERS}
-    keys["energy"] = Key((str,), "isotropic", "energy density F(M): 'isotropic' (Eq. 7), 'euler2' "
-                         "(2nd-order Euler perimeter), 'exact' (exact ellipse perimeter) or 'module:function'")
-    keys["hexagon_factor"] = Key((bool,), False, "multiply the euler2 perimeter by c_h = (2 sqrt 3 / pi)^(1/2)")
-    keys["incompressible"] = Key((bool,), True, "div v = 0 enforced by a pressure p (SI, 'Incompressible "
-                                 "case'); false: compressible, area elasticity K, no p")
-    keys["formulation"] = Key((str,), "direct", "shape unknown: 'direct' (M itself, Eq. 2) or 'log' "
-                              "(log-conformation psi = log M, M = exp(psi): SPD by construction); see "
-                              "docs/robustness.md", choices=("direct", "log"))
-    return keys
+#: A model coefficient or the signal angle: a number, an expression string or a region table.
+FieldValue = float | str | Mapping[str, float]
 
 
-BOUNDARY_TYPES = ("velocity", "traction", "free", "anchored")
+@dataclass(frozen=True, kw_only=True)
+class SceneMeta:
+    """The ``[scene]`` section."""
 
-#: Constants a loading provides to the scene's expressions (epimech.scene.loadings).
-LOADING_CONSTANTS: dict[str, tuple[str, ...]] = {"none": (), "stretch": ("lam",)}
+    name: str = key("", "a label stored in run.json")
+    description: str = key("", "free text stored in run.json")
 
-SCHEMA: dict[str, dict[str, Key]] = {
-    "scene": {
-        "name": Key((str,), "", "a label stored in run.json"),
-        "description": Key((str,), "", "free text stored in run.json"),
-    },
-    "geometry": {
-        "shape": Key((str,), "rectangle", "domain: 'rectangle' (boundaries left, right, bottom, top; region "
+
+@dataclass(frozen=True, kw_only=True)
+class GeometryConfig:
+    """The ``[geometry]`` section: the domain ``geometry.build_domain`` makes."""
+
+    shape: str = key("rectangle", "domain: 'rectangle' (boundaries left, right, bottom, top; region "
                      "tissue), 'channel' (the same, gmsh-meshed: walls bottom/top, ends left/right), 'ellipse' "
                      "(axes length x height, centred at 0; boundary 'boundary'), 'disk' (radius), 'wing' (regions "
                      "hinge, blade; boundaries hinge_end, distal, anterior, posterior) or 'file' (a gmsh .msh "
-                     "with named physical groups); see docs/geometry.md", choices=GEOMETRY_SHAPES),
-        "mesher": Key((str,), "auto", "'structured' (builtin crossed/left/right triangles, rectangle only), "
+                     "with named physical groups); see docs/geometry.md", choices=GEOMETRY_SHAPES)
+    mesher: str = key("auto", "'structured' (builtin crossed/left/right triangles, rectangle only), "
                       "'gmsh' (unstructured); 'auto': structured for the rectangle, gmsh otherwise",
-                      choices=("auto", "structured", "gmsh")),
-        "length": Key((float,), 1.0, "size along x (L0): rectangle/channel length, ellipse x-axis, wing blade "
-                      "length (hinge junction to distal tip)", check=_positive),
-        "height": Key((float,), 1.0, "size along y: rectangle/channel height, ellipse y-axis, wing blade width",
-                      check=_positive),
-        "nx": Key((int,), 16, "cells along x (structured rectangle)", check=_positive),
-        "ny": Key((int,), 16, "cells along y (structured rectangle)", check=_positive),
-        "diagonal": Key((str,), "crossed", "triangulation of the structured rectangle's squares",
-                        choices=("left", "right", "crossed")),
-        "radius": Key((float,), 0.5, "disk radius", check=_positive),
-        "hinge_length": Key((float,), 0.25, "wing: length of the hinge region (proximal to x = 0)", check=_positive),
-        "hinge_width": Key((float,), 0.3, "wing: width of the hinge (< height)", check=_positive),
-        "tip_length": Key((float,), 0.3, "wing: length of the rounded distal tip (< length); its arc is the "
-                          "'distal' boundary", check=_positive),
-        "mesh_size": Key((float,), 0.0, "gmsh target element size (0: max(length, height)/20, disk: radius/10)",
-                         check=_nonneg),
-        "refine": Key((list,), [], "gmsh: names of boundaries near which elements have size refine_size"),
-        "refine_size": Key((float,), 0.0, "element size at the refined boundaries (0: mesh_size/4)", check=_nonneg),
-        "refine_distance": Key((float,), 0.0, "distance from the refined boundaries within which refine_size "
-                               "holds (growing back to mesh_size over the same distance; 0: 4 refine_size)",
-                               check=_nonneg),
-        "file": Key((str,), "", "shape = 'file': path of a gmsh .msh file (relative to the scene file) whose "
-                    "physical groups name the regions (surfaces) and boundaries (curves)"),
-    },
-    "model": _model_keys(),
-    "signal": {
-        "phi": Key((float, str, dict), math.pi / 2, "direction angle of the signal n = (cos phi, sin phi) that "
-                   "orients zetaQ, betaQ (Eq. 24)" + FIELD_DOC),
-    },
-    "loading": {
-        "type": Key((str,), "none", "'stretch': uniaxial stretch along x at rate `rate` until the length is "
+                      choices=("auto", "structured", "gmsh"))
+    length: float = key(1.0, "size along x (L0): rectangle/channel length, ellipse x-axis, wing blade "
+                        "length (hinge junction to distal tip)", check=positive)
+    height: float = key(1.0, "size along y: rectangle/channel height, ellipse y-axis, wing blade width",
+                        check=positive)
+    nx: int = key(16, "cells along x (structured rectangle)", check=positive)
+    ny: int = key(16, "cells along y (structured rectangle)", check=positive)
+    diagonal: str = key("crossed", "triangulation of the structured rectangle's squares",
+                        choices=("left", "right", "crossed"))
+    radius: float = key(0.5, "disk radius", check=positive)
+    hinge_length: float = key(0.25, "wing: length of the hinge region (proximal to x = 0)", check=positive)
+    hinge_width: float = key(0.3, "wing: width of the hinge (< height)", check=positive)
+    tip_length: float = key(0.3, "wing: length of the rounded distal tip (< length); its arc is the "
+                            "'distal' boundary", check=positive)
+    mesh_size: float = key(0.0, "gmsh target element size (0: max(length, height)/20, disk: radius/10)",
+                           check=nonneg)
+    refine: tuple[str, ...] = key([], "gmsh: names of boundaries near which elements have size refine_size")
+    refine_size: float = key(0.0, "element size at the refined boundaries (0: mesh_size/4)", check=nonneg)
+    refine_distance: float = key(0.0, "distance from the refined boundaries within which refine_size "
+                                 "holds (growing back to mesh_size over the same distance; 0: 4 refine_size)",
+                                 check=nonneg)
+    file: str = key("", "shape = 'file': path of a gmsh .msh file (relative to the scene file) whose "
+                    "physical groups name the regions (surfaces) and boundaries (curves)")
+
+
+def param(name: str) -> Any:
+    """The field of the model parameter ``name`` (physics.parameters.PARAMETERS: default, doc)."""
+    p = PARAMETER_BY_NAME[name]
+    if name == "M0":  # an initial condition: a number only
+        return key(p.default, p.doc, types=(float,))
+    return key(p.default, p.doc + FIELD_DOC, types=(float, str, dict))
+
+
+@dataclass(frozen=True, kw_only=True)
+class ModelConfig:
+    """The ``[model]`` section: one field per parameter of physics.parameters.PARAMETERS, then the flags."""
+
+    K: FieldValue = param("K")
+    A0: FieldValue = param("A0")
+    gamma0: FieldValue = param("gamma0")
+    kappa0: FieldValue = param("kappa0")
+    M0: float = param("M0")
+    eta: FieldValue = param("eta")
+    eta_bulk: FieldValue = param("eta_bulk")
+    mu: FieldValue = param("mu")
+    mu1: FieldValue = param("mu1")
+    mu2: FieldValue = param("mu2")
+    nu1: FieldValue = param("nu1")
+    nu2: FieldValue = param("nu2")
+    nu3: FieldValue = param("nu3")
+    eta1: FieldValue = param("eta1")
+    eta2: FieldValue = param("eta2")
+    zeta1: FieldValue = param("zeta1")
+    zeta2: FieldValue = param("zeta2")
+    beta2: FieldValue = param("beta2")
+    zetaQ: FieldValue = param("zetaQ")
+    betaQ: FieldValue = param("betaQ")
+    xi: FieldValue = param("xi")
+    dmu: FieldValue = param("dmu")
+    energy: str = key("isotropic", "energy density F(M): 'isotropic' (Eq. 7), 'euler2' "
+                      "(2nd-order Euler perimeter), 'exact' (exact ellipse perimeter) or 'module:function'")
+    hexagon_factor: bool = key(False, "multiply the euler2 perimeter by c_h = (2 sqrt 3 / pi)^(1/2)")
+    incompressible: bool = key(True, "div v = 0 enforced by a pressure p (SI, 'Incompressible "
+                               "case'); false: compressible, area elasticity K, no p")
+    formulation: str = key("direct", "shape unknown: 'direct' (M itself, Eq. 2) or 'log' "
+                           "(log-conformation psi = log M, M = exp(psi): SPD by construction); see "
+                           "docs/robustness.md", choices=FORMULATIONS)
+
+    def coefficient_values(self) -> dict[str, FieldValue]:
+        """The coefficients by parameter name (numbers, expression strings or region tables), without the flags."""
+        return {name: getattr(self, name) for name in PARAMETER_NAMES}
+
+
+@dataclass(frozen=True, kw_only=True)
+class SignalConfig:
+    """The ``[signal]`` section: the direction of the signal tensor Q (Eq. 22-23)."""
+
+    phi: FieldValue = key(math.pi / 2, "direction angle of the signal n = (cos phi, sin phi) that "
+                          "orients zetaQ, betaQ (Eqs. 22-23)" + FIELD_DOC, types=(float, str, dict))
+
+
+@dataclass(frozen=True, kw_only=True)
+class LoadingConfig:
+    """The ``[loading]`` section: a named experiment (epimech.scene.loadings)."""
+
+    type: str = key("none", "'stretch': uniaxial stretch along x at rate `rate` until the length is "
                     "`ratio` L0, then held (paper Fig. 3); 'contraction_elongation': traction-free tissue, active "
                     "terms drive it (Fig. 4; rigid-body modes pinned); 'shear': plane Couette flow, traction "
                     "(+-sigma_b, 0) on top/bottom, periodic in x (Fig. 5); 'none': only the [[boundary]] list",
-                    choices=("none", "stretch", "contraction_elongation", "shear")),
-        "rate": Key((float,), 1.0, "stretch rate lambda = d_x v_x while stretching", check=_positive),
-        "ratio": Key((float,), 5.0, "final length / initial length, a", check=_gt_one),
-        "sigma_b": Key((float,), 0.0, "shear loading: boundary shear stress sigma_b (sigma_xy on y = top, "
-                       "opposite on the bottom)", check=_finite),
-    },
-    "boundary": {  # each entry of the [[boundary]] array of tables
-        "name": Key((str,), None, "boundary (facet tag) name"),
-        "type": Key((str,), "free", "'velocity' (Dirichlet), 'traction' (Neumann, force per current length), "
-                    "'free' (traction-free) or 'anchored' (v = 0, e.g. attached to the cuticle)",
-                    choices=BOUNDARY_TYPES),
-        "value": Key((list,), None, "[x, y] components: numbers or expressions of x, y, t (strings); for a "
-                     "velocity, 'free' leaves that component unconstrained"),
-    },
-    "initial": {
-        "M": Key((str,), "isotropic", "initial shape tensor: 'isotropic' (M = model.M0 I) or 'file' (point "
+                    choices=LOADING_TYPES)
+    rate: float = key(1.0, "stretch rate lambda = d_x v_x while stretching", check=positive)
+    ratio: float = key(5.0, "final length / initial length, a", check=gt_one)
+    sigma_b: float = key(0.0, "shear loading: boundary shear stress sigma_b (sigma_xy on y = top, "
+                         "opposite on the bottom)", check=finite)
+
+
+@dataclass(frozen=True, kw_only=True)
+class InitialConfig:
+    """The ``[initial]`` section: the initial shape tensor."""
+
+    M: str = key("isotropic", "initial shape tensor: 'isotropic' (M = model.M0 I) or 'file' (point "
                  "samples in initial.file, interpolated linearly; format in docs/geometry.md)",
-                 choices=("isotropic", "file")),
-        "file": Key((str,), "", "initial.M = 'file': HDF5 file with datasets points (n, 2) and M (n, 3) = "
+                 choices=("isotropic", "file"))
+    file: str = key("", "initial.M = 'file': HDF5 file with datasets points (n, 2) and M (n, 3) = "
                     "(Mxx, Mxy, Myy), or an XDMF file with a nodal field M (last time), relative to the "
-                    "scene file"),
-    },
-    "time": {
-        "t_end": Key((float,), 1.0, "end time (units of the scene, tau_r = 1 in the demos)", check=_positive),
-        "dt": Key((float,), 0.01, "time step (the initial one where it adapts)", check=_positive),
-        "scheme": Key((str,), "midpoint", "'midpoint' (implicit midpoint: 2nd order, keeps det M in "
+                    "scene file")
+
+
+@dataclass(frozen=True, kw_only=True)
+class TimeConfig:
+    """The ``[time]`` section: the time interval, the scheme and the step control."""
+
+    t_end: float = key(1.0, "end time (units of the scene, tau_r = 1 in the demos)", check=positive)
+    dt: float = key(0.01, "time step (the initial one where it adapts)", check=positive)
+    scheme: str = key("midpoint", "'midpoint' (implicit midpoint: 2nd order, keeps det M in "
                       "incompressible flow), 'bdf2' (variable-step BDF2, first step BE) or 'backward_euler'",
-                      choices=("midpoint", "bdf2", "backward_euler")),
-        "breakpoints": Key((list,), [], "times that steps end on exactly (e.g. where an expression of t "
-                           "switches)"),
-        "max_cutbacks": Key((int,), 6, "how many times a step whose Newton solve fails is retried with dt/2",
-                            check=_nonneg),
-        "adaptive": Key((bool,), False, "adapt dt to a local error estimate (Milne's device: the step against a "
-                        "polynomial extrapolation of the last states; docs/verification.md); dt is the first step"),
-        "tolerance": Key((float,), 1e-4, "adaptive: local error per step allowed, relative to the largest nodal "
-                         "value of M and of the node positions", check=_positive),
-        "dt_min": Key((float,), 1e-8, "adaptive: smallest step before the run stops", check=_positive),
-        "dt_max": Key((float,), math.inf, "adaptive: largest step", check=_positive),
-        "growth": Key((float,), 2.0, "adaptive: largest factor between successive steps", check=_gt_one),
-        "steady_tol": Key((float,), 0.0, "stop before t_end once max |M(t+dt) - M(t)| / (dt |M|) < steady_tol "
-                          "(a steady state; 0: always run to t_end)", check=_nonneg),
-    },
-    "discretisation": {
-        "frame": Key((str,), "lagrangian", "'lagrangian': the mesh moves with v (no advection term); "
+                      choices=SCHEMES)
+    breakpoints: tuple[float, ...] = key([], "times that steps end on exactly (e.g. where an expression of t "
+                                         "switches)")
+    max_cutbacks: int = key(6, "how many times a step whose Newton solve fails is retried with dt/2",
+                            check=nonneg)
+    adaptive: bool = key(False, "adapt dt to a local error estimate (Milne's device: the step against a "
+                         "polynomial extrapolation of the last states; docs/verification.md); dt is the first step")
+    tolerance: float = key(1e-4, "adaptive: local error per step allowed, relative to the largest nodal "
+                           "value of M and of the node positions", check=positive)
+    dt_min: float = key(1e-8, "adaptive: smallest step before the run stops", check=positive)
+    dt_max: float = key(math.inf, "adaptive: largest step", check=positive)
+    growth: float = key(2.0, "adaptive: largest factor between successive steps", check=gt_one)
+    steady_tol: float = key(0.0, "stop before t_end once max |M(t+dt) - M(t)| / (dt |M|) < steady_tol "
+                            "(a steady state; 0: always run to t_end)", check=nonneg)
+
+
+@dataclass(frozen=True, kw_only=True)
+class DiscretisationConfig:
+    """The ``[discretisation]`` section: frame, elements and quadrature."""
+
+    frame: str = key("lagrangian", "'lagrangian': the mesh moves with v (no advection term); "
                      "'eulerian': fixed mesh, M advected with SUPG stabilisation and a weak upwind inflow "
-                     "condition", choices=("lagrangian", "eulerian")),
-        "inflow_M": Key((str,), "homogeneous", "Eulerian frame: M carried in where v.n < 0: 'homogeneous' (the "
+                     "condition", choices=FRAMES)
+    inflow_M: str = key("homogeneous", "Eulerian frame: M carried in where v.n < 0: 'homogeneous' (the "
                         "state of the same loading solved as a uniform field, step by step) or 'initial' (M0 I)",
-                        choices=("homogeneous", "initial")),
-        "supg": Key((float,), 1.0, "Eulerian frame: SUPG parameter scale (tau = supg / sqrt((2/dt)^2 + "
-                    "(2|v|/h)^2)); 0 switches stabilisation off", check=_nonneg),
-        "v_degree": Key((int,), 2, "Lagrange degree of v; p has one degree less (Taylor-Hood P2-P1 or P3-P2). "
+                        choices=("homogeneous", "initial"))
+    supg: float = key(1.0, "Eulerian frame: SUPG parameter scale (tau = supg / sqrt((2/dt)^2 + "
+                      "(2|v|/h)^2)); 0 switches stabilisation off", check=nonneg)
+    v_degree: int = key(2, "Lagrange degree of v; p has one degree less (Taylor-Hood P2-P1 or P3-P2). "
                         "P3 makes grad v third-order accurate, so that M in P2 converges faster than h^2; raise "
-                        "quadrature_degree to 6 with it (docs/verification.md)",
-                        choices=(2, 3)),
-        "M_degree": Key((int,), 1, "Lagrange degree of M", choices=(1, 2)),
-        "quadrature_degree": Key((int,), 4, "quadrature degree of the forms", check=_positive),
-    },
-    "solver": {
-        "kind": Key((str,), "fem", "'fem': 2D finite elements, one SNES solve per step; 'homogeneous': the "
+                        "quadrature_degree to 6 with it (docs/verification.md)", choices=(2, 3))
+    M_degree: int = key(1, "Lagrange degree of M", choices=(1, 2))
+    quadrature_degree: int = key(4, "quadrature degree of the forms", check=positive)
+
+
+@dataclass(frozen=True, kw_only=True)
+class SolverConfig:
+    """The ``[solver]`` section: run kind, linear solver, Newton options."""
+
+    kind: str = key("fem", "'fem': 2D finite elements, one SNES solve per step; 'homogeneous': the "
                     "scene as a spatially uniform field (ODEs in M with the loading's constraints on grad v "
-                    "and sigma, same model and time scheme), milliseconds per run", choices=("fem", "homogeneous")),
-        "linear": Key((str,), "mumps", "fem: linear solver of each Newton iteration: 'mumps' (direct LU, the "
+                    "and sigma, same model and time scheme), milliseconds per run", choices=SOLVER_KINDS)
+    linear: str = key("mumps", "fem: linear solver of each Newton iteration: 'mumps' (direct LU, the "
                       "default for small runs) or 'fieldsplit' (GMRES with a Schur-complement fieldsplit: AMG on "
                       "v, pressure mass and the M block on the complement; for large meshes, docs/performance.md)",
-                      choices=("mumps", "fieldsplit")),
-        "reuse_jacobian": Key((bool,), True, "fem: keep the factorised Jacobian (MUMPS: modified Newton) or the "
-                              "AMG set-up (fieldsplit) across iterations and steps while they work (same "
-                              "tolerances, ~3x fewer factorisations; docs/performance.md)"),
-        "reuse_rate": Key((float,), 0.1, "reuse_jacobian with MUMPS: the least residual reduction per iteration "
-                          "that keeps the Jacobian", check=lambda v: None if 0 < v < 1 else "must be in (0, 1)"),
-        "newton_rtol": Key((float,), 1e-12, "homogeneous path: Newton tolerance on the scaled residual",
-                           check=_positive),
-        "petsc_options": Key((dict,), {}, "PETSc options for the SNES (prefix added by epimech), e.g. "
-                             "{ snes_rtol = 1e-10 }; they override those `linear` selects"),
-    },
-    "output": {
-        "interval": Key((int,), 10, "write fields.xdmf every `interval` steps (0: initial and final only)",
-                        check=_nonneg),
-        "series": Key((bool,), True, "write series.h5 (area averages each step)"),
-        "checkpoint_interval": Key((int,), 100, "write a checkpoint (checkpoint/state.h5, for `epimech run "
+                      choices=LINEAR_SOLVERS)
+    reuse_jacobian: bool = key(True, "fem: keep the factorised Jacobian (MUMPS: modified Newton) or the "
+                               "AMG set-up (fieldsplit) across iterations and steps while they work (same "
+                               "tolerances, ~3x fewer factorisations; docs/performance.md)")
+    reuse_rate: float = key(0.1, "reuse_jacobian with MUMPS: the least residual reduction per iteration "
+                            "that keeps the Jacobian", check=unit_interval)
+    newton_rtol: float = key(1e-12, "homogeneous path: Newton tolerance on the scaled residual", check=positive)
+    petsc_options: Mapping[str, Any] = key({}, "PETSc options for the SNES (prefix added by epimech), e.g. "
+                                           "{ snes_rtol = 1e-10 }; they override those `linear` selects")
+
+
+@dataclass(frozen=True, kw_only=True)
+class OutputConfig:
+    """The ``[output]`` section: what is written and how often."""
+
+    interval: int = key(10, "write fields.xdmf every `interval` steps (0: initial and final only)", check=nonneg)
+    series: bool = key(True, "write series.h5 (area averages each step)")
+    checkpoint_interval: int = key(100, "write a checkpoint (checkpoint/state.h5, for `epimech run "
                                    "--restart`) every `checkpoint_interval` steps and at the end (0: only at the "
-                                   "end and on SIGTERM/SIGINT)", check=_nonneg),
-    },
-}
+                                   "end and on SIGTERM/SIGINT)", check=nonneg)
+
+
+#: (TOML section, Scene attribute, section class), in the order of the docs; [[boundary]] is an array.
+SECTIONS: tuple[tuple[str, str, type], ...] = (
+    ("scene", "meta", SceneMeta),
+    ("geometry", "geometry", GeometryConfig),
+    ("model", "model", ModelConfig),
+    ("signal", "signal", SignalConfig),
+    ("loading", "loading", LoadingConfig),
+    ("boundary", "boundaries", BoundaryConfig),
+    ("initial", "initial", InitialConfig),
+    ("time", "time", TimeConfig),
+    ("discretisation", "discretisation", DiscretisationConfig),
+    ("solver", "solver", SolverConfig),
+    ("output", "output", OutputConfig),
+)
 
 #: Sections that are arrays of tables.
 ARRAY_SECTIONS = ("boundary",)
 
+#: section -> key -> :class:`Key`, read from the section dataclasses (for --set, sweeps and the docs).
+SCHEMA: dict[str, dict[str, Key]] = {section: section_keys(cls) for section, _, cls in SECTIONS}
 
-@dataclass
+
+@dataclass(frozen=True, kw_only=True)
 class Scene:
-    """A validated scene: ``data[section][key]``, with defaults filled in."""
+    """A validated scene: one typed section per TOML section, defaults filled in."""
 
-    data: dict[str, Any]
+    meta: SceneMeta = field(default_factory=SceneMeta)
+    geometry: GeometryConfig = field(default_factory=GeometryConfig)
+    model: ModelConfig = field(default_factory=ModelConfig)
+    signal: SignalConfig = field(default_factory=SignalConfig)
+    loading: LoadingConfig = field(default_factory=LoadingConfig)
+    boundaries: tuple[BoundaryConfig, ...] = ()
+    initial: InitialConfig = field(default_factory=InitialConfig)
+    time: TimeConfig = field(default_factory=TimeConfig)
+    discretisation: DiscretisationConfig = field(default_factory=DiscretisationConfig)
+    solver: SolverConfig = field(default_factory=SolverConfig)
+    output: OutputConfig = field(default_factory=OutputConfig)
     path: Path | None = None
-    overrides: list[str] = field(default_factory=list)
+    overrides: tuple[str, ...] = ()
+
+    @property
+    def name(self) -> str:
+        return self.meta.name or (self.path.stem if self.path else "scene")
+
+    def to_dict(self) -> dict[str, Any]:
+        """The resolved scene as nested TOML tables (stored in run.json and checkpoints)."""
+        out: dict[str, Any] = {}
+        for section, attr, _ in SECTIONS:
+            value = getattr(self, attr)
+            out[section] = ([section_to_table(b) for b in value] if section in ARRAY_SECTIONS
+                            else section_to_table(value))
+        return out
+
+    # ---- transitional: the resolved dicts, for code not yet converted to the typed sections -----
+    @functools.cached_property
+    def data(self) -> dict[str, Any]:
+        """The resolved nested dict (transitional; use the typed sections)."""
+        return self.to_dict()
 
     def __getitem__(self, section: str) -> Any:
         return self.data[section]
 
-    @property
-    def name(self) -> str:
-        return self.data["scene"]["name"] or (self.path.stem if self.path else "scene")
-
     def model_values(self) -> dict[str, Any]:
-        """The [model] coefficients (numbers, expressions or region tables), without the flags."""
+        """The [model] coefficients as resolved values (transitional; use ``model.coefficient_values()``)."""
         return {p.name: self.data["model"][p.name] for p in PARAMETERS}
 
-    def to_dict(self) -> dict[str, Any]:
-        return copy.deepcopy(self.data)
 
-
-def _validate_table(section: str, table: Mapping[str, Any], keys: Mapping[str, Key],
-                    where: str | None = None) -> dict[str, Any]:
-    where = where or section
-    if not isinstance(table, Mapping):
-        raise SceneError(f"'[{where}]' must be a table")
-    for k in table:
-        if k not in keys:
-            raise SceneError(f"unknown key '{where}.{k}' (valid keys: {', '.join(sorted(keys))})")
-    out: dict[str, Any] = {}
-    for k, key in keys.items():
-        if k in table:
-            out[k] = key.validate(f"{where}.{k}", table[k])
-        elif key.default is None:
-            if section in ARRAY_SECTIONS and k in ("name",):
-                raise SceneError(f"'{where}' needs a '{k}'")
-            out[k] = None
-        else:
-            out[k] = copy.deepcopy(key.default)
-    return out
-
-
-def _check_field(where: str, v: Any, names: frozenset[str] = frozenset(FIELD_NAMES)) -> None:
+def _check_field(where: str, v: Any, names: frozenset[str]) -> None:
     """A region table must map names to numbers (region names are checked against the mesh); an
     expression must parse and use only ``names`` and the expression functions."""
     if isinstance(v, str):
@@ -294,21 +327,33 @@ def _check_field(where: str, v: Any, names: frozenset[str] = frozenset(FIELD_NAM
                 raise SceneError(f"'{where}.{r}' = {x!r}: a region table maps region names to numbers")
 
 
-def _check_model(model: dict[str, Any], names: frozenset[str]) -> None:
+def _constant_value(where: str, text: str, names: frozenset[str]) -> float | None:
+    """The number an expression without free names (``"2 * pi"``) is; None for a field expression."""
+    if names_in(text) & names:
+        return None
+    try:
+        return float(to_ufl(text, {}, where))
+    except (TypeError, ValueError):
+        raise SceneError(f"'{where}' = {text!r} does not evaluate to a number") from None
+
+
+def _check_model(model: Mapping[str, Any], names: frozenset[str]) -> None:
+    """Every [model] number (also in region tables and constant expressions) is physical (once, here)."""
     for p in PARAMETERS:
+        where = f"model.{p.name}"
         v = model[p.name]
-        _check_field(f"model.{p.name}", v, names)
+        _check_field(where, v, names)
         values = v.values() if isinstance(v, dict) else [v]
         for x in values:
-            if isinstance(x, str):
-                continue  # an expression: checked when evaluated on the mesh
+            if isinstance(x, str) and (x := _constant_value(where, x, names)) is None:
+                continue  # a field expression: its values exist on the mesh only
             try:
                 check_parameter(p.name, x)
             except ParameterError as e:
                 raise SceneError(str(e)) from None
 
 
-def _check_boundary(i: int, b: dict[str, Any]) -> None:
+def _check_boundary(i: int, b: Mapping[str, Any]) -> None:
     where = f"boundary[{i}] ('{b['name']}')"
     if b["type"] in ("free", "anchored"):
         if b["value"] is not None:
@@ -325,8 +370,17 @@ def _check_boundary(i: int, b: dict[str, Any]) -> None:
             raise SceneError(f"{where}.value[{j}]: 'free' components exist for velocity boundaries only")
 
 
+def _check_lists(data: Mapping[str, Any]) -> None:
+    for j, t in enumerate(data["time"]["breakpoints"]):
+        if isinstance(t, bool) or not isinstance(t, (int, float)) or not t > 0:
+            raise SceneError(f"'time.breakpoints[{j}]' = {t!r}: a time > 0")
+    for j, r in enumerate(data["geometry"]["refine"]):
+        if not isinstance(r, str):
+            raise SceneError(f"'geometry.refine[{j}]' = {r!r}: a boundary name")
+
+
 def validate(raw: Mapping[str, Any]) -> dict[str, Any]:
-    """Check a raw scene table against :data:`SCHEMA` and fill in defaults."""
+    """Check a raw scene table against the section dataclasses and fill in defaults."""
     for section in raw:
         if section not in SCHEMA:
             raise SceneError(f"unknown section '[{section}]' (valid: {', '.join(SCHEMA)})")
@@ -336,18 +390,14 @@ def validate(raw: Mapping[str, Any]) -> dict[str, Any]:
             entries = raw.get(section, [])
             if not isinstance(entries, list):
                 raise SceneError(f"'{section}' must be an array of tables ([[{section}]])")
-            data[section] = [_validate_table(section, e, keys, f"{section}[{i}]") for i, e in enumerate(entries)]
+            data[section] = [validate_table(e, keys, f"{section}[{i}]") for i, e in enumerate(entries)]
         else:
-            data[section] = _validate_table(section, raw.get(section, {}), keys)
-    names = frozenset(FIELD_NAMES) | set(LOADING_CONSTANTS.get(data["loading"]["type"], ()))
+            data[section] = validate_table(raw.get(section, {}), keys, section)
+    names = frozenset(FIELD_NAMES) | frozenset(loading_constant_names(data["loading"]["type"]))
     _check_model(data["model"], names)
     _check_field("signal.phi", data["signal"]["phi"], names)
-    for j, t in enumerate(data["time"]["breakpoints"]):
-        if isinstance(t, bool) or not isinstance(t, (int, float)) or not t > 0:
-            raise SceneError(f"'time.breakpoints[{j}]' = {t!r}: a time > 0")
-    for j, r in enumerate(data["geometry"]["refine"]):
-        if not isinstance(r, str):
-            raise SceneError(f"'geometry.refine[{j}]' = {r!r}: a boundary name")
+    _check_lists(data)
+    data["time"]["breakpoints"] = [float(t) for t in data["time"]["breakpoints"]]
     if data["initial"]["M"] == "file" and not data["initial"]["file"]:
         raise SceneError("initial.M = 'file' needs initial.file (an HDF5 file of shape samples)")
     for i, b in enumerate(data["boundary"]):
@@ -358,8 +408,8 @@ def validate(raw: Mapping[str, Any]) -> dict[str, Any]:
 def parse_override(text: str) -> tuple[str, str, Any]:
     """'section.key=value' -> (section, key, value); value parsed as TOML, else taken as a string."""
     lhs, sep, rhs = text.partition("=")
-    section, dot, key = lhs.strip().partition(".")
-    if not sep or not dot or not key:
+    section, dot, name = lhs.strip().partition(".")
+    if not sep or not dot or not name:
         raise SceneError(f"--set {text!r}: expected section.key=value")
     try:
         value = tomllib.loads(f"v = {rhs.strip()}")["v"]
@@ -367,17 +417,17 @@ def parse_override(text: str) -> tuple[str, str, Any]:
         value = rhs.strip()
     if section not in SCHEMA or section in ARRAY_SECTIONS:
         raise SceneError(f"--set {text!r}: unknown section '{section}'")
-    if key not in SCHEMA[section]:
-        raise SceneError(f"--set {text!r}: unknown key '{section}.{key}'")
-    return section, key, value
+    if name not in SCHEMA[section]:
+        raise SceneError(f"--set {text!r}: unknown key '{section}.{name}'")
+    return section, name, value
 
 
-def apply_overrides(raw: dict[str, Any], overrides: Sequence[str]) -> dict[str, Any]:
-    raw = copy.deepcopy(raw)
+def apply_overrides(raw: Mapping[str, Any], overrides: Sequence[str]) -> dict[str, Any]:
+    out = copy.deepcopy(dict(raw))
     for text in overrides:
-        section, key, value = parse_override(text)
-        raw.setdefault(section, {})[key] = value
-    return raw
+        section, name, value = parse_override(text)
+        out.setdefault(section, {})[name] = value
+    return out
 
 
 def read_toml(p: Path, what: str, error: type[EpimechError]) -> dict[str, Any]:
@@ -390,6 +440,17 @@ def read_toml(p: Path, what: str, error: type[EpimechError]) -> dict[str, Any]:
         raise error(f"{what} file '{p}' is not valid TOML: {e}") from None
 
 
+def scene_from_data(data: Mapping[str, Any], path: Path | None = None, overrides: Sequence[str] = ()) -> Scene:
+    """The typed scene of a validated table (:func:`validate`)."""
+    sections: dict[str, Any] = {}
+    for section, attr, cls in SECTIONS:
+        if section in ARRAY_SECTIONS:
+            sections[attr] = tuple(section_from_table(cls, e) for e in data[section])
+        else:
+            sections[attr] = section_from_table(cls, data[section])
+    return Scene(**sections, path=path, overrides=tuple(overrides))
+
+
 def load_scene(path: str | Path | None = None, overrides: Sequence[str] = (),
                raw: Mapping[str, Any] | None = None) -> Scene:
     """Read, override and validate a scene (from a TOML file or a ready table ``raw``)."""
@@ -398,28 +459,26 @@ def load_scene(path: str | Path | None = None, overrides: Sequence[str] = (),
         if p is None:
             raise SceneError("no scene given")
         raw = read_toml(p, "scene", SceneError)
-    data = validate(apply_overrides(dict(raw), overrides))
-    return Scene(data, p, list(overrides))
+    return scene_from_data(validate(apply_overrides(raw, overrides)), p, overrides)
+
+
+def _doc_row(name: str, spec: Key) -> str:
+    default = "required" if spec.default is REQUIRED else repr(spec.default)
+    if isinstance(spec.default, float):
+        default = f"{spec.default:.6g}"
+    doc = spec.doc + (f" (one of {', '.join(map(repr, spec.choices))})" if spec.choices else "")
+    return f"| `{name}` | {spec.type_name()} | `{default}` | {doc.replace('|', '/')} |"
 
 
 def schema_markdown() -> str:
-    """The scene reference (docs/scene.md), generated from :data:`SCHEMA`."""
+    """The scene reference (docs/scene.md), generated from the section dataclasses."""
     lines = ["# Scene reference", "",
-             "Generated from `epimech/scene/schema.py` by `python -m epimech.scene.schema > docs/scene.md`; "
+             "Generated from `epimech/scene/schema.py` by `python -m epimech.scene > docs/scene.md`; "
              "a test keeps it in sync. Any key can be set from the command line with "
              "`--set section.key=value` (value in TOML syntax; bare words are strings).", ""]
     for section, keys in SCHEMA.items():
         title = f"[[{section}]] (array of tables)" if section in ARRAY_SECTIONS else f"[{section}]"
         lines += [f"## {title}", "", "| key | type | default | meaning |", "|---|---|---|---|"]
-        for k, key in keys.items():
-            default = "required" if key.default is None and k == "name" else repr(key.default)
-            if isinstance(key.default, float):
-                default = f"{key.default:.6g}"
-            doc = key.doc + (f" (one of {', '.join(map(repr, key.choices))})" if key.choices else "")
-            lines.append(f"| `{k}` | {key.type_name()} | `{default}` | {doc.replace('|', '/')} |")
+        lines += [_doc_row(name, spec) for name, spec in keys.items()]
         lines.append("")
     return "\n".join(lines)
-
-
-if __name__ == "__main__":
-    print(schema_markdown())

@@ -1,0 +1,26 @@
+"""Choice lists that scene keys are validated against, owned here and re-used by their modules.
+
+The scene layer sits below the discretisation, so the names a scene may select (time schemes,
+linear solvers, shape formulations, frames) live in this dolfinx-free module; the modules that
+implement them import the same tuples (e.g. ``epimech.discretisation.schemes.SCHEMES``).
+"""
+
+from __future__ import annotations
+
+#: Implicit time schemes (epimech.discretisation.schemes).
+SCHEMES: tuple[str, ...] = ("midpoint", "bdf2", "backward_euler")
+
+#: Linear solvers of each Newton iteration (epimech.discretisation.linear_solvers).
+LINEAR_SOLVERS: tuple[str, ...] = ("mumps", "fieldsplit")
+
+#: Shape unknowns: M itself or its logarithm (epimech.discretisation.formulations).
+FORMULATIONS: tuple[str, ...] = ("direct", "log")
+
+#: Frames of reference of the mesh (epimech.discretisation.frames).
+FRAMES: tuple[str, ...] = ("lagrangian", "eulerian")
+
+#: Domain shapes (geometry.build_domain): the gmsh shapes, the structured rectangle and 'file'.
+GEOMETRY_SHAPES: tuple[str, ...] = ("rectangle", "channel", "ellipse", "disk", "wing", "file")
+
+#: Run kinds (epimech.run): 2D finite elements or the spatially uniform field.
+SOLVER_KINDS: tuple[str, ...] = ("fem", "homogeneous")
