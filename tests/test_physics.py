@@ -1,4 +1,4 @@
-"""The physics layer against closed forms and invariants (paper Eqs. 5-8, 15-16, SI Eq. S8)."""
+"""The physics layer against closed forms and invariants (paper Eqs. 5-8, 15-16, 22-23, A3)."""
 
 from __future__ import annotations
 
@@ -126,3 +126,50 @@ def test_shape_rate_of_uniform_stretch_is_reduced_equation():
             assert abs(dc - expect) < 1e-12
             assert abs(rate[1, 1] / M[1, 1] + dc) < 1e-12  # det M constant
             assert abs(rate[0, 1]) < 1e-14
+
+
+# --- typed coefficients -------------------------------------------------------------------------
+
+def test_coefficients_have_one_field_per_parameter():
+    """Coefficients: every parameter but M0 (an initial condition), plus the signal tensor Q."""
+    import dataclasses
+
+    from epimech.physics.parameters import PARAMETER_NAMES, Coefficients
+
+    names = [f.name for f in dataclasses.fields(Coefficients)]
+    assert names == [n for n in PARAMETER_NAMES if n != "M0"] + ["Q"]
+
+
+@pytest.mark.parametrize("given,missing", [
+    ({"K": 1.0}, "A0"),
+    ({"zetaQ": 1.0, "Q": ufl.Identity(2)}, "dmu"),
+    ({"zetaQ": 1.0, "dmu": 1.0}, "Q"),
+    ({"betaQ": 1.0, "dmu": 1.0}, "Q"),
+    ({"zeta2": 1.0}, "dmu"),
+])
+def test_a_term_without_its_partner_is_an_error(given, missing):
+    from epimech.physics.parameters import Coefficients, ParameterError
+
+    with pytest.raises(ParameterError, match=rf"'{next(iter(given))}' is given but its term also needs '{missing}'"):
+        Coefficients(**{k: ufl.as_ufl(v) if isinstance(v, float) else v for k, v in given.items()})
+
+
+def test_active_signal_term_without_a_signal_is_an_error():
+    """zetaQ with dmu != 0 but no Q: an error, not a silently dropped term."""
+    with pytest.raises(ValueError, match="no signal direction"):
+        TissueModel.from_values({**DEFAULTS, "zetaQ": 1.0, "dmu": 1.0}, lambda n, v: v, Q=None)
+
+
+def test_zero_coefficients_are_not_assembled_and_partners_follow():
+    from epimech.physics.model import model_coefficients
+
+    c = model_coefficients({**DEFAULTS, "zetaQ": 1.0, "K": 2.0}, lambda n, v: v, incompressible=False)
+    assert c.zetaQ is None and c.dmu is None  # dmu = 0: no active term, no Q needed
+    assert c.K == 2.0 and c.A0 == DEFAULTS["A0"] and c.eta2 is None  # eta2 = inf removes its term
+    assert c.mu is None and "mu" not in c.names() and "eta" in c
+    inc = model_coefficients({**DEFAULTS, "K": 2.0, "eta_bulk": 1.0}, lambda n, v: v, incompressible=True)
+    assert inc.K is None and inc.A0 is None and inc.eta_bulk is None
+    # an energy that reads the coefficients by name sees the same terms
+    assert c["gamma0"] == DEFAULTS["gamma0"] and c.get("mu") is None
+    with pytest.raises(KeyError):
+        c["mu"]

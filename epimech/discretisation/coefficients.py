@@ -3,7 +3,7 @@
 A scene value is one of (docs/geometry.md):
 
 - a number: a ``dolfinx.fem.Constant`` (changing it never recompiles a form); a number that makes
-  its term vanish stays a number, so :func:`epimech.physics.model.coefficients` leaves the term out;
+  its term vanish stays a number, so :func:`epimech.physics.model.model_coefficients` leaves the term out;
 - a table ``{region = number}``: a DG0 field built from the cell tags (cells of unlisted regions
   take the parameter's default); a table whose values are all equal is that number;
 - an expression string of ``x, y`` (the configuration where the physics is evaluated), ``X, Y``

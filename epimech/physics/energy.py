@@ -1,8 +1,10 @@
-"""Coarse-grained vertex-model energy density F(M) (paper Eqs. 5-7, SI Sec. 1.2).
+"""Coarse-grained vertex-model energy density F(M) (paper Eqs. 5-7, A8, SI Sec. A.2).
 
-Every function here is a pure UFL function of the shape tensor ``M`` and of a coefficient
-mapping ``c`` (name -> UFL scalar; an absent name is an inactive term, see
-:mod:`epimech.discretisation.coefficients`). Nothing here knows about meshes or function spaces.
+Every function here is a pure UFL function of the shape tensor ``M`` and of the coefficients
+``c`` (:class:`epimech.physics.parameters.Coefficients`; None is an inactive term; a mapping
+name -> UFL scalar is accepted and converted). An energy ``F(M, c)``, also a user's
+``module:function``, reads ``c.gamma0``, ``c.kappa0``, ``c.K``, ``c.A0`` (or ``c["gamma0"]``).
+Nothing here knows about meshes or function spaces.
 """
 
 from __future__ import annotations
@@ -14,9 +16,11 @@ from collections.abc import Callable, Mapping
 
 import ufl
 
+from epimech.physics.parameters import Coefficients, as_coefficients
 from epimech.physics.tensors import Expr
 
-Coeffs = Mapping[str, Expr]
+#: The coefficients an energy density takes: :class:`Coefficients` or a mapping name -> UFL scalar.
+Coeffs = Coefficients | Mapping[str, Expr]
 Perimeter = Callable[[Expr], Expr]
 EnergyDensity = Callable[[Expr, Coeffs], Expr]
 
@@ -38,7 +42,7 @@ def euler_h2(M: Expr) -> Expr:
 
 
 def perimeter_euler2(M: Expr, hexagon_factor: bool = False) -> Expr:
-    """Second-order Euler perimeter L = c_h pi sqrt(2 tr M) (1 - h^2/16) (SI Sec. 1.2).
+    """Second-order Euler perimeter L = c_h pi sqrt(2 tr M) (1 - h^2/16) (Eq. A8).
 
     ``hexagon_factor`` multiplies by c_h = sqrt(2 sqrt(3)/pi), as the paper does for its CVM comparison.
     """
@@ -70,13 +74,13 @@ def perimeter_exact(M: Expr, iterations: int = AGM_ITERATIONS) -> Expr:
     return 2.0 * math.pi * total / a
 
 
-def _perimeter_terms(L: Expr, c: Coeffs) -> Expr:
+def _perimeter_terms(L: Expr, c: Coefficients) -> Expr:
     """gamma0 L / 2 + kappa0 L^2 / 2: junction tension shared by two cells, perimeter contractility (Eq. 5)."""
     terms = []
-    if c.get("gamma0") is not None:
-        terms.append(0.5 * c["gamma0"] * L)
-    if c.get("kappa0") is not None:
-        terms.append(0.5 * c["kappa0"] * L * L)
+    if c.gamma0 is not None:
+        terms.append(0.5 * c.gamma0 * L)
+    if c.kappa0 is not None:
+        terms.append(0.5 * c.kappa0 * L * L)
     return sum(terms[1:], terms[0]) if terms else ufl.as_ufl(0.0)
 
 
@@ -89,27 +93,28 @@ def energy_density_from_perimeter(M: Expr, c: Coeffs, perimeter: Perimeter) -> E
     """F = [K/2 (A - A0)^2 + gamma0 L/2 + kappa0 L^2/2] / A, A = pi |M|^(1/2) (Eq. 5).
 
     The area term is present only where ``c`` holds K (the compressible model; in the
-    incompressible one it is a pure pressure and is absorbed into p).
+    incompressible one it is a pure pressure and is absorbed into p); K needs A0.
     """
+    c = as_coefficients(c)
     A = cell_area(M)
     per_cell = _perimeter_terms(perimeter(M), c)
-    if c.get("K") is not None:
-        per_cell = per_cell + 0.5 * c["K"] * (A - c["A0"]) ** 2
+    if c.K is not None:
+        per_cell = per_cell + 0.5 * c.K * (A - c.A0) ** 2
     return per_cell / A
 
 
 def energy_isotropic(M: Expr, c: Coeffs) -> Expr:
-    """Eq. 7: zero-order Euler perimeter."""
+    """Eq. 7: Eq. 5 with the zero-order Euler perimeter."""
     return energy_density_from_perimeter(M, c, perimeter_isotropic)
 
 
 def energy_euler2(M: Expr, c: Coeffs, hexagon_factor: bool = False) -> Expr:
-    """Second-order Euler perimeter, optionally with the hexagon factor c_h (SI Sec. 1.2)."""
+    """Eq. 5 with the second-order Euler perimeter (Eq. A8), optionally with the hexagon factor c_h."""
     return energy_density_from_perimeter(M, c, lambda m: perimeter_euler2(m, hexagon_factor))
 
 
 def energy_exact(M: Expr, c: Coeffs) -> Expr:
-    """Eq. 5 with the exact ellipse perimeter (Eq. 6)."""
+    """Eq. 5 with the exact ellipse perimeter (Eq. 4, computed as in :func:`perimeter_exact`)."""
     return energy_density_from_perimeter(M, c, perimeter_exact)
 
 
@@ -123,7 +128,7 @@ ENERGIES: dict[str, EnergyDensity] = {
 def resolve_energy(spec: str | EnergyDensity, hexagon_factor: bool = False) -> EnergyDensity:
     """An energy F(M, c) by name (``isotropic``, ``euler2``, ``exact``), ``"module:function"`` or callable.
 
-    ``hexagon_factor`` applies to ``euler2`` only (the paper's CVM comparison, SI Sec. 1.2).
+    ``hexagon_factor`` applies to ``euler2`` only (the paper's CVM comparison, Eq. A8).
     """
     if callable(spec):
         return spec

@@ -1,4 +1,4 @@
-"""When the entropy production T s_dot (Eqs. 12, 14) is non-negative: the Onsager positivity conditions.
+"""When the entropy production T s_dot (Eqs. 11, 14) is non-negative: the Onsager positivity conditions.
 
 T s_dot = sigma_p : D + sigma_e' : D_r (:func:`epimech.physics.couplings.entropy_production`). Inserting the
 passive fluxes (Eqs. 15-16, dmu = 0) and using, for traceless symmetric 2x2 tensors A, B,
@@ -87,11 +87,6 @@ def onsager_check(values: Mapping[str, object], incompressible: bool) -> Onsager
                 out.violated.append(f"2 mu + mu1 + mu2 = {b:g} != 0 with eta eta_bulk = 0")
     out.active = p.get("dmu", 0.0) != 0.0 and any(p.get(a, 0.0) != 0.0 for a in ACTIVE_COEFFICIENTS)
     return out
-
-
-def anisotropy_norm(M0: float, c: float) -> float:
-    """|M'| = (M' : M')^(1/2) = sqrt(2) M0 sinh c for M = M0 exp(c Theta)."""
-    return math.sqrt(2.0) * M0 * math.sinh(c)
 
 
 class EntropyMonitor:

@@ -1,13 +1,9 @@
-"""Kinematics of the cell-shape tensor (paper Eqs. 1-2, SI Sec. 3).
+"""Kinematics of the cell-shape tensor (paper Eqs. 1-2, B2-B5).
 
 ``L`` is the velocity gradient, (L)_ij = d v_i / d x_j (UFL's ``grad(v)``).
 """
 
 from __future__ import annotations
-
-import math
-
-import ufl
 
 from epimech.physics.tensors import Expr, coth_factor, ddot, dev, deviator_norm2, skew, sym
 
@@ -15,11 +11,6 @@ from epimech.physics.tensors import Expr, coth_factor, ddot, dev, deviator_norm2
 def strain_rate(L: Expr) -> Expr:
     """D = (L + L^T) / 2 (Eq. 1)."""
     return sym(L)
-
-
-def vorticity(L: Expr) -> Expr:
-    """Omega = (L - L^T) / 2 (Eq. 1)."""
-    return skew(L)
 
 
 def shape_rate(M: Expr, L: Expr, Dr: Expr) -> Expr:
@@ -39,7 +30,7 @@ def log_shape_rate(psi: Expr, L: Expr, Dr: Expr) -> Expr:
         E_o = E' - (E' : psi') psi' / (2 r^2)   (the part of E that does not commute with psi),
 
     written with g(r) = (r coth r - 1)/r^2, smooth at r = 0. tr(dpsi/dt) = 2 tr E = 2 (div v - tr D_r),
-    so d ln det M / dt = tr(dpsi/dt) as Eq. S10 requires.
+    so d ln det M / dt = tr(dpsi/dt) as Eq. B5 requires.
     """
     Om = skew(L)
     E = sym(L) - Dr
@@ -47,13 +38,3 @@ def log_shape_rate(psi: Expr, L: Expr, Dr: Expr) -> Expr:
     x = deviator_norm2(psi)
     g = coth_factor(x)
     return Om * psi - psi * Om + 2.0 * E + g * (2.0 * x * Ep - ddot(Ep, pp) * pp)
-
-
-def shape_change_rate(L: Expr, Dr: Expr) -> Expr:
-    """D_s = D - D_r, the part of the strain rate due to cell shape changes (Eq. 1)."""
-    return sym(L) - Dr
-
-
-def cell_density(M: Expr) -> Expr:
-    """rho = 1 / (pi |M|^(1/2)) (SI Eq. S14)."""
-    return 1.0 / (math.pi * ufl.sqrt(ufl.det(M)))

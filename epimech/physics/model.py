@@ -12,61 +12,52 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
-import ufl
-
 from epimech.physics import couplings
 from epimech.physics import kinematics
 from epimech.physics.energy import EnergyDensity, resolve_energy
-from epimech.physics.parameters import ACTIVE_COEFFICIENTS, PARAMETER_NAMES, is_active
+from epimech.physics.parameters import ACTIVE_COEFFICIENTS, PARAMETER_NAMES, Coefficients, is_active
 from epimech.physics.stress import elastic_stress
 from epimech.physics.tensors import I2, Expr, dev, sym
 
 #: Coefficients with no effect in the incompressible model: pure pressures (absorbed into p) or
-#: multiples of tr D = 0 (SI, "Incompressible case").
+#: multiples of tr D = 0 (SI Sec. B, "Incompressible case", Eqs. B15-B18).
 INCOMPRESSIBLE_INERT = ("K", "eta_bulk", "mu1", "mu2", "nu3", "zeta1")
 
 
+def _kept(name: str, v: Any, incompressible: bool) -> bool:
+    """Whether the value ``v`` of parameter ``name`` gives a term: a float that makes its term vanish
+    (0, or inf for eta1/eta2) does not, nor does an inert coefficient of the incompressible model."""
+    if name == "M0" or (incompressible and name in INCOMPRESSIBLE_INERT):
+        return False
+    return not isinstance(v, (int, float)) or is_active(name, float(v))
 
-def coefficient_map(values: Mapping[str, Any], constant: Callable[[str, float], Expr],
-                    incompressible: bool, Q: Expr | None = None) -> dict[str, Expr]:
-    """UFL coefficients of the active terms.
+
+def model_coefficients(values: Mapping[str, Any], constant: Callable[[str, float], Expr],
+                 incompressible: bool, Q: Expr | None = None) -> Coefficients:
+    """The model's coefficients (one place that decides which terms are assembled).
 
     ``values`` maps parameter names to floats or to UFL expressions (spatially varying fields).
-    A float that makes its term vanish (0, or inf for eta1/eta2) is left out, so the term is not
-    assembled; a UFL value is always kept. ``constant(name, value)`` makes the UFL object for a
-    float (a ``dolfinx.fem.Constant`` in the FE forms, so changing it never recompiles).
+    A float that makes its term vanish is left out, so the term is not assembled; a UFL value is
+    always kept. ``constant(name, value)`` makes the UFL object for a float (a
+    ``dolfinx.fem.Constant`` in the FE forms, so changing it never recompiles). A partner without
+    its term is dropped too (A0 without K, dmu without an active coefficient, active coefficients
+    with dmu = 0); zetaQ/betaQ active without a signal Q is an error.
     """
     unknown = set(values) - set(PARAMETER_NAMES)
     if unknown:
         raise KeyError(f"unknown model parameter(s): {sorted(unknown)}")
-    out: dict[str, Expr] = {}
-    for name, v in values.items():
-        if incompressible and name in INCOMPRESSIBLE_INERT:
-            continue
-        if name == "M0":
-            continue  # an initial condition, not a coefficient
-        if isinstance(v, (int, float)):
-            if not is_active(name, float(v)):
-                continue
-            out[name] = constant(name, float(v))
-        else:
-            out[name] = v
-    if "K" not in out:
-        out.pop("A0", None)
-    if "dmu" in out and not any(a in out for a in ACTIVE_COEFFICIENTS):
-        out.pop("dmu")
-    if "dmu" not in out:
-        for a in ACTIVE_COEFFICIENTS:
-            out.pop(a, None)
-    needs_Q = "dmu" in out and ("zetaQ" in out or "betaQ" in out)
-    if needs_Q:
+    kept = {n: v for n, v in values.items() if _kept(n, v, incompressible)}
+    if "K" not in kept:
+        kept.pop("A0", None)
+    if "dmu" not in kept or not any(a in kept for a in ACTIVE_COEFFICIENTS):
+        for name in (*ACTIVE_COEFFICIENTS, "dmu"):
+            kept.pop(name, None)
+    out = {n: constant(n, float(v)) if isinstance(v, (int, float)) else v for n, v in kept.items()}
+    if "zetaQ" in out or "betaQ" in out:
         if Q is None:
             raise ValueError("zetaQ/betaQ are active but no signal direction (signal.phi or a field n) is given")
         out["Q"] = Q
-    else:
-        out.pop("zetaQ", None)
-        out.pop("betaQ", None)
-    return out
+    return Coefficients(**out)
 
 
 @dataclass
@@ -79,27 +70,17 @@ class Fluxes:
     Dr: Expr
 
     def stress(self, p: Expr | None = None) -> Expr:
-        """Total stress sigma = sigma_e + sigma_p (Eq. 11), minus p I where a pressure is given."""
-        s = self.sigma_e + self.sigma_p
-        return s - p * I2 if p is not None else s
-
-    @property
-    def Ds(self) -> Expr:
-        """D_s = D - D_r (Eq. 1)."""
-        return self.D - self.Dr
-
-    def stress(self, p: Expr | None = None) -> Expr:
-        """Total stress sigma = sigma_e + sigma_p (Eq. 11), minus p I where a pressure exists."""
+        """Total stress sigma = sigma_e + sigma_p (Eq. 10), minus p I where a pressure exists (Eq. B15)."""
         s = self.sigma_e + self.sigma_p
         return s if p is None else s - p * I2
 
 
 @dataclass
 class TissueModel:
-    """Energy + Onsager couplings + kinematics (paper Eqs. 2, 5-8, 11, 15-16, 24-25)."""
+    """Energy + Onsager couplings + kinematics (paper Eqs. 2, 5-8, 10, 15-16, 22-23)."""
 
     energy: EnergyDensity
-    coefficients: Mapping[str, Expr]
+    coefficients: Coefficients
     incompressible: bool = True
     info: dict[str, Any] = field(default_factory=dict)
 
@@ -107,26 +88,27 @@ class TissueModel:
     def from_values(cls, values: Mapping[str, Any], constant: Callable[[str, float], Expr], *,
                     energy: str | EnergyDensity = "isotropic", hexagon_factor: bool = False,
                     incompressible: bool = True, Q: Expr | None = None) -> "TissueModel":
-        c = coefficient_map(values, constant, incompressible, Q)
-        return cls(resolve_energy(energy, hexagon_factor), c, incompressible,
-                   {"active": sorted(k for k in c if k != "Q")})
+        c = model_coefficients(values, constant, incompressible, Q)
+        return cls(resolve_energy(energy, hexagon_factor), c, incompressible, {"active": sorted(c.names())})
 
     def strain_rate(self, L: Expr) -> Expr:
-        """D = sym L; in the incompressible model its deviator (tr D = div v = 0, SI)."""
+        """D = sym L; in the incompressible model its deviator (tr D = div v = 0, Eq. B15)."""
         D = sym(L)
         return dev(D) if self.incompressible else D
 
     def elastic_stress(self, M: Expr) -> Expr:
+        """sigma_e = F I + 2 (dF/dM) M (Eq. A3)."""
         return elastic_stress(self.energy, M, self.coefficients)
 
     def fluxes(self, L: Expr, M: Expr) -> Fluxes:
+        """D, sigma_e (Eq. A3), sigma_p (Eqs. 15, 22) and D_r (Eqs. 16, 23) at one (L, M)."""
         D = self.strain_rate(L)
         se = self.elastic_stress(M)
         c = self.coefficients
         return Fluxes(D, se, couplings.dissipative_stress(D, M, se, c), couplings.rearrangement_rate(D, M, se, c))
 
     def stress(self, L: Expr, M: Expr, p: Expr | None = None) -> Expr:
-        """Total stress sigma = sigma_e + sigma_p (Eq. 11), minus p I in the incompressible model."""
+        """Total stress sigma = sigma_e + sigma_p (Eq. 10), minus p I in the incompressible model (Eq. B15)."""
         return self.fluxes(L, M).stress(p if self.incompressible else None)
 
     def shape_rate(self, L: Expr, M: Expr) -> Expr:
@@ -135,9 +117,10 @@ class TissueModel:
 
     def external_force(self, v: Expr) -> Expr | None:
         """f_ex = -xi v, substrate friction in the force balance div sigma = -f_ex (Eq. 17); None if xi = 0."""
-        xi = self.coefficients.get("xi")
+        xi = self.coefficients.xi
         return None if xi is None else -xi * v
 
     def entropy_production(self, L: Expr, M: Expr) -> Expr:
+        """T s_dot = sigma_p : D + sigma_e' : D_r (Eq. 11)."""
         f = self.fluxes(L, M)
         return couplings.entropy_production(f.D, f.sigma_p, f.sigma_e, f.Dr)

@@ -9,10 +9,11 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from typing import Any
 
 from epimech.errors import EpimechError
+from epimech.physics.tensors import Expr
 
 
 class ParameterError(EpimechError, ValueError):
@@ -46,7 +47,7 @@ def _finite(x: float) -> bool:
 
 M0_DEFAULT = 1.0 / math.pi
 
-#: Every scalar coefficient of the model (paper Eqs. 3, 6, 15, 16, 24, 25), in the order of the docs.
+#: Every scalar coefficient of the model (paper Eqs. 3, 5, 15, 16, 22, 23), in the order of the docs.
 PARAMETERS: tuple[Parameter, ...] = (
     Parameter("K", 10.0, "area elasticity modulus K (Eq. 3); compressible model only", _nonneg, ">= 0"),
     Parameter("A0", 1.0, "preferred cell area A0 (Eq. 3)", _pos, "> 0"),
@@ -66,8 +67,8 @@ PARAMETERS: tuple[Parameter, ...] = (
     Parameter("zeta1", 0.0, "isotropic active stress zeta1 (Eq. 15)", _finite, "finite"),
     Parameter("zeta2", 0.0, "shape-aligned active stress zeta2 (Eq. 15)", _finite, "finite"),
     Parameter("beta2", 0.0, "shape-aligned active rearrangement beta2 (Eq. 16)", _finite, "finite"),
-    Parameter("zetaQ", 0.0, "signal-oriented active stress zetaQ (Eq. 24)", _finite, "finite"),
-    Parameter("betaQ", 0.0, "signal-oriented active rearrangement betaQ (Eq. 25)", _finite, "finite"),
+    Parameter("zetaQ", 0.0, "signal-oriented active stress zetaQ (Eq. 22)", _finite, "finite"),
+    Parameter("betaQ", 0.0, "signal-oriented active rearrangement betaQ (Eq. 23)", _finite, "finite"),
     Parameter("xi", 0.0, "substrate friction xi: external force f_ex = -xi v in the force balance (Eq. 17)", _nonneg, ">= 0"),
     Parameter("dmu", 0.0, "chemical potential difference Delta mu driving all active terms", _finite, "finite"),
 )
@@ -114,7 +115,7 @@ def resolved(values: Mapping[str, Any]) -> dict[str, float]:
 
 
 def junction_strength(c: float, p: Mapping[str, float]) -> float:
-    """Gamma(c) = gamma0 / (2 sqrt(M0 cosh c)) + 2 pi kappa0 (Eq. 23 as derived; printed ambiguously).
+    """Gamma(c) = gamma0 / (2 sqrt(M0 cosh c)) + 2 pi kappa0 (Eq. 18 as derived; printed ambiguously).
 
     sigma_e' = Gamma(c) sinh(c) Theta for the isotropic energy (Eq. 8 with M = M0 e^{c Theta}).
     """
@@ -122,5 +123,93 @@ def junction_strength(c: float, p: Mapping[str, float]) -> float:
 
 
 def relaxation_time(p: Mapping[str, float]) -> float:
-    """tau_r = eta1 / (2 Gamma(0)) (Eq. 23 linearised about c = 0)."""
+    """tau_r = eta1 / (2 Gamma(0)) (Eq. 21: Eq. 18 linearised about c = 0)."""
     return p["eta1"] / (2.0 * junction_strength(0.0, p))
+
+
+#: (coefficient, partner): a term with the coefficient also needs the partner (Eqs. 3, 15-16, 22-23).
+PARTNERS: tuple[tuple[str, str], ...] = (
+    ("K", "A0"),
+    *((a, "dmu") for a in ACTIVE_COEFFICIENTS),
+    ("zetaQ", "Q"), ("betaQ", "Q"),
+)
+
+
+@dataclass(frozen=True, kw_only=True)
+class Coefficients:
+    """The UFL coefficients of the model's terms: None is a term that is not assembled.
+
+    One field per parameter of :data:`PARAMETERS` except M0 (an initial condition), plus the signal
+    tensor Q (Eqs. 22-23). Which terms are active is decided in one place,
+    :func:`epimech.physics.model.coefficients`; a coefficient whose term needs a partner it did not
+    get (K without A0, an active coefficient without dmu, zetaQ/betaQ without Q) is an error.
+    """
+
+    K: Expr | None = None
+    A0: Expr | None = None
+    gamma0: Expr | None = None
+    kappa0: Expr | None = None
+    eta: Expr | None = None
+    eta_bulk: Expr | None = None
+    mu: Expr | None = None
+    mu1: Expr | None = None
+    mu2: Expr | None = None
+    nu1: Expr | None = None
+    nu2: Expr | None = None
+    nu3: Expr | None = None
+    eta1: Expr | None = None
+    eta2: Expr | None = None
+    zeta1: Expr | None = None
+    zeta2: Expr | None = None
+    beta2: Expr | None = None
+    zetaQ: Expr | None = None
+    betaQ: Expr | None = None
+    xi: Expr | None = None
+    dmu: Expr | None = None
+    Q: Expr | None = None
+
+    def __post_init__(self) -> None:
+        for name, partner in PARTNERS:
+            if getattr(self, name) is not None and getattr(self, partner) is None:
+                raise ParameterError(f"coefficient '{name}' is given but its term also needs '{partner}', "
+                                     f"which is absent (a term is never dropped silently)")
+
+    @classmethod
+    def from_mapping(cls, values: Mapping[str, Expr]) -> "Coefficients":
+        """From name -> UFL scalar (e.g. symbols of a pointwise evaluation); unknown names are an error."""
+        unknown = sorted(set(values) - set(COEFFICIENT_NAMES) - {"Q"})
+        if unknown:
+            raise ParameterError(f"unknown model coefficient(s): {unknown}")
+        return cls(**values)
+
+    def names(self) -> tuple[str, ...]:
+        """The coefficients that are set (their terms are assembled), in the order of PARAMETERS."""
+        return tuple(n for n in COEFFICIENT_NAMES if getattr(self, n) is not None)
+
+    def active(self, name: str) -> Expr | None:
+        """coefficient * dmu of an active term (Eqs. 15-16, 22-23), None where the term is absent."""
+        a = getattr(self, name)
+        return None if a is None else a * self.dmu
+
+    # -- read-only mapping access (name -> coefficient of a set term), e.g. for user energies --------
+    def __contains__(self, name: object) -> bool:
+        return isinstance(name, str) and getattr(self, name, None) is not None
+
+    def __getitem__(self, name: str) -> Expr:
+        value = getattr(self, name, None) if isinstance(name, str) else None
+        if value is None:
+            raise KeyError(name)
+        return value
+
+    def get(self, name: str, default: Expr | None = None) -> Expr | None:
+        value = getattr(self, name, None)
+        return default if value is None else value
+
+
+#: The coefficient fields of :class:`Coefficients` (the parameters without M0).
+COEFFICIENT_NAMES: tuple[str, ...] = tuple(f.name for f in fields(Coefficients) if f.name != "Q")
+
+
+def as_coefficients(c: Coefficients | Mapping[str, Expr]) -> Coefficients:
+    """``c`` as :class:`Coefficients` (a mapping name -> UFL scalar is converted)."""
+    return c if isinstance(c, Coefficients) else Coefficients.from_mapping(c)

@@ -1,4 +1,4 @@
-"""Elastic stress from the energy density by automatic differentiation (paper SI Eq. S8).
+"""Elastic stress from the energy density by automatic differentiation (paper Eq. A3).
 
 sigma_e = F I + 2 (dF/dM) M, with dF/dM taken by ``ufl.diff`` with respect to the full 2x2
 tensor and then symmetrised: M is symmetric, so only the symmetric part of the derivative is
@@ -23,6 +23,6 @@ def energy_gradient(energy: EnergyDensity, M: Expr, c: Coeffs) -> tuple[Expr, Ex
 
 
 def elastic_stress(energy: EnergyDensity, M: Expr, c: Coeffs) -> Expr:
-    """sigma_e = F I + 2 (dF/dM) M (SI Eq. S8; Eq. 8 for the isotropic energy)."""
+    """sigma_e = F I + 2 (dF/dM) M (Eq. A3; Eq. 8 for the isotropic energy)."""
     F, G = energy_gradient(energy, M, c)
     return F * I2 + 2.0 * G * M

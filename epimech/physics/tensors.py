@@ -55,7 +55,7 @@ def components_from_symmetric(M: Expr) -> Expr:
 
 
 def signal_tensor(n: Expr) -> Expr:
-    """Q = n (x) n - tr(n (x) n) I / 2 (paper, Eq. 24), traceless and symmetric."""
+    """Q = n (x) n - tr(n (x) n) I / 2 (Eqs. 22-23, C11), traceless and symmetric."""
     nn = ufl.outer(n, n)
     return nn - 0.5 * ufl.tr(nn) * I2
 
@@ -71,34 +71,32 @@ def asinh(x: Expr) -> Expr:
 
 
 def shape_anisotropy(M: Expr) -> tuple[Expr, Expr, Expr]:
-    """(M0, c, theta) with M = M0 exp(c Theta) (paper, Sec. II C).
+    """(cell_scale, c, angle) with M = cell_scale exp(c Theta(angle)) (paper, Sec. II C, Eq. 9).
 
-    ``M0 = sqrt(det M)``; ``c >= 0``; ``theta`` in (-pi/2, pi/2] is the major-axis angle.
-    ``sinh c = |M'| / M0`` with ``|M'| = sqrt(((Mxx - Myy)/2)^2 + Mxy^2)``, which stays
-    accurate at c -> 0 (acosh(tr M / 2 M0) would lose ~1e-8 there).
+    ``cell_scale = sqrt(det M)`` (the paper's M0 of this M; the cell area is pi cell_scale); ``c >= 0``;
+    ``angle`` in (-pi/2, pi/2] is the major-axis angle (the paper's theta).
+    ``sinh c = |M'| / cell_scale`` with ``|M'| = sqrt(((Mxx - Myy)/2)^2 + Mxy^2)``, which stays
+    accurate at c -> 0 (acosh(tr M / 2 sqrt(det M)) would lose ~1e-8 there).
     """
-    M0 = ufl.sqrt(ufl.det(M))
+    cell_scale = ufl.sqrt(ufl.det(M))
     a = 0.5 * (M[0, 0] - M[1, 1])
     b = 0.5 * (M[0, 1] + M[1, 0])
     r = ufl.sqrt(a * a + b * b)
-    c = asinh(r / M0)
-    theta = 0.5 * ufl.atan2(b, a)
-    return M0, c, theta
+    c = asinh(r / cell_scale)
+    angle = 0.5 * ufl.atan2(b, a)
+    return cell_scale, c, angle
 
 
-def shape_tensor(M0: Expr, c: Expr, theta: Expr | float = 0.0) -> Expr:
-    """M = M0 exp(c Theta) = M0 [cosh c I + sinh c Theta] (paper, Sec. II C); inverse of :func:`shape_anisotropy`.
+def shape_tensor(cell_scale: Expr, c: Expr, angle: Expr | float = 0.0) -> Expr:
+    """M = cell_scale exp(c Theta) = cell_scale [cosh c I + sinh c Theta] (Sec. II C); inverse of
+    :func:`shape_anisotropy`.
 
-    Theta = [[cos 2theta, sin 2theta], [sin 2theta, -cos 2theta]]; det M = M0^2, the cell area is pi M0.
+    Theta = [[cos 2 angle, sin 2 angle], [sin 2 angle, -cos 2 angle]] (Eq. 9); det M = cell_scale^2,
+    the cell area is pi cell_scale.
     """
-    th = ufl.as_ufl(theta)
+    th = ufl.as_ufl(angle)
     Theta = ufl.as_matrix([[ufl.cos(2.0 * th), ufl.sin(2.0 * th)], [ufl.sin(2.0 * th), -ufl.cos(2.0 * th)]])
-    return M0 * (ufl.cosh(c) * I2 + ufl.sinh(c) * Theta)
-
-
-def cosh_c(M: Expr) -> Expr:
-    """cosh c = tr M / (2 sqrt(det M))."""
-    return ufl.tr(M) / (2.0 * ufl.sqrt(ufl.det(M)))
+    return cell_scale * (ufl.cosh(c) * I2 + ufl.sinh(c) * Theta)
 
 
 #: Below this value of x = r^2 the series of :func:`_cosh_sqrt` etc. are used (5 terms: round-off exact).
