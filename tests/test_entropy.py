@@ -1,4 +1,4 @@
-"""Entropy production T s_dot (Eqs. 12, 14): the reduced form, the Onsager conditions, runs."""
+"""Entropy production T s_dot (Eqs. 11, 14): the reduced form, the Onsager conditions, runs."""
 
 from __future__ import annotations
 

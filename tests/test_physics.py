@@ -13,7 +13,6 @@ from epimech.physics.energy import perimeter_euler2, perimeter_exact, perimeter_
 from epimech.physics.model import TissueModel
 from epimech.physics.parameters import DEFAULTS
 from epimech.physics.pointwise import PointwiseExpression
-from epimech.physics.tensors import dev
 
 RNG = np.random.default_rng(20170101)
 
@@ -90,7 +89,7 @@ def test_euler_perimeters_limits():
 
 
 def test_rearrangement_rate_is_traceless_and_entropy_independent_of_cross_couplings():
-    """tr D_r = 0 (Eq. 16); the nu1..3 cross terms cancel in T s_dot (Onsager reciprocity, Eq. 12)."""
+    """tr D_r = 0 (Eqs. 16, B4); the nu1..3 cross terms cancel in T s_dot (Onsager reciprocity, Eqs. 11, B14)."""
     base = dict(gamma0=0.3, kappa0=0.07, K=2.0, eta=1.3, eta_bulk=0.4, mu=0.2, mu1=-0.1, mu2=0.05,
                 eta1=0.8, eta2=2.5)
     with_nu = model_evaluator("isotropic", **base, nu1=0.3, nu2=-0.4, nu3=0.25)

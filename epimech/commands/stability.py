@@ -66,7 +66,7 @@ def run(args: argparse.Namespace) -> int:
         if args.near < 0:
             raise EpimechError(f"--near {args.near}: must be >= 0")
         scene = load_scene(args.scene, args.overrides) if args.scene else load_scene(raw={}, overrides=args.overrides)
-        rep = analyse(scene["model"], near=args.near)
+        rep = analyse(scene.model.as_table(), near=args.near)
     except EpimechError as e:
         print(f"epimech: error: {e}", file=sys.stderr)
         return 2

@@ -114,6 +114,6 @@ class CoefficientFactory:
         return {k: self.value(f"model.{k}", values[k], DEFAULTS[k]) for k in PARAMETER_NAMES}
 
     def signal(self, signal: SignalConfig | Mapping[str, Any]) -> Expr:
-        """Q = n (x) n - I/2 with n = (cos phi, sin phi) (Eq. 22); phi a number or a field."""
+        """Q = n (x) n - I/2 with n = (cos phi, sin phi) (Eqs. 22-23, C11); phi a number or a field."""
         phi = signal.phi if isinstance(signal, SignalConfig) else signal["phi"]
         return signal_tensor(direction(ufl.as_ufl(self.value("signal.phi", phi, np.pi / 2))))

@@ -35,7 +35,7 @@ def make_run(scene: Scene, comm: MPI.Comm = MPI.COMM_WORLD, cache: dict | None =
     """The run object for ``solver.kind``: 'fem' (2D finite elements) or 'homogeneous' (uniform field).
 
     ``cache``: a dict in which uniform runs keep their compiled problems for reuse (sweeps)."""
-    kind = scene["solver"]["kind"]
+    kind = scene.solver.kind
     if kind == "homogeneous":
         from epimech.run.homogeneous import HomogeneousRun
         return HomogeneousRun(scene, comm, problems=cache)

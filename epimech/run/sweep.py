@@ -281,7 +281,6 @@ def plot_sweep(rows: Sequence[Mapping[str, Any]], sweep: Sweep, path: Path) -> N
         kx, ky = numeric[:2]
         xs, ys = [float(r[kx]) for r in rows], [float(r[ky]) for r in rows]
         ux, uy = np.unique(xs), np.unique(ys)
-        spacing = (np.min(np.diff(ux)) if len(ux) > 1 else 1.0, np.min(np.diff(uy)) if len(uy) > 1 else 1.0)
         # draw in grid-index units so that ellipses are round where c = 0
         X = np.searchsorted(ux, xs).astype(float)
         Y = np.searchsorted(uy, ys).astype(float)

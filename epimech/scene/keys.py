@@ -132,6 +132,15 @@ def section_to_table(section: Any) -> dict[str, Any]:
     return {k: plain_value(getattr(section, k)) for k in section_keys(type(section))}
 
 
+class Section:
+    """Base of the section dataclasses."""
+
+    def as_table(self) -> dict[str, Any]:
+        """This section as its resolved TOML table (for a consumer that takes a mapping, e.g.
+        ``geometry.build_domain`` or ``analysis.stability.analyse``)."""
+        return section_to_table(self)
+
+
 # ---- checks shared by the sections --------------------------------------------------------------
 def positive(v: float) -> str | None:
     return None if v > 0 else "must be > 0"
@@ -157,7 +166,7 @@ BOUNDARY_TYPES: tuple[str, ...] = ("velocity", "traction", "free", "anchored")
 
 
 @dataclass(frozen=True, kw_only=True)
-class BoundaryConfig:
+class BoundaryConfig(Section):
     """One ``[[boundary]]`` entry (or one that a loading sets): a named facet set and its condition."""
 
     name: str = key(REQUIRED, "boundary (facet tag) name", types=(str,))

@@ -23,7 +23,7 @@ from epimech.errors import EpimechError
 from epimech.physics.parameters import PARAMETER_BY_NAME, PARAMETER_NAMES, PARAMETERS, ParameterError, check_parameter
 from epimech.scene.choices import FORMULATIONS, FRAMES, GEOMETRY_SHAPES, LINEAR_SOLVERS, SCHEMES, SOLVER_KINDS
 from epimech.scene.expressions import FIELD_NAMES, ExpressionError, check_expression, names_in, to_ufl
-from epimech.scene.keys import (BOUNDARY_TYPES, REQUIRED, BoundaryConfig, Key, SceneError, finite, gt_one, key,
+from epimech.scene.keys import (BOUNDARY_TYPES, REQUIRED, BoundaryConfig, Key, SceneError, Section, finite, gt_one, key,
                                 nonneg, positive, section_from_table, section_keys, section_to_table, unit_interval,
                                 validate_table)
 from epimech.scene.loadings import LOADING_TYPES, loading_constant_names
@@ -43,7 +43,7 @@ FieldValue = float | str | Mapping[str, float]
 
 
 @dataclass(frozen=True, kw_only=True)
-class SceneMeta:
+class SceneMeta(Section):
     """The ``[scene]`` section."""
 
     name: str = key("", "a label stored in run.json")
@@ -51,7 +51,7 @@ class SceneMeta:
 
 
 @dataclass(frozen=True, kw_only=True)
-class GeometryConfig:
+class GeometryConfig(Section):
     """The ``[geometry]`` section: the domain ``geometry.build_domain`` makes."""
 
     shape: str = key("rectangle", "domain: 'rectangle' (boundaries left, right, bottom, top; region "
@@ -95,7 +95,7 @@ def param(name: str) -> Any:
 
 
 @dataclass(frozen=True, kw_only=True)
-class ModelConfig:
+class ModelConfig(Section):
     """The ``[model]`` section: one field per parameter of physics.parameters.PARAMETERS, then the flags."""
 
     K: FieldValue = param("K")
@@ -121,7 +121,7 @@ class ModelConfig:
     xi: FieldValue = param("xi")
     dmu: FieldValue = param("dmu")
     energy: str = key("isotropic", "energy density F(M): 'isotropic' (Eq. 7), 'euler2' "
-                      "(2nd-order Euler perimeter), 'exact' (exact ellipse perimeter) or 'module:function'")
+                      "(2nd-order Euler perimeter, Eq. A8), 'exact' (exact ellipse perimeter) or 'module:function'")
     hexagon_factor: bool = key(False, "multiply the euler2 perimeter by c_h = (2 sqrt 3 / pi)^(1/2)")
     incompressible: bool = key(True, "div v = 0 enforced by a pressure p (SI, 'Incompressible "
                                "case'); false: compressible, area elasticity K, no p")
@@ -135,15 +135,15 @@ class ModelConfig:
 
 
 @dataclass(frozen=True, kw_only=True)
-class SignalConfig:
-    """The ``[signal]`` section: the direction of the signal tensor Q (Eq. 22-23)."""
+class SignalConfig(Section):
+    """The ``[signal]`` section: the direction of the signal tensor Q (Eqs. 22-23)."""
 
     phi: FieldValue = key(math.pi / 2, "direction angle of the signal n = (cos phi, sin phi) that "
                           "orients zetaQ, betaQ (Eqs. 22-23)" + FIELD_DOC, types=(float, str, dict))
 
 
 @dataclass(frozen=True, kw_only=True)
-class LoadingConfig:
+class LoadingConfig(Section):
     """The ``[loading]`` section: a named experiment (epimech.scene.loadings)."""
 
     type: str = key("none", "'stretch': uniaxial stretch along x at rate `rate` until the length is "
@@ -158,7 +158,7 @@ class LoadingConfig:
 
 
 @dataclass(frozen=True, kw_only=True)
-class InitialConfig:
+class InitialConfig(Section):
     """The ``[initial]`` section: the initial shape tensor."""
 
     M: str = key("isotropic", "initial shape tensor: 'isotropic' (M = model.M0 I) or 'file' (point "
@@ -170,7 +170,7 @@ class InitialConfig:
 
 
 @dataclass(frozen=True, kw_only=True)
-class TimeConfig:
+class TimeConfig(Section):
     """The ``[time]`` section: the time interval, the scheme and the step control."""
 
     t_end: float = key(1.0, "end time (units of the scene, tau_r = 1 in the demos)", check=positive)
@@ -194,7 +194,7 @@ class TimeConfig:
 
 
 @dataclass(frozen=True, kw_only=True)
-class DiscretisationConfig:
+class DiscretisationConfig(Section):
     """The ``[discretisation]`` section: frame, elements and quadrature."""
 
     frame: str = key("lagrangian", "'lagrangian': the mesh moves with v (no advection term); "
@@ -213,7 +213,7 @@ class DiscretisationConfig:
 
 
 @dataclass(frozen=True, kw_only=True)
-class SolverConfig:
+class SolverConfig(Section):
     """The ``[solver]`` section: run kind, linear solver, Newton options."""
 
     kind: str = key("fem", "'fem': 2D finite elements, one SNES solve per step; 'homogeneous': the "
@@ -234,7 +234,7 @@ class SolverConfig:
 
 
 @dataclass(frozen=True, kw_only=True)
-class OutputConfig:
+class OutputConfig(Section):
     """The ``[output]`` section: what is written and how often."""
 
     interval: int = key(10, "write fields.xdmf every `interval` steps (0: initial and final only)", check=nonneg)
