@@ -11,6 +11,12 @@ import argparse
 import json
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from mpi4py import MPI
+
+    from epimech.scene.schema import Scene
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -49,7 +55,7 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def write_mesh_preview(scene, out: Path, comm) -> dict:
+def write_mesh_preview(scene: Scene, out: Path, comm: MPI.Comm) -> dict[str, Any]:
     """Build the scene's domain and write mesh.xdmf, tags.json and mesh.png into ``out`` (collective)."""
     from epimech import _dolfinx  # noqa: F401
     import dolfinx

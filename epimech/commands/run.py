@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 from pathlib import Path
+from typing import Any
 
 from epimech.commands import run_reporting
 
@@ -35,7 +36,7 @@ def run(args: argparse.Namespace) -> int:
 
     comm = MPI.COMM_WORLD
 
-    def action():
+    def action() -> Any:
         if (args.restart is None) == (args.scene is None):
             raise EpimechError("give a scene file or --restart DIR (not both)")
         if args.restart is not None:

@@ -12,6 +12,10 @@ import json
 import math
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from epimech.analysis.stability import StabilityReport
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -34,7 +38,7 @@ def _fmt(x: float | None) -> str:
     return f"{x:+.6g}" if math.isfinite(x) else ("+inf" if x > 0 else "-inf" if x < 0 else "nan")
 
 
-def format_report(rep, source: str) -> str:
+def format_report(rep: StabilityReport, source: str) -> str:
     lines = [f"scene: {source}",
              f"energy: {rep.energy}, {'incompressible' if rep.incompressible else 'compressible'} model; "
              f"uniform isotropic state M = M0 I, cell area A = pi M0 = {rep.A:.6g}",

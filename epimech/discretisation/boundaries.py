@@ -251,6 +251,6 @@ def pressure_pin(W: dolfinx.fem.FunctionSpace, ip: int) -> dolfinx.fem.Dirichlet
     return dolfinx.fem.dirichletbc(zero, dofs, sub)
 
 
-def _max_op():
+def _max_op() -> Any:
     from mpi4py import MPI
     return MPI.MAX

@@ -106,14 +106,6 @@ def is_active(name: str, value: float) -> bool:
     return value != 0.0
 
 
-def resolved(values: Mapping[str, Any]) -> dict[str, float]:
-    """Defaults overridden by ``values``, each checked."""
-    out = dict(DEFAULTS)
-    for k, v in values.items():
-        out[k] = check_parameter(k, v)
-    return out
-
-
 def junction_strength(c: float, p: Mapping[str, float]) -> float:
     """Gamma(c) = gamma0 / (2 sqrt(M0 cosh c)) + 2 pi kappa0 (Eq. 18 as derived; printed ambiguously).
 

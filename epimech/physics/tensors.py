@@ -6,6 +6,8 @@ Conventions (paper, Sec. II B): ``(grad v)_ij = d v_i / d x_j``, which is UFL's 
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import ufl
 
 Expr = ufl.core.expr.Expr
@@ -110,7 +112,7 @@ def _series(x: Expr, coefficients: tuple[float, ...]) -> Expr:
     return out
 
 
-def _smooth_even(x: Expr, exact, coefficients: tuple[float, ...]) -> Expr:
+def _smooth_even(x: Expr, exact: Callable[[Expr], Expr], coefficients: tuple[float, ...]) -> Expr:
     """f(sqrt(x)) for an even analytic f: the exact form away from 0, its series in x near 0.
 
     Written in x = r^2 so that the value and every derivative are finite at r = 0 (sqrt(x) is not

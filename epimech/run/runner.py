@@ -4,15 +4,20 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 from mpi4py import MPI
 
 from epimech.run.output import default_directory
 from epimech.scene.schema import Scene, load_scene
 
+if TYPE_CHECKING:
+    from epimech.run.homogeneous import HomogeneousRun
+    from epimech.run.simulation import RunSummary, Simulation
+
 
 def run_scene(path: Path, overrides: Sequence[str] = (), out: Path | None = None, *, force: bool = False,
-              progress: bool = True, comm: MPI.Comm = MPI.COMM_WORLD):
+              progress: bool = True, comm: MPI.Comm = MPI.COMM_WORLD) -> RunSummary:
     """Load, validate and run the scene at ``path``; returns the run summary."""
     scene = load_scene(path, overrides)
     if out is None:
@@ -21,7 +26,7 @@ def run_scene(path: Path, overrides: Sequence[str] = (), out: Path | None = None
 
 
 def restart_run(out: Path, overrides: Sequence[str] = (), *, progress: bool = True,
-                comm: MPI.Comm = MPI.COMM_WORLD):
+                comm: MPI.Comm = MPI.COMM_WORLD) -> RunSummary:
     """Continue the run in directory ``out`` from its checkpoint (the scene stored with it)."""
     from epimech.run.checkpoint import check_restart_overrides, read_scene
 
@@ -31,7 +36,8 @@ def restart_run(out: Path, overrides: Sequence[str] = (), *, progress: bool = Tr
     return make_run(scene, comm).run(Path(out), progress=progress, restart=True)
 
 
-def make_run(scene: Scene, comm: MPI.Comm = MPI.COMM_WORLD, cache: dict | None = None):
+def make_run(scene: Scene, comm: MPI.Comm = MPI.COMM_WORLD,
+             cache: dict[Any, Any] | None = None) -> Simulation | HomogeneousRun:
     """The run object for ``solver.kind``: 'fem' (2D finite elements) or 'homogeneous' (uniform field).
 
     ``cache``: a dict in which uniform runs keep their compiled problems for reuse (sweeps)."""
@@ -44,6 +50,7 @@ def make_run(scene: Scene, comm: MPI.Comm = MPI.COMM_WORLD, cache: dict | None =
 
 
 def run_loaded(scene: Scene, out: Path, *, force: bool = False, progress: bool = True,
-               comm: MPI.Comm = MPI.COMM_WORLD, quiet: bool = False, cache: dict | None = None):
+               comm: MPI.Comm = MPI.COMM_WORLD, quiet: bool = False,
+               cache: dict[Any, Any] | None = None) -> RunSummary:
     """Run a validated scene into ``out`` with the solver it names."""
     return make_run(scene, comm, cache).run(Path(out), force=force, progress=progress, quiet=quiet)
