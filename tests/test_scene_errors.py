@@ -201,3 +201,32 @@ def test_choice_lists_come_from_their_owners():
     assert SCHEMA["solver"]["linear"].choices is LINEAR_SOLVERS
     assert SCHEMA["model"]["formulation"].choices is FORMULATIONS
     assert SCHEMA["loading"]["type"].choices == tuple(LOADINGS)
+
+
+def test_loadings_are_typed_and_dolfinx_free():
+    """The scene layer describes a loading with numbers and functions of t; no dolfinx is imported."""
+    import math
+
+    r = subprocess.run([sys.executable, "-c", "import sys, epimech.scene.loadings, epimech.scene; "
+                        "print(sorted(m for m in sys.modules if m.split('.')[0] in ('dolfinx', 'petsc4py')))"],
+                       capture_output=True, text=True, check=True)
+    assert r.stdout.strip() == "[]"
+
+    from epimech.scene import BoundaryConfig
+    from epimech.scene.loadings import make_loading, merged_boundaries
+
+    scene = load_scene(raw={"loading": {"type": "stretch", "rate": 2.0, "ratio": 4.0}})
+    ld = make_loading(loading=scene.loading)
+    t_stop = math.log(4.0) / 2.0
+    assert ld.breakpoints == (pytest.approx(t_stop),)
+    assert ld.values(0.5 * t_stop) == {"lam": 2.0} and ld.values(t_stop) == {"lam": 2.0}
+    assert ld.values(1.01 * t_stop) == {"lam": 0.0}
+    assert all(isinstance(b, BoundaryConfig) for b in ld.boundaries)
+    with pytest.raises(SceneError, match=r"boundary 'top' is set by loading.type = 'stretch' and again"):
+        merged_boundaries(ld, (BoundaryConfig(name="top", type="free"),), "stretch")
+    shear = make_loading(loading=load_scene(raw={"loading": {"type": "shear", "sigma_b": 0.3}}).loading)
+    assert shear.values(7.0) == {"sigma_b": 0.3} and shear.periodic_x
+    # a loading's constants are known to the scene's expressions at load time
+    load_scene(raw={"loading": {"type": "shear"}, "model": {"zetaQ": "sigma_b * 2"}})
+    with pytest.raises(SceneError, match=r"unknown name\(s\) \['lam'\]"):
+        load_scene(raw={"loading": {"type": "shear"}, "model": {"zetaQ": "lam"}})

@@ -72,9 +72,9 @@ class MeshLoading:
         return {k: float(c.value) for k, c in self.constants.items()}
 
 
-def build_loading(loading: LoadingConfig, mesh: dolfinx.mesh.Mesh) -> MeshLoading:
+def build_loading(mesh: dolfinx.mesh.Mesh, *, loading: LoadingConfig) -> MeshLoading:
     """The loading ``[loading]`` describes, its constants as Constants on ``mesh``."""
-    spec = make_loading(loading)
+    spec = make_loading(loading=loading)
     return MeshLoading(spec, {k: dolfinx.fem.Constant(mesh, c.initial) for k, c in spec.constants.items()})
 
 

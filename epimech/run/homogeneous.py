@@ -194,7 +194,7 @@ class HomogeneousRun(SceneRun):
             raise SimulationError(f"time.scheme = {self.scheme!r} is not known")
         # the loading's constants live on a one-cell mesh; their numbers are read each step
         self._mesh = dolfinx.mesh.create_unit_square(MPI.COMM_SELF, 1, 1)
-        self.loading = build_loading(scene.loading, self._mesh)
+        self.loading = build_loading(self._mesh, loading=scene.loading)
         key = HomogeneousProblem.structure(s) if self.loading.homogeneous is not None else None
         if problems is not None and key in problems:
             self.problem = problems[key]

@@ -362,7 +362,7 @@ class Simulation(SceneRun):
         self.base_dir = scene.path.parent if scene.path is not None else Path.cwd()
         self.domain = build_domain(s["geometry"], comm, base_dir=self.base_dir)
         mesh = self.domain.mesh
-        self.loading = build_loading(scene.loading, mesh)
+        self.loading = build_loading(mesh, loading=scene.loading)
         entries = merged_boundaries(self.loading.spec, scene.boundaries, scene.loading.type)
         self.companion = None  # the uniform run that feeds the Eulerian inflow condition
         disc = s["discretisation"]

@@ -176,7 +176,7 @@ def loading_constant_names(kind: str) -> tuple[str, ...]:
     return LOADINGS[kind].constants if kind in LOADINGS else ()
 
 
-def make_loading(loading: LoadingConfig) -> Loading:
+def make_loading(*, loading: LoadingConfig) -> Loading:
     """The loading that ``[loading]`` describes (its constraint count checked)."""
     if loading.type not in LOADINGS:
         raise SceneError(f"loading.type = {loading.type!r} is not known (known: {sorted(LOADINGS)})")
