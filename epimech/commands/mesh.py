@@ -11,6 +11,12 @@ import argparse
 import json
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from mpi4py import MPI
+
+    from epimech.scene.schema import Scene
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -49,7 +55,7 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def write_mesh_preview(scene, out: Path, comm) -> dict:
+def write_mesh_preview(scene: Scene, out: Path, comm: MPI.Comm) -> dict[str, Any]:
     """Build the scene's domain and write mesh.xdmf, tags.json and mesh.png into ``out`` (collective)."""
     from epimech import _dolfinx  # noqa: F401
     import dolfinx
@@ -59,7 +65,7 @@ def write_mesh_preview(scene, out: Path, comm) -> dict:
     from epimech.plotting import plot_domain, tag_summary
 
     base = scene.path.parent if scene.path is not None else Path.cwd()
-    domain = build_domain(scene["geometry"], comm, base_dir=base)
+    domain = build_domain(scene.geometry.as_table(), comm, base_dir=base)
     if comm.rank == 0:
         out.mkdir(parents=True, exist_ok=True)
     comm.barrier()

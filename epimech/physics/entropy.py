@@ -1,4 +1,4 @@
-"""When the entropy production T s_dot (Eqs. 12, 14) is non-negative: the Onsager positivity conditions.
+"""When the entropy production T s_dot (Eqs. 11, 14) is non-negative: the Onsager positivity conditions.
 
 T s_dot = sigma_p : D + sigma_e' : D_r (:func:`epimech.physics.couplings.entropy_production`). Inserting the
 passive fluxes (Eqs. 15-16, dmu = 0) and using, for traceless symmetric 2x2 tensors A, B,
@@ -27,7 +27,7 @@ The active terms (zeta, beta with dmu) are not sign-definite; Eq. 14 adds r dmu 
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 
 from epimech.physics.parameters import ACTIVE_COEFFICIENTS
@@ -89,11 +89,6 @@ def onsager_check(values: Mapping[str, object], incompressible: bool) -> Onsager
     return out
 
 
-def anisotropy_norm(M0: float, c: float) -> float:
-    """|M'| = (M' : M')^(1/2) = sqrt(2) M0 sinh c for M = M0 exp(c Theta)."""
-    return math.sqrt(2.0) * M0 * math.sinh(c)
-
-
 class EntropyMonitor:
     """Warns (once) when a passive run produces T s_dot < 0 somewhere: an Onsager condition is violated."""
 
@@ -102,7 +97,7 @@ class EntropyMonitor:
         self.rtol = rtol
         self.warned = False
 
-    def observe(self, t: float, minimum: float, where, average: float) -> str | None:
+    def observe(self, t: float, minimum: float, where: Sequence[float], average: float) -> str | None:
         """The warning text for this step's pointwise minimum, or None."""
         if self.warned or self.check.active or not math.isfinite(minimum):
             return None
