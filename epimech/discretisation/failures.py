@@ -1,8 +1,10 @@
-"""Naming why a step failed: SNES converged-reason names, and where a vector is not finite.
+"""The outcome of one step and why it failed: SNES converged-reason names, and where a vector is not finite.
 
 A failed Newton solve is reported with PETSc's reason name (``DIVERGED_FNORM_NAN``, ...) and, when
 the residual or the iterate holds NaN/Inf, the field and the point of the first such entry
-(collective: every rank gets the same answer).
+(collective: every rank gets the same answer). :class:`StepResult` is shared by the 2D step
+(:mod:`epimech.discretisation.problem`) and the uniform path (:mod:`epimech.run.homogeneous`);
+this module builds no PETSc forms, so the uniform path can import it cheaply.
 """
 
 from __future__ import annotations
@@ -16,12 +18,22 @@ import dolfinx
 from mpi4py import MPI
 from petsc4py import PETSc
 
+Reason = PETSc.SNES.ConvergedReason
+
+#: The reason of a solve that raised (PETSc has no name for it).
+PETSC_ERROR = -100
+
+#: Reasons of the uniform path's own Newton (:mod:`epimech.run.homogeneous`), by PETSc's names.
+NEWTON_CONVERGED = Reason.CONVERGED_SNORM_RELATIVE  # |du| <= rtol |u|
+NEWTON_NAN = Reason.DIVERGED_FUNCTION_NANORINF
+NEWTON_SINGULAR = Reason.DIVERGED_LINEAR_SOLVE
+NEWTON_MAX_IT = Reason.DIVERGED_MAX_IT
+
 #: PETSc's SNES converged/diverged reasons by value.
 SNES_REASONS: dict[int, str] = {
-    int(getattr(PETSc.SNES.ConvergedReason, k)): k
-    for k in dir(PETSc.SNES.ConvergedReason) if k.isupper() and not k.startswith("_")
+    int(getattr(Reason, k)): k for k in dir(Reason) if k.isupper() and not k.startswith("_")
 }
-SNES_REASONS.setdefault(-100, "PETSC_ERROR")
+SNES_REASONS.setdefault(PETSC_ERROR, "PETSC_ERROR")
 
 #: Names of the NaN/Inf-residual reason (renamed between PETSc versions).
 NAN_REASONS = ("DIVERGED_FNORM_NAN", "DIVERGED_FUNCTION_NANORINF")
@@ -41,6 +53,17 @@ EXPLANATIONS = {
 
 def reason_name(reason: int) -> str:
     return SNES_REASONS.get(int(reason), f"reason {reason}")
+
+
+@dataclass
+class StepResult:
+    """The outcome of one implicit step's Newton solve."""
+
+    converged: bool
+    iterations: int
+    reason: int  # a PETSc.SNES.ConvergedReason (or PETSC_ERROR)
+    detail: str = ""  # why it failed: the reason's name, and where a residual/iterate is not finite
+    linear_iterations: int = 0  # Krylov iterations of the solve (1 per Newton iteration with LU)
 
 
 @dataclass

@@ -35,7 +35,7 @@ from epimech.discretisation import jit
 from epimech.discretisation.boundaries import Boundaries, build_boundaries, pressure_pin
 from epimech.discretisation.coefficients import CoefficientFactory
 from epimech.discretisation.constraints import ReducedSystem, Tie, nearest_dof_position, periodic_x_ties
-from epimech.discretisation.failures import EXPLANATIONS, NAN_REASONS, DofLocator, reason_name
+from epimech.discretisation.failures import EXPLANATIONS, NAN_REASONS, PETSC_ERROR, DofLocator, StepResult, reason_name
 from epimech.discretisation.formulations import make_formulation
 from epimech.discretisation.initial_data import InitialShapeError
 from epimech.discretisation.frames import make_frame
@@ -59,15 +59,6 @@ SNES_OPTIONS: dict[str, Any] = {
     "snes_divergence_tolerance": 1e8,
 }
 DEFAULT_PETSC_OPTIONS: dict[str, Any] = {**SNES_OPTIONS, **MUMPS_OPTIONS}
-
-
-@dataclass
-class StepResult:
-    converged: bool
-    iterations: int
-    reason: int
-    detail: str = ""  # why it failed: the reason's name, and where a residual/iterate is not finite
-    linear_iterations: int = 0  # Krylov iterations of the solve (1 per Newton iteration with LU)
 
 
 class StepProblem:
@@ -434,7 +425,7 @@ class StepProblem:
                 self.problem.solve()
             reason = self.snes.getConvergedReason()
         except RuntimeError:
-            reason = -100
+            reason = PETSC_ERROR
         its = self.snes.getIterationNumber()
         finite = self.domain.mesh.comm.allreduce(bool(np.all(np.isfinite(self.w.x.array))), op=_land())
         ok = reason > 0 and finite

@@ -38,7 +38,7 @@ from epimech.scene.loadings import Loading, build_loading
 from epimech.physics.model import TissueModel
 from epimech.physics.parameters import PARAMETER_NAMES
 from epimech.physics.pointwise import PointwiseExpression
-from epimech.discretisation.problem import StepResult
+from epimech.discretisation.failures import NEWTON_CONVERGED, NEWTON_MAX_IT, NEWTON_NAN, NEWTON_SINGULAR, StepResult
 from epimech.scene.schema import Scene
 from epimech.run.simulation import SceneRun, SimulationError, elongation_tensor, state_row
 from epimech.physics.tensors import components_from_symmetric, ddot, direction, signal_tensor, symmetric_from_components
@@ -133,15 +133,15 @@ class HomogeneousProblem:
             RJ = self.exprs[0](u=u)["RJ"]
             R, J = RJ[: self.n], RJ[self.n:].reshape(self.n, self.n)
             if not np.all(np.isfinite(R)):
-                return u, False, it, -4
+                return u, False, it, NEWTON_NAN
             try:
                 du = np.linalg.solve(J, -R)
             except np.linalg.LinAlgError:
-                return u, False, it, -3
+                return u, False, it, NEWTON_SINGULAR
             u = u + du
             if np.max(np.abs(du)) <= rtol * max(np.max(np.abs(u)), 1e-300):
-                return u, bool(np.all(np.isfinite(u))), it, 2
-        return u, False, MAX_NEWTON, -5
+                return u, bool(np.all(np.isfinite(u))), it, NEWTON_CONVERGED
+        return u, False, MAX_NEWTON, NEWTON_MAX_IT
 
     def diagnostics(self, u: np.ndarray) -> dict[str, np.ndarray]:
         return self.exprs[1](u=u)

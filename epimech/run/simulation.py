@@ -46,7 +46,8 @@ from epimech.physics.couplings import entropy_production
 from epimech.discretisation.diagnostics import AreaAverages, PointwiseMinimum, check_shape
 from epimech.scene.loadings import Loading, build_loading, merged_boundaries
 from epimech.run.output import FieldWriter, SeriesWriter, prepare_directory, write_json
-from epimech.discretisation.problem import StepProblem, StepResult
+from epimech.discretisation.failures import StepResult
+from epimech.discretisation.problem import StepProblem
 from epimech.run.step_control import StepFailure, make_control, take_step
 from epimech.scene.schema import Scene
 from epimech.physics.tensors import dev, shape_anisotropy

@@ -22,7 +22,7 @@ import numpy as np
 from epimech.discretisation.schemes import weights
 
 if TYPE_CHECKING:
-    from epimech.discretisation.problem import StepResult
+    from epimech.discretisation.failures import StepResult
 
 log = logging.getLogger("epimech")
 
