@@ -47,7 +47,8 @@ from epimech.scene.schema import SceneError
 from epimech.physics.model import TissueModel
 from epimech.discretisation.spaces import MixedSpace, mixed_space
 from epimech.physics.tensors import components_from_symmetric, symmetric_from_components
-from epimech.discretisation.schemes import SchemeConstants, evaluation_state, step_rate
+from epimech.discretisation.schemes import SchemeConstants, evaluation_state
+from epimech.discretisation.shape_equation import shape_equation
 
 SNES_OPTIONS: dict[str, Any] = {
     "snes_type": "newtonls",
@@ -110,7 +111,6 @@ class StepProblem:
         q_e = evaluation_state(sc, q1, q0)
         self.M_e = M_e = form.shape(q_e)
         self.L = L = frame.velocity_gradient(v)
-        rate = step_rate(sc, q1, q0, qm, sc.dt)
         self.fluxes = fl = self.model.fluxes(L, M_e)
         self.sigma = fl.stress(p)
 
@@ -148,7 +148,8 @@ class StepProblem:
                 R -= ufl.inner(tvec, wt) * frame.surface_factor() * ds(tag)
         if self.incompressible:
             R -= qt * ufl.tr(L) * Je * dx
-        qrate = frame.material_rate(rate, q_e, v) - form.evolution(q_e, M_e, L, fl.Dr)
+        qrate = shape_equation(sc, q1, q0, qm, sc.dt, L, fl.Dr, formulation=form,
+                               material_rate=lambda rate, q: frame.material_rate(rate, q, v))
         if sources is not None:
             if callable(sources):
                 sources = sources(self.model)

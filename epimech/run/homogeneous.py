@@ -42,7 +42,8 @@ from epimech.discretisation.failures import NEWTON_CONVERGED, NEWTON_MAX_IT, NEW
 from epimech.scene.schema import Scene
 from epimech.run.simulation import SceneRun, SimulationError, elongation_tensor, state_row
 from epimech.physics.tensors import components_from_symmetric, ddot, direction, signal_tensor, symmetric_from_components
-from epimech.discretisation.schemes import SCHEMES, Weights, evaluation_state, step_rate, weights
+from epimech.discretisation.schemes import SCHEMES, Weights, evaluation_state, weights
+from epimech.discretisation.shape_equation import shape_equation
 
 SCHEME_INPUTS = ("a1", "a0", "am", "theta")
 MAX_NEWTON = 30
@@ -83,7 +84,7 @@ class HomogeneousProblem:
             M_e = evaluation_state(w, M1, M0)
             fl = model.fluxes(L, M_e)
             sigma = model.stress(L, M_e, p)
-            shape = components_from_symmetric(step_rate(w, M1, M0, Mm, C["dt"]) - model.shape_rate(L, M_e))
+            shape = components_from_symmetric(shape_equation(w, M1, M0, Mm, C["dt"], L, fl.Dr))
             ns = {"t": C["t"], **{k: C[f"loading_{k}"] for k in self.loading_names}}
             rows = [shape[i] for i in range(3)]
             rows += [ddot(ufl.as_matrix(Cm), L) - to_ufl(val, ns, "loading constraint") for Cm, val in hom.velocity]
