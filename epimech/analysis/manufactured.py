@@ -261,7 +261,9 @@ def run(nx: int, dt: float, t_end: float, scheme: str = "midpoint", M_degree: in
                                        petsc_options, reuse_jacobian, v_degree))
     s = scene.data
     domain = build_domain(s["geometry"], comm)
-    pb = StepProblem(domain, s, dirichlet_entries(exact), {}, jit_options=jit_options,
+    pb = StepProblem(domain, model=s["model"], signal=s["signal"], discretisation=s["discretisation"],
+                     solver=s["solver"], scheme=s["time"]["scheme"], boundaries=dirichlet_entries(exact),
+                     constants={}, jit_options=jit_options,
                      sources=lambda model: sources(model, exact))  # from the problem's own model
     err = ErrorForms(pb, exact)
     t0 = dolfinx.fem.Constant(domain.mesh, 0.0)  # (a Constant binds a uniform M to the mesh)

@@ -1,10 +1,11 @@
 """Frames of reference for the discretisation.
 
-A frame gives the kinematics of one step: ``grad``, ``velocity_gradient``, ``volume_factor``,
-``surface_factor``, ``position`` (the configuration the physics is evaluated on),
-``material_rate`` (the Lagrange derivative of M from the scheme's nodal rate), ``advance`` (after
-a step), and two hooks of the M equation: ``shape_test`` (its test function: SUPG in the
-Eulerian frame) and ``inflow`` (its boundary term, or None).
+A frame (the :class:`Frame` protocol) gives the kinematics of one step: ``grad``,
+``velocity_gradient``, ``volume_factor``, ``surface_factor``, ``normal``, ``position`` (the
+configuration the physics is evaluated on), ``material_rate`` (the Lagrange derivative of M from the
+scheme's nodal rate), ``advance`` (after a step; ``moves_mesh`` says whether the nodes move), and
+two hooks of the M equation (Eq. 2): ``shape_test`` (its test function: SUPG in the Eulerian frame)
+and ``inflow`` (its boundary term, or None).
 
 Lagrangian frame: the mesh moves with the tissue. A step is assembled on the mesh at t_n and
 pulled back from the configuration where the scheme evaluates the physics,
@@ -19,6 +20,8 @@ is unstable for large steps), and the Lagrange derivative of M is the nodal time
 
 from __future__ import annotations
 
+from typing import Protocol
+
 import numpy as np
 
 from epimech import _dolfinx  # noqa: F401
@@ -30,10 +33,33 @@ from epimech.physics.tensors import I2, Expr
 from epimech.discretisation.schemes import SchemeConstants
 
 
+class Frame(Protocol):
+    """The kinematics of one step in a frame of reference (see the module docstring)."""
+
+    name: str
+    moves_mesh: bool  # the mesh nodes are material points that move with the tissue
+    V1: dolfinx.fem.FunctionSpace  # P1 vectors on the mesh
+
+    def grad(self, f: Expr) -> Expr: ...
+    def velocity_gradient(self, v: Expr) -> Expr: ...
+    def volume_factor(self) -> Expr: ...
+    def surface_factor(self) -> Expr: ...
+    def normal(self) -> Expr: ...
+    def position(self) -> Expr: ...
+    def material_rate(self, rate: Expr, M_e: Expr, v: Expr) -> Expr: ...
+    def shape_test(self, N: Expr, v: Expr) -> Expr: ...
+    def inflow(self, jump: Expr, N: Expr, v: Expr) -> Expr | None: ...
+    def positions(self) -> np.ndarray: ...
+    def step_displacement(self) -> np.ndarray: ...
+    def advance(self, v: dolfinx.fem.Function) -> None: ...
+    def check_orientation(self) -> tuple[float, np.ndarray]: ...
+
+
 class LagrangianFrame:
     """Kinematics of a step in the moving-mesh (updated Lagrangian) frame."""
 
     name = "lagrangian"
+    moves_mesh = True
 
     def __init__(self, mesh: dolfinx.mesh.Mesh, sc: SchemeConstants, v: Expr) -> None:
         self.mesh = mesh
@@ -129,6 +155,7 @@ class EulerianFrame:
     """
 
     name = "eulerian"
+    moves_mesh = False
 
     def __init__(self, mesh: dolfinx.mesh.Mesh, sc: SchemeConstants, v: Expr, supg: float = 1.0) -> None:
         self.mesh = mesh
@@ -152,6 +179,10 @@ class EulerianFrame:
     def surface_factor(self) -> Expr:
         return ufl.as_ufl(1.0)
 
+    def normal(self) -> Expr:
+        """Outward unit normal of the fixed mesh."""
+        return ufl.FacetNormal(self.mesh)
+
     def position(self) -> Expr:
         return self.X
 
@@ -173,6 +204,14 @@ class EulerianFrame:
         """(v.n)^- (M_e - M_in) : N, written smoothly as (|v.n| - v.n)/2."""
         vn = ufl.dot(v, ufl.FacetNormal(self.mesh))
         return 0.5 * (ufl.sqrt(vn * vn + 1e-30) - vn) * ufl.inner(jump, N)
+
+    def positions(self) -> np.ndarray:
+        """The geometry nodes, (n, 2) (a view: the mesh's own coordinates; they never move)."""
+        return self.mesh.geometry.x[:, :2]
+
+    def step_displacement(self) -> np.ndarray:
+        """The nodes do not move: zeros, (n, 2)."""
+        return np.zeros_like(self.positions())
 
     def advance(self, v: dolfinx.fem.Function) -> None:
         """The mesh does not move."""
@@ -200,15 +239,13 @@ def _signed_areas(mesh: dolfinx.mesh.Mesh) -> np.ndarray:
     return (p[:, 1, 0] - p[:, 0, 0]) * (p[:, 2, 1] - p[:, 0, 1]) - (p[:, 2, 0] - p[:, 0, 0]) * (p[:, 1, 1] - p[:, 0, 1])
 
 
-Frame = LagrangianFrame | EulerianFrame
-
-FRAMES = {"lagrangian": LagrangianFrame, "eulerian": EulerianFrame}
+FRAMES = ("lagrangian", "eulerian")
 
 
-def make_frame(name: str, mesh: dolfinx.mesh.Mesh, sc: SchemeConstants, v: Expr, **options: float) -> Frame:
-    """The frame a scene's ``discretisation.frame`` names (``options``: e.g. ``supg`` for the Eulerian one)."""
-    if name not in FRAMES:
-        raise ValueError(f"discretisation.frame = {name!r}: expected one of {sorted(FRAMES)}")
+def make_frame(name: str, mesh: dolfinx.mesh.Mesh, sc: SchemeConstants, v: Expr, *, supg: float = 1.0) -> Frame:
+    """The frame a scene's ``discretisation.frame`` names (``supg``: the Eulerian frame's SUPG factor)."""
     if name == "lagrangian":
         return LagrangianFrame(mesh, sc, v)
-    return FRAMES[name](mesh, sc, v, **options)
+    if name == "eulerian":
+        return EulerianFrame(mesh, sc, v, supg=supg)
+    raise ValueError(f"discretisation.frame = {name!r}: expected one of {sorted(FRAMES)}")

@@ -371,8 +371,10 @@ class Simulation(SceneRun):
                                       f"solution (loading.type = {s['loading']['type']!r} has none); use 'initial'")
             from epimech.run.homogeneous import HomogeneousRun
             self.companion = HomogeneousRun(scene)
-        self.problem = pb = StepProblem(self.domain, s, entries, self.loading.constants, jit_options=jit_options,
-                                        points=self.loading.points, periodic_x=self.loading.periodic_x)
+        self.problem = pb = StepProblem(
+            self.domain, model=s["model"], signal=s["signal"], discretisation=s["discretisation"],
+            solver=s["solver"], scheme=s["time"]["scheme"], boundaries=entries, constants=self.loading.constants,
+            jit_options=jit_options, points=self.loading.points, periodic_x=self.loading.periodic_x)
         self.geometry0 = geometry_rows(mesh).copy()  # the mesh as built, to check a checkpoint against
         self.scheme = s["time"]["scheme"]
 

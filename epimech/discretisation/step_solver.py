@@ -1,0 +1,187 @@
+"""The solver of one step's residual: Newton (PETSc SNES) with the exact UFL Jacobian.
+
+Given the residual F(w) of :func:`epimech.discretisation.residual.step_residual` and its Dirichlet
+conditions, a :class:`StepSolver` owns everything that is not the weak form: the SNES and its
+options (under the problem's own prefix, present in PETSc's database only while used,
+:mod:`epimech.discretisation.petsc_options`), the linear solver (MUMPS or the Schur fieldsplit,
+:mod:`epimech.discretisation.linear_solvers`), the Jacobian reuse policy
+(:mod:`epimech.discretisation.jacobian_reuse`), the fixed-point refresh of Dirichlet data before
+each residual, and, for tied dofs, Newton on the reduced unknowns u = P u_r
+(:mod:`epimech.discretisation.constraints`).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping, Sequence
+from typing import Any
+
+import numpy as np
+
+from epimech import _dolfinx  # noqa: F401
+import dolfinx
+import dolfinx.fem.petsc
+import ufl
+from petsc4py import PETSc
+
+from epimech.discretisation.boundaries import Boundaries
+from epimech.discretisation.constraints import ReducedSystem, Tie
+from epimech.discretisation.jacobian_reuse import JacobianReuse
+from epimech.discretisation.linear_solvers import SchurFieldSplit, default_options
+from epimech.discretisation.petsc_options import ScopedOptions
+from epimech.discretisation.spaces import MixedSpace
+from epimech.scene.schema import SceneError
+
+SNES_OPTIONS: dict[str, Any] = {
+    "snes_type": "newtonls",
+    "snes_linesearch_type": "basic",
+    "snes_rtol": 1e-10,
+    "snes_atol": 1e-12,
+    "snes_stol": 0.0,
+    "snes_max_it": 20,
+    "snes_divergence_tolerance": 1e8,
+}
+
+Callback = Callable[[PETSc.SNES, PETSc.Vec, PETSc.Vec], None]
+
+
+class StepSolver:
+    """SNES, linear solver, Jacobian reuse and reduced system for the residual F(w) = 0 of one step."""
+
+    def __init__(self, residual: ufl.Form, w: dolfinx.fem.Function, space: MixedSpace,
+                 boundaries: Boundaries, bcs: list[dolfinx.fem.DirichletBC], *, linear: str,
+                 petsc_options: Mapping[str, Any], reuse_jacobian: bool, reuse_rate: float,
+                 viscosity: float, ties: Sequence[Tie] = (), jit_options: dict | None = None,
+                 prefix: str | None = None) -> None:
+        self.linear = linear
+        self.options = ScopedOptions({**SNES_OPTIONS, **default_options(linear), **petsc_options}, prefix)
+        self.w, self.bcs = w, bcs
+        self.jacobian = ufl.derivative(residual, w, ufl.TrialFunction(space.W))
+        self.problem = dolfinx.fem.petsc.NonlinearProblem(
+            residual, w, bcs=bcs, J=self.jacobian, petsc_options_prefix=self.options.prefix,
+            jit_options=jit_options)
+        self.snes: PETSc.SNES = self.problem.solver
+        self.fieldsplit: SchurFieldSplit | None = None
+        self._set_jacobian(space, viscosity, reuse_jacobian, reuse_rate)
+        with self.options.inserted():
+            self.snes.setFromOptions()
+        if self.fieldsplit is not None:
+            self.fieldsplit.attach(self.snes)
+        self._residual = residual_callback(self.problem, boundaries, w, bcs)
+        self.snes.setFunction(self._residual, self.problem.b)
+        self.reduced: ReducedSystem | None = None
+        if ties:
+            self._reduce(space, ties, reuse_jacobian, reuse_rate)
+
+    @property
+    def petsc_options(self) -> dict[str, Any]:
+        """The options of this solver (without prefix)."""
+        return self.options.options
+
+    def _jacobian_ctx(self) -> dict[str, Any]:
+        return {"u": self.w, "jacobian": self.problem.J, "preconditioner": None, "bcs": self.bcs}
+
+    def _set_jacobian(self, space: MixedSpace, viscosity: float, reuse: bool, rate: float) -> None:
+        """The SNES Jacobian: J itself (MUMPS), or J and the fieldsplit's preconditioning matrix P."""
+        A = P = self.problem.A
+        jctx = self._jacobian_ctx()
+        precondition = None
+        if self.linear == "fieldsplit":
+            self.fieldsplit = fs = SchurFieldSplit(space, A, jctx, viscosity, self.bcs)
+            assemble, precondition, P = fs.assemble, fs.precondition, fs.P
+        else:
+            def assemble(snes: PETSc.SNES, x: PETSc.Vec, J: PETSc.Mat, P_: PETSc.Mat) -> None:
+                dolfinx.fem.petsc.assemble_jacobian(snes, x, J, None, **jctx)
+        self.jacobian_policy = JacobianReuse(assemble, rate, reuse, precondition)
+        self.snes.setJacobian(self.jacobian_policy, A, P)
+
+    def _reduce(self, space: MixedSpace, ties: Sequence[Tie], reuse: bool, rate: float) -> None:
+        """Replace the SNES by Newton on the reduced unknowns: P^T F(P u_r) = 0, Jacobian P^T J P."""
+        if self.linear == "fieldsplit":
+            raise SceneError("solver.linear = 'fieldsplit' does not handle tied dofs (periodic sides, a "
+                             "rigid-rotation tie) yet: use solver.linear = 'mumps'")
+        bc_dofs = np.unique(np.concatenate([bc.dof_indices()[0] for bc in self.bcs])) if self.bcs \
+            else np.zeros(0, dtype=np.int32)
+        self.reduced = red = ReducedSystem(space.W, ties, bc_dofs)
+        A, x, b = self.problem.A, self.problem.x, self.problem.b
+        jctx, full_residual = self._jacobian_ctx(), self._residual
+
+        def reduced_residual(snes: PETSc.SNES, xr: PETSc.Vec, fr: PETSc.Vec) -> None:
+            red.prolong(xr, x)
+            full_residual(snes, x, b)
+            red.P.multTranspose(b, fr)
+
+        def reduced_jacobian(snes: PETSc.SNES, xr: PETSc.Vec, Jr: PETSc.Mat, Pr: PETSc.Mat) -> None:
+            red.prolong(xr, x)
+            dolfinx.fem.petsc.assemble_jacobian(snes, x, A, A, **jctx)
+            red.reduce_matrix(A)
+
+        dolfinx.fem.petsc.assemble_jacobian(self.snes, x, A, A, **jctx)
+        Jr = red.reduce_matrix(A)
+        self.xr, self.fr = Jr.createVecRight(), Jr.createVecLeft()
+        self.snes = PETSc.SNES().create(space.W.mesh.comm)
+        self.snes.setOptionsPrefix(self.options.prefix)
+        self.snes.setFunction(reduced_residual, self.fr)
+        self.jacobian_policy = JacobianReuse(reduced_jacobian, rate, reuse)
+        self.snes.setJacobian(self.jacobian_policy, Jr, Jr)
+        with self.options.inserted():
+            self.snes.setFromOptions()
+
+    @property
+    def residual_vector(self) -> PETSc.Vec:
+        """F at the last iterate (full unknowns)."""
+        return self.problem.b
+
+    def solve(self) -> int:
+        """Newton from the current w (w is updated); returns the SNES converged reason. PETSc's
+        errors propagate (RuntimeError)."""
+        with self.options.inserted():
+            if self.reduced is None:
+                self.problem.solve()
+            else:
+                self.reduced.restrict(self.w, self.xr)
+                self.snes.solve(None, self.xr)
+                self.reduced.prolong(self.xr, self.problem.x)
+                dolfinx.fem.petsc.assign(self.problem.x, self.w)
+        return self.snes.getConvergedReason()
+
+    def mesh_moved(self) -> None:
+        if self.fieldsplit is not None:
+            self.fieldsplit.mesh_moved()
+
+
+def residual_callback(problem: dolfinx.fem.petsc.NonlinearProblem, boundaries: Boundaries,
+                      w: dolfinx.fem.Function, bcs: list[dolfinx.fem.DirichletBC]) -> Callback:
+    """The SNES residual. Dirichlet data depend on the evaluation configuration x_e(v): before every
+    residual they are made a fixed point v = g(x_e(v), t_e) on the boundary, given the current
+    iterate elsewhere (the Jacobian's identity rows do not see dg/dv; without this Newton converges
+    linearly at the rate bv dt |dg/dx|, see Boundaries.solve_fixed_point).
+
+    The SNES keeps this callback alive from C, where Python's garbage collector cannot see a cycle
+    problem -> SNES -> callback -> problem: it holds no reference to the step problem, or every
+    StepProblem (~20 MPI communicators each) would live until exit."""
+    ctx = {"u": w, "residual": problem.F, "jacobian": problem.J, "bcs": bcs}
+
+    def residual(snes: PETSc.SNES, x: PETSc.Vec, b: PETSc.Vec) -> None:
+        x.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)
+        dolfinx.fem.petsc.assign(x, w)
+        boundaries.solve_fixed_point(w)
+        assemble_residual_lifted(x, b, ctx, boundaries, w)
+
+    return residual
+
+
+def assemble_residual_lifted(x: PETSc.Vec, b: PETSc.Vec, ctx: Mapping[str, Any], boundaries: Boundaries,
+                             w: dolfinx.fem.Function) -> None:
+    """F(x) with the Dirichlet rows x - g, as dolfinx's assemble_residual; the lifting
+    -J_ib (g - x)_b of the other rows is skipped when it vanishes (x = g to round-off at every
+    constrained dof, as from the second Newton iteration of a step on), which saves assembling J on
+    the boundary cells at each residual."""
+    bcs = ctx["bcs"]
+    with b.localForm() as b_local:
+        b_local.set(0.0)
+    dolfinx.fem.petsc.assemble_vector(b, ctx["residual"])
+    if boundaries.mismatch(w) > 1e-14:
+        dolfinx.fem.petsc.apply_lifting(b, [ctx["jacobian"]], bcs=[bcs], x0=[x], alpha=-1.0)
+    b.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
+    dolfinx.fem.petsc.set_bc(b, bcs, x0=x, alpha=-1.0)
+    b.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)
