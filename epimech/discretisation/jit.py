@@ -1,6 +1,6 @@
 """Compiled UFL expressions whose JIT signature is stable within a process.
 
-The elastic stress is ``ufl.diff`` of F with respect to ``ufl.variable(M)`` (Eq. 9), and a
+The elastic stress is ``ufl.diff`` of F with respect to ``ufl.variable(M)`` (Eq. A3), and a
 ``Variable`` carries a ``Label`` with a process-wide counter. FFCx hashes a form with its labels
 renumbered but hashes an expression with their raw counts, so every new model in the same process
 (a sweep, a figure script running several scenes, the test suite) produced a new signature and

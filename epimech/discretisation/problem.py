@@ -141,10 +141,6 @@ class StepProblem:
     def petsc_options(self) -> dict[str, Any]:
         return self.solver.petsc_options
 
-    @property
-    def linear_solver(self) -> str:
-        return self.solver.linear
-
     def _bounding_box(self) -> tuple[np.ndarray, np.ndarray]:
         """Corners of the mesh's bounding box (over all ranks)."""
         x = self.domain.mesh.geometry.x[:, :2]

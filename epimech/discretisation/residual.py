@@ -4,12 +4,12 @@ On the mesh at t_n, pulled back from the evaluation configuration x_e (:mod:`epi
 for test functions (w, r, N):
 
     force balance (Eq. 17):  int sigma(L, M_e, p) : grad_e w  dx_e - int f_ex . w dx_e - int t . w  ds_e = 0
-    incompressibility:       -int r tr L  dx_e = 0                     (tr L = div v = 0, Eq. B15)
+    incompressibility:       -int r tr L  dx_e = 0          (div v = 0, the incompressible model of Eq. B15)
     kinematics (Eq. 2):      int R_M(q1, q_n, q_{n-1}, L) : N~  dx_n  (+ inflow on a fixed mesh) = 0
 
 with sigma = sigma_e + sigma_p (Eqs. 10, A3, 15), f_ex = -xi v (Eq. 17), D_r from Eq. 16, R_M the
 time-discretised shape equation (:mod:`epimech.discretisation.shape_equation`), q the
-formulation's shape unknown (M or log M), q_e = theta q1 + (1 - theta) q_n, M_e = M(q_e), and N~ the
+formulation's shape unknown (M or log M), q_e = alpha q1 + (1 - alpha) q_n, M_e = M(q_e), and N~ the
 frame's test function of the M equation (SUPG on a fixed mesh). Optional
 :class:`~epimech.discretisation.sources.Sources` add a body force, tractions and a source of the M
 equation (manufactured solutions).

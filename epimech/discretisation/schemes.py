@@ -2,14 +2,15 @@
 
 One step from t_n to t_n + dt solves, for M1 = M(t_n + dt) and the step velocity v,
 
-    (a1 M1 + a0 M0 + am Mm) / dt = f(M_e, L),  M_e = theta M1 + (1 - theta) M0,
+    (a1 M1 + a0 M_n + am M_{n-1}) / dt = f(M_e, L),  M_e = alpha M1 + (1 - alpha) M_n,
 
 where f is the right-hand side of Eq. 2 and L the velocity gradient on the configuration
-x_e = x_n + dx_e at time t_n + theta dt. In the Lagrangian frame the material points move by
+x_e = x_n + dx_e at time t_n + alpha dt (alpha: the scheme's evaluation weight, not the cell angle
+theta of Eq. 9). In the Lagrangian frame the material points move by
 
     dx_e = bv dt v + bd d,  dx_step = gv dt v + gd d,   d = x_n - x_{n-1}.
 
-| scheme | a1, a0, am | theta | bv, bd | gv, gd |
+| scheme | a1, a0, am | alpha | bv, bd | gv, gd |
 |---|---|---|---|---|
 | backward Euler | 1, -1, 0 | 1 | 1, 0 | 1, 0 |
 | implicit midpoint | 1, -1, 0 | 1/2 | 1/2, 0 | 1, 0 |
@@ -23,8 +24,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import numpy as np
-
 from epimech import _dolfinx  # noqa: F401
 import dolfinx
 
@@ -37,7 +36,7 @@ class Weights:
     a1: float
     a0: float
     am: float
-    theta: float
+    alpha: float
     bv: float
     bd: float
     gv: float
@@ -64,20 +63,20 @@ def weights(scheme: str, dt: float, dt_prev: float | None) -> Weights:
     raise ValueError(f"time.scheme = {scheme!r}: expected one of {SCHEMES}")
 
 
-def step_rate(w, M1, M0, Mm, dt):
-    """The scheme's discrete rate (a1 M1 + a0 M0 + am Mm) / dt; ``w`` holds a1, a0, am (numbers or UFL)."""
-    return (w.a1 * M1 + w.a0 * M0 + w.am * Mm) / dt
+def step_rate(w, M1, M_n, M_nm1, dt):
+    """The scheme's discrete rate (a1 M1 + a0 M_n + am M_{n-1}) / dt; ``w`` holds a1, a0, am (numbers or UFL)."""
+    return (w.a1 * M1 + w.a0 * M_n + w.am * M_nm1) / dt
 
 
-def evaluation_state(w, M1, M0):
-    """M_e = theta M1 + (1 - theta) M0, where the scheme evaluates the right-hand side."""
-    return w.theta * M1 + (1.0 - w.theta) * M0
+def evaluation_state(w, M1, M_n):
+    """M_e = alpha M1 + (1 - alpha) M_n, where the scheme evaluates the right-hand side."""
+    return w.alpha * M1 + (1.0 - w.alpha) * M_n
 
 
 class SchemeConstants:
     """The scheme's coefficients, dt and t_n as DOLFINx Constants on a mesh."""
 
-    names = ("a1", "a0", "am", "theta", "bv", "bd", "gv", "gd")
+    names = ("a1", "a0", "am", "alpha", "bv", "bd", "gv", "gd")
 
     def __init__(self, mesh: dolfinx.mesh.Mesh, scheme: str) -> None:
         if scheme not in SCHEMES:
@@ -98,8 +97,5 @@ class SchemeConstants:
 
     @property
     def t_eval(self):
-        """t_n + theta dt (UFL), the time at which f and the loads are evaluated."""
-        return self.t + self.theta * self.dt
-
-    def current(self) -> Weights:
-        return Weights(*(float(np.asarray(getattr(self, n).value)) for n in self.names))
+        """t_n + alpha dt (UFL), the time at which f and the loads are evaluated."""
+        return self.t + self.alpha * self.dt

@@ -4,7 +4,7 @@ For the shape unknown q of a formulation (q = M or q = log M, :mod:`epimech.disc
 and a scheme's weights (:mod:`epimech.discretisation.schemes`), one step's M equation is
 
     R_M = rate_frame((a1 q1 + a0 q0 + am qm) / dt, q_e) - G(q_e, M_e, L, D_r) = 0,
-    q_e = theta q1 + (1 - theta) q0,   M_e = M(q_e),
+    q_e = alpha q1 + (1 - alpha) q0,   M_e = M(q_e),
 
 with G the formulation's evolution (Eq. 2 for q = M) and D_r the rearrangement rate (Eq. 16) at
 (L, M_e). ``rate_frame`` turns the nodal rate into the material (Lagrange) derivative: the identity
@@ -28,7 +28,7 @@ def shape_equation(weights: Any, q1: Expr, q0: Expr, qm: Expr, dt: Expr | float,
                    formulation: DirectFormulation | LogFormulation = DirectFormulation(),
                    material_rate: MaterialRate | None = None) -> Expr:
     """R_M of one step (a symmetric 2x2 tensor; see the module docstring). ``weights`` holds a1, a0,
-    am, theta (numbers, Constants or UFL); ``Dr`` is D_r(L, M_e) of the model."""
+    am, alpha (numbers, Constants or UFL); ``Dr`` is D_r(L, M_e) of the model."""
     q_e = evaluation_state(weights, q1, q0)
     rate = step_rate(weights, q1, q0, qm, dt)
     if material_rate is not None:

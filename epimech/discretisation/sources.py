@@ -6,7 +6,7 @@ A :class:`Sources` adds to the balance laws the step solves (see :mod:`epimech.d
     traction:       sigma n = g(x, t, n) on the named boundaries  (force per current length)
     kinematics:     dM/dt = f(M, L) + S(x, t)                    (Eq. 2 with a source)
 
-each evaluated where and when the scheme evaluates the physics: at x_e and t_e = t_n + theta dt
+each evaluated where and when the scheme evaluates the physics: at x_e and t_e = t_n + alpha dt
 (in the Lagrangian frame x_e depends on the unknown velocity, so the Jacobian sees it).
 ``StepProblem`` also takes a :data:`SourceFactory`, called with the problem's own model, so that
 sources derived from the model use its very coefficients. The method of manufactured solutions
@@ -36,10 +36,6 @@ class Sources:
     force: Field | None = None
     shape: Field | None = None
     traction: Mapping[str, BoundaryField] = field(default_factory=dict)
-
-    @property
-    def empty(self) -> bool:
-        return self.force is None and self.shape is None and not self.traction
 
 
 #: Sources built from the problem's own model (its Constants and fields): ``factory(model)``.

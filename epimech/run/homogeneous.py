@@ -45,7 +45,7 @@ from epimech.physics.tensors import components_from_symmetric, ddot, direction, 
 from epimech.discretisation.schemes import SCHEMES, Weights, evaluation_state, weights
 from epimech.discretisation.shape_equation import shape_equation
 
-SCHEME_INPUTS = ("a1", "a0", "am", "theta")
+SCHEME_INPUTS = ("a1", "a0", "am", "alpha")
 MAX_NEWTON = 30
 
 
@@ -230,7 +230,7 @@ class HomogeneousRun(SceneRun):
 
     def attempt(self, t: float, h: float, dt_prev: float | None) -> StepResult:
         w = weights(self.scheme, h, dt_prev)
-        t_eval = t + w.theta * h
+        t_eval = t + w.alpha * h
         self.loading.update(t_eval)
         self.problem.set_step(w, h, t_eval, self.m_n, self.m_nm1, self.loading.values())
         u0 = self.u.copy()

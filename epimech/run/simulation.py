@@ -479,7 +479,7 @@ class Simulation(SceneRun):
         r = self.rate_averages()
         ts_min, where = self.entropy_minimum()
         sc = self.problem.sc
-        t_eval = float(sc.t.value + sc.theta.value * sc.dt.value)
+        t_eval = float(sc.t.value + sc.alpha.value * sc.dt.value)
         if msg := self.entropy_monitor.observe(t_eval, ts_min, where, float(r["entropy_production"])):
             log.warning(msg)
         out: dict[str, Any] = {"grad_v": r["grad_v"], "sigma": r["sigma"], "Dr": r["Dr"],

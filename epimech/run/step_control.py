@@ -135,7 +135,7 @@ def take_step(run: Stepper, control: FixedStepControl, t: float, dt_prev: float 
     h = control.propose(t)
     its = cuts = rejections = 0
     while True:
-        theta = weights(run.scheme, h, dt_prev).theta
+        theta = weights(run.scheme, h, dt_prev).alpha
         before_solve(t + theta * h)
         res = run.attempt(t, h, dt_prev)
         its += res.iterations
