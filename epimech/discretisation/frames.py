@@ -31,6 +31,7 @@ import ufl
 from epimech.discretisation import jit
 from epimech.physics.tensors import I2, Expr
 from epimech.discretisation.schemes import SchemeConstants
+from epimech.scene.choices import FRAMES
 
 
 class Frame(Protocol):
@@ -239,7 +240,6 @@ def _signed_areas(mesh: dolfinx.mesh.Mesh) -> np.ndarray:
     return (p[:, 1, 0] - p[:, 0, 0]) * (p[:, 2, 1] - p[:, 0, 1]) - (p[:, 2, 0] - p[:, 0, 0]) * (p[:, 1, 1] - p[:, 0, 1])
 
 
-FRAMES = ("lagrangian", "eulerian")
 
 
 def make_frame(name: str, mesh: dolfinx.mesh.Mesh, sc: SchemeConstants, v: Expr, *, supg: float = 1.0) -> Frame:

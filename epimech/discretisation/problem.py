@@ -38,37 +38,31 @@ from epimech.discretisation.step_solver import StepSolver
 from epimech.physics.model import TissueModel
 from epimech.physics.tensors import components_from_symmetric, symmetric_from_components
 from epimech.scene.loadings import PointConstraint
-from epimech.scene.schema import SceneError
-
-Section = Any  # a typed scene section (epimech.scene) or, until every caller has one, its dict
-
-
-def setting(section: Section, key: str) -> Any:
-    """``section.key`` of a typed scene section, or ``section[key]`` of its dict (transitional)."""
-    return section[key] if isinstance(section, Mapping) else getattr(section, key)
-
+from epimech.scene import (BoundaryConfig, DiscretisationConfig, ModelConfig, SceneError, SignalConfig,
+                           SolverConfig)
 
 class StepProblem:
     """Spaces, state, weak form and solver for the (v, p, q) step of a scene on a domain."""
 
-    def __init__(self, domain: Domain, *, model: Section, signal: Section, discretisation: Section,
-                 solver: Section, scheme: str, boundaries: Sequence[Mapping[str, Any]],
+    def __init__(self, domain: Domain, *, model: ModelConfig, signal: SignalConfig,
+                 discretisation: DiscretisationConfig, solver: SolverConfig, scheme: str,
+                 boundaries: Sequence[BoundaryConfig | Mapping[str, Any]],
                  constants: Mapping[str, dolfinx.fem.Constant], prefix: str | None = None,
                  jit_options: dict | None = None, points: Sequence[PointConstraint] = (),
                  periodic_x: bool = False, sources: Sources | SourceFactory | None = None) -> None:
         """``prefix``: the PETSc options prefix (default: a new ``epimech_<n>_``)."""
         mesh = domain.mesh
         self.domain, self.jit_options, self.constants = domain, jit_options, dict(constants)
-        self.incompressible = bool(setting(model, "incompressible"))
+        self.incompressible = bool(model.incompressible)
         self._model_config, self._signal_config = model, signal
-        self.space = sp = mixed_space(mesh, self.incompressible, setting(discretisation, "M_degree"),
-                                      setting(discretisation, "v_degree"))
-        self._init_state(setting(model, "formulation"))
+        self.space = sp = mixed_space(mesh, self.incompressible, discretisation.M_degree,
+                                      discretisation.v_degree)
+        self._init_state(model.formulation)
         self.sc = sc = SchemeConstants(mesh, scheme)
         self.t_eval = sc.t_eval
         v = sp.split(self.w)[0]
-        frame_name = setting(discretisation, "frame")
-        self.frame: Frame = make_frame(frame_name, mesh, sc, v, supg=setting(discretisation, "supg"))
+        frame_name = discretisation.frame
+        self.frame: Frame = make_frame(frame_name, mesh, sc, v, supg=discretisation.supg)
         # coefficients: expressions see x = x_e, X = the initial position, t = t_eval
         self.X0 = dolfinx.fem.Function(self.frame.V1, name="X0")
         self.X0.interpolate(lambda x: x[:2])
@@ -88,15 +82,15 @@ class StepProblem:
             model=self.model, frame=self.frame, space=sp, scheme=sc, formulation=self.formulation,
             fields=StepFields(self.w, self.q_n, self.q_nm1, self.M_in0, self.M_in1), domain=domain,
             boundaries=self.boundaries, sources=sources,
-            quadrature_degree=setting(discretisation, "quadrature_degree"))
+            quadrature_degree=discretisation.quadrature_degree)
         self.v, self.p, self.q1, self.M1 = form.v, form.p, form.q1, form.M1
         self.M_e, self.L, self.fluxes, self.sigma = form.M_e, form.L, form.fluxes, form.sigma
         self.residual = form.residual
-        eta = setting(model, "eta")
+        eta = model.eta
         self.solver = StepSolver(
-            form.residual, self.w, sp, self.boundaries, self.bcs, linear=setting(solver, "linear"),
-            petsc_options=setting(solver, "petsc_options"), reuse_jacobian=setting(solver, "reuse_jacobian"),
-            reuse_rate=setting(solver, "reuse_rate"),
+            form.residual, self.w, sp, self.boundaries, self.bcs, linear=solver.linear,
+            petsc_options=solver.petsc_options, reuse_jacobian=solver.reuse_jacobian,
+            reuse_rate=solver.reuse_rate,
             viscosity=eta if isinstance(eta, float) and eta > 0 else 1.0, ties=ties, jit_options=jit_options,
             prefix=prefix)
         if self.solver.reduced is not None:
@@ -189,8 +183,8 @@ class StepProblem:
     def _build_model(self, cf: CoefficientFactory) -> TissueModel:
         m = self._model_config
         return TissueModel.from_values(
-            cf.model_values(m), cf.constant, energy=setting(m, "energy"),
-            hexagon_factor=setting(m, "hexagon_factor"), incompressible=self.incompressible,
+            cf.model_values(m), cf.constant, energy=m.energy,
+            hexagon_factor=m.hexagon_factor, incompressible=self.incompressible,
             Q=cf.signal(self._signal_config))
 
     def model_at(self, x: ufl.core.expr.Expr, t: ufl.core.expr.Expr) -> TissueModel:

@@ -27,7 +27,8 @@ from dataclasses import dataclass
 from epimech import _dolfinx  # noqa: F401
 import dolfinx
 
-SCHEMES = ("midpoint", "bdf2", "backward_euler")
+from epimech.scene.choices import SCHEMES
+
 ORDER = {"midpoint": 2, "bdf2": 2, "backward_euler": 1}
 
 

@@ -44,7 +44,9 @@ from epimech.physics.entropy import EntropyMonitor, onsager_check
 from epimech.discretisation.initial_data import SampledShape, shape_from_file
 from epimech.physics.couplings import entropy_production
 from epimech.discretisation.diagnostics import AreaAverages, PointwiseMinimum, check_shape
-from epimech.scene.loadings import Loading, build_loading, merged_boundaries
+from epimech.discretisation.boundaries import MeshLoading as Loading
+from epimech.discretisation.boundaries import build_loading
+from epimech.scene.loadings import merged_boundaries
 from epimech.run.output import FieldWriter, SeriesWriter, prepare_directory, write_json
 from epimech.discretisation.failures import StepResult
 from epimech.discretisation.problem import StepProblem
@@ -361,8 +363,8 @@ class Simulation(SceneRun):
         self.base_dir = scene.path.parent if scene.path is not None else Path.cwd()
         self.domain = build_domain(s["geometry"], comm, base_dir=self.base_dir)
         mesh = self.domain.mesh
-        self.loading = build_loading(s["loading"], mesh)
-        entries = merged_boundaries(self.loading, s["boundary"], s["loading"]["type"])
+        self.loading = build_loading(scene.loading, mesh)
+        entries = merged_boundaries(self.loading.spec, scene.boundaries, scene.loading.type)
         self.companion = None  # the uniform run that feeds the Eulerian inflow condition
         disc = s["discretisation"]
         if disc["frame"] == "eulerian" and disc["inflow_M"] == "homogeneous":
@@ -372,8 +374,8 @@ class Simulation(SceneRun):
             from epimech.run.homogeneous import HomogeneousRun
             self.companion = HomogeneousRun(scene)
         self.problem = pb = StepProblem(
-            self.domain, model=s["model"], signal=s["signal"], discretisation=s["discretisation"],
-            solver=s["solver"], scheme=s["time"]["scheme"], boundaries=entries, constants=self.loading.constants,
+            self.domain, model=scene.model, signal=scene.signal, discretisation=scene.discretisation,
+            solver=scene.solver, scheme=scene.time.scheme, boundaries=entries, constants=self.loading.constants,
             jit_options=jit_options, points=self.loading.points, periodic_x=self.loading.periodic_x)
         self.geometry0 = geometry_rows(mesh).copy()  # the mesh as built, to check a checkpoint against
         self.scheme = s["time"]["scheme"]
