@@ -30,6 +30,7 @@ from epimech.discretisation.failures import EXPLANATIONS, NAN_REASONS, PETSC_ERR
 from epimech.discretisation.formulations import make_formulation
 from epimech.discretisation.frames import Frame, make_frame
 from epimech.discretisation.initial_data import InitialShapeError
+from epimech.discretisation.jacobian_reuse import JacobianReuse
 from epimech.discretisation.residual import StepFields, step_residual
 from epimech.discretisation.schemes import SchemeConstants
 from epimech.discretisation.sources import SourceFactory, Sources
@@ -37,9 +38,10 @@ from epimech.discretisation.spaces import mixed_space
 from epimech.discretisation.step_solver import StepSolver
 from epimech.physics.model import TissueModel
 from epimech.physics.tensors import components_from_symmetric, symmetric_from_components
-from epimech.scene.loadings import PointConstraint
 from epimech.scene import (BoundaryConfig, DiscretisationConfig, ModelConfig, SceneError, SignalConfig,
                            SolverConfig)
+from epimech.scene.loadings import PointConstraint
+
 
 class StepProblem:
     """Spaces, state, weak form and solver for the (v, p, q) step of a scene on a domain."""
@@ -128,7 +130,7 @@ class StepProblem:
 
     # the solver's pieces (for the run's diagnostics and info)
     @property
-    def jacobian_policy(self):
+    def jacobian_policy(self) -> JacobianReuse:
         return self.solver.jacobian_policy
 
     @property
