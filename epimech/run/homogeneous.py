@@ -39,13 +39,14 @@ from epimech.discretisation.boundaries import build_loading
 from epimech.physics.model import TissueModel
 from epimech.physics.parameters import PARAMETER_NAMES
 from epimech.physics.pointwise import PointwiseExpression
-from epimech.discretisation.problem import StepResult
+from epimech.discretisation.failures import NEWTON_CONVERGED, NEWTON_MAX_IT, NEWTON_NAN, NEWTON_SINGULAR, StepResult
 from epimech.scene.schema import Scene
 from epimech.run.simulation import SceneRun, SimulationError, elongation_tensor, state_row
 from epimech.physics.tensors import components_from_symmetric, ddot, direction, signal_tensor, symmetric_from_components
-from epimech.discretisation.schemes import SCHEMES, Weights, evaluation_state, step_rate, weights
+from epimech.discretisation.schemes import SCHEMES, Weights, evaluation_state, weights
+from epimech.discretisation.shape_equation import shape_equation
 
-SCHEME_INPUTS = ("a1", "a0", "am", "theta")
+SCHEME_INPUTS = ("a1", "a0", "am", "alpha")
 MAX_NEWTON = 30
 
 
@@ -84,7 +85,7 @@ class HomogeneousProblem:
             M_e = evaluation_state(w, M1, M0)
             fl = model.fluxes(L, M_e)
             sigma = model.stress(L, M_e, p)
-            shape = components_from_symmetric(step_rate(w, M1, M0, Mm, C["dt"]) - model.shape_rate(L, M_e))
+            shape = components_from_symmetric(shape_equation(w, M1, M0, Mm, C["dt"], L, fl.Dr))
             ns = {"t": C["t"], **{k: C[f"loading_{k}"] for k in self.loading_names}}
             rows = [shape[i] for i in range(3)]
             rows += [ddot(ufl.as_matrix(Cm), L) - to_ufl(val, ns, "loading constraint") for Cm, val in hom.velocity]
@@ -134,15 +135,15 @@ class HomogeneousProblem:
             RJ = self.exprs[0](u=u)["RJ"]
             R, J = RJ[: self.n], RJ[self.n:].reshape(self.n, self.n)
             if not np.all(np.isfinite(R)):
-                return u, False, it, -4
+                return u, False, it, NEWTON_NAN
             try:
                 du = np.linalg.solve(J, -R)
             except np.linalg.LinAlgError:
-                return u, False, it, -3
+                return u, False, it, NEWTON_SINGULAR
             u = u + du
             if np.max(np.abs(du)) <= rtol * max(np.max(np.abs(u)), 1e-300):
-                return u, bool(np.all(np.isfinite(u))), it, 2
-        return u, False, MAX_NEWTON, -5
+                return u, bool(np.all(np.isfinite(u))), it, NEWTON_CONVERGED
+        return u, False, MAX_NEWTON, NEWTON_MAX_IT
 
     def diagnostics(self, u: np.ndarray) -> dict[str, np.ndarray]:
         return self.exprs[1](u=u)
@@ -230,7 +231,7 @@ class HomogeneousRun(SceneRun):
 
     def attempt(self, t: float, h: float, dt_prev: float | None) -> StepResult:
         w = weights(self.scheme, h, dt_prev)
-        t_eval = t + w.theta * h
+        t_eval = t + w.alpha * h
         self.loading.update(t_eval)
         self.problem.set_step(w, h, t_eval, self.m_n, self.m_nm1, self.loading.values())
         u0 = self.u.copy()

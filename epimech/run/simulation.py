@@ -48,7 +48,8 @@ from epimech.discretisation.boundaries import MeshLoading as Loading
 from epimech.discretisation.boundaries import build_loading
 from epimech.scene.loadings import merged_boundaries
 from epimech.run.output import FieldWriter, SeriesWriter, prepare_directory, write_json
-from epimech.discretisation.problem import StepProblem, StepResult
+from epimech.discretisation.failures import StepResult
+from epimech.discretisation.problem import StepProblem
 from epimech.run.step_control import StepFailure, make_control, take_step
 from epimech.scene.schema import Scene
 from epimech.physics.tensors import dev, shape_anisotropy
@@ -372,8 +373,10 @@ class Simulation(SceneRun):
                                       f"solution (loading.type = {s['loading']['type']!r} has none); use 'initial'")
             from epimech.run.homogeneous import HomogeneousRun
             self.companion = HomogeneousRun(scene)
-        self.problem = pb = StepProblem(self.domain, s, entries, self.loading.constants, jit_options=jit_options,
-                                        points=self.loading.points, periodic_x=self.loading.periodic_x)
+        self.problem = pb = StepProblem(
+            self.domain, model=scene.model, signal=scene.signal, discretisation=scene.discretisation,
+            solver=scene.solver, scheme=scene.time.scheme, boundaries=entries, constants=self.loading.constants,
+            jit_options=jit_options, points=self.loading.points, periodic_x=self.loading.periodic_x)
         self.geometry0 = geometry_rows(mesh).copy()  # the mesh as built, to check a checkpoint against
         self.scheme = s["time"]["scheme"]
 
@@ -478,7 +481,7 @@ class Simulation(SceneRun):
         r = self.rate_averages()
         ts_min, where = self.entropy_minimum()
         sc = self.problem.sc
-        t_eval = float(sc.t.value + sc.theta.value * sc.dt.value)
+        t_eval = float(sc.t.value + sc.alpha.value * sc.dt.value)
         if msg := self.entropy_monitor.observe(t_eval, ts_min, where, float(r["entropy_production"])):
             log.warning(msg)
         out: dict[str, Any] = {"grad_v": r["grad_v"], "sigma": r["sigma"], "Dr": r["Dr"],

@@ -22,7 +22,7 @@ import numpy as np
 from epimech.discretisation.schemes import weights
 
 if TYPE_CHECKING:
-    from epimech.discretisation.problem import StepResult
+    from epimech.discretisation.failures import StepResult
 
 log = logging.getLogger("epimech")
 
@@ -135,7 +135,7 @@ def take_step(run: Stepper, control: FixedStepControl, t: float, dt_prev: float 
     h = control.propose(t)
     its = cuts = rejections = 0
     while True:
-        theta = weights(run.scheme, h, dt_prev).theta
+        theta = weights(run.scheme, h, dt_prev).alpha
         before_solve(t + theta * h)
         res = run.attempt(t, h, dt_prev)
         its += res.iterations
