@@ -39,7 +39,8 @@ from epimech.physics.model import TissueModel
 from epimech.discretisation.problem import StepProblem
 from epimech.scene.schema import SCHEMA, load_scene
 from epimech.discretisation.sources import Sources
-from epimech.run.step_control import make_control, take_step
+from epimech.run.adaptive import make_control
+from epimech.run.step_control import take_step
 from epimech.physics.tensors import Expr, symmetric_from_components
 
 M0 = 1.0 / math.pi

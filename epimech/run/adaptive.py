@@ -27,7 +27,8 @@ with the scene's initial dt and accepted unchecked.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
+from typing import Any
 
 import numpy as np
 from mpi4py import MPI
@@ -168,3 +169,11 @@ class AdaptiveStepControl(FixedStepControl):
             return
         self.history = (self.history + [(t1, self._candidate)])[-(self.order + 2):]
         self.dt = max(self._next_dt, self.dt_min)
+
+
+def make_control(tcfg: Mapping[str, Any], scheme: str, breakpoints: Sequence[float], comm: MPI.Comm) -> FixedStepControl:
+    """The step controller a scene's [time] table selects (``time.adaptive``)."""
+    if not tcfg["adaptive"]:
+        return FixedStepControl(tcfg["dt"], tcfg["t_end"], breakpoints, tcfg["max_cutbacks"])
+    return AdaptiveStepControl(scheme, tcfg["dt"], tcfg["t_end"], tcfg["tolerance"], comm, breakpoints,
+                               tcfg["max_cutbacks"], tcfg["dt_min"], tcfg["dt_max"], tcfg["growth"])

@@ -5,7 +5,7 @@ equation (Eq. 2) with the loading's constraints on the velocity gradient L and t
 (:class:`epimech.scene.loadings.HomogeneousConstraints`). One implicit step, with the same time scheme
 as the finite-element run (:mod:`epimech.discretisation.schemes`), solves for u = (M1, L, p):
 
-    (a1 M1 + a0 M0 + am Mm) / dt - f(M_e, L) = 0          (3 components, f from Eq. 2)
+    (a1 M1 + a0 M_n + am M_nm1) / dt - f(M_e, L) = 0      (3 components, f from Eq. 2)
     C_k : L = l_k(t_e),   C_k : sigma(L, M_e, p) = s_k(t_e)  (the loading's 4 constraints)
     tr L = 0                                              (incompressible model only)
 
@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import time
 from collections.abc import Mapping
-from pathlib import Path
 from types import SimpleNamespace
 from typing import Any
 
@@ -31,16 +30,15 @@ import dolfinx
 import ufl
 from mpi4py import MPI
 
-from epimech.physics.couplings import entropy_production
 from epimech.discretisation.diagnostics import ShapeCheck
 from epimech.scene.expressions import to_ufl
 from epimech.scene.loadings import Loading, build_loading
 from epimech.physics.model import TissueModel
-from epimech.physics.parameters import PARAMETER_NAMES
+from epimech.physics.parameters import PARAMETER_NAMES, is_active
 from epimech.physics.pointwise import PointwiseExpression
 from epimech.discretisation.problem import StepResult
 from epimech.scene.schema import Scene
-from epimech.run.simulation import SceneRun, SimulationError, elongation_tensor, state_row
+from epimech.run.loop import SceneRun, SimulationError, elongation_tensor, state_row
 from epimech.physics.tensors import components_from_symmetric, ddot, direction, signal_tensor, symmetric_from_components
 from epimech.discretisation.schemes import SCHEMES, Weights, evaluation_state, step_rate, weights
 
@@ -62,7 +60,8 @@ class HomogeneousProblem:
         self.n = 8 if self.incompressible else 7
         self.loading_names = sorted(loading.constants)
         self.values, self.phi = scene_numbers(scene)
-        inputs: dict[str, tuple[int, ...]] = {"u": (self.n,), "M0": (3,), "Mm": (3,), "dt": (), "t": (), "phi": ()}
+        inputs: dict[str, tuple[int, ...]] = {"u": (self.n,), "M_n": (3,), "M_nm1": (3,), "dt": (), "t": (),
+                                              "phi": ()}
         inputs |= {k: () for k in SCHEME_INPUTS}
         inputs |= {f"model_{k}": () for k in PARAMETER_NAMES}
         inputs |= {f"loading_{k}": () for k in self.loading_names}
@@ -78,12 +77,12 @@ class HomogeneousProblem:
             M1 = symmetric_from_components(ufl.as_vector([u[0], u[1], u[2]]))
             L = ufl.as_matrix([[u[3], u[4]], [u[5], u[6]]])
             p = u[7] if self.incompressible else None
-            M0, Mm = symmetric_from_components(C["M0"]), symmetric_from_components(C["Mm"])
+            M_n, M_nm1 = symmetric_from_components(C["M_n"]), symmetric_from_components(C["M_nm1"])
             w = SimpleNamespace(**{k: C[k] for k in SCHEME_INPUTS})
-            M_e = evaluation_state(w, M1, M0)
+            M_e = evaluation_state(w, M1, M_n)
             fl = model.fluxes(L, M_e)
             sigma = model.stress(L, M_e, p)
-            shape = components_from_symmetric(step_rate(w, M1, M0, Mm, C["dt"]) - model.shape_rate(L, M_e))
+            shape = components_from_symmetric(step_rate(w, M1, M_n, M_nm1, C["dt"]) - model.shape_rate(L, M_e))
             ns = {"t": C["t"], **{k: C[f"loading_{k}"] for k in self.loading_names}}
             rows = [shape[i] for i in range(3)]
             rows += [ddot(ufl.as_matrix(Cm), L) - to_ufl(val, ns, "loading constraint") for Cm, val in hom.velocity]
@@ -94,9 +93,8 @@ class HomogeneousProblem:
             if part == "newton":  # one packed expression: [R, J row by row]
                 J = ufl.diff(R, u)
                 return {"RJ": ufl.as_vector(rows + [J[i, j] for i in range(self.n) for j in range(self.n)])}
-            c, theta, cT = elongation_tensor(M1)
-            return {"sigma": sigma, "Dr": fl.Dr,
-                    "entropy_production": entropy_production(fl.D, fl.sigma_p, fl.sigma_e, fl.Dr),
+            c, _, cT = elongation_tensor(M1)
+            return {"sigma": sigma, "Dr": fl.Dr, "entropy_production": model.entropy_production(L, M_e),
                     "c": c, "elongation": cT}
 
         self.exprs = [PointwiseExpression(lambda C, part=part: build(C, part), inputs) for part in ("newton", "diag")]
@@ -109,7 +107,6 @@ class HomogeneousProblem:
         two scenes with the same structure share one compiled problem."""
         m = scene["model"]
         values, _ = scene_numbers(scene)
-        from epimech.physics.parameters import is_active
         active = tuple(sorted(k for k, v in values.items() if is_active(k, v)))
         return (scene["loading"]["type"], m["energy"], m["hexagon_factor"], m["incompressible"], active)
 
@@ -122,9 +119,10 @@ class HomogeneousProblem:
         for e in self.exprs:
             e.set(**values)
 
-    def set_step(self, w: Weights, dt: float, t_eval: float, M0: np.ndarray, Mm: np.ndarray,
+    def set_step(self, w: Weights, dt: float, t_eval: float, M_n: np.ndarray, M_nm1: np.ndarray,
                  loading_values: Mapping[str, float]) -> None:
-        self.set(M0=M0, Mm=Mm, dt=dt, t=t_eval, **{k: getattr(w, k) for k in SCHEME_INPUTS},
+        """The step's inputs: scheme weights, dt, t_eval, M at t_n and t_{n-1} (3 components), loading."""
+        self.set(M_n=M_n, M_nm1=M_nm1, dt=dt, t=t_eval, **{k: getattr(w, k) for k in SCHEME_INPUTS},
                       **{f"loading_{k}": loading_values[k] for k in self.loading_names})
 
     def newton(self, u: np.ndarray, rtol: float) -> tuple[np.ndarray, bool, int, int]:
@@ -297,7 +295,3 @@ def _describe(loading: Loading) -> dict[str, list[str]]:
 
     return {"velocity": [text(C, v, "L") for C, v in hom.velocity], "stress": [text(C, v, "sigma") for C, v in hom.stress]}
 
-
-def run_homogeneous(scene: Scene, out: Path, comm: MPI.Comm = MPI.COMM_SELF, **kw: Any):
-    """Run ``scene`` as a uniform field into ``out``; returns the run summary."""
-    return HomogeneousRun(scene, comm).run(out, **kw)

@@ -7,15 +7,15 @@ cut-back, dt grows back by 2x per accepted step. The adaptive controller
 (:mod:`epimech.run.adaptive`) adds an error estimate to the same protocol.
 
 :func:`take_step` is the one place where a step is tried, judged and retried; the time loops of
-:mod:`epimech.run.simulation` and of the verification drivers call it.
+:mod:`epimech.run.loop` and of the verification drivers call it.
 """
 
 from __future__ import annotations
 
 import logging
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any, Protocol
+from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 
@@ -24,7 +24,7 @@ from epimech.discretisation.schemes import weights
 if TYPE_CHECKING:
     from epimech.discretisation.problem import StepResult
 
-log = logging.getLogger("epimech")
+log = logging.getLogger(__name__)
 
 #: The candidate end state of a step, as arrays of nodal values (M, and node positions on a moving mesh).
 StateFunction = Callable[[], Sequence[np.ndarray]]
@@ -103,7 +103,7 @@ class Step:
     """An accepted step: its size, the solve that made it and what it took to get there."""
 
     h: float
-    theta: float
+    weight: float  # the scheme's evaluation point: t_eval = t + weight h
     result: "StepResult"
     iterations: int  # Newton iterations of every attempt of this step
     cutbacks: int  # failed Newton solves of this step
@@ -112,7 +112,7 @@ class Step:
 
 
 class Stepper(Protocol):
-    """What :func:`take_step` drives: a scene run (:class:`epimech.run.simulation.SceneRun`) or a bare
+    """What :func:`take_step` drives: a scene run (:class:`epimech.run.loop.SceneRun`) or a bare
     :class:`epimech.discretisation.problem.StepProblem`."""
 
     scheme: str
@@ -135,8 +135,8 @@ def take_step(run: Stepper, control: FixedStepControl, t: float, dt_prev: float 
     h = control.propose(t)
     its = cuts = rejections = 0
     while True:
-        theta = weights(run.scheme, h, dt_prev).theta
-        before_solve(t + theta * h)
+        weight = weights(run.scheme, h, dt_prev).theta
+        before_solve(t + weight * h)
         res = run.attempt(t, h, dt_prev)
         its += res.iterations
         if res.converged:
@@ -157,14 +157,5 @@ def take_step(run: Stepper, control: FixedStepControl, t: float, dt_prev: float 
         log.warning("t = %.6g: %s with dt = %.3g; retrying with dt = %.3g", t, why, h, h_new)
         h = h_new
     control.accept(t, h)
-    return Step(h, theta, res, its, cuts, rejections, control.last_error)
+    return Step(h, weight, res, its, cuts, rejections, control.last_error)
 
-
-def make_control(tcfg: Mapping[str, Any], scheme: str, breakpoints: Sequence[float], comm) -> FixedStepControl:
-    """The step controller a scene's [time] table selects (``time.adaptive``)."""
-    if not tcfg["adaptive"]:
-        return FixedStepControl(tcfg["dt"], tcfg["t_end"], breakpoints, tcfg["max_cutbacks"])
-    from epimech.run.adaptive import AdaptiveStepControl
-
-    return AdaptiveStepControl(scheme, tcfg["dt"], tcfg["t_end"], tcfg["tolerance"], comm, breakpoints,
-                               tcfg["max_cutbacks"], tcfg["dt_min"], tcfg["dt_max"], tcfg["growth"])

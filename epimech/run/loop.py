@@ -1,0 +1,461 @@
+"""The time loop every solver of a scene shares: step control, checks, outputs, logging, restart.
+
+:class:`SceneRun` holds the loop; a solver subclasses it with its state and one step: the 2D
+finite-element run :class:`epimech.run.simulation.Simulation` and the uniform-field run
+:class:`epimech.run.homogeneous.HomogeneousRun`. Each step is tried and judged by
+:func:`epimech.run.step_control.take_step`: a step whose Newton solve fails is retried with dt/2 up
+to ``time.max_cutbacks`` times; with ``time.adaptive`` an error estimate also rejects steps and sets
+the next dt (:mod:`epimech.run.adaptive`), otherwise dt grows back by 2x per step after a cut-back.
+Loading breakpoints (the end of a stretch) are hit exactly, and multistep schemes restart there.
+After every step the solver checks its state (:meth:`SceneRun.check`); a failure stops the run
+with a :class:`SimulationError` that names the cause, the time and the place, after the outputs
+written so far are closed.
+
+The run's log (INFO and above, on rank 0) goes to ``run.log`` in its directory through a handler
+that is attached to the ``epimech`` package logger for the duration of the run only
+(:func:`run_log`); where else the records go is for the application to configure (the CLI shows
+them on rank 0's stderr).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import platform
+import sys
+import time
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from pathlib import Path
+from types import TracebackType
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from epimech import __version__
+from epimech import _dolfinx  # noqa: F401
+import dolfinx
+import ufl
+from mpi4py import MPI
+
+from epimech.errors import EpimechError
+from epimech.physics.tensors import dev, shape_anisotropy
+from epimech.run.adaptive import make_control
+from epimech.run.checkpoint import CheckpointError, LoopState, RunInterrupted, StopRequest, stop_on_signals
+from epimech.run.output import SeriesWriter, prepare_directory, write_json
+from epimech.run.step_control import FixedStepControl, Step, StepFailure, take_step
+from epimech.scene.loadings import Loading
+from epimech.scene.schema import Scene
+
+if TYPE_CHECKING:
+    from epimech.discretisation.problem import StepResult
+
+log = logging.getLogger(__name__)
+
+#: The logger whose records a run writes to its run.log (the package's: every module logs below it).
+PACKAGE_LOGGER = "epimech"
+RUN_LOG_FORMAT = "%(asctime)s %(levelname)s %(message)s"
+
+#: series.h5 is written at most this often (seconds; rows in between are buffered)
+SERIES_FLUSH_INTERVAL = 1.0
+
+Observer = Callable[[Any, float, int], None]
+
+
+class SimulationError(EpimechError, RuntimeError):
+    """A run that cannot continue; the message names the cause, the time and the place."""
+
+
+@dataclass
+class RunSummary:
+    out: Path
+    steps: int
+    t: float
+    newton_iterations: int
+    cutbacks: int
+    wall_time: float
+    info: dict[str, Any] = field(default_factory=dict)
+
+
+def elongation_tensor(M: ufl.core.expr.Expr) -> tuple[Any, Any, Any]:
+    """(c, theta, c Theta) of M = sqrt(det M) exp(c Theta) (Theta of Eq. 9); c Theta = (c / sinh c)
+    M' / sqrt(det M), smooth at c = 0. theta is the cell angle (the major axis)."""
+    sqrt_det, c, angle = shape_anisotropy(M)
+    ratio = ufl.conditional(ufl.gt(c, 1e-6), c / ufl.sinh(c), 1.0 - c * c / 6.0)
+    return c, angle, ratio * dev(M) / sqrt_det
+
+
+def mean_angle(cT: np.ndarray) -> float:
+    """Major-axis angle of a (mean) elongation tensor c Theta."""
+    return 0.5 * math.atan2(cT[0, 1], cT[0, 0])
+
+
+def state_row(t: float, dt: float, t_eval: float, its: int, cutbacks: int, *, c: float, elongation: np.ndarray,
+              M: np.ndarray, step: Mapping[str, Any] | None, area: float, shape: Any) -> dict[str, Any]:
+    """One series.h5 row (the output contract); ``step`` holds grad_v, sigma, Dr, entropy_production
+    of the step just taken, evaluated at t_eval (None before the first step)."""
+    nan22 = np.full((2, 2), np.nan)
+    return {
+        "t": t, "dt": dt, "t_eval": t_eval, "c": float(c),
+        "theta": mean_angle(elongation),
+        "elongation": elongation, "M": M,
+        "grad_v": step["grad_v"] if step else nan22, "sigma": step["sigma"] if step else nan22,
+        "Dr": step["Dr"] if step else nan22,
+        "entropy_production": float(step["entropy_production"]) if step else np.nan,
+        "area": float(area), "min_eig_M": shape.min_eigenvalue,
+        "det_M_min": shape.det_min, "det_M_max": shape.det_max,
+        "newton_iterations": int(its), "cutbacks": int(cutbacks),
+    }
+
+
+@contextmanager
+def run_log(path: Path, comm: MPI.Comm, *, append: bool = False, quiet: bool = False) -> Iterator[None]:
+    """For the duration: the ``epimech`` loggers' INFO records into ``path`` (rank 0; appended to on a
+    restart). ``quiet``: they go there only, not on to the handlers the application configured.
+    The logger's level, propagation and handlers are as before afterwards."""
+    pkg = logging.getLogger(PACKAGE_LOGGER)
+    level, propagate = pkg.level, pkg.propagate
+    handler: logging.Handler | None = None
+    if comm.rank == 0:
+        handler = logging.FileHandler(path, mode="a" if append else "w")
+        handler.setLevel(logging.INFO)
+        handler.setFormatter(logging.Formatter(RUN_LOG_FORMAT))
+        pkg.addHandler(handler)
+    if pkg.getEffectiveLevel() > logging.INFO:
+        pkg.setLevel(logging.INFO)
+    if quiet:
+        pkg.propagate = False
+    try:
+        yield
+    finally:
+        pkg.setLevel(level)
+        pkg.propagate = propagate
+        if handler is not None:
+            pkg.removeHandler(handler)
+            handler.close()
+
+
+def _progress_bar(enabled: bool, total: float) -> Any:
+    if not enabled:
+        return None
+    from tqdm import tqdm
+    return tqdm(total=total, unit="t", file=sys.stderr, dynamic_ncols=True,
+                mininterval=0.5 if sys.stderr.isatty() else 10.0,
+                bar_format="{l_bar}{bar}| t={n:.3g}/{total:.3g} [{elapsed}<{remaining}{postfix}]")
+
+
+@dataclass
+class LoopRun:
+    """What one call of :meth:`SceneRun.run` works with: its outputs, step control and counters."""
+
+    out: Path
+    info: dict[str, Any]
+    control: FixedStepControl
+    series: SeriesWriter | None
+    fields: Any
+    bar: Any
+    stop: StopRequest
+    t: float = 0.0
+    step: int = 0
+    newton_iterations: int = 0
+    dt_prev: float | None = None
+    step_times: list[float] = field(default_factory=list)
+    wall0: float = field(default_factory=time.perf_counter)
+    status: str = "completed"
+    error: str | None = None
+    steady: bool = False
+
+    def state(self) -> LoopState:
+        """The loop's state for a checkpoint."""
+        return LoopState(self.t, self.step, self.dt_prev, self.newton_iterations, self.control.state(),
+                         self.fields.count if self.fields is not None else 0,
+                         self.step + 1 if self.series else 0)
+
+
+class SceneRun:
+    """The time loop shared by every solver of a scene (2D finite elements, uniform field).
+
+    A subclass provides the state and one step: ``set_initial``, ``attempt(t, h, dt_prev)`` (one
+    implicit step, returns a :class:`StepResult`), ``rollback``, ``accept``, ``row`` (one line of
+    series.h5), ``check``, ``step_change`` (max |M(t+h) - M(t)| / (h |M|) of the last step),
+    ``open_fields``/``write_fields`` and ``info``. :meth:`run` does step control, breakpoints,
+    outputs and logging the same way for all of them. A run is a context manager: leaving
+    ``with`` calls :meth:`close` (the collective teardown of the solver, on every rank).
+    """
+
+    scene: Scene
+    comm: MPI.Comm
+    loading: Loading
+    scheme: str
+    setup_time: float = 0.0
+    series_buffered = False  # uniform runs keep rows in memory and write series.h5 once
+    newton_label = "Newton (SNES)"  # how failures name the nonlinear solver
+    closed = False  # set by close(): the run cannot be used any more
+
+    # --- to be provided by a solver ---------------------------------------------------
+    def load_inputs(self) -> None:
+        """Read input files the run needs (before the output directory is touched: a bad file loses nothing)."""
+
+    def set_initial(self) -> None:
+        raise NotImplementedError
+
+    def attempt(self, t: float, h: float, dt_prev: float | None) -> StepResult:
+        raise NotImplementedError
+
+    def rollback(self) -> None:
+        raise NotImplementedError
+
+    def accept(self) -> None:
+        raise NotImplementedError
+
+    def row(self, t: float, dt: float, t_eval: float, its: int, cutbacks: int, solved: bool) -> dict[str, Any]:
+        """One series.h5 row; ``t_eval``: where the step's rates and stresses were evaluated."""
+        raise NotImplementedError
+
+    def check(self, t: float) -> None:
+        pass
+
+    def step_change(self) -> float:
+        raise NotImplementedError
+
+    def state(self) -> list[np.ndarray]:
+        """The time-integrated state at t_n, as arrays of nodal values (for the adaptive control)."""
+        raise NotImplementedError
+
+    def step_state(self) -> list[np.ndarray]:
+        """The same for the step just attempted (at t_n + dt)."""
+        raise NotImplementedError
+
+    def open_fields(self, out: Path, start: int = 0) -> Any:
+        """The field writer (None: no fields); ``start``: outputs already written (restart)."""
+        return None
+
+    def write_fields(self, writer: Any, t: float) -> None:
+        pass
+
+    def info(self) -> dict[str, Any]:
+        raise NotImplementedError
+
+    def describe(self) -> str:
+        return ""
+
+    def log_warnings(self) -> None:
+        """Warnings about the scene, logged at the start of a run."""
+
+    @property
+    def restartable(self) -> bool:
+        """Whether :meth:`save_state` writes checkpoints that :meth:`load_state` can resume from."""
+        return False
+
+    def save_state(self, out: Path, state: LoopState) -> None:
+        """Write a checkpoint of the run's state and ``state`` (see :mod:`epimech.run.checkpoint`)."""
+
+    def fresh_start(self) -> None:
+        """Drop what a restart could not restore (e.g. a kept Jacobian)."""
+
+    def load_state(self, out: Path) -> LoopState:
+        """Load the checkpoint in ``out``; the loop state to continue from."""
+        raise CheckpointError(f"solver.kind = {self.scene['solver']['kind']!r} runs cannot be restarted")
+
+    def close(self) -> None:
+        """Release the solver's resources (collective: call on every rank; idempotent)."""
+        self.closed = True
+
+    def __enter__(self) -> SceneRun:
+        return self
+
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
+                 tb: TracebackType | None) -> None:
+        self.close()
+
+    # --- the time loop ----------------------------------------------------------------
+    def run(self, out: Path, force: bool = False, progress: bool = True, quiet: bool = False,
+            observers: Sequence[Observer] = (), restart: bool = False) -> RunSummary:
+        """Integrate to time.t_end (or a steady state) writing into ``out``; ``quiet``: log to run.log
+        only; each observer is called as ``observer(run, t, step)`` at t = 0 and after every accepted step.
+        ``restart``: continue the run in ``out`` from its checkpoint (series.h5 drops the rows written
+        after it, fields.xdmf the outputs) as if it had never stopped. SIGTERM/SIGINT end a run after
+        the current step with a checkpoint (:class:`RunInterrupted`)."""
+        if self.closed:
+            raise SimulationError("this run was closed: create a new one to run again")
+        if restart:
+            if not (out / "run.json").is_file():
+                raise CheckpointError(f"'{out}' is not a run directory (no run.json)")
+        else:
+            self.load_inputs()
+            prepare_directory(out, self.comm, force)
+        with run_log(out / "run.log", self.comm, append=restart, quiet=quiet):
+            info, st = self._resume(out) if restart else self._start()
+            loop = self._open(out, info, st, restart, progress)
+            try:
+                self._integrate(loop, observers, first_outputs=not restart)
+            except RunInterrupted as e:
+                loop.status, loop.error = "interrupted", str(e)
+                raise
+            except (SimulationError, KeyboardInterrupt) as e:
+                loop.status, loop.error = "failed", str(e) or type(e).__name__
+                raise
+            finally:
+                self._finish(loop)
+        return RunSummary(out, loop.step, loop.t, loop.newton_iterations, loop.control.total_cutbacks,
+                          info["wall_time"], info)
+
+    def _start(self) -> tuple[dict[str, Any], LoopState]:
+        """A fresh run: the initial state; the run's info and the loop state at t = 0."""
+        self.set_initial()
+        return self.info(), LoopState()
+
+    def _resume(self, out: Path) -> tuple[dict[str, Any], LoopState]:
+        """Load the checkpoint of ``out``; the run's info with this restart recorded."""
+        comm = self.comm
+        st = self.load_state(out)
+        info = comm.bcast(json.loads((out / "run.json").read_text()) if comm.rank == 0 else None, root=0)
+        restarts = info.get("restarts", [])
+        restarts.append({"t": st.t, "step": st.step, "previous_status": info.get("status"),
+                         "previous_t_final": info.get("t_final"), "ranks": comm.size,
+                         "overrides": self.scene.overrides, "command": " ".join(sys.argv)})
+        info.update({"restarts": restarts, "ranks": comm.size, "scene": self.scene.to_dict(),
+                     "wall_time_before_restart": info.get("wall_time") or 0.0})
+        log.info("restart %d from the checkpoint at t = %.6g (step %d); the previous run was '%s' at t = %s",
+                 len(restarts), st.t, st.step, info.get("status"), info.get("t_final"))
+        return info, st
+
+    def _open(self, out: Path, info: dict[str, Any], st: LoopState, restart: bool, progress: bool) -> LoopRun:
+        """Log the header, open run.json, series.h5, the fields and the step control at ``st``."""
+        comm, tcfg, ocfg = self.comm, self.scene.data["time"], self.scene.data["output"]
+        log.info("epimech %s, DOLFINx %s, %d rank(s), %s, scheme %s, dt %g, t_end %g", __version__,
+                 dolfinx.__version__, comm.size, self.describe(), self.scheme, tcfg["dt"], tcfg["t_end"])
+        log.info("active coefficients: %s", ", ".join(info["active_coefficients"]))
+        self.log_warnings()
+        write_json(out / "run.json", {**info, "status": "running"}, comm)
+        series = (SeriesWriter(out / "series.h5", comm, {"scene": self.scene.name}, buffered=self.series_buffered,
+                               flush_interval=SERIES_FLUSH_INTERVAL) if ocfg["series"] else None)
+        if series and restart:
+            series.resume(st.series_rows)
+        fields = self.open_fields(out, st.fields_written)
+        control = make_control(tcfg, self.scheme, [*self.loading.breakpoints, *tcfg["breakpoints"]], comm)
+        if restart:
+            control.restore(st.control)
+        control.start(st.t, self.state)
+        bar = _progress_bar(progress and comm.rank == 0, tcfg["t_end"])
+        if bar and st.t:
+            bar.update(st.t)
+        return LoopRun(out, info, control, series, fields, bar, stop_on_signals(), t=st.t, step=st.step,
+                       newton_iterations=st.newton_iterations, dt_prev=st.dt_prev)
+
+    def _integrate(self, loop: LoopRun, observers: Sequence[Observer], first_outputs: bool) -> None:
+        """The step loop, from the outputs at its start to the last fields and the final checkpoint."""
+        if first_outputs:
+            if loop.series:
+                loop.series.append(self.row(0.0, 0.0, 0.0, 0, 0, solved=False))
+            self.write_fields(loop.fields, 0.0)
+        for obs in observers:
+            obs(self, loop.t, loop.step)
+        while not loop.control.done(loop.t):
+            stp = self._advance(loop)
+            for obs in observers:
+                obs(self, loop.t, loop.step)
+            self._checkpoint_if_due(loop)
+            if loop.bar:
+                loop.bar.set_postfix_str(f"step {loop.step}, dt {stp.h:.3g}, Newton its {stp.result.iterations}",
+                                         refresh=False)
+                loop.bar.update(stp.h)
+            if self._steady(loop):
+                break
+            self._stop_if_requested(loop)
+        if loop.fields is not None and (loop.fields.last_time is None or loop.fields.last_time < loop.t):
+            self.write_fields(loop.fields, loop.t)
+        self.save_state(loop.out, loop.state())  # a completed run can be extended (--set time.t_end=...)
+
+    def _advance(self, loop: LoopRun) -> Step:
+        """Take, accept and check one step; its series row and (every output.interval steps) fields."""
+        wall = time.perf_counter()
+        try:
+            stp = take_step(self, loop.control, loop.t, loop.dt_prev, self.loading.update)
+        except StepFailure as e:
+            raise SimulationError(str(e)) from None
+        loop.newton_iterations += stp.iterations
+        h = stp.h
+        self.accept()
+        t_eval = loop.t + stp.weight * h
+        loop.t += h
+        loop.step += 1
+        loop.step_times.append(time.perf_counter() - wall)
+        self.check(loop.t)
+        if loop.series:
+            loop.series.append(self.row(loop.t, h, t_eval, stp.result.iterations, stp.cutbacks, solved=True))
+        interval = self.scene.data["output"]["interval"]
+        if interval and loop.step % interval == 0:
+            self.write_fields(loop.fields, loop.t)
+        # BDF2 restarts (a backward-Euler step) at a breakpoint: its history would carry the motion
+        # before the kink on (a stretch held after t_stop kept moving, losing tissue area)
+        loop.dt_prev = None if loop.control.at_breakpoint(loop.t) else h
+        return stp
+
+    def _checkpoint_if_due(self, loop: LoopRun) -> None:
+        every = self.scene.data["output"]["checkpoint_interval"]
+        if not (every and loop.step % every == 0):
+            return
+        if loop.series:
+            loop.series.flush()  # the checkpoint counts the rows on disk
+        self.save_state(loop.out, loop.state())
+        # a restart from here must repeat this run exactly: both start afresh (the kept Jacobian, the
+        # adaptive step history)
+        self.fresh_start()
+        loop.control.start(loop.t, self.state)
+
+    def _steady(self, loop: LoopRun) -> bool:
+        """Whether the run has reached a steady state (time.steady_tol, after the last breakpoint)."""
+        tol = self.scene.data["time"]["steady_tol"]
+        if tol > 0 and all(b <= loop.t for b in loop.control.breakpoints) and self.step_change() < tol:
+            loop.steady = True
+            log.info("steady state at t = %.6g (step change < %g)", loop.t, tol)
+        return loop.steady
+
+    def _stop_if_requested(self, loop: LoopRun) -> None:
+        """SIGTERM/SIGINT: a checkpoint, then :class:`RunInterrupted`."""
+        if (sig := loop.stop.requested(self.comm)) and not loop.control.done(loop.t):
+            self.save_state(loop.out, loop.state())
+            raise RunInterrupted(f"stopped by {sig} at t = {loop.t:.6g} (step {loop.step}) " + (
+                f"after writing a checkpoint; resume with: epimech run --restart {loop.out}" if self.restartable
+                else "(this run cannot be restarted: no checkpoint)"))
+
+    def _finish(self, loop: LoopRun) -> None:
+        """Close the outputs; run.json with the final status and timings; the last log line."""
+        loop.stop.restore()
+        for output in (loop.fields, loop.series, loop.bar):
+            if output is not None:
+                output.close()
+        wall = time.perf_counter() - loop.wall0
+        times, info = loop.step_times, loop.info
+        info.update({
+            "status": loop.status, "error": loop.error, "steps": loop.step, "t_final": loop.t,
+            "wall_time": info.get("wall_time_before_restart", 0.0) + wall,
+            "time_per_step": float(np.mean(times)) if times else None,
+            "time_first_step": times[0] if times else None,  # + symbolic factorisation
+            "time_per_step_after_first": float(np.mean(times[1:])) if len(times) > 1 else None,
+            "newton_iterations": loop.newton_iterations, "cutbacks": loop.control.total_cutbacks,
+            "rejections": loop.control.total_rejections, "steady": loop.steady,
+        })
+        write_json(loop.out / "run.json", info, self.comm)
+        if loop.status == "interrupted":
+            log.warning("%s", loop.error)
+        elif loop.error:
+            log.error("run stopped: %s (outputs so far are in %s)", loop.error, loop.out)
+        else:
+            log.info("done: %d steps, %.3g s (%.3g s/step), %d Newton iterations; output in %s",
+                     loop.step, wall, info["time_per_step"] or 0.0, loop.newton_iterations, loop.out)
+
+    def base_info(self) -> dict[str, Any]:
+        """run.json entries every solver writes."""
+        return {
+            "epimech_version": __version__, "dolfinx_version": dolfinx.__version__,
+            "python": platform.python_version(), "ranks": self.comm.size,
+            "solver": self.scene["solver"]["kind"],
+            "scene_file": str(self.scene.path) if self.scene.path else None,
+            "overrides": self.scene.overrides, "scene": self.scene.to_dict(),
+            "loading": self.loading.info, "compile_time": self.setup_time,
+            "command": " ".join(sys.argv),
+        }
