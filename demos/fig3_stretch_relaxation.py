@@ -1,7 +1,7 @@
 """Paper Fig. 3b: cell elongation c(t) during and after a uniaxial stretch, for five stretch rates.
 
 The 2D finite-element runs of demos/scenes/stretch_relaxation.toml (lambda tau_r = 5, 1, 0.5, 0.2,
-0.1, a = 5) against the reduced equation Eq. 23 (as derived in docs/model.md). Time in units
+0.1, a = 5) against the reduced equation Eq. 18 (as derived in docs/model.md). Time in units
 of tau_r = eta1 / (2 Gamma(0)).
 
     python demos/fig3_stretch_relaxation.py [--out DIR] [--quick]        (also under mpirun)
@@ -72,7 +72,7 @@ def plot(results: list[dict], png: Path) -> None:
     ax.set_ylim(bottom=0)
     ax.set_xlabel(r"$t / \tau_r$")
     ax.set_ylabel(r"cell elongation $c$")
-    ax.set_title("Stretch to a = 5 (dashed), then relaxation (solid): Eq. 23;\n"
+    ax.set_title("Stretch to a = 5 (dashed), then relaxation (solid): Eq. 18;\n"
                  "symbols: 2D finite elements (area mean)", fontsize=9)
     ax.legend(fontsize=8, frameon=False)
     fig.tight_layout()
@@ -95,7 +95,7 @@ def main(argv: list[str] | None = None) -> list[Path]:
         plot(results, paths[0])
         paths[1].write_text(json.dumps({"figure": "3b", "quick": args.quick, "runs": results}))
         for r in results:
-            print(f"lambda tau_r = {r['rate']:>4g}: max |c_PDE - c_Eq.23| = {r['max_abs_error']:.2e}")
+            print(f"lambda tau_r = {r['rate']:>4g}: max |c_PDE - c_Eq.18| = {r['max_abs_error']:.2e}")
         print(f"wrote {paths[0]}")
     return paths
 

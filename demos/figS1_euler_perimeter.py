@@ -65,7 +65,7 @@ def main() -> None:
     fig, (ax, ax2) = plt.subplots(2, 1, figsize=(4.6, 5.2), sharex=True, gridspec_kw={"height_ratios": [2, 1]})
     x = 1.0 - b
     ax.plot(x, Lx, "k-", lw=2.2, label="exact")
-    ax.plot(x, L0, "C0--", label="Euler, zero order (Eq. 7)")
+    ax.plot(x, L0, "C0--", label="Euler, zero order (Eq. 4)")
     ax.plot(x, L2, "C3-.", label="Euler, second order")
     ax.set_ylabel("perimeter $L$")
     ax.set_title("Fig. S1: ellipse perimeter, $a = 1$", fontsize=10)

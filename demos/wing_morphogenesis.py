@@ -1,18 +1,18 @@
 """Pupal-wing morphogenesis demo: hinge contraction against an anchored distal margin (docs/wing.md).
 
-    mpiexec -n 2 .venv/bin/python demos/wing_morphogenesis.py [--out results/wing] [--set k=v ...]
+    mpiexec -n 2 .venv/bin/python demos/wing_morphogenesis.py [--out results/wing] [--figures DIR] [--set k=v ...]
 
 Runs demos/scenes/wing.toml, then (rank 0) measures the relaxation time of the blade's mean cell
-elongation after the hinge stops and compares it with tau_r = eta1 / (2 Gamma(0)) (paper Eq. 23),
+elongation after the hinge stops and compares it with tau_r = eta1 / (2 Gamma(0)) (paper Eq. 21),
 and draws maps of c (with bars along theta), sigma_xx and D_r,xx at a few times plus the time
-series of the mean elongation per region (docs/figures/wing_*.png). Fields over time are in
-OUT/fields.xdmf, averages in OUT/series.h5 (regions/<name>/c, ...), the numbers in OUT/summary.json.
+series of the mean elongation per region (OUT/wing_*.png; ``--figures docs/figures`` regenerates
+the README's gallery). Fields over time are in OUT/fields.xdmf, averages in OUT/series.h5
+(regions/<name>/c, ...), the numbers in OUT/summary.json.
 """
 
 from __future__ import annotations
 
 import argparse
-import gc
 import json
 import math
 import sys
@@ -31,7 +31,6 @@ from epimech.scene.schema import load_scene
 from epimech.run.simulation import Simulation
 
 HERE = Path(__file__).resolve().parent
-ROOT = HERE.parent
 
 
 class Snapshots:
@@ -65,12 +64,12 @@ class Snapshots:
 
 
 def gamma0_of(model: dict) -> float:
-    """Gamma(0) = gamma0 / (2 sqrt M0) + 2 pi kappa0 (paper, below Eq. 22)."""
+    """Gamma(0) = gamma0 / (2 sqrt M0) + 2 pi kappa0 (paper, below Eq. 18)."""
     return model["gamma0"] / (2.0 * math.sqrt(model["M0"])) + 2.0 * math.pi * model["kappa0"]
 
 
 def homogeneous_relaxation(c0: float, t: np.ndarray, model: dict) -> np.ndarray:
-    """c(t) of a held homogeneous tissue: dc/dt = -2 Gamma(c) sinh(c) / eta1 (Eq. 21 with v = 0),
+    """c(t) of a held homogeneous tissue: dc/dt = -2 Gamma(c) sinh(c) / eta1 (Eq. 18 with v = 0),
     Gamma(c) = gamma0 / (2 sqrt(M0 cosh c)) + 2 pi kappa0."""
     from scipy.integrate import solve_ivp
 
@@ -173,9 +172,9 @@ def plot_maps(path: Path, snaps: list[dict], spacing: float) -> None:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scene", type=Path, default=HERE / "scenes" / "wing.toml")
-    ap.add_argument("--out", type=Path, default=ROOT / "results" / "wing")
+    ap.add_argument("--out", type=Path, default=Path("results") / "wing", help="run directory (default results/wing)")
     ap.add_argument("--set", dest="overrides", action="append", default=[])
-    ap.add_argument("--figures", type=Path, default=ROOT / "docs" / "figures")
+    ap.add_argument("--figures", type=Path, default=None, help="where the PNGs go (default: the run directory)")
     ap.add_argument("--snapshots", type=float, nargs="*", default=[0.5, 1.0, 2.0, 4.0])
     ap.add_argument("--skip", type=float, default=0.5, help="time after the hold excluded from the fit")
     ap.add_argument("--force", action="store_true")
@@ -185,13 +184,11 @@ def main(argv: list[str] | None = None) -> int:
     scene = load_scene(args.scene, args.overrides)
     t_hold = min(scene["time"]["breakpoints"]) if scene["time"]["breakpoints"] else 0.0
     snaps = Snapshots([s for s in args.snapshots if s <= scene["time"]["t_end"] + 1e-12])
-    sim = Simulation(scene, comm)
-    summary = sim.run(args.out, force=args.force, progress=False, observers=[snaps])
-    cells = sim.domain.mesh.topology.index_map(2).size_global
-    # Destroying the solver (MUMPS, SNES) is collective: do it here on every rank, not whenever each
-    # rank's garbage collector gets to it (rank 1 at its early return, rank 0 after the plots: a deadlock)
-    del sim
-    gc.collect()
+    # leaving the block destroys the solver (MUMPS, SNES) on every rank: a collective teardown, here
+    # rather than whenever each rank's garbage collector gets to it (a deadlock once rank 0 plots alone)
+    with Simulation(scene, comm) as sim:
+        summary = sim.run(args.out, force=args.force, progress=False, observers=[snaps])
+        cells = sim.domain.mesh.topology.index_map(2).size_global
     if comm.rank != 0:
         return 0
     res, t, regions, hom, i_hold = analyse(args.out, scene, t_hold, args.skip)
@@ -199,9 +196,10 @@ def main(argv: list[str] | None = None) -> int:
                 "newton_iterations": summary.newton_iterations, "cutbacks": summary.cutbacks,
                 "cells": cells, "dt": scene["time"]["dt"]})
     (args.out / "summary.json").write_text(json.dumps(res, indent=2) + "\n")
-    args.figures.mkdir(parents=True, exist_ok=True)
-    plot_series(args.figures / "wing_elongation.png", t, regions, hom, i_hold, res)
-    plot_maps(args.figures / "wing_maps.png", snaps.taken, spacing=0.35)
+    figures = args.figures or args.out
+    figures.mkdir(parents=True, exist_ok=True)
+    plot_series(figures / "wing_elongation.png", t, regions, hom, i_hold, res)
+    plot_maps(figures / "wing_maps.png", snaps.taken, spacing=0.35)
     print(json.dumps(res, indent=2))
     return 0
 

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from epimech.scene.schema import SceneError, load_scene
-from epimech.run.simulation import SimulationError
+from epimech.run.loop import SimulationError
 from runs import read_series, run_raw, stretch_scene
 
 
@@ -109,18 +109,27 @@ def test_nonfinite_m_names_the_node():
         sim.check(0.3)
 
 
-def test_finished_simulation_is_freed(tmp_path):
-    """Nothing keeps a run alive after it is dropped (a leak held ~20 MPI communicators per run, and
-    MPICH has 2048: a batch of ~100 runs in one process aborted with 'Too many communicators')."""
-    import gc
+def test_closed_simulation_has_destroyed_its_solver(tmp_path):
+    """Leaving ``with`` destroys the solver's PETSc objects (collective teardown at a known point, on
+    every rank), twice is harmless, a closed run refuses to run again, and nothing else keeps the
+    problem alive: dropping the simulation frees it by reference counting alone (a leak held ~20 MPI
+    communicators per run, and MPICH has 2048: a batch of ~100 runs in one process aborted)."""
     import weakref
 
-    from epimech.run.simulation import Simulation
+    from petsc4py import PETSc
 
-    sim = Simulation(load_scene(raw={"geometry": {"nx": 1, "ny": 1}, "time": {"t_end": 0.02},
-                                     "output": {"interval": 0}}))
-    sim.run(tmp_path / "a", progress=False)
-    refs = [weakref.ref(sim.domain.mesh), weakref.ref(sim.problem)]
+    from epimech.run.simulation import Simulation, petsc_objects
+
+    with Simulation(load_scene(raw={"geometry": {"nx": 1, "ny": 1}, "time": {"t_end": 0.02},
+                                    "output": {"interval": 0}})) as sim:
+        summary = sim.run(tmp_path / "a", progress=False)
+        objects = petsc_objects(sim.problem)
+        assert summary.t == pytest.approx(0.02) and all(o.handle for o in objects)
+        assert isinstance(objects[0], PETSc.SNES) and sum(isinstance(o, PETSc.Mat) for o in objects) >= 1
+    assert sim.closed and all(o.handle == 0 for o in objects)
+    sim.close()
+    with pytest.raises(SimulationError, match="closed"):
+        sim.run(tmp_path / "b", progress=False)
+    problem = weakref.ref(sim.problem)
     del sim
-    gc.collect()
-    assert all(r() is None for r in refs)
+    assert problem() is None

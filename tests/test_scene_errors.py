@@ -97,7 +97,7 @@ def test_diverging_newton_is_named_and_outputs_kept(tmp_path):
 
     import h5py
 
-    from epimech.run.simulation import SimulationError
+    from epimech.run.loop import SimulationError
 
     raw = stretch_scene(nx=1, t_end=0.1)
     raw["solver"] = {"petsc_options": {"snes_max_it": 1}}

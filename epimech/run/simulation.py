@@ -273,12 +273,10 @@ class Simulation(SceneRun):
 
 
 
-def destroy_petsc_objects(owner: Any) -> int:
-    """Destroy every PETSc object that ``owner`` holds, directly or through the epimech and dolfinx
-    objects it holds (containers included), nonlinear solvers first; returns how many.
-
-    Collective: every rank holds the same objects in the same order, so the MPI communication of a
-    destroy (MUMPS' finalisation) is matched on all ranks. Destroying twice is harmless."""
+def petsc_objects(owner: Any) -> list[PETSc.Object]:
+    """The PETSc objects that ``owner`` holds, directly or through the epimech and dolfinx objects
+    (and containers) it holds; nonlinear solvers first, the rest in the order found (the same on
+    every rank)."""
     found: list[PETSc.Object] = []
     seen: set[int] = set()
 
@@ -299,7 +297,14 @@ def destroy_petsc_objects(owner: Any) -> int:
                 walk(item)
 
     walk(owner)
-    found.sort(key=lambda o: not isinstance(o, PETSc.SNES))  # stable: the order found otherwise
-    for obj in found:
+    return sorted(found, key=lambda o: not isinstance(o, PETSc.SNES))
+
+
+def destroy_petsc_objects(owner: Any) -> int:
+    """Destroy :func:`petsc_objects` of ``owner``; returns how many. Collective: every rank destroys
+    the same objects in the same order, so the MPI communication of a destroy (MUMPS' finalisation)
+    is matched on all ranks. Destroying twice is harmless."""
+    objects = petsc_objects(owner)
+    for obj in objects:
         obj.destroy()
-    return len(found)
+    return len(objects)
