@@ -26,9 +26,60 @@ from pathlib import Path
 from mpi4py import MPI
 from epimech.scene.schema import load_scene
 from epimech.run.simulation import Simulation
-sim = Simulation(load_scene(sys.argv[1], sys.argv[3:]), MPI.COMM_WORLD)
-sim.run(Path(sys.argv[2]), progress=False)
+with Simulation(load_scene(sys.argv[1], sys.argv[3:]), MPI.COMM_WORLD) as sim:
+    sim.run(Path(sys.argv[2]), progress=False)
 """
+
+
+#: a run on every rank, then work on rank 0 alone that makes the garbage collector run there (as a
+#: script's analysis and plots do) while the simulation sits in a reference cycle: without close(),
+#: rank 0 would tear the solver down (collective MUMPS/SNES destroys) while rank 1 is at exit.
+CLOSE_THEN_RANK0 = """
+import sys
+from pathlib import Path
+from mpi4py import MPI
+from epimech.scene.schema import load_scene
+from epimech.run.simulation import Simulation, petsc_objects
+
+
+def main() -> int:
+    comm = MPI.COMM_WORLD
+    out = Path(sys.argv[1])
+    scene = load_scene(raw={"geometry": {"nx": 2, "ny": 2}, "time": {"t_end": 0.04}, "output": {"interval": 0}})
+    with Simulation(scene, comm) as sim:
+        sim.run(out, progress=False)
+        objects = petsc_objects(sim.problem)
+    destroyed = all(o.handle == 0 for o in objects)
+    holder = {"sim": sim}
+    holder["self"] = holder  # only the garbage collector frees the simulation now
+    del sim, holder
+    if comm.rank != 0:
+        return 0
+    for _ in range(200_000):  # garbage with cycles: the collector runs, on rank 0 only
+        a = []
+        a.append(a)
+    (out / f"closed-{comm.size}.txt").write_text(f"{len(objects)} {destroyed}")
+    return 0
+
+
+sys.exit(main())
+"""
+
+
+def test_close_then_rank0_only_work_does_not_deadlock(tmp_path):
+    """Under 2 ranks: leaving ``with Simulation(...)`` destroys the solver on both ranks, and rank 0's
+    work afterwards (while rank 1 exits) finishes."""
+    mpiexec = _mpiexec()
+    if mpiexec is None:
+        pytest.skip("no mpiexec")
+    script = tmp_path / "close.py"
+    script.write_text(CLOSE_THEN_RANK0)
+    out = tmp_path / "run"
+    r = subprocess.run([mpiexec, "-n", "2", sys.executable, str(script), str(out)], env=_child_env(),
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr[-3000:]
+    count, destroyed = (out / "closed-2.txt").read_text().split()
+    assert int(count) >= 4 and destroyed == "True"
 
 
 def _read(out: Path) -> dict[str, np.ndarray]:
@@ -81,13 +132,14 @@ def test_wing_demo_on_2_ranks_finishes_and_relaxes_with_tau_r(tmp_path):
     if mpiexec is None:
         pytest.skip("no mpiexec")
     env = _child_env()
-    out, figs = tmp_path / "wing", tmp_path / "figures"
+    out = tmp_path / "wing"
     cmd = [mpiexec, "-n", "2", sys.executable, str(ROOT / "demos" / "wing_morphogenesis.py"), "--out", str(out),
-           "--figures", str(figs), "--set", "geometry.mesh_size=0.35", "--set", "geometry.refine=[]",
+           "--set", "geometry.mesh_size=0.35", "--set", "geometry.refine=[]",
            "--set", "time.dt=0.05", "--set", "time.t_end=3.0"]
     r = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=240)
     assert r.returncode == 0, r.stderr[-3000:]
     res = json.loads((out / "summary.json").read_text())
     assert res["ranks"] == 2
     assert abs(res["relative_difference_to_tau_r"]) < 0.05
-    assert (figs / "wing_maps.png").stat().st_size > 0 and (figs / "wing_elongation.png").stat().st_size > 0
+    # the figures go into the run directory (the committed gallery only with --figures docs/figures)
+    assert (out / "wing_maps.png").stat().st_size > 0 and (out / "wing_elongation.png").stat().st_size > 0
