@@ -4,7 +4,7 @@
 
     python demos/fig2ab_vertex_stress.py [--quick] [--out DIR] [--cells N] [--tiling voronoi|hexagonal]
 
-Writes fig2ab_vertex_stress.png, .json and .csv (default docs/figures; --quick: results/figures).
+Writes fig2ab_vertex_stress.png, .json and .csv (default results/figures; the gallery: --out docs/figures).
 """
 
 from __future__ import annotations

@@ -25,8 +25,7 @@ from epimech.analysis.closed_forms import stretch_c
 from epimech.scene.schema import load_scene
 from epimech.run.simulation import Simulation
 
-ROOT = Path(__file__).resolve().parents[1]
-SCENE = ROOT / "demos" / "scenes" / "stretch_relaxation.toml"
+SCENE = Path(__file__).resolve().parent / "scenes" / "stretch_relaxation.toml"
 RATES = (5.0, 1.0, 0.5, 0.2, 0.1)
 
 
@@ -38,7 +37,8 @@ def run_rate(rate: float, quick: bool, work: Path, comm: MPI.Comm) -> dict:
     if quick:
         overrides += ["geometry.nx=2", "geometry.ny=2"]
     scene = load_scene(SCENE, overrides)
-    summary = Simulation(scene, comm).run(work / f"rate-{rate:g}", progress=False)
+    with Simulation(scene, comm) as sim:
+        summary = sim.run(work / f"rate-{rate:g}", progress=False)
     import h5py
     data = None
     if comm.rank == 0:
@@ -82,7 +82,8 @@ def plot(results: list[dict], png: Path) -> None:
 
 def main(argv: list[str] | None = None) -> list[Path]:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--out", type=Path, default=ROOT / "docs" / "figures")
+    ap.add_argument("--out", type=Path, default=Path("results") / "figures",
+                    help="output directory (default: results/figures)")
     ap.add_argument("--quick", action="store_true", help="coarse dt and mesh (seconds)")
     args = ap.parse_args(argv)
     comm = MPI.COMM_WORLD

@@ -9,6 +9,8 @@ the closed forms of docs/applications.md are checked at every point.
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 from mpi4py import MPI
 
@@ -18,19 +20,20 @@ from epimech.plotting import draw_cell, draw_flow
 from epimech.scene.schema import load_scene
 from epimech.run.sweep import tensors
 
+SCENE = Path(__file__).resolve().parent / "scenes" / "contraction_elongation.toml"
 args = demo_arguments(__doc__.splitlines()[0])
 n = 5 if args.quick else 9
 amp = 1.0
 overrides = ["solver.kind=homogeneous", "time.t_end=200.0", "time.steady_tol=1e-12", "model.dmu=1.0",
              "model.zeta2=0.0", "model.beta2=0.0"]
 grid = {"model.zetaQ": {"start": amp, "stop": -amp, "num": n}, "model.betaQ": {"start": -0.4 * amp, "stop": 0.4 * amp, "num": n}}
-rows = sweep_rows("contraction_elongation.toml", overrides, grid, "fig4b")
+rows = sweep_rows(SCENE, overrides, grid, "fig4b")
 if MPI.COMM_WORLD.rank == 0:
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    p = load_scene("demos/scenes/contraction_elongation.toml", overrides)["model"]
+    p = load_scene(SCENE, overrides)["model"]
     x = np.array([-r["model.zetaQ"] for r in rows])  # -zetaQ dmu (contractile to the right)
     y = np.array([r["model.betaQ"] for r in rows])
     Ms, gs = tensors(rows, "M"), tensors(rows, "grad_v")

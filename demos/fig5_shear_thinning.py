@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import math
 
+from pathlib import Path
+
 import numpy as np
 from mpi4py import MPI
 
@@ -20,17 +22,18 @@ from epimech.plotting import draw_cell
 from epimech.scene.schema import load_scene
 from epimech.run.sweep import tensors
 
+SCENE = Path(__file__).resolve().parent / "scenes" / "shear_flow.toml"
 args = demo_arguments(__doc__.splitlines()[0])
 n = 8 if args.quick else 24
 overrides = ["solver.kind=homogeneous", "time.t_end=400.0", "time.steady_tol=1e-12", "time.dt=0.1"]
-rows = sweep_rows("shear_flow.toml", overrides, {"loading.sigma_b": {"start": 0.02, "stop": 30.0, "num": n,
+rows = sweep_rows(SCENE, overrides, {"loading.sigma_b": {"start": 0.02, "stop": 30.0, "num": n,
                                                                      "spacing": "log"}}, "fig5")
 if MPI.COMM_WORLD.rank == 0:
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    p = load_scene("demos/scenes/shear_flow.toml", overrides)["model"]
+    p = load_scene(SCENE, overrides)["model"]
     sb = np.array([r["loading.sigma_b"] for r in rows])
     gd = np.array([r["grad_v_xy"] for r in rows])
     c = np.array([r["c"] for r in rows])

@@ -4,7 +4,7 @@ Rows kappa0/(K A0) = 0.02, 0.04; columns sigma_xx^ex = 0, 0.02, 0.04 (sigma_xy^e
 
     python demos/figS2_vertex_stress.py [--quick] [--out DIR] [--cells N] [--tiling voronoi|hexagonal]
 
-Writes figS2_vertex_stress.png, .json and .csv (default docs/figures; --quick: results/figures).
+Writes figS2_vertex_stress.png, .json and .csv (default results/figures; the gallery: --out docs/figures).
 """
 
 from __future__ import annotations

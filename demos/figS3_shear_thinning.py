@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import json
 
+from pathlib import Path
+
 import numpy as np
 from mpi4py import MPI
 
@@ -18,17 +20,18 @@ from epimech.gallery.figures import demo_arguments, save_png, sweep_rows
 from epimech.run.output import jsonable
 from epimech.scene.schema import load_scene
 
+SCENE = Path(__file__).resolve().parent / "scenes" / "shear_flow.toml"
 args = demo_arguments(__doc__.splitlines()[0])
 n = 6 if args.quick else 14
 overrides = ["solver.kind=homogeneous", "time.t_end=400.0", "time.steady_tol=1e-13", "time.dt=0.05"]
-rows = sweep_rows("shear_flow.toml", overrides, {"loading.sigma_b": {"start": 0.1, "stop": 400.0 if args.quick else 1000.0,
+rows = sweep_rows(SCENE, overrides, {"loading.sigma_b": {"start": 0.1, "stop": 400.0 if args.quick else 1000.0,
                                                                      "num": n, "spacing": "log"}}, "figS3")
 if MPI.COMM_WORLD.rank == 0:
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    p = load_scene("demos/scenes/shear_flow.toml", overrides)["model"]
+    p = load_scene(SCENE, overrides)["model"]
     sb = np.array([r["loading.sigma_b"] for r in rows])
     gd = np.array([r["grad_v_xy"] for r in rows])
     dev = 2 * sb / gd - p["eta"]

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import math
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -38,6 +39,26 @@ def test_cli_unknown_figure_is_a_clear_error(capsys, tmp_path):
     err = capsys.readouterr().err
     assert "unknown figure id(s): 9z" in err
     assert not any(tmp_path.iterdir())  # nothing was run
+
+
+def test_demos_and_outputs_are_found_from_the_current_directory(tmp_path, monkeypatch, capsys):
+    """No repository path from the package: demos/ of the current directory or --demos; figures go to
+    results/figures of the current directory, the committed gallery only with --gallery."""
+    demos = Path.cwd() / "demos"
+    monkeypatch.chdir(tmp_path)
+    assert cli_main(["figures", "--list"]) == 2
+    assert "no demo scripts" in capsys.readouterr().err
+    assert cli_main(["figures", "--list", "--only", "S1", "--demos", str(demos)]) == 0
+    assert "S1     available" in capsys.readouterr().out
+    assert fg.output_directory() == tmp_path / "results" / "figures"
+    assert fg.output_directory(Path("x")) == tmp_path / "x"
+    with pytest.raises(fg.FigureError, match="no docs/"):
+        fg.output_directory(gallery=True)
+    (tmp_path / "docs").mkdir()
+    assert fg.output_directory(gallery=True) == tmp_path / "docs" / "figures"
+    with pytest.raises(fg.FigureError, match="not both"):
+        fg.output_directory(Path("x"), gallery=True)
+    assert not any(p.is_file() for p in tmp_path.rglob("*"))  # nothing was written
 
 
 def test_missing_script_is_not_available_and_failure_is_reported(tmp_path):

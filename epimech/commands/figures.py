@@ -1,4 +1,5 @@
-"""``epimech figures [--only 3,4b,...] [--out DIR] [--quick] [--np N] [--list]``: regenerate the paper figures."""
+"""``epimech figures [--only 3,4b,...] [--out DIR | --gallery] [--demos DIR] [--quick] [--np N] [--list]``:
+regenerate the paper figures (into results/figures unless told; the committed gallery with --gallery)."""
 
 from __future__ import annotations
 
@@ -11,7 +12,11 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("figures", help="regenerate the paper figures (runs the demos)", description=__doc__)
     p.add_argument("--only", default=None, metavar="IDS",
                    help="comma-separated figure ids: panels (2c, S1), ranges (5b-f), figures (2); default: all")
-    p.add_argument("--out", type=Path, default=None, help="output directory (default: docs/figures of the checkout)")
+    p.add_argument("--out", type=Path, default=None, help="output directory (default: results/figures)")
+    p.add_argument("--gallery", action="store_true",
+                   help="regenerate the committed gallery: write into docs/figures (run from the checkout's root)")
+    p.add_argument("--demos", type=Path, default=None, metavar="DIR",
+                   help="directory of the demo scripts (default: demos/ of the current directory)")
     p.add_argument("--quick", action="store_true", help="coarse versions (each demo well under a minute)")
     p.add_argument("--np", dest="nprocs", type=int, default=1, metavar="N",
                    help="MPI ranks for the PDE-based demos (default 1)")
@@ -24,6 +29,8 @@ def run(args: argparse.Namespace) -> int:
 
     try:
         demos = fg.select(args.only)
+        where = fg.demos_directory(args.demos)
+        out = fg.output_directory(args.out, args.gallery)
     except fg.FigureError as e:
         print(f"epimech: error: {e}", file=sys.stderr)
         return 2
@@ -32,19 +39,18 @@ def run(args: argparse.Namespace) -> int:
         return 2
     if args.list:
         for d in demos:
-            state = "available" if fg.is_available(d) else "not available"
+            state = "available" if fg.is_available(d, where) else "not available"
             print(f"{d.key:6s} {state:14s} {'MPI ' if d.mpi else '    '}demos/{d.script}: {d.statement}")
         return 0
-    out = (args.out or fg.default_output_dir()).resolve()
     if out.exists() and not out.is_dir():
         print(f"epimech: error: --out {out}: exists and is not a directory", file=sys.stderr)
         return 2
     failed = 0
     for d in demos:
-        if fg.is_available(d):
+        if fg.is_available(d, where):
             print(f"[{d.key}] demos/{d.script}{' (MPI, %d ranks)' % args.nprocs if d.mpi and args.nprocs > 1 else ''} ...",
                   flush=True)
-        r = fg.run_demo(d, out, quick=args.quick, nprocs=args.nprocs)
+        r = fg.run_demo(d, out, quick=args.quick, nprocs=args.nprocs, directory=where)
         if r.status == "ok":
             print(f"[{d.key}] ok in {r.seconds:.1f} s: {', '.join(r.written) or '(no new files)'}", flush=True)
         elif r.status == "not available":
@@ -55,7 +61,7 @@ def run(args: argparse.Namespace) -> int:
             tail = r.log.read_text().splitlines()[-15:] if r.log and r.log.is_file() else []
             for line in tail:
                 print(f"    | {line}", file=sys.stderr)
-    ok = sum(1 for d in demos if fg.is_available(d)) - failed
+    ok = sum(1 for d in demos if fg.is_available(d, where)) - failed
     print(f"epimech figures: {ok} ok, {failed} failed, "
-          f"{sum(1 for d in demos if not fg.is_available(d))} not available; output in {out}")
+          f"{sum(1 for d in demos if not fg.is_available(d, where))} not available; output in {out}")
     return 1 if failed else 0

@@ -1,9 +1,11 @@
 """The paper figures the project reproduces: registry (figure -> demo script) and the gallery runner.
 
 Every figure demo is a script ``demos/<name>.py [--out DIR] [--quick]`` that writes PNG(s) and the
-plotted data (JSON/CSV) into DIR. ``epimech figures`` runs the requested ones as subprocesses (under
-``mpiexec -n N`` for the PDE-based ones); a registered script that is not in the checkout yet is
-reported as "not available", not an error.
+plotted data (JSON/CSV) into DIR (default ``results/figures``). ``epimech figures`` runs the requested
+ones as subprocesses (under ``mpiexec -n N`` for the PDE-based ones); a registered script that is not
+in the demos directory is reported as "not available", not an error. The demos directory is
+``demos/`` of the current directory (a checkout) unless given; the committed gallery
+(``docs/figures``) is written only when asked for (``--gallery`` or ``--out docs/figures``).
 """
 
 from __future__ import annotations
@@ -17,8 +19,6 @@ import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-
-import epimech
 
 from epimech.errors import EpimechError
 
@@ -69,17 +69,30 @@ GALLERY: tuple[FigureDemo, ...] = (
 )
 
 
-def repository_root() -> Path:
-    """The checkout holding the package (editable install): demos/ and docs/ live there."""
-    return Path(epimech.__file__).resolve().parents[1]
+#: Where figures go unless told (relative to the current directory; not committed).
+DEFAULT_OUT = Path("results") / "figures"
+#: The committed gallery of a checkout (relative to its root), written only when asked for.
+GALLERY_DIR = Path("docs") / "figures"
+#: Where the demo scripts are (relative to the current directory) unless told.
+DEMOS_DIR = Path("demos")
 
 
-def demos_dir() -> Path:
-    return repository_root() / "demos"
+def demos_directory(directory: Path | None = None) -> Path:
+    """The directory of the demo scripts: ``directory``, else ``demos/`` of the current directory."""
+    found = Path(directory) if directory is not None else Path.cwd() / DEMOS_DIR
+    if not found.is_dir():
+        hint = "--demos DIR" if directory is not None else "run from the checkout's root or give --demos DIR"
+        raise FigureError(f"no demo scripts: '{found}' is not a directory ({hint})")
+    return found
 
 
-def default_output_dir() -> Path:
-    return repository_root() / "docs" / "figures"
+def output_directory(out: Path | None = None, gallery: bool = False) -> Path:
+    """Where ``epimech figures`` writes: ``out``, the committed gallery (``gallery``), else results/figures."""
+    if gallery and out is not None:
+        raise FigureError("--gallery writes into docs/figures: give --gallery or --out, not both")
+    if gallery and not GALLERY_DIR.parent.is_dir():
+        raise FigureError(f"--gallery: no {GALLERY_DIR.parent}/ in {Path.cwd()} (run from the checkout's root)")
+    return (GALLERY_DIR if gallery else out if out is not None else DEFAULT_OUT).resolve()
 
 
 def _normalise(text: str) -> str:
@@ -133,7 +146,7 @@ def select(only: str | Sequence[str] | None = None, gallery: Sequence[FigureDemo
 
 
 def script_path(demo: FigureDemo, directory: Path | None = None) -> Path:
-    return (directory or demos_dir()) / demo.script
+    return demos_directory(directory) / demo.script
 
 
 def is_available(demo: FigureDemo, directory: Path | None = None) -> bool:
@@ -176,7 +189,7 @@ def run_demo(demo: FigureDemo, out: Path, quick: bool = False, nprocs: int = 1,
              directory: Path | None = None) -> FigureResult:
     """Run one demo; its stdout and stderr go to DIR/logs/<script>.log."""
     if not is_available(demo, directory):
-        return FigureResult(demo, "not available", detail=f"{script_path(demo, directory)} is not in this checkout")
+        return FigureResult(demo, "not available", detail=f"{script_path(demo, directory)} does not exist")
     out.mkdir(parents=True, exist_ok=True)
     logs = out / "logs"
     logs.mkdir(exist_ok=True)
@@ -189,7 +202,7 @@ def run_demo(demo: FigureDemo, out: Path, quick: bool = False, nprocs: int = 1,
     with log.open("w") as fh:
         fh.write("$ " + " ".join(cmd) + "\n")
         fh.flush()
-        proc = subprocess.run(cmd, stdout=fh, stderr=subprocess.STDOUT, env=env, cwd=repository_root())
+        proc = subprocess.run(cmd, stdout=fh, stderr=subprocess.STDOUT, env=env)
     seconds = time.perf_counter() - t0
     written = sorted(p.name for p in out.iterdir()
                      if p.is_file() and before.get(p.name) != p.stat().st_mtime_ns)
@@ -204,11 +217,11 @@ def run_demo(demo: FigureDemo, out: Path, quick: bool = False, nprocs: int = 1,
 # --- helpers shared by the figure demos ----------------------------------------------------------
 
 def demo_arguments(description: str, argv: Sequence[str] | None = None):
-    """Parse ``[--out DIR] [--quick]`` (the demo convention) and create DIR (default docs/figures)."""
+    """Parse ``[--out DIR] [--quick]`` (the demo convention) and create DIR (default results/figures)."""
     import argparse
 
     p = argparse.ArgumentParser(description=description)
-    p.add_argument("--out", type=Path, default=default_output_dir(), help="output directory (default: docs/figures)")
+    p.add_argument("--out", type=Path, default=DEFAULT_OUT, help=f"output directory (default: {DEFAULT_OUT})")
     p.add_argument("--quick", action="store_true", help="coarse version, well under a minute")
     args = p.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
@@ -221,8 +234,8 @@ def save_png(fig, path: Path, dpi: int = 110) -> Path:
     return path
 
 
-def sweep_rows(scene: str, overrides: Sequence[str], grid: dict, name: str, comm=None) -> list[dict]:
-    """Run a sweep (:mod:`epimech.run.sweep`) of ``demos/scenes/<scene>`` in a temporary directory; the
+def sweep_rows(scene: Path, overrides: Sequence[str], grid: dict, name: str, comm=None) -> list[dict]:
+    """Run a sweep (:mod:`epimech.run.sweep`) of the scene file ``scene`` in a temporary directory; the
     gathered rows, on every rank (the demos' way to run a parameter grid, also under mpiexec)."""
     import tempfile
 
@@ -231,7 +244,7 @@ def sweep_rows(scene: str, overrides: Sequence[str], grid: dict, name: str, comm
     from epimech.run.sweep import parse_sweep, run_sweep
 
     comm = comm or MPI.COMM_WORLD
-    raw = {"sweep": {"name": name, "scene": str(demos_dir() / "scenes" / scene), "set": list(overrides)},
+    raw = {"sweep": {"name": name, "scene": str(Path(scene).resolve()), "set": list(overrides)},
            "grid": dict(grid)}
     tmp = comm.bcast(tempfile.mkdtemp(prefix=f"epimech-{name}-") if comm.rank == 0 else None, root=0)
     return run_sweep(parse_sweep(raw), Path(tmp) / "sweep", comm, progress=False)

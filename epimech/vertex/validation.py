@@ -217,10 +217,9 @@ def plot(records: list[dict[str, Any]], kappas: Sequence[float], sigmas: Sequenc
     return path
 
 
-def default_out(quick: bool) -> Path:
-    """docs/figures of the repository (full runs), results/figures (quick runs, not committed)."""
-    root = Path(__file__).resolve().parents[1]
-    return root / ("results" if quick else "docs") / "figures"
+#: Where the demos write unless told (relative to the current directory; the committed gallery is
+#: regenerated with ``--out docs/figures``).
+DEFAULT_OUT = Path("results") / "figures"
 
 
 def run_demo(name: str, kappas: Sequence[float], sigmas: Sequence[float], title: str,
@@ -228,7 +227,7 @@ def run_demo(name: str, kappas: Sequence[float], sigmas: Sequence[float], title:
     """Command line of the figure demos; returns the files written (PNG, JSON, CSV)."""
     ap = argparse.ArgumentParser(prog=name, description=title)
     ap.add_argument("--quick", action="store_true", help="100 cells, 5 gamma values (well under a minute)")
-    ap.add_argument("--out", type=Path, default=None, help="output folder (default docs/figures; quick: results/figures)")
+    ap.add_argument("--out", type=Path, default=None, help=f"output folder (default {DEFAULT_OUT})")
     ap.add_argument("--cells", type=int, default=None, help="number of cells (default 256, quick 100)")
     ap.add_argument("--tiling", choices=("voronoi", "hexagonal"), default="voronoi")
     ap.add_argument("--seed", type=int, default=1)
@@ -238,7 +237,7 @@ def run_demo(name: str, kappas: Sequence[float], sigmas: Sequence[float], title:
     s = SweepSettings(kappas=tuple(kappas), sigmas=tuple(sigmas), tiling=args.tiling, seed=args.seed)
     s = s.quick() if quick else s
     s = replace(s, n_cells=args.cells or s.n_cells, n_gamma=args.gammas or s.n_gamma)
-    folder = args.out or out or default_out(quick)
+    folder = args.out or out or DEFAULT_OUT
     t0 = time.perf_counter()
     records = sweep(s)
     stem = folder / (name if s.tiling == "voronoi" else f"{name}_{s.tiling}")
