@@ -46,7 +46,7 @@ from epimech.run.adaptive import make_control
 from epimech.run.checkpoint import CheckpointError, LoopState, RunInterrupted, StopRequest, stop_on_signals
 from epimech.run.output import SeriesWriter, prepare_directory, write_json
 from epimech.run.step_control import FixedStepControl, Step, StepFailure, take_step
-from epimech.scene.loadings import Loading
+from epimech.discretisation.boundaries import MeshLoading
 from epimech.scene.schema import Scene
 
 if TYPE_CHECKING:
@@ -187,7 +187,7 @@ class SceneRun:
 
     scene: Scene
     comm: MPI.Comm
-    loading: Loading
+    loading: MeshLoading
     scheme: str
     setup_time: float = 0.0
     series_buffered = False  # uniform runs keep rows in memory and write series.h5 once

@@ -28,6 +28,7 @@ from geometry import build_domain
 
 from epimech.discretisation import jit
 from epimech.discretisation.diagnostics import AreaAverages, PointwiseMinimum, check_shape
+from epimech.discretisation.boundaries import build_loading
 from epimech.discretisation.failures import first_nonfinite_node, format_point
 from epimech.discretisation.initial_data import SampledShape, shape_from_file
 from epimech.discretisation.problem import StepProblem, StepResult
@@ -35,7 +36,7 @@ from epimech.physics.entropy import EntropyMonitor, onsager_check
 from epimech.run.checkpoint import CheckpointError, LoopState, geometry_rows, read_checkpoint, write_checkpoint
 from epimech.run.loop import SceneRun, SimulationError, elongation_tensor, mean_angle, state_row
 from epimech.run.output import FieldWriter
-from epimech.scene.loadings import build_loading, merged_boundaries
+from epimech.scene.loadings import merged_boundaries
 from epimech.scene.schema import Scene
 
 log = logging.getLogger(__name__)
@@ -55,8 +56,8 @@ class Simulation(SceneRun):
         self.base_dir = scene.path.parent if scene.path is not None else Path.cwd()
         self.domain = build_domain(s["geometry"], comm, base_dir=self.base_dir)
         mesh = self.domain.mesh
-        self.loading = build_loading(s["loading"], mesh)
-        entries = merged_boundaries(self.loading, s["boundary"], s["loading"]["type"])
+        self.loading = build_loading(scene.loading, mesh)
+        entries = merged_boundaries(self.loading.spec, scene.boundaries, scene.loading.type)
         self.companion = None  # the uniform run that feeds the Eulerian inflow condition
         disc = s["discretisation"]
         if disc["frame"] == "eulerian" and disc["inflow_M"] == "homogeneous":
