@@ -44,7 +44,7 @@ def run_rate(rate: float, quick: bool, work: Path, comm: MPI.Comm) -> dict:
     if comm.rank == 0:
         with h5py.File(summary.out / "series.h5") as f:
             t, c = f["t"][...], f["c"][...]
-        p = {k: scene["model"][k] for k in ("gamma0", "kappa0", "M0", "nu1", "eta1")}
+        p = {k: getattr(scene.model, k) for k in ("gamma0", "kappa0", "M0", "nu1", "eta1")}
         ref = stretch_c(t, p, rate, ratio)
         data = {"rate": rate, "tau_r": relaxation_time(p), "t": t.tolist(), "c_pde": c.tolist(),
                 "c_reduced": ref.tolist(), "max_abs_error": float(np.max(np.abs(c - ref))),

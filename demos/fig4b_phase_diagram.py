@@ -33,7 +33,7 @@ if MPI.COMM_WORLD.rank == 0:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    p = load_scene(SCENE, overrides)["model"]
+    p = load_scene(SCENE, overrides).model.as_table()
     x = np.array([-r["model.zetaQ"] for r in rows])  # -zetaQ dmu (contractile to the right)
     y = np.array([r["model.betaQ"] for r in rows])
     Ms, gs = tensors(rows, "M"), tensors(rows, "grad_v")

@@ -33,7 +33,7 @@ if MPI.COMM_WORLD.rank == 0:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    p = load_scene(SCENE, overrides)["model"]
+    p = load_scene(SCENE, overrides).model.as_table()
     sb = np.array([r["loading.sigma_b"] for r in rows])
     gd = np.array([r["grad_v_xy"] for r in rows])
     c = np.array([r["c"] for r in rows])

@@ -42,7 +42,7 @@ class Snapshots:
         self.expr = None
 
     def __call__(self, sim: Simulation, t: float, step: int) -> None:
-        dt = sim.scene["time"]["dt"]
+        dt = sim.scene.time.dt
         due = [s for s in self.times if abs(t - s) <= 0.5 * dt and s not in [d["target"] for d in self.taken]]
         if not due:
             return
@@ -90,7 +90,7 @@ def fit_relaxation(t: np.ndarray, c: np.ndarray) -> float:
 def analyse(out: Path, scene, t_hold: float, skip: float) -> dict:
     import h5py
 
-    model = {k: scene["model"][k] for k in ("gamma0", "kappa0", "M0", "eta1")}
+    model = {k: getattr(scene.model, k) for k in ("gamma0", "kappa0", "M0", "eta1")}
     tau_r = relaxation_time({**model})
     with h5py.File(out / "series.h5", "r") as f:
         t = f["t"][:]
@@ -182,8 +182,8 @@ def main(argv: list[str] | None = None) -> int:
     comm = MPI.COMM_WORLD
 
     scene = load_scene(args.scene, args.overrides)
-    t_hold = min(scene["time"]["breakpoints"]) if scene["time"]["breakpoints"] else 0.0
-    snaps = Snapshots([s for s in args.snapshots if s <= scene["time"]["t_end"] + 1e-12])
+    t_hold = min(scene.time.breakpoints) if scene.time.breakpoints else 0.0
+    snaps = Snapshots([s for s in args.snapshots if s <= scene.time.t_end + 1e-12])
     # leaving the block destroys the solver (MUMPS, SNES) on every rank: a collective teardown, here
     # rather than whenever each rank's garbage collector gets to it (a deadlock once rank 0 plots alone)
     with Simulation(scene, comm) as sim:
@@ -194,7 +194,7 @@ def main(argv: list[str] | None = None) -> int:
     res, t, regions, hom, i_hold = analyse(args.out, scene, t_hold, args.skip)
     res.update({"ranks": comm.size, "steps": summary.steps, "wall_time": summary.wall_time,
                 "newton_iterations": summary.newton_iterations, "cutbacks": summary.cutbacks,
-                "cells": cells, "dt": scene["time"]["dt"]})
+                "cells": cells, "dt": scene.time.dt})
     (args.out / "summary.json").write_text(json.dumps(res, indent=2) + "\n")
     figures = args.figures or args.out
     figures.mkdir(parents=True, exist_ok=True)

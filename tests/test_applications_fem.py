@@ -34,7 +34,7 @@ def shared(tmp_path: Path) -> Path:
 
 def run(path: str, overrides: list[str], out: Path) -> tuple[dict, dict]:
     scene = load_scene(path, overrides)
-    summary = run_loaded(scene, out, progress=False, comm=comm if scene["solver"]["kind"] == "fem" else MPI.COMM_SELF)
+    summary = run_loaded(scene, out, progress=False, comm=comm if scene.solver.kind == "fem" else MPI.COMM_SELF)
     comm.barrier()
     series = None
     if comm.rank == 0:
@@ -56,7 +56,7 @@ def test_ce_2d_equals_uniform_and_closed_form(tmp_path):
     scene, fem = run(CE, ov, d / "fem")
     hom = run_hom_on_root(CE, ov + ["solver.kind=homogeneous"], d / "hom")
     assert compare(fem, hom) < 1e-9
-    ref = cf.ce_steady(scene["model"])
+    ref = cf.ce_steady(scene.model.as_table())
     assert abs(fem["c"][-1] - ref["c"]) < 1e-4
     assert abs(fem["grad_v"][-1][0, 0] - ref["dxvx"]) < 1e-4
     assert abs(fem["sigma"][-1]).max() < 1e-8  # traction-free everywhere
@@ -86,7 +86,7 @@ def test_shear_2d_periodic_equals_uniform_and_closed_form(tmp_path):
     scene, fem = run(SHEAR, ov, d / "fem")
     hom = run_hom_on_root(SHEAR, ov + ["solver.kind=homogeneous"], d / "hom")
     assert compare(fem, hom) < 1e-9
-    ref = cf.shear_passive_at(0.5, scene["model"])
+    ref = cf.shear_passive_at(0.5, scene.model.as_table())
     gd = fem["grad_v"][-1][0, 1]
     assert abs(gd - ref["gamma_dot"]) < 1e-4 and abs(fem["c"][-1] - ref["c"]) < 1e-4
     assert abs(fem["theta"][-1] - ref["theta"]) < 1e-4

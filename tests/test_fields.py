@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import h5py
 import numpy as np
@@ -200,7 +201,7 @@ def test_initial_shape_round_trips_through_the_file(tmp_path):
     if COMM.rank == 0:
         write_shape_samples(path, *samples)
     COMM.barrier()
-    sim.scene.data["initial"].update(M="file", file=path)
+    sim.scene = replace(sim.scene, initial=replace(sim.scene.initial, M="file", file=path))
     pb.set_initial(M0, sim.initial_shape())
     assert COMM.allreduce(float(np.max(np.abs(pb.M_n.x.array - ref))), op=MPI.MAX) < 1e-14
     # scattered samples (a coarse grid covering the disk) of the same linear field
@@ -210,7 +211,7 @@ def test_initial_shape_round_trips_through_the_file(tmp_path):
     if COMM.rank == 0:
         write_shape_samples(path2, pts, linear(pts.T).T)
     COMM.barrier()
-    sim.scene.data["initial"]["file"] = path2
+    sim.scene = replace(sim.scene, initial=replace(sim.scene.initial, file=path2))
     pb.set_initial(M0, sim.initial_shape())
     assert COMM.allreduce(float(np.max(np.abs(pb.M_n.x.array - ref))), op=MPI.MAX) < 1e-12
     # an XDMF P1 tensor field M (as in a run's fields.xdmf), written at two times: the last one is read
@@ -223,6 +224,6 @@ def test_initial_shape_round_trips_through_the_file(tmp_path):
         f.write_function(Mt, 0.0)
         Mt.interpolate(lambda x: (lambda m: np.vstack([m[0], m[1], m[1], m[2]]))(linear(x)))
         f.write_function(Mt, 1.0)
-    sim.scene.data["initial"]["file"] = path3
+    sim.scene = replace(sim.scene, initial=replace(sim.scene.initial, file=path3))
     pb.set_initial(M0, sim.initial_shape())
     assert COMM.allreduce(float(np.max(np.abs(pb.M_n.x.array - ref))), op=MPI.MAX) < 1e-12

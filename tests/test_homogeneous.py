@@ -37,7 +37,7 @@ def run(path, overrides, out):
 def test_ce_steady_state_matches_closed_form(tmp_path, zq, bq, z2, b2, phi):
     scene, summary, s = run(CE, STEADY + [f"model.zetaQ={zq}", f"model.betaQ={bq}", f"model.zeta2={z2}",
                                           f"model.beta2={b2}", f"signal.phi={phi}"], tmp_path / "r")
-    ref = cf.ce_steady(scene["model"], phi)
+    ref = cf.ce_steady(scene.model.as_table(), phi)
     assert summary.info["steady"]
     assert abs(s["c"][-1] - ref["c"]) < 1e-8
     assert abs(s["grad_v"][-1] - ref["grad_v"]).max() < 1e-8
@@ -58,13 +58,13 @@ def test_ce_flow_and_shape_signs_follow_the_phase_diagram_lines(tmp_path):
 
 
 def test_stretch_follows_the_c_equation(tmp_path):
-    """Eq. 21: dc/dt = 2 (1 - nu1) lambda - 2 Gamma(c) sinh c / eta1 (reference.stretch_c)."""
+    """Eq. 18: dc/dt = 2 (1 - nu1) lambda - 2 Gamma(c) sinh c / eta1 (reference.stretch_c)."""
     ov = ["solver.kind=homogeneous", "time.dt=0.005", "time.t_end=3.0", "output.series=true"]
     scene, _, s = run(STRETCH, ov, tmp_path / "r")
-    p, ld = scene["model"], scene["loading"]
+    p, ld = scene.model.as_table(), scene.loading.as_table()
     ref = cf.stretch_c(s["t"], p, ld["rate"], ld["ratio"])
     assert np.max(np.abs(s["c"] - ref)) < 2e-5  # midpoint rule, dt = 0.005
-    # normal stress difference (Eqs. 22-23): sigma_xx - sigma_yy = 2 eta lambda + 2 (1 - nu1) Gamma(c) sinh c
+    # normal stress difference (Eqs. 19-20): sigma_xx - sigma_yy = 2 eta lambda + 2 (1 - nu1) Gamma(c) sinh c
     i = np.searchsorted(s["t"], 1.0)
     c = s["c"][i]  # (sigma of a step is evaluated at the midpoint state: compare where c is smooth)
     M = s["M"][i]
@@ -78,7 +78,7 @@ def test_stretch_follows_the_c_equation(tmp_path):
 @pytest.mark.parametrize("sigma_b", [0.1, 0.5, 2.0])
 def test_shear_passive_matches_closed_form(tmp_path, sigma_b):
     scene, _, s = run(SHEAR, STEADY + [f"loading.sigma_b={sigma_b}"], tmp_path / "r")
-    ref = cf.shear_passive_at(sigma_b, scene["model"])
+    ref = cf.shear_passive_at(sigma_b, scene.model.as_table())
     gd = s["grad_v"][-1][0, 1]
     assert abs(gd - ref["gamma_dot"]) < 1e-8
     assert abs(s["c"][-1] - ref["c"]) < 1e-8
@@ -128,9 +128,9 @@ def test_shear_thinning_limits_and_slope(tmp_path):
         scene, _, s = run(SHEAR, STEADY + [f"loading.sigma_b={sb}", "time.dt=0.05"], tmp_path / f"r{k}")
         g = s["grad_v"][-1][0, 1]
         gd.append(g)
-        dev.append(2 * sb / g - scene["model"]["eta"])
+        dev.append(2 * sb / g - scene.model.as_table()["eta"])
         cs.append(s["c"][-1])
-    p = scene["model"]
+    p = scene.model.as_table()
     slope = np.polyfit(np.log(gd), np.log(dev), 1)[0]
     assert abs(slope + 2) < 0.05
     assert dev[-1] < 1e-3 * p["eta"]
@@ -146,18 +146,18 @@ def test_active_driven_shear(tmp_path):
     phi = 3 * math.pi / 4
     scene, _, s = run(SHEAR, STEADY + ["loading.sigma_b=0.0", "model.betaQ=0.3", "model.dmu=1.0",
                                        f"signal.phi={phi}"], tmp_path / "r")
-    ref = cf.shear_steady(scene["model"], 0.0, phi)
+    ref = cf.shear_steady(scene.model.as_table(), 0.0, phi)
     gd = s["grad_v"][-1][0, 1]
     assert gd > 0.01
     assert abs(gd - ref["gamma_dot"]) < 1e-8 and abs(s["c"][-1] - ref["c"]) < 1e-8
-    assert abs(gd - cf.shear_rate_formula(s["c"][-1], s["theta"][-1], scene["model"], 0.0, phi)) < 1e-8
+    assert abs(gd - cf.shear_rate_formula(s["c"][-1], s["theta"][-1], scene.model.as_table(), 0.0, phi)) < 1e-8
 
 
 def test_active_shear_with_every_term_and_the_corrected_formula(tmp_path):
     ov = ["loading.sigma_b=0.3", "model.betaQ=0.2", "model.zetaQ=-0.3", "model.zeta2=0.2", "model.beta2=0.1",
           "model.dmu=1.0", "signal.phi=1.0"]
     scene, _, s = run(SHEAR, STEADY + ov, tmp_path / "r")
-    p = scene["model"]
+    p = scene.model.as_table()
     c, theta, gd = s["c"][-1], s["theta"][-1], s["grad_v"][-1][0, 1]
     assert abs(gd - cf.shear_rate_formula(c, theta, p, 0.3, 1.0)) < 1e-8
     ref = cf.shear_steady(p, 0.3, 1.0)

@@ -1,4 +1,4 @@
-"""The stretch-relaxation scene (paper Fig. 3) against the reduced equation (Eq. 23, derived)."""
+"""The stretch-relaxation scene (paper Fig. 3) against the reduced equation (Eq. 18, derived)."""
 
 from __future__ import annotations
 
@@ -14,7 +14,7 @@ from runs import read_series, run_raw, stretch_scene
 
 @pytest.mark.mpi
 def test_stretch_relaxation_matches_reduced_equation(shared_tmp):
-    """Area mean of c(t) within 1e-3 of Eq. 23 over stretch (a = 5) and relaxation; det M constant; M SPD."""
+    """Area mean of c(t) within 1e-3 of Eq. 18 over stretch (a = 5) and relaxation; det M constant; M SPD."""
     out = shared_tmp / "stretch"
     run_raw(stretch_scene(nx=4, dt=0.02, t_end=4.0), out)
     s = read_series(out)
@@ -32,7 +32,7 @@ def test_stretch_relaxation_matches_reduced_equation(shared_tmp):
 
 
 def test_stretch_stress_difference(tmp_path):
-    """sigma_xx - sigma_yy = 2 eta lam + 2 (1 - nu1) Gamma(c) sinh(c) (Eqs. 21-22 with sigma' parts)."""
+    """sigma_xx - sigma_yy = 2 eta lam + 2 (1 - nu1) Gamma(c) sinh(c) (Eqs. 19-20 with sigma' parts)."""
     from epimech.physics.parameters import junction_strength
 
     out = tmp_path / "s"
@@ -87,7 +87,7 @@ def test_compressible_isotropic_dilation_closed_form(tmp_path):
 def test_traction_creep_reaches_maxwell_steady_state(tmp_path):
     """Right side pulled by a traction sigma0 (force per current length), top free: the uniform flow
     creeps to d_x v_x = sigma0 / (2 (eta + (1 - nu1)^2 eta1)) with Gamma(c) sinh(c) = (1 - nu1) eta1 d_x v_x
-    (dc/dt = 0 in Eq. 23 and sigma_xx = sigma0, sigma_yy = 0)."""
+    (dc/dt = 0 in Eq. 18 and sigma_xx = sigma0, sigma_yy = 0)."""
     from scipy.optimize import brentq
 
     from epimech.physics.parameters import junction_strength

@@ -267,7 +267,7 @@ def run(nx: int, dt: float, t_end: float, scheme: str = "midpoint", M_degree: in
     err = ErrorForms(pb, exact)
     t0 = dolfinx.fem.Constant(domain.mesh, 0.0)  # (a Constant binds a uniform M to the mesh)
     pb.set_initial(M0, exact.shape(ufl.SpatialCoordinate(domain.mesh), t0))
-    control = make_control(s["time"], scheme, [], comm)
+    control = make_control(scene.time, scheme, [], comm)
     control.start(0.0, pb.state)
     setup = time.perf_counter() - start
     t, dt_prev, steps, its, lin = 0.0, None, 0, 0, 0

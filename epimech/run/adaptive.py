@@ -27,14 +27,14 @@ with the scene's initial dt and accepted unchecked.
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
-from typing import Any
+from collections.abc import Sequence
 
 import numpy as np
 from mpi4py import MPI
 
 from epimech.run.step_control import FixedStepControl, StateFunction, StepFailure
 from epimech.discretisation.schemes import ORDER, weights
+from epimech.scene import TimeConfig
 
 SAFETY = 0.9
 SHRINK = 0.2  # the largest cut of dt after a rejection
@@ -171,9 +171,9 @@ class AdaptiveStepControl(FixedStepControl):
         self.dt = max(self._next_dt, self.dt_min)
 
 
-def make_control(tcfg: Mapping[str, Any], scheme: str, breakpoints: Sequence[float], comm: MPI.Comm) -> FixedStepControl:
-    """The step controller a scene's [time] table selects (``time.adaptive``)."""
-    if not tcfg["adaptive"]:
-        return FixedStepControl(tcfg["dt"], tcfg["t_end"], breakpoints, tcfg["max_cutbacks"])
-    return AdaptiveStepControl(scheme, tcfg["dt"], tcfg["t_end"], tcfg["tolerance"], comm, breakpoints,
-                               tcfg["max_cutbacks"], tcfg["dt_min"], tcfg["dt_max"], tcfg["growth"])
+def make_control(time: TimeConfig, scheme: str, breakpoints: Sequence[float], comm: MPI.Comm) -> FixedStepControl:
+    """The step controller a scene's [time] section selects (``time.adaptive``)."""
+    if not time.adaptive:
+        return FixedStepControl(time.dt, time.t_end, breakpoints, time.max_cutbacks)
+    return AdaptiveStepControl(scheme, time.dt, time.t_end, time.tolerance, comm, breakpoints,
+                               time.max_cutbacks, time.dt_min, time.dt_max, time.growth)

@@ -38,7 +38,7 @@ from epimech.physics.model import TissueModel
 from epimech.physics.parameters import PARAMETER_NAMES, is_active
 from epimech.physics.pointwise import PointwiseExpression
 from epimech.discretisation.problem import StepResult
-from epimech.scene.schema import Scene
+from epimech.scene import ModelConfig, Scene, SignalConfig
 from epimech.run.loop import SceneRun, SimulationError, elongation_tensor, state_row
 from epimech.physics.tensors import components_from_symmetric, ddot, direction, signal_tensor, symmetric_from_components
 from epimech.discretisation.schemes import SCHEMES, Weights, evaluation_state, step_rate, weights
@@ -50,17 +50,17 @@ MAX_NEWTON = 30
 class HomogeneousProblem:
     """The compiled residual, Jacobian and step diagnostics of one uniform step of a scene."""
 
-    def __init__(self, scene: Mapping[str, Any], loading: Loading, kind: str = "") -> None:
+    def __init__(self, *, model: ModelConfig, signal: SignalConfig, loading: Loading, kind: str) -> None:
+        """``loading``: the scene's loading (of type ``kind``) on a mesh."""
         hom = loading.homogeneous
         if hom is None:
             raise SimulationError(f"solver.kind = 'homogeneous' needs a loading with a uniform solution; "
                                   f"loading.type = {kind!r} has none (known: stretch, contraction_elongation, "
                                   "shear)")
-        model_s = scene["model"]
-        self.incompressible = bool(model_s["incompressible"])
+        self.incompressible = bool(model.incompressible)
         self.n = 8 if self.incompressible else 7
         self.loading_names = sorted(loading.constants)
-        self.values, self.phi = scene_numbers(scene)
+        self.values, self.phi = scene_numbers(model, signal)
         inputs: dict[str, tuple[int, ...]] = {"u": (self.n,), "M_n": (3,), "M_nm1": (3,), "dt": (), "t": (),
                                               "phi": ()}
         inputs |= {k: () for k in SCHEME_INPUTS}
@@ -70,10 +70,10 @@ class HomogeneousProblem:
 
         def build(C: Mapping[str, Any], part: str) -> dict[str, Any]:
             Q = signal_tensor(direction(C["phi"]))
-            model = TissueModel.from_values(self.values, lambda name, v: C[f"model_{name}"],
-                                            energy=model_s["energy"], hexagon_factor=model_s["hexagon_factor"],
-                                            incompressible=self.incompressible, Q=Q)
-            info["active"] = model.info["active"]
+            tissue = TissueModel.from_values(self.values, lambda name, v: C[f"model_{name}"],
+                                             energy=model.energy, hexagon_factor=model.hexagon_factor,
+                                             incompressible=self.incompressible, Q=Q)
+            info["active"] = tissue.info["active"]
             u = ufl.variable(C["u"])
             M1 = symmetric_from_components(ufl.as_vector([u[0], u[1], u[2]]))
             L = ufl.as_matrix([[u[3], u[4]], [u[5], u[6]]])
@@ -81,9 +81,9 @@ class HomogeneousProblem:
             M_n, M_nm1 = symmetric_from_components(C["M_n"]), symmetric_from_components(C["M_nm1"])
             w = SimpleNamespace(**{k: C[k] for k in SCHEME_INPUTS})
             M_e = evaluation_state(w, M1, M_n)
-            fl = model.fluxes(L, M_e)
-            sigma = model.stress(L, M_e, p)
-            shape = components_from_symmetric(step_rate(w, M1, M_n, M_nm1, C["dt"]) - model.shape_rate(L, M_e))
+            fl = tissue.fluxes(L, M_e)
+            sigma = tissue.stress(L, M_e, p)
+            shape = components_from_symmetric(step_rate(w, M1, M_n, M_nm1, C["dt"]) - tissue.shape_rate(L, M_e))
             ns = {"t": C["t"], **{k: C[f"loading_{k}"] for k in self.loading_names}}
             rows = [shape[i] for i in range(3)]
             rows += [ddot(ufl.as_matrix(Cm), L) - to_ufl(val, ns, "loading constraint") for Cm, val in hom.velocity]
@@ -95,25 +95,25 @@ class HomogeneousProblem:
                 J = ufl.diff(R, u)
                 return {"RJ": ufl.as_vector(rows + [J[i, j] for i in range(self.n) for j in range(self.n)])}
             c, _, cT = elongation_tensor(M1)
-            return {"sigma": sigma, "Dr": fl.Dr, "entropy_production": model.entropy_production(L, M_e),
+            return {"sigma": sigma, "Dr": fl.Dr, "entropy_production": tissue.entropy_production(L, M_e),
                     "c": c, "elongation": cT}
 
         self.exprs = [PointwiseExpression(lambda C, part=part: build(C, part), inputs) for part in ("newton", "diag")]
         self.active = info["active"]
-        self.configure(scene)
+        self.configure(model=model, signal=signal)
 
     @staticmethod
-    def structure(scene: Mapping[str, Any]) -> tuple:
+    def structure(scene: Scene) -> tuple:
         """What the compiled expressions depend on (not the coefficient values, which are inputs):
         two scenes with the same structure share one compiled problem."""
-        m = scene["model"]
-        values, _ = scene_numbers(scene)
+        m = scene.model
+        values, _ = scene_numbers(m, scene.signal)
         active = tuple(sorted(k for k, v in values.items() if is_active(k, v)))
-        return (scene["loading"]["type"], m["energy"], m["hexagon_factor"], m["incompressible"], active)
+        return (scene.loading.type, m.energy, m.hexagon_factor, m.incompressible, active)
 
-    def configure(self, scene: Mapping[str, Any]) -> None:
-        """Set the coefficient values and the signal angle of ``scene`` (same structure)."""
-        self.values, self.phi = scene_numbers(scene)
+    def configure(self, *, model: ModelConfig, signal: SignalConfig) -> None:
+        """Set the coefficient values and the signal angle (a scene of the same structure)."""
+        self.values, self.phi = scene_numbers(model, signal)
         self.set(phi=self.phi, **{f"model_{k}": (v if np.isfinite(v) else 0.0) for k, v in self.values.items()})
 
     def set(self, **values: Any) -> None:
@@ -146,16 +146,16 @@ class HomogeneousProblem:
         return self.exprs[1](u=u)
 
 
-def scene_numbers(scene: Mapping[str, Any]) -> tuple[dict[str, float], float]:
+def scene_numbers(model: ModelConfig, signal: SignalConfig) -> tuple[dict[str, float], float]:
     """The [model] coefficients and signal.phi as numbers (a uniform run has no fields)."""
-    values = {k: scene["model"][k] for k in PARAMETER_NAMES}
+    values = model.coefficient_values()
     bad = [k for k, v in values.items() if not isinstance(v, (int, float))]
     if bad:
         raise SimulationError(f"solver.kind = 'homogeneous' needs numbers for the model coefficients; "
                               f"model.{bad[0]} is {values[bad[0]]!r}")
-    if not isinstance(scene["signal"]["phi"], (int, float)):
+    if not isinstance(signal.phi, (int, float)):
         raise SimulationError("solver.kind = 'homogeneous' needs a number for signal.phi")
-    return {k: float(v) for k, v in values.items()}, float(scene["signal"]["phi"])
+    return {k: float(v) for k, v in values.items()}, float(signal.phi)
 
 
 def to_tensor(m: np.ndarray) -> np.ndarray:
@@ -183,37 +183,37 @@ class HomogeneousRun(SceneRun):
         t0 = time.perf_counter()
         self.scene = scene
         self.comm = comm
-        s = scene.data
-        self.scheme = s["time"]["scheme"]
-        if s["initial"]["M"] != "isotropic":
+        self.scheme = scene.time.scheme
+        if scene.initial.M != "isotropic":
             raise SimulationError(f"solver.kind = 'homogeneous' starts from M = M0 I; initial.M = "
-                                  f"{s['initial']['M']!r} needs solver.kind = 'fem'")
+                                  f"{scene.initial.M!r} needs solver.kind = 'fem'")
         if self.scheme not in SCHEMES:
             raise SimulationError(f"time.scheme = {self.scheme!r} is not known")
         # the loading's constants live on a one-cell mesh; their numbers are read each step
         self._mesh = dolfinx.mesh.create_unit_square(MPI.COMM_SELF, 1, 1)
         self.loading = build_loading(scene.loading, self._mesh)
-        key = HomogeneousProblem.structure(s) if self.loading.homogeneous is not None else None
+        key = HomogeneousProblem.structure(scene) if self.loading.homogeneous is not None else None
         if problems is not None and key in problems:
             self.problem = problems[key]
-            self.problem.configure(s)
+            self.problem.configure(model=scene.model, signal=scene.signal)
         else:
-            self.problem = HomogeneousProblem(s, self.loading, s["loading"]["type"])
+            self.problem = HomogeneousProblem(model=scene.model, signal=scene.signal, loading=self.loading,
+                                              kind=scene.loading.type)
             if problems is not None:
                 problems[key] = self.problem
-        self.rtol = s["solver"]["newton_rtol"]
+        self.rtol = scene.solver.newton_rtol
         self.setup_time = time.perf_counter() - t0
 
     # state: M_n, M_nm1 (3 components), the last step's unknowns u, the tissue area
     def set_initial(self) -> None:
-        M0 = self.scene["model"]["M0"]
+        M0 = self.scene.model.M0
         self.m_n = np.array([M0, 0.0, M0])
         self.m_nm1 = self.m_n.copy()
         self.u = np.zeros(self.problem.n)
         self.u[:3] = self.m_n
         self.u_trial = self.u.copy()
-        g = self.scene["geometry"]
-        self.area = g["length"] * g["height"]
+        g = self.scene.geometry
+        self.area = g.length * g.height
         self._h = 0.0
         self._step: dict[str, Any] | None = None
 

@@ -257,7 +257,7 @@ class SceneRun:
 
     def load_state(self, out: Path) -> LoopState:
         """Load the checkpoint in ``out``; the loop state to continue from."""
-        raise CheckpointError(f"solver.kind = {self.scene['solver']['kind']!r} runs cannot be restarted")
+        raise CheckpointError(f"solver.kind = {self.scene.solver.kind!r} runs cannot be restarted")
 
     def close(self) -> None:
         """Release the solver's resources (collective: call on every rank; idempotent)."""
@@ -324,22 +324,22 @@ class SceneRun:
 
     def _open(self, out: Path, info: dict[str, Any], st: LoopState, restart: bool, progress: bool) -> LoopRun:
         """Log the header, open run.json, series.h5, the fields and the step control at ``st``."""
-        comm, tcfg, ocfg = self.comm, self.scene.data["time"], self.scene.data["output"]
+        comm, tcfg = self.comm, self.scene.time
         log.info("epimech %s, DOLFINx %s, %d rank(s), %s, scheme %s, dt %g, t_end %g", __version__,
-                 dolfinx.__version__, comm.size, self.describe(), self.scheme, tcfg["dt"], tcfg["t_end"])
+                 dolfinx.__version__, comm.size, self.describe(), self.scheme, tcfg.dt, tcfg.t_end)
         log.info("active coefficients: %s", ", ".join(info["active_coefficients"]))
         self.log_warnings()
         write_json(out / "run.json", {**info, "status": "running"}, comm)
         series = (SeriesWriter(out / "series.h5", comm, {"scene": self.scene.name}, buffered=self.series_buffered,
-                               flush_interval=SERIES_FLUSH_INTERVAL) if ocfg["series"] else None)
+                               flush_interval=SERIES_FLUSH_INTERVAL) if self.scene.output.series else None)
         if series and restart:
             series.resume(st.series_rows)
         fields = self.open_fields(out, st.fields_written)
-        control = make_control(tcfg, self.scheme, [*self.loading.breakpoints, *tcfg["breakpoints"]], comm)
+        control = make_control(tcfg, self.scheme, [*self.loading.breakpoints, *tcfg.breakpoints], comm)
         if restart:
             control.restore(st.control)
         control.start(st.t, self.state)
-        bar = _progress_bar(progress and comm.rank == 0, tcfg["t_end"])
+        bar = _progress_bar(progress and comm.rank == 0, tcfg.t_end)
         if bar and st.t:
             bar.update(st.t)
         return LoopRun(out, info, control, series, fields, bar, stop_on_signals(), t=st.t, step=st.step,
@@ -379,14 +379,14 @@ class SceneRun:
         loop.newton_iterations += stp.iterations
         h = stp.h
         self.accept()
-        t_eval = loop.t + stp.weight * h
+        t_eval = loop.t + stp.alpha * h
         loop.t += h
         loop.step += 1
         loop.step_times.append(time.perf_counter() - wall)
         self.check(loop.t)
         if loop.series:
             loop.series.append(self.row(loop.t, h, t_eval, stp.result.iterations, stp.cutbacks, solved=True))
-        interval = self.scene.data["output"]["interval"]
+        interval = self.scene.output.interval
         if interval and loop.step % interval == 0:
             self.write_fields(loop.fields, loop.t)
         # BDF2 restarts (a backward-Euler step) at a breakpoint: its history would carry the motion
@@ -395,7 +395,7 @@ class SceneRun:
         return stp
 
     def _checkpoint_if_due(self, loop: LoopRun) -> None:
-        every = self.scene.data["output"]["checkpoint_interval"]
+        every = self.scene.output.checkpoint_interval
         if not (every and loop.step % every == 0):
             return
         if loop.series:
@@ -408,7 +408,7 @@ class SceneRun:
 
     def _steady(self, loop: LoopRun) -> bool:
         """Whether the run has reached a steady state (time.steady_tol, after the last breakpoint)."""
-        tol = self.scene.data["time"]["steady_tol"]
+        tol = self.scene.time.steady_tol
         if tol > 0 and all(b <= loop.t for b in loop.control.breakpoints) and self.step_change() < tol:
             loop.steady = True
             log.info("steady state at t = %.6g (step change < %g)", loop.t, tol)
@@ -453,7 +453,7 @@ class SceneRun:
         return {
             "epimech_version": __version__, "dolfinx_version": dolfinx.__version__,
             "python": platform.python_version(), "ranks": self.comm.size,
-            "solver": self.scene["solver"]["kind"],
+            "solver": self.scene.solver.kind,
             "scene_file": str(self.scene.path) if self.scene.path else None,
             "overrides": self.scene.overrides, "scene": self.scene.to_dict(),
             "loading": self.loading.info, "compile_time": self.setup_time,

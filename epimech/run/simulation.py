@@ -52,24 +52,23 @@ class Simulation(SceneRun):
         t0 = time.perf_counter()
         self.scene = scene
         self.comm = comm
-        s = scene.data
         self.base_dir = scene.path.parent if scene.path is not None else Path.cwd()
-        self.domain = build_domain(s["geometry"], comm, base_dir=self.base_dir)
+        self.domain = build_domain(scene.geometry.as_table(), comm, base_dir=self.base_dir)
         mesh = self.domain.mesh
         self.loading = build_loading(scene.loading, mesh)
         entries = merged_boundaries(self.loading.spec, scene.boundaries, scene.loading.type)
         self.companion = None  # the uniform run that feeds the Eulerian inflow condition
-        disc = s["discretisation"]
-        if disc["frame"] == "eulerian" and disc["inflow_M"] == "homogeneous":
+        disc = scene.discretisation
+        if disc.frame == "eulerian" and disc.inflow_M == "homogeneous":
             if self.loading.homogeneous is None:
                 raise SimulationError(f"discretisation.inflow_M = 'homogeneous' needs a loading with a uniform "
-                                      f"solution (loading.type = {s['loading']['type']!r} has none); use 'initial'")
+                                      f"solution (loading.type = {scene.loading.type!r} has none); use 'initial'")
             from epimech.run.homogeneous import HomogeneousRun
             self.companion = HomogeneousRun(scene)
-        self.problem = StepProblem(self.domain, s, entries, self.loading.constants, jit_options=jit_options,
+        self.problem = StepProblem(self.domain, scene.data, entries, self.loading.constants, jit_options=jit_options,
                                    points=self.loading.points, periodic_x=self.loading.periodic_x)
         self.geometry0 = geometry_rows(mesh).copy()  # the mesh as built, to check a checkpoint against
-        self.scheme = s["time"]["scheme"]
+        self.scheme = scene.time.scheme
         self._set_up_diagnostics()
         self._set_up_fields()
         self._rates: dict[str, Any] | None = None
@@ -89,7 +88,7 @@ class Simulation(SceneRun):
             mesh, {"grad_v": pb.L, "sigma": pb.sigma, "Dr": pb.fluxes.Dr, "entropy_production": entropy},
             volume_factor=pb.frame.volume_factor())
         self.entropy_minimum = PointwiseMinimum(mesh, entropy, pb.frame.position())
-        self.entropy_monitor = EntropyMonitor(onsager_check(self.scene.model_values(), pb.incompressible))
+        self.entropy_monitor = EntropyMonitor(onsager_check(self.scene.model.coefficient_values(), pb.incompressible))
         self.region_cells = {r: self.domain.region_cells(r) for r in self.domain.regions}
 
     def _set_up_fields(self) -> None:
@@ -132,14 +131,14 @@ class Simulation(SceneRun):
 
     def initial_shape(self) -> SampledShape | None:
         """The initial M from [initial] (None: isotropic M0 I)."""
-        ini = self.scene.data["initial"]
-        if ini["M"] != "file":
+        ini = self.scene.initial
+        if ini.M != "file":
             return None
-        path = Path(ini["file"])
+        path = Path(ini.file)
         return shape_from_file(path if path.is_absolute() else self.base_dir / path)
 
     def set_initial(self) -> None:
-        self.problem.set_initial(self.scene["model"]["M0"], self._shape)
+        self.problem.set_initial(self.scene.model.M0, self._shape)
         if self.companion is not None:
             self.companion.set_initial()
 
@@ -258,7 +257,7 @@ class Simulation(SceneRun):
             raise CheckpointError("an Eulerian run with discretisation.inflow_M = 'homogeneous' cannot be restarted "
                                   "(its uniform companion run is not checkpointed)")
         st = read_checkpoint(out, self.problem, self.geometry0)
-        iso = self.scene["model"]["M0"] * np.eye(2)
+        iso = self.scene.model.M0 * np.eye(2)
         self.problem.set_inflow(iso, iso)  # as set_initial: the Eulerian inflow state (inflow_M = 'initial')
         return st
 

@@ -103,7 +103,7 @@ class Step:
     """An accepted step: its size, the solve that made it and what it took to get there."""
 
     h: float
-    weight: float  # the scheme's evaluation point: t_eval = t + weight h
+    alpha: float  # the scheme's evaluation weight: t_eval = t + alpha h
     result: "StepResult"
     iterations: int  # Newton iterations of every attempt of this step
     cutbacks: int  # failed Newton solves of this step
@@ -135,8 +135,8 @@ def take_step(run: Stepper, control: FixedStepControl, t: float, dt_prev: float 
     h = control.propose(t)
     its = cuts = rejections = 0
     while True:
-        weight = weights(run.scheme, h, dt_prev).theta
-        before_solve(t + weight * h)
+        alpha = weights(run.scheme, h, dt_prev).theta
+        before_solve(t + alpha * h)
         res = run.attempt(t, h, dt_prev)
         its += res.iterations
         if res.converged:
@@ -157,5 +157,5 @@ def take_step(run: Stepper, control: FixedStepControl, t: float, dt_prev: float 
         log.warning("t = %.6g: %s with dt = %.3g; retrying with dt = %.3g", t, why, h, h_new)
         h = h_new
     control.accept(t, h)
-    return Step(h, weight, res, its, cuts, rejections, control.last_error)
+    return Step(h, alpha, res, its, cuts, rejections, control.last_error)
 
