@@ -29,8 +29,10 @@ from epimech import _dolfinx  # noqa: F401
 import dolfinx
 import ufl
 from mpi4py import MPI
+from petsc4py import PETSc
 
 from epimech.discretisation.diagnostics import ShapeCheck
+from epimech.discretisation.failures import reason_name
 from epimech.scene.expressions import to_ufl
 from epimech.discretisation.boundaries import MeshLoading as Loading
 from epimech.discretisation.boundaries import build_loading
@@ -45,6 +47,8 @@ from epimech.discretisation.schemes import SCHEMES, Weights, evaluation_state, s
 
 SCHEME_INPUTS = ("a1", "a0", "am", "theta")
 MAX_NEWTON = 30
+#: How the uniform Newton reports its outcome: PETSc's SNES reasons (as a 2D step does).
+REASON = PETSc.SNES.ConvergedReason
 
 
 class HomogeneousProblem:
@@ -127,20 +131,21 @@ class HomogeneousProblem:
                       **{f"loading_{k}": loading_values[k] for k in self.loading_names})
 
     def newton(self, u: np.ndarray, rtol: float) -> tuple[np.ndarray, bool, int, int]:
-        """Newton from ``u``; returns (u, converged, iterations, reason)."""
+        """Newton from ``u`` until the update is below ``rtol`` relative to u; returns (u, converged,
+        iterations, reason), the reason as the SNES one of the same outcome."""
         for it in range(1, MAX_NEWTON + 1):
             RJ = self.exprs[0](u=u)["RJ"]
             R, J = RJ[: self.n], RJ[self.n:].reshape(self.n, self.n)
             if not np.all(np.isfinite(R)):
-                return u, False, it, -4
+                return u, False, it, REASON.DIVERGED_FUNCTION_NANORINF
             try:
                 du = np.linalg.solve(J, -R)
             except np.linalg.LinAlgError:
-                return u, False, it, -3
+                return u, False, it, REASON.DIVERGED_LINEAR_SOLVE
             u = u + du
             if np.max(np.abs(du)) <= rtol * max(np.max(np.abs(u)), 1e-300):
-                return u, bool(np.all(np.isfinite(u))), it, 2
-        return u, False, MAX_NEWTON, -5
+                return u, bool(np.all(np.isfinite(u))), it, REASON.CONVERGED_SNORM_RELATIVE
+        return u, False, MAX_NEWTON, REASON.DIVERGED_MAX_IT
 
     def diagnostics(self, u: np.ndarray) -> dict[str, np.ndarray]:
         return self.exprs[1](u=u)
@@ -236,7 +241,7 @@ class HomogeneousRun(SceneRun):
         u, ok, its, reason = self.problem.newton(u0, self.rtol)
         self.u_trial = u
         self._h = h
-        return StepResult(ok, its, reason)
+        return StepResult(ok, its, int(reason), detail="" if ok else reason_name(reason))
 
     def rollback(self) -> None:
         self.u_trial = self.u.copy()
