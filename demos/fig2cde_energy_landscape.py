@@ -96,7 +96,7 @@ def fig2d(out, quick: bool, iso: st.EnergyLandscape, exact: st.EnergyLandscape) 
         F_ex = exact.along(A, c, **kw)["F"]
         gb, kb = st.reduced(A, K, kw["gamma0"], kappa0)
         entry = {"gamma0_sqrt_pi_over_A": g, "gamma0": kw["gamma0"], "F_isotropic": F_iso, "F_exact": F_ex}
-        for name, land, F in (("isotropic", iso, F_iso), ("exact", exact, F_ex)):
+        for name, land in (("isotropic", iso), ("exact", exact)):
             gs = st.ground_state(land, A, **kw)
             entry[f"c_star_{name}"] = gs.c_star
             entry[f"c_star_{name}_closed"] = st.elongation_closed(gb, kb, name)

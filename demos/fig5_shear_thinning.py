@@ -9,8 +9,6 @@ runs of demos/scenes/shear_flow.toml through `epimech.run.sweep`; lines: the re-
 
 from __future__ import annotations
 
-import math
-
 from pathlib import Path
 
 import numpy as np

@@ -157,7 +157,7 @@ def plot_maps(path: Path, snaps: list[dict], spacing: float) -> None:
         plot_cells(row[2], s["tris"], s["Dr_xx"], "PuOr_r", vmin=-dmax, vmax=dmax)
         row[0].set_ylabel(f"t = {s['t']:.2f}")
     titles = [r"c (bars: major axis $\theta$)", r"$\sigma_{xx}$ (PD)", r"$D_{r,xx}$ (PD)"]
-    for j, (ax, title) in enumerate(zip(axes[0], titles)):
+    for ax, title in zip(axes[0], titles):
         ax.set_title(title)
     for j, (cmap, lo, hi) in enumerate([("viridis", 0, cmax), ("RdBu_r", -smax, smax), ("PuOr_r", -dmax, dmax)]):
         sm = plt.cm.ScalarMappable(cmap=cmap, norm=plt.Normalize(lo, hi))

@@ -12,7 +12,7 @@ import pytest
 
 from epimech.scene.schema import SceneError, load_scene
 from epimech.run.loop import SimulationError
-from runs import read_series, run_raw, stretch_scene
+from runs import read_series, run_raw
 
 
 def assert_outputs_kept(out, rows: int, error: str) -> None:

@@ -28,7 +28,8 @@ def restart_run(out: Path, overrides: Sequence[str] = (), *, progress: bool = Tr
     check_restart_overrides(list(overrides))
     raw, scene_file = read_scene(Path(out), comm)
     scene = load_scene(scene_file, overrides=overrides, raw=raw)  # the file only places relative paths
-    return make_run(scene, comm).run(Path(out), progress=progress, restart=True)
+    with make_run(scene, comm) as run:  # the solver is torn down on every rank when the run ends
+        return run.run(Path(out), progress=progress, restart=True)
 
 
 def make_run(scene: Scene, comm: MPI.Comm = MPI.COMM_WORLD, cache: dict | None = None):
@@ -46,4 +47,5 @@ def make_run(scene: Scene, comm: MPI.Comm = MPI.COMM_WORLD, cache: dict | None =
 def run_loaded(scene: Scene, out: Path, *, force: bool = False, progress: bool = True,
                comm: MPI.Comm = MPI.COMM_WORLD, quiet: bool = False, cache: dict | None = None):
     """Run a validated scene into ``out`` with the solver it names."""
-    return make_run(scene, comm, cache).run(Path(out), force=force, progress=progress, quiet=quiet)
+    with make_run(scene, comm, cache) as run:  # the solver is torn down on every rank when the run ends
+        return run.run(Path(out), force=force, progress=progress, quiet=quiet)
