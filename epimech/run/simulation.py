@@ -55,7 +55,7 @@ class Simulation(SceneRun):
         self.base_dir = scene.path.parent if scene.path is not None else Path.cwd()
         self.domain = build_domain(scene.geometry.as_table(), comm, base_dir=self.base_dir)
         mesh = self.domain.mesh
-        self.loading = build_loading(scene.loading, mesh)
+        self.loading = build_loading(mesh, loading=scene.loading)
         entries = merged_boundaries(self.loading.spec, scene.boundaries, scene.loading.type)
         self.companion = None  # the uniform run that feeds the Eulerian inflow condition
         disc = scene.discretisation
