@@ -184,14 +184,14 @@ class Simulation(SceneRun):
         """Rate/stress averages of the step just solved, over the domain and each region (call before
         the mesh moves)."""
         r = self.rate_averages()
-        ts_min, where = self.entropy_minimum()
+        entropy_min, where = self.entropy_minimum()
         sc = self.problem.sc
         t_eval = float(sc.t.value + sc.theta.value * sc.dt.value)
-        if msg := self.entropy_monitor.observe(t_eval, ts_min, where, float(r["entropy_production"])):
+        if msg := self.entropy_monitor.observe(t_eval, entropy_min, where, float(r["entropy_production"])):
             log.warning(msg)
         out: dict[str, Any] = {"grad_v": r["grad_v"], "sigma": r["sigma"], "Dr": r["Dr"],
                                "entropy_production": float(r["entropy_production"]),
-                               "entropy_production_min": ts_min}
+                               "entropy_production_min": entropy_min}
         for name, ar in self.rate_averages.by_region(self.region_cells).items():
             out.update({f"regions/{name}/sigma": ar["sigma"], f"regions/{name}/Dr": ar["Dr"]})
         return out
