@@ -1,7 +1,7 @@
 """Paper Fig. 3b: cell elongation c(t) during and after a uniaxial stretch, for five stretch rates.
 
 The 2D finite-element runs of demos/scenes/stretch_relaxation.toml (lambda tau_r = 5, 1, 0.5, 0.2,
-0.1, a = 5) against the reduced equation Eq. 23 (as derived in docs/model.md). Time in units
+0.1, a = 5) against the reduced equation Eq. 18 (as derived in docs/model.md). Time in units
 of tau_r = eta1 / (2 Gamma(0)).
 
     python demos/fig3_stretch_relaxation.py [--out DIR] [--quick]        (also under mpirun)
@@ -25,8 +25,7 @@ from epimech.analysis.closed_forms import stretch_c
 from epimech.scene.schema import load_scene
 from epimech.run.simulation import Simulation
 
-ROOT = Path(__file__).resolve().parents[1]
-SCENE = ROOT / "demos" / "scenes" / "stretch_relaxation.toml"
+SCENE = Path(__file__).resolve().parent / "scenes" / "stretch_relaxation.toml"
 RATES = (5.0, 1.0, 0.5, 0.2, 0.1)
 
 
@@ -38,13 +37,14 @@ def run_rate(rate: float, quick: bool, work: Path, comm: MPI.Comm) -> dict:
     if quick:
         overrides += ["geometry.nx=2", "geometry.ny=2"]
     scene = load_scene(SCENE, overrides)
-    summary = Simulation(scene, comm).run(work / f"rate-{rate:g}", progress=False)
+    with Simulation(scene, comm) as sim:
+        summary = sim.run(work / f"rate-{rate:g}", progress=False)
     import h5py
     data = None
     if comm.rank == 0:
         with h5py.File(summary.out / "series.h5") as f:
             t, c = f["t"][...], f["c"][...]
-        p = {k: scene["model"][k] for k in ("gamma0", "kappa0", "M0", "nu1", "eta1")}
+        p = {k: getattr(scene.model, k) for k in ("gamma0", "kappa0", "M0", "nu1", "eta1")}
         ref = stretch_c(t, p, rate, ratio)
         data = {"rate": rate, "tau_r": relaxation_time(p), "t": t.tolist(), "c_pde": c.tolist(),
                 "c_reduced": ref.tolist(), "max_abs_error": float(np.max(np.abs(c - ref))),
@@ -72,7 +72,7 @@ def plot(results: list[dict], png: Path) -> None:
     ax.set_ylim(bottom=0)
     ax.set_xlabel(r"$t / \tau_r$")
     ax.set_ylabel(r"cell elongation $c$")
-    ax.set_title("Stretch to a = 5 (dashed), then relaxation (solid): Eq. 23;\n"
+    ax.set_title("Stretch to a = 5 (dashed), then relaxation (solid): Eq. 18;\n"
                  "symbols: 2D finite elements (area mean)", fontsize=9)
     ax.legend(fontsize=8, frameon=False)
     fig.tight_layout()
@@ -82,7 +82,8 @@ def plot(results: list[dict], png: Path) -> None:
 
 def main(argv: list[str] | None = None) -> list[Path]:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--out", type=Path, default=ROOT / "docs" / "figures")
+    ap.add_argument("--out", type=Path, default=Path("results") / "figures",
+                    help="output directory (default: results/figures)")
     ap.add_argument("--quick", action="store_true", help="coarse dt and mesh (seconds)")
     args = ap.parse_args(argv)
     comm = MPI.COMM_WORLD
@@ -95,7 +96,7 @@ def main(argv: list[str] | None = None) -> list[Path]:
         plot(results, paths[0])
         paths[1].write_text(json.dumps({"figure": "3b", "quick": args.quick, "runs": results}))
         for r in results:
-            print(f"lambda tau_r = {r['rate']:>4g}: max |c_PDE - c_Eq.23| = {r['max_abs_error']:.2e}")
+            print(f"lambda tau_r = {r['rate']:>4g}: max |c_PDE - c_Eq.18| = {r['max_abs_error']:.2e}")
         print(f"wrote {paths[0]}")
     return paths
 

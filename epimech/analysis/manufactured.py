@@ -39,7 +39,8 @@ from epimech.physics.model import TissueModel
 from epimech.discretisation.problem import StepProblem
 from epimech.scene.schema import SCHEMA, load_scene
 from epimech.discretisation.sources import Sources
-from epimech.run.step_control import make_control, take_step
+from epimech.run.adaptive import make_control
+from epimech.run.step_control import take_step
 from epimech.physics.tensors import Expr, symmetric_from_components
 
 M0 = 1.0 / math.pi
@@ -268,7 +269,7 @@ def run(nx: int, dt: float, t_end: float, scheme: str = "midpoint", M_degree: in
     err = ErrorForms(pb, exact)
     t0 = dolfinx.fem.Constant(domain.mesh, 0.0)  # (a Constant binds a uniform M to the mesh)
     pb.set_initial(M0, exact.shape(ufl.SpatialCoordinate(domain.mesh), t0))
-    control = make_control(s["time"], scheme, [], comm)
+    control = make_control(scene.time, scheme, [], comm)
     control.start(0.0, pb.state)
     setup = time.perf_counter() - start
     t, dt_prev, steps, its, lin = 0.0, None, 0, 0, 0

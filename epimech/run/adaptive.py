@@ -34,6 +34,7 @@ from mpi4py import MPI
 
 from epimech.run.step_control import FixedStepControl, StateFunction, StepFailure
 from epimech.discretisation.schemes import ORDER, weights
+from epimech.scene import TimeConfig
 
 SAFETY = 0.9
 SHRINK = 0.2  # the largest cut of dt after a rejection
@@ -168,3 +169,11 @@ class AdaptiveStepControl(FixedStepControl):
             return
         self.history = (self.history + [(t1, self._candidate)])[-(self.order + 2):]
         self.dt = max(self._next_dt, self.dt_min)
+
+
+def make_control(time: TimeConfig, scheme: str, breakpoints: Sequence[float], comm: MPI.Comm) -> FixedStepControl:
+    """The step controller a scene's [time] section selects (``time.adaptive``)."""
+    if not time.adaptive:
+        return FixedStepControl(time.dt, time.t_end, breakpoints, time.max_cutbacks)
+    return AdaptiveStepControl(scheme, time.dt, time.t_end, time.tolerance, comm, breakpoints,
+                               time.max_cutbacks, time.dt_min, time.dt_max, time.growth)

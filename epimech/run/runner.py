@@ -13,7 +13,8 @@ from epimech.scene.schema import Scene, load_scene
 
 if TYPE_CHECKING:
     from epimech.run.homogeneous import HomogeneousRun
-    from epimech.run.simulation import RunSummary, Simulation
+    from epimech.run.loop import RunSummary
+    from epimech.run.simulation import Simulation
 
 
 def run_scene(path: Path, overrides: Sequence[str] = (), out: Path | None = None, *, force: bool = False,
@@ -33,7 +34,8 @@ def restart_run(out: Path, overrides: Sequence[str] = (), *, progress: bool = Tr
     check_restart_overrides(list(overrides))
     raw, scene_file = read_scene(Path(out), comm)
     scene = load_scene(scene_file, overrides=overrides, raw=raw)  # the file only places relative paths
-    return make_run(scene, comm).run(Path(out), progress=progress, restart=True)
+    with make_run(scene, comm) as run:  # the solver is torn down on every rank when the run ends
+        return run.run(Path(out), progress=progress, restart=True)
 
 
 def make_run(scene: Scene, comm: MPI.Comm = MPI.COMM_WORLD,
@@ -53,4 +55,5 @@ def run_loaded(scene: Scene, out: Path, *, force: bool = False, progress: bool =
                comm: MPI.Comm = MPI.COMM_WORLD, quiet: bool = False,
                cache: dict[Any, Any] | None = None) -> RunSummary:
     """Run a validated scene into ``out`` with the solver it names."""
-    return make_run(scene, comm, cache).run(Path(out), force=force, progress=progress, quiet=quiet)
+    with make_run(scene, comm, cache) as run:  # the solver is torn down on every rank when the run ends
+        return run.run(Path(out), force=force, progress=progress, quiet=quiet)
