@@ -5,7 +5,7 @@ BIN    := $(VENV)/bin
 SCENE  ?= demos/scenes/stretch_relaxation.toml
 export OMP_NUM_THREADS ?= 1
 
-.PHONY: setup run test test-serial test-mpi clean
+.PHONY: setup run lint test test-serial test-mpi clean
 
 $(VENV)/.installed: pyproject.toml scripts/setup-venv
 	./scripts/setup-venv
@@ -15,7 +15,13 @@ setup: $(VENV)/.installed
 run: $(VENV)/.installed
 	$(BIN)/epimech run $(SCENE) $(ARGS)
 
-test: test-serial test-mpi
+# Static checks first: lint, formatting, types (configured in pyproject.toml).
+lint: $(VENV)/.installed
+	$(BIN)/ruff check .
+	$(BIN)/ruff format --check .
+	$(BIN)/mypy
+
+test: lint test-serial test-mpi
 
 test-serial: $(VENV)/.installed
 	$(BIN)/python -m pytest $(PYTEST_ARGS)
