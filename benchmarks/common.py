@@ -23,6 +23,7 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 import numpy as np  # noqa: E402
 
 import dolfinx_solver  # noqa: E402,F401  (before dolfinx)
+
 import basix.ufl  # noqa: E402
 import dolfinx  # noqa: E402
 import dolfinx.fem.petsc  # noqa: E402
@@ -38,14 +39,22 @@ sys.path.insert(0, str(ROOT))
 def machine() -> dict[str, Any]:
     """Where and under what load this ran (load average over 1, 5, 15 min; CPUs)."""
     try:
-        commit = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--short", "HEAD"], capture_output=True,
-                                text=True, timeout=10).stdout.strip()
+        commit = subprocess.run(
+            ["git", "-C", str(ROOT), "rev-parse", "--short", "HEAD"], capture_output=True, text=True, timeout=10
+        ).stdout.strip()
     except (OSError, subprocess.SubprocessError):
         commit = None
-    return {"host": socket.gethostname(), "cpus": os.cpu_count(), "load_average": list(os.getloadavg()),
-            "ranks": MPI.COMM_WORLD.size, "time": time.strftime("%Y-%m-%d %H:%M:%S"), "commit": commit,
-            "python": platform.python_version(), "dolfinx": dolfinx.__version__,
-            "omp_num_threads": os.environ.get("OMP_NUM_THREADS")}
+    return {
+        "host": socket.gethostname(),
+        "cpus": os.cpu_count(),
+        "load_average": list(os.getloadavg()),
+        "ranks": MPI.COMM_WORLD.size,
+        "time": time.strftime("%Y-%m-%d %H:%M:%S"),
+        "commit": commit,
+        "python": platform.python_version(),
+        "dolfinx": dolfinx.__version__,
+        "omp_num_threads": os.environ.get("OMP_NUM_THREADS"),
+    }
 
 
 def write_result(name: str, data: Mapping[str, Any], started: Mapping[str, Any]) -> Path:
@@ -53,8 +62,13 @@ def write_result(name: str, data: Mapping[str, Any], started: Mapping[str, Any])
     out = RESULTS / f"{name}.json"
     if MPI.COMM_WORLD.rank == 0:
         RESULTS.mkdir(parents=True, exist_ok=True)
-        doc = {"benchmark": name, "command": " ".join(sys.argv), "machine_start": dict(started),
-               "load_average_end": list(os.getloadavg()), **data}
+        doc = {
+            "benchmark": name,
+            "command": " ".join(sys.argv),
+            "machine_start": dict(started),
+            "load_average_end": list(os.getloadavg()),
+            **data,
+        }
         out.write_text(json.dumps(_plain(doc), indent=1) + "\n")
         print(f"wrote {out}")
     return out
@@ -81,8 +95,10 @@ def pyplot():
     if MPI.COMM_WORLD.rank != 0:
         return None
     import matplotlib
+
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+
     return plt
 
 
@@ -104,13 +120,26 @@ def log(msg: str) -> None:
 # --- the floor: one linear Taylor-Hood Stokes solve ------------------------------------------
 
 STOKES_FIELDSPLIT = {
-    "ksp_type": "gmres", "ksp_pc_side": "right", "ksp_rtol": 1e-8, "ksp_atol": 1e-14, "ksp_max_it": 500,
-    "ksp_gmres_restart": 200, "pc_type": "fieldsplit", "pc_fieldsplit_type": "schur",
-    "pc_fieldsplit_schur_fact_type": "lower", "pc_fieldsplit_schur_precondition": "a11",
-    "fieldsplit_v_ksp_type": "preonly", "fieldsplit_v_pc_type": "gamg", "fieldsplit_v_pc_gamg_type": "agg",
-    "fieldsplit_v_pc_gamg_agg_nsmooths": 1, "fieldsplit_v_pc_gamg_threshold": 0.02,
-    "fieldsplit_v_mg_levels_ksp_type": "richardson", "fieldsplit_v_mg_levels_pc_type": "sor",
-    "fieldsplit_v_mg_levels_ksp_max_it": 1, "fieldsplit_p_ksp_type": "preonly", "fieldsplit_p_pc_type": "jacobi",
+    "ksp_type": "gmres",
+    "ksp_pc_side": "right",
+    "ksp_rtol": 1e-8,
+    "ksp_atol": 1e-14,
+    "ksp_max_it": 500,
+    "ksp_gmres_restart": 200,
+    "pc_type": "fieldsplit",
+    "pc_fieldsplit_type": "schur",
+    "pc_fieldsplit_schur_fact_type": "lower",
+    "pc_fieldsplit_schur_precondition": "a11",
+    "fieldsplit_v_ksp_type": "preonly",
+    "fieldsplit_v_pc_type": "gamg",
+    "fieldsplit_v_pc_gamg_type": "agg",
+    "fieldsplit_v_pc_gamg_agg_nsmooths": 1,
+    "fieldsplit_v_pc_gamg_threshold": 0.02,
+    "fieldsplit_v_mg_levels_ksp_type": "richardson",
+    "fieldsplit_v_mg_levels_pc_type": "sor",
+    "fieldsplit_v_mg_levels_ksp_max_it": 1,
+    "fieldsplit_p_ksp_type": "preonly",
+    "fieldsplit_p_pc_type": "jacobi",
 }
 
 
@@ -121,14 +150,18 @@ def stokes_solve(nx: int, linear: str = "mumps", repeats: int = 3, comm: MPI.Com
     ``first`` includes the symbolic analysis; ``repeat`` (median of the following solves, each
     re-assembling and re-factorising) is the floor a time step is compared with.
     """
-    from geometry.domain import rectangle
     from epimech.discretisation.linear_solvers import MUMPS_OPTIONS, owned_global
+    from geometry.domain import rectangle
 
     dom = rectangle(comm, 1.0, 1.0, nx, nx, "crossed")
     mesh = dom.mesh
     cell = mesh.basix_cell()
-    W = dolfinx.fem.functionspace(mesh, basix.ufl.mixed_element([basix.ufl.element("Lagrange", cell, 2, shape=(2,)),
-                                                                basix.ufl.element("Lagrange", cell, 1)]))
+    W = dolfinx.fem.functionspace(
+        mesh,
+        basix.ufl.mixed_element(
+            [basix.ufl.element("Lagrange", cell, 2, shape=(2,)), basix.ufl.element("Lagrange", cell, 1)]
+        ),
+    )
     (v, p), (w, q) = ufl.TrialFunctions(W), ufl.TestFunctions(W)
     x = ufl.SpatialCoordinate(mesh)
     eta = 5.0
@@ -158,6 +191,7 @@ def stokes_solve(nx: int, linear: str = "mumps", repeats: int = 3, comm: MPI.Com
     ksp.setFromOptions()
     if linear == "fieldsplit":
         from epimech.discretisation.linear_solvers import SchurFieldSplit
+
         _, v_dofs = W.sub(0).collapse()
         v_dofs = np.asarray(v_dofs, dtype=np.int32).ravel()
         is_v = PETSc.IS().createGeneral(owned_global(W, v_dofs), comm=comm)
@@ -190,17 +224,29 @@ def stokes_solve(nx: int, linear: str = "mumps", repeats: int = 3, comm: MPI.Com
         times.append(time.perf_counter() - t0)
         its.append(ksp.getIterationNumber())
     dofs = W.dofmap.index_map.size_global * W.dofmap.index_map_bs
-    return {"nx": nx, "linear": linear, "dofs": dofs, "first": times[0], "repeat": float(np.median(times[1:])),
-            "krylov_iterations": its[-1], "ksp_reason": ksp.getConvergedReason()}
+    return {
+        "nx": nx,
+        "linear": linear,
+        "dofs": dofs,
+        "first": times[0],
+        "repeat": float(np.median(times[1:])),
+        "krylov_iterations": its[-1],
+        "ksp_reason": ksp.getConvergedReason(),
+    }
 
 
 # --- a timed run of a scene -------------------------------------------------------------------
 
-def timed_run(overrides: list[str], out: Path, scene: str = "demos/scenes/stretch_relaxation.toml",
-              comm: MPI.Comm = MPI.COMM_WORLD) -> dict[str, Any]:
+
+def timed_run(
+    overrides: list[str],
+    out: Path,
+    scene: str = "demos/scenes/stretch_relaxation.toml",
+    comm: MPI.Comm = MPI.COMM_WORLD,
+) -> dict[str, Any]:
     """Run a scene (no outputs but run.json) and return run.json's numbers."""
-    from epimech.scene.schema import load_scene
     from epimech.run.simulation import Simulation
+    from epimech.scene.schema import load_scene
 
     sc = load_scene(ROOT / scene, ["output.interval=0", "output.series=false", *overrides])
     sim = Simulation(sc, comm)

@@ -18,9 +18,8 @@ import tempfile
 import time
 from pathlib import Path
 
-import numpy as np
-
 import common
+import numpy as np
 
 NAME = "homogeneous_vs_2d"
 
@@ -28,8 +27,8 @@ NAME = "homogeneous_vs_2d"
 def error_of(out: Path) -> float:
     import h5py
 
-    from epimech.physics.parameters import DEFAULTS
     from epimech.analysis.closed_forms import stretch_c
+    from epimech.physics.parameters import DEFAULTS
 
     with h5py.File(out / "series.h5") as f:
         t, c = f["t"][...], f["c"][...]
@@ -56,16 +55,28 @@ def main() -> None:
 
     if "homogeneous" not in (SCHEMA["solver"]["kind"].choices or ()):
         common.log("solver.kind = 'homogeneous' is not on this branch (issue 3): skipped")
-        common.write_result(NAME, {"status": "skipped", "reason": "solver.kind = 'homogeneous' not available",
-                                   "targets": [{"name": "homogeneous path vs 2D run at equal accuracy",
-                                                "required": ">= 100x faster", "measured": None, "met": None}]},
-                            started)
+        common.write_result(
+            NAME,
+            {
+                "status": "skipped",
+                "reason": "solver.kind = 'homogeneous' not available",
+                "targets": [
+                    {
+                        "name": "homogeneous path vs 2D run at equal accuracy",
+                        "required": ">= 100x faster",
+                        "measured": None,
+                        "met": None,
+                    }
+                ],
+            },
+            started,
+        )
         return
     tmp = Path(tempfile.mkdtemp(prefix="epimech-hom-"))
     run([], tmp / "warm-up-2d")  # compile both paths once: timings below are warm
     run(["solver.kind='homogeneous'"], tmp / "warm-up-hom")
     fem = {}
-    for nx in ((8,) if args.quick else (8, 32)):
+    for nx in (8,) if args.quick else (8, 32):
         e, loop, total = run([f"geometry.nx={nx}", f"geometry.ny={nx}"], tmp / f"fem-{nx}")
         fem[nx] = {"error": e, "time_loop": loop, "time_total": total}
         common.log(f"2D run {nx} x {nx}: error {e:.3e}, time loop {loop:.2f} s, total {total:.2f} s")
@@ -80,15 +91,30 @@ def main() -> None:
             break
         dt /= 2
     best = rows[-1]
-    ratios = {f"{nx}x{nx}": {"time_loop": f["time_loop"] / best["time_loop"], "total": f["time_total"] / best["time_total"]}
-              for nx, f in fem.items()}
+    ratios = {
+        f"{nx}x{nx}": {"time_loop": f["time_loop"] / best["time_loop"], "total": f["time_total"] / best["time_total"]}
+        for nx, f in fem.items()
+    }
     ratio = ratios["8x8"]["time_loop"]
-    common.write_result(NAME, {"status": "measured", "fem": fem, "homogeneous": rows, "ratios": ratios,
-                               "note": "the stretch flow is uniform: the 2D error is the same on any mesh; the "
-                                       "scene ships with 8 x 8",
-                               "targets": [{"name": "homogeneous path vs 2D run (scene's 8 x 8) at equal accuracy",
-                                            "required": ">= 100x faster", "measured": ratio, "met": ratio >= 100}]},
-                        started)
+    common.write_result(
+        NAME,
+        {
+            "status": "measured",
+            "fem": fem,
+            "homogeneous": rows,
+            "ratios": ratios,
+            "note": "the stretch flow is uniform: the 2D error is the same on any mesh; the scene ships with 8 x 8",
+            "targets": [
+                {
+                    "name": "homogeneous path vs 2D run (scene's 8 x 8) at equal accuracy",
+                    "required": ">= 100x faster",
+                    "measured": ratio,
+                    "met": ratio >= 100,
+                }
+            ],
+        },
+        started,
+    )
     t2d = fem[8]["time_loop"]
     plt = common.pyplot()
 

@@ -44,29 +44,73 @@ def main() -> None:
         out = Path(tempfile.mkdtemp(prefix="epimech-jit-run-")) / "run"
         before = cache_files(cache) if cache.exists() else set()
         t0 = time.perf_counter()
-        subprocess.run([sys.executable, "-m", "epimech.cli", "run", args.scene, "--out", str(out), "--no-progress",
-                        "--set", "time.t_end=0.1"], check=True, env=env, cwd=common.ROOT, capture_output=True)
+        subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "epimech.cli",
+                "run",
+                args.scene,
+                "--out",
+                str(out),
+                "--no-progress",
+                "--set",
+                "time.t_end=0.1",
+            ],
+            check=True,
+            env=env,
+            cwd=common.ROOT,
+            capture_output=True,
+        )
         total = time.perf_counter() - t0
         after = cache_files(cache)
         info = json.loads((out / "run.json").read_text())
         new = sorted(after - before)
-        runs.append({"run": label, "setup_time": info["compile_time"], "process_time": total,
-                     "cache_files_added": len(new), "compiled_modules_added": sum(f.endswith(".so") for f in new)})
-        common.log(f"{label:10s} set-up {info['compile_time']:6.2f} s, process {total:6.2f} s, "
-                   f"{len(new)} cache files added")
+        runs.append(
+            {
+                "run": label,
+                "setup_time": info["compile_time"],
+                "process_time": total,
+                "cache_files_added": len(new),
+                "compiled_modules_added": sum(f.endswith(".so") for f in new),
+            }
+        )
+        common.log(
+            f"{label:10s} set-up {info['compile_time']:6.2f} s, process {total:6.2f} s, {len(new)} cache files added"
+        )
     hit = all(r["cache_files_added"] == 0 for r in runs[1:])
-    targets = [{"name": "a second run of a scene compiles nothing (cache hit)", "required": "0 files added",
-                "measured": [r["cache_files_added"] for r in runs[1:]], "met": hit}]
-    common.write_result(NAME, {"scene": args.scene, "cache_dir": "$XDG_CACHE_HOME/fenics (temporary)",
-                               "runs": runs, "cold_over_warm": runs[0]["setup_time"] / runs[1]["setup_time"],
-                               "targets": targets}, started)
+    targets = [
+        {
+            "name": "a second run of a scene compiles nothing (cache hit)",
+            "required": "0 files added",
+            "measured": [r["cache_files_added"] for r in runs[1:]],
+            "met": hit,
+        }
+    ]
+    common.write_result(
+        NAME,
+        {
+            "scene": args.scene,
+            "cache_dir": "$XDG_CACHE_HOME/fenics (temporary)",
+            "runs": runs,
+            "cold_over_warm": runs[0]["setup_time"] / runs[1]["setup_time"],
+            "targets": targets,
+        },
+        started,
+    )
     plt = common.pyplot()
 
     fig, ax = plt.subplots(figsize=(5, 3.4))
     ax.bar([r["run"] for r in runs], [r["setup_time"] for r in runs], color=["C3", "C2", "C2"])
     for i, r in enumerate(runs):
-        ax.text(i, r["setup_time"], f"{r['setup_time']:.2f} s\n+{r['compiled_modules_added']} .so", ha="center",
-                va="bottom", fontsize=8)
+        ax.text(
+            i,
+            r["setup_time"],
+            f"{r['setup_time']:.2f} s\n+{r['compiled_modules_added']} .so",
+            ha="center",
+            va="bottom",
+            fontsize=8,
+        )
     ax.set(ylabel="set-up time (s)", title="JIT: cold vs warm FFCx cache")
     common.save_figure(fig, NAME)
 

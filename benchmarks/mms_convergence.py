@@ -16,6 +16,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+from itertools import pairwise
 
 import common
 
@@ -23,7 +24,7 @@ NAME = "mms_convergence"
 
 
 def rates(rows: list[dict], key: str) -> list[float]:
-    return [math.log2(a[key] / b[key]) for a, b in zip(rows, rows[1:])]
+    return [math.log2(a[key] / b[key]) for a, b in pairwise(rows)]
 
 
 def spatial_cases(frames: list[str]) -> dict[str, dict]:
@@ -58,8 +59,12 @@ def spatial_study(key: str, case: dict, grid: tuple[int, ...]) -> dict:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true")
-    ap.add_argument("--case", nargs="*", default=None,
-                    help="run only these spatial studies and merge them into the existing results (no temporal)")
+    ap.add_argument(
+        "--case",
+        nargs="*",
+        default=None,
+        help="run only these spatial studies and merge them into the existing results (no temporal)",
+    )
     args = ap.parse_args()
     started = common.machine()
     from epimech.analysis import manufactured as mms
@@ -76,8 +81,9 @@ def main() -> None:
             ap.error(f"--case merges into {existing}, which does not exist yet: run without --case first")
         previous = json.loads(existing.read_text())
         spatial = previous["spatial"] | {k: spatial_study(k, cases[k], grid) for k in args.case}
-        doc = {k: v for k, v in previous.items() if k not in ("benchmark", "command", "machine_start",
-                                                                  "load_average_end")}
+        doc = {
+            k: v for k, v in previous.items() if k not in ("benchmark", "command", "machine_start", "load_average_end")
+        }
         common.write_result(NAME, {**doc, "spatial": spatial, "merged_cases": args.case}, started)
         plot(spatial, previous["temporal"])
         return
@@ -90,12 +96,22 @@ def main() -> None:
             r = mms.run(2, dt, 0.8, scheme, exact=mms.AffineSolution())
             rows.append({"dt": dt, **r.errors})
         temporal[scheme] = {"rows": rows, "orders": {f: rates(rows, f) for f in ("v", "p", "M")}}
-        common.log(f"{scheme}: orders " + ", ".join(f"{f} {[round(x, 2) for x in v]}"
-                                                    for f, v in temporal[scheme]["orders"].items()))
-    common.write_result(NAME, {"spatial": spatial, "temporal": temporal, "quick": args.quick,
-                               "eulerian": "eulerian" in frames,
-                               "spatial_setup": "vortex, midpoint, t_end = 0.1, dt = 0.1 / ceil(8 max(1, nx/16)^1.5)",
-                               "temporal_setup": "affine solution, 2 x 2 mesh, t_end = 0.8"}, started)
+        common.log(
+            f"{scheme}: orders "
+            + ", ".join(f"{f} {[round(x, 2) for x in v]}" for f, v in temporal[scheme]["orders"].items())
+        )
+    common.write_result(
+        NAME,
+        {
+            "spatial": spatial,
+            "temporal": temporal,
+            "quick": args.quick,
+            "eulerian": "eulerian" in frames,
+            "spatial_setup": "vortex, midpoint, t_end = 0.1, dt = 0.1 / ceil(8 max(1, nx/16)^1.5)",
+            "temporal_setup": "affine solution, 2 x 2 mesh, t_end = 0.8",
+        },
+        started,
+    )
     plot(spatial, temporal)
 
 
@@ -109,11 +125,17 @@ def plot(spatial: dict, temporal: dict) -> None:
     for i, (key, d) in enumerate(spatial.items()):
         h = [r["h"] for r in d["rows"]]
         for f, m in marks.items():
-            ax[0].loglog(h, [r[f] for r in d["rows"]], m + ("-" if "M P1" in key else "--"), color=f"C{i}",
-                         label=f"{f} ({key})", ms=4)
+            ax[0].loglog(
+                h,
+                [r[f] for r in d["rows"]],
+                m + ("-" if "M P1" in key else "--"),
+                color=f"C{i}",
+                label=f"{f} ({key})",
+                ms=4,
+            )
     h = [r["h"] for r in next(iter(spatial.values()))["rows"]]
     for k, ls in ((2, ":"), (3, "-.")):
-        ax[0].loglog(h, [0.5 * x ** k for x in h], "k" + ls, lw=0.8, label=f"h^{k}")
+        ax[0].loglog(h, [0.5 * x**k for x in h], "k" + ls, lw=0.8, label=f"h^{k}")
     ax[0].set(xlabel="h", ylabel="L2 error", title="spatial convergence (vortex)")
     ax[0].legend(fontsize=6, ncol=2)
     for i, (scheme, d) in enumerate(temporal.items()):

@@ -24,12 +24,28 @@ NAME = "mpi_speedup"
 def worker(nx: int, linear: str, steps: int, out: Path) -> None:
     from mpi4py import MPI
 
-    info = common.timed_run([f"geometry.nx={nx}", f"geometry.ny={nx}", f"solver.linear='{linear}'",
-                             f"time.t_end={0.02 * steps}"], out / "run")
+    info = common.timed_run(
+        [f"geometry.nx={nx}", f"geometry.ny={nx}", f"solver.linear='{linear}'", f"time.t_end={0.02 * steps}"],
+        out / "run",
+    )
     if MPI.COMM_WORLD.rank == 0:
-        (out / "result.json").write_text(json.dumps({k: info[k] for k in (
-            "dofs", "ranks", "time_per_step", "time_per_step_after_first", "time_first_step", "newton_iterations",
-            "steps", "wall_time")}))
+        (out / "result.json").write_text(
+            json.dumps(
+                {
+                    k: info[k]
+                    for k in (
+                        "dofs",
+                        "ranks",
+                        "time_per_step",
+                        "time_per_step_after_first",
+                        "time_first_step",
+                        "newton_iterations",
+                        "steps",
+                        "wall_time",
+                    )
+                }
+            )
+        )
 
 
 def main() -> None:
@@ -52,17 +68,50 @@ def main() -> None:
         for n in (1, 2):
             out = Path(tempfile.mkdtemp(prefix=f"epimech-mpi-{linear}-{n}-"))
             load = list(os.getloadavg())
-            subprocess.run([str(mpiexec), "-n", str(n), sys.executable, __file__, "--worker", str(args.nx), linear,
-                            str(steps), str(out)], check=True, env=env, cwd=common.ROOT)
+            subprocess.run(
+                [
+                    str(mpiexec),
+                    "-n",
+                    str(n),
+                    sys.executable,
+                    __file__,
+                    "--worker",
+                    str(args.nx),
+                    linear,
+                    str(steps),
+                    str(out),
+                ],
+                check=True,
+                env=env,
+                cwd=common.ROOT,
+            )
             r = json.loads((out / "result.json").read_text())
             r["load_average_before"] = load
             rows[linear][n] = r
             common.log(f"{linear:10s} {n} rank(s): {r['time_per_step_after_first']:.3f} s/step (load {load[0]:.2f})")
-        rows[linear]["speedup"] = rows[linear][1]["time_per_step_after_first"] / rows[linear][2]["time_per_step_after_first"]
-    targets = [{"name": f"speedup 1 -> 2 ranks at ~1e5 dofs ({linear})", "required": ">= 1.7",
-                "measured": rows[linear]["speedup"], "met": rows[linear]["speedup"] >= 1.7} for linear in rows]
-    common.write_result(NAME, {"nx": args.nx, "steps": steps, "rows": rows, "targets": targets,
-                               "note": "valid only on an otherwise idle machine with >= 2 free cores"}, started)
+        rows[linear]["speedup"] = (
+            rows[linear][1]["time_per_step_after_first"] / rows[linear][2]["time_per_step_after_first"]
+        )
+    targets = [
+        {
+            "name": f"speedup 1 -> 2 ranks at ~1e5 dofs ({linear})",
+            "required": ">= 1.7",
+            "measured": rows[linear]["speedup"],
+            "met": rows[linear]["speedup"] >= 1.7,
+        }
+        for linear in rows
+    ]
+    common.write_result(
+        NAME,
+        {
+            "nx": args.nx,
+            "steps": steps,
+            "rows": rows,
+            "targets": targets,
+            "note": "valid only on an otherwise idle machine with >= 2 free cores",
+        },
+        started,
+    )
     plt = common.pyplot()
 
     fig, ax = plt.subplots(figsize=(5, 3.6))

@@ -21,8 +21,7 @@ from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
 RESULTS = HERE / "results"
-BENCHMARKS = ("jit_cache", "mms_convergence", "work_precision", "solver_scaling", "mpi_speedup",
-              "homogeneous_vs_2d")
+BENCHMARKS = ("jit_cache", "mms_convergence", "work_precision", "solver_scaling", "mpi_speedup", "homogeneous_vs_2d")
 
 
 def main() -> None:
@@ -31,15 +30,25 @@ def main() -> None:
     ap.add_argument("--only", nargs="*", default=None, choices=BENCHMARKS)
     args = ap.parse_args()
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
-    summary = {"started": time.strftime("%Y-%m-%d %H:%M:%S"), "load_average_start": list(os.getloadavg()),
-               "cpus": os.cpu_count(), "quick": args.quick, "benchmarks": {}, "targets": []}
+    summary = {
+        "started": time.strftime("%Y-%m-%d %H:%M:%S"),
+        "load_average_start": list(os.getloadavg()),
+        "cpus": os.cpu_count(),
+        "quick": args.quick,
+        "benchmarks": {},
+        "targets": [],
+    }
     for name in args.only or BENCHMARKS:
         print(f"=== {name}", flush=True)
         t0 = time.perf_counter()
         cmd = [sys.executable, str(HERE / f"{name}.py")] + (["--quick"] if args.quick else [])
         r = subprocess.run(cmd, env=env, cwd=HERE.parent)
-        entry = {"returncode": r.returncode, "wall_time": time.perf_counter() - t0,
-                 "json": f"benchmarks/results/{name}.json", "png": f"benchmarks/results/{name}.png"}
+        entry = {
+            "returncode": r.returncode,
+            "wall_time": time.perf_counter() - t0,
+            "json": f"benchmarks/results/{name}.json",
+            "png": f"benchmarks/results/{name}.png",
+        }
         path = RESULTS / f"{name}.json"
         if r.returncode == 0 and path.exists():
             doc = json.loads(path.read_text())

@@ -39,50 +39,88 @@ def main() -> None:
             break
         for linear in rows:
             st = common.stokes_solve(nx, linear)
-            info = common.timed_run([f"geometry.nx={nx}", f"geometry.ny={nx}", f"solver.linear='{linear}'",
-                                     f"time.t_end={0.02 * args.steps}"], tmp / f"{linear}-{nx}")
+            info = common.timed_run(
+                [
+                    f"geometry.nx={nx}",
+                    f"geometry.ny={nx}",
+                    f"solver.linear='{linear}'",
+                    f"time.t_end={0.02 * args.steps}",
+                ],
+                tmp / f"{linear}-{nx}",
+            )
             step = info["time_per_step_after_first"]
-            row = {"nx": nx, "dofs": info["dofs"], "time_per_step": step, "first_step": info["time_first_step"],
-                   "newton_iterations_per_step": info["newton_iterations"] / info["steps"],
-                   "stokes_dofs": st["dofs"], "stokes_first": st["first"], "stokes_repeat": st["repeat"],
-                   "stokes_krylov_iterations": st["krylov_iterations"], "step_over_stokes": step / st["repeat"],
-                   "setup_time": info["compile_time"]}
+            row = {
+                "nx": nx,
+                "dofs": info["dofs"],
+                "time_per_step": step,
+                "first_step": info["time_first_step"],
+                "newton_iterations_per_step": info["newton_iterations"] / info["steps"],
+                "stokes_dofs": st["dofs"],
+                "stokes_first": st["first"],
+                "stokes_repeat": st["repeat"],
+                "stokes_krylov_iterations": st["krylov_iterations"],
+                "step_over_stokes": step / st["repeat"],
+                "setup_time": info["compile_time"],
+            }
             if linear == "fieldsplit":
                 row["krylov_per_newton"] = _krylov_per_newton(nx, tmp)
             rows[linear].append(row)
-            common.log(f"{linear:10s} nx {nx:4d} dofs {row['dofs']:8d}  step {step:8.3f} s  Stokes "
-                       f"{st['repeat']:8.3f} s  ratio {row['step_over_stokes']:5.2f}")
+            common.log(
+                f"{linear:10s} nx {nx:4d} dofs {row['dofs']:8d}  step {step:8.3f} s  Stokes "
+                f"{st['repeat']:8.3f} s  ratio {row['step_over_stokes']:5.2f}"
+            )
     fits = {}
     for linear, r in rows.items():
         big = [x for x in r if x["dofs"] >= 1e4] or r  # below, per-dof costs fall with cache effects
         if len(big) >= 2:
-            fits[linear] = {"exponent": common.fit_exponent([x["dofs"] for x in big], [x["time_per_step"] for x in big]),
-                            "fitted_on_dofs": [x["dofs"] for x in big]}
+            fits[linear] = {
+                "exponent": common.fit_exponent([x["dofs"] for x in big], [x["time_per_step"] for x in big]),
+                "fitted_on_dofs": [x["dofs"] for x in big],
+            }
     near = {lin: min(r, key=lambda x: abs(x["dofs"] - 1e5)) for lin, r in rows.items() if r}
     targets = [
-        {"name": "time-per-step exponent, iterative solver", "required": "<= 1.15",
-         "measured": fits.get("fieldsplit", {}).get("exponent"),
-         "met": fits.get("fieldsplit", {}).get("exponent", 9) <= 1.15},
-        {"name": "one step / one Stokes solve (MUMPS, ~1e5 dofs)", "required": "<= 2",
-         "measured": near["mumps"]["step_over_stokes"] if "mumps" in near else None,
-         "met": bool(near.get("mumps") and near["mumps"]["step_over_stokes"] <= 2)},
-        {"name": "one step / one Stokes solve (fieldsplit, ~1e5 dofs)", "required": "<= 2",
-         "measured": near["fieldsplit"]["step_over_stokes"] if "fieldsplit" in near else None,
-         "met": bool(near.get("fieldsplit") and near["fieldsplit"]["step_over_stokes"] <= 2)},
+        {
+            "name": "time-per-step exponent, iterative solver",
+            "required": "<= 1.15",
+            "measured": fits.get("fieldsplit", {}).get("exponent"),
+            "met": fits.get("fieldsplit", {}).get("exponent", 9) <= 1.15,
+        },
+        {
+            "name": "one step / one Stokes solve (MUMPS, ~1e5 dofs)",
+            "required": "<= 2",
+            "measured": near["mumps"]["step_over_stokes"] if "mumps" in near else None,
+            "met": bool(near.get("mumps") and near["mumps"]["step_over_stokes"] <= 2),
+        },
+        {
+            "name": "one step / one Stokes solve (fieldsplit, ~1e5 dofs)",
+            "required": "<= 2",
+            "measured": near["fieldsplit"]["step_over_stokes"] if "fieldsplit" in near else None,
+            "met": bool(near.get("fieldsplit") and near["fieldsplit"]["step_over_stokes"] <= 2),
+        },
     ]
-    common.write_result(NAME, {"rows": rows, "fits": fits, "targets": targets, "steps": args.steps,
-                               "quick": args.quick}, started)
+    common.write_result(
+        NAME, {"rows": rows, "fits": fits, "targets": targets, "steps": args.steps, "quick": args.quick}, started
+    )
     plot(rows, fits)
 
 
 def _krylov_per_newton(nx: int, tmp: Path) -> float:
     """Krylov iterations per Newton iteration of the fieldsplit solver (a short run, counted)."""
-    from epimech.scene.schema import load_scene
     from epimech.run.simulation import Simulation
+    from epimech.scene.schema import load_scene
 
-    sc = load_scene(common.ROOT / "demos/scenes/stretch_relaxation.toml",
-                    [f"geometry.nx={nx}", f"geometry.ny={nx}", "solver.linear='fieldsplit'", "time.t_end=0.06",
-                     "output.interval=0", "output.series=false", "solver.reuse_jacobian=false"])
+    sc = load_scene(
+        common.ROOT / "demos/scenes/stretch_relaxation.toml",
+        [
+            f"geometry.nx={nx}",
+            f"geometry.ny={nx}",
+            "solver.linear='fieldsplit'",
+            "time.t_end=0.06",
+            "output.interval=0",
+            "output.series=false",
+            "solver.reuse_jacobian=false",
+        ],
+    )
     sim = Simulation(sc)
     pb = sim.problem
     counts: list[tuple[int, int]] = []
@@ -109,7 +147,9 @@ def plot(rows: dict, fits: dict) -> None:
             continue
         d = [x["dofs"] for x in r]
         e = fits.get(linear, {}).get("exponent")
-        ax[0].loglog(d, [x["time_per_step"] for x in r], "o-", label=f"{linear}: step" + (f" (slope {e:.2f})" if e else ""))
+        ax[0].loglog(
+            d, [x["time_per_step"] for x in r], "o-", label=f"{linear}: step" + (f" (slope {e:.2f})" if e else "")
+        )
         ax[0].loglog(d, [x["stokes_repeat"] for x in r], "x:", label=f"{linear}: one Stokes solve")
         ax[1].semilogx(d, [x["step_over_stokes"] for x in r], "o-", label=linear)
     ax[0].set(xlabel="dofs", ylabel="s", title="time per step (stretch scene)")

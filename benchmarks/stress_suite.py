@@ -34,7 +34,7 @@ import math
 import shutil
 import sys
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
@@ -112,26 +112,37 @@ def _stretch_raw(rate: float, ratio: float, dt: float, t_relax: float, **model: 
 def cases(fast: bool = False, schemes: tuple[str, ...] = ("midpoint",)) -> list[Case]:
     """The suite's cases; ``fast``: one or two per group, shorter (the test subset)."""
     out: list[Case] = []
-    ratios, rates, dts = ((20.0,), (50.0,), (0.1,)) if fast else ((5.0, 10.0, 20.0), (1.0, 10.0, 50.0),
-                                                                      (0.01, 0.1, 1.0))
+    ratios, rates, dts = (
+        ((20.0,), (50.0,), (0.1,)) if fast else ((5.0, 10.0, 20.0), (1.0, 10.0, 50.0), (0.01, 0.1, 1.0))
+    )
     for a, lam, dt, scheme in itertools.product(ratios, rates, dts, schemes):
         raw = _stretch_raw(lam, a, dt, 2.0)
         raw["time"]["scheme"] = scheme
         out.append(Case("stretch", f"a={a:g} lam={lam:g} dt={dt:g} {scheme}", raw, {"rate": lam, "ratio": a}))
     g_c = shape_threshold()
-    for f in ((1.1,) if fast else (0.9, 1.1)):
+    for f in (1.1,) if fast else (0.9, 1.1):
         side = "above" if f < 1 else "below"  # gamma0 < 0: a larger factor is further below
         raw = _stretch_raw(1.0, 5.0, 0.1, 5.0 if fast else 20.0, gamma0=f * g_c)
-        out.append(Case("shape", f"gamma0 = {f:g} x threshold ({side})", raw,
-                        {"rate": 1.0, "ratio": 5.0, "gamma0": f * g_c}))
+        out.append(
+            Case("shape", f"gamma0 = {f:g} x threshold ({side})", raw, {"rate": 1.0, "ratio": 5.0, "gamma0": f * g_c})
+        )
     g_a = area_threshold()
-    for f in ((1.1,) if fast else (0.9, 1.1)):
+    for f in (1.1,) if fast else (0.9, 1.1):
         side = "below" if f < 1 else "above"
         g0 = f * g_a
-        raw = _stretch_raw(1.0, 1.2, 0.02 if fast else 0.01, 2.0 if fast else 10.0, incompressible=False, K=K_AREA,
-                           A0=rest_area_A0(g0), gamma0=g0, eta_bulk=1.0)
+        raw = _stretch_raw(
+            1.0,
+            1.2,
+            0.02 if fast else 0.01,
+            2.0 if fast else 10.0,
+            incompressible=False,
+            K=K_AREA,
+            A0=rest_area_A0(g0),
+            gamma0=g0,
+            eta_bulk=1.0,
+        )
         out.append(Case("area", f"gamma0 = {f:g} x threshold ({side})", raw))
-    for zq, z2 in ([(0.5, 1.0)] if fast else [(0.5, 1.0), (0.5, -1.0), (-0.5, 1.0), (-0.5, -1.0)]):
+    for zq, z2 in [(0.5, 1.0)] if fast else [(0.5, 1.0), (0.5, -1.0), (-0.5, 1.0), (-0.5, -1.0)]:
         raw = {
             "geometry": {"nx": 4, "ny": 4},
             "model": {"dmu": 1.0, "zetaQ": zq, "zeta2": z2},
@@ -149,21 +160,21 @@ def failure_name(message: str) -> str:
     """A short name for a named failure's message."""
     if message.startswith("Newton (SNES) did not converge ("):
         return "Newton: " + message.split("(", 2)[2].split(":")[0].split(";")[0]
-    for key, name in (("positive-definiteness", "M not SPD"), ("NaN or Inf", "NaN/Inf"),
-                      ("inverted", "inverted cell")):
+    for key, name in (("positive-definiteness", "M not SPD"), ("NaN or Inf", "NaN/Inf"), ("inverted", "inverted cell")):
         if key in message:
             return name
     return "error"
 
 
 def run_case(case: Case, formulation: str, work: Path) -> Outcome:
-    from epimech.run.checkpoint import RunInterrupted
+    import h5py
+
+    from epimech.analysis.closed_forms import stretch_c
     from epimech.errors import EpimechError
     from epimech.physics.parameters import DEFAULTS
-    from epimech.analysis.closed_forms import stretch_c
-    from epimech.scene.schema import load_scene
+    from epimech.run.checkpoint import RunInterrupted
     from epimech.run.simulation import Simulation
-    import h5py
+    from epimech.scene.schema import load_scene
 
     raw = json.loads(json.dumps(case.raw))
     raw["model"]["formulation"] = formulation
@@ -183,9 +194,27 @@ def run_case(case: Case, formulation: str, work: Path) -> Outcome:
         outcome, violation = "unnamed exception", message
     wall = time.perf_counter() - t0
     if not (out / "series.h5").is_file():  # stopped before its first row (a setup error)
-        return Outcome(case.group, case.name, formulation, raw["time"].get("scheme", "midpoint"), raw["time"]["dt"],
-                       outcome, message, False, math.nan, math.nan, math.nan, 0.0, 0, 0, 0, 0, None, wall,
-                       violation or f"no series.h5: {message}")
+        return Outcome(
+            case.group,
+            case.name,
+            formulation,
+            raw["time"].get("scheme", "midpoint"),
+            raw["time"]["dt"],
+            outcome,
+            message,
+            False,
+            math.nan,
+            math.nan,
+            math.nan,
+            0.0,
+            0,
+            0,
+            0,
+            0,
+            None,
+            wall,
+            violation or f"no series.h5: {message}",
+        )
     with h5py.File(out / "series.h5", "r") as f:
         s = {k: f[k][...] for k in f if isinstance(f[k], h5py.Dataset)}
     lam = s["min_eig_M"]
@@ -199,29 +228,57 @@ def run_case(case: Case, formulation: str, work: Path) -> Outcome:
         ref = stretch_c(s["t"], p, case.reference["rate"], case.reference["ratio"])
         err = float(np.max(np.abs(s["c"] - ref)))
     its = s["newton_iterations"][1:]
-    return Outcome(case.group, case.name, formulation, raw["time"].get("scheme", "midpoint"),
-                   raw["time"]["dt"], outcome, message, spd, float(np.min(lam)), float(np.nanmax(s["c"])),
-                   float(s["area"][-1] / s["area"][0] - 1.0), float(s["t"][-1]), len(s["t"]) - 1, int(its.sum()), int(its.max(initial=0)),
-                   int(s["cutbacks"].sum()), err, wall, violation)
+    return Outcome(
+        case.group,
+        case.name,
+        formulation,
+        raw["time"].get("scheme", "midpoint"),
+        raw["time"]["dt"],
+        outcome,
+        message,
+        spd,
+        float(np.min(lam)),
+        float(np.nanmax(s["c"])),
+        float(s["area"][-1] / s["area"][0] - 1.0),
+        float(s["t"][-1]),
+        len(s["t"]) - 1,
+        int(its.sum()),
+        int(its.max(initial=0)),
+        int(s["cutbacks"].sum()),
+        err,
+        wall,
+        violation,
+    )
 
 
 def markdown(outcomes: list[Outcome]) -> str:
-    head = ("| group | case | formulation | outcome | SPD | min eig M | max c | area change | t reached | steps "
-            "| Newton its (max/step) | cut-backs | max error in c |")
+    head = (
+        "| group | case | formulation | outcome | SPD | min eig M | max c | area change | t reached | steps "
+        "| Newton its (max/step) | cut-backs | max error in c |"
+    )
     lines = [head, "|" + "---|" * 13]
     for o in outcomes:
         err = "" if o.error_c is None else f"{o.error_c:.2e}"
-        lines.append(f"| {o.group} | {o.case} | {o.formulation} | {o.outcome}{' **VIOLATION**' if o.violation else ''} "
-                     f"| {'yes' if o.spd else 'no'} | {o.min_eig_M:.3e} | {o.c_max:.3f} | {o.area_change:+.2e} | {o.t_reached:.4g} "
-                     f"| {o.steps} "
-                     f"| {o.newton_iterations} ({o.max_newton_per_step}) | {o.cutbacks} | {err} |")
+        lines.append(
+            f"| {o.group} | {o.case} | {o.formulation} | {o.outcome}{' **VIOLATION**' if o.violation else ''} "
+            f"| {'yes' if o.spd else 'no'} | {o.min_eig_M:.3e} | {o.c_max:.3f} | {o.area_change:+.2e} "
+            f"| {o.t_reached:.4g} | {o.steps} "
+            f"| {o.newton_iterations} ({o.max_newton_per_step}) | {o.cutbacks} | {err} |"
+        )
     return "\n".join(lines) + "\n"
+
+
+def _median_max(errors: list[float]) -> str:
+    return f"{np.median(errors):.2e} / {np.max(errors):.2e}" if errors else "-"
 
 
 def summary_markdown(outcomes: list[Outcome]) -> str:
     """Direct vs log: outcomes per formulation, and the stretch group's errors per scheme and dt."""
-    lines = ["| formulation | runs | completed | stopped (named failures) | completed runs all SPD | Newton its | "
-             "cut-backs |", "|---|---|---|---|---|---|---|"]
+    lines = [
+        "| formulation | runs | completed | stopped (named failures) | completed runs all SPD | Newton its | "
+        "cut-backs |",
+        "|---|---|---|---|---|---|---|",
+    ]
     for form in ("direct", "log"):
         rows = [o for o in outcomes if o.formulation == form]
         done = [o for o in rows if o.outcome == "completed"]
@@ -230,13 +287,19 @@ def summary_markdown(outcomes: list[Outcome]) -> str:
             if o.outcome != "completed":
                 fails[o.outcome] = fails.get(o.outcome, 0) + 1
         failed = ", ".join(f"{n} {k}" for k, n in sorted(fails.items())) or "none"
-        lines.append(f"| {form} | {len(rows)} | {len(done)} | {failed} | {all(o.spd for o in done)} "
-                     f"| {sum(o.newton_iterations for o in rows)} | {sum(o.cutbacks for o in rows)} |")
-    lines += ["", "Stretch group, error in c against the reduced equation (max over time; median and max over "
-              "a and lambda of the runs that completed with both formulations; 'failed' counts runs that "
-              "stopped):", "",
-              "| scheme | dt/tau_r | direct: median / max error | log: median / max error | failed direct / log |",
-              "|---|---|---|---|---|"]
+        lines.append(
+            f"| {form} | {len(rows)} | {len(done)} | {failed} | {all(o.spd for o in done)} "
+            f"| {sum(o.newton_iterations for o in rows)} | {sum(o.cutbacks for o in rows)} |"
+        )
+    lines += [
+        "",
+        "Stretch group, error in c against the reduced equation (max over time; median and max over "
+        "a and lambda of the runs that completed with both formulations; 'failed' counts runs that "
+        "stopped):",
+        "",
+        "| scheme | dt/tau_r | direct: median / max error | log: median / max error | failed direct / log |",
+        "|---|---|---|---|---|",
+    ]
     st = [o for o in outcomes if o.group == "stretch"]
     for scheme in dict.fromkeys(o.scheme for o in st):
         for dt in sorted({o.dt for o in st}):
@@ -247,11 +310,8 @@ def summary_markdown(outcomes: list[Outcome]) -> str:
             both = [v for v in pair.values() if len(v) == 2 and all(x.outcome == "completed" for x in v.values())]
             nf = {f: sum(1 for v in pair.values() if f in v and v[f].outcome != "completed") for f in ("direct", "log")}
 
-            def stat(f: str) -> str:
-                e = [v[f].error_c for v in both]
-                return f"{np.median(e):.2e} / {np.max(e):.2e}" if e else "-"
-
-            lines.append(f"| {scheme} | {dt:g} | {stat('direct')} | {stat('log')} | {nf['direct']} / {nf['log']} |")
+            stat = {f: _median_max([v[f].error_c for v in both]) for f in ("direct", "log")}
+            lines.append(f"| {scheme} | {dt:g} | {stat['direct']} | {stat['log']} | {nf['direct']} / {nf['log']} |")
     return "\n".join(lines) + "\n"
 
 
@@ -263,9 +323,13 @@ def write_tables(outcomes: list[Outcome], out: Path) -> None:
         w = csv.DictWriter(f, fieldnames=list(rows[0]))
         w.writeheader()
         w.writerows(rows)
-    (out / "stress_suite.md").write_text("# Stress-test suite: outcomes\n\nGenerated by `benchmarks/stress_suite.py` "
-                                         "(see docs/robustness.md).\n\n## Summary\n\n" + summary_markdown(outcomes)
-                                         + "\n## All runs\n\n" + markdown(outcomes))
+    (out / "stress_suite.md").write_text(
+        "# Stress-test suite: outcomes\n\nGenerated by `benchmarks/stress_suite.py` "
+        "(see docs/robustness.md).\n\n## Summary\n\n"
+        + summary_markdown(outcomes)
+        + "\n## All runs\n\n"
+        + markdown(outcomes)
+    )
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -275,8 +339,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--work", type=Path, default=ROOT / "build" / "stress_suite")
     ap.add_argument("--schemes", default="midpoint", help="comma-separated time schemes for the stretch group")
     ap.add_argument("--only", default="", help="run only cases whose group/name contains this")
-    ap.add_argument("--tables-from", type=Path, default=None, metavar="JSON",
-                    help="only rewrite the tables in --out from an earlier run's stress_suite.json")
+    ap.add_argument(
+        "--tables-from",
+        type=Path,
+        default=None,
+        metavar="JSON",
+        help="only rewrite the tables in --out from an earlier run's stress_suite.json",
+    )
     args = ap.parse_args(argv)
     if args.tables_from is not None:
         write_tables([Outcome(**r) for r in json.loads(args.tables_from.read_text())], args.out)
@@ -291,13 +360,18 @@ def main(argv: list[str] | None = None) -> int:
     for i, (case, form) in enumerate(itertools.product(todo, ("direct", "log"))):
         o = run_case(case, form, args.work)
         outcomes.append(o)
-        print(f"[{i + 1}/{2 * len(todo)} {time.perf_counter() - t0:6.0f} s] {o.group:8s} {o.case:38s} {form:6s} "
-              f"{o.outcome:28s} min eig {o.min_eig_M:.2e}  err {o.error_c if o.error_c is not None else '-'}",
-              file=sys.stderr, flush=True)
+        print(
+            f"[{i + 1}/{2 * len(todo)} {time.perf_counter() - t0:6.0f} s] {o.group:8s} {o.case:38s} {form:6s} "
+            f"{o.outcome:28s} min eig {o.min_eig_M:.2e}  err {o.error_c if o.error_c is not None else '-'}",
+            file=sys.stderr,
+            flush=True,
+        )
     write_tables(outcomes, args.out)
     bad = [o for o in outcomes if o.violation]
-    print(f"{len(outcomes)} runs in {time.perf_counter() - t0:.0f} s; {len(bad)} violation(s); tables in {args.out}",
-          file=sys.stderr)
+    print(
+        f"{len(outcomes)} runs in {time.perf_counter() - t0:.0f} s; {len(bad)} violation(s); tables in {args.out}",
+        file=sys.stderr,
+    )
     return 1 if bad else 0
 
 

@@ -7,21 +7,21 @@ the ``plot_*`` functions only draw on a matplotlib Axes.
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
 
 from epimech import _dolfinx  # noqa: F401
+from geometry import Domain
+
 import dolfinx
 from mpi4py import MPI
 
-from geometry import Domain
-
 
 def _gather(comm: MPI.Comm, local: np.ndarray) -> np.ndarray | None:
-    parts = comm.gather(local, root=0)
-    return np.concatenate(parts) if comm.rank == 0 else None
+    parts = comm.gather(local, root=0)  # None off rank 0
+    return None if parts is None else np.concatenate(parts)
 
 
 def owned_cells(mesh: dolfinx.mesh.Mesh) -> np.ndarray:
@@ -58,21 +58,36 @@ def gather_boundary_segments(domain: Domain) -> dict[str, np.ndarray] | None:
     nf = mesh.topology.index_map(fdim).size_local
     vx = dolfinx.mesh.entities_to_geometry(mesh, fdim, np.arange(nf, dtype=np.int32))
     x = mesh.geometry.x[:, :2]
-    out = {}
+    out: dict[str, np.ndarray] = {}
     for name in domain.boundaries:
         f = domain.boundary_facets(name)
         f = f[f < nf]
-        out[name] = _gather(mesh.comm, x[vx[f][:, :2]] if len(f) else np.zeros((0, 2, 2)))
+        segments = _gather(mesh.comm, x[vx[f][:, :2]] if len(f) else np.zeros((0, 2, 2)))
+        if segments is not None:
+            out[name] = segments
     return out if mesh.comm.rank == 0 else None
 
 
-def plot_cells(ax, tris: np.ndarray, values: np.ndarray, cmap: str = "viridis", label: str = "",
-               vmin: float | None = None, vmax: float | None = None, edges: bool = False):
+def plot_cells(
+    ax,
+    tris: np.ndarray,
+    values: np.ndarray,
+    cmap: str = "viridis",
+    label: str = "",
+    vmin: float | None = None,
+    vmax: float | None = None,
+    edges: bool = False,
+):
     """Flat-shaded cells coloured by ``values``; returns the collection (for a colour bar)."""
     from matplotlib.collections import PolyCollection
 
-    pc = PolyCollection(tris, array=np.asarray(values), cmap=cmap, edgecolors="0.3" if edges else "face",
-                        linewidths=0.15 if edges else 0.4)
+    pc = PolyCollection(
+        tris,
+        array=np.asarray(values),
+        cmap=cmap,
+        edgecolors="0.3" if edges else "face",
+        linewidths=0.15 if edges else 0.4,
+    )
     pc.set_clim(vmin, vmax)
     ax.add_collection(pc)
     ax.set_aspect("equal")
@@ -82,8 +97,9 @@ def plot_cells(ax, tris: np.ndarray, values: np.ndarray, cmap: str = "viridis", 
     return pc
 
 
-def plot_bars(ax, tris: np.ndarray, c: np.ndarray, theta: np.ndarray, spacing: float,
-              scale: float | None = None, color: str = "k") -> None:
+def plot_bars(
+    ax, tris: np.ndarray, c: np.ndarray, theta: np.ndarray, spacing: float, scale: float | None = None, color: str = "k"
+) -> None:
     """Cell-elongation bars: length proportional to c, along theta, one per ``spacing`` x ``spacing`` box."""
     from matplotlib.collections import LineCollection
 
@@ -103,7 +119,7 @@ def plot_domain(domain: Domain, path: str | Path, title: str = "") -> None:
     tris = gather_triangles(domain.mesh)
     reg = gather_cell_values(domain.mesh, cell_regions(domain))
     segs = gather_boundary_segments(domain)
-    if domain.mesh.comm.rank != 0:
+    if tris is None or reg is None or segs is None:  # ranks other than 0
         return
     import matplotlib
 
@@ -133,7 +149,7 @@ def plot_domain(domain: Domain, path: str | Path, title: str = "") -> None:
     plt.close(fig)
 
 
-def tag_summary(domain: Domain) -> dict[str, Mapping[str, float]]:
+def tag_summary(domain: Domain) -> dict[str, dict[str, float]]:
     """Region areas and boundary lengths by name (collective)."""
     import ufl
 
@@ -154,6 +170,7 @@ def tag_summary(domain: Domain) -> dict[str, Mapping[str, float]]:
 
 
 # --- uniform states: cell ellipses and flow arrows -------------------------------------------------
+
 
 def ellipse_axes(M: np.ndarray) -> tuple[float, float, float]:
     """(a, b, angle in degrees) of the ellipse x^T M^-1 x = 1: semi-axes sqrt of the eigenvalues of M."""
@@ -180,7 +197,7 @@ def draw_flow(ax, x: float, y: float, grad_v: np.ndarray, offset: float, length:
         return
     w, V = np.linalg.eigh(D)
     style = {"color": "#cb181d", "width": 0.006, "head_width": 0.03, "length_includes_head": True} | kw
-    for lam, e in zip(w, V.T):
+    for lam, e in zip(w, V.T, strict=True):
         ell = length * abs(lam) / scale
         if ell < 1e-2 * length:
             continue
@@ -192,14 +209,21 @@ def draw_flow(ax, x: float, y: float, grad_v: np.ndarray, offset: float, length:
             ax.arrow(base[0], base[1], d[0], d[1], **style)
 
 
-def cell_grid(ax, xs: Sequence[float], ys: Sequence[float], Ms: Sequence[np.ndarray], grad_vs: Sequence[np.ndarray],
-              spacing: tuple[float, float]) -> None:
+def cell_grid(
+    ax,
+    xs: Sequence[float],
+    ys: Sequence[float],
+    Ms: Sequence[np.ndarray],
+    grad_vs: Sequence[np.ndarray],
+    spacing: tuple[float, float],
+) -> None:
     """Ellipses and flow arrows at every (x, y) of a parameter grid with the given spacing."""
     size = 0.45 * min(spacing)
     rates = [np.abs(np.linalg.eigvalsh(0.5 * (g + g.T))).max() for g in grad_vs if np.all(np.isfinite(g))]
     scale = max(rates) if rates else 0.0
-    for x, y, M, g in zip(xs, ys, Ms, grad_vs):
+    for x, y, M, g in zip(xs, ys, Ms, grad_vs, strict=True):
         if np.all(np.isfinite(M)):
             draw_cell(ax, x, y, M, size)
-        draw_flow(ax, x, y, g, 0.6 * size, 0.45 * size, scale, width=0.01 * min(spacing),
-                  head_width=0.06 * min(spacing))
+        draw_flow(
+            ax, x, y, g, 0.6 * size, 0.45 * size, scale, width=0.01 * min(spacing), head_width=0.06 * min(spacing)
+        )

@@ -9,11 +9,12 @@ from typing import Any
 
 import numpy as np
 
+from epimech.errors import EpimechError
+
 import dolfinx_solver  # noqa: F401  (before dolfinx)
+
 import dolfinx
 from mpi4py import MPI
-
-from epimech.errors import EpimechError
 
 
 class GeometryError(EpimechError, ValueError):
@@ -52,13 +53,16 @@ class Domain:
         return self.regions[name]
 
 
-def rectangle(comm: MPI.Comm, length: float, height: float, nx: int, ny: int,
-              diagonal: str = "crossed") -> Domain:
+def rectangle(comm: MPI.Comm, length: float, height: float, nx: int, ny: int, diagonal: str = "crossed") -> Domain:
     """[0, length] x [0, height], structured triangles; boundaries left, right, bottom, top."""
-    diag = {"left": dolfinx.mesh.DiagonalType.left, "right": dolfinx.mesh.DiagonalType.right,
-            "crossed": dolfinx.mesh.DiagonalType.crossed}[diagonal]
-    mesh = dolfinx.mesh.create_rectangle(comm, [[0.0, 0.0], [length, height]], [nx, ny],
-                                         dolfinx.mesh.CellType.triangle, diagonal=diag)
+    diag = {
+        "left": dolfinx.mesh.DiagonalType.left,
+        "right": dolfinx.mesh.DiagonalType.right,
+        "crossed": dolfinx.mesh.DiagonalType.crossed,
+    }[diagonal]
+    mesh = dolfinx.mesh.create_rectangle(
+        comm, [[0.0, 0.0], [length, height]], [nx, ny], dolfinx.mesh.CellType.triangle, diagonal=diag
+    )
     names = {"left": 1, "right": 2, "bottom": 3, "top": 4}
     tol = 1e-10 * max(length, height)
     where = {
@@ -83,13 +87,17 @@ def rectangle(comm: MPI.Comm, length: float, height: float, nx: int, ny: int,
     cells = np.arange(im.size_local + im.num_ghosts, dtype=np.int32)
     ctags = dolfinx.mesh.meshtags(mesh, tdim, cells, np.ones(len(cells), dtype=np.int32))
     tags.name, ctags.name = "boundaries", "regions"
-    return Domain(mesh, tags, ctags, names, {"tissue": 1},
-                  {"shape": "rectangle", "mesher": "structured", "length": length, "height": height,
-                   "nx": nx, "ny": ny})
+    return Domain(
+        mesh,
+        tags,
+        ctags,
+        names,
+        {"tissue": 1},
+        {"shape": "rectangle", "mesher": "structured", "length": length, "height": height, "nx": nx, "ny": ny},
+    )
 
 
-def build_domain(geometry: Mapping[str, Any], comm: MPI.Comm = MPI.COMM_WORLD,
-                 base_dir: Path | None = None) -> Domain:
+def build_domain(geometry: Mapping[str, Any], comm: MPI.Comm = MPI.COMM_WORLD, base_dir: Path | None = None) -> Domain:
     """The domain a scene's [geometry] table describes (a relative ``file`` is read from ``base_dir``)."""
     from .gmsh_shapes import GMSH_SHAPES, MeshSize, generate_shape, load_msh
 

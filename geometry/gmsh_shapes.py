@@ -31,6 +31,7 @@ from typing import Any
 import numpy as np
 
 import dolfinx_solver  # noqa: F401  (before dolfinx)
+
 import dolfinx
 import dolfinx.io.gmsh
 from mpi4py import MPI
@@ -85,8 +86,12 @@ def _polygon(geo: Any, pts: Sequence[tuple[float, float]]) -> list[int]:
 def _build_rectangle(gmsh: Any, length: float, height: float) -> _Shape:
     geo = gmsh.model.geo
     p = _polygon(geo, [(0, 0), (length, 0), (length, height), (0, height)])
-    lines = {"bottom": geo.addLine(p[0], p[1]), "right": geo.addLine(p[1], p[2]),
-             "top": geo.addLine(p[2], p[3]), "left": geo.addLine(p[3], p[0])}
+    lines = {
+        "bottom": geo.addLine(p[0], p[1]),
+        "right": geo.addLine(p[1], p[2]),
+        "top": geo.addLine(p[2], p[3]),
+        "left": geo.addLine(p[3], p[0]),
+    }
     loop = geo.addCurveLoop([lines["bottom"], lines["right"], lines["top"], lines["left"]])
     s = geo.addPlaneSurface([loop])
     return _Shape({k: [v] for k, v in lines.items()}, {"tissue": [s]})
@@ -104,8 +109,7 @@ def _build_ellipse(gmsh: Any, a: float, b: float) -> _Shape:
     return _Shape({"boundary": arcs}, {"tissue": [s]})
 
 
-def wing_half_width(x: np.ndarray, length: float, height: float, hinge_width: float,
-                    tip_length: float) -> np.ndarray:
+def wing_half_width(x: np.ndarray, length: float, height: float, hinge_width: float, tip_length: float) -> np.ndarray:
     """Half width of the blade at 0 <= x <= length: smooth (C1) widening from the hinge, then the tip."""
     x = np.asarray(x, dtype=float)
     xt = length - tip_length
@@ -116,8 +120,15 @@ def wing_half_width(x: np.ndarray, length: float, height: float, hinge_width: fl
     return w
 
 
-def _build_wing(gmsh: Any, length: float, height: float, hinge_length: float, hinge_width: float,
-                tip_length: float, samples: int = 12) -> _Shape:
+def _build_wing(
+    gmsh: Any,
+    length: float,
+    height: float,
+    hinge_length: float,
+    hinge_width: float,
+    tip_length: float,
+    samples: int = 12,
+) -> _Shape:
     geo = gmsh.model.geo
     hl, hw, W, xt = hinge_length, 0.5 * hinge_width, 0.5 * height, length - tip_length
     h0, h1, j1, j0 = _polygon(geo, [(-hl, -hw), (-hl, hw), (0, hw), (0, -hw)])
@@ -125,8 +136,8 @@ def _build_wing(gmsh: Any, length: float, height: float, hinge_length: float, hi
     xs = np.linspace(0.0, xt, samples + 1)[1:-1]
     ys = wing_half_width(xs, length, height, hinge_width, tip_length)
     ta, tp, tip, ctr = _polygon(geo, [(xt, W), (xt, -W), (length, 0.0), (xt, 0.0)])
-    inner_a = _polygon(geo, list(zip(xs, ys)))
-    inner_p = _polygon(geo, list(zip(xs, -ys)))
+    inner_a = _polygon(geo, list(zip(xs, ys, strict=True)))
+    inner_p = _polygon(geo, list(zip(xs, -ys, strict=True)))
     ant_blade = geo.addSpline([j1, *inner_a, ta])
     post_blade = geo.addSpline([tp, *reversed(inner_p), j0])
     major = tip if tip_length >= W else ta
@@ -138,10 +149,17 @@ def _build_wing(gmsh: Any, length: float, height: float, hinge_length: float, hi
     junction = geo.addLine(j1, j0)
     hinge = geo.addPlaneSurface([geo.addCurveLoop([hinge_end, hinge_ant, junction, hinge_post])])
     blade = geo.addPlaneSurface([geo.addCurveLoop([-junction, ant_blade, d1, d2, post_blade])])
-    curves = {"hinge_end": [hinge_end], "distal": [d1, d2], "anterior": [hinge_ant, ant_blade],
-              "posterior": [hinge_post, post_blade]}
-    return _Shape(curves, {"hinge": [hinge], "blade": [blade]},
-                  {"hinge_length": hl, "hinge_width": hinge_width, "tip_length": tip_length})
+    curves = {
+        "hinge_end": [hinge_end],
+        "distal": [d1, d2],
+        "anterior": [hinge_ant, ant_blade],
+        "posterior": [hinge_post, post_blade],
+    }
+    return _Shape(
+        curves,
+        {"hinge": [hinge], "blade": [blade]},
+        {"hinge_length": hl, "hinge_width": hinge_width, "tip_length": tip_length},
+    )
 
 
 def _apply_mesh_size(gmsh: Any, shape: _Shape, ms: MeshSize) -> None:
@@ -151,8 +169,7 @@ def _apply_mesh_size(gmsh: Any, shape: _Shape, ms: MeshSize) -> None:
         return
     unknown = [b for b in ms.refine if b not in shape.curves]
     if unknown:
-        raise GeometryError(f"geometry.refine names unknown boundaries {unknown} "
-                            f"(boundaries: {sorted(shape.curves)})")
+        raise GeometryError(f"geometry.refine names unknown boundaries {unknown} (boundaries: {sorted(shape.curves)})")
     hmin = ms.refine_size or 0.25 * ms.size
     dist = ms.refine_distance or 4.0 * hmin
     f = gmsh.model.mesh.field
@@ -177,8 +194,7 @@ def _name_groups(gmsh: Any, shape: _Shape) -> None:
         gmsh.model.addPhysicalGroup(2, tags, i, name)
 
 
-def model_to_domain(gmsh: Any | None, comm: MPI.Comm, info: Mapping[str, Any] | None = None,
-                    rank: int = 0) -> Domain:
+def model_to_domain(gmsh: Any | None, comm: MPI.Comm, info: Mapping[str, Any] | None = None, rank: int = 0) -> Domain:
     """The gmsh model (current model on ``rank``) as a distributed Domain with named tags."""
     model = gmsh.model if gmsh is not None else None
     data = dolfinx.io.gmsh.model_to_mesh(model, comm, rank, gdim=2)
@@ -191,8 +207,9 @@ def model_to_domain(gmsh: Any | None, comm: MPI.Comm, info: Mapping[str, Any] | 
     return Domain(data.mesh, data.facet_tags, data.cell_tags, boundaries, regions, dict(info or {}))
 
 
-def _generate(comm: MPI.Comm, name: str, build: Callable[[Any], _Shape], ms: MeshSize,
-              info: Mapping[str, Any]) -> Domain:
+def _generate(
+    comm: MPI.Comm, name: str, build: Callable[[Any], _Shape], ms: MeshSize, info: Mapping[str, Any]
+) -> Domain:
     """Run ``build`` + meshing on rank 0 (errors are broadcast), then distribute the mesh."""
     if ms.size <= 0 or (ms.refine_size is not None and ms.refine_size <= 0):
         raise GeometryError("geometry.mesh_size and geometry.refine_size must be > 0")
@@ -224,9 +241,18 @@ def _check(cond: bool, msg: str) -> None:
         raise GeometryError(msg)
 
 
-def generate_shape(comm: MPI.Comm, shape: str, *, length: float = 1.0, height: float = 1.0,
-                   radius: float = 0.5, hinge_length: float = 0.25, hinge_width: float = 0.3,
-                   tip_length: float = 0.3, mesh: MeshSize | None = None) -> Domain:
+def generate_shape(
+    comm: MPI.Comm,
+    shape: str,
+    *,
+    length: float = 1.0,
+    height: float = 1.0,
+    radius: float = 0.5,
+    hinge_length: float = 0.25,
+    hinge_width: float = 0.3,
+    tip_length: float = 0.3,
+    mesh: MeshSize | None = None,
+) -> Domain:
     """A gmsh domain by name (see the module docstring for shapes, boundaries and regions)."""
     ms = mesh or MeshSize(0.05 * max(length, height))
     info: dict[str, Any] = {"shape": shape, "mesher": "gmsh", "mesh_size": ms.size, "refine": list(ms.refine)}
@@ -242,8 +268,9 @@ def generate_shape(comm: MPI.Comm, shape: str, *, length: float = 1.0, height: f
         _check(0 < tip_length < length, "geometry.tip_length must be in (0, length)")
         _check(hinge_length > 0, "geometry.hinge_length must be > 0")
         info.update(length=length, height=height)
-        return _generate(comm, shape, lambda g: _build_wing(g, length, height, hinge_length, hinge_width,
-                                                            tip_length), ms, info)
+        return _generate(
+            comm, shape, lambda g: _build_wing(g, length, height, hinge_length, hinge_width, tip_length), ms, info
+        )
     raise GeometryError(f"geometry.shape = {shape!r}: gmsh shapes are {list(GMSH_SHAPES)}")
 
 
@@ -252,19 +279,25 @@ def _check_msh_groups(gmsh: Any, path: Path) -> None:
     """Physical groups must exist, and name every surface; unnamed groups get 'boundary<tag>'/'region<tag>'."""
     groups = gmsh.model.getPhysicalGroups()
     if not groups:
-        raise GeometryError(f"mesh file '{path}' has no physical groups: tag the surfaces (regions) and the "
-                            "boundary curves with named physical groups in gmsh (Physical Surface/Curve)")
+        raise GeometryError(
+            f"mesh file '{path}' has no physical groups: tag the surfaces (regions) and the "
+            "boundary curves with named physical groups in gmsh (Physical Surface/Curve)"
+        )
     dims = {d for d, _ in gmsh.model.getEntities()}
     if 3 in dims:
         raise GeometryError(f"mesh file '{path}' is 3D; epimech needs a 2D (planar) mesh")
     if not any(d == 2 for d, _ in groups):
-        raise GeometryError(f"mesh file '{path}' has no 2D physical group: tag its surface(s) with a "
-                            "Physical Surface (a region name), not only its curves")
+        raise GeometryError(
+            f"mesh file '{path}' has no 2D physical group: tag its surface(s) with a "
+            "Physical Surface (a region name), not only its curves"
+        )
     surfaces = {t for d, t in gmsh.model.getEntities(2)}
     tagged = {e for d, t in groups if d == 2 for e in gmsh.model.getEntitiesForPhysicalGroup(d, t)}
     if surfaces - tagged:
-        raise GeometryError(f"mesh file '{path}': surfaces {sorted(surfaces - tagged)} belong to no physical "
-                            "group; every surface must be in exactly one region")
+        raise GeometryError(
+            f"mesh file '{path}': surfaces {sorted(surfaces - tagged)} belong to no physical "
+            "group; every surface must be in exactly one region"
+        )
     for d, t in groups:
         if not gmsh.model.getPhysicalName(d, t):
             gmsh.model.setPhysicalName(d, t, f"{'boundary' if d == 1 else 'region'}{t}")

@@ -9,14 +9,15 @@ import numpy as np
 import pytest
 from scipy.integrate import quad
 
-import dolfinx_solver  # noqa: F401
-import dolfinx
-from mpi4py import MPI
-
 from epimech.plotting import tag_summary
 from epimech.scene.schema import load_scene
 from geometry import GeometryError, MeshSize, build_domain, generate_shape, load_msh
 from geometry.gmsh_shapes import gmsh_session, wing_half_width
+
+import dolfinx_solver  # noqa: F401
+
+import dolfinx
+from mpi4py import MPI
 
 COMM = MPI.COMM_WORLD
 

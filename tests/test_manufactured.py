@@ -8,6 +8,7 @@ The fine versions are benchmarks/mms_convergence.py.
 from __future__ import annotations
 
 import math
+from itertools import pairwise
 
 import numpy as np
 import pytest
@@ -18,7 +19,7 @@ pytestmark = pytest.mark.convergence
 
 
 def rates(errors: list[dict[str, float]], field: str) -> list[float]:
-    return [math.log2(a[field] / b[field]) for a, b in zip(errors, errors[1:])]
+    return [math.log2(a[field] / b[field]) for a, b in pairwise(errors)]
 
 
 def test_spatial_rates_lagrangian():
@@ -63,8 +64,10 @@ def test_time_orders(scheme, order):
 def test_adaptive_bdf2_meets_tolerance_and_gains_over_fixed_steps():
     """Adaptive BDF2 on the affine solution: error falls with the tolerance, steps grow like tol^(-1/3),
     and at equal error it takes fewer steps than fixed-step BDF2 at its coarsest accurate dt."""
-    runs = {tol: mms.run(2, 0.005, 0.8, "bdf2", adaptive=True, tolerance=tol, exact=mms.AffineSolution())
-            for tol in (1e-3, 1e-5)}
+    runs = {
+        tol: mms.run(2, 0.005, 0.8, "bdf2", adaptive=True, tolerance=tol, exact=mms.AffineSolution())
+        for tol in (1e-3, 1e-5)
+    }
     e3, e5 = runs[1e-3].errors["M"], runs[1e-5].errors["M"]
     assert e5 < e3 / 5  # ~ tol^(2/3): 100x in tol, ~20x in error
     n3, n5 = runs[1e-3].steps, runs[1e-5].steps
@@ -73,8 +76,9 @@ def test_adaptive_bdf2_meets_tolerance_and_gains_over_fixed_steps():
     assert e5 < 3 * fixed  # as accurate as fixed steps of the same number
 
 
-@pytest.mark.skipif(not mms.frame_available("eulerian"), reason="discretisation.frame = 'eulerian' is not on "
-                    "this branch yet (issue 3)")
+@pytest.mark.skipif(
+    not mms.frame_available("eulerian"), reason="discretisation.frame = 'eulerian' is not on this branch yet (issue 3)"
+)
 def test_spatial_rates_eulerian():
     """The same on a fixed mesh (tangential vortex, v.n = 0): v ~ h^3, p ~ h^2; M (P1, SUPG) ~ h^2."""
     errs = [mms.run(nx, 0.025, 0.1, "midpoint", frame="eulerian").errors for nx in (4, 8, 16)]
@@ -86,8 +90,7 @@ def test_spatial_rates_eulerian():
 def test_spatial_rates_taylor_hood_p3_p2():
     """discretisation.v_degree = 3 (P3-P2 Taylor-Hood) on the fixed mesh: v ~ h^4, p ~ h^3 and M in P2
     better than second order (what is left is the SUPG advection with tau capped by dt/2)."""
-    errs = [mms.run(nx, 0.0125, 0.1, "midpoint", M_degree=2, frame="eulerian", v_degree=3).errors
-            for nx in (4, 8, 16)]
+    errs = [mms.run(nx, 0.0125, 0.1, "midpoint", M_degree=2, frame="eulerian", v_degree=3).errors for nx in (4, 8, 16)]
     assert min(rates(errs, "v")) > 3.8
     assert min(rates(errs, "p")) > 2.9
     assert min(rates(errs, "M")) > 2.4  # (v P2: 1.8-2.0, limited by grad v)
@@ -107,13 +110,24 @@ def test_sources_match_finite_differences_of_the_exact_fields():
     ex = mms.VortexSolution()
 
     def build(k):
-        model = TissueModel.from_values(values, lambda name, v: v, energy=m["energy"], incompressible=True,
-                                        Q=signal_tensor(direction(mms.SIGNAL_PHI)))  # numbers as literals
+        model = TissueModel.from_values(
+            values,
+            lambda name, v: v,
+            energy=m["energy"],
+            incompressible=True,
+            Q=signal_tensor(direction(mms.SIGNAL_PHI)),
+        )  # numbers as literals
         x, t = k["x"], k["t"]
         fl = model.fluxes(k["L"], ex.shape(x, t))
         src = mms.sources(model, ex)
-        return {"v": ex.velocity(x, t), "M": ex.shape(x, t), "sigma": fl.stress(ex.pressure(x, t)),
-                "f": model.shape_rate(k["L"], ex.shape(x, t)), "b": src.force(x, t), "S": src.shape(x, t)}
+        return {
+            "v": ex.velocity(x, t),
+            "M": ex.shape(x, t),
+            "sigma": fl.stress(ex.pressure(x, t)),
+            "f": model.shape_rate(k["L"], ex.shape(x, t)),
+            "b": src.force(x, t),
+            "S": src.shape(x, t),
+        }
 
     ev = PointwiseExpression(build, {"x": (2,), "t": (), "L": (2, 2)})
     h = 1e-3

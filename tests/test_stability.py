@@ -6,12 +6,19 @@ import math
 
 import numpy as np
 import pytest
-import ufl
 
 from epimech.analysis import stability as st
 from epimech.cli import main as cli_main
-from epimech.physics.energy import HEXAGON_FACTOR, energy_density_from_perimeter, perimeter_euler2, perimeter_exact, perimeter_isotropic
+from epimech.physics.energy import (
+    HEXAGON_FACTOR,
+    energy_density_from_perimeter,
+    perimeter_euler2,
+    perimeter_exact,
+    perimeter_isotropic,
+)
 from epimech.physics.pointwise import PointwiseExpression
+
+import ufl
 
 SQRT_PI = math.sqrt(math.pi)
 NAMED = [("isotropic", False), ("euler2", False), ("euler2", True), ("exact", False)]
@@ -45,7 +52,7 @@ def test_area_threshold_closed_form_matches_energy(lands, name, hexagon, c):
     A, K = 1.7, 3.0
     for kappa0 in (0.0, 0.05):  # the contractility term is linear in A: no effect on the threshold
         g = st.area_threshold(lands[name, hexagon], A, c, K=K, kappa0=kappa0)
-        assert g / (K * A ** 1.5) == pytest.approx(float(st.area_threshold_closed(c, name, hexagon)), rel=1e-10)
+        assert g / (K * A**1.5) == pytest.approx(float(st.area_threshold_closed(c, name, hexagon)), rel=1e-10)
 
 
 def test_area_threshold_isotropic_closed_form_and_printed_formula():
@@ -71,15 +78,19 @@ def test_shape_threshold_closed_form_matches_energy(lands, name, hexagon):
         g = st.shape_threshold(lands[name, hexagon], A, kappa0=kappa0)
         assert g == pytest.approx(-4.0 * SQRT_PI * ch * kappa0 * math.sqrt(A), rel=1e-10)
         kb = kappa0 / A  # K = 1
-        assert g / A ** 1.5 == pytest.approx(float(st.shape_threshold_closed(kb, name, hexagon)), rel=1e-10)
+        assert g / A**1.5 == pytest.approx(float(st.shape_threshold_closed(kb, name, hexagon)), rel=1e-10)
 
 
 def test_general_perimeter_thresholds_user_callable(lands):
     """gamma0_bar < 8 / l(c) and gamma0_bar > -2 l(0) kappa0_bar for a perimeter not in epimech."""
     land = lands["ramanujan"]
     for c in (0.0, 1.2):
-        assert st.area_threshold(land, 1.4, c, K=2.0) / (2.0 * 1.4 ** 1.5) == pytest.approx(8.0 / ramanujan_l(c), rel=1e-10)
-    assert st.shape_threshold(land, 1.4, kappa0=0.1) == pytest.approx(-2.0 * ramanujan_l(0.0) * 0.1 * math.sqrt(1.4), rel=1e-10)
+        assert st.area_threshold(land, 1.4, c, K=2.0) / (2.0 * 1.4**1.5) == pytest.approx(
+            8.0 / ramanujan_l(c), rel=1e-10
+        )
+    assert st.shape_threshold(land, 1.4, kappa0=0.1) == pytest.approx(
+        -2.0 * ramanujan_l(0.0) * 0.1 * math.sqrt(1.4), rel=1e-10
+    )
 
 
 def test_curvatures_match_finite_differences(lands):
@@ -88,11 +99,16 @@ def test_curvatures_match_finite_differences(lands):
     h = 1e-3
     for land in (lands["exact", False], lands["ramanujan"]):
         A, c = 1.1, 0.6
-        f = lambda a, x: land.evaluate(a, x, **kw)["f"]  # noqa: E731
+
+        def f(a: float, x: float, land=land) -> float:
+            return land.evaluate(a, x, **kw)["f"]
+
         v = land.evaluate(A, c, **kw)
         assert v["f_AA"] == pytest.approx((f(A + h, c) - 2 * f(A, c) + f(A - h, c)) / h**2, abs=1e-6)
         assert v["f_cc"] == pytest.approx((f(A, c + h) - 2 * f(A, c) + f(A, c - h)) / h**2, abs=1e-6)
-        assert v["f_Ac"] == pytest.approx((f(A + h, c + h) - f(A + h, c - h) - f(A - h, c + h) + f(A - h, c - h)) / (4 * h * h), abs=1e-6)
+        assert v["f_Ac"] == pytest.approx(
+            (f(A + h, c + h) - f(A + h, c - h) - f(A - h, c + h) + f(A - h, c - h)) / (4 * h * h), abs=1e-6
+        )
         assert v["F"] * A == pytest.approx(v["f"], rel=1e-14)
 
 
@@ -101,13 +117,16 @@ def test_energy_per_cell_closed_form(lands):
     K, A0, g, k = 2.0, 0.8, -0.3, 0.05
     for A, c in ((0.5, 0.0), (1.3, 0.9)):
         f = lands["isotropic", False].evaluate(A, c, K=K, A0=A0, gamma0=g, kappa0=k)["f"]
-        assert f == pytest.approx(K / 2 * (A - A0) ** 2 + g * math.sqrt(math.pi * A * math.cosh(c))
-                                  + 2 * math.pi * k * A * math.cosh(c), rel=1e-13)
+        assert f == pytest.approx(
+            K / 2 * (A - A0) ** 2 + g * math.sqrt(math.pi * A * math.cosh(c)) + 2 * math.pi * k * A * math.cosh(c),
+            rel=1e-13,
+        )
 
 
 def test_non_affine_energy_is_refused():
     def quadratic_in_gamma0(M, c):
         return energy_density_from_perimeter(M, c, perimeter_isotropic) + c["gamma0"] ** 2 * perimeter_isotropic(M)
+
     land = st.EnergyLandscape(quadratic_in_gamma0)
     with pytest.raises(st.StabilityError, match="not affine in gamma0"):
         st.shape_threshold(land, 1.0, kappa0=0.1)
@@ -128,7 +147,7 @@ def test_regimes_on_either_side_of_each_boundary(lands, gb, kb, expected, name):
     land = lands[name, False]
     assert st.regime_closed(gb, kb, name) == expected
     A, K = 1.6, 2.5  # the regimes depend on the reduced parameters only
-    kw = {"K": K, "A0": 0.7, "gamma0": gb * K * A ** 1.5, "kappa0": kb * K * A}
+    kw = {"K": K, "A0": 0.7, "gamma0": gb * K * A**1.5, "kappa0": kb * K * A}
     gs = st.ground_state(land, A, **kw)
     assert gs.regime == expected
     F = lambda x: land.evaluate(A, x, **kw)["F"]  # noqa: E731
@@ -159,22 +178,26 @@ def test_phase_diagram_grid_matches_closed_form(lands):
     g = np.array([-1.0, -0.2, 1.0, 2.4])
     k = np.array([0.0, 0.05, 0.2])
     codes = st.phase_diagram(g, k, lands["isotropic", False], n_scan=25)
-    expected = [["elongated", "elongated", "homogeneous", "area-unstable"],
-                ["elongated", "homogeneous", "homogeneous", "area-unstable"],
-                ["homogeneous", "homogeneous", "homogeneous", "area-unstable"]]
+    expected = [
+        ["elongated", "elongated", "homogeneous", "area-unstable"],
+        ["elongated", "homogeneous", "homogeneous", "area-unstable"],
+        ["homogeneous", "homogeneous", "homogeneous", "area-unstable"],
+    ]
     assert [[st.REGIMES[x] for x in row] for row in codes] == expected
 
 
 # --- scene report and CLI --------------------------------------------------------------------------
 
+
 def model(**kw):
     from epimech.scene.schema import load_scene
+
     return load_scene(raw={}, overrides=[f"model.{k}={v}" for k, v in kw.items()])["model"]
 
 
 def test_relative_margin_is_one_minus_x_over_one_plus_x():
     K, A = 10.0, 1.0
-    g_crit = 4.0 / SQRT_PI * K * A ** 1.5
+    g_crit = 4.0 / SQRT_PI * K * A**1.5
     rep = st.analyse(model(incompressible="false", K=K, gamma0=0.5 * g_crit))
     assert rep.area.gamma0_crit == pytest.approx(g_crit, rel=1e-12)
     assert rep.area.relative == pytest.approx((1 - 0.5) / (1 + 0.5), rel=1e-10)
@@ -192,8 +215,12 @@ def test_cli_stability(capsys):
     assert "regime: homogeneous" in out and "gamma0_c = -0.451352" in out
     assert cli_main(["stability", "--set", "model.gamma0=-0.6"]) == 0
     assert "regime: elongated" in capsys.readouterr().out
-    assert cli_main(["stability", "--set", "model.incompressible=false", "--set", "model.K=1",
-                     "--set", "model.gamma0=2.2"]) == 0
+    assert (
+        cli_main(
+            ["stability", "--set", "model.incompressible=false", "--set", "model.K=1", "--set", "model.gamma0=2.2"]
+        )
+        == 0
+    )
     cap = capsys.readouterr()
     assert "regime: homogeneous" in cap.out and "near the area threshold" in cap.err
     assert cli_main(["stability", "--set", "model.gamma00=1"]) == 2
@@ -203,14 +230,16 @@ def test_cli_stability(capsys):
 def test_euler_perimeters_at_b_to_zero():
     """Euler zero order at b = 0: pi sqrt(2) a; second order: (15/16) pi sqrt(2) a (h = 1); exact: 4a,
     approached as 4a [1 + (b/a)^2/2 (ln(4a/b) - 1/2)] (E(m) near m = 1)."""
+
     def build(x):
         M = ufl.as_matrix([[x["a"] ** 2, 0.0], [0.0, x["b"] ** 2]])
         return ufl.as_vector([perimeter_isotropic(M), perimeter_euler2(M), perimeter_exact(M)])
+
     L = PointwiseExpression(build, {"a": (), "b": ()})
     for a in (1.0, 2.5):
         L0, L2, _ = L(a=a, b=0.0)
-        assert L0 == pytest.approx(math.pi * math.sqrt(2) * a, rel=1e-14)
-        assert L2 == pytest.approx(15 / 16 * math.pi * math.sqrt(2) * a, rel=1e-14)
+        assert pytest.approx(math.pi * math.sqrt(2) * a, rel=1e-14) == L0
+        assert pytest.approx(15 / 16 * math.pi * math.sqrt(2) * a, rel=1e-14) == L2
         assert L0 / (4 * a) - 1 == pytest.approx(0.110720735, abs=1e-9)
         assert L2 / (4 * a) - 1 == pytest.approx(0.041300689, abs=1e-9)
         for r in (1e-3, 1e-4):
@@ -219,6 +248,7 @@ def test_euler_perimeters_at_b_to_zero():
 
 
 # --- cross-checks against the tensor equations -----------------------------------------------------
+
 
 @pytest.mark.parametrize("name", ["isotropic", "euler2", "exact"])
 def test_pressure_and_shear_stress_are_the_landscape_slopes(lands, name):
@@ -234,6 +264,7 @@ def test_pressure_and_shear_stress_are_the_landscape_slopes(lands, name):
         M = shape_tensor(x["A"] / math.pi, x["c"])
         s = elastic_stress(energy, M, {k: x[k] for k in names})
         return ufl.as_vector([0.5 * ufl.tr(s), 0.5 * (s[0, 0] - s[1, 1])])  # Theta = diag(1, -1)
+
     stress = PointwiseExpression(build, {k: () for k in ("A", "c", *names)})
     kw = {"K": 1.5, "A0": 0.8, "gamma0": -0.3, "kappa0": 0.09}
     for A, c in ((0.7, 0.0), (1.2, 0.9)):
@@ -256,12 +287,14 @@ def test_rearrangement_relaxation_ends_in_the_ground_state(g_sqrt_pi):
         m = TissueModel.from_values({"gamma0": 1.0, "kappa0": 1.0, "eta1": 1.0}, lambda n, v: x[n], energy="isotropic")
         rate = m.shape_rate(ufl.as_matrix([[0.0, 0.0], [0.0, 0.0]]), x["M"])
         return {"rate": rate, "c": shape_anisotropy(x["M"])[1]}
+
     ev = PointwiseExpression(build, {"M": (2, 2), "gamma0": (), "kappa0": (), "eta1": ()})
     gamma0, kappa0 = g_sqrt_pi / SQRT_PI, 0.6 / (2 * math.pi)
     M_init = PointwiseExpression(lambda x: shape_tensor(x["M0"], x["c"]), {"M0": (), "c": ()})(M0=1 / math.pi, c=0.05)
 
     def rhs(t, y):
         return ev(M=y.reshape(2, 2), gamma0=gamma0, kappa0=kappa0, eta1=1.0)["rate"].ravel()
+
     sol = scipy.integrate.solve_ivp(rhs, (0.0, 300.0), M_init.ravel(), method="LSODA", rtol=1e-10, atol=1e-13)
     M_end = sol.y[:, -1].reshape(2, 2)
     c_end = float(ev(M=M_end, gamma0=gamma0, kappa0=kappa0, eta1=1.0)["c"])

@@ -7,7 +7,13 @@ import math
 import numpy as np
 import pytest
 
-from epimech.vertex.coarse_graining import MacroscopicStress, aspect_ratio, cell_geometry, microscopic_stress, shape_tensor
+from epimech.vertex.coarse_graining import (
+    MacroscopicStress,
+    aspect_ratio,
+    cell_geometry,
+    microscopic_stress,
+    shape_tensor,
+)
 from epimech.vertex.tiling import PolygonTiling, TilingError
 from epimech.vertex.vertex_model import VertexParameters
 from epimech.vertex.voronoi import hexagonal_tiling, lloyd_voronoi
@@ -17,8 +23,9 @@ C_H = math.sqrt(2.0 * math.sqrt(3.0) / math.pi)  # perimeter of a hexagon / of a
 
 def regular_polygon(n: int, radius: float, phase: float = 0.0, centre=(0.0, 0.0)) -> np.ndarray:
     k = np.arange(n)
-    return np.column_stack([centre[0] + radius * np.cos(phase + 2 * np.pi * k / n),
-                            centre[1] + radius * np.sin(phase + 2 * np.pi * k / n)])
+    return np.column_stack(
+        [centre[0] + radius * np.cos(phase + 2 * np.pi * k / n), centre[1] + radius * np.sin(phase + 2 * np.pi * k / n)]
+    )
 
 
 def single_face(vertices: np.ndarray) -> PolygonTiling:
@@ -34,7 +41,9 @@ def hexagon_mu2(s: float) -> float:
     return 5.0 / 24.0 * s * s
 
 
-@pytest.mark.parametrize("s, phase, centre", [(1.0, 0.0, (0.0, 0.0)), (0.7, 0.3, (5.0, -2.0)), (2.5, 1.1, (-40.0, 70.0))])
+@pytest.mark.parametrize(
+    "s, phase, centre", [(1.0, 0.0, (0.0, 0.0)), (0.7, 0.3, (5.0, -2.0)), (2.5, 1.1, (-40.0, 70.0))]
+)
 def test_regular_hexagon_moments_are_exact(s, phase, centre):
     g = cell_geometry(single_face(regular_polygon(6, s, phase, centre)))
     assert g.area[0] == pytest.approx(1.5 * math.sqrt(3.0) * s * s, rel=1e-12)
@@ -93,12 +102,13 @@ def test_stresses_of_a_regular_hexagonal_tiling_by_hand():
     macro = MacroscopicStress()(M, p)
     trM, sdet = np.trace(M), math.sqrt(np.linalg.det(M))
     np.testing.assert_allclose(macro.pressure, p.K * (math.pi * sdet - p.A0) * np.eye(2), atol=1e-12)
-    expected_t = (C_H * p.gamma0 / math.sqrt(2.0 * trM) + 2.0 * math.pi * C_H ** 2 * p.kappa0) * M / sdet
+    expected_t = (C_H * p.gamma0 / math.sqrt(2.0 * trM) + 2.0 * math.pi * C_H**2 * p.kappa0) * M / sdet
     np.testing.assert_allclose(macro.tension, expected_t, atol=1e-12)
 
 
 def test_free_boundary_tiling_tension_counts_boundary_edges_once():
-    """Two unit squares sharing an edge: the inner edge has T = gamma0 + kappa0 (4 + 4), the outer ones gamma0 + 4 kappa0."""
+    """Two unit squares sharing an edge: the inner edge has T = gamma0 + kappa0 (4 + 4), the outer ones
+    gamma0 + 4 kappa0."""
     v = np.array([[0, 0], [1, 0], [2, 0], [2, 1], [1, 1], [0, 1]], dtype=float)
     t = PolygonTiling.from_faces(v, [[0, 1, 4, 5], [1, 2, 3, 4]])
     p = VertexParameters(K=1.0, A0=1.0, gamma0=0.5, kappa0=0.1)
@@ -111,21 +121,33 @@ def test_free_boundary_tiling_tension_counts_boundary_edges_once():
 SQUARE_PAIR = np.array([[0, 0], [1, 0], [2, 0], [2, 1], [1, 1], [0, 1]], dtype=float)
 
 
-@pytest.mark.parametrize("vertices, faces, message", [
-    # edge (2,2)-(1,-0.5) crosses edge (0,0)-(2,0); the signed area (0.5) is positive
-    (np.array([[0, 0], [2, 0], [2, 2], [1, -0.5], [5, 5], [6, 5], [6, 6]], dtype=float),
-     [[4, 5, 6], [0, 1, 2, 3]], "face 1 is self-intersecting"),
-    (SQUARE_PAIR, [[0, 1, 4, 5], [1, 4, 3, 2]], "face 1 is clockwise"),
-    (SQUARE_PAIR, [[5, 4, 1, 0], [1, 2, 3, 4]], "face 0 is clockwise"),
-    (SQUARE_PAIR, [[5, 4, 1, 0], [4, 3, 2, 1]], "every face is clockwise"),
-    (SQUARE_PAIR, [[0, 1, 4, 5], [1, 2, 3, 7]], "face 1: vertex index 7 out of range"),
-    (SQUARE_PAIR, [[0, 1, 4, 5], [1, 2]], "face 1 has 2 vertices"),
-    (SQUARE_PAIR, [[0, 1, 4, 1, 5]], "face 0 visits vertex 1 twice"),
-    (np.array([[0, 0], [1, 0], [1, 1], [0, 1], [0.5, 0.5]]), [[0, 1, 2, 3], [0, 1, 4]],
-     "faces 0 and 1 traverse their common edge 0-1 in the same direction"),
-    (np.array([[0, 0], [1, 0], [1, 1], [0, 1], [2, 0], [3, 0]], dtype=float), [[0, 1, 2, 3], [1, 4, 5]],
-     "face 1 has collapsed to zero area"),
-])
+@pytest.mark.parametrize(
+    "vertices, faces, message",
+    [
+        # edge (2,2)-(1,-0.5) crosses edge (0,0)-(2,0); the signed area (0.5) is positive
+        (
+            np.array([[0, 0], [2, 0], [2, 2], [1, -0.5], [5, 5], [6, 5], [6, 6]], dtype=float),
+            [[4, 5, 6], [0, 1, 2, 3]],
+            "face 1 is self-intersecting",
+        ),
+        (SQUARE_PAIR, [[0, 1, 4, 5], [1, 4, 3, 2]], "face 1 is clockwise"),
+        (SQUARE_PAIR, [[5, 4, 1, 0], [1, 2, 3, 4]], "face 0 is clockwise"),
+        (SQUARE_PAIR, [[5, 4, 1, 0], [4, 3, 2, 1]], "every face is clockwise"),
+        (SQUARE_PAIR, [[0, 1, 4, 5], [1, 2, 3, 7]], "face 1: vertex index 7 out of range"),
+        (SQUARE_PAIR, [[0, 1, 4, 5], [1, 2]], "face 1 has 2 vertices"),
+        (SQUARE_PAIR, [[0, 1, 4, 1, 5]], "face 0 visits vertex 1 twice"),
+        (
+            np.array([[0, 0], [1, 0], [1, 1], [0, 1], [0.5, 0.5]]),
+            [[0, 1, 2, 3], [0, 1, 4]],
+            "faces 0 and 1 traverse their common edge 0-1 in the same direction",
+        ),
+        (
+            np.array([[0, 0], [1, 0], [1, 1], [0, 1], [2, 0], [3, 0]], dtype=float),
+            [[0, 1, 2, 3], [1, 4, 5]],
+            "face 1 has collapsed to zero area",
+        ),
+    ],
+)
 def test_bad_polygons_are_named(vertices, faces, message):
     with pytest.raises(TilingError, match=message):
         PolygonTiling.from_faces(vertices, faces)

@@ -10,9 +10,9 @@ from scipy.optimize import brentq
 
 from epimech.vertex.coarse_graining import MacroscopicStress, compare_stress, microscopic_stress
 from epimech.vertex.relaxation import Enthalpy, TanglingError, load, relax
+from epimech.vertex.validation import gamma_grid
 from epimech.vertex.vertex_model import VertexEnergy, VertexParameters
 from epimech.vertex.voronoi import hexagonal_tiling, lloyd_voronoi
-from epimech.vertex.validation import gamma_grid
 
 PARAMS = VertexParameters(K=10.0, A0=1.0, gamma0=0.3, kappa0=0.4)
 
@@ -80,9 +80,11 @@ def test_enthalpy_gradient_matches_finite_differences(voronoi64):
 
 def hexagon_equilibrium_area(p: VertexParameters) -> float:
     """Regular hexagons at zero stress: K (A - A0) + T L / (4 A) = 0, L = sqrt(8 sqrt 3 A), T = gamma0 + 2 kappa0 L."""
+
     def total(A):
         L = math.sqrt(8.0 * math.sqrt(3.0) * A)
         return p.K * (A - p.A0) + (p.gamma0 + 2.0 * p.kappa0 * L) * L / (4.0 * A)
+
     return brentq(total, 0.2 * p.A0, p.A0)  # the larger root; the smaller one is the collapsed state
 
 
@@ -109,7 +111,9 @@ HEX_SIDE = math.sqrt(2.0 / (3.0 * math.sqrt(3.0)))  # regular hexagons of area 1
 
 
 @pytest.mark.parametrize("tiling, tol_p, tol_t", [("hexagonal", 0.008, 0.002), ("voronoi", 0.03, 0.005)])
-def test_macro_and_micro_agree_at_small_aspect_ratio_and_diverge_as_cells_elongate(voronoi64, macro, tiling, tol_p, tol_t):
+def test_macro_and_micro_agree_at_small_aspect_ratio_and_diverge_as_cells_elongate(
+    voronoi64, macro, tiling, tol_p, tol_t
+):
     """Load sigma_xx^ex = 0 -> 0.04 just above the rigidity threshold, where cells elongate most (Fig. 2b, S2).
 
     Stated tolerance (docs/vertex-model.md), in units of K A0, at aspect ratio < 1.05:
@@ -171,7 +175,6 @@ def test_demo_quick_run_writes_figure_and_data(tmp_path):
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size < 300_000
     records = json.loads((tmp_path / "fig2ab_vertex_stress.json").read_text())["records"]
     assert {r["sigma_xx"] for r in records} == {0.0, 0.04} and all(r["status"] == "ok" for r in records)
-
 
 
 def test_free_patch_relaxes_to_zero_mean_stress():

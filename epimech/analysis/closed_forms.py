@@ -37,7 +37,9 @@ def stretch_c(t: np.ndarray, p: Mapping[str, float], rate: float, ratio: float) 
     inv_eta1 = 0.0 if math.isinf(p["eta1"]) else 1.0 / p["eta1"]
 
     def rhs(lam: float):
-        return lambda _t, y: [2.0 * (1.0 - p["nu1"]) * lam - 2.0 * inv_eta1 * junction_strength(y[0], p) * math.sinh(y[0])]
+        return lambda _t, y: [
+            2.0 * (1.0 - p["nu1"]) * lam - 2.0 * inv_eta1 * junction_strength(y[0], p) * math.sinh(y[0])
+        ]
 
     out = np.empty_like(t)
     opts = dict(rtol=1e-12, atol=1e-13, method="DOP853", dense_output=True)
@@ -63,6 +65,7 @@ def rotation(alpha: float) -> np.ndarray:
 
 # --- active contraction-elongation (Eqs. 26-27; SI Sec. 3.1) ---------------------------------------
 
+
 def ce_steady(p: Mapping[str, float], phi: float = math.pi / 2) -> dict[str, float | np.ndarray]:
     """Steady state of a traction-free tissue with a uniform signal n = (cos phi, sin phi).
 
@@ -87,13 +90,21 @@ def ce_steady(p: Mapping[str, float], phi: float = math.pi / 2) -> dict[str, flo
 
     c_s = _root_nearest_zero(f)
     s = math.sinh(c_s)
-    g = (-p["zetaQ"] + (1.0 - nu1) * eta1 * p["betaQ"] + 2.0 * (p["zeta2"] - (1.0 - nu1) * eta1 * p["beta2"]) * M0 * s) \
-        * dmu / (2.0 * D)
+    g = (
+        (-p["zetaQ"] + (1.0 - nu1) * eta1 * p["betaQ"] + 2.0 * (p["zeta2"] - (1.0 - nu1) * eta1 * p["beta2"]) * M0 * s)
+        * dmu
+        / (2.0 * D)
+    )
     alpha = phi - math.pi / 2
     theta = (0.0 if c_s >= 0 else math.pi / 2) + alpha
     R = rotation(alpha)
-    return {"c_signed": c_s, "c": abs(c_s), "theta": _wrap_angle(theta), "dxvx": g,
-            "grad_v": R @ np.diag([g, -g]) @ R.T}
+    return {
+        "c_signed": c_s,
+        "c": abs(c_s),
+        "theta": _wrap_angle(theta),
+        "dxvx": g,
+        "grad_v": R @ np.diag([g, -g]) @ R.T,
+    }
 
 
 def _root_nearest_zero(f, c_max: float = 12.0, n: int = 2400) -> float:
@@ -122,6 +133,7 @@ def ce_flow_line_slopes(p: Mapping[str, float]) -> dict[str, float]:
 
 # --- shear flow (Eqs. 30-31; SI Sec. 3.2) -----------------------------------------------------------
 
+
 def shear_passive(c: float | np.ndarray, p: Mapping[str, float]) -> dict[str, np.ndarray]:
     """Steady plane Couette flow without activity (dmu = 0), parametrised by c in [0, c_inf).
 
@@ -136,10 +148,10 @@ def shear_passive(c: float | np.ndarray, p: Mapping[str, float]) -> dict[str, np
     c = np.asarray(c, dtype=float)
     nu1, eta1, eta = p["nu1"], p["eta1"], p["eta"]
     th = np.tanh(c)
-    root = np.sqrt((1.0 - nu1) ** 2 - th ** 2)
+    root = np.sqrt((1.0 - nu1) ** 2 - th**2)
     G = np.vectorize(lambda x: junction_strength(float(x), p))(c) * np.sinh(c)
     gdot = 2.0 * G / (eta1 * root)
-    eta_eff = eta + eta1 * root ** 2
+    eta_eff = eta + eta1 * root**2
     theta = 0.5 * np.arctan2(root, th)
     return {"c": c, "theta": theta, "gamma_dot": gdot, "eta_eff": eta_eff, "sigma_b": 0.5 * eta_eff * gdot}
 
@@ -152,8 +164,9 @@ def c_infinity(p: Mapping[str, float]) -> float:
 def shear_passive_at(sigma_b: float, p: Mapping[str, float]) -> dict[str, float]:
     """:func:`shear_passive` at a given boundary stress sigma_b > 0 (sigma_b(c) is increasing)."""
     cinf = c_infinity(p)
-    c = brentq(lambda x: float(shear_passive(x, p)["sigma_b"]) - sigma_b, 1e-14, cinf * (1 - 1e-15),
-               xtol=1e-15, rtol=1e-15)
+    c = brentq(
+        lambda x: float(shear_passive(x, p)["sigma_b"]) - sigma_b, 1e-14, cinf * (1 - 1e-15), xtol=1e-15, rtol=1e-15
+    )
     return {k: float(v) for k, v in shear_passive(c, p).items()}
 
 
@@ -178,28 +191,36 @@ def shear_equations(x: np.ndarray, p: Mapping[str, float], sigma_b: float, phi: 
     G = junction_strength(c, p)
     K = (G / eta1 - p["beta2"] * dmu * M0) * s
     bq, zq = p["betaQ"] * dmu, p["zetaQ"] * dmu
-    return np.array([
-        2 * K * math.sin(th2) - bq * math.sin(2 * phi) - (1 - nu1 - t * math.cos(th2)) * gd,
-        2 * K * math.cos(th2) - bq * math.cos(2 * phi) - t * math.sin(th2) * gd,
-        eta * gd / 2 + ((1 - nu1) * G - p["zeta2"] * dmu * M0) * s * math.sin(th2) - sigma_b - zq * math.sin(2 * phi) / 2,
-    ])
+    return np.array(
+        [
+            2 * K * math.sin(th2) - bq * math.sin(2 * phi) - (1 - nu1 - t * math.cos(th2)) * gd,
+            2 * K * math.cos(th2) - bq * math.cos(2 * phi) - t * math.sin(th2) * gd,
+            eta * gd / 2
+            + ((1 - nu1) * G - p["zeta2"] * dmu * M0) * s * math.sin(th2)
+            - sigma_b
+            - zq * math.sin(2 * phi) / 2,
+        ]
+    )
 
 
 def shear_rate_formula(c: float, theta: float, p: Mapping[str, float], sigma_b: float, phi: float) -> float:
     """The corrected SI Eq. (gammadot):
 
-        gamma_dot = 2 [sigma_b + dmu ((zetaQ - (1-nu1) eta1 betaQ) sin 2phi / 2
-                                      + (zeta2 - (1-nu1) eta1 beta2) M0 sinh c sin 2theta)]
-                    / [eta + (1-nu1) eta1 (1 - nu1 - tanh c cos 2theta)]
+    gamma_dot = 2 [sigma_b + dmu ((zetaQ - (1-nu1) eta1 betaQ) sin 2phi / 2
+                                  + (zeta2 - (1-nu1) eta1 beta2) M0 sinh c sin 2theta)]
+                / [eta + (1-nu1) eta1 (1 - nu1 - tanh c cos 2theta)]
     """
     nu1, eta1, eta, dmu, M0 = p["nu1"], p["eta1"], p["eta"], p["dmu"], p["M0"]
-    num = sigma_b + dmu * ((p["zetaQ"] - (1 - nu1) * eta1 * p["betaQ"]) * math.sin(2 * phi) / 2
-                           + (p["zeta2"] - (1 - nu1) * eta1 * p["beta2"]) * M0 * math.sinh(c) * math.sin(2 * theta))
+    num = sigma_b + dmu * (
+        (p["zetaQ"] - (1 - nu1) * eta1 * p["betaQ"]) * math.sin(2 * phi) / 2
+        + (p["zeta2"] - (1 - nu1) * eta1 * p["beta2"]) * M0 * math.sinh(c) * math.sin(2 * theta)
+    )
     return 2 * num / (eta + (1 - nu1) * eta1 * (1 - nu1 - math.tanh(c) * math.cos(2 * theta)))
 
 
-def shear_steady(p: Mapping[str, float], sigma_b: float, phi: float = math.pi / 2,
-                 guess: tuple[float, float, float] | None = None) -> dict[str, float]:
+def shear_steady(
+    p: Mapping[str, float], sigma_b: float, phi: float = math.pi / 2, guess: tuple[float, float, float] | None = None
+) -> dict[str, float]:
     """Solve :func:`shear_equations` (c >= 0, theta in (-pi/2, pi/2])."""
     guesses = [guess] if guess else []
     guesses += [(0.3, 0.4, 0.1), (0.3, -0.4, -0.1), (0.8, 0.2, 1.0), (0.8, -0.2, -1.0), (0.1, 0.7, 0.01)]

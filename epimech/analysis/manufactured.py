@@ -23,33 +23,41 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
 from epimech import _dolfinx  # noqa: F401
+from epimech.discretisation.problem import StepProblem
+from epimech.discretisation.sources import Sources
+from epimech.physics import kinematics
+from epimech.physics.model import TissueModel
+from epimech.physics.tensors import Expr, symmetric_from_components
+from epimech.run.step_control import make_control, take_step
+from epimech.scene.schema import SCHEMA, load_scene
+from geometry import build_domain
+
 import dolfinx
 import ufl
 from mpi4py import MPI
-
-from geometry import build_domain
-
-from epimech.physics import kinematics
-from epimech.physics.model import TissueModel
-from epimech.discretisation.problem import StepProblem
-from epimech.scene.schema import SCHEMA, load_scene
-from epimech.discretisation.sources import Sources
-from epimech.run.step_control import make_control, take_step
-from epimech.physics.tensors import Expr, symmetric_from_components
 
 M0 = 1.0 / math.pi
 
 #: Model of the MMS: every active coupling on, a non-trivial energy (2nd-order Euler perimeter).
 MODEL: dict[str, Any] = {
-    "energy": "euler2", "incompressible": True, "M0": M0,
-    "gamma0": 0.2 * math.sqrt(M0), "kappa0": 0.4 / (2 * math.pi),
-    "eta": 1.0, "nu1": 0.3, "eta1": 0.5,
-    "zeta2": 0.5, "beta2": 0.3, "zetaQ": 0.4, "betaQ": 0.2, "dmu": 1.0,
+    "energy": "euler2",
+    "incompressible": True,
+    "M0": M0,
+    "gamma0": 0.2 * math.sqrt(M0),
+    "kappa0": 0.4 / (2 * math.pi),
+    "eta": 1.0,
+    "nu1": 0.3,
+    "eta1": 0.5,
+    "zeta2": 0.5,
+    "beta2": 0.3,
+    "zetaQ": 0.4,
+    "betaQ": 0.2,
+    "dmu": 1.0,
 }
 SIGNAL_PHI = 0.4
 
@@ -82,7 +90,7 @@ class VortexSolution:
     omega: float = 1.0  # time scale: every time dependence is through omega t
 
     @classmethod
-    def tangential(cls, omega: float = 1.0) -> "VortexSolution":
+    def tangential(cls, omega: float = 1.0) -> VortexSolution:
         return cls(lam=0.0, k=(math.pi, math.pi), phase=(0.0, 0.0), omega=omega)
 
     def stream(self, x: Expr, t: Expr) -> Expr:
@@ -100,8 +108,11 @@ class VortexSolution:
 
     def shape(self, x: Expr, t: Expr) -> Expr:
         s = self.omega * t
-        return _shape_tensor(1.0 + 0.2 * ufl.sin(x[0] + 2.0 * x[1]) * ufl.cos(s),
-                             0.3 * ufl.cos(1.5 * x[0] - x[1] + s), 0.2 * ufl.sin(x[0] + x[1] + 0.5 * s))
+        return _shape_tensor(
+            1.0 + 0.2 * ufl.sin(x[0] + 2.0 * x[1]) * ufl.cos(s),
+            0.3 * ufl.cos(1.5 * x[0] - x[1] + s),
+            0.2 * ufl.sin(x[0] + x[1] + 0.5 * s),
+        )
 
 
 @dataclass(frozen=True)
@@ -174,16 +185,28 @@ def sources(model: TissueModel, exact: ExactSolution, traction_boundaries: tuple
     return Sources(force, shape, {name: traction for name in traction_boundaries})
 
 
-def dirichlet_entries(exact: ExactSolution, names: tuple[str, ...] = ("left", "right", "bottom")) -> list[dict[str, Any]]:
+def dirichlet_entries(
+    exact: ExactSolution, names: tuple[str, ...] = ("left", "right", "bottom")
+) -> list[dict[str, Any]]:
     """Velocity boundary entries whose data are the exact v at (x_e, t_e), component by component."""
     comps = [lambda x, t, j=j: exact.velocity(x, t)[j] for j in range(2)]
     return [{"name": n, "type": "velocity", "value": comps} for n in names]
 
 
-def scene_table(nx: int, dt: float, t_end: float, scheme: str = "midpoint", M_degree: int = 1,
-                frame: str = "lagrangian", linear: str = "mumps", adaptive: bool = False,
-                tolerance: float = 1e-4, petsc_options: Mapping[str, Any] | None = None,
-                reuse_jacobian: bool = True, v_degree: int = 2) -> dict[str, Any]:
+def scene_table(
+    nx: int,
+    dt: float,
+    t_end: float,
+    scheme: str = "midpoint",
+    M_degree: int = 1,
+    frame: str = "lagrangian",
+    linear: str = "mumps",
+    adaptive: bool = False,
+    tolerance: float = 1e-4,
+    petsc_options: Mapping[str, Any] | None = None,
+    reuse_jacobian: bool = True,
+    v_degree: int = 2,
+) -> dict[str, Any]:
     """The raw scene of one MMS case (model :data:`MODEL`, unit square, nx x nx 'right' triangles)."""
     return {
         "scene": {"name": "mms"},
@@ -191,8 +214,7 @@ def scene_table(nx: int, dt: float, t_end: float, scheme: str = "midpoint", M_de
         "model": dict(MODEL),
         "signal": {"phi": SIGNAL_PHI},
         "time": {"t_end": t_end, "dt": dt, "scheme": scheme, "adaptive": adaptive, "tolerance": tolerance},
-        "discretisation": {"frame": frame, "M_degree": M_degree, "v_degree": v_degree,
-                           "quadrature_degree": 6},
+        "discretisation": {"frame": frame, "M_degree": M_degree, "v_degree": v_degree, "quadrature_degree": 6},
         "solver": {"linear": linear, "petsc_options": dict(petsc_options or {}), "reuse_jacobian": reuse_jacobian},
         "output": {"interval": 0, "series": False},
     }
@@ -237,8 +259,9 @@ class ErrorForms:
         self.comm = mesh.comm
 
     def _eval(self, forms: Mapping[str, dolfinx.fem.Form]) -> dict[str, float]:
-        return {k: math.sqrt(abs(self.comm.allreduce(dolfinx.fem.assemble_scalar(f), op=MPI.SUM)))
-                for k, f in forms.items()}
+        return {
+            k: math.sqrt(abs(self.comm.allreduce(dolfinx.fem.assemble_scalar(f), op=MPI.SUM))) for k, f in forms.items()
+        }
 
     def of_solved_step(self) -> dict[str, float]:
         return self._eval(self.solved)
@@ -248,21 +271,37 @@ class ErrorForms:
         return self._eval(self.final)
 
 
-def run(nx: int, dt: float, t_end: float, scheme: str = "midpoint", M_degree: int = 1,
-        frame: str = "lagrangian", linear: str = "mumps", adaptive: bool = False, tolerance: float = 1e-4,
-        exact: ExactSolution | None = None, petsc_options: Mapping[str, Any] | None = None,
-        reuse_jacobian: bool = True, comm: MPI.Comm = MPI.COMM_WORLD, jit_options: dict | None = None,
-        v_degree: int = 2) -> Result:
+def run(
+    nx: int,
+    dt: float,
+    t_end: float,
+    scheme: str = "midpoint",
+    M_degree: int = 1,
+    frame: str = "lagrangian",
+    linear: str = "mumps",
+    adaptive: bool = False,
+    tolerance: float = 1e-4,
+    exact: ExactSolution | None = None,
+    petsc_options: Mapping[str, Any] | None = None,
+    reuse_jacobian: bool = True,
+    comm: MPI.Comm = MPI.COMM_WORLD,
+    jit_options: dict | None = None,
+    v_degree: int = 2,
+) -> Result:
     """Integrate one MMS case from the exact initial M to t_end; errors at the end."""
     start = time.perf_counter()
     if exact is None:  # on a fixed mesh, a flow with v.n = 0: no material enters
         exact = VortexSolution() if frame == "lagrangian" else VortexSolution.tangential()
-    scene = load_scene(raw=scene_table(nx, dt, t_end, scheme, M_degree, frame, linear, adaptive, tolerance,
-                                       petsc_options, reuse_jacobian, v_degree))
+    scene = load_scene(
+        raw=scene_table(
+            nx, dt, t_end, scheme, M_degree, frame, linear, adaptive, tolerance, petsc_options, reuse_jacobian, v_degree
+        )
+    )
     s = scene.data
     domain = build_domain(s["geometry"], comm)
-    pb = StepProblem(domain, s, dirichlet_entries(exact), {}, jit_options=jit_options,
-                     sources=lambda model: sources(model, exact))  # from the problem's own model
+    pb = StepProblem(
+        domain, s, dirichlet_entries(exact), {}, jit_options=jit_options, sources=lambda model: sources(model, exact)
+    )  # from the problem's own model
     err = ErrorForms(pb, exact)
     t0 = dolfinx.fem.Constant(domain.mesh, 0.0)  # (a Constant binds a uniform M to the mesh)
     pb.set_initial(M0, exact.shape(ufl.SpatialCoordinate(domain.mesh), t0))
@@ -284,7 +323,27 @@ def run(nx: int, dt: float, t_end: float, scheme: str = "midpoint", M_degree: in
         steps += 1
     wall = time.perf_counter() - w0
     errors = {**e_solved, **err.of_state(t)}
-    return Result(errors, pb.num_dofs, steps, its, lin, control.total_rejections, wall, setup,
-                  {"nx": nx, "dt": dt, "t_end": t_end, "scheme": scheme, "M_degree": M_degree, "v_degree": v_degree,
-                   "frame": frame, "linear": linear, "adaptive": adaptive, "tolerance": tolerance if adaptive else None,
-                   "ranks": comm.size, "jacobian_assemblies": pb.jacobian_policy.assembled})
+    return Result(
+        errors,
+        pb.num_dofs,
+        steps,
+        its,
+        lin,
+        control.total_rejections,
+        wall,
+        setup,
+        {
+            "nx": nx,
+            "dt": dt,
+            "t_end": t_end,
+            "scheme": scheme,
+            "M_degree": M_degree,
+            "v_degree": v_degree,
+            "frame": frame,
+            "linear": linear,
+            "adaptive": adaptive,
+            "tolerance": tolerance if adaptive else None,
+            "ranks": comm.size,
+            "jacobian_assemblies": pb.jacobian_policy.assembled,
+        },
+    )

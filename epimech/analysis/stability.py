@@ -36,12 +36,12 @@ import scipy.optimize
 import scipy.special
 
 from epimech import _dolfinx  # noqa: F401  (import order: dolfinx_solver first)
-import ufl
-
-from epimech.physics.energy import HEXAGON_FACTOR, EnergyDensity, cell_area, resolve_energy
 from epimech.errors import EpimechError
+from epimech.physics.energy import HEXAGON_FACTOR, EnergyDensity, cell_area, resolve_energy
 from epimech.physics.pointwise import PointwiseExpression
 from epimech.physics.tensors import shape_tensor
+
+import ufl
 
 
 class StabilityError(EpimechError, ValueError):
@@ -75,8 +75,9 @@ class EnergyLandscape:
     ~30 microseconds.
     """
 
-    def __init__(self, energy: str | EnergyDensity = "isotropic", hexagon_factor: bool = False,
-                 area_term: bool = True) -> None:
+    def __init__(
+        self, energy: str | EnergyDensity = "isotropic", hexagon_factor: bool = False, area_term: bool = True
+    ) -> None:
         self.name = energy if isinstance(energy, str) else getattr(energy, "__name__", "callable")
         self.hexagon_factor = bool(hexagon_factor)
         self.area_term = bool(area_term)
@@ -95,23 +96,33 @@ class EnergyLandscape:
         f_c = ufl.diff(f, c)
         return ufl.as_vector([f, F, f_A, ufl.diff(f_A, A), f_c, ufl.diff(f_c, c), ufl.diff(f_A, c)])
 
-    def evaluate(self, A: float, c: float = 0.0, *, K: float = 0.0, A0: float = 1.0,
-                 gamma0: float = 0.0, kappa0: float = 0.0) -> dict[str, float]:
+    def evaluate(
+        self, A: float, c: float = 0.0, *, K: float = 0.0, A0: float = 1.0, gamma0: float = 0.0, kappa0: float = 0.0
+    ) -> dict[str, float]:
         """All :data:`QUANTITIES` at one (A, c); K and A0 are ignored without the area term."""
         if not A > 0.0:
             raise StabilityError(f"cell area A = {A!r} must be > 0")
         values = {"K": K, "A0": A0, "gamma0": gamma0, "kappa0": kappa0}
         out = self._expr(A=float(A), c=float(c), **{k: float(values[k]) for k in self.coefficients})
-        return dict(zip(QUANTITIES, (float(v) for v in out)))
+        return dict(zip(QUANTITIES, (float(v) for v in out), strict=True))
 
     def along(self, A: Sequence[float] | float, c: Sequence[float] | float, **coeffs: float) -> dict[str, np.ndarray]:
         """:meth:`evaluate` along arrays of A and c (broadcast against each other)."""
         AA, cc = np.broadcast_arrays(np.asarray(A, dtype=float), np.asarray(c, dtype=float))
-        rows = [self.evaluate(a, x, **coeffs) for a, x in zip(AA.ravel(), cc.ravel())]
+        rows = [self.evaluate(a, x, **coeffs) for a, x in zip(AA.ravel(), cc.ravel(), strict=True)]
         return {q: np.array([r[q] for r in rows]).reshape(AA.shape) for q in QUANTITIES}
 
-    def contributions(self, quantity: str, A: float, c: float, *, K: float = 0.0, A0: float = 1.0,
-                      gamma0: float = 0.0, kappa0: float = 0.0) -> dict[str, float]:
+    def contributions(
+        self,
+        quantity: str,
+        A: float,
+        c: float,
+        *,
+        K: float = 0.0,
+        A0: float = 1.0,
+        gamma0: float = 0.0,
+        kappa0: float = 0.0,
+    ) -> dict[str, float]:
         """``quantity`` split into the area (K), line-tension (gamma0) and contractility (kappa0) terms.
 
         Each term is evaluated with the other coefficients set to zero (Eq. 5 is a sum of the three).
@@ -123,6 +134,7 @@ class EnergyLandscape:
 
 
 # --- numerical thresholds ------------------------------------------------------------------------
+
 
 def _gamma0_root(land: EnergyLandscape, quantity: str, A: float, c: float, coeffs: Mapping[str, float]) -> float:
     """The gamma0 at which ``quantity`` vanishes, the other coefficients fixed.
@@ -140,8 +152,10 @@ def _gamma0_root(land: EnergyLandscape, quantity: str, A: float, c: float, coeff
     root = -q0 / slope
     q_root = land.evaluate(A, c, gamma0=root, **kw)[quantity]
     if abs(q_root) > 1e-8 * (abs(q0) + abs(slope) * (1.0 + abs(root))):
-        raise StabilityError(f"energy {land.name!r}: {quantity} is not affine in gamma0 "
-                             "(Eq. 5 form expected); cannot locate the threshold")
+        raise StabilityError(
+            f"energy {land.name!r}: {quantity} is not affine in gamma0 "
+            "(Eq. 5 form expected); cannot locate the threshold"
+        )
     return root
 
 
@@ -160,12 +174,12 @@ def shape_threshold(land: EnergyLandscape, A: float, *, kappa0: float) -> float:
 def reduced(A: float, K: float, gamma0: float = 0.0, kappa0: float = 0.0) -> tuple[float, float]:
     """(gamma0_bar, kappa0_bar) = (gamma0 / (K A^{3/2}), kappa0 / (K A)) (Fig. 2e, with the cell area A)."""
     if not K > 0.0:
-        return (math.copysign(math.inf, gamma0) if gamma0 else 0.0,
-                math.inf if kappa0 else 0.0)
-    return gamma0 / (K * A ** 1.5), kappa0 / (K * A)
+        return (math.copysign(math.inf, gamma0) if gamma0 else 0.0, math.inf if kappa0 else 0.0)
+    return gamma0 / (K * A**1.5), kappa0 / (K * A)
 
 
 # --- closed forms (derived in docs/stability.md) -------------------------------------------------
+
 
 def perimeter_factor(c: np.ndarray | float, energy: str = "isotropic", hexagon_factor: bool = False) -> np.ndarray:
     """l(c) = L / sqrt(A) of an ellipse of anisotropy c (closed forms).
@@ -185,8 +199,9 @@ def perimeter_factor(c: np.ndarray | float, energy: str = "isotropic", hexagon_f
     raise StabilityError(f"no closed-form perimeter for energy {energy!r} (one of {CLOSED_FORM_ENERGIES})")
 
 
-def area_threshold_closed(c: np.ndarray | float = 0.0, energy: str = "isotropic",
-                          hexagon_factor: bool = False) -> np.ndarray:
+def area_threshold_closed(
+    c: np.ndarray | float = 0.0, energy: str = "isotropic", hexagon_factor: bool = False
+) -> np.ndarray:
     """Area stability: gamma0_bar < 8 / l(c) (isotropic: 4 / sqrt(pi cosh c))."""
     return 8.0 / perimeter_factor(c, energy, hexagon_factor)
 
@@ -196,14 +211,16 @@ def area_threshold_printed(c: np.ndarray | float = 0.0) -> np.ndarray:
     return 4.0 / (math.sqrt(math.pi) * np.cosh(np.asarray(c, dtype=float)))
 
 
-def shape_threshold_closed(kappa0_bar: np.ndarray | float, energy: str = "isotropic",
-                           hexagon_factor: bool = False) -> np.ndarray:
+def shape_threshold_closed(
+    kappa0_bar: np.ndarray | float, energy: str = "isotropic", hexagon_factor: bool = False
+) -> np.ndarray:
     """Shape stability: gamma0_bar > -2 l(0) kappa0_bar = -4 sqrt(pi) kappa0_bar (times c_h with the factor)."""
     return -2.0 * perimeter_factor(0.0, energy, hexagon_factor) * np.asarray(kappa0_bar, dtype=float)
 
 
-def elongation_closed(gamma0_bar: float, kappa0_bar: float, energy: str = "isotropic",
-                      hexagon_factor: bool = False) -> float:
+def elongation_closed(
+    gamma0_bar: float, kappa0_bar: float, energy: str = "isotropic", hexagon_factor: bool = False
+) -> float:
     """Ground-state anisotropy c* >= 0 at fixed A: 0, or the root of l(c*) = -gamma0_bar / (2 kappa0_bar).
 
     isotropic: cosh c* = (gamma0_bar / (4 sqrt(pi) kappa0_bar))^2. inf when kappa0 = 0 < -gamma0.
@@ -219,12 +236,12 @@ def elongation_closed(gamma0_bar: float, kappa0_bar: float, energy: str = "isotr
     hi = 1.0
     while float(perimeter_factor(hi, energy, hexagon_factor)) < target:
         hi *= 2.0
-    return scipy.optimize.brentq(lambda x: float(perimeter_factor(x, energy, hexagon_factor)) - target,
-                                 0.0, hi, xtol=1e-14)
+    return scipy.optimize.brentq(
+        lambda x: float(perimeter_factor(x, energy, hexagon_factor)) - target, 0.0, hi, xtol=1e-14
+    )
 
 
-def regime_closed(gamma0_bar: float, kappa0_bar: float, energy: str = "isotropic",
-                  hexagon_factor: bool = False) -> str:
+def regime_closed(gamma0_bar: float, kappa0_bar: float, energy: str = "isotropic", hexagon_factor: bool = False) -> str:
     """Ground-state regime from the closed forms (area stability evaluated at the ground state c*)."""
     c_star = elongation_closed(gamma0_bar, kappa0_bar, energy, hexagon_factor)
     c_area = 0.0 if math.isinf(c_star) else c_star
@@ -234,6 +251,7 @@ def regime_closed(gamma0_bar: float, kappa0_bar: float, energy: str = "isotropic
 
 
 # --- ground state from the energy itself ---------------------------------------------------------
+
 
 @dataclass(frozen=True)
 class GroundState:
@@ -246,8 +264,17 @@ class GroundState:
     f_cc0: float  # d^2 f / dc^2 at (A, 0)
 
 
-def ground_state(land: EnergyLandscape, A: float, *, K: float = 0.0, A0: float = 1.0, gamma0: float = 0.0,
-                 kappa0: float = 0.0, c_max: float = C_MAX, n_scan: int = 49) -> GroundState:
+def ground_state(
+    land: EnergyLandscape,
+    A: float,
+    *,
+    K: float = 0.0,
+    A0: float = 1.0,
+    gamma0: float = 0.0,
+    kappa0: float = 0.0,
+    c_max: float = C_MAX,
+    n_scan: int = 49,
+) -> GroundState:
     """Minimise F(A, c) over c in [0, c_max] (scan, then bounded Brent), then test the area at c*."""
     kw = {"K": K, "A0": A0, "gamma0": gamma0, "kappa0": kappa0}
     cs = np.linspace(0.0, c_max, n_scan)
@@ -262,8 +289,14 @@ def ground_state(land: EnergyLandscape, A: float, *, K: float = 0.0, A0: float =
         if lo > 0.0 and slope(lo) < 0.0 < slope(hi):
             c_star = scipy.optimize.brentq(slope, lo, hi, xtol=1e-14)
         else:  # minimum at or next to c = 0: F is even and flat there, use the bounded minimiser
-            c_star = float(scipy.optimize.minimize_scalar(lambda x: land.evaluate(A, x, **kw)["F"], bounds=(lo, hi),
-                                                          method="bounded", options={"xatol": 1e-10}).x)
+            c_star = float(
+                scipy.optimize.minimize_scalar(
+                    lambda x: land.evaluate(A, x, **kw)["F"],
+                    bounds=(lo, hi),
+                    method="bounded",
+                    options={"xatol": 1e-10},
+                ).x
+            )
         F_star = land.evaluate(A, c_star, **kw)["F"]
         if F_star > Fs[i]:
             c_star, F_star = float(cs[i]), float(Fs[i])
@@ -280,8 +313,9 @@ def ground_state(land: EnergyLandscape, A: float, *, K: float = 0.0, A0: float =
     return GroundState(regime, c_star, F_star, f_AA, at0["f_cc"])
 
 
-def phase_diagram(gamma0_bar: Sequence[float], kappa0_bar: Sequence[float], land: EnergyLandscape | None = None,
-                  n_scan: int = 49) -> np.ndarray:
+def phase_diagram(
+    gamma0_bar: Sequence[float], kappa0_bar: Sequence[float], land: EnergyLandscape | None = None, n_scan: int = 49
+) -> np.ndarray:
     """Regime codes (index into :data:`REGIMES`) on the grid [kappa0_bar, gamma0_bar] (numerical).
 
     Evaluated at K = A = A0 = 1, so gamma0 = gamma0_bar and kappa0 = kappa0_bar: the regimes depend on
@@ -302,6 +336,7 @@ def phase_diagram(gamma0_bar: Sequence[float], kappa0_bar: Sequence[float], land
 
 
 # --- stability of a scene's parameters -----------------------------------------------------------
+
 
 @dataclass(frozen=True)
 class Margin:
@@ -357,13 +392,36 @@ class StabilityReport:
     warnings: list[str] = field(default_factory=list)
 
     def as_dict(self) -> dict[str, Any]:
-        d = {k: getattr(self, k) for k in ("energy", "incompressible", "A", "K", "A0", "gamma0", "kappa0",
-                                           "gamma0_bar", "kappa0_bar", "regime", "c_star", "near_tol", "warnings")}
+        d = {
+            k: getattr(self, k)
+            for k in (
+                "energy",
+                "incompressible",
+                "A",
+                "K",
+                "A0",
+                "gamma0",
+                "kappa0",
+                "gamma0_bar",
+                "kappa0_bar",
+                "regime",
+                "c_star",
+                "near_tol",
+                "warnings",
+            )
+        }
         for m in (self.area, self.shape):
-            d[m.name] = {"condition": m.condition, "applicable": m.applicable,
-                         "stable": m.stable if m.applicable else None, "near": m.near(self.near_tol), "gamma0_crit": m.gamma0_crit,
-                         "gamma0_crit_closed": m.gamma0_crit_closed, "curvature": m.curvature,
-                         "relative_margin": m.relative, "note": m.note}
+            d[m.name] = {
+                "condition": m.condition,
+                "applicable": m.applicable,
+                "stable": m.stable if m.applicable else None,
+                "near": m.near(self.near_tol),
+                "gamma0_crit": m.gamma0_crit,
+                "gamma0_crit_closed": m.gamma0_crit_closed,
+                "curvature": m.curvature,
+                "relative_margin": m.relative,
+                "note": m.note,
+            }
         return d
 
 
@@ -393,30 +451,49 @@ def analyse(model: Mapping[str, Any], near: float = NEAR_DEFAULT) -> StabilityRe
         raise StabilityError(str(e)) from None
     closed = isinstance(energy, str) and energy in CLOSED_FORM_ENERGIES
     coeffs = {"K": K if area_term else 0.0, "A0": A0, "gamma0": g, "kappa0": k}
-    gs = ground_state(land, A, **coeffs)
+    gs = ground_state(land, A, K=coeffs["K"], A0=A0, gamma0=g, kappa0=k)
     at0 = land.evaluate(A, 0.0, **coeffs)
 
-    scale = K * A ** 1.5 if K > 0.0 else math.nan
+    scale = K * A**1.5 if K > 0.0 else math.nan
     if area_term:
         g_area = area_threshold(land, A, 0.0, K=K, kappa0=k)
-        area = Margin("area", "d2f/dA2 > 0 at c = 0", True, g_area,
-                      float(area_threshold_closed(0.0, energy, hexagon)) * scale if closed and K > 0.0 else None,
-                      at0["f_AA"], _relative(at0["f_AA"], land.contributions("f_AA", A, 0.0, **coeffs)))
+        area = Margin(
+            "area",
+            "d2f/dA2 > 0 at c = 0",
+            True,
+            g_area,
+            float(area_threshold_closed(0.0, energy, hexagon)) * scale if closed and K > 0.0 else None,
+            at0["f_AA"],
+            _relative(at0["f_AA"], land.contributions("f_AA", A, 0.0, **coeffs)),
+        )
     else:
-        area = Margin("area", "d2f/dA2 > 0 at c = 0", False,
-                      note="not applicable: incompressible model (K inert, the area is held by the pressure p)")
+        area = Margin(
+            "area",
+            "d2f/dA2 > 0 at c = 0",
+            False,
+            note="not applicable: incompressible model (K inert, the area is held by the pressure p)",
+        )
     g_shape = shape_threshold(land, A, kappa0=k)
     shape_closed = None
     if closed:
         shape_closed = float(shape_threshold_closed(1.0, energy, hexagon)) * k * math.sqrt(A)
-    shape = Margin("shape", "d2f/dc2 > 0 at c = 0", True, g_shape, shape_closed,
-                   at0["f_cc"], _relative(at0["f_cc"], land.contributions("f_cc", A, 0.0, **coeffs)))
+    shape = Margin(
+        "shape",
+        "d2f/dc2 > 0 at c = 0",
+        True,
+        g_shape,
+        shape_closed,
+        at0["f_cc"],
+        _relative(at0["f_cc"], land.contributions("f_cc", A, 0.0, **coeffs)),
+    )
     gb, kb = reduced(A, K, g, k)
     rep = StabilityReport(land.name, incompressible, A, K, A0, g, k, gb, kb, gs.regime, gs.c_star, area, shape, near)
     for m in (area, shape):
         if m.near(near):
-            rep.warnings.append(f"near the {m.name} threshold: relative margin {m.relative:+.3f} "
-                                f"(|margin| < {near:g}); gamma0 = {g:.6g}, threshold gamma0 = {m.gamma0_crit:.6g}")
+            rep.warnings.append(
+                f"near the {m.name} threshold: relative margin {m.relative:+.3f} "
+                f"(|margin| < {near:g}); gamma0 = {g:.6g}, threshold gamma0 = {m.gamma0_crit:.6g}"
+            )
     if math.isinf(gs.c_star):
         rep.warnings.append(f"no elongated minimum up to c = {C_MAX:g}: F(c) keeps decreasing (kappa0 = {k:g})")
     return rep

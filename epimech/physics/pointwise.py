@@ -13,12 +13,12 @@ from collections.abc import Callable, Mapping
 import numpy as np
 
 from epimech import _dolfinx  # noqa: F401  (import order: dolfinx_solver first)
+from epimech.discretisation import jit
+from epimech.physics.tensors import Expr
+
 import dolfinx
 import ufl
 from mpi4py import MPI
-
-from epimech.discretisation import jit
-from epimech.physics.tensors import Expr
 
 Build = Callable[[Mapping[str, Expr]], "Expr | Mapping[str, Expr]"]
 
@@ -31,16 +31,16 @@ class PointwiseExpression:
     input returns a numpy array (or a dict of arrays) of the expression's shape.
     """
 
-    def __init__(self, build: Build, inputs: Mapping[str, tuple[int, ...]],
-                 jit_options: dict | None = None) -> None:
+    def __init__(self, build: Build, inputs: Mapping[str, tuple[int, ...]], jit_options: dict | None = None) -> None:
         self.mesh = dolfinx.mesh.create_rectangle(MPI.COMM_SELF, [[0.0, 0.0], [1.0, 1.0]], [1, 1])
         self.constants = {name: dolfinx.fem.Constant(self.mesh, np.zeros(shape)) for name, shape in inputs.items()}
         out = build(self.constants)
         self._single = not isinstance(out, Mapping)
         exprs = {"_": out} if self._single else dict(out)
         X = np.array([[1.0 / 3.0, 1.0 / 3.0]])
-        self._compiled = {k: jit.expression(e, X, comm=MPI.COMM_SELF, jit_options=jit_options)
-                          for k, e in exprs.items()}
+        self._compiled = {
+            k: jit.expression(e, X, comm=MPI.COMM_SELF, jit_options=jit_options) for k, e in exprs.items()
+        }
         self._shapes = {k: ufl.as_ufl(e).ufl_shape for k, e in exprs.items()}
         self._cells = np.array([0], dtype=np.int32)
 

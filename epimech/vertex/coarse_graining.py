@@ -79,8 +79,9 @@ class StressSplit:
         return float(-0.5 * np.trace(self.pressure))
 
 
-def microscopic_stress(tiling: PolygonTiling, params: VertexParameters,
-                       geometry: CellGeometry | None = None) -> StressSplit:
+def microscopic_stress(
+    tiling: PolygonTiling, params: VertexParameters, geometry: CellGeometry | None = None
+) -> StressSplit:
     """Batchelor stress of the vertex model (SI Eq. S10), split into -P^ce I and sigma^T."""
     g = cell_geometry(tiling) if geometry is None else geometry
     t = tiling.topology
@@ -88,9 +89,11 @@ def microscopic_stress(tiling: PolygonTiling, params: VertexParameters,
     pressure = -params.K * (g.area - params.A0)  # P_i
     corners = t.edge_corners
     faces = np.where(corners >= 0, t.face[np.maximum(corners, 0)], -1)
-    tension = params.gamma0 + params.kappa0 * np.sum(np.where(faces >= 0, g.perimeter[np.maximum(faces, 0)], 0.0), axis=1)
-    l = edge_vectors(tiling.corner_positions(), t)[corners[:, 0]]
-    sigma_t = np.einsum("e,ei,ej->ij", tension / np.linalg.norm(l, axis=1), l, l) / total_area
+    tension = params.gamma0 + params.kappa0 * np.sum(
+        np.where(faces >= 0, g.perimeter[np.maximum(faces, 0)], 0.0), axis=1
+    )
+    edges = edge_vectors(tiling.corner_positions(), t)[corners[:, 0]]
+    sigma_t = np.einsum("e,ei,ej->ij", tension / np.linalg.norm(edges, axis=1), edges, edges) / total_area
     return StressSplit(-np.sum(pressure * g.area) / total_area * np.eye(2), sigma_t)
 
 
@@ -106,9 +109,12 @@ class MacroscopicStress:
     def __init__(self, energy: str | EnergyDensity = "euler2", hexagon_factor: bool = True) -> None:
         F = resolve_energy(energy, hexagon_factor=hexagon_factor)
         self._eval = PointwiseExpression(
-            lambda k: {"pressure": elastic_stress(F, k["M"], {"K": k["K"], "A0": k["A0"]}),
-                       "tension": elastic_stress(F, k["M"], {"gamma0": k["gamma0"], "kappa0": k["kappa0"]})},
-            {"M": (2, 2), "K": (), "A0": (), "gamma0": (), "kappa0": ()})
+            lambda k: {
+                "pressure": elastic_stress(F, k["M"], {"K": k["K"], "A0": k["A0"]}),
+                "tension": elastic_stress(F, k["M"], {"gamma0": k["gamma0"], "kappa0": k["kappa0"]}),
+            },
+            {"M": (2, 2), "K": (), "A0": (), "gamma0": (), "kappa0": ()},
+        )
 
     def __call__(self, M: np.ndarray, params: VertexParameters) -> StressSplit:
         M = np.asarray(M, dtype=float)
@@ -129,11 +135,17 @@ class StressComparison:
     mean_cell_aspect_ratio: float
 
 
-def compare_stress(tiling: PolygonTiling, params: VertexParameters,
-                   macroscopic: Callable[[np.ndarray, VertexParameters], StressSplit]) -> StressComparison:
+def compare_stress(
+    tiling: PolygonTiling, params: VertexParameters, macroscopic: Callable[[np.ndarray, VertexParameters], StressSplit]
+) -> StressComparison:
     """Coarse-grain ``tiling`` and evaluate both stress expressions."""
     g = cell_geometry(tiling)
     M = shape_tensor(g)
     cells = np.linalg.eigvalsh(g.second_moment)
-    return StressComparison(M, microscopic_stress(tiling, params, g), macroscopic(M, params), aspect_ratio(M),
-                            float(np.mean(np.sqrt(cells[:, 1] / cells[:, 0]))))
+    return StressComparison(
+        M,
+        microscopic_stress(tiling, params, g),
+        macroscopic(M, params),
+        aspect_ratio(M),
+        float(np.mean(np.sqrt(cells[:, 1] / cells[:, 0]))),
+    )

@@ -28,6 +28,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from scipy.optimize import minimize
@@ -36,11 +37,19 @@ from epimech.vertex.tiling import PolygonTiling, TilingError, check_polygons, co
 from epimech.vertex.vertex_model import VertexEnergy, VertexParameters
 
 
-class TanglingError(RuntimeError):
+class _LoadingFailure(RuntimeError):
+    """A failed relaxation; under :func:`load`, ``completed`` holds the equilibria reached before it."""
+
+    def __init__(self, *args: object) -> None:
+        super().__init__(*args)
+        self.completed: list[Equilibrium] = []
+
+
+class TanglingError(_LoadingFailure):
     """The tiling folded during relaxation (a face inverted or self-intersecting)."""
 
 
-class RelaxationError(RuntimeError):
+class RelaxationError(_LoadingFailure):
     """The energy minimisation did not reach mechanical equilibrium."""
 
 
@@ -71,8 +80,8 @@ class Enthalpy:
     def __init__(self, energy: VertexEnergy, tiling: PolygonTiling, load: np.ndarray | None = None) -> None:
         self.energy = energy
         self.topology = tiling.topology
-        self.box_ref = tiling.box
         self.periodic = tiling.box is not None
+        self.box_ref = np.eye(2) if tiling.box is None else tiling.box  # (unused without a box)
         n = tiling.n_faces
         self.length = math.sqrt(abs(tiling.total_area()) / n)
         self.box_scale = math.sqrt(n)
@@ -117,21 +126,35 @@ class Enthalpy:
 
 
 def _minimise(objective: Enthalpy, z0: np.ndarray, gtol: float, floor: float, max_iter: int) -> tuple[np.ndarray, int]:
-    res = minimize(objective, z0, jac=True, method="L-BFGS-B",
-                   options={"maxiter": max_iter, "maxfun": 2 * max_iter, "gtol": gtol, "ftol": 1e-16, "maxcor": 30})
+    res = minimize(
+        objective,
+        z0,
+        jac=True,
+        method="L-BFGS-B",
+        options={"maxiter": max_iter, "maxfun": 2 * max_iter, "gtol": gtol, "ftol": 1e-16, "maxcor": 30},
+    )
     g = np.max(np.abs(res.jac))
     # the line search stops ("ABNORMAL") once the energy decrease of a step falls below the
     # round-off of E (~1e-16 |E|, |E| ~ N), i.e. near |grad| ~ 1e-7..1e-6: accept that stop
     # when the gradient is below ``floor``; the stress criterion of relax() decides the rest
     if not np.all(np.isfinite(res.x)) or (not res.success and g > max(floor, gtol)):
-        raise RelaxationError(f"L-BFGS did not converge: {res.message} (max gradient {g:.3g}, gtol {gtol:.3g}, "
-                              f"{res.nit} iterations)")
+        raise RelaxationError(
+            f"L-BFGS did not converge: {res.message} (max gradient {g:.3g}, gtol {gtol:.3g}, {res.nit} iterations)"
+        )
     return res.x, int(res.nit)
 
 
-def relax(tiling: PolygonTiling, params: VertexParameters, sigma_ex: np.ndarray | None = None, *,
-          gtol: float = 1e-8, floor: float = 1e-5, stress_tol: float = 1e-6, max_rounds: int = 20,
-          max_iter: int = 50000) -> Equilibrium:
+def relax(
+    tiling: PolygonTiling,
+    params: VertexParameters,
+    sigma_ex: np.ndarray | None = None,
+    *,
+    gtol: float = 1e-8,
+    floor: float = 1e-5,
+    stress_tol: float = 1e-6,
+    max_rounds: int = 20,
+    max_iter: int = 50000,
+) -> Equilibrium:
     """Mechanical equilibrium of ``tiling`` under the applied stress ``sigma_ex`` (2x2, default 0).
 
     Converged when the applied stress is reached within ``stress_tol`` and L-BFGS stopped with
@@ -166,24 +189,26 @@ def relax(tiling: PolygonTiling, params: VertexParameters, sigma_ex: np.ndarray 
             break
     _, gv, _ = energy.energy_and_gradient(x, box)
     if not done:
-        raise RelaxationError(f"applied stress not reached after {rounds} rounds: "
-                              f"|sigma - sigma_ex| = {np.max(np.abs(stress - sig)):.3g}")
+        raise RelaxationError(
+            f"applied stress not reached after {rounds} rounds: |sigma - sigma_ex| = {np.max(np.abs(stress - sig)):.3g}"
+        )
     return Equilibrium(current, params, sig, stress, float(np.max(np.linalg.norm(gv, axis=1))), iterations, rounds)
 
 
-def load(tiling: PolygonTiling, params: VertexParameters, stresses: Sequence[np.ndarray],
-         **options: float) -> list[Equilibrium]:
+def load(
+    tiling: PolygonTiling, params: VertexParameters, stresses: Sequence[np.ndarray], **options: Any
+) -> list[Equilibrium]:
     """Quasi-static loading: the equilibria under each applied stress in turn, each from the last.
 
-    On a :class:`TanglingError` or :class:`RelaxationError` the exception carries the equilibria
-    reached before it as ``completed``.
+    ``options`` are the keyword options of :func:`relax`. On a :class:`TanglingError` or
+    :class:`RelaxationError` the exception carries the equilibria reached before it as ``completed``.
     """
     out: list[Equilibrium] = []
     current = tiling
     for sig in stresses:
         try:
             eq = relax(current, params, sig, **options)
-        except (TanglingError, RelaxationError) as e:
+        except _LoadingFailure as e:
             e.completed = out
             raise
         out.append(eq)

@@ -19,12 +19,17 @@ from dataclasses import dataclass
 
 import numpy as np
 
+FaceIndices = Sequence[int] | np.ndarray
+"""The vertex indices of one face, in order."""
+FaceShifts = Sequence[Sequence[int]] | np.ndarray
+"""The integer image shift (2,) of each corner of one face."""
+
 
 class TilingError(ValueError):
     """A tiling that is not a valid set of simple counter-clockwise polygons; the message names the face."""
 
 
-def _faces_list(faces: Sequence[Sequence[int]]) -> list[np.ndarray]:
+def _faces_list(faces: Sequence[FaceIndices]) -> list[np.ndarray]:
     out = []
     for f, face in enumerate(faces):
         arr = np.asarray(face)
@@ -102,8 +107,9 @@ class Topology:
         return np.concatenate(pairs) if pairs else np.zeros((0, 2), dtype=np.int64)
 
     @classmethod
-    def from_faces(cls, faces: Sequence[Sequence[int]], n_vertices: int,
-                   shifts: Sequence[Sequence[Sequence[int]]] | None = None) -> Topology:
+    def from_faces(
+        cls, faces: Sequence[FaceIndices], n_vertices: int, shifts: Sequence[FaceShifts] | None = None
+    ) -> Topology:
         """Build and check the corner and edge arrays of ``faces`` (lists of vertex indices).
 
         ``shifts[f][k]`` is the integer image of the k-th corner of face f (periodic tilings).
@@ -126,7 +132,7 @@ class Topology:
             if len(shifts) != len(flist):
                 raise TilingError(f"{len(shifts)} shift lists for {len(flist)} faces")
             rows = []
-            for f, (fs, fv) in enumerate(zip(shifts, flist)):
+            for f, (fs, fv) in enumerate(zip(shifts, flist, strict=True)):
                 a = np.asarray(fs)
                 if a.shape != (len(fv), 2) or not np.issubdtype(a.dtype, np.integer):
                     raise TilingError(f"face {f}: shifts must be {len(fv)} integer pairs, got shape {a.shape}")
@@ -143,8 +149,9 @@ class Topology:
         return cls(n_vertices, face, vertex, shift, nxt, prv, start)
 
 
-def _edges(face: np.ndarray, vertex: np.ndarray, shift: np.ndarray, nxt: np.ndarray
-           ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _edges(
+    face: np.ndarray, vertex: np.ndarray, shift: np.ndarray, nxt: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Identify the corner edges s -> next[s] that are the same tiling edge.
 
     An edge is (u, v, n_v - n_u); its other face traverses it as (v, u, n_u - n_v). The key is
@@ -174,8 +181,10 @@ def _edges(face: np.ndarray, vertex: np.ndarray, shift: np.ndarray, nxt: np.ndar
     if np.any(same_dir):
         e = np.nonzero(same_dir)[0][0]
         a, b = face[corners[e, 0]], face[corners[e, 1]]
-        raise TilingError(f"faces {a} and {b} traverse their common edge {u[corners[e, 0]]}-{v[corners[e, 0]]} "
-                          "in the same direction: their orientations disagree; give every face counter-clockwise")
+        raise TilingError(
+            f"faces {a} and {b} traverse their common edge {u[corners[e, 0]]}-{v[corners[e, 0]]} "
+            "in the same direction: their orientations disagree; give every face counter-clockwise"
+        )
     return edge, corners, count[edge]
 
 
@@ -236,6 +245,11 @@ def face_moments(p: np.ndarray, topo: Topology) -> tuple[np.ndarray, np.ndarray,
     return area, origin + np.column_stack([cx, cy]), mu
 
 
+def _orientation(o: np.ndarray, s: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """Row-wise z component of (s - o) x (t - o): its sign says on which side of o->s the point t lies."""
+    return (s[:, 0] - o[:, 0]) * (t[:, 1] - o[:, 1]) - (s[:, 1] - o[:, 1]) * (t[:, 0] - o[:, 0])
+
+
 def check_polygons(p: np.ndarray, topo: Topology) -> None:
     """Raise :class:`TilingError` naming the first face that is clockwise, degenerate or self-intersecting."""
     area = face_areas(p, topo)
@@ -250,18 +264,22 @@ def check_polygons(p: np.ndarray, topo: Topology) -> None:
             what = "has collapsed to zero area"
         else:
             what = "is clockwise while others are counter-clockwise"
-        raise TilingError(f"face {f} {what} (signed area {area[f]:.6g}); "
-                          f"{len(neg)} face(s) affected: {neg[:10].tolist()}")
+        raise TilingError(
+            f"face {f} {what} (signed area {area[f]:.6g}); {len(neg)} face(s) affected: {neg[:10].tolist()}"
+        )
     pairs = topo.crossing_pairs
     if len(pairs):
         a, b = p[pairs[:, 0]], p[topo.next[pairs[:, 0]]]
         c, d = p[pairs[:, 1]], p[topo.next[pairs[:, 1]]]
-        cross = lambda o, s, t: (s[:, 0] - o[:, 0]) * (t[:, 1] - o[:, 1]) - (s[:, 1] - o[:, 1]) * (t[:, 0] - o[:, 0])
-        hit = (cross(a, b, c) * cross(a, b, d) < 0.0) & (cross(c, d, a) * cross(c, d, b) < 0.0)
+        hit = (_orientation(a, b, c) * _orientation(a, b, d) < 0.0) & (
+            _orientation(c, d, a) * _orientation(c, d, b) < 0.0
+        )
         if np.any(hit):
             bad = np.unique(topo.face[pairs[hit, 0]])
-            raise TilingError(f"face {bad[0]} is self-intersecting (its edges cross); "
-                              f"{len(bad)} face(s) affected: {bad[:10].tolist()}")
+            raise TilingError(
+                f"face {bad[0]} is self-intersecting (its edges cross); "
+                f"{len(bad)} face(s) affected: {bad[:10].tolist()}"
+            )
 
 
 @dataclass(frozen=True, eq=False)
@@ -273,8 +291,13 @@ class PolygonTiling:
     box: np.ndarray | None = None
 
     @classmethod
-    def from_faces(cls, vertices: np.ndarray, faces: Sequence[Sequence[int]], box: np.ndarray | None = None,
-                   shifts: Sequence[Sequence[Sequence[int]]] | None = None) -> PolygonTiling:
+    def from_faces(
+        cls,
+        vertices: np.ndarray,
+        faces: Sequence[FaceIndices],
+        box: np.ndarray | None = None,
+        shifts: Sequence[FaceShifts] | None = None,
+    ) -> PolygonTiling:
         """A checked tiling; ``faces`` are lists of vertex indices, counter-clockwise.
 
         ``box`` (2x2, columns the lattice vectors) and ``shifts`` (per face, per corner, an
@@ -299,8 +322,9 @@ class PolygonTiling:
 
     def moved(self, vertices: np.ndarray, box: np.ndarray | None = None) -> PolygonTiling:
         """The same topology at new vertex positions (and box); not checked."""
-        return PolygonTiling(np.asarray(vertices, dtype=float), self.topology,
-                             self.box if box is None else np.asarray(box, dtype=float))
+        return PolygonTiling(
+            np.asarray(vertices, dtype=float), self.topology, self.box if box is None else np.asarray(box, dtype=float)
+        )
 
     @property
     def n_faces(self) -> int:

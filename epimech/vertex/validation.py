@@ -18,6 +18,7 @@ import math
 import time
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, replace
+from itertools import pairwise
 from pathlib import Path
 from typing import Any
 
@@ -95,8 +96,12 @@ def loading_path(sigmas: Sequence[float], step: float) -> tuple[list[float], lis
 
 
 def _split(prefix: str, s: Any) -> dict[str, float]:
-    return {f"P_ce_{prefix}": s.P_ce, f"sigmaT_xx_{prefix}": float(s.tension[0, 0]),
-            f"sigmaT_yy_{prefix}": float(s.tension[1, 1]), f"sigmaT_xy_{prefix}": float(s.tension[0, 1])}
+    return {
+        f"P_ce_{prefix}": s.P_ce,
+        f"sigmaT_xx_{prefix}": float(s.tension[0, 0]),
+        f"sigmaT_yy_{prefix}": float(s.tension[1, 1]),
+        f"sigmaT_xy_{prefix}": float(s.tension[0, 1]),
+    }
 
 
 def sweep(s: SweepSettings, macroscopic: MacroscopicStress | None = None) -> list[dict[str, Any]]:
@@ -116,18 +121,27 @@ def sweep(s: SweepSettings, macroscopic: MacroscopicStress | None = None) -> lis
             except (TanglingError, RelaxationError) as e:
                 eqs, error = e.completed, str(e)
             seconds = time.perf_counter() - t0
-            for sig, i in zip(sorted(set(s.sigmas)), targets):
+            for sig, i in zip(sorted(set(s.sigmas)), targets, strict=True):
                 rec = dict(base, sigma_xx=sig)
                 if i >= len(eqs):
                     records.append(dict(rec, status=f"failed: {error}"))
                     continue
                 eq = eqs[i]
                 c = compare_stress(eq.tiling, params, macro)
-                records.append(dict(rec, status="ok", **_split("micro", c.microscopic), **_split("macro", c.macroscopic),
-                                    aspect_ratio=c.aspect_ratio, exp_2c=c.aspect_ratio ** 2,
-                                    mean_cell_aspect_ratio=c.mean_cell_aspect_ratio,
-                                    stress_residual=eq.stress_residual, lbfgs_iterations=eq.iterations,
-                                    seconds_for_path=seconds))
+                records.append(
+                    dict(
+                        rec,
+                        status="ok",
+                        **_split("micro", c.microscopic),
+                        **_split("macro", c.macroscopic),
+                        aspect_ratio=c.aspect_ratio,
+                        exp_2c=c.aspect_ratio**2,
+                        mean_cell_aspect_ratio=c.mean_cell_aspect_ratio,
+                        stress_residual=eq.stress_residual,
+                        lbfgs_iterations=eq.iterations,
+                        seconds_for_path=seconds,
+                    )
+                )
     return records
 
 
@@ -143,16 +157,23 @@ def disagreement(rec: dict[str, Any], K: float = 10.0, A0: float = 1.0) -> dict[
 ASPECT_BINS: tuple[float, ...] = (1.0, 1.05, 1.2, 1.6)
 
 
-def agreement_table(records: list[dict[str, Any]], K: float = 10.0, A0: float = 1.0,
-                    bins: Sequence[float] = ASPECT_BINS) -> list[dict[str, Any]]:
+def agreement_table(
+    records: list[dict[str, Any]], K: float = 10.0, A0: float = 1.0, bins: Sequence[float] = ASPECT_BINS
+) -> list[dict[str, Any]]:
     """Largest |macro - micro| of P^ce and sigma^T (units of K A0) per aspect-ratio bin [lo, hi)."""
     rows = []
     ok = [r for r in records if r["status"] == "ok"]
-    for lo, hi in zip(bins[:-1], bins[1:]):
+    for lo, hi in pairwise(bins):
         inside = [disagreement(r, K, A0) for r in ok if lo <= r["aspect_ratio"] < hi]
         if inside:
-            rows.append({"aspect_ratio": [lo, hi], "points": len(inside),
-                         "max_dP_ce": max(d["P_ce"] for d in inside), "max_dsigmaT": max(d["sigmaT"] for d in inside)})
+            rows.append(
+                {
+                    "aspect_ratio": [lo, hi],
+                    "points": len(inside),
+                    "max_dP_ce": max(d["P_ce"] for d in inside),
+                    "max_dsigmaT": max(d["sigmaT"] for d in inside),
+                }
+            )
     return rows
 
 
@@ -162,7 +183,9 @@ def write_data(records: list[dict[str, Any]], settings: SweepSettings, stem: Pat
     js, cs = stem.with_suffix(".json"), stem.with_suffix(".csv")
     summary = agreement_table(records, settings.K, settings.A0)
     js.write_text(json.dumps({"settings": asdict(settings), "agreement": summary, "records": records}, indent=1))
-    keys = sorted({k for r in records for k in r}, key=lambda k: (k != "kappa_bar", k != "gamma_bar", k != "sigma_xx", k))
+    keys = sorted(
+        {k for r in records for k in r}, key=lambda k: (k != "kappa_bar", k != "gamma_bar", k != "sigma_xx", k)
+    )
     with cs.open("w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=keys)
         w.writeheader()
@@ -170,30 +193,51 @@ def write_data(records: list[dict[str, Any]], settings: SweepSettings, stem: Pat
     return [js, cs]
 
 
-_CURVES = (("P_ce", r"$P^{\rm ce}$", "tab:blue", "o"), ("sigmaT_xx", r"$\sigma^{\rm T}_{xx}$", "tab:red", "s"),
-           ("sigmaT_yy", r"$\sigma^{\rm T}_{yy}$", "tab:green", "D"))
+_CURVES = (
+    ("P_ce", r"$P^{\rm ce}$", "tab:blue", "o"),
+    ("sigmaT_xx", r"$\sigma^{\rm T}_{xx}$", "tab:red", "s"),
+    ("sigmaT_yy", r"$\sigma^{\rm T}_{yy}$", "tab:green", "D"),
+)
 
 
-def plot(records: list[dict[str, Any]], kappas: Sequence[float], sigmas: Sequence[float], path: Path,
-         title: str = "") -> Path:
+def plot(
+    records: list[dict[str, Any]], kappas: Sequence[float], sigmas: Sequence[float], path: Path, title: str = ""
+) -> Path:
     """Panels (rows kappa_bar, columns sigma_xx): microscopic lines, macroscopic symbols, aspect ratio (right)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(len(kappas), len(sigmas), figsize=(4.2 * len(sigmas), 3.4 * len(kappas)),
-                             squeeze=False, constrained_layout=True)
+    fig, axes = plt.subplots(
+        len(kappas), len(sigmas), figsize=(4.2 * len(sigmas), 3.4 * len(kappas)), squeeze=False, constrained_layout=True
+    )
     for (r, kb), (c, sig) in ((a, b) for a in enumerate(kappas) for b in enumerate(sigmas)):
         ax = axes[r, c]
-        rows = sorted((x for x in records if x["kappa_bar"] == kb and x["sigma_xx"] == sig and x["status"] == "ok"),
-                      key=lambda x: x["gamma_bar"])
+        rows = sorted(
+            (x for x in records if x["kappa_bar"] == kb and x["sigma_xx"] == sig and x["status"] == "ok"),
+            key=lambda x: x["gamma_bar"],
+        )
         g = [x["gamma_bar"] for x in rows]
-        for (key, label, color, marker), style in zip(_CURVES, ("-", "--", ":")):
-            ax.plot(g, [x[f"{key}_micro"] for x in rows], style, color=color, lw=2.2 if style == "-" else 1.4,
-                    label=f"{label} CVM")
-            ax.plot(g, [x[f"{key}_macro"] for x in rows], marker, color=color, mfc="none", ms=5, ls="none",
-                    label=f"{label} from $M$")
+        for (key, label, color, marker), style in zip(_CURVES, ("-", "--", ":"), strict=True):
+            ax.plot(
+                g,
+                [x[f"{key}_micro"] for x in rows],
+                style,
+                color=color,
+                lw=2.2 if style == "-" else 1.4,
+                label=f"{label} CVM",
+            )
+            ax.plot(
+                g,
+                [x[f"{key}_macro"] for x in rows],
+                marker,
+                color=color,
+                mfc="none",
+                ms=5,
+                ls="none",
+                label=f"{label} from $M$",
+            )
         ax.set_xlabel(r"$\gamma_0 / K A_0^{3/2}$")
         ax.set_ylabel("stress")
         letter = chr(ord("a") + r * len(sigmas) + c)
@@ -202,7 +246,9 @@ def plot(records: list[dict[str, Any]], kappas: Sequence[float], sigmas: Sequenc
         ax2.plot(g, [x["aspect_ratio"] for x in rows], "^", color="goldenrod", ms=5, label="aspect ratio $e^c$")
         ax2.set_ylabel("aspect ratio $a/b = e^{c}$", color="goldenrod")
         ax2.set_ylim(0.95, max([1.2] + [1.05 * x["aspect_ratio"] for x in rows]))
-        failed = [x["gamma_bar"] for x in records if x["kappa_bar"] == kb and x["sigma_xx"] == sig and x["status"] != "ok"]
+        failed = [
+            x["gamma_bar"] for x in records if x["kappa_bar"] == kb and x["sigma_xx"] == sig and x["status"] != "ok"
+        ]
         for gf in failed:
             ax.axvline(gf, color="0.8", lw=0.8, ls=":")
         if r == 0 and c == 0:
@@ -223,12 +269,21 @@ def default_out(quick: bool) -> Path:
     return root / ("results" if quick else "docs") / "figures"
 
 
-def run_demo(name: str, kappas: Sequence[float], sigmas: Sequence[float], title: str,
-             argv: list[str] | None = None, out: Path | None = None, quick: bool = False) -> list[Path]:
+def run_demo(
+    name: str,
+    kappas: Sequence[float],
+    sigmas: Sequence[float],
+    title: str,
+    argv: list[str] | None = None,
+    out: Path | None = None,
+    quick: bool = False,
+) -> list[Path]:
     """Command line of the figure demos; returns the files written (PNG, JSON, CSV)."""
     ap = argparse.ArgumentParser(prog=name, description=title)
     ap.add_argument("--quick", action="store_true", help="100 cells, 5 gamma values (well under a minute)")
-    ap.add_argument("--out", type=Path, default=None, help="output folder (default docs/figures; quick: results/figures)")
+    ap.add_argument(
+        "--out", type=Path, default=None, help="output folder (default docs/figures; quick: results/figures)"
+    )
     ap.add_argument("--cells", type=int, default=None, help="number of cells (default 256, quick 100)")
     ap.add_argument("--tiling", choices=("voronoi", "hexagonal"), default="voronoi")
     ap.add_argument("--seed", type=int, default=1)
@@ -242,12 +297,15 @@ def run_demo(name: str, kappas: Sequence[float], sigmas: Sequence[float], title:
     t0 = time.perf_counter()
     records = sweep(s)
     stem = folder / (name if s.tiling == "voronoi" else f"{name}_{s.tiling}")
-    files = [plot(records, s.kappas, s.sigmas, stem.with_suffix(".png"),
-                  f"{title} ({s.n_cells} cells, {s.tiling})")] + write_data(records, s, stem)
+    files = [
+        plot(records, s.kappas, s.sigmas, stem.with_suffix(".png"), f"{title} ({s.n_cells} cells, {s.tiling})")
+    ] + write_data(records, s, stem)
     ok = [r for r in records if r["status"] == "ok"]
     print(f"{name}: {len(ok)}/{len(records)} points in {time.perf_counter() - t0:.1f} s -> {folder}")
     for row in agreement_table(records, s.K, s.A0):
         lo, hi = row["aspect_ratio"]
-        print(f"  aspect ratio [{lo:g}, {hi:g}): {row['points']:3d} points, max |dP^ce| = {row['max_dP_ce']:.4f} K A0, "
-              f"max |dsigma^T| = {row['max_dsigmaT']:.4f} K A0")
+        print(
+            f"  aspect ratio [{lo:g}, {hi:g}): {row['points']:3d} points, max |dP^ce| = {row['max_dP_ce']:.4f} K A0, "
+            f"max |dsigma^T| = {row['max_dsigmaT']:.4f} K A0"
+        )
     return files

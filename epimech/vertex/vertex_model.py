@@ -43,7 +43,7 @@ class VertexParameters:
     @classmethod
     def reduced(cls, gamma_bar: float, kappa_bar: float, K: float = 10.0, A0: float = 1.0) -> VertexParameters:
         """From the paper's reduced parameters gamma0 / (K A0^(3/2)) and kappa0 / (K A0) (Fig. 2, S2)."""
-        return cls(K=K, A0=A0, gamma0=gamma_bar * K * A0 ** 1.5, kappa0=kappa_bar * K * A0)
+        return cls(K=K, A0=A0, gamma0=gamma_bar * K * A0**1.5, kappa0=kappa_bar * K * A0)
 
     def coefficients(self) -> dict[str, float]:
         """The names of the continuum energy (K, A0, gamma0, kappa0; see :mod:`epimech.physics.energy`)."""
@@ -65,16 +65,20 @@ class VertexEnergy:
         d = edge_vectors(p, t)
         length = np.sqrt(np.einsum("ij,ij->i", d, d))
         perim = np.bincount(t.face, weights=length, minlength=t.n_faces)
-        energy = (0.5 * k.K * np.sum((area - k.A0) ** 2) + np.dot(self._line_weight, length)
-                  + 0.5 * k.kappa0 * np.dot(perim, perim))
+        energy = (
+            0.5 * k.K * np.sum((area - k.A0) ** 2)
+            + np.dot(self._line_weight, length)
+            + 0.5 * k.kappa0 * np.dot(perim, perim)
+        )
         span = p[t.next] - p[t.prev]
         g = (0.5 * k.K * (area - k.A0))[t.face, None] * np.column_stack([span[:, 1], -span[:, 0]])
         cu = (self._line_weight + k.kappa0 * perim[t.face])[:, None] * d / length[:, None]
         g += cu[t.prev] - cu
         return float(energy), g
 
-    def energy_and_gradient(self, vertices: np.ndarray, box: np.ndarray | None = None
-                            ) -> tuple[float, np.ndarray, np.ndarray | None]:
+    def energy_and_gradient(
+        self, vertices: np.ndarray, box: np.ndarray | None = None
+    ) -> tuple[float, np.ndarray, np.ndarray | None]:
         """(E, dE/dx_v (V, 2), dE/dH (2, 2) at fixed x_v or None) with corners at x_v + H n."""
         t = self.topology
         e, g = self.corner_gradient(corner_positions(vertices, t, box))

@@ -66,8 +66,8 @@ def periodic_voronoi(points: np.ndarray, lengths: tuple[float, float]) -> Polygo
     sel = np.lexsort((angle, cell))
     t, cell = t[sel], cell[sel]
     bounds = np.searchsorted(cell, np.arange(n + 1))
-    faces = [vid[t[bounds[i]:bounds[i + 1]]] for i in range(n)]
-    shifts = [ref[t[bounds[i]:bounds[i + 1]]] for i in range(n)]
+    faces = [vid[t[bounds[i] : bounds[i + 1]]] for i in range(n)]
+    shifts = [ref[t[bounds[i] : bounds[i + 1]]] for i in range(n)]
     return PolygonTiling.from_faces(vertices, faces, box=box, shifts=shifts)
 
 
@@ -77,8 +77,9 @@ def box_lengths(n_cells: int, cell_area: float = 1.0, aspect: float = 1.0) -> tu
     return math.sqrt(area * aspect), math.sqrt(area / aspect)
 
 
-def lloyd_voronoi(n_cells: int, seed: int = 0, iterations: int = 30, cell_area: float = 1.0,
-                  aspect: float = 1.0) -> PolygonTiling:
+def lloyd_voronoi(
+    n_cells: int, seed: int = 0, iterations: int = 30, cell_area: float = 1.0, aspect: float = 1.0
+) -> PolygonTiling:
     """Periodic Voronoi tiling of ``n_cells`` seeded random points after Lloyd iterations."""
     if n_cells < 9:
         raise TilingError(f"n_cells = {n_cells}: need at least 9 cells for a periodic Voronoi tiling")
