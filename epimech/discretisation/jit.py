@@ -17,29 +17,9 @@ import numpy as np
 from epimech import _dolfinx  # noqa: F401
 import dolfinx
 import ufl
-from ufl.classes import Label
-from ufl.corealg.map_dag import map_expr_dag
-from ufl.corealg.multifunction import MultiFunction
 
+from epimech.physics.labels import canonical
 from epimech.physics.tensors import Expr
-
-
-class _RenumberLabels(MultiFunction):
-    """Give the k-th distinct ``Label`` met (one pass over the DAG) the count k."""
-
-    expr = MultiFunction.reuse_if_untouched
-
-    def __init__(self) -> None:
-        super().__init__()
-        self.labels: dict[Label, Label] = {}
-
-    def label(self, o: Label) -> Label:
-        return self.labels.setdefault(o, Label(len(self.labels)))
-
-
-def canonical(e: Expr) -> ufl.core.expr.Expr:
-    """``e`` with its variable labels renumbered from 0 (the same expression, a stable signature)."""
-    return map_expr_dag(_RenumberLabels(), ufl.as_ufl(e))
 
 
 def expression(e: Expr, points: np.ndarray, **kwargs: Any) -> dolfinx.fem.Expression:
