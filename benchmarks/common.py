@@ -151,7 +151,7 @@ def stokes_solve(nx: int, linear: str = "mumps", repeats: int = 3, comm: MPI.Com
     re-assembling and re-factorising) is the floor a time step is compared with.
     """
     from epimech.discretisation.linear_solvers import MUMPS_OPTIONS, owned_global
-    from geometry.domain import rectangle
+    from geometry import rectangle
 
     dom = rectangle(comm, 1.0, 1.0, nx, nx, "crossed")
     mesh = dom.mesh

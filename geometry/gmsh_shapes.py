@@ -30,13 +30,13 @@ from typing import Any
 
 import numpy as np
 
+from geometry.domain import Domain, GeometryError
+
 import dolfinx_solver  # noqa: F401  (before dolfinx)
 
 import dolfinx
 import dolfinx.io.gmsh
 from mpi4py import MPI
-
-from .domain import Domain, GeometryError
 
 GMSH_SHAPES = ("rectangle", "channel", "ellipse", "disk", "wing")
 
