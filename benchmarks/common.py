@@ -15,6 +15,7 @@ import subprocess
 import sys
 import time
 from collections.abc import Mapping
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -143,14 +144,23 @@ STOKES_FIELDSPLIT = {
 }
 
 
-def stokes_solve(nx: int, linear: str = "mumps", repeats: int = 3, comm: MPI.Comm = MPI.COMM_WORLD) -> dict[str, Any]:
-    """Time one P2-P1 Stokes solve (assemble A and b, factorise or set up the preconditioner, solve)
-    on the scenes' mesh (unit square, nx x nx crossed), eta D(v), v given on three sides, a body force.
+@dataclass
+class _Stokes:
+    """The compiled forms of :func:`stokes_solve` and its matrices (``P``: the fieldsplit preconditioner)."""
 
-    ``first`` includes the symbolic analysis; ``repeat`` (median of the following solves, each
-    re-assembling and re-factorising) is the floor a time step is compared with.
-    """
-    from epimech.discretisation.linear_solvers import MUMPS_OPTIONS, owned_global
+    W: Any
+    Vv: Any
+    a: Any
+    L: Any
+    bc: Any
+    A: Any
+    b: Any
+    p_form: Any = None
+    P: Any = None
+
+
+def _stokes_system(nx: int, fieldsplit: bool, comm: MPI.Comm, eta: float = 5.0) -> _Stokes:
+    """P2-P1 Stokes, eta D(v), v = 0 on left/right/bottom, a body force, on the scenes' unit square."""
     from geometry import rectangle
 
     dom = rectangle(comm, 1.0, 1.0, nx, nx, "crossed")
@@ -164,70 +174,88 @@ def stokes_solve(nx: int, linear: str = "mumps", repeats: int = 3, comm: MPI.Com
     )
     (v, p), (w, q) = ufl.TrialFunctions(W), ufl.TestFunctions(W)
     x = ufl.SpatialCoordinate(mesh)
-    eta = 5.0
-    D = lambda u: ufl.sym(ufl.grad(u))  # noqa: E731
-    a = (eta * ufl.inner(D(v), D(w)) - p * ufl.div(w) - q * ufl.div(v)) * ufl.dx
+    viscous = eta * ufl.inner(ufl.sym(ufl.grad(v)), ufl.sym(ufl.grad(w)))
+    a = dolfinx.fem.form((viscous - p * ufl.div(w) - q * ufl.div(v)) * ufl.dx)
     f = ufl.as_vector([ufl.sin(3 * x[1]), ufl.cos(2 * x[0])])
-    L = ufl.inner(f, w) * ufl.dx
+    L = dolfinx.fem.form(ufl.inner(f, w) * ufl.dx)
     Vv, _ = W.sub(0).collapse()
-    zero = dolfinx.fem.Function(Vv)
-    fdim = mesh.topology.dim - 1
     facets = np.concatenate([dom.boundary_facets(n) for n in ("left", "right", "bottom")])
-    bc = dolfinx.fem.dirichletbc(zero, dolfinx.fem.locate_dofs_topological((W.sub(0), Vv), fdim, facets), W.sub(0))
-    a_f, L_f = dolfinx.fem.form(a), dolfinx.fem.form(L)
-    A = dolfinx.fem.petsc.create_matrix(a_f)
-    b = dolfinx.fem.petsc.create_vector(W)
+    dofs = dolfinx.fem.locate_dofs_topological((W.sub(0), Vv), mesh.topology.dim - 1, facets)
+    bc = dolfinx.fem.dirichletbc(dolfinx.fem.Function(Vv), dofs, W.sub(0))
+    system = _Stokes(W, Vv, a, L, bc, dolfinx.fem.petsc.create_matrix(a), dolfinx.fem.petsc.create_vector(W))
+    if fieldsplit:
+        system.p_form = dolfinx.fem.form((viscous - (1.0 / eta) * p * q) * ufl.dx)
+        system.P = dolfinx.fem.petsc.create_matrix(system.p_form)
+    return system
+
+
+def _stokes_ksp(s: _Stokes, linear: str, comm: MPI.Comm) -> PETSc.KSP:
+    """The KSP with the project's MUMPS or Schur-fieldsplit options (and the v/p index sets)."""
+    from epimech.discretisation.linear_solvers import MUMPS_OPTIONS, SchurFieldSplit, owned_global
+
     ksp = PETSc.KSP().create(comm)
     prefix = f"stokes_{linear}_"
     ksp.setOptionsPrefix(prefix)
     opts = PETSc.Options()
     for k, val in (MUMPS_OPTIONS if linear == "mumps" else STOKES_FIELDSPLIT).items():
         opts[f"{prefix}{k}"] = val
-    P = None
-    if linear == "fieldsplit":
-        Pf = dolfinx.fem.form((eta * ufl.inner(D(v), D(w)) - (1.0 / eta) * p * q) * ufl.dx)
-        P = dolfinx.fem.petsc.create_matrix(Pf)
-    ksp.setOperators(A, P if P is not None else A)
+    ksp.setOperators(s.A, s.P if s.P is not None else s.A)
     ksp.setFromOptions()
     if linear == "fieldsplit":
-        from epimech.discretisation.linear_solvers import SchurFieldSplit
-
-        _, v_dofs = W.sub(0).collapse()
+        _, v_dofs = s.W.sub(0).collapse()
         v_dofs = np.asarray(v_dofs, dtype=np.int32).ravel()
-        is_v = PETSc.IS().createGeneral(owned_global(W, v_dofs), comm=comm)
+        is_v = PETSc.IS().createGeneral(owned_global(s.W, v_dofs), comm=comm)
         is_v.setBlockSize(2)
-        rest = np.setdiff1d(np.arange(W.dofmap.index_map.size_local, dtype=np.int32), v_dofs)
-        is_p = PETSc.IS().createGeneral(owned_global(W, rest), comm=comm)
-        is_v.compose("nearnullspace", SchurFieldSplit._rigid_modes(Vv, v_dofs, W, comm))
+        rest = np.setdiff1d(np.arange(s.W.dofmap.index_map.size_local, dtype=np.int32), v_dofs)
+        is_p = PETSc.IS().createGeneral(owned_global(s.W, rest), comm=comm)
+        is_v.compose("nearnullspace", SchurFieldSplit._rigid_modes(s.Vv, v_dofs, s.W, comm))
         ksp.getPC().setFieldSplitIS(("v", is_v), ("p", is_p))
-    uh = dolfinx.fem.Function(W)
+    return ksp
+
+
+def _assemble(matrix: PETSc.Mat, form: Any, bc: Any) -> None:
+    matrix.zeroEntries()
+    dolfinx.fem.petsc.assemble_matrix(matrix, form, bcs=[bc])
+    matrix.assemble()
+
+
+def _assemble_and_solve(s: _Stokes, ksp: PETSc.KSP, uh: dolfinx.fem.Function) -> None:
+    _assemble(s.A, s.a, s.bc)
+    if s.P is not None:
+        _assemble(s.P, s.p_form, s.bc)
+    with s.b.localForm() as bl:
+        bl.set(0.0)
+    dolfinx.fem.petsc.assemble_vector(s.b, s.L)
+    dolfinx.fem.petsc.apply_lifting(s.b, [s.a], bcs=[[s.bc]])
+    s.b.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
+    dolfinx.fem.petsc.set_bc(s.b, [s.bc])
+    ksp.solve(s.b, uh.x.petsc_vec)
+    uh.x.scatter_forward()
+
+
+def stokes_solve(nx: int, linear: str = "mumps", repeats: int = 3, comm: MPI.Comm = MPI.COMM_WORLD) -> dict[str, Any]:
+    """Time one P2-P1 Stokes solve (assemble A and b, factorise or set up the preconditioner, solve)
+    on the scenes' mesh (unit square, nx x nx crossed), eta D(v), v given on three sides, a body force.
+
+    ``first`` includes the symbolic analysis; ``repeat`` (median of the following solves, each
+    re-assembling and re-factorising) is the floor a time step is compared with.
+    """
+    system = _stokes_system(nx, linear == "fieldsplit", comm)
+    ksp = _stokes_ksp(system, linear, comm)
+    uh = dolfinx.fem.Function(system.W)
     times, its = [], []
     for _ in range(repeats + 1):
         comm.Barrier()
         t0 = time.perf_counter()
-        A.zeroEntries()
-        dolfinx.fem.petsc.assemble_matrix(A, a_f, bcs=[bc])
-        A.assemble()
-        if P is not None:
-            P.zeroEntries()
-            dolfinx.fem.petsc.assemble_matrix(P, Pf, bcs=[bc])
-            P.assemble()
-        with b.localForm() as bl:
-            bl.set(0.0)
-        dolfinx.fem.petsc.assemble_vector(b, L_f)
-        dolfinx.fem.petsc.apply_lifting(b, [a_f], bcs=[[bc]])
-        b.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
-        dolfinx.fem.petsc.set_bc(b, [bc])
-        ksp.solve(b, uh.x.petsc_vec)
-        uh.x.scatter_forward()
+        _assemble_and_solve(system, ksp, uh)
         comm.Barrier()
         times.append(time.perf_counter() - t0)
         its.append(ksp.getIterationNumber())
-    dofs = W.dofmap.index_map.size_global * W.dofmap.index_map_bs
+    index_map = system.W.dofmap.index_map
     return {
         "nx": nx,
         "linear": linear,
-        "dofs": dofs,
+        "dofs": index_map.size_global * system.W.dofmap.index_map_bs,
         "first": times[0],
         "repeat": float(np.median(times[1:])),
         "krylov_iterations": its[-1],

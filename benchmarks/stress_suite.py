@@ -166,55 +166,74 @@ def failure_name(message: str) -> str:
     return "error"
 
 
-def run_case(case: Case, formulation: str, work: Path) -> Outcome:
-    import h5py
-
-    from epimech.analysis.closed_forms import stretch_c
+def _simulate(raw: dict[str, Any], out: Path) -> tuple[str, str, str]:
+    """Run the scene; (outcome, message, violation): a named failure is an outcome, an unnamed one a violation."""
     from epimech.errors import EpimechError
-    from epimech.physics.parameters import DEFAULTS
     from epimech.run.checkpoint import RunInterrupted
     from epimech.run.simulation import Simulation
     from epimech.scene.schema import load_scene
+
+    try:
+        Simulation(load_scene(raw=raw)).run(out, force=True, progress=False)
+    except RunInterrupted:
+        raise  # SIGTERM/SIGINT stop the suite, not just this case
+    except EpimechError as e:
+        return failure_name(str(e)), str(e), ""
+    except Exception as e:  # noqa: BLE001 - an unnamed failure is what the suite looks for
+        message = f"{type(e).__name__}: {e}"
+        return "unnamed exception", message, message
+    return "completed", "", ""
+
+
+def _error_c(case: Case, s: dict[str, np.ndarray]) -> float | None:
+    """Largest |c - c_exact| against the stretch closed form (Eq. 18), where the case has one."""
+    from epimech.analysis.closed_forms import stretch_c
+    from epimech.physics.parameters import DEFAULTS
+
+    if case.reference is None or len(s["t"]) < 2:
+        return None
+    p = {**DEFAULTS, **{k: v for k, v in case.reference.items() if k in DEFAULTS}}
+    ref = stretch_c(s["t"], p, case.reference["rate"], case.reference["ratio"])
+    return float(np.max(np.abs(s["c"] - ref)))
+
+
+#: The measurements of a run that stopped before its first row.
+_NO_SERIES: dict[str, Any] = {
+    "spd": False,
+    "min_eig_M": math.nan,
+    "c_max": math.nan,
+    "area_change": math.nan,
+    "t_reached": 0.0,
+    "steps": 0,
+    "newton_iterations": 0,
+    "max_newton_per_step": 0,
+    "cutbacks": 0,
+    "error_c": None,
+}
+
+
+def run_case(case: Case, formulation: str, work: Path) -> Outcome:
+    import h5py
 
     raw = json.loads(json.dumps(case.raw))
     raw["model"]["formulation"] = formulation
     slug = "".join(ch if ch.isalnum() or ch in ".=-" else "_" for ch in case.name)
     out = work / f"{case.group}-{slug}-{formulation}"
     t0 = time.perf_counter()
-    outcome, message, violation = "completed", "", ""
-    try:
-        Simulation(load_scene(raw=raw)).run(out, force=True, progress=False)
-    except RunInterrupted:
-        raise  # SIGTERM/SIGINT stop the suite, not just this case
-    except EpimechError as e:
-        message = str(e)
-        outcome = failure_name(message)
-    except Exception as e:  # noqa: BLE001 - an unnamed failure is what the suite looks for
-        message = f"{type(e).__name__}: {e}"
-        outcome, violation = "unnamed exception", message
+    outcome, message, violation = _simulate(raw, out)
     wall = time.perf_counter() - t0
+    head = {
+        "group": case.group,
+        "case": case.name,
+        "formulation": formulation,
+        "scheme": raw["time"].get("scheme", "midpoint"),
+        "dt": raw["time"]["dt"],
+        "outcome": outcome,
+        "message": message,
+        "wall_time": wall,
+    }
     if not (out / "series.h5").is_file():  # stopped before its first row (a setup error)
-        return Outcome(
-            case.group,
-            case.name,
-            formulation,
-            raw["time"].get("scheme", "midpoint"),
-            raw["time"]["dt"],
-            outcome,
-            message,
-            False,
-            math.nan,
-            math.nan,
-            math.nan,
-            0.0,
-            0,
-            0,
-            0,
-            0,
-            None,
-            wall,
-            violation or f"no series.h5: {message}",
-        )
+        return Outcome(**head, **_NO_SERIES, violation=violation or f"no series.h5: {message}")
     with h5py.File(out / "series.h5", "r") as f:
         s = {k: f[k][...] for k in f if isinstance(f[k], h5py.Dataset)}
     lam = s["min_eig_M"]
@@ -222,32 +241,20 @@ def run_case(case: Case, formulation: str, work: Path) -> Outcome:
     finite = all(np.all(np.isfinite(s[k])) for k in ("c", "M", "min_eig_M", "area"))
     if outcome == "completed" and not (spd and finite):
         violation = "completed with " + ("a non-finite value" if not finite else "an indefinite M")
-    err = None
-    if case.reference is not None and len(s["t"]) > 1:
-        p = {**DEFAULTS, **{k: v for k, v in case.reference.items() if k in DEFAULTS}}
-        ref = stretch_c(s["t"], p, case.reference["rate"], case.reference["ratio"])
-        err = float(np.max(np.abs(s["c"] - ref)))
     its = s["newton_iterations"][1:]
     return Outcome(
-        case.group,
-        case.name,
-        formulation,
-        raw["time"].get("scheme", "midpoint"),
-        raw["time"]["dt"],
-        outcome,
-        message,
-        spd,
-        float(np.min(lam)),
-        float(np.nanmax(s["c"])),
-        float(s["area"][-1] / s["area"][0] - 1.0),
-        float(s["t"][-1]),
-        len(s["t"]) - 1,
-        int(its.sum()),
-        int(its.max(initial=0)),
-        int(s["cutbacks"].sum()),
-        err,
-        wall,
-        violation,
+        **head,
+        spd=spd,
+        min_eig_M=float(np.min(lam)),
+        c_max=float(np.nanmax(s["c"])),
+        area_change=float(s["area"][-1] / s["area"][0] - 1.0),
+        t_reached=float(s["t"][-1]),
+        steps=len(s["t"]) - 1,
+        newton_iterations=int(its.sum()),
+        max_newton_per_step=int(its.max(initial=0)),
+        cutbacks=int(s["cutbacks"].sum()),
+        error_c=_error_c(case, s),
+        violation=violation,
     )
 
 

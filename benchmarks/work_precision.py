@@ -85,13 +85,8 @@ def time_to_reach(points: list[dict], err: float, key: str = "error") -> float |
     return None
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--quick", action="store_true", help="fewer and coarser cases (~3 min)")
-    args = ap.parse_args()
-    started = common.machine()
-    q = args.quick
-    tmp = Path(tempfile.mkdtemp(prefix="epimech-wp-"))
+def stretch_cases(q: bool, tmp: Path) -> dict[str, list[dict]]:
+    """The stretch-relaxation scene (t_end = 6): fixed steps per scheme, adaptive steps, h and M P2."""
     nx = 8
     base = [f"geometry.nx={nx}", f"geometry.ny={nx}"]
     stretch: dict[str, list[dict]] = {}
@@ -100,7 +95,7 @@ def main() -> None:
     for scheme in ("backward_euler", "bdf2", "midpoint"):
         stretch[scheme] = [
             stretch_case(f"{scheme} dt={dt}", base + [f"time.scheme='{scheme}'", f"time.dt={dt}"], tmp)
-            for dt in (dts if scheme == "backward_euler" else dts[:-1] if q else dts[:-1])
+            for dt in (dts if scheme == "backward_euler" else dts[:-1])
         ]
     tols = [1e-3, 1e-4, 1e-5] if q else [3e-3, 1e-3, 1e-4, 1e-5, 1e-6]
     for scheme in ("bdf2", "midpoint"):
@@ -120,7 +115,11 @@ def main() -> None:
         stretch_case(f"midpoint dt={dt} M P2", base + [f"time.dt={dt}", "discretisation.M_degree=2"], tmp)
         for dt in dts[:-1]
     ]
+    return stretch
 
+
+def manufactured_cases(q: bool) -> dict[str, list[dict]]:
+    """The manufactured solution (vortex on a stretching domain, t_end = 0.4) per scheme and grid."""
     common.log("manufactured solution (vortex on a stretching domain, t_end = 0.4)")
     mms: dict[str, list[dict]] = {}
     T = 0.4
@@ -142,19 +141,33 @@ def main() -> None:
             mms_case(f"midpoint M P2 nx={n} dt={dt}", nx=n, dt=dt, t_end=T, scheme="midpoint", M_degree=2)
             for dt in mdts
         ]
+    return mms
 
-    # target: adaptive BDF2 against fixed-step BE at the scene's dt (and at every BE dt)
-    be = {r["overrides"][-1]: r for r in stretch["backward_euler"]}
-    ad = stretch["adaptive bdf2"]
+
+def adaptive_vs_backward_euler(stretch: dict[str, list[dict]]) -> dict[str, dict]:
+    """Per backward-Euler dt: the time adaptive BDF2 takes to reach BE's error, and the ratio."""
     ratios = {}
-    for key, r in be.items():
-        t_ad = time_to_reach(ad, r["error"])
-        ratios[key] = {
+    for r in stretch["backward_euler"]:
+        t_ad = time_to_reach(stretch["adaptive bdf2"], r["error"])
+        ratios[r["overrides"][-1]] = {
             "be_error": r["error"],
             "be_time": r["wall_time"],
             "adaptive_time": t_ad,
             "ratio": r["wall_time"] / t_ad if t_ad else None,
         }
+    return ratios
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="fewer and coarser cases (~3 min)")
+    args = ap.parse_args()
+    started = common.machine()
+    tmp = Path(tempfile.mkdtemp(prefix="epimech-wp-"))
+    stretch = stretch_cases(args.quick, tmp)
+    mms = manufactured_cases(args.quick)
+    # target: adaptive BDF2 against fixed-step BE at the scene's dt (and at every BE dt)
+    ratios = adaptive_vs_backward_euler(stretch)
     target = ratios.get("time.dt=0.02", {})
     data = {
         "stretch": stretch,
@@ -166,7 +179,7 @@ def main() -> None:
             "measured": target.get("ratio"),
             "met": bool(target.get("ratio") and target["ratio"] >= 10),
         },
-        "quick": q,
+        "quick": args.quick,
     }
     common.write_result(NAME, data, started)
     plot(stretch, mms)
