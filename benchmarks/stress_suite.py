@@ -79,14 +79,14 @@ class Outcome:
 
 
 def shape_threshold(kappa0: float = KAPPA0, m0: float = M0) -> float:
-    """gamma0 below which c = 0 is unstable: f''(0) = pi gamma0 sqrt(M0)/2 + 2 pi^2 kappa0 M0 = 0 (SI Eq. S23)."""
+    """gamma0 below which c = 0 is unstable: f''(0) = pi gamma0 sqrt(M0)/2 + 2 pi^2 kappa0 M0 = 0 (Eqs. A12-A13)."""
     return -4.0 * math.pi * kappa0 * math.sqrt(m0)
 
 
 def area_threshold(K: float = K_AREA, A: float = 1.0, c: float = 0.0) -> float:
     """gamma0 above which dP/dA > 0 (area instability): gamma0 = 4 K A^(3/2) / sqrt(pi cosh c).
 
-    From f(A) = K/2 (A - A0)^2 + gamma0 sqrt(pi A cosh c) + 2 pi kappa0 A cosh c (SI Eq. S20),
+    From f(A) = K/2 (A - A0)^2 + gamma0 sqrt(pi A cosh c) + 2 pi kappa0 A cosh c (Eq. A9),
     P = -df/dA and dP/dA = -K + gamma0 sqrt(pi cosh c) / (4 A^(3/2)). The paper prints cosh c
     without the square root.
     """

@@ -1,6 +1,6 @@
 """Work-precision: error against wall time over dt, h, time scheme (BE, BDF2, midpoint, adaptive)
 and the degree of M, on the stretch-relaxation scene (paper Fig. 3; error: max over t of
-|c - c_ref| against the reduced equation, Eq. 23 as derived) and on the manufactured solution
+|c - c_ref| against the reduced equation, Eq. 18) and on the manufactured solution
 (L2 error of M and v at t_end against the exact fields).
 
 Target: adaptive BDF2 reaches fixed-step backward Euler's error (at the scene's dt = 0.02) in at

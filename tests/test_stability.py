@@ -113,7 +113,7 @@ def test_curvatures_match_finite_differences(lands):
 
 
 def test_energy_per_cell_closed_form(lands):
-    """f = K/2 (A - A0)^2 + gamma0 sqrt(pi A cosh c) + 2 pi kappa0 A cosh c (SI Eq. S10, isotropic)."""
+    """f = K/2 (A - A0)^2 + gamma0 sqrt(pi A cosh c) + 2 pi kappa0 A cosh c (Eq. A9, isotropic)."""
     K, A0, g, k = 2.0, 0.8, -0.3, 0.05
     for A, c in ((0.5, 0.0), (1.3, 0.9)):
         f = lands["isotropic", False].evaluate(A, c, K=K, A0=A0, gamma0=g, kappa0=k)["f"]
@@ -252,7 +252,7 @@ def test_euler_perimeters_at_b_to_zero():
 
 @pytest.mark.parametrize("name", ["isotropic", "euler2", "exact"])
 def test_pressure_and_shear_stress_are_the_landscape_slopes(lands, name):
-    """tr(sigma_e)/2 = df/dA (P = -df/dA, SI Eq. S11) and sigma_e : Theta / 2 = dF/dc, with sigma_e from stress.py."""
+    """tr(sigma_e)/2 = df/dA (P = -df/dA, Eq. A10) and sigma_e : Theta / 2 = dF/dc, with sigma_e from stress.py."""
     from epimech.physics.energy import resolve_energy
     from epimech.physics.stress import elastic_stress
     from epimech.physics.tensors import shape_tensor
@@ -319,7 +319,7 @@ def test_analysis_is_rank_local_and_identical_on_every_rank():
 
 
 def test_shape_slope_is_junction_strength_times_sinh(lands):
-    """dF/dc = Gamma(c) sinh c for the isotropic energy (Eq. 23's Gamma, parameters.junction_strength)."""
+    """dF/dc = Gamma(c) sinh c for the isotropic energy (Eq. 18's Gamma, parameters.junction_strength)."""
     from epimech.physics.parameters import junction_strength
 
     p = {"gamma0": -0.2, "kappa0": 0.07, "M0": 0.4}

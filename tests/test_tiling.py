@@ -1,4 +1,4 @@
-"""Polygon tilings and their coarse-graining (SI Sec. 1.2): exact moments, stresses by hand, bad input."""
+"""Polygon tilings and their coarse-graining (SI Sec. A.2): exact moments, stresses by hand, bad input."""
 
 from __future__ import annotations
 
@@ -89,7 +89,7 @@ def test_stresses_of_a_regular_hexagonal_tiling_by_hand():
     s = 0.6
     p = VertexParameters(K=10.0, A0=1.0, gamma0=0.3, kappa0=0.2)
     A, L = 1.5 * math.sqrt(3.0) * s * s, 6.0 * s
-    # microscopic (SI Eq. S10): each cell owns 3 of its 6 edges (each shared by 2 cells), of length s
+    # microscopic (Eq. A6): each cell owns 3 of its 6 edges (each shared by 2 cells), of length s
     # along 3 directions 60 degrees apart, sum n (x) n = (3/2) I; T = gamma0 + kappa0 (L + L).
     micro = microscopic_stress(hexagonal_tiling(4, 6, s), p)
     T = p.gamma0 + 2.0 * p.kappa0 * L

@@ -28,7 +28,7 @@ def stretch_rate(t: float, rate: float, ratio: float) -> float:
 def stretch_c(t: np.ndarray, p: Mapping[str, float], rate: float, ratio: float) -> np.ndarray:
     """c(t) of the uniform stretch-relaxation (incompressible, isotropic energy, theta = 0):
 
-        dc/dt = 2 (1 - nu1) lambda(t) - (2 / eta1) Gamma(c) sinh c        (Eq. 23, derived)
+        dc/dt = 2 (1 - nu1) lambda(t) - (2 / eta1) Gamma(c) sinh c        (Eq. 18)
 
     integrated in two pieces at the stop time so the kink is resolved exactly.
     """
@@ -63,7 +63,7 @@ def rotation(alpha: float) -> np.ndarray:
     return np.array([[math.cos(alpha), -math.sin(alpha)], [math.sin(alpha), math.cos(alpha)]])
 
 
-# --- active contraction-elongation (Eqs. 26-27; SI Sec. 3.1) ---------------------------------------
+# --- active contraction-elongation (Eqs. 24-28; SI Sec. C.1) ---------------------------------------
 
 
 def ce_steady(p: Mapping[str, float], phi: float = math.pi / 2) -> dict[str, float | np.ndarray]:
@@ -74,7 +74,7 @@ def ce_steady(p: Mapping[str, float], phi: float = math.pi / 2) -> dict[str, flo
         Gamma(c) s = eta1 [-(1-nu1) zetaQ - eta betaQ + 2 ((1-nu1) zeta2 + eta beta2) M0 s] dmu / (2 D)
         d_x v_x    = [-zetaQ + (1-nu1) eta1 betaQ + 2 (zeta2 - (1-nu1) eta1 beta2) M0 s] dmu / (2 D)
 
-    (the SI's Eq. for c and d_x v_x; the main text's Eqs. 26-27 are the case zeta2 = beta2 = 0).
+    (Eqs. C5-C6; the main text's Eqs. 27-28 are the case zeta2 = beta2 = 0).
     The first is solved for c (the root nearest 0). Another phi rotates the solution by phi - pi/2.
     Returns the signed ``c_signed``, epimech's ``c`` >= 0 and ``theta``, ``dxvx`` (along n-perp)
     and the lab-frame ``grad_v``.
@@ -131,7 +131,7 @@ def ce_flow_line_slopes(p: Mapping[str, float]) -> dict[str, float]:
     return {"c_zero": (1.0 - p["nu1"]) / p["eta"], "flow_zero": -1.0 / ((1.0 - p["nu1"]) * p["eta1"])}
 
 
-# --- shear flow (Eqs. 30-31; SI Sec. 3.2) -----------------------------------------------------------
+# --- shear flow (Eqs. 29-30; SI Sec. C.2) -----------------------------------------------------------
 
 
 def shear_passive(c: float | np.ndarray, p: Mapping[str, float]) -> dict[str, np.ndarray]:
@@ -157,7 +157,7 @@ def shear_passive(c: float | np.ndarray, p: Mapping[str, float]) -> dict[str, np
 
 
 def c_infinity(p: Mapping[str, float]) -> float:
-    """tanh c_inf = 1 - nu1 (the SI's Eq. for c_inf; needs 0 < nu1 < 1)."""
+    """tanh c_inf = 1 - nu1 (Eq. C28; needs 0 < nu1 < 1)."""
     return math.atanh(1.0 - p["nu1"])
 
 
@@ -179,9 +179,9 @@ def eta_eff_asymptote(p: Mapping[str, float]) -> float:
 def shear_equations(x: np.ndarray, p: Mapping[str, float], sigma_b: float, phi: float) -> np.ndarray:
     """Residuals of the steady uniform shear state (c, theta, gamma_dot), with activity:
 
-        2K sin 2theta - betaQ dmu sin 2phi = (1 - nu1 - t cos 2theta) gamma_dot     (SI Eq. EQ2)
-        2K cos 2theta - betaQ dmu cos 2phi = t sin 2theta gamma_dot                  (SI Eq. EQ3)
-        sigma_b + zetaQ dmu sin 2phi / 2 = eta gamma_dot / 2 + ((1 - nu1) Gamma - zeta2 dmu M0) s sin 2theta
+        2K sin 2theta - betaQ dmu sin 2phi = (1 - nu1 - t cos 2theta) gamma_dot     (Eq. C20)
+        2K cos 2theta - betaQ dmu cos 2phi = t sin 2theta gamma_dot                  (Eq. C21)
+        sigma_b + zetaQ dmu sin 2phi / 2 = eta gamma_dot / 2 + ((1 - nu1) Gamma - zeta2 dmu M0) s sin 2theta  (C23)
 
     with K = (Gamma / eta1 - beta2 dmu M0) s.
     """
@@ -204,7 +204,7 @@ def shear_equations(x: np.ndarray, p: Mapping[str, float], sigma_b: float, phi: 
 
 
 def shear_rate_formula(c: float, theta: float, p: Mapping[str, float], sigma_b: float, phi: float) -> float:
-    """The corrected SI Eq. (gammadot):
+    """The corrected Eq. C24 (gamma_dot):
 
     gamma_dot = 2 [sigma_b + dmu ((zetaQ - (1-nu1) eta1 betaQ) sin 2phi / 2
                                   + (zeta2 - (1-nu1) eta1 beta2) M0 sinh c sin 2theta)]

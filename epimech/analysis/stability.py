@@ -1,4 +1,4 @@
-"""Energy landscape and ground-state stability of a uniform tissue (paper Eqs. 5-7, Fig. 2c-e, SI Sec. 1.3).
+"""Energy landscape and ground-state stability of a uniform tissue (paper Eqs. 5-7, Fig. 2c-e, SI Sec. A.3).
 
 Everything numerical here evaluates the energy densities of :mod:`epimech.physics.energy` (the ones the
 finite-element forms use) at M = M0 e^{c Theta}, A = pi M0, through
@@ -15,8 +15,8 @@ so that, with gamma0_bar = gamma0 / (K A^{3/2}) and kappa0_bar = kappa0 / (K A):
 
 * area stability, d^2 f / dA^2 = K - gamma0 l(c) / (8 A^{3/2}) > 0:  gamma0_bar < 8 / l(c).
   For the isotropic perimeter l(c) = 2 sqrt(pi cosh c), so gamma0_bar < 4 / sqrt(pi cosh c);
-  the paper (SI Sec. 1.3) prints 4 / (sqrt(pi) cosh c), wrong for c != 0.
-* shape stability, d^2 f / dc^2 (c = 0) = l''(0) sqrt(A) [gamma0 / 2 + kappa0 sqrt(A) l(0)] > 0:
+  the paper (Eq. A11) prints 4 / (sqrt(pi) cosh c), wrong for c != 0.
+* shape stability (Eqs. A12-A14), d^2 f / dc^2 (c = 0) = l''(0) sqrt(A) [gamma0 / 2 + kappa0 sqrt(A) l(0)] > 0:
   gamma0_bar > -2 l(0) kappa0_bar = -4 sqrt(pi) kappa0_bar (every perimeter has l(0) = 2 sqrt(pi),
   times c_h with the hexagon factor).
 * f depends on c only through l, and is a parabola in l: the ground state at fixed A is c = 0 when
@@ -207,7 +207,7 @@ def area_threshold_closed(
 
 
 def area_threshold_printed(c: np.ndarray | float = 0.0) -> np.ndarray:
-    """The paper's printed condition gamma0_bar < 4 / (sqrt(pi) cosh c) (SI Sec. 1.3): right at c = 0 only."""
+    """The paper's printed condition gamma0_bar < 4 / (sqrt(pi) cosh c) (Eq. A11): right at c = 0 only."""
     return 4.0 / (math.sqrt(math.pi) * np.cosh(np.asarray(c, dtype=float)))
 
 

@@ -1,13 +1,13 @@
 """Coarse-graining of a polygon tiling: shape tensor M, and microscopic vs macroscopic stress.
 
-SI Sec. 1.2 ("Comparison of macroscopic and microscopic stress"):
+SI Sec. A.2 ("Comparison of macroscopic and microscopic stress"):
 
 * per cell: area A_i, centroid, normalised second moment mu2_i and perimeter L_i;
 * M = (4/N) sum_i mu2_i (the factor 4 makes an ellipse's M have eigenvalues a^2, b^2);
-* microscopic (Batchelor) stress, SI Eq. S10,
+* microscopic (Batchelor) stress, Eq. A6,
   sigma = (1 / sum A_i) ( -sum_i P_i A_i I + sum_[ij] T_ij l_ij (x) l_ij / |l_ij| ),
   P_i = -K (A_i - A0), T_ij = gamma0 + kappa0 (L_i + L_j) (gamma0 + kappa0 L_i on a free boundary);
-* macroscopic stress sigma_e(M) = F I + 2 (dF/dM) M (SI Eq. S8) of the continuum energy with the
+* macroscopic stress sigma_e(M) = F I + 2 (dF/dM) M (Eq. A3) of the continuum energy with the
   second-order Euler perimeter and the hexagon factor c_h, evaluated by the physics layer
   (:mod:`epimech.physics.stress`) through :class:`~epimech.physics.pointwise.PointwiseExpression`.
 
@@ -50,7 +50,7 @@ def cell_geometry(tiling: PolygonTiling) -> CellGeometry:
 
 
 def shape_tensor(geometry: CellGeometry) -> np.ndarray:
-    """M = (4/N) sum_i mu2_i (SI Sec. 1.2)."""
+    """M = (4/N) sum_i mu2_i (Eq. A7)."""
     return 4.0 * np.mean(geometry.second_moment, axis=0)
 
 
@@ -82,7 +82,7 @@ class StressSplit:
 def microscopic_stress(
     tiling: PolygonTiling, params: VertexParameters, geometry: CellGeometry | None = None
 ) -> StressSplit:
-    """Batchelor stress of the vertex model (SI Eq. S10), split into -P^ce I and sigma^T."""
+    """Batchelor stress of the vertex model (Eq. A6), split into -P^ce I and sigma^T."""
     g = cell_geometry(tiling) if geometry is None else geometry
     t = tiling.topology
     total_area = float(np.sum(g.area))
@@ -101,7 +101,7 @@ class MacroscopicStress:
     """sigma_e(M) of the continuum energy, split into the area part and the perimeter part.
 
     The default energy is the paper's CVM comparison: Eq. 5 with the second-order Euler
-    perimeter times c_h (SI Sec. 1.2). The UFL expression is compiled once (~0.5 s); a call
+    perimeter times c_h (Eq. A8). The UFL expression is compiled once (~0.5 s); a call
     costs ~20 us. The split evaluates sigma_e with only (K, A0), then only (gamma0, kappa0),
     which is exact because F is linear in the coefficient terms.
     """

@@ -1,4 +1,4 @@
-"""Mechanical equilibrium of the vertex model under an applied stress (SI Sec. 1.2).
+"""Mechanical equilibrium of the vertex model under an applied stress (SI Sec. A.2).
 
 Periodic tissue, box H = F H_ref with F = [[e^a, b], [0, e^d]] (rotations excluded), vertices
 x_v = F X_v. A constant applied Cauchy stress sigma_ex is not conservative under finite

@@ -1,6 +1,6 @@
 """Polygon tilings: vertices, faces (lists of vertex indices) and an optional periodic box.
 
-A tiling is the geometry of a cell vertex model (paper Eq. 3, SI Sec. 1.2): cells are polygons
+A tiling is the geometry of a cell vertex model (paper Eq. 3, SI Sec. A.2): cells are polygons
 whose corners are shared vertices. In a periodic tiling the box ``H`` (2x2, its columns the two
 lattice vectors) tiles the plane, and each corner of a face carries an integer image shift ``n``:
 the corner sits at ``x_v + H n``. Faces are counter-clockwise.
@@ -223,7 +223,7 @@ def face_perimeters(p: np.ndarray, topo: Topology) -> np.ndarray:
 def face_moments(p: np.ndarray, topo: Topology) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(area, centroid (F, 2), second moment mu2 (F, 2, 2)) of each polygon.
 
-    ``mu2 = (1/A) int (r - r_c)(r - r_c)^T dA`` (the normalised central moment of SI Sec. 1.2;
+    ``mu2 = (1/A) int (r - r_c)(r - r_c)^T dA`` (the normalised central moment of SI Sec. A.2;
     an ellipse of semi-axes a, b has eigenvalues a^2/4, b^2/4), from the exact polygon
     integrals (Green's theorem): with w_k = x_k y_{k+1} - x_{k+1} y_k,
     int x^2 = sum w_k (x_k^2 + x_k x_{k+1} + x_{k+1}^2) / 12,

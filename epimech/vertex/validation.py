@@ -1,4 +1,4 @@
-"""Vertex-model validation of the coarse-grained stress (paper Fig. 2a,b and Fig. S2, SI Sec. 1.2).
+"""Vertex-model validation of the coarse-grained stress (paper Fig. 2a,b and Fig. S2, SI Sec. A.2).
 
 For each kappa0 / (K A0) and gamma0 / (K A0^(3/2)) the periodic tissue is loaded quasi-statically
 with sigma_ex = diag(s, 0), s = 0 -> max(sigmas) in steps of ``sigma_step``; at every target s
@@ -30,7 +30,7 @@ from epimech.vertex.tiling import PolygonTiling
 from epimech.vertex.vertex_model import VertexParameters
 from epimech.vertex.voronoi import hexagonal_tiling, lloyd_voronoi
 
-#: The applied sigma_xx^ex of Fig. S2 (columns) and kappa0 / (K A0) (rows), SI Sec. 1.2.
+#: The applied sigma_xx^ex of Fig. S2 (columns) and kappa0 / (K A0) (rows), SI Sec. A.2.
 SIGMAS: tuple[float, ...] = (0.0, 0.02, 0.04)
 KAPPAS: tuple[float, ...] = (0.02, 0.04)
 

@@ -1,4 +1,4 @@
-"""Cell vertex model energy (paper Eq. 3 = SI Eq. S9) and its analytic gradient.
+"""Cell vertex model energy (paper Eq. 3 = Eq. A5) and its analytic gradient.
 
 f = sum_i K/2 (A_i - A0)^2 + sum_[ij] gamma0 l_ij + sum_i kappa0/2 L_i^2
 
@@ -10,7 +10,7 @@ dA_i/dp_s = (1/2) J (p_next - p_prev),  J (x, y) = (y, -x);   dl_s/dp_s = -u_s, 
 
 so dE/dp_s = K (A_i - A0) dA_i/dp_s + c_prev u_prev - c_s u_s with the corner tension
 c_s = gamma0 / m_s + kappa0 L_i (m_s = 1 or 2 faces share the edge; the two corners of an
-inner edge add up to the junction tension T_ij = gamma0 + kappa0 (L_i + L_j), SI Sec. 1.2).
+inner edge add up to the junction tension T_ij = gamma0 + kappa0 (L_i + L_j), SI Sec. A.2).
 """
 
 from __future__ import annotations
@@ -90,5 +90,5 @@ class VertexEnergy:
         return self.corner_gradient(tiling.corner_positions())[0]
 
     def virial_stress(self, p: np.ndarray, total_area: float) -> np.ndarray:
-        """(1/A) sum_s dE/dp_s (x) p_s: the stress from dE under an affine strain (= SI Eq. S10)."""
+        """(1/A) sum_s dE/dp_s (x) p_s: the stress from dE under an affine strain (= Eq. A6)."""
         return self.corner_gradient(p)[1].T @ p / total_area

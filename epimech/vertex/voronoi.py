@@ -1,4 +1,4 @@
-"""Periodic Voronoi tilings: the initial cell packings of the vertex model (SI Sec. 1.2).
+"""Periodic Voronoi tilings: the initial cell packings of the vertex model (SI Sec. A.2).
 
 The Voronoi cells of points in a rectangular periodic box are found from the Delaunay
 triangulation of the 3 x 3 periodic images: every Voronoi vertex is the circumcentre of a
