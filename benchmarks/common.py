@@ -23,7 +23,7 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import numpy as np  # noqa: E402
 
-import dolfinx_solver  # noqa: E402,F401  (before dolfinx)
+import dolfinx_solver  # noqa: E402  (before dolfinx)
 
 import basix.ufl  # noqa: E402
 import dolfinx  # noqa: E402

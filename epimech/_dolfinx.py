@@ -5,4 +5,4 @@ loaded (it orders MPI ahead of the compiled modules). Every epimech module that 
 imports this one first.
 """
 
-import dolfinx_solver  # noqa: F401
+import dolfinx_solver  # bootstrap: before dolfinx, petsc4py, mpi4py

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from epimech import _dolfinx  # noqa: F401
+from epimech import _dolfinx  # bootstrap: before dolfinx, petsc4py, mpi4py
 from geometry import Domain
 
 import dolfinx

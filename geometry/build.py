@@ -11,7 +11,7 @@ from geometry.domain import Domain, GeometryError
 from geometry.gmsh_shapes import GMSH_SHAPES, MeshSize, generate_shape, load_msh
 from geometry.structured import rectangle
 
-import dolfinx_solver  # noqa: F401  (before mpi4py)
+import dolfinx_solver  # bootstrap: before mpi4py
 
 from mpi4py import MPI
 

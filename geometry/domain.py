@@ -9,7 +9,7 @@ import numpy as np
 
 from epimech.errors import EpimechError
 
-import dolfinx_solver  # noqa: F401  (before dolfinx)
+import dolfinx_solver  # bootstrap: before dolfinx
 
 import dolfinx
 

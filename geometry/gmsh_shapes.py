@@ -32,7 +32,7 @@ import numpy as np
 
 from geometry.domain import Domain, GeometryError
 
-import dolfinx_solver  # noqa: F401  (before dolfinx)
+import dolfinx_solver  # bootstrap: before dolfinx
 
 import dolfinx
 import dolfinx.io.gmsh

@@ -6,7 +6,7 @@ import numpy as np
 
 from geometry.domain import Domain
 
-import dolfinx_solver  # noqa: F401  (before dolfinx)
+import dolfinx_solver  # bootstrap: before dolfinx
 
 import dolfinx
 from mpi4py import MPI

@@ -14,7 +14,7 @@ from epimech.scene.schema import load_scene
 from geometry import GeometryError, MeshSize, build_domain, generate_shape, load_msh
 from geometry.gmsh_shapes import gmsh_session, wing_half_width
 
-import dolfinx_solver  # noqa: F401
+import dolfinx_solver  # bootstrap: before dolfinx, petsc4py, mpi4py
 
 import dolfinx
 from mpi4py import MPI

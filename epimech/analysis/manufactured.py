@@ -27,7 +27,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
-from epimech import _dolfinx  # noqa: F401
+from epimech import _dolfinx  # bootstrap: before dolfinx, petsc4py, mpi4py
 from epimech.discretisation.problem import StepProblem
 from epimech.discretisation.sources import Sources
 from epimech.physics import kinematics

@@ -35,7 +35,7 @@ import numpy as np
 import scipy.optimize
 import scipy.special
 
-from epimech import _dolfinx  # noqa: F401  (import order: dolfinx_solver first)
+from epimech import _dolfinx  # bootstrap: before dolfinx, petsc4py, mpi4py
 from epimech.errors import EpimechError
 from epimech.physics.energy import HEXAGON_FACTOR, EnergyDensity, cell_area, resolve_energy
 from epimech.physics.pointwise import PointwiseExpression

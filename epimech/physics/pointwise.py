@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from epimech import _dolfinx  # noqa: F401
+from epimech import _dolfinx  # bootstrap: before dolfinx, petsc4py, mpi4py
 from epimech.physics.labels import canonical
 from epimech.physics.tensors import Expr
 
