@@ -16,7 +16,6 @@ import numpy as np
 
 from epimech import _dolfinx  # noqa: F401
 import dolfinx
-import ufl
 
 from epimech.physics.labels import canonical
 from epimech.physics.tensors import Expr
