@@ -15,6 +15,7 @@ import subprocess
 import sys
 import time
 from collections.abc import Mapping
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -22,7 +23,8 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import numpy as np  # noqa: E402
 
-import dolfinx_solver  # noqa: E402,F401  (before dolfinx)
+import dolfinx_solver  # noqa: E402  (before dolfinx)
+
 import basix.ufl  # noqa: E402
 import dolfinx  # noqa: E402
 import dolfinx.fem.petsc  # noqa: E402
@@ -38,14 +40,22 @@ sys.path.insert(0, str(ROOT))
 def machine() -> dict[str, Any]:
     """Where and under what load this ran (load average over 1, 5, 15 min; CPUs)."""
     try:
-        commit = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--short", "HEAD"], capture_output=True,
-                                text=True, timeout=10).stdout.strip()
+        commit = subprocess.run(
+            ["git", "-C", str(ROOT), "rev-parse", "--short", "HEAD"], capture_output=True, text=True, timeout=10
+        ).stdout.strip()
     except (OSError, subprocess.SubprocessError):
         commit = None
-    return {"host": socket.gethostname(), "cpus": os.cpu_count(), "load_average": list(os.getloadavg()),
-            "ranks": MPI.COMM_WORLD.size, "time": time.strftime("%Y-%m-%d %H:%M:%S"), "commit": commit,
-            "python": platform.python_version(), "dolfinx": dolfinx.__version__,
-            "omp_num_threads": os.environ.get("OMP_NUM_THREADS")}
+    return {
+        "host": socket.gethostname(),
+        "cpus": os.cpu_count(),
+        "load_average": list(os.getloadavg()),
+        "ranks": MPI.COMM_WORLD.size,
+        "time": time.strftime("%Y-%m-%d %H:%M:%S"),
+        "commit": commit,
+        "python": platform.python_version(),
+        "dolfinx": dolfinx.__version__,
+        "omp_num_threads": os.environ.get("OMP_NUM_THREADS"),
+    }
 
 
 def write_result(name: str, data: Mapping[str, Any], started: Mapping[str, Any]) -> Path:
@@ -53,8 +63,13 @@ def write_result(name: str, data: Mapping[str, Any], started: Mapping[str, Any])
     out = RESULTS / f"{name}.json"
     if MPI.COMM_WORLD.rank == 0:
         RESULTS.mkdir(parents=True, exist_ok=True)
-        doc = {"benchmark": name, "command": " ".join(sys.argv), "machine_start": dict(started),
-               "load_average_end": list(os.getloadavg()), **data}
+        doc = {
+            "benchmark": name,
+            "command": " ".join(sys.argv),
+            "machine_start": dict(started),
+            "load_average_end": list(os.getloadavg()),
+            **data,
+        }
         out.write_text(json.dumps(_plain(doc), indent=1) + "\n")
         print(f"wrote {out}")
     return out
@@ -81,8 +96,10 @@ def pyplot():
     if MPI.COMM_WORLD.rank != 0:
         return None
     import matplotlib
+
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+
     return plt
 
 
@@ -104,14 +121,116 @@ def log(msg: str) -> None:
 # --- the floor: one linear Taylor-Hood Stokes solve ------------------------------------------
 
 STOKES_FIELDSPLIT = {
-    "ksp_type": "gmres", "ksp_pc_side": "right", "ksp_rtol": 1e-8, "ksp_atol": 1e-14, "ksp_max_it": 500,
-    "ksp_gmres_restart": 200, "pc_type": "fieldsplit", "pc_fieldsplit_type": "schur",
-    "pc_fieldsplit_schur_fact_type": "lower", "pc_fieldsplit_schur_precondition": "a11",
-    "fieldsplit_v_ksp_type": "preonly", "fieldsplit_v_pc_type": "gamg", "fieldsplit_v_pc_gamg_type": "agg",
-    "fieldsplit_v_pc_gamg_agg_nsmooths": 1, "fieldsplit_v_pc_gamg_threshold": 0.02,
-    "fieldsplit_v_mg_levels_ksp_type": "richardson", "fieldsplit_v_mg_levels_pc_type": "sor",
-    "fieldsplit_v_mg_levels_ksp_max_it": 1, "fieldsplit_p_ksp_type": "preonly", "fieldsplit_p_pc_type": "jacobi",
+    "ksp_type": "gmres",
+    "ksp_pc_side": "right",
+    "ksp_rtol": 1e-8,
+    "ksp_atol": 1e-14,
+    "ksp_max_it": 500,
+    "ksp_gmres_restart": 200,
+    "pc_type": "fieldsplit",
+    "pc_fieldsplit_type": "schur",
+    "pc_fieldsplit_schur_fact_type": "lower",
+    "pc_fieldsplit_schur_precondition": "a11",
+    "fieldsplit_v_ksp_type": "preonly",
+    "fieldsplit_v_pc_type": "gamg",
+    "fieldsplit_v_pc_gamg_type": "agg",
+    "fieldsplit_v_pc_gamg_agg_nsmooths": 1,
+    "fieldsplit_v_pc_gamg_threshold": 0.02,
+    "fieldsplit_v_mg_levels_ksp_type": "richardson",
+    "fieldsplit_v_mg_levels_pc_type": "sor",
+    "fieldsplit_v_mg_levels_ksp_max_it": 1,
+    "fieldsplit_p_ksp_type": "preonly",
+    "fieldsplit_p_pc_type": "jacobi",
 }
+
+
+@dataclass
+class _Stokes:
+    """The compiled forms of :func:`stokes_solve` and its matrices (``P``: the fieldsplit preconditioner)."""
+
+    W: Any
+    Vv: Any
+    a: Any
+    L: Any
+    bc: Any
+    A: Any
+    b: Any
+    p_form: Any = None
+    P: Any = None
+
+
+def _stokes_system(nx: int, fieldsplit: bool, comm: MPI.Comm, eta: float = 5.0) -> _Stokes:
+    """P2-P1 Stokes, eta D(v), v = 0 on left/right/bottom, a body force, on the scenes' unit square."""
+    from geometry import rectangle
+
+    dom = rectangle(comm, 1.0, 1.0, nx, nx, "crossed")
+    mesh = dom.mesh
+    cell = mesh.basix_cell()
+    W = dolfinx.fem.functionspace(
+        mesh,
+        basix.ufl.mixed_element(
+            [basix.ufl.element("Lagrange", cell, 2, shape=(2,)), basix.ufl.element("Lagrange", cell, 1)]
+        ),
+    )
+    (v, p), (w, q) = ufl.TrialFunctions(W), ufl.TestFunctions(W)
+    x = ufl.SpatialCoordinate(mesh)
+    viscous = eta * ufl.inner(ufl.sym(ufl.grad(v)), ufl.sym(ufl.grad(w)))
+    a = dolfinx.fem.form((viscous - p * ufl.div(w) - q * ufl.div(v)) * ufl.dx)
+    f = ufl.as_vector([ufl.sin(3 * x[1]), ufl.cos(2 * x[0])])
+    L = dolfinx.fem.form(ufl.inner(f, w) * ufl.dx)
+    Vv, _ = W.sub(0).collapse()
+    facets = np.concatenate([dom.boundary_facets(n) for n in ("left", "right", "bottom")])
+    dofs = dolfinx.fem.locate_dofs_topological((W.sub(0), Vv), mesh.topology.dim - 1, facets)
+    bc = dolfinx.fem.dirichletbc(dolfinx.fem.Function(Vv), dofs, W.sub(0))
+    system = _Stokes(W, Vv, a, L, bc, dolfinx.fem.petsc.create_matrix(a), dolfinx.fem.petsc.create_vector(W))
+    if fieldsplit:
+        system.p_form = dolfinx.fem.form((viscous - (1.0 / eta) * p * q) * ufl.dx)
+        system.P = dolfinx.fem.petsc.create_matrix(system.p_form)
+    return system
+
+
+def _stokes_ksp(s: _Stokes, linear: str, comm: MPI.Comm) -> PETSc.KSP:
+    """The KSP with the project's MUMPS or Schur-fieldsplit options (and the v/p index sets)."""
+    from epimech.discretisation.linear_solvers import MUMPS_OPTIONS, SchurFieldSplit, owned_global
+
+    ksp = PETSc.KSP().create(comm)
+    prefix = f"stokes_{linear}_"
+    ksp.setOptionsPrefix(prefix)
+    opts = PETSc.Options()
+    for k, val in (MUMPS_OPTIONS if linear == "mumps" else STOKES_FIELDSPLIT).items():
+        opts[f"{prefix}{k}"] = val
+    ksp.setOperators(s.A, s.P if s.P is not None else s.A)
+    ksp.setFromOptions()
+    if linear == "fieldsplit":
+        _, v_dofs = s.W.sub(0).collapse()
+        v_dofs = np.asarray(v_dofs, dtype=np.int32).ravel()
+        is_v = PETSc.IS().createGeneral(owned_global(s.W, v_dofs), comm=comm)
+        is_v.setBlockSize(2)
+        rest = np.setdiff1d(np.arange(s.W.dofmap.index_map.size_local, dtype=np.int32), v_dofs)
+        is_p = PETSc.IS().createGeneral(owned_global(s.W, rest), comm=comm)
+        is_v.compose("nearnullspace", SchurFieldSplit._rigid_modes(s.Vv, v_dofs, s.W, comm))
+        ksp.getPC().setFieldSplitIS(("v", is_v), ("p", is_p))
+    return ksp
+
+
+def _assemble(matrix: PETSc.Mat, form: Any, bc: Any) -> None:
+    matrix.zeroEntries()
+    dolfinx.fem.petsc.assemble_matrix(matrix, form, bcs=[bc])
+    matrix.assemble()
+
+
+def _assemble_and_solve(s: _Stokes, ksp: PETSc.KSP, uh: dolfinx.fem.Function) -> None:
+    _assemble(s.A, s.a, s.bc)
+    if s.P is not None:
+        _assemble(s.P, s.p_form, s.bc)
+    with s.b.localForm() as bl:
+        bl.set(0.0)
+    dolfinx.fem.petsc.assemble_vector(s.b, s.L)
+    dolfinx.fem.petsc.apply_lifting(s.b, [s.a], bcs=[[s.bc]])
+    s.b.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
+    dolfinx.fem.petsc.set_bc(s.b, [s.bc])
+    ksp.solve(s.b, uh.x.petsc_vec)
+    uh.x.scatter_forward()
 
 
 def stokes_solve(nx: int, linear: str = "mumps", repeats: int = 3, comm: MPI.Comm = MPI.COMM_WORLD) -> dict[str, Any]:
@@ -121,86 +240,41 @@ def stokes_solve(nx: int, linear: str = "mumps", repeats: int = 3, comm: MPI.Com
     ``first`` includes the symbolic analysis; ``repeat`` (median of the following solves, each
     re-assembling and re-factorising) is the floor a time step is compared with.
     """
-    from geometry.domain import rectangle
-    from epimech.discretisation.linear_solvers import MUMPS_OPTIONS, owned_global
-
-    dom = rectangle(comm, 1.0, 1.0, nx, nx, "crossed")
-    mesh = dom.mesh
-    cell = mesh.basix_cell()
-    W = dolfinx.fem.functionspace(mesh, basix.ufl.mixed_element([basix.ufl.element("Lagrange", cell, 2, shape=(2,)),
-                                                                basix.ufl.element("Lagrange", cell, 1)]))
-    (v, p), (w, q) = ufl.TrialFunctions(W), ufl.TestFunctions(W)
-    x = ufl.SpatialCoordinate(mesh)
-    eta = 5.0
-    D = lambda u: ufl.sym(ufl.grad(u))  # noqa: E731
-    a = (eta * ufl.inner(D(v), D(w)) - p * ufl.div(w) - q * ufl.div(v)) * ufl.dx
-    f = ufl.as_vector([ufl.sin(3 * x[1]), ufl.cos(2 * x[0])])
-    L = ufl.inner(f, w) * ufl.dx
-    Vv, _ = W.sub(0).collapse()
-    zero = dolfinx.fem.Function(Vv)
-    fdim = mesh.topology.dim - 1
-    facets = np.concatenate([dom.boundary_facets(n) for n in ("left", "right", "bottom")])
-    bc = dolfinx.fem.dirichletbc(zero, dolfinx.fem.locate_dofs_topological((W.sub(0), Vv), fdim, facets), W.sub(0))
-    a_f, L_f = dolfinx.fem.form(a), dolfinx.fem.form(L)
-    A = dolfinx.fem.petsc.create_matrix(a_f)
-    b = dolfinx.fem.petsc.create_vector(W)
-    ksp = PETSc.KSP().create(comm)
-    prefix = f"stokes_{linear}_"
-    ksp.setOptionsPrefix(prefix)
-    opts = PETSc.Options()
-    for k, val in (MUMPS_OPTIONS if linear == "mumps" else STOKES_FIELDSPLIT).items():
-        opts[f"{prefix}{k}"] = val
-    P = None
-    if linear == "fieldsplit":
-        Pf = dolfinx.fem.form((eta * ufl.inner(D(v), D(w)) - (1.0 / eta) * p * q) * ufl.dx)
-        P = dolfinx.fem.petsc.create_matrix(Pf)
-    ksp.setOperators(A, P if P is not None else A)
-    ksp.setFromOptions()
-    if linear == "fieldsplit":
-        from epimech.discretisation.linear_solvers import SchurFieldSplit
-        _, v_dofs = W.sub(0).collapse()
-        v_dofs = np.asarray(v_dofs, dtype=np.int32).ravel()
-        is_v = PETSc.IS().createGeneral(owned_global(W, v_dofs), comm=comm)
-        is_v.setBlockSize(2)
-        rest = np.setdiff1d(np.arange(W.dofmap.index_map.size_local, dtype=np.int32), v_dofs)
-        is_p = PETSc.IS().createGeneral(owned_global(W, rest), comm=comm)
-        is_v.compose("nearnullspace", SchurFieldSplit._rigid_modes(Vv, v_dofs, W, comm))
-        ksp.getPC().setFieldSplitIS(("v", is_v), ("p", is_p))
-    uh = dolfinx.fem.Function(W)
+    system = _stokes_system(nx, linear == "fieldsplit", comm)
+    ksp = _stokes_ksp(system, linear, comm)
+    uh = dolfinx.fem.Function(system.W)
     times, its = [], []
     for _ in range(repeats + 1):
         comm.Barrier()
         t0 = time.perf_counter()
-        A.zeroEntries()
-        dolfinx.fem.petsc.assemble_matrix(A, a_f, bcs=[bc])
-        A.assemble()
-        if P is not None:
-            P.zeroEntries()
-            dolfinx.fem.petsc.assemble_matrix(P, Pf, bcs=[bc])
-            P.assemble()
-        with b.localForm() as bl:
-            bl.set(0.0)
-        dolfinx.fem.petsc.assemble_vector(b, L_f)
-        dolfinx.fem.petsc.apply_lifting(b, [a_f], bcs=[[bc]])
-        b.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
-        dolfinx.fem.petsc.set_bc(b, [bc])
-        ksp.solve(b, uh.x.petsc_vec)
-        uh.x.scatter_forward()
+        _assemble_and_solve(system, ksp, uh)
         comm.Barrier()
         times.append(time.perf_counter() - t0)
         its.append(ksp.getIterationNumber())
-    dofs = W.dofmap.index_map.size_global * W.dofmap.index_map_bs
-    return {"nx": nx, "linear": linear, "dofs": dofs, "first": times[0], "repeat": float(np.median(times[1:])),
-            "krylov_iterations": its[-1], "ksp_reason": ksp.getConvergedReason()}
+    index_map = system.W.dofmap.index_map
+    return {
+        "nx": nx,
+        "linear": linear,
+        "dofs": index_map.size_global * system.W.dofmap.index_map_bs,
+        "first": times[0],
+        "repeat": float(np.median(times[1:])),
+        "krylov_iterations": its[-1],
+        "ksp_reason": ksp.getConvergedReason(),
+    }
 
 
 # --- a timed run of a scene -------------------------------------------------------------------
 
-def timed_run(overrides: list[str], out: Path, scene: str = "demos/scenes/stretch_relaxation.toml",
-              comm: MPI.Comm = MPI.COMM_WORLD) -> dict[str, Any]:
+
+def timed_run(
+    overrides: list[str],
+    out: Path,
+    scene: str = "demos/scenes/stretch_relaxation.toml",
+    comm: MPI.Comm = MPI.COMM_WORLD,
+) -> dict[str, Any]:
     """Run a scene (no outputs but run.json) and return run.json's numbers."""
-    from epimech.scene.schema import load_scene
     from epimech.run.simulation import Simulation
+    from epimech.scene.schema import load_scene
 
     sc = load_scene(ROOT / scene, ["output.interval=0", "output.series=false", *overrides])
     sim = Simulation(sc, comm)

@@ -1,4 +1,4 @@
-"""Cell vertex model energy (paper Eq. 3 = SI Eq. S9) and its analytic gradient.
+"""Cell vertex model energy (paper Eq. 3 = Eq. A5) and its analytic gradient.
 
 f = sum_i K/2 (A_i - A0)^2 + sum_[ij] gamma0 l_ij + sum_i kappa0/2 L_i^2
 
@@ -10,7 +10,7 @@ dA_i/dp_s = (1/2) J (p_next - p_prev),  J (x, y) = (y, -x);   dl_s/dp_s = -u_s, 
 
 so dE/dp_s = K (A_i - A0) dA_i/dp_s + c_prev u_prev - c_s u_s with the corner tension
 c_s = gamma0 / m_s + kappa0 L_i (m_s = 1 or 2 faces share the edge; the two corners of an
-inner edge add up to the junction tension T_ij = gamma0 + kappa0 (L_i + L_j), SI Sec. 1.2).
+inner edge add up to the junction tension T_ij = gamma0 + kappa0 (L_i + L_j), SI Sec. A.2).
 """
 
 from __future__ import annotations
@@ -43,7 +43,7 @@ class VertexParameters:
     @classmethod
     def reduced(cls, gamma_bar: float, kappa_bar: float, K: float = 10.0, A0: float = 1.0) -> VertexParameters:
         """From the paper's reduced parameters gamma0 / (K A0^(3/2)) and kappa0 / (K A0) (Fig. 2, S2)."""
-        return cls(K=K, A0=A0, gamma0=gamma_bar * K * A0 ** 1.5, kappa0=kappa_bar * K * A0)
+        return cls(K=K, A0=A0, gamma0=gamma_bar * K * A0**1.5, kappa0=kappa_bar * K * A0)
 
     def coefficients(self) -> dict[str, float]:
         """The names of the continuum energy (K, A0, gamma0, kappa0; see :mod:`epimech.physics.energy`)."""
@@ -65,16 +65,20 @@ class VertexEnergy:
         d = edge_vectors(p, t)
         length = np.sqrt(np.einsum("ij,ij->i", d, d))
         perim = np.bincount(t.face, weights=length, minlength=t.n_faces)
-        energy = (0.5 * k.K * np.sum((area - k.A0) ** 2) + np.dot(self._line_weight, length)
-                  + 0.5 * k.kappa0 * np.dot(perim, perim))
+        energy = (
+            0.5 * k.K * np.sum((area - k.A0) ** 2)
+            + np.dot(self._line_weight, length)
+            + 0.5 * k.kappa0 * np.dot(perim, perim)
+        )
         span = p[t.next] - p[t.prev]
         g = (0.5 * k.K * (area - k.A0))[t.face, None] * np.column_stack([span[:, 1], -span[:, 0]])
         cu = (self._line_weight + k.kappa0 * perim[t.face])[:, None] * d / length[:, None]
         g += cu[t.prev] - cu
         return float(energy), g
 
-    def energy_and_gradient(self, vertices: np.ndarray, box: np.ndarray | None = None
-                            ) -> tuple[float, np.ndarray, np.ndarray | None]:
+    def energy_and_gradient(
+        self, vertices: np.ndarray, box: np.ndarray | None = None
+    ) -> tuple[float, np.ndarray, np.ndarray | None]:
         """(E, dE/dx_v (V, 2), dE/dH (2, 2) at fixed x_v or None) with corners at x_v + H n."""
         t = self.topology
         e, g = self.corner_gradient(corner_positions(vertices, t, box))
@@ -86,5 +90,5 @@ class VertexEnergy:
         return self.corner_gradient(tiling.corner_positions())[0]
 
     def virial_stress(self, p: np.ndarray, total_area: float) -> np.ndarray:
-        """(1/A) sum_s dE/dp_s (x) p_s: the stress from dE under an affine strain (= SI Eq. S10)."""
+        """(1/A) sum_s dE/dp_s (x) p_s: the stress from dE under an affine strain (= Eq. A6)."""
         return self.corner_gradient(p)[1].T @ p / total_area
