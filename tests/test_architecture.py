@@ -200,7 +200,6 @@ def test_physics_imports_no_mesh_no_fem_and_nothing_above_it():
     assert found == []
 
 
-@pytest.mark.xfail(strict=False, reason="scene.loadings still imports dolfinx (the typed-config branch removes it)")
 def test_scene_layer_imports_no_dolfinx_and_nothing_from_the_layers_above():
     found = violations(_layer("epimech.scene"), ("dolfinx", "epimech.discretisation", "epimech.run"))
     assert found == []
@@ -229,10 +228,6 @@ def test_geometry_uses_epimech_errors_only():
     assert project_violations("geometry", ("epimech.errors",)) == []
 
 
-@pytest.mark.xfail(
-    strict=False,
-    reason="run.adaptive <-> run.step_control and run.homogeneous <-> run.simulation (the run branch splits them)",
-)
 def test_no_import_cycles():
     assert strongly_connected_components(import_graph()) == []
 
@@ -260,8 +255,5 @@ def test_no_function_longer_than_80_lines_in_the_settled_modules():
     assert long_functions([m for m in _files() if any(_is_under(m, p) for p in OWN_LAYERS)]) == []
 
 
-@pytest.mark.xfail(
-    strict=False, reason="StepProblem.__init__, SceneRun.run and others are being split on their branches"
-)
 def test_no_function_longer_than_80_lines():
     assert long_functions(list(_files())) == []

@@ -83,7 +83,7 @@ def test_cli_reports_errors_without_traceback(tmp_path):
 
 def test_scene_docs_are_in_sync_with_schema():
     assert (ROOT / "docs" / "scene.md").read_text().strip() == schema_markdown().strip(), \
-        "regenerate with: python -m epimech.scene.schema > docs/scene.md"
+        "regenerate with: python -m epimech.scene > docs/scene.md"
 
 
 def test_demo_scenes_validate():
@@ -169,14 +169,14 @@ def test_sections_are_frozen_keyword_only_dataclasses_and_the_docs_come_from_the
 
 
 def test_typed_sections_and_the_resolved_dict_agree():
-    """to_dict() (run.json, checkpoints) is the validated table; the transitional [] reads the same."""
+    """to_dict() (run.json, checkpoints) is the validated table, and the typed sections hold its values."""
     from epimech.scene.schema import apply_overrides, read_toml, validate
 
     for path in sorted((ROOT / "demos" / "scenes").glob("*.toml")):
         scene = load_scene(path, overrides=["time.dt=0.02"])
         expected = validate(apply_overrides(read_toml(path, "scene", SceneError), ["time.dt=0.02"]))
         assert scene.to_dict() == expected
-        assert scene["time"] == expected["time"] and scene.time.dt == 0.02
+        assert scene.time.as_table() == expected["time"] and scene.time.dt == 0.02
         raw = scene.to_dict()
         raw["boundary"] = [{k: v for k, v in b.items() if v is not None} for b in raw["boundary"]]  # TOML has no None
         assert load_scene(raw=raw) == dataclasses_replace_path(scene)

@@ -298,8 +298,7 @@ def run(
             nx, dt, t_end, scheme, M_degree, frame, linear, adaptive, tolerance, petsc_options, reuse_jacobian, v_degree
         )
     )
-    s = scene.data
-    domain = build_domain(s["geometry"], comm)
+    domain = build_domain(scene.geometry, comm)
     pb = StepProblem(domain, model=scene.model, signal=scene.signal, discretisation=scene.discretisation,
                      solver=scene.solver, scheme=scene.time.scheme, boundaries=dirichlet_entries(exact),
                      constants={}, jit_options=jit_options,

@@ -65,7 +65,7 @@ def write_mesh_preview(scene: Scene, out: Path, comm: MPI.Comm) -> dict[str, Any
     from epimech.plotting import plot_domain, tag_summary
 
     base = scene.path.parent if scene.path is not None else Path.cwd()
-    domain = build_domain(scene.geometry.as_table(), comm, base_dir=base)
+    domain = build_domain(scene.geometry, comm, base_dir=base)
     if comm.rank == 0:
         out.mkdir(parents=True, exist_ok=True)
     comm.barrier()

@@ -54,7 +54,7 @@ class Simulation(SceneRun):
         self.scene = scene
         self.comm = comm
         self.base_dir = scene.path.parent if scene.path is not None else Path.cwd()
-        self.domain = build_domain(scene.geometry.as_table(), comm, base_dir=self.base_dir)
+        self.domain = build_domain(scene.geometry, comm, base_dir=self.base_dir)
         mesh = self.domain.mesh
         self.loading = build_loading(mesh, loading=scene.loading)
         entries = merged_boundaries(self.loading.spec, scene.boundaries, scene.loading.type)

@@ -18,12 +18,9 @@ import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from types import MappingProxyType
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
-from epimech.scene.keys import BoundaryConfig, SceneError
-
-if TYPE_CHECKING:
-    from epimech.scene.schema import LoadingConfig
+from epimech.scene.keys import BoundaryConfig, SceneError, Section, finite, gt_one, key, positive
 
 Matrix = tuple[tuple[float, float], tuple[float, float]]
 
@@ -169,6 +166,21 @@ LOADINGS: Mapping[str, LoadingKind] = MappingProxyType({
 
 #: The values of loading.type.
 LOADING_TYPES: tuple[str, ...] = tuple(LOADINGS)
+
+
+@dataclass(frozen=True, kw_only=True)
+class LoadingConfig(Section):
+    """The ``[loading]`` section: a named experiment (epimech.scene.loadings)."""
+
+    type: str = key("none", "'stretch': uniaxial stretch along x at rate `rate` until the length is "
+                    "`ratio` L0, then held (paper Fig. 3); 'contraction_elongation': traction-free tissue, active "
+                    "terms drive it (Fig. 4; rigid-body modes pinned); 'shear': plane Couette flow, traction "
+                    "(+-sigma_b, 0) on top/bottom, periodic in x (Fig. 5); 'none': only the [[boundary]] list",
+                    choices=LOADING_TYPES)
+    rate: float = key(1.0, "stretch rate lambda = d_x v_x while stretching", check=positive)
+    ratio: float = key(5.0, "final length / initial length, a", check=gt_one)
+    sigma_b: float = key(0.0, "shear loading: boundary shear stress sigma_b (sigma_xy on y = top, "
+                         "opposite on the bottom)", check=finite)
 
 
 def loading_constant_names(kind: str) -> tuple[str, ...]:

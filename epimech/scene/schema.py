@@ -11,7 +11,6 @@ an unknown section or key, a value of the wrong type, or a non-physical paramete
 from __future__ import annotations
 
 import copy
-import functools
 import math
 import tomllib
 from collections.abc import Mapping, Sequence
@@ -26,7 +25,7 @@ from epimech.scene.expressions import FIELD_NAMES, ExpressionError, check_expres
 from epimech.scene.keys import (BOUNDARY_TYPES, REQUIRED, BoundaryConfig, Key, SceneError, Section, finite, gt_one, key,
                                 nonneg, positive, section_from_table, section_keys, section_to_table, unit_interval,
                                 validate_table)
-from epimech.scene.loadings import LOADING_TYPES, loading_constant_names
+from epimech.scene.loadings import LoadingConfig, loading_constant_names
 
 __all__ = ["ARRAY_SECTIONS", "BOUNDARY_TYPES", "SCHEMA", "SECTIONS", "BoundaryConfig", "DiscretisationConfig",
            "GeometryConfig", "InitialConfig", "Key", "LoadingConfig", "ModelConfig", "OutputConfig", "Scene",
@@ -140,21 +139,6 @@ class SignalConfig(Section):
 
     phi: FieldValue = key(math.pi / 2, "direction angle of the signal n = (cos phi, sin phi) that "
                           "orients zetaQ, betaQ (Eqs. 22-23)" + FIELD_DOC, types=(float, str, dict))
-
-
-@dataclass(frozen=True, kw_only=True)
-class LoadingConfig(Section):
-    """The ``[loading]`` section: a named experiment (epimech.scene.loadings)."""
-
-    type: str = key("none", "'stretch': uniaxial stretch along x at rate `rate` until the length is "
-                    "`ratio` L0, then held (paper Fig. 3); 'contraction_elongation': traction-free tissue, active "
-                    "terms drive it (Fig. 4; rigid-body modes pinned); 'shear': plane Couette flow, traction "
-                    "(+-sigma_b, 0) on top/bottom, periodic in x (Fig. 5); 'none': only the [[boundary]] list",
-                    choices=LOADING_TYPES)
-    rate: float = key(1.0, "stretch rate lambda = d_x v_x while stretching", check=positive)
-    ratio: float = key(5.0, "final length / initial length, a", check=gt_one)
-    sigma_b: float = key(0.0, "shear loading: boundary shear stress sigma_b (sigma_xy on y = top, "
-                         "opposite on the bottom)", check=finite)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -296,19 +280,6 @@ class Scene:
             out[section] = ([section_to_table(b) for b in value] if section in ARRAY_SECTIONS
                             else section_to_table(value))
         return out
-
-    # ---- transitional: the resolved dicts, for code not yet converted to the typed sections -----
-    @functools.cached_property
-    def data(self) -> dict[str, Any]:
-        """The resolved nested dict (transitional; use the typed sections)."""
-        return self.to_dict()
-
-    def __getitem__(self, section: str) -> Any:
-        return self.data[section]
-
-    def model_values(self) -> dict[str, Any]:
-        """The [model] coefficients as resolved values (transitional; use ``model.coefficient_values()``)."""
-        return {p.name: self.data["model"][p.name] for p in PARAMETERS}
 
 
 def _check_field(where: str, v: Any, names: frozenset[str]) -> None:
