@@ -24,20 +24,21 @@ from __future__ import annotations
 import math
 import time
 
+import matplotlib
 import numpy as np
 
 from epimech import _dolfinx  # noqa: F401
-import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import scipy.optimize
 from matplotlib.colors import ListedColormap
-from mpi4py import MPI
 
 from epimech.analysis import stability as st
 from epimech.gallery.figures import demo_arguments, save_png
 from epimech.run.output import write_json
+
+from mpi4py import MPI
 
 SQRT_PI = math.sqrt(math.pi)
 REGIME_COLOURS = ("#d9ead3", "#f4cccc", "#cfe2f3")  # homogeneous, area-unstable, elongated
@@ -65,10 +66,19 @@ def fig2c(out, quick: bool, iso: st.EnergyLandscape, exact: st.EnergyLandscape) 
         ax.plot(np.where(concave, A, np.nan), v["f"], ":", color=col, lw=2)
         if A_c is not None:
             ax.plot([A_c], [iso.evaluate(A_c, 0.0, **kw)["f"]], "o", color=col, ms=3.5)
-        curves.append({"gamma0_sqrt_pi": g, "gamma0": kw["gamma0"], "f": v["f"], "d2f_dA2": v["f_AA"],
-                       "concave": concave, "A_inflection": A_c,
-                       "A_inflection_closed": (g / (4.0 * K)) ** (2.0 / 3.0) if g > 0 else None,
-                       "A_min": A_eq, "max_abs_f_exact_minus_f_isotropic": float(np.max(np.abs(f_exact - v["f"])))})
+        curves.append(
+            {
+                "gamma0_sqrt_pi": g,
+                "gamma0": kw["gamma0"],
+                "f": v["f"],
+                "d2f_dA2": v["f_AA"],
+                "concave": concave,
+                "A_inflection": A_c,
+                "A_inflection_closed": (g / (4.0 * K)) ** (2.0 / 3.0) if g > 0 else None,
+                "A_min": A_eq,
+                "max_abs_f_exact_minus_f_isotropic": float(np.max(np.abs(f_exact - v["f"]))),
+            }
+        )
     ax.set_xlabel("cell area $A$")
     ax.set_ylabel("energy per cell $f = A\\,F(A, c=0)$")
     ax.set_xlim(0, A[-1])
@@ -76,10 +86,19 @@ def fig2c(out, quick: bool, iso: st.EnergyLandscape, exact: st.EnergyLandscape) 
     ax.set_title("Fig. 2c: $K = 1$, $2\\pi\\kappa_0 = 0.4$, $A_0 = 1$; dotted: $f'' < 0$", fontsize=9)
     fig.tight_layout()
     save_png(fig, out / "fig2c.png")
-    data = {"figure": "2c", "energy": "isotropic (Eq. 7)", "c": 0.0, "K": K, "A0": A0, "kappa0": kappa0,
-            "two_pi_kappa0": 0.4, "A": A, "curves": curves,
-            "note": "A0 is not printed in the paper; A0 = 1 (the reduced unit). At c = 0 all perimeters "
-                    "coincide: the exact-perimeter energy gives the same f (max difference stored per curve)."}
+    data = {
+        "figure": "2c",
+        "energy": "isotropic (Eq. 7)",
+        "c": 0.0,
+        "K": K,
+        "A0": A0,
+        "kappa0": kappa0,
+        "two_pi_kappa0": 0.4,
+        "A": A,
+        "curves": curves,
+        "note": "A0 is not printed in the paper; A0 = 1 (the reduced unit). At c = 0 all perimeters "
+        "coincide: the exact-perimeter energy gives the same f (max difference stored per curve).",
+    }
     write_json(out / "fig2c.json", data, MPI.COMM_SELF)
     return data
 
@@ -115,8 +134,17 @@ def fig2d(out, quick: bool, iso: st.EnergyLandscape, exact: st.EnergyLandscape) 
     ax.set_title("Fig. 2d: $2\\pi\\kappa_0/A = 0.6$, $A = 1$; dashed: exact perimeter", fontsize=9)
     fig.tight_layout()
     save_png(fig, out / "fig2d.png")
-    data = {"figure": "2d", "A": A, "K": K, "A0": A0, "kappa0": kappa0, "two_pi_kappa0_over_A": 0.6, "c": c,
-            "shape_threshold_gamma0_sqrt_pi_over_A": -2.0 * 0.6, "curves": curves}
+    data = {
+        "figure": "2d",
+        "A": A,
+        "K": K,
+        "A0": A0,
+        "kappa0": kappa0,
+        "two_pi_kappa0_over_A": 0.6,
+        "c": c,
+        "shape_threshold_gamma0_sqrt_pi_over_A": -2.0 * 0.6,
+        "curves": curves,
+    }
     write_json(out / "fig2d.json", data, MPI.COMM_SELF)
     return data
 
@@ -131,16 +159,30 @@ def fig2e(out, quick: bool, iso: st.EnergyLandscape) -> dict:
     mismatch = np.argwhere(codes != closed)
     fig, ax = plt.subplots(figsize=(4.6, 3.6))
     dg, dk = g[1] - g[0], k[1] - k[0]
-    ax.imshow(codes, origin="lower", aspect="auto", cmap=ListedColormap(REGIME_COLOURS), vmin=-0.5, vmax=2.5,
-              extent=(g[0] - dg / 2, g[-1] + dg / 2, k[0] - dk / 2, k[-1] + dk / 2), interpolation="nearest")
+    ax.imshow(
+        codes,
+        origin="lower",
+        aspect="auto",
+        cmap=ListedColormap(REGIME_COLOURS),
+        vmin=-0.5,
+        vmax=2.5,
+        extent=(g[0] - dg / 2, g[-1] + dg / 2, k[0] - dk / 2, k[-1] + dk / 2),
+        interpolation="nearest",
+    )
     kk = np.linspace(0.0, k[-1], 50)
     g_area = float(st.area_threshold_closed(0.0))
     ax.axvline(g_area, color="k", lw=1.2)
     ax.plot(st.shape_threshold_closed(kk), kk, "k-", lw=1.2, label="closed form")
     ch = st.area_threshold_closed(0.0, "euler2", True)
     ax.axvline(ch, color="0.4", lw=0.8, ls="--")
-    ax.plot(st.shape_threshold_closed(kk, "euler2", True), kk, color="0.4", lw=0.8, ls="--",
-            label="with hexagon factor $c_h$")
+    ax.plot(
+        st.shape_threshold_closed(kk, "euler2", True),
+        kk,
+        color="0.4",
+        lw=0.8,
+        ls="--",
+        label="with hexagon factor $c_h$",
+    )
     ax.text(0.2, 0.2, "homogeneous", ha="center", fontsize=9)
     ax.text(2.65, 0.12, "area-\nunstable", ha="center", fontsize=9)
     ax.text(-1.45, 0.05, "elongated", ha="center", fontsize=9)
@@ -152,12 +194,22 @@ def fig2e(out, quick: bool, iso: st.EnergyLandscape) -> dict:
     ax.legend(fontsize=7, loc="lower left", bbox_to_anchor=(0.42, 0.02))
     fig.tight_layout()
     save_png(fig, out / "fig2e.png")
-    data = {"figure": "2e", "energy": "isotropic (Eq. 7)", "regimes": list(st.REGIMES),
-            "gamma0_bar": g, "kappa0_bar": k, "regime_numerical": codes, "regime_closed": closed,
-            "n_mismatch": int(len(mismatch)), "mismatch_indices": mismatch,
-            "area_threshold_gamma0_bar": g_area, "area_threshold_formula": "4 / sqrt(pi)",
-            "shape_threshold_formula": "-4 sqrt(pi) kappa0_bar", "hexagon_factor_area_threshold": float(ch),
-            "seconds": seconds}
+    data = {
+        "figure": "2e",
+        "energy": "isotropic (Eq. 7)",
+        "regimes": list(st.REGIMES),
+        "gamma0_bar": g,
+        "kappa0_bar": k,
+        "regime_numerical": codes,
+        "regime_closed": closed,
+        "n_mismatch": int(len(mismatch)),
+        "mismatch_indices": mismatch,
+        "area_threshold_gamma0_bar": g_area,
+        "area_threshold_formula": "4 / sqrt(pi)",
+        "shape_threshold_formula": "-4 sqrt(pi) kappa0_bar",
+        "hexagon_factor_area_threshold": float(ch),
+        "seconds": seconds,
+    }
     write_json(out / "fig2e.json", data, MPI.COMM_SELF)
     return data
 
@@ -191,12 +243,20 @@ def main() -> None:
     d = fig2d(args.out, args.quick, lands["isotropic"], lands["exact"])
     e = fig2e(args.out, args.quick, lands["isotropic"])
     area_threshold_vs_c(args.out, args.quick, lands)
-    print("fig2c: inflection A_c (numerical / closed) = "
-          + ", ".join(f"{x['A_inflection']:.4f}/{x['A_inflection_closed']:.4f}" for x in c["curves"] if x["A_inflection"]))
-    print("fig2d: c* isotropic = " + ", ".join(f"{x['c_star_isotropic']:.4f}" for x in d["curves"])
-          + "; exact = " + ", ".join(f"{x['c_star_exact']:.4f}" for x in d["curves"]))
-    print(f"fig2e: {e['regime_numerical'].size} grid points in {e['seconds']:.1f} s, "
-          f"{e['n_mismatch']} differ from the closed-form regimes")
+    print(
+        "fig2c: inflection A_c (numerical / closed) = "
+        + ", ".join(f"{x['A_inflection']:.4f}/{x['A_inflection_closed']:.4f}" for x in c["curves"] if x["A_inflection"])
+    )
+    print(
+        "fig2d: c* isotropic = "
+        + ", ".join(f"{x['c_star_isotropic']:.4f}" for x in d["curves"])
+        + "; exact = "
+        + ", ".join(f"{x['c_star_exact']:.4f}" for x in d["curves"])
+    )
+    print(
+        f"fig2e: {e['regime_numerical'].size} grid points in {e['seconds']:.1f} s, "
+        f"{e['n_mismatch']} differ from the closed-form regimes"
+    )
 
 
 if __name__ == "__main__":

@@ -12,24 +12,35 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
-from mpi4py import MPI
 
 from epimech.analysis import closed_forms as cf
 from epimech.gallery.figures import demo_arguments, save_csv, save_png, sweep_rows
 from epimech.plotting import draw_cell, draw_flow
-from epimech.scene.schema import load_scene
 from epimech.run.sweep import tensors
+from epimech.scene.schema import load_scene
+
+from mpi4py import MPI
 
 SCENE = Path(__file__).resolve().parent / "scenes" / "contraction_elongation.toml"
 args = demo_arguments(__doc__.splitlines()[0])
 n = 5 if args.quick else 9
 amp = 1.0
-overrides = ["solver.kind=homogeneous", "time.t_end=200.0", "time.steady_tol=1e-12", "model.dmu=1.0",
-             "model.zeta2=0.0", "model.beta2=0.0"]
-grid = {"model.zetaQ": {"start": amp, "stop": -amp, "num": n}, "model.betaQ": {"start": -0.4 * amp, "stop": 0.4 * amp, "num": n}}
+overrides = [
+    "solver.kind=homogeneous",
+    "time.t_end=200.0",
+    "time.steady_tol=1e-12",
+    "model.dmu=1.0",
+    "model.zeta2=0.0",
+    "model.beta2=0.0",
+]
+grid = {
+    "model.zetaQ": {"start": amp, "stop": -amp, "num": n},
+    "model.betaQ": {"start": -0.4 * amp, "stop": 0.4 * amp, "num": n},
+}
 rows = sweep_rows(SCENE, overrides, grid, "fig4b")
 if MPI.COMM_WORLD.rank == 0:
     import matplotlib
+
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
@@ -67,9 +78,17 @@ if MPI.COMM_WORLD.rank == 0:
     ax.legend(loc="lower left", fontsize=8, framealpha=0.9)
     fig.tight_layout()
     save_png(fig, args.out / "fig4b_phase_diagram.png", dpi=100)
-    save_csv(args.out / "fig4b_phase_diagram.csv", {
-        "zetaQ_dmu": [r["model.zetaQ"] for r in rows], "betaQ_dmu": y, "c": [r["c"] for r in rows],
-        "theta": [r["theta"] for r in rows], "dxvx": [r["grad_v_xx"] for r in rows],
-        "c_closed_form": [q["c"] for q in ref], "dxvx_closed_form": [q["dxvx"] for q in ref]})
+    save_csv(
+        args.out / "fig4b_phase_diagram.csv",
+        {
+            "zetaQ_dmu": [r["model.zetaQ"] for r in rows],
+            "betaQ_dmu": y,
+            "c": [r["c"] for r in rows],
+            "theta": [r["theta"] for r in rows],
+            "dxvx": [r["grad_v_xx"] for r in rows],
+            "c_closed_form": [q["c"] for q in ref],
+            "dxvx_closed_form": [q["dxvx"] for q in ref],
+        },
+    )
     print(f"fig4b: {len(rows)} points, max |c - closed form| = {err_c:.2e}, max |d_x v_x - closed form| = {err_g:.2e}")
     assert err_c < 1e-8 and err_g < 1e-8

@@ -12,22 +12,25 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
-from mpi4py import MPI
 
 from epimech.analysis import closed_forms as cf
 from epimech.gallery.figures import demo_arguments, save_csv, save_png, sweep_rows
 from epimech.plotting import draw_cell
-from epimech.scene.schema import load_scene
 from epimech.run.sweep import tensors
+from epimech.scene.schema import load_scene
+
+from mpi4py import MPI
 
 SCENE = Path(__file__).resolve().parent / "scenes" / "shear_flow.toml"
 args = demo_arguments(__doc__.splitlines()[0])
 n = 8 if args.quick else 24
 overrides = ["solver.kind=homogeneous", "time.t_end=400.0", "time.steady_tol=1e-12", "time.dt=0.1"]
-rows = sweep_rows(SCENE, overrides, {"loading.sigma_b": {"start": 0.02, "stop": 30.0, "num": n,
-                                                                     "spacing": "log"}}, "fig5")
+rows = sweep_rows(
+    SCENE, overrides, {"loading.sigma_b": {"start": 0.02, "stop": 30.0, "num": n, "spacing": "log"}}, "fig5"
+)
 if MPI.COMM_WORLD.rank == 0:
     import matplotlib
+
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
@@ -73,14 +76,29 @@ if MPI.COMM_WORLD.rank == 0:
     f.set_yticks([])
     f.set_title(r"(f) cells at $\sigma_b$ = ...")
     g.axis("off")
-    g.text(0.0, 0.9, "Parameters (Fig. 3 units, $\\tau_r = 1$):\n"
-           f"$\\Gamma(0) = 0.5$, $\\eta_1 = {p['eta1']:g}$, $\\nu_1 = {p['nu1']:g}$, $\\eta = {p['eta']:g}$\n\n"
-           f"max deviation from the closed form: {err:.1e}", va="top", fontsize=9)
+    g.text(
+        0.0,
+        0.9,
+        "Parameters (Fig. 3 units, $\\tau_r = 1$):\n"
+        f"$\\Gamma(0) = 0.5$, $\\eta_1 = {p['eta1']:g}$, $\\nu_1 = {p['nu1']:g}$, $\\eta = {p['eta']:g}$\n\n"
+        f"max deviation from the closed form: {err:.1e}",
+        va="top",
+        fontsize=9,
+    )
     fig.tight_layout()
     save_png(fig, args.out / "fig5_shear_thinning.png", dpi=90)
-    save_csv(args.out / "fig5_shear_thinning.csv", {
-        "sigma_b": sb, "gamma_dot": gd, "eta_eff": 2 * sb / gd, "c": c, "theta": th,
-        "gamma_dot_closed_form": [q["gamma_dot"] for q in ref], "c_closed_form": [q["c"] for q in ref],
-        "theta_closed_form": [q["theta"] for q in ref]})
+    save_csv(
+        args.out / "fig5_shear_thinning.csv",
+        {
+            "sigma_b": sb,
+            "gamma_dot": gd,
+            "eta_eff": 2 * sb / gd,
+            "c": c,
+            "theta": th,
+            "gamma_dot_closed_form": [q["gamma_dot"] for q in ref],
+            "c_closed_form": [q["c"] for q in ref],
+            "theta_closed_form": [q["theta"] for q in ref],
+        },
+    )
     print(f"fig5: {len(rows)} points, max deviation from the closed form {err:.2e}")
     assert err < 1e-7

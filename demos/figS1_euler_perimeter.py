@@ -13,21 +13,22 @@ from __future__ import annotations
 
 import math
 
+import matplotlib
 import numpy as np
 
 from epimech import _dolfinx  # noqa: F401
-import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import scipy.special
+
+from epimech.gallery.figures import demo_arguments, save_png
+from epimech.physics.energy import perimeter_euler2, perimeter_exact, perimeter_isotropic
+from epimech.physics.pointwise import PointwiseExpression
+from epimech.run.output import write_json
+
 import ufl
 from mpi4py import MPI
-
-from epimech.physics.energy import perimeter_euler2, perimeter_exact, perimeter_isotropic
-from epimech.gallery.figures import demo_arguments, save_png
-from epimech.run.output import write_json
-from epimech.physics.pointwise import PointwiseExpression
 
 B_MIN = 1e-9
 
@@ -36,6 +37,7 @@ def perimeters() -> PointwiseExpression:
     def build(x):
         M = ufl.as_matrix([[x["a"] ** 2, 0.0], [0.0, x["b"] ** 2]])
         return ufl.as_vector([perimeter_isotropic(M), perimeter_euler2(M), perimeter_exact(M)])
+
     return PointwiseExpression(build, {"a": (), "b": ()})
 
 
@@ -50,15 +52,27 @@ def main() -> None:
     data = {
         "figure": "S1",
         "description": "ellipse perimeter L(a=1, b): Euler zero order pi sqrt(2(a^2+b^2)), second order "
-                       "pi sqrt(2(a^2+b^2)) (1 - h^2/16), h = (a^2-b^2)/(a^2+b^2), exact (AGM); vs 1 - b",
-        "a": a, "b_min_evaluated": B_MIN,
-        "b": b, "one_minus_b": 1.0 - b,
-        "L_exact": Lx, "L_euler0": L0, "L_euler2": L2,
-        "rel_error_euler0": L0 / Lx - 1.0, "rel_error_euler2": L2 / Lx - 1.0,
+        "pi sqrt(2(a^2+b^2)) (1 - h^2/16), h = (a^2-b^2)/(a^2+b^2), exact (AGM); vs 1 - b",
+        "a": a,
+        "b_min_evaluated": B_MIN,
+        "b": b,
+        "one_minus_b": 1.0 - b,
+        "L_exact": Lx,
+        "L_euler0": L0,
+        "L_euler2": L2,
+        "rel_error_euler0": L0 / Lx - 1.0,
+        "rel_error_euler2": L2 / Lx - 1.0,
         "max_abs_dev_exact_vs_scipy_ellipe": float(np.max(np.abs(Lx - reference))),
-        "at_b0": {"L_exact": float(Lx[0]), "L_euler0": float(L0[0]), "L_euler2": float(L2[0]),
-                  "closed_forms": {"exact": 4 * a, "euler0": math.pi * math.sqrt(2) * a,
-                                   "euler2": 15 * math.pi * math.sqrt(2) * a / 16}},
+        "at_b0": {
+            "L_exact": float(Lx[0]),
+            "L_euler0": float(L0[0]),
+            "L_euler2": float(L2[0]),
+            "closed_forms": {
+                "exact": 4 * a,
+                "euler0": math.pi * math.sqrt(2) * a,
+                "euler2": 15 * math.pi * math.sqrt(2) * a / 16,
+            },
+        },
     }
     write_json(args.out / "figS1.json", data, MPI.COMM_SELF)
 
@@ -78,9 +92,11 @@ def main() -> None:
     ax2.set_xlim(0, 1)
     fig.tight_layout()
     save_png(fig, args.out / "figS1.png")
-    print(f"figS1: L(b=0) exact {Lx[0]:.6f}, Euler0 {L0[0]:.6f} ({100 * (L0[0] / Lx[0] - 1):+.2f} %), "
-          f"Euler2 {L2[0]:.6f} ({100 * (L2[0] / Lx[0] - 1):+.2f} %); |AGM - ellipe| <= "
-          f"{data['max_abs_dev_exact_vs_scipy_ellipe']:.1e}")
+    print(
+        f"figS1: L(b=0) exact {Lx[0]:.6f}, Euler0 {L0[0]:.6f} ({100 * (L0[0] / Lx[0] - 1):+.2f} %), "
+        f"Euler2 {L2[0]:.6f} ({100 * (L2[0] / Lx[0] - 1):+.2f} %); |AGM - ellipe| <= "
+        f"{data['max_abs_dev_exact_vs_scipy_ellipe']:.1e}"
+    )
 
 
 if __name__ == "__main__":

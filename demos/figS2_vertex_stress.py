@@ -17,8 +17,15 @@ from epimech.vertex.validation import KAPPAS, SIGMAS, run_demo
 
 def main(argv: list[str] | None = None, out: Path | None = None, quick: bool = False) -> list[Path]:
     """Run the demo; returns the files written. ``quick`` (or ``--quick``): well under a minute."""
-    return run_demo("figS2_vertex_stress", kappas=KAPPAS, sigmas=SIGMAS,
-                    title="Fig. S2: vertex model vs coarse-grained stress", argv=argv, out=out, quick=quick)
+    return run_demo(
+        "figS2_vertex_stress",
+        kappas=KAPPAS,
+        sigmas=SIGMAS,
+        title="Fig. S2: vertex model vs coarse-grained stress",
+        argv=argv,
+        out=out,
+        quick=quick,
+    )
 
 
 if __name__ == "__main__":

@@ -9,25 +9,30 @@ is printed and stored.
 from __future__ import annotations
 
 import json
-
 from pathlib import Path
 
 import numpy as np
-from mpi4py import MPI
 
 from epimech.analysis import closed_forms as cf
 from epimech.gallery.figures import demo_arguments, save_png, sweep_rows
 from epimech.run.output import jsonable
 from epimech.scene.schema import load_scene
 
+from mpi4py import MPI
+
 SCENE = Path(__file__).resolve().parent / "scenes" / "shear_flow.toml"
 args = demo_arguments(__doc__.splitlines()[0])
 n = 6 if args.quick else 14
 overrides = ["solver.kind=homogeneous", "time.t_end=400.0", "time.steady_tol=1e-13", "time.dt=0.05"]
-rows = sweep_rows(SCENE, overrides, {"loading.sigma_b": {"start": 0.1, "stop": 400.0 if args.quick else 1000.0,
-                                                                     "num": n, "spacing": "log"}}, "figS3")
+rows = sweep_rows(
+    SCENE,
+    overrides,
+    {"loading.sigma_b": {"start": 0.1, "stop": 400.0 if args.quick else 1000.0, "num": n, "spacing": "log"}},
+    "figS3",
+)
 if MPI.COMM_WORLD.rank == 0:
     import matplotlib
+
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
@@ -44,14 +49,33 @@ if MPI.COMM_WORLD.rank == 0:
     ax.loglog(line["gamma_dot"][shown], line["eta_eff"][shown] - p["eta"], "k-", lw=1, label="closed form")
     ax.loglog(gd, dev, "o", ms=5, label=f"uniform runs (slope {slope:.3f} for " + r"$\dot\gamma > 30$)")
     x = np.geomspace(gd.min(), gd.max() * 2, 10)
-    ax.loglog(x, A / x ** 2, "--", color="#cb181d", label=r"$4\Gamma(c_\infty)^2\sinh^2 c_\infty/(\eta_1\dot\gamma^2)$")
-    ax.set(xlabel=r"$\dot\gamma$", ylabel=r"$\eta_{eff} - \eta_{eff}^\infty$", ylim=(dev.min() / 3, (line["eta_eff"] - p["eta"]).max() * 2))
+    ax.loglog(x, A / x**2, "--", color="#cb181d", label=r"$4\Gamma(c_\infty)^2\sinh^2 c_\infty/(\eta_1\dot\gamma^2)$")
+    ax.set(
+        xlabel=r"$\dot\gamma$",
+        ylabel=r"$\eta_{eff} - \eta_{eff}^\infty$",
+        ylim=(dev.min() / 3, (line["eta_eff"] - p["eta"]).max() * 2),
+    )
     ax.legend(fontsize=7)
     ax.set_title("Fig. S3: approach to $\\eta_{eff}^\\infty = \\eta$", fontsize=10)
     fig.tight_layout()
     save_png(fig, args.out / "figS3_shear_thinning.png", dpi=100)
-    (args.out / "figS3_shear_thinning.json").write_text(json.dumps(jsonable({
-        "sigma_b": sb, "gamma_dot": gd, "eta_eff_minus_eta": dev, "fitted_slope_gamma_dot_gt_30": slope,
-        "asymptote_amplitude": A, "eta": p["eta"], "nu1": p["nu1"], "eta1": p["eta1"]}), indent=1) + "\n")
+    (args.out / "figS3_shear_thinning.json").write_text(
+        json.dumps(
+            jsonable(
+                {
+                    "sigma_b": sb,
+                    "gamma_dot": gd,
+                    "eta_eff_minus_eta": dev,
+                    "fitted_slope_gamma_dot_gt_30": slope,
+                    "asymptote_amplitude": A,
+                    "eta": p["eta"],
+                    "nu1": p["nu1"],
+                    "eta1": p["eta1"],
+                }
+            ),
+            indent=1,
+        )
+        + "\n"
+    )
     print(f"figS3: {len(rows)} points, fitted slope {slope:.4f} (gamma_dot > 30), amplitude {A:.4f}")
     assert abs(slope + 2) < 0.05

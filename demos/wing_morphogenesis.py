@@ -20,15 +20,16 @@ from pathlib import Path
 
 import numpy as np
 
-import dolfinx_solver  # noqa: F401  (before dolfinx)
-import dolfinx
-from mpi4py import MPI
-
 from epimech.discretisation.jit import expression
 from epimech.physics.parameters import relaxation_time
-from epimech.plotting import gather_triangles, gather_cell_values, plot_bars, plot_cells
-from epimech.scene.schema import load_scene
+from epimech.plotting import gather_cell_values, gather_triangles, plot_bars, plot_cells
 from epimech.run.simulation import Simulation
+from epimech.scene.schema import load_scene
+
+import dolfinx_solver  # noqa: F401  (before dolfinx)
+
+import dolfinx
+from mpi4py import MPI
 
 HERE = Path(__file__).resolve().parent
 
@@ -49,6 +50,7 @@ class Snapshots:
         mesh = sim.domain.mesh
         if self.expr is None:
             import ufl
+
             q = sim.quantities
             e = ufl.as_vector([q["c"], q["elongation"][0, 0], q["elongation"][0, 1], q["sigma"][0, 0], q["Dr"][0, 0]])
             V = dolfinx.fem.functionspace(mesh, ("DG", 0, (5,)))
@@ -58,9 +60,17 @@ class Snapshots:
         vals = gather_cell_values(mesh, self.f.x.array.reshape(-1, 5))
         tris = gather_triangles(mesh)
         if mesh.comm.rank == 0:
-            self.taken.append({"target": due[0], "t": t, "tris": tris, "c": vals[:, 0],
-                               "theta": 0.5 * np.arctan2(vals[:, 2], vals[:, 1]),
-                               "sigma_xx": vals[:, 3], "Dr_xx": vals[:, 4]})
+            self.taken.append(
+                {
+                    "target": due[0],
+                    "t": t,
+                    "tris": tris,
+                    "c": vals[:, 0],
+                    "theta": 0.5 * np.arctan2(vals[:, 2], vals[:, 1]),
+                    "sigma_xx": vals[:, 3],
+                    "Dr_xx": vals[:, 4],
+                }
+            )
 
 
 def gamma0_of(model: dict) -> float:
@@ -97,26 +107,38 @@ def analyse(out: Path, scene, t_hold: float, skip: float) -> dict:
         regions = {r: {k: f[f"regions/{r}/{k}"][:] for k in ("c", "theta", "area")} for r in f["regions"]}
     blade = regions["blade"]["c"]
     i_hold = int(np.argmin(abs(t - t_hold)))
-    window = (t >= t_hold + skip)
+    window = t >= t_hold + skip
     tau_fit = fit_relaxation(t[window], blade[window])
     hom = homogeneous_relaxation(blade[i_hold], t[i_hold:], model)
     tau_hom = fit_relaxation(t[i_hold:][t[i_hold:] >= t_hold + skip], hom[t[i_hold:] >= t_hold + skip])
     i_max = int(np.argmax(blade))
-    return {
-        "tau_r": tau_r, "tau_fit_blade": tau_fit, "tau_fit_homogeneous_ode": tau_hom,
-        "fit_window": [float(t_hold + skip), float(t[-1])],
-        "relative_difference_to_tau_r": tau_fit / tau_r - 1.0,
-        "blade_c_max": float(blade[i_max]), "t_blade_c_max": float(t[i_max]),
-        "blade_theta_at_max": float(regions["blade"]["theta"][i_max]),
-        "hinge_c_max": float(regions["hinge"]["c"].max()),
-        "blade_c_final": float(blade[-1]),
-        "max_deviation_from_homogeneous_ode": float(np.max(np.abs(blade[i_hold:] - hom))),
-        "area_drift": float(sum(r["area"][-1] for r in regions.values()) / sum(r["area"][0] for r in regions.values()) - 1),
-    }, t, regions, hom, i_hold
+    return (
+        {
+            "tau_r": tau_r,
+            "tau_fit_blade": tau_fit,
+            "tau_fit_homogeneous_ode": tau_hom,
+            "fit_window": [float(t_hold + skip), float(t[-1])],
+            "relative_difference_to_tau_r": tau_fit / tau_r - 1.0,
+            "blade_c_max": float(blade[i_max]),
+            "t_blade_c_max": float(t[i_max]),
+            "blade_theta_at_max": float(regions["blade"]["theta"][i_max]),
+            "hinge_c_max": float(regions["hinge"]["c"].max()),
+            "blade_c_final": float(blade[-1]),
+            "max_deviation_from_homogeneous_ode": float(np.max(np.abs(blade[i_hold:] - hom))),
+            "area_drift": float(
+                sum(r["area"][-1] for r in regions.values()) / sum(r["area"][0] for r in regions.values()) - 1
+            ),
+        },
+        t,
+        regions,
+        hom,
+        i_hold,
+    )
 
 
 def plot_series(path: Path, t, regions, hom, i_hold, res) -> None:
     import matplotlib
+
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
@@ -129,10 +151,14 @@ def plot_series(path: Path, t, regions, hom, i_hold, res) -> None:
     ax[0].legend(frameon=False)
     tt = t[i_hold:]
     ax[1].semilogy(tt, hom, "k--", lw=1, label="homogeneous ODE")
-    ax[1].semilogy(tt, regions["blade"]["c"][i_hold] * np.exp(-(tt - tt[0]) / res["tau_r"]), "k:", lw=1,
-                   label=r"$e^{-t/\tau_r}$")
-    ax[1].set(xlabel=r"$t / \tau_r$", title=fr"relaxation: $\tau$ = {res['tau_fit_blade']:.3f}, "
-              fr"$\tau_r$ = {res['tau_r']:.3f}")
+    ax[1].semilogy(
+        tt, regions["blade"]["c"][i_hold] * np.exp(-(tt - tt[0]) / res["tau_r"]), "k:", lw=1, label=r"$e^{-t/\tau_r}$"
+    )
+    ax[1].set(
+        xlabel=r"$t / \tau_r$",
+        title=rf"relaxation: $\tau$ = {res['tau_fit_blade']:.3f}, "
+        rf"$\tau_r$ = {res['tau_r']:.3f}",
+    )
     ax[1].legend(frameon=False, fontsize=8)
     fig.tight_layout()
     fig.savefig(path)
@@ -141,12 +167,14 @@ def plot_series(path: Path, t, regions, hom, i_hold, res) -> None:
 
 def plot_maps(path: Path, snaps: list[dict], spacing: float) -> None:
     import matplotlib
+
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     n = len(snaps)
-    fig, axes = plt.subplots(n, 3, figsize=(12, 1.55 * n + 0.9), dpi=80, squeeze=False,
-                             gridspec_kw={"wspace": 0.04, "hspace": 0.08})
+    fig, axes = plt.subplots(
+        n, 3, figsize=(12, 1.55 * n + 0.9), dpi=80, squeeze=False, gridspec_kw={"wspace": 0.04, "hspace": 0.08}
+    )
     cmax = max(float(s["c"].max()) for s in snaps) or 1.0
     smax = max(float(abs(s["sigma_xx"]).max()) for s in snaps) or 1.0
     dmax = max(float(abs(s["Dr_xx"]).max()) for s in snaps) or 1.0
@@ -192,9 +220,17 @@ def main(argv: list[str] | None = None) -> int:
     if comm.rank != 0:
         return 0
     res, t, regions, hom, i_hold = analyse(args.out, scene, t_hold, args.skip)
-    res.update({"ranks": comm.size, "steps": summary.steps, "wall_time": summary.wall_time,
-                "newton_iterations": summary.newton_iterations, "cutbacks": summary.cutbacks,
-                "cells": cells, "dt": scene.time.dt})
+    res.update(
+        {
+            "ranks": comm.size,
+            "steps": summary.steps,
+            "wall_time": summary.wall_time,
+            "newton_iterations": summary.newton_iterations,
+            "cutbacks": summary.cutbacks,
+            "cells": cells,
+            "dt": scene.time.dt,
+        }
+    )
     (args.out / "summary.json").write_text(json.dumps(res, indent=2) + "\n")
     figures = args.figures or args.out
     figures.mkdir(parents=True, exist_ok=True)

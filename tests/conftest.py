@@ -12,6 +12,7 @@ from pathlib import Path
 import pytest
 
 import dolfinx_solver  # noqa: F401  (before dolfinx/mpi4py bindings)
+
 from mpi4py import MPI
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")

@@ -7,10 +7,11 @@ from typing import Any
 
 import h5py
 import numpy as np
-from mpi4py import MPI
 
-from epimech.scene.schema import load_scene
 from epimech.run.simulation import Simulation
+from epimech.scene.schema import load_scene
+
+from mpi4py import MPI
 
 
 def run_raw(raw: dict[str, Any], out: Path, overrides: tuple[str, ...] = (), comm: MPI.Comm = MPI.COMM_WORLD):
@@ -30,8 +31,15 @@ def read_series(out: Path, comm: MPI.Comm = MPI.COMM_WORLD) -> dict[str, np.ndar
     return comm.bcast(data, root=0)
 
 
-def stretch_scene(nx: int = 4, dt: float = 0.02, t_end: float = 3.0, scheme: str = "midpoint",
-                  rate: float = 1.0, ratio: float = 5.0, **model: Any) -> dict[str, Any]:
+def stretch_scene(
+    nx: int = 4,
+    dt: float = 0.02,
+    t_end: float = 3.0,
+    scheme: str = "midpoint",
+    rate: float = 1.0,
+    ratio: float = 5.0,
+    **model: Any,
+) -> dict[str, Any]:
     """The Fig. 3 stretch-relaxation scene (defaults = paper values in tau_r units), small."""
     return {
         "geometry": {"shape": "rectangle", "nx": nx, "ny": nx},

@@ -7,10 +7,10 @@ import math
 
 import numpy as np
 import pytest
-
-from epimech.run.adaptive import corrector_error, extrapolation_weights, predictor_error
-from epimech.discretisation.schemes import weights
 from runs import read_series, run_raw, stretch_scene
+
+from epimech.discretisation.schemes import weights
+from epimech.run.adaptive import corrector_error, extrapolation_weights, predictor_error
 
 
 def milne_ratio(scheme: str, h: float, past_steps: list[float], p: int) -> float:
@@ -19,7 +19,7 @@ def milne_ratio(scheme: str, h: float, past_steps: list[float], p: int) -> float
     for s in past_steps:
         times.append(times[-1] - s)
     cc = corrector_error(scheme, h, past_steps[0] if scheme == "bdf2" else None, p)
-    cp = predictor_error(times[:p + 1][::-1], p)
+    cp = predictor_error(times[: p + 1][::-1], p)
     return cc / (cp - cc)
 
 
@@ -34,17 +34,17 @@ def test_constant_step_constants_are_the_classical_ones():
 def test_estimate_is_the_exact_local_error_of_a_polynomial(scheme, p):
     """For y of degree p + 1 the local error is exactly C h^(p+1) y^(p+1): the estimate must equal it,
     at unequal steps (y' = f(t), exact history)."""
-    coef = [0.7, -1.3, 0.4, 2.1][:p + 2]  # y = sum c_k t^k, degree p + 1
+    coef = [0.7, -1.3, 0.4, 2.1][: p + 2]  # y = sum c_k t^k, degree p + 1
 
     def y(t):
         return sum(c * t**k for k, c in enumerate(coef))
 
     def dy(t):
-        return sum(k * c * t**(k - 1) for k, c in enumerate(coef) if k)
+        return sum(k * c * t ** (k - 1) for k, c in enumerate(coef) if k)
 
     t1, h, past = 0.9, 0.11, [0.07, 0.13]
     tn = t1 - h
-    hist = [tn, tn - past[0], tn - past[0] - past[1]][:p + 1]
+    hist = [tn, tn - past[0], tn - past[0] - past[1]][: p + 1]
     w = weights(scheme, h, past[0] if scheme == "bdf2" else None)
     ym = y(hist[1]) if scheme == "bdf2" else 0.0
     yc = (h * dy(t1) - w.a0 * y(tn) - w.am * ym) / w.a1
@@ -58,8 +58,8 @@ def test_estimate_is_the_exact_local_error_of_a_polynomial(scheme, p):
 def test_adaptive_stretch_hits_the_breakpoint_and_meets_the_tolerance(tmp_path):
     """Adaptive BDF2 on the stretch scene: t_stop = ln 5 is a step end, the step after it restarts at
     time.dt, and 10x less tolerance gives a smaller error with more steps."""
-    from epimech.physics.parameters import DEFAULTS
     from epimech.analysis.closed_forms import stretch_c
+    from epimech.physics.parameters import DEFAULTS
 
     res = {}
     for tol in (1e-3, 1e-4):
@@ -83,8 +83,12 @@ def test_restart_with_a_kept_jacobian_agrees_to_the_newton_tolerance(tmp_path):
     tolerance (rtol 1e-10), not bitwise."""
     from epimech.run.runner import restart_run
 
-    raw = {"geometry": {"nx": 2, "ny": 2}, "loading": {"type": "stretch", "rate": 1.0, "ratio": 5.0},
-           "time": {"t_end": 0.2, "dt": 0.05, "scheme": "bdf2"}, "output": {"interval": 0, "checkpoint_interval": 0}}
+    raw = {
+        "geometry": {"nx": 2, "ny": 2},
+        "loading": {"type": "stretch", "rate": 1.0, "ratio": 5.0},
+        "time": {"t_end": 0.2, "dt": 0.05, "scheme": "bdf2"},
+        "output": {"interval": 0, "checkpoint_interval": 0},
+    }
     run_raw(raw, tmp_path / "a")
     restart_run(tmp_path / "a", ["time.t_end=0.4"], progress=False)
     run_raw({**raw, "time": {**raw["time"], "t_end": 0.4}}, tmp_path / "ref")

@@ -9,18 +9,17 @@ reads the series and the values are broadcast before asserting.
 from __future__ import annotations
 
 import json
-import math
 from pathlib import Path
 
 import h5py
 import numpy as np
 import pytest
-from mpi4py import MPI
 
 from epimech.analysis import closed_forms as cf
-from epimech.physics.parameters import junction_strength
 from epimech.run.runner import run_loaded
 from epimech.scene.schema import load_scene
+
+from mpi4py import MPI
 
 CE = "demos/scenes/contraction_elongation.toml"
 SHEAR = "demos/scenes/shear_flow.toml"
@@ -81,8 +80,14 @@ def _run_serial(path: str, overrides: list[str], out: Path) -> tuple[dict, dict]
 @pytest.mark.mpi
 def test_shear_2d_periodic_equals_uniform_and_closed_form(tmp_path):
     d = shared(tmp_path)
-    ov = ["geometry.nx=4", "geometry.ny=4", "time.dt=0.5", "time.t_end=60", "time.steady_tol=1e-7",
-          "loading.sigma_b=0.5"]
+    ov = [
+        "geometry.nx=4",
+        "geometry.ny=4",
+        "time.dt=0.5",
+        "time.t_end=60",
+        "time.steady_tol=1e-7",
+        "loading.sigma_b=0.5",
+    ]
     scene, fem = run(SHEAR, ov, d / "fem")
     hom = run_hom_on_root(SHEAR, ov + ["solver.kind=homogeneous"], d / "hom")
     assert compare(fem, hom) < 1e-9

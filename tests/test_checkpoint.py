@@ -15,10 +15,10 @@ from pathlib import Path
 import h5py
 import numpy as np
 import pytest
+from runs import read_series, run_raw
 
 from epimech.run.checkpoint import CheckpointError
 from epimech.scene.schema import SceneError
-from runs import read_series, run_raw
 
 pytestmark = pytest.mark.skipif(int(os.environ.get("PMI_SIZE", "1")) > 1, reason="spawns its own runs")
 
@@ -58,8 +58,13 @@ def command(ranks: int, *args: str) -> list[str]:
 
 def start_and_kill(scene: Path, out: Path, ranks: int, sig: int, after_checkpoints: int = 2) -> int:
     """Start a run, send ``sig`` once run.log shows ``after_checkpoints`` checkpoints; its exit status."""
-    p = subprocess.Popen(command(ranks, str(scene), "--out", str(out)), env=ENV,
-                         stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    p = subprocess.Popen(
+        command(ranks, str(scene), "--out", str(out)),
+        env=ENV,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     log = out / "run.log"
     deadline = time.monotonic() + 300
     while time.monotonic() < deadline and p.poll() is None:
@@ -73,8 +78,7 @@ def start_and_kill(scene: Path, out: Path, ranks: int, sig: int, after_checkpoin
 
 
 def restart(out: Path, ranks: int) -> subprocess.CompletedProcess:
-    return subprocess.run(command(ranks, "--restart", str(out)), env=ENV, capture_output=True, text=True,
-                          timeout=600)
+    return subprocess.run(command(ranks, "--restart", str(out)), env=ENV, capture_output=True, text=True, timeout=600)
 
 
 def assert_same_series(a: dict, b: dict, atol: float = 1e-12) -> None:
@@ -99,6 +103,7 @@ def check_outputs_readable(out: Path) -> int:
             assert dset in f
     meshes = [g.get("Name") for g in root.find("Domain").findall("Grid") if g.get("GridType") == "Uniform"]
     import dolfinx_solver  # noqa: F401
+
     import dolfinx
     from mpi4py import MPI
 
@@ -109,17 +114,20 @@ def check_outputs_readable(out: Path) -> int:
     return rows
 
 
-@pytest.mark.parametrize("formulation,scheme,ranks_killed,ranks_resumed,sig", [
-    ("log", "bdf2", 2, 1, signal.SIGTERM),
-    ("direct", "midpoint", 1, 2, signal.SIGKILL),
-])
-def test_killed_run_resumes_to_the_uninterrupted_result(tmp_path, formulation, scheme, ranks_killed,
-                                                        ranks_resumed, sig):
+@pytest.mark.parametrize(
+    "formulation,scheme,ranks_killed,ranks_resumed,sig",
+    [
+        ("log", "bdf2", 2, 1, signal.SIGTERM),
+        ("direct", "midpoint", 1, 2, signal.SIGKILL),
+    ],
+)
+def test_killed_run_resumes_to_the_uninterrupted_result(
+    tmp_path, formulation, scheme, ranks_killed, ranks_resumed, sig
+):
     scene = tmp_path / "clamped.toml"
     scene.write_text(SCENE.format(formulation=formulation, scheme=scheme, t_end=0.8))
     ref = tmp_path / "ref"
-    r = subprocess.run(command(1, str(scene), "--out", str(ref)), env=ENV, capture_output=True, text=True,
-                       timeout=600)
+    r = subprocess.run(command(1, str(scene), "--out", str(ref)), env=ENV, capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stderr
 
     out = tmp_path / "run"
@@ -141,17 +149,25 @@ def test_killed_run_resumes_to_the_uninterrupted_result(tmp_path, formulation, s
     assert info["restarts"][0]["previous_status"] == ("interrupted" if sig == signal.SIGTERM else "running")
     assert_same_series(read_series(ref), read_series(out))
     assert check_outputs_readable(out) == 41
-    times = [float(g.find("Time").get("Value")) for g in
-             ET.parse(out / "fields.xdmf").getroot().find("Domain").findall("Grid[@Name='v']/Grid")]
-    ref_times = [float(g.find("Time").get("Value")) for g in
-                 ET.parse(ref / "fields.xdmf").getroot().find("Domain").findall("Grid[@Name='v']/Grid")]
+    times = [
+        float(g.find("Time").get("Value"))
+        for g in ET.parse(out / "fields.xdmf").getroot().find("Domain").findall("Grid[@Name='v']/Grid")
+    ]
+    ref_times = [
+        float(g.find("Time").get("Value"))
+        for g in ET.parse(ref / "fields.xdmf").getroot().find("Domain").findall("Grid[@Name='v']/Grid")
+    ]
     assert np.allclose(times, ref_times, rtol=0, atol=1e-12)  # no output lost or duplicated
 
 
 def test_completed_run_can_be_extended_and_restart_checks(tmp_path):
-    raw = {"geometry": {"nx": 2, "ny": 2}, "loading": {"type": "stretch", "rate": 1.0, "ratio": 5.0},
-           "time": {"t_end": 0.2, "dt": 0.05, "scheme": "bdf2"}, "output": {"interval": 0, "checkpoint_interval": 0},
-           "solver": {"reuse_jacobian": False}}  # exact Newton: the restart repeats the run to 1e-12
+    raw = {
+        "geometry": {"nx": 2, "ny": 2},
+        "loading": {"type": "stretch", "rate": 1.0, "ratio": 5.0},
+        "time": {"t_end": 0.2, "dt": 0.05, "scheme": "bdf2"},
+        "output": {"interval": 0, "checkpoint_interval": 0},
+        "solver": {"reuse_jacobian": False},
+    }  # exact Newton: the restart repeats the run to 1e-12
     out = tmp_path / "a"
     run_raw(raw, out)
     from epimech.run.runner import restart_run

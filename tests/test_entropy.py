@@ -6,12 +6,12 @@ import math
 
 import numpy as np
 import pytest
+from runs import read_series, run_raw, stretch_scene
 
 from epimech.physics.entropy import onsager_check
 from epimech.physics.model import TissueModel
 from epimech.physics.parameters import DEFAULTS, junction_strength
 from epimech.physics.pointwise import PointwiseExpression
-from runs import read_series, run_raw, stretch_scene
 
 RNG = np.random.default_rng(12)
 
@@ -50,7 +50,9 @@ def test_entropy_production_reduces_to_quadratic_form():
         D = 0.5 * (L + L.T)
         d, Dp, Mp, se = np.trace(D), dev(D), dev(M), dev(r["se"])
         b = 2 * p["mu"] + p["mu1"] + p["mu2"]
-        expect = p["eta"] * np.sum(Dp * Dp) + p["eta_bulk"] * d * d + b * d * np.sum(Dp * Mp) + np.sum(se * se) / p["eta1"]
+        expect = (
+            p["eta"] * np.sum(Dp * Dp) + p["eta_bulk"] * d * d + b * d * np.sum(Dp * Mp) + np.sum(se * se) / p["eta1"]
+        )
         assert float(r["ts"]) == pytest.approx(expect, rel=1e-12, abs=1e-13)
 
 
@@ -110,8 +112,10 @@ def clamped(incompressible: bool, **model) -> dict:
     return {
         "geometry": {"nx": 3, "ny": 3},
         "model": {"incompressible": incompressible, **model},
-        "boundary": [{"name": "left", "type": "velocity", "value": [0.0, 0.0]},
-                     {"name": "right", "type": "velocity", "value": ["1.0 * x", 0.0]}],
+        "boundary": [
+            {"name": "left", "type": "velocity", "value": [0.0, 0.0]},
+            {"name": "right", "type": "velocity", "value": ["1.0 * x", 0.0]},
+        ],
         "time": {"t_end": 0.6, "dt": 0.1},
         "output": {"interval": 0},
     }
@@ -134,7 +138,9 @@ def test_negative_entropy_production_is_warned(tmp_path):
     raw = {
         "geometry": {"nx": 1, "ny": 1},
         "model": {"incompressible": False, "eta": 0.5, "eta_bulk": 0.5, "mu2": -10.0},
-        "boundary": [{"name": n, "type": "velocity", "value": ["1.0 * x", 0.0]} for n in ("left", "right", "bottom", "top")],
+        "boundary": [
+            {"name": n, "type": "velocity", "value": ["1.0 * x", 0.0]} for n in ("left", "right", "bottom", "top")
+        ],
         "time": {"t_end": 0.6, "dt": 0.05},
         "output": {"interval": 0},
     }

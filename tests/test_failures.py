@@ -9,10 +9,10 @@ import xml.etree.ElementTree as ET
 import h5py
 import numpy as np
 import pytest
-
-from epimech.scene.schema import SceneError, load_scene
-from epimech.run.loop import SimulationError
 from runs import read_series, run_raw
+
+from epimech.run.loop import SimulationError
+from epimech.scene.schema import SceneError, load_scene
 
 
 def assert_outputs_kept(out, rows: int, error: str) -> None:
@@ -31,8 +31,10 @@ def clamped(formulation: str, **time) -> dict:
     return {
         "geometry": {"nx": 4, "ny": 4},
         "model": {"formulation": formulation, "eta": 0.1, "nu1": 0.0},
-        "boundary": [{"name": "left", "type": "velocity", "value": [0.0, 0.0]},
-                     {"name": "right", "type": "velocity", "value": ["5 * x", 0.0]}],
+        "boundary": [
+            {"name": "left", "type": "velocity", "value": [0.0, 0.0]},
+            {"name": "right", "type": "velocity", "value": ["5 * x", 0.0]},
+        ],
         "time": {"t_end": 0.15, "dt": 0.05, "scheme": "backward_euler", "max_cutbacks": 0, **time},
         # exact Newton: the node named as losing SPD is a round-off tie between mirror-image corners
         "solver": {"petsc_options": {"snes_linesearch_type": "bt"}, "reuse_jacobian": False},
@@ -42,8 +44,11 @@ def clamped(formulation: str, **time) -> dict:
 
 def test_direct_formulation_losing_spd_is_named_and_log_keeps_it(tmp_path):
     """Backward Euler at lam dt = 0.25: the direct M becomes indefinite at a node; log M cannot."""
-    with pytest.raises(SimulationError, match=r"M lost positive-definiteness at t = 0\.15, x = \(2\.\d+, [-\d.e]+\): "
-                                              r"smallest eigenvalue -\d"):
+    with pytest.raises(
+        SimulationError,
+        match=r"M lost positive-definiteness at t = 0\.15, x = \(2\.\d+, [-\d.e]+\): "
+        r"smallest eigenvalue -\d",
+    ):
         run_raw(clamped("direct"), tmp_path / "direct")
     s = read_series(tmp_path / "direct")
     assert np.all(s["min_eig_M"] > 0)  # the rows before the failure: all SPD
@@ -57,13 +62,21 @@ def test_direct_formulation_losing_spd_is_named_and_log_keeps_it(tmp_path):
 def test_nan_in_the_residual_is_named_with_field_and_place(tmp_path):
     """A traction that is NaN on the top boundary: the step fails naming NaN, the equation and the point
     (a dof of a cell on the top: the test functions that vanish there still get 0 * NaN)."""
-    raw = {"geometry": {"nx": 2, "ny": 2},
-           "boundary": [{"name": "bottom", "type": "velocity", "value": [0.0, 0.0]},
-                        {"name": "top", "type": "traction", "value": [0.0, "sqrt(x - 2)"]}],
-           "time": {"t_end": 0.1, "dt": 0.01, "max_cutbacks": 1}, "output": {"interval": 1}}
-    with pytest.raises(SimulationError, match=r"DIVERGED_FUNCTION_NANORINF: NaN or Inf in the residual, first in "
-                                              r"the v\[1\] equation at x = \([\d.]+, (0\.75|1)\).* at t = 0 with dt = "
-                                              r"0\.005 after 1 cut-backs"):
+    raw = {
+        "geometry": {"nx": 2, "ny": 2},
+        "boundary": [
+            {"name": "bottom", "type": "velocity", "value": [0.0, 0.0]},
+            {"name": "top", "type": "traction", "value": [0.0, "sqrt(x - 2)"]},
+        ],
+        "time": {"t_end": 0.1, "dt": 0.01, "max_cutbacks": 1},
+        "output": {"interval": 1},
+    }
+    with pytest.raises(
+        SimulationError,
+        match=r"DIVERGED_FUNCTION_NANORINF: NaN or Inf in the residual, first in "
+        r"the v\[1\] equation at x = \([\d.]+, (0\.75|1)\).* at t = 0 with dt = "
+        r"0\.005 after 1 cut-backs",
+    ):
         run_raw(raw, tmp_path / "nan")
     info = json.loads((tmp_path / "nan" / "run.json").read_text())
     assert_outputs_kept(tmp_path / "nan", 1, info["error"])
@@ -72,14 +85,21 @@ def test_nan_in_the_residual_is_named_with_field_and_place(tmp_path):
 def test_inverted_cell_is_named(tmp_path):
     """The right side pushed left by 1.2 in one midpoint step (the midpoint configuration is still
     valid, the end one is folded): the run stops naming the inverted cell's place."""
-    raw = {"geometry": {"nx": 2, "ny": 2},
-           "model": {"formulation": "log", "incompressible": False},
-           "boundary": [{"name": "left", "type": "velocity", "value": [0.0, 0.0]},
-                        {"name": "right", "type": "velocity", "value": [-2.4, 0.0]}],
-           "time": {"t_end": 0.5, "dt": 0.5, "max_cutbacks": 0},
-           "output": {"interval": 1}}
-    with pytest.raises(SimulationError, match=r"a mesh cell inverted at t = 0\.5 near x = \(-?[\d.]+, [\d.]+\) "
-                                              r"\(Lagrangian frame\): reduce time\.dt"):
+    raw = {
+        "geometry": {"nx": 2, "ny": 2},
+        "model": {"formulation": "log", "incompressible": False},
+        "boundary": [
+            {"name": "left", "type": "velocity", "value": [0.0, 0.0]},
+            {"name": "right", "type": "velocity", "value": [-2.4, 0.0]},
+        ],
+        "time": {"t_end": 0.5, "dt": 0.5, "max_cutbacks": 0},
+        "output": {"interval": 1},
+    }
+    with pytest.raises(
+        SimulationError,
+        match=r"a mesh cell inverted at t = 0\.5 near x = \(-?[\d.]+, [\d.]+\) "
+        r"\(Lagrangian frame\): reduce time\.dt",
+    ):
         run_raw(raw, tmp_path / "fold")
     info = json.loads((tmp_path / "fold" / "run.json").read_text())
     assert_outputs_kept(tmp_path / "fold", 1, info["error"])
@@ -116,12 +136,13 @@ def test_closed_simulation_has_destroyed_its_solver(tmp_path):
     communicators per run, and MPICH has 2048: a batch of ~100 runs in one process aborted)."""
     import weakref
 
-    from petsc4py import PETSc
-
     from epimech.run.simulation import Simulation, petsc_objects
 
-    with Simulation(load_scene(raw={"geometry": {"nx": 1, "ny": 1}, "time": {"t_end": 0.02},
-                                    "output": {"interval": 0}})) as sim:
+    from petsc4py import PETSc
+
+    with Simulation(
+        load_scene(raw={"geometry": {"nx": 1, "ny": 1}, "time": {"t_end": 0.02}, "output": {"interval": 0}})
+    ) as sim:
         summary = sim.run(tmp_path / "a", progress=False)
         objects = petsc_objects(sim.problem)
         assert summary.t == pytest.approx(0.02) and all(o.handle for o in objects)

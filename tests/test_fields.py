@@ -10,22 +10,34 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
+from epimech.discretisation.initial_data import (
+    InitialShapeError,
+    gather_shape_samples,
+    read_shape_samples,
+    write_shape_samples,
+)
+from epimech.run.simulation import Simulation
+from epimech.scene.schema import SceneError, load_scene
+from geometry import GeometryError
+
 import dolfinx_solver  # noqa: F401
+
 import dolfinx
 from mpi4py import MPI
-
-from epimech.discretisation.initial_data import InitialShapeError, gather_shape_samples, read_shape_samples, write_shape_samples
-from epimech.scene.schema import SceneError, load_scene
-from epimech.run.simulation import Simulation
-from geometry import GeometryError
 
 COMM = MPI.COMM_WORLD
 M0 = 1.0 / math.pi
 #: paper Fig. 3 units: Gamma(0) = gamma0 / (2 sqrt M0) + 2 pi kappa0 = 0.1 + 0.4
-PASSIVE = {"M0": M0, "gamma0": 0.2 * math.sqrt(M0), "kappa0": 0.4 / (2 * math.pi), "eta1": 1.0, "nu1": 0.1,
-           "eta": 5.0}
-WING = {"shape": "wing", "length": 2.0, "height": 1.0, "hinge_length": 0.6, "hinge_width": 0.5,
-        "tip_length": 0.5, "mesh_size": 0.2}
+PASSIVE = {"M0": M0, "gamma0": 0.2 * math.sqrt(M0), "kappa0": 0.4 / (2 * math.pi), "eta1": 1.0, "nu1": 0.1, "eta": 5.0}
+WING = {
+    "shape": "wing",
+    "length": 2.0,
+    "height": 1.0,
+    "hinge_length": 0.6,
+    "hinge_width": 0.5,
+    "tip_length": 0.5,
+    "mesh_size": 0.2,
+}
 
 
 def relax_ode(c0: float, t: np.ndarray, eta1: float) -> np.ndarray:
@@ -44,6 +56,7 @@ def _run(tmp_path, name: str, raw: dict):
     sim = Simulation(load_scene(raw=raw), COMM)
     out = COMM.bcast(str(tmp_path / name) if COMM.rank == 0 else None)
     from pathlib import Path
+
     sim.run(Path(out), progress=False)
     return sim, Path(out)
 
@@ -58,8 +71,11 @@ def _series(out, *keys):
 
 def _uniform_shape_file(path, c0: float, theta: float = 0.0, extent=((-2, -2), (4, 2))) -> None:
     """Shape samples of a uniform M = M0 exp(c0 Theta(theta)) at the corners of a box."""
-    M = M0 * (math.cosh(c0) * np.eye(2) + math.sinh(c0) * np.array(
-        [[math.cos(2 * theta), math.sin(2 * theta)], [math.sin(2 * theta), -math.cos(2 * theta)]]))
+    M = M0 * (
+        math.cosh(c0) * np.eye(2)
+        + math.sinh(c0)
+        * np.array([[math.cos(2 * theta), math.sin(2 * theta)], [math.sin(2 * theta), -math.cos(2 * theta)]])
+    )
     (x0, y0), (x1, y1) = extent
     pts = np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]], dtype=float)
     if COMM.rank == 0:
@@ -79,10 +95,14 @@ def test_region_eta1_relaxes_slower_by_the_predicted_factor(tmp_path):
     _uniform_shape_file(shape_file, c0)
     errors = []
     for h in (0.2, 0.1):
-        raw = {"geometry": {**WING, "mesh_size": h}, "model": {**PASSIVE, "eta1": {"hinge": 3.0}},
-               "boundary": [{"name": n, "type": "anchored"} for n in ("hinge_end", "distal", "anterior", "posterior")],
-               "initial": {"M": "file", "file": shape_file}, "time": {"t_end": 0.6, "dt": 0.05},
-               "output": {"interval": 0}}
+        raw = {
+            "geometry": {**WING, "mesh_size": h},
+            "model": {**PASSIVE, "eta1": {"hinge": 3.0}},
+            "boundary": [{"name": n, "type": "anchored"} for n in ("hinge_end", "distal", "anterior", "posterior")],
+            "initial": {"M": "file", "file": shape_file},
+            "time": {"t_end": 0.6, "dt": 0.05},
+            "output": {"interval": 0},
+        }
         sim, out = _run(tmp_path, f"regions{h}", raw)
         assert "model.eta1" in sim.problem.coefficients.fields  # a DG0 field, not a Constant
         s = _series(out, "t", "regions/hinge/c", "regions/blade/c")
@@ -104,11 +124,21 @@ def test_region_eta1_relaxes_slower_by_the_predicted_factor(tmp_path):
 def test_expression_parameter_equals_constant(tmp_path):
     """eta1 and nu1 as expressions of x, Y (initial position) and t that equal constants reproduce the
     constant run."""
-    base = {"geometry": {"nx": 4, "ny": 4}, "loading": {"type": "stretch", "rate": 1.0, "ratio": 1.5},
-            "time": {"t_end": 0.2, "dt": 0.05}, "output": {"interval": 0}}
+    base = {
+        "geometry": {"nx": 4, "ny": 4},
+        "loading": {"type": "stretch", "rate": 1.0, "ratio": 1.5},
+        "time": {"t_end": 0.2, "dt": 0.05},
+        "output": {"interval": 0},
+    }
     const = {**base, "model": {**PASSIVE, "eta1": 2.0, "nu1": 0.1}}
-    expr = {**base, "model": {**PASSIVE, "eta1": "2 * (1 + x * x) / (1 + x * x)",
-                              "nu1": "0.1 * exp(t - t) * (2 + cos(Y)) / (2 + cos(Y))"}}
+    expr = {
+        **base,
+        "model": {
+            **PASSIVE,
+            "eta1": "2 * (1 + x * x) / (1 + x * x)",
+            "nu1": "0.1 * exp(t - t) * (2 + cos(Y)) / (2 + cos(Y))",
+        },
+    }
     _, o1 = _run(tmp_path, "const", const)
     sim2, o2 = _run(tmp_path, "expr", expr)
     assert "eta1" not in sim2.problem.coefficients.constants  # compiled as an expression
@@ -125,13 +155,17 @@ def test_friction_brinkman_profile(tmp_path):
     H, U, eta, xi = 1.0, 1.0, 1.0, 8.0
     ell = math.sqrt(eta / (2 * xi))
     prof = f"{U} * sinh(y / {ell}) / {math.sinh(H / ell)}"
-    raw = {"geometry": {"shape": "channel", "length": 2.0, "height": H, "mesh_size": 0.08},
-           "model": {"gamma0": 0.0, "kappa0": 0.0, "nu1": 0.0, "eta": eta, "xi": {"tissue": xi}},
-           "boundary": [{"name": "bottom", "type": "anchored"},
-                        {"name": "top", "type": "velocity", "value": [U, 0.0]},
-                        {"name": "left", "type": "velocity", "value": [prof, 0.0]},
-                        {"name": "right", "type": "velocity", "value": [prof, 0.0]}],
-           "time": {"t_end": 1e-4, "dt": 1e-4, "scheme": "backward_euler"}}
+    raw = {
+        "geometry": {"shape": "channel", "length": 2.0, "height": H, "mesh_size": 0.08},
+        "model": {"gamma0": 0.0, "kappa0": 0.0, "nu1": 0.0, "eta": eta, "xi": {"tissue": xi}},
+        "boundary": [
+            {"name": "bottom", "type": "anchored"},
+            {"name": "top", "type": "velocity", "value": [U, 0.0]},
+            {"name": "left", "type": "velocity", "value": [prof, 0.0]},
+            {"name": "right", "type": "velocity", "value": [prof, 0.0]},
+        ],
+        "time": {"t_end": 1e-4, "dt": 1e-4, "scheme": "backward_euler"},
+    }
     sim = Simulation(load_scene(raw=raw), MPI.COMM_SELF)
     pb = sim.problem
     assert "xi" in pb.model.coefficients
@@ -155,8 +189,11 @@ def test_zero_values_stay_out_of_the_forms():
     assert "xi" not in active and "zeta2" not in active and "eta1" in active
     assert not sim.problem.coefficients.fields
     # a region table of the signal angle is a field; an all-equal table is a number
-    raw = {"geometry": WING, "model": {**PASSIVE, "zetaQ": 1.0, "dmu": {"hinge": 0.5, "blade": 0.5}},
-           "signal": {"phi": {"hinge": 0.0}}}
+    raw = {
+        "geometry": WING,
+        "model": {**PASSIVE, "zetaQ": 1.0, "dmu": {"hinge": 0.5, "blade": 0.5}},
+        "signal": {"phi": {"hinge": 0.0}},
+    }
     cf = Simulation(load_scene(raw=raw), MPI.COMM_SELF).problem.coefficients
     assert set(cf.fields) == {"signal.phi"} and "dmu" in cf.constants
     phi = cf.fields["signal.phi"].x.array

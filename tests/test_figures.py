@@ -12,8 +12,8 @@ import pytest
 import scipy.special
 from PIL import Image
 
-from epimech.gallery import figures as fg
 from epimech.cli import main as cli_main
+from epimech.gallery import figures as fg
 
 
 def panels(demos):
@@ -118,7 +118,7 @@ def test_quick_gallery_run_writes_s1_and_2c(tmp_path, capsys):
         f = K / 2 * (A - A0) ** 2 + g * np.sqrt(A) + 0.4 * A  # gamma0 sqrt(pi A) + 2 pi kappa0 A
         assert np.allclose(x["f"], f, rtol=1e-12, atol=1e-14)
         concave = np.array(x["concave"])
-        assert np.array_equal(concave, A < (max(g, 0.0) / (4 * K)) ** (2 / 3))
+        assert np.array_equal(concave, (max(g, 0.0) / (4 * K)) ** (2 / 3) > A)
 
     d = json.loads((tmp_path / "fig2d.json").read_text())
     c_star = {x["gamma0_sqrt_pi_over_A"]: x["c_star_isotropic"] for x in d["curves"]}

@@ -9,7 +9,7 @@ from scipy.linalg import expm, logm
 from epimech.discretisation.formulations import log_spd_components
 from epimech.physics.kinematics import log_shape_rate, shape_rate
 from epimech.physics.pointwise import PointwiseExpression
-from epimech.physics.tensors import expm_sym, sym
+from epimech.physics.tensors import expm_sym
 
 RNG = np.random.default_rng(6)
 
@@ -30,9 +30,10 @@ def comps(A: np.ndarray) -> np.ndarray:
 
 
 EXP = PointwiseExpression(lambda k: expm_sym(k["psi"]), {"psi": (2, 2)})
-RATE = PointwiseExpression(lambda k: {"log": log_shape_rate(k["psi"], k["L"], k["Dr"]),
-                                      "M": shape_rate(expm_sym(k["psi"]), k["L"], k["Dr"])},
-                           {"psi": (2, 2), "L": (2, 2), "Dr": (2, 2)})
+RATE = PointwiseExpression(
+    lambda k: {"log": log_shape_rate(k["psi"], k["L"], k["Dr"]), "M": shape_rate(expm_sym(k["psi"]), k["L"], k["Dr"])},
+    {"psi": (2, 2), "L": (2, 2), "Dr": (2, 2)},
+)
 
 
 @pytest.mark.parametrize("scale", [0.0, 1e-9, 1e-3, 0.05, 0.3, 2.0, 6.0])

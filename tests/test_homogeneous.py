@@ -28,15 +28,22 @@ def run(path, overrides, out):
     return scene, summary, series
 
 
-@pytest.mark.parametrize("zq, bq, z2, b2, phi", [
-    (-0.5, 0.05, 0.1, 0.05, math.pi / 2),
-    (0.4, -0.3, -0.2, 0.1, math.pi / 2),
-    (-1.0, 0.5, 0.3, -0.2, math.pi / 2),
-    (-0.6, 0.2, 0.1, 0.1, 0.4),  # signal rotated: the solution rotates with it
-])
+@pytest.mark.parametrize(
+    "zq, bq, z2, b2, phi",
+    [
+        (-0.5, 0.05, 0.1, 0.05, math.pi / 2),
+        (0.4, -0.3, -0.2, 0.1, math.pi / 2),
+        (-1.0, 0.5, 0.3, -0.2, math.pi / 2),
+        (-0.6, 0.2, 0.1, 0.1, 0.4),  # signal rotated: the solution rotates with it
+    ],
+)
 def test_ce_steady_state_matches_closed_form(tmp_path, zq, bq, z2, b2, phi):
-    scene, summary, s = run(CE, STEADY + [f"model.zetaQ={zq}", f"model.betaQ={bq}", f"model.zeta2={z2}",
-                                          f"model.beta2={b2}", f"signal.phi={phi}"], tmp_path / "r")
+    scene, summary, s = run(
+        CE,
+        STEADY
+        + [f"model.zetaQ={zq}", f"model.betaQ={bq}", f"model.zeta2={z2}", f"model.beta2={b2}", f"signal.phi={phi}"],
+        tmp_path / "r",
+    )
     ref = cf.ce_steady(scene.model.as_table(), phi)
     assert summary.info["steady"]
     assert abs(s["c"][-1] - ref["c"]) < 1e-8
@@ -144,8 +151,9 @@ def test_shear_thinning_limits_and_slope(tmp_path):
 def test_active_driven_shear(tmp_path):
     """sigma_b = zetaQ = zeta2 = beta2 = 0, betaQ > 0, phi = 3 pi / 4: oriented rearrangements shear the tissue."""
     phi = 3 * math.pi / 4
-    scene, _, s = run(SHEAR, STEADY + ["loading.sigma_b=0.0", "model.betaQ=0.3", "model.dmu=1.0",
-                                       f"signal.phi={phi}"], tmp_path / "r")
+    scene, _, s = run(
+        SHEAR, STEADY + ["loading.sigma_b=0.0", "model.betaQ=0.3", "model.dmu=1.0", f"signal.phi={phi}"], tmp_path / "r"
+    )
     ref = cf.shear_steady(scene.model.as_table(), 0.0, phi)
     gd = s["grad_v"][-1][0, 1]
     assert gd > 0.01
@@ -154,8 +162,15 @@ def test_active_driven_shear(tmp_path):
 
 
 def test_active_shear_with_every_term_and_the_corrected_formula(tmp_path):
-    ov = ["loading.sigma_b=0.3", "model.betaQ=0.2", "model.zetaQ=-0.3", "model.zeta2=0.2", "model.beta2=0.1",
-          "model.dmu=1.0", "signal.phi=1.0"]
+    ov = [
+        "loading.sigma_b=0.3",
+        "model.betaQ=0.2",
+        "model.zetaQ=-0.3",
+        "model.zeta2=0.2",
+        "model.beta2=0.1",
+        "model.dmu=1.0",
+        "signal.phi=1.0",
+    ]
     scene, _, s = run(SHEAR, STEADY + ov, tmp_path / "r")
     p = scene.model.as_table()
     c, theta, gd = s["c"][-1], s["theta"][-1], s["grad_v"][-1][0, 1]
@@ -164,9 +179,15 @@ def test_active_shear_with_every_term_and_the_corrected_formula(tmp_path):
     assert abs(gd - ref["gamma_dot"]) < 1e-8 and abs(c - ref["c"]) < 1e-8
     # the SI's printed numerator ((zetaQ - (1-nu1) eta1 betaQ) sin 2phi, (zeta2 - 2 eta1 (1-nu1) beta2)) differs
     nu1, eta1 = p["nu1"], p["eta1"]
-    printed = 2 * (0.3 + (p["zetaQ"] - (1 - nu1) * eta1 * p["betaQ"]) * math.sin(2.0)
-                   + (p["zeta2"] - 2 * eta1 * (1 - nu1) * p["beta2"]) * p["M0"] * math.sinh(c) * math.sin(2 * theta)) \
+    printed = (
+        2
+        * (
+            0.3
+            + (p["zetaQ"] - (1 - nu1) * eta1 * p["betaQ"]) * math.sin(2.0)
+            + (p["zeta2"] - 2 * eta1 * (1 - nu1) * p["beta2"]) * p["M0"] * math.sinh(c) * math.sin(2 * theta)
+        )
         / (p["eta"] + (1 - nu1) * eta1 * (1 - nu1 - math.tanh(c) * math.cos(2 * theta)))
+    )
     assert abs(printed - gd) > 1e-3
 
 

@@ -9,12 +9,13 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import dolfinx.jit
 import pytest
+from runs import run_raw, stretch_scene
 
 from epimech.run.homogeneous import HomogeneousRun
 from epimech.scene.schema import load_scene
-from runs import run_raw, stretch_scene
+
+import dolfinx.jit
 
 
 def cache_files() -> set[Path]:

@@ -5,12 +5,11 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
+import tomllib
 from pathlib import Path
 
 import numpy as np
 import pytest
-import tomllib
-
 from runs import read_series, run_raw
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -39,9 +38,25 @@ def test_one_and_two_ranks_agree(tmp_path):
     run_raw(tomllib.loads(scene.read_text()), tmp_path / "np1")
     mpiexec = Path(sys.executable).parent / "mpiexec"
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
-    r = subprocess.run([str(mpiexec), "-n", "2", sys.executable, "-m", "epimech.cli", "run", str(scene),
-                        "--out", str(tmp_path / "np2"), "--no-progress"], capture_output=True, text=True, env=env,
-                       timeout=600)
+    r = subprocess.run(
+        [
+            str(mpiexec),
+            "-n",
+            "2",
+            sys.executable,
+            "-m",
+            "epimech.cli",
+            "run",
+            str(scene),
+            "--out",
+            str(tmp_path / "np2"),
+            "--no-progress",
+        ],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=600,
+    )
     assert r.returncode == 0, r.stderr
     a, b = read_series(tmp_path / "np1"), read_series(tmp_path / "np2")
     assert len(a["t"]) == len(b["t"]) == 6

@@ -4,13 +4,14 @@ options database is left as it was."""
 
 from __future__ import annotations
 
-from epimech import _dolfinx  # noqa: F401
-from petsc4py import PETSc
+from runs import stretch_scene
 
+from epimech import _dolfinx  # noqa: F401
 from epimech.discretisation.petsc_options import ScopedOptions
 from epimech.run.simulation import Simulation
 from epimech.scene.schema import load_scene
-from runs import stretch_scene
+
+from petsc4py import PETSc
 
 
 def scene(linear: str, **petsc_options):

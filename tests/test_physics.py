@@ -6,13 +6,14 @@ import math
 
 import numpy as np
 import pytest
-import ufl
 from scipy.special import ellipe
 
 from epimech.physics.energy import perimeter_euler2, perimeter_exact, perimeter_isotropic
 from epimech.physics.model import TissueModel
 from epimech.physics.parameters import DEFAULTS
 from epimech.physics.pointwise import PointwiseExpression
+
+import ufl
 
 RNG = np.random.default_rng(20170101)
 
@@ -30,11 +31,15 @@ def model_evaluator(energy: str, incompressible: bool = False, **values: float) 
     vals = {**DEFAULTS, **values}
 
     def build(k):
-        m = TissueModel.from_values(vals, lambda n, v: v, energy=energy, incompressible=incompressible,
-                                    Q=None)
+        m = TissueModel.from_values(vals, lambda n, v: v, energy=energy, incompressible=incompressible, Q=None)
         f = m.fluxes(k["L"], k["M"])
-        return {"se": f.sigma_e, "sp": f.sigma_p, "Dr": f.Dr, "rate": m.shape_rate(k["L"], k["M"]),
-                "ts": m.entropy_production(k["L"], k["M"])}
+        return {
+            "se": f.sigma_e,
+            "sp": f.sigma_p,
+            "Dr": f.Dr,
+            "rate": m.shape_rate(k["L"], k["M"]),
+            "ts": m.entropy_production(k["L"], k["M"]),
+        }
 
     return PointwiseExpression(build, {"M": (2, 2), "L": (2, 2)})
 
@@ -42,8 +47,9 @@ def model_evaluator(energy: str, incompressible: bool = False, **values: float) 
 def closed_form_sigma_e(M: np.ndarray, p: dict) -> np.ndarray:
     """Eq. 8: K (pi |M|^1/2 - A0) I + (gamma0 / sqrt(2 tr M) + 2 pi kappa0) M / |M|^1/2."""
     d = np.linalg.det(M)
-    return (p["K"] * (math.pi * math.sqrt(d) - p["A0"]) * np.eye(2)
-            + (p["gamma0"] / math.sqrt(2 * np.trace(M)) + 2 * math.pi * p["kappa0"]) * M / math.sqrt(d))
+    return p["K"] * (math.pi * math.sqrt(d) - p["A0"]) * np.eye(2) + (
+        p["gamma0"] / math.sqrt(2 * np.trace(M)) + 2 * math.pi * p["kappa0"]
+    ) * M / math.sqrt(d)
 
 
 def test_elastic_stress_by_ufl_diff_equals_eq8():
@@ -90,8 +96,7 @@ def test_euler_perimeters_limits():
 
 def test_rearrangement_rate_is_traceless_and_entropy_independent_of_cross_couplings():
     """tr D_r = 0 (Eqs. 16, B4); the nu1..3 cross terms cancel in T s_dot (Onsager reciprocity, Eqs. 11, B14)."""
-    base = dict(gamma0=0.3, kappa0=0.07, K=2.0, eta=1.3, eta_bulk=0.4, mu=0.2, mu1=-0.1, mu2=0.05,
-                eta1=0.8, eta2=2.5)
+    base = dict(gamma0=0.3, kappa0=0.07, K=2.0, eta=1.3, eta_bulk=0.4, mu=0.2, mu1=-0.1, mu2=0.05, eta1=0.8, eta2=2.5)
     with_nu = model_evaluator("isotropic", **base, nu1=0.3, nu2=-0.4, nu3=0.25)
     without = model_evaluator("isotropic", **base, nu1=0.0, nu2=0.0, nu3=0.0)
     for M in random_spd(5):
@@ -129,6 +134,7 @@ def test_shape_rate_of_uniform_stretch_is_reduced_equation():
 
 # --- typed coefficients -------------------------------------------------------------------------
 
+
 def test_coefficients_have_one_field_per_parameter():
     """Coefficients: every parameter but M0 (an initial condition), plus the signal tensor Q."""
     import dataclasses
@@ -139,13 +145,16 @@ def test_coefficients_have_one_field_per_parameter():
     assert names == [n for n in PARAMETER_NAMES if n != "M0"] + ["Q"]
 
 
-@pytest.mark.parametrize("given,missing", [
-    ({"K": 1.0}, "A0"),
-    ({"zetaQ": 1.0, "Q": ufl.Identity(2)}, "dmu"),
-    ({"zetaQ": 1.0, "dmu": 1.0}, "Q"),
-    ({"betaQ": 1.0, "dmu": 1.0}, "Q"),
-    ({"zeta2": 1.0}, "dmu"),
-])
+@pytest.mark.parametrize(
+    "given,missing",
+    [
+        ({"K": 1.0}, "A0"),
+        ({"zetaQ": 1.0, "Q": ufl.Identity(2)}, "dmu"),
+        ({"zetaQ": 1.0, "dmu": 1.0}, "Q"),
+        ({"betaQ": 1.0, "dmu": 1.0}, "Q"),
+        ({"zeta2": 1.0}, "dmu"),
+    ],
+)
 def test_a_term_without_its_partner_is_an_error(given, missing):
     from epimech.physics.parameters import Coefficients, ParameterError
 
@@ -164,7 +173,7 @@ def test_zero_coefficients_are_not_assembled_and_partners_follow():
 
     c = model_coefficients({**DEFAULTS, "zetaQ": 1.0, "K": 2.0}, lambda n, v: v, incompressible=False)
     assert c.zetaQ is None and c.dmu is None  # dmu = 0: no active term, no Q needed
-    assert c.K == 2.0 and c.A0 == DEFAULTS["A0"] and c.eta2 is None  # eta2 = inf removes its term
+    assert c.K == 2.0 and DEFAULTS["A0"] == c.A0 and c.eta2 is None  # eta2 = inf removes its term
     assert c.mu is None and "mu" not in c.names() and "eta" in c
     inc = model_coefficients({**DEFAULTS, "K": 2.0, "eta_bulk": 1.0}, lambda n, v: v, incompressible=True)
     assert inc.K is None and inc.A0 is None and inc.eta_bulk is None

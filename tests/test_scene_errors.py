@@ -7,11 +7,11 @@ import sys
 from pathlib import Path
 
 import pytest
+from runs import run_raw, stretch_scene
 
 from epimech.run.output import OutputError
 from epimech.scene.schema import SceneError, load_scene, schema_markdown
 from geometry import GeometryError
-from runs import run_raw, stretch_scene
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -25,13 +25,16 @@ def test_unknown_key_is_named():
         load_scene(raw={}, overrides=["time.dtt=0.1"])
 
 
-@pytest.mark.parametrize("key,value,pattern", [
-    ("eta", -1.0, r"'model\.eta' = -1\.0 is not physical"),
-    ("eta1", 0.0, r"'model\.eta1' = 0\.0 is not physical"),
-    ("M0", -0.1, r"'model\.M0'"),
-    ("eta", "fast", r"'model\.eta' = 'fast': unknown name\(s\) \['fast'\]"),
-    ("eta", {"hinge": "fast"}, r"'model\.eta\.hinge' = 'fast': a region table maps region names to numbers"),
-])
+@pytest.mark.parametrize(
+    "key,value,pattern",
+    [
+        ("eta", -1.0, r"'model\.eta' = -1\.0 is not physical"),
+        ("eta1", 0.0, r"'model\.eta1' = 0\.0 is not physical"),
+        ("M0", -0.1, r"'model\.M0'"),
+        ("eta", "fast", r"'model\.eta' = 'fast': unknown name\(s\) \['fast'\]"),
+        ("eta", {"hinge": "fast"}, r"'model\.eta\.hinge' = 'fast': a region table maps region names to numbers"),
+    ],
+)
 def test_non_physical_parameter_is_named(key, value, pattern):
     with pytest.raises(SceneError, match=pattern):
         load_scene(raw={"model": {key: value}})
@@ -54,9 +57,13 @@ def test_missing_boundary_tag_is_named(tmp_path):
 
 
 def test_unknown_expression_name_is_named(tmp_path):
-    raw = {"geometry": {"nx": 1, "ny": 1}, "time": {"t_end": 0.02},
-           "boundary": [{"name": "left", "type": "velocity", "value": ["2 * z", 0.0]}]}
+    raw = {
+        "geometry": {"nx": 1, "ny": 1},
+        "time": {"t_end": 0.02},
+        "boundary": [{"name": "left", "type": "velocity", "value": ["2 * z", 0.0]}],
+    }
     from epimech.scene.expressions import ExpressionError
+
     with pytest.raises(ExpressionError, match=r"boundary\[0\] \('left'\)\.value\[0\].*unknown name\(s\) \['z'\]"):
         run_raw(raw, tmp_path / "x")
 
@@ -72,9 +79,12 @@ def test_existing_output_folder_is_not_overwritten(tmp_path):
 
 def test_cli_reports_errors_without_traceback(tmp_path):
     scene = tmp_path / "bad.toml"
-    scene.write_text('[model]\neta = -2.0\n')
-    r = subprocess.run([sys.executable, "-m", "epimech.cli", "run", str(scene), "--out", str(tmp_path / "o")],
-                       capture_output=True, text=True)
+    scene.write_text("[model]\neta = -2.0\n")
+    r = subprocess.run(
+        [sys.executable, "-m", "epimech.cli", "run", str(scene), "--out", str(tmp_path / "o")],
+        capture_output=True,
+        text=True,
+    )
     assert r.returncode == 2
     assert "'model.eta' = -2.0 is not physical" in r.stderr
     assert "Traceback" not in r.stderr
@@ -82,8 +92,9 @@ def test_cli_reports_errors_without_traceback(tmp_path):
 
 
 def test_scene_docs_are_in_sync_with_schema():
-    assert (ROOT / "docs" / "scene.md").read_text().strip() == schema_markdown().strip(), \
+    assert (ROOT / "docs" / "scene.md").read_text().strip() == schema_markdown().strip(), (
         "regenerate with: python -m epimech.scene > docs/scene.md"
+    )
 
 
 def test_demo_scenes_validate():
@@ -102,9 +113,12 @@ def test_diverging_newton_is_named_and_outputs_kept(tmp_path):
     raw = stretch_scene(nx=1, t_end=0.1)
     raw["solver"] = {"petsc_options": {"snes_max_it": 1}}
     raw["time"]["max_cutbacks"] = 2
-    with pytest.raises(SimulationError, match=r"Newton \(SNES\) did not converge \(DIVERGED_MAX_IT: no convergence "
-                                              r"within snes_max_it iterations; 1 iterations\) at t = 0 with "
-                                              r"dt = 0\.005 after 2 cut-backs"):
+    with pytest.raises(
+        SimulationError,
+        match=r"Newton \(SNES\) did not converge \(DIVERGED_MAX_IT: no convergence "
+        r"within snes_max_it iterations; 1 iterations\) at t = 0 with "
+        r"dt = 0\.005 after 2 cut-backs",
+    ):
         run_raw(raw, tmp_path / "x")
     info = json.loads((tmp_path / "x" / "run.json").read_text())
     assert info["status"] == "failed" and "did not converge" in info["error"]
@@ -127,14 +141,17 @@ def test_cutback_recovers_and_grows_back():
         c.reject(0.1, 0.025, "x")
 
 
-@pytest.mark.parametrize("raw,pattern", [
-    ({"time": {"dt": "fast"}}, r"'time\.dt' must be a number, got 'fast'"),
-    ({"geometry": {"nx": 2.5}}, r"'geometry\.nx' must be an integer, got 2\.5"),
-    ({"solver": {"reuse_jacobian": 1}}, r"'solver\.reuse_jacobian' must be true/false, got 1"),
-    ({"boundary": [{"name": "top", "typ": "free"}]}, r"unknown key 'boundary\[0\]\.typ'"),
-    ({"boundary": [{"type": "free"}]}, r"'boundary\[0\]' needs a 'name'"),
-    ({"model": {"eta": "2 * pi - 7"}}, r"'model\.eta' = -0\.7168.* is not physical"),
-])
+@pytest.mark.parametrize(
+    "raw,pattern",
+    [
+        ({"time": {"dt": "fast"}}, r"'time\.dt' must be a number, got 'fast'"),
+        ({"geometry": {"nx": 2.5}}, r"'geometry\.nx' must be an integer, got 2\.5"),
+        ({"solver": {"reuse_jacobian": 1}}, r"'solver\.reuse_jacobian' must be true/false, got 1"),
+        ({"boundary": [{"name": "top", "typ": "free"}]}, r"unknown key 'boundary\[0\]\.typ'"),
+        ({"boundary": [{"type": "free"}]}, r"'boundary\[0\]' needs a 'name'"),
+        ({"model": {"eta": "2 * pi - 7"}}, r"'model\.eta' = -0\.7168.* is not physical"),
+    ],
+)
 def test_wrong_type_or_key_is_named(raw, pattern):
     with pytest.raises(SceneError, match=pattern):
         load_scene(raw=raw)
@@ -163,8 +180,8 @@ def test_sections_are_frozen_keyword_only_dataclasses_and_the_docs_come_from_the
     with pytest.raises(TypeError):
         type(scene.time)(1.0)  # keyword-only
     model_fields = [f.name for f in dataclasses.fields(type(scene.model))]
-    assert tuple(model_fields[:len(PARAMETER_NAMES)]) == PARAMETER_NAMES
-    assert set(model_fields[len(PARAMETER_NAMES):]) == {"energy", "hexagon_factor", "incompressible", "formulation"}
+    assert tuple(model_fields[: len(PARAMETER_NAMES)]) == PARAMETER_NAMES
+    assert set(model_fields[len(PARAMETER_NAMES) :]) == {"energy", "hexagon_factor", "incompressible", "formulation"}
     assert Scene is type(scene)
 
 
@@ -187,6 +204,7 @@ def test_typed_sections_and_the_resolved_dict_agree():
 
 def dataclasses_replace_path(scene):
     import dataclasses
+
     return dataclasses.replace(scene, path=None, overrides=())
 
 
@@ -207,9 +225,17 @@ def test_loadings_are_typed_and_dolfinx_free():
     """The scene layer describes a loading with numbers and functions of t; no dolfinx is imported."""
     import math
 
-    r = subprocess.run([sys.executable, "-c", "import sys, epimech.scene.loadings, epimech.scene; "
-                        "print(sorted(m for m in sys.modules if m.split('.')[0] in ('dolfinx', 'petsc4py')))"],
-                       capture_output=True, text=True, check=True)
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-c",
+            "import sys, epimech.scene.loadings, epimech.scene; "
+            "print(sorted(m for m in sys.modules if m.split('.')[0] in ('dolfinx', 'petsc4py')))",
+        ],
+        capture_output=True,
+        text=True,
+        check=True,
+    )
     assert r.stdout.strip() == "[]"
 
     from epimech.scene import BoundaryConfig

@@ -37,8 +37,11 @@ def test_thresholds_as_derived():
         A0 = suite.rest_area_A0(g_a)
 
         def f(A):
-            return (0.5 * suite.K_AREA * (A - A0) ** 2 + g_a * math.sqrt(math.pi * A * math.cosh(c))
-                    + 2 * math.pi * suite.KAPPA0 * A * math.cosh(c))
+            return (
+                0.5 * suite.K_AREA * (A - A0) ** 2
+                + g_a * math.sqrt(math.pi * A * math.cosh(c))
+                + 2 * math.pi * suite.KAPPA0 * A * math.cosh(c)
+            )
 
         h = 1e-4
         if c == 0.0:

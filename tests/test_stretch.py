@@ -6,10 +6,10 @@ import math
 
 import numpy as np
 import pytest
-
-from epimech.physics.parameters import DEFAULTS
-from epimech.analysis.closed_forms import stretch_c
 from runs import read_series, run_raw, stretch_scene
+
+from epimech.analysis.closed_forms import stretch_c
+from epimech.physics.parameters import DEFAULTS
 
 
 @pytest.mark.mpi
@@ -70,8 +70,10 @@ def test_compressible_isotropic_dilation_closed_form(tmp_path):
     raw = {
         "geometry": {"nx": 2, "ny": 2},
         "model": {"incompressible": False, "K": 10.0, "eta_bulk": 1.0},
-        "boundary": [{"name": n, "type": "velocity", "value": [f"{lam} * x", f"{lam} * y"]}
-                     for n in ("left", "right", "bottom", "top")],
+        "boundary": [
+            {"name": n, "type": "velocity", "value": [f"{lam} * x", f"{lam} * y"]}
+            for n in ("left", "right", "bottom", "top")
+        ],
         "time": {"t_end": 1.0, "dt": 0.02},
         "output": {"interval": 0},
     }

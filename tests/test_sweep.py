@@ -7,12 +7,13 @@ from pathlib import Path
 import h5py
 import numpy as np
 import pytest
-from mpi4py import MPI
 
 from epimech.cli import main
 from epimech.run.runner import run_loaded
-from epimech.scene.schema import load_scene
 from epimech.run.sweep import SweepError, load_sweep, parse_sweep, read_table, run_sweep
+from epimech.scene.schema import load_scene
+
+from mpi4py import MPI
 
 SCENE = Path("demos/scenes/contraction_elongation.toml").resolve()
 comm = MPI.COMM_WORLD
@@ -50,35 +51,48 @@ def test_sweep_points_equal_single_runs(tmp_path):
     if comm.rank == 0:
         for i, (zq, bq) in enumerate([(-0.5, 0.1), (-0.5, 0.2), (0.3, 0.1), (0.3, 0.2)]):
             assert table["model.zetaQ"][i] == zq and table["model.betaQ"][i] == bq
-            scene = load_scene(SCENE, ["solver.kind=homogeneous", "time.t_end=3.0", f"model.zetaQ={zq}",
-                                       f"model.betaQ={bq}"])
+            scene = load_scene(
+                SCENE, ["solver.kind=homogeneous", "time.t_end=3.0", f"model.zetaQ={zq}", f"model.betaQ={bq}"]
+            )
             run_loaded(scene, d / f"single{i}", progress=False, comm=MPI.COMM_SELF)
-            with h5py.File(d / f"single{i}" / "series.h5") as a, \
-                    h5py.File(d / "out" / "points" / f"{i:04d}" / "series.h5") as b:
+            with (
+                h5py.File(d / f"single{i}" / "series.h5") as a,
+                h5py.File(d / "out" / "points" / f"{i:04d}" / "series.h5") as b,
+            ):
                 for k in ("c", "M", "grad_v", "sigma"):
                     assert np.array_equal(a[k][:], b[k][:], equal_nan=True)
             assert table["c"][i] == pytest.approx(float(h5py.File(d / f"single{i}" / "series.h5")["c"][-1]), abs=0)
     comm.barrier()
 
 
-@pytest.mark.parametrize("text, message", [
-    ('[grid]\n"model.zetaQ" = [1.0]\n[extra]\n', "unknown section '[extra]'"),
-    ('[sweep]\nscene = "SCENE"\nbogus = 1\n[grid]\n"model.zetaQ" = [1.0]\n', "unknown key 'sweep.bogus'"),
-    ('[sweep]\nscene = "SCENE"\n', "empty grid"),
-    ('[sweep]\nscene = "SCENE"\n[grid]\n"model.zetaQ" = []\n', "grid 'model.zetaQ' is an empty list"),
-    ('[sweep]\nscene = "SCENE"\n[grid]\n"model.nonsense" = [1.0]\n', "grid key 'model.nonsense' is not a scene key"),
-    ('[sweep]\nscene = "SCENE"\n[grid]\nzetaQ = [1.0]\n', "grid key 'zetaQ' is not a scene key"),
-    ('[sweep]\nscene = "SCENE"\n[grid]\n"boundary.name" = ["top"]\n', "not a scene key"),
-    ('[sweep]\nscene = "SCENE"\n[grid]\n"model.eta" = [1.0, -2.0]\n', "sweep point 1 (model.eta = -2.0)"),
-    ('[sweep]\nscene = "SCENE"\n[grid]\n"model.eta" = "abc"\n', "must be a list of values or a range"),
-    ('[sweep]\nscene = "SCENE"\n[grid]\n"model.eta" = {start = 1, num = 3}\n', "needs start, stop and num"),
-    ('[sweep]\nscene = "SCENE"\nranks_per_point = 0\n[grid]\n"model.eta" = [1.0]\n', "ranks_per_point"),
-    ('[sweep]\nscene = "missing.toml"\n[grid]\n"model.eta" = [1.0]\n', "does not exist"),
-    ('[sweep]\nscene = "SCENE"\nset = ["model.eta=2.0"]\n[grid]\n"model.eta" = [1.0]\n', "both in sweep.set and in the grid"),
-])
+@pytest.mark.parametrize(
+    "text, message",
+    [
+        ('[grid]\n"model.zetaQ" = [1.0]\n[extra]\n', "unknown section '[extra]'"),
+        ('[sweep]\nscene = "SCENE"\nbogus = 1\n[grid]\n"model.zetaQ" = [1.0]\n', "unknown key 'sweep.bogus'"),
+        ('[sweep]\nscene = "SCENE"\n', "empty grid"),
+        ('[sweep]\nscene = "SCENE"\n[grid]\n"model.zetaQ" = []\n', "grid 'model.zetaQ' is an empty list"),
+        (
+            '[sweep]\nscene = "SCENE"\n[grid]\n"model.nonsense" = [1.0]\n',
+            "grid key 'model.nonsense' is not a scene key",
+        ),
+        ('[sweep]\nscene = "SCENE"\n[grid]\nzetaQ = [1.0]\n', "grid key 'zetaQ' is not a scene key"),
+        ('[sweep]\nscene = "SCENE"\n[grid]\n"boundary.name" = ["top"]\n', "not a scene key"),
+        ('[sweep]\nscene = "SCENE"\n[grid]\n"model.eta" = [1.0, -2.0]\n', "sweep point 1 (model.eta = -2.0)"),
+        ('[sweep]\nscene = "SCENE"\n[grid]\n"model.eta" = "abc"\n', "must be a list of values or a range"),
+        ('[sweep]\nscene = "SCENE"\n[grid]\n"model.eta" = {start = 1, num = 3}\n', "needs start, stop and num"),
+        ('[sweep]\nscene = "SCENE"\nranks_per_point = 0\n[grid]\n"model.eta" = [1.0]\n', "ranks_per_point"),
+        ('[sweep]\nscene = "missing.toml"\n[grid]\n"model.eta" = [1.0]\n', "does not exist"),
+        (
+            '[sweep]\nscene = "SCENE"\nset = ["model.eta=2.0"]\n[grid]\n"model.eta" = [1.0]\n',
+            "both in sweep.set and in the grid",
+        ),
+    ],
+)
 def test_bad_sweep_input(tmp_path, text, message):
     raw_text = text.replace("SCENE", str(SCENE))
     import tomllib
+
     with pytest.raises(SweepError, match=message.replace("(", r"\(").replace(")", r"\)").replace("[", r"\[")):
         parse_sweep(tomllib.loads(raw_text), tmp_path / "s.toml")
 

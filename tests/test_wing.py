@@ -17,8 +17,17 @@ ROOT = Path(__file__).resolve().parents[1]
 SCENE = ROOT / "demos" / "scenes" / "wing.toml"
 #: a coarse, short version of the demo: the whole contraction (t < 1), then 0.4 of relaxation
 COARSE = ["geometry.mesh_size=0.35", "geometry.refine=[]", "time.dt=0.1", "time.t_end=1.4"]
-KEYS = ("t", "c", "area", "regions/blade/c", "regions/blade/theta", "regions/hinge/c", "regions/blade/sigma",
-        "regions/hinge/Dr", "M")
+KEYS = (
+    "t",
+    "c",
+    "area",
+    "regions/blade/c",
+    "regions/blade/theta",
+    "regions/hinge/c",
+    "regions/blade/sigma",
+    "regions/hinge/Dr",
+    "M",
+)
 
 RUN = """
 import sys
@@ -75,8 +84,13 @@ def test_close_then_rank0_only_work_does_not_deadlock(tmp_path):
     script = tmp_path / "close.py"
     script.write_text(CLOSE_THEN_RANK0)
     out = tmp_path / "run"
-    r = subprocess.run([mpiexec, "-n", "2", sys.executable, str(script), str(out)], env=_child_env(),
-                       capture_output=True, text=True, timeout=120)
+    r = subprocess.run(
+        [mpiexec, "-n", "2", sys.executable, str(script), str(out)],
+        env=_child_env(),
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert r.returncode == 0, r.stderr[-3000:]
     count, destroyed = (out / "closed-2.txt").read_text().split()
     assert int(count) >= 4 and destroyed == "True"
@@ -133,9 +147,23 @@ def test_wing_demo_on_2_ranks_finishes_and_relaxes_with_tau_r(tmp_path):
         pytest.skip("no mpiexec")
     env = _child_env()
     out = tmp_path / "wing"
-    cmd = [mpiexec, "-n", "2", sys.executable, str(ROOT / "demos" / "wing_morphogenesis.py"), "--out", str(out),
-           "--set", "geometry.mesh_size=0.35", "--set", "geometry.refine=[]",
-           "--set", "time.dt=0.05", "--set", "time.t_end=3.0"]
+    cmd = [
+        mpiexec,
+        "-n",
+        "2",
+        sys.executable,
+        str(ROOT / "demos" / "wing_morphogenesis.py"),
+        "--out",
+        str(out),
+        "--set",
+        "geometry.mesh_size=0.35",
+        "--set",
+        "geometry.refine=[]",
+        "--set",
+        "time.dt=0.05",
+        "--set",
+        "time.t_end=3.0",
+    ]
     r = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=240)
     assert r.returncode == 0, r.stderr[-3000:]
     res = json.loads((out / "summary.json").read_text())

@@ -299,10 +299,18 @@ def run(
         )
     )
     domain = build_domain(scene.geometry, comm)
-    pb = StepProblem(domain, model=scene.model, signal=scene.signal, discretisation=scene.discretisation,
-                     solver=scene.solver, scheme=scene.time.scheme, boundaries=dirichlet_entries(exact),
-                     constants={}, jit_options=jit_options,
-                     sources=lambda model: sources(model, exact))  # from the problem's own model
+    pb = StepProblem(
+        domain,
+        model=scene.model,
+        signal=scene.signal,
+        discretisation=scene.discretisation,
+        solver=scene.solver,
+        scheme=scene.time.scheme,
+        boundaries=dirichlet_entries(exact),
+        constants={},
+        jit_options=jit_options,
+        sources=lambda model: sources(model, exact),
+    )  # from the problem's own model
     err = ErrorForms(pb, exact)
     t0 = dolfinx.fem.Constant(domain.mesh, 0.0)  # (a Constant binds a uniform M to the mesh)
     pb.set_initial(M0, exact.shape(ufl.SpatialCoordinate(domain.mesh), t0))

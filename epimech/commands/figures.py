@@ -10,16 +10,29 @@ from pathlib import Path
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("figures", help="regenerate the paper figures (runs the demos)", description=__doc__)
-    p.add_argument("--only", default=None, metavar="IDS",
-                   help="comma-separated figure ids: panels (2c, S1), ranges (5b-f), figures (2); default: all")
+    p.add_argument(
+        "--only",
+        default=None,
+        metavar="IDS",
+        help="comma-separated figure ids: panels (2c, S1), ranges (5b-f), figures (2); default: all",
+    )
     p.add_argument("--out", type=Path, default=None, help="output directory (default: results/figures)")
-    p.add_argument("--gallery", action="store_true",
-                   help="regenerate the committed gallery: write into docs/figures (run from the checkout's root)")
-    p.add_argument("--demos", type=Path, default=None, metavar="DIR",
-                   help="directory of the demo scripts (default: demos/ of the current directory)")
+    p.add_argument(
+        "--gallery",
+        action="store_true",
+        help="regenerate the committed gallery: write into docs/figures (run from the checkout's root)",
+    )
+    p.add_argument(
+        "--demos",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="directory of the demo scripts (default: demos/ of the current directory)",
+    )
     p.add_argument("--quick", action="store_true", help="coarse versions (each demo well under a minute)")
-    p.add_argument("--np", dest="nprocs", type=int, default=1, metavar="N",
-                   help="MPI ranks for the PDE-based demos (default 1)")
+    p.add_argument(
+        "--np", dest="nprocs", type=int, default=1, metavar="N", help="MPI ranks for the PDE-based demos (default 1)"
+    )
     p.add_argument("--list", action="store_true", help="list the figures and whether their demo is available")
     p.set_defaults(func=run)
 
@@ -48,8 +61,10 @@ def run(args: argparse.Namespace) -> int:
     failed = 0
     for d in demos:
         if fg.is_available(d, where):
-            print(f"[{d.key}] demos/{d.script}{' (MPI, %d ranks)' % args.nprocs if d.mpi and args.nprocs > 1 else ''} ...",
-                  flush=True)
+            print(
+                f"[{d.key}] demos/{d.script}{' (MPI, %d ranks)' % args.nprocs if d.mpi and args.nprocs > 1 else ''} ...",
+                flush=True,
+            )
         r = fg.run_demo(d, out, quick=args.quick, nprocs=args.nprocs, directory=where)
         if r.status == "ok":
             print(f"[{d.key}] ok in {r.seconds:.1f} s: {', '.join(r.written) or '(no new files)'}", flush=True)
@@ -62,6 +77,8 @@ def run(args: argparse.Namespace) -> int:
             for line in tail:
                 print(f"    | {line}", file=sys.stderr)
     ok = sum(1 for d in demos if fg.is_available(d, where)) - failed
-    print(f"epimech figures: {ok} ok, {failed} failed, "
-          f"{sum(1 for d in demos if not fg.is_available(d, where))} not available; output in {out}")
+    print(
+        f"epimech figures: {ok} ok, {failed} failed, "
+        f"{sum(1 for d in demos if not fg.is_available(d, where))} not available; output in {out}"
+    )
     return 1 if failed else 0

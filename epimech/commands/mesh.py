@@ -14,27 +14,37 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
-    from mpi4py import MPI
-
     from epimech.scene.schema import Scene
+
+    from mpi4py import MPI
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("mesh", help="build and preview a scene's mesh and its named tags", description=__doc__,
-                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = sub.add_parser(
+        "mesh",
+        help="build and preview a scene's mesh and its named tags",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     p.add_argument("scene", type=Path, nargs="?", default=None, help="scene TOML file (its [geometry] is used)")
     p.add_argument("--shape", default=None, help="a geometry.shape instead of a scene (e.g. wing, disk, channel)")
-    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="geometry.KEY=VALUE",
-                   help="override a scene key (TOML value syntax), repeatable")
+    p.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="geometry.KEY=VALUE",
+        help="override a scene key (TOML value syntax), repeatable",
+    )
     p.add_argument("--out", type=Path, default=Path("mesh"), help="output directory (default: ./mesh)")
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
-    from mpi4py import MPI
-
     from epimech.errors import EpimechError
     from epimech.scene.schema import load_scene
+
+    from mpi4py import MPI
 
     comm = MPI.COMM_WORLD
     try:
@@ -58,11 +68,10 @@ def run(args: argparse.Namespace) -> int:
 def write_mesh_preview(scene: Scene, out: Path, comm: MPI.Comm) -> dict[str, Any]:
     """Build the scene's domain and write mesh.xdmf, tags.json and mesh.png into ``out`` (collective)."""
     from epimech import _dolfinx  # noqa: F401
-    import dolfinx
-
+    from epimech.plotting import plot_domain, tag_summary
     from geometry import build_domain
 
-    from epimech.plotting import plot_domain, tag_summary
+    import dolfinx
 
     base = scene.path.parent if scene.path is not None else Path.cwd()
     domain = build_domain(scene.geometry, comm, base_dir=base)
@@ -80,7 +89,8 @@ def write_mesh_preview(scene: Scene, out: Path, comm: MPI.Comm) -> dict[str, Any
                 f.write_meshtags(tags, mesh.geometry)
     sizes = tag_summary(domain)
     summary = {
-        "shape": domain.info.get("shape"), "cells": mesh.topology.index_map(2).size_global,
+        "shape": domain.info.get("shape"),
+        "cells": mesh.topology.index_map(2).size_global,
         "vertices": mesh.topology.index_map(0).size_global,
         "regions": {n: {"id": i, "area": sizes["regions"].get(n)} for n, i in domain.regions.items()},
         "boundaries": {n: {"id": i, "length": sizes["boundaries"].get(n)} for n, i in domain.boundaries.items()},

@@ -17,22 +17,34 @@ from epimech.commands import run_reporting
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("run", help="run a scene", description=__doc__)
     p.add_argument("scene", type=Path, nargs="?", help="scene TOML file (not with --restart)")
-    p.add_argument("--restart", type=Path, default=None, metavar="DIR",
-                   help="continue the run in DIR from its checkpoint (same directory; the scene stored there)")
-    p.add_argument("--out", type=Path, default=None,
-                   help="output directory (default: results/<scene>-<date-time>); must not exist")
-    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="SECTION.KEY=VALUE",
-                   help="override a scene key (TOML value syntax), repeatable")
+    p.add_argument(
+        "--restart",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="continue the run in DIR from its checkpoint (same directory; the scene stored there)",
+    )
+    p.add_argument(
+        "--out", type=Path, default=None, help="output directory (default: results/<scene>-<date-time>); must not exist"
+    )
+    p.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="SECTION.KEY=VALUE",
+        help="override a scene key (TOML value syntax), repeatable",
+    )
     p.add_argument("--force", action="store_true", help="overwrite an existing output directory")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
-    from mpi4py import MPI
-
     from epimech.errors import EpimechError
     from epimech.run.runner import restart_run, run_scene
+
+    from mpi4py import MPI
 
     comm = MPI.COMM_WORLD
 
@@ -43,7 +55,8 @@ def run(args: argparse.Namespace) -> int:
             if args.out is not None or args.force:
                 raise EpimechError("--restart continues in its own directory: --out/--force do not apply")
             return restart_run(args.restart, args.overrides, progress=not args.no_progress, comm=comm).out
-        return run_scene(args.scene, args.overrides, args.out, force=args.force,
-                         progress=not args.no_progress, comm=comm).out
+        return run_scene(
+            args.scene, args.overrides, args.out, force=args.force, progress=not args.no_progress, comm=comm
+        ).out
 
     return run_reporting(action, "output written to")

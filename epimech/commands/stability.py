@@ -21,13 +21,28 @@ if TYPE_CHECKING:
 def add_parser(sub: argparse._SubParsersAction) -> None:
     from epimech.analysis.stability import NEAR_DEFAULT
 
-    p = sub.add_parser("stability", help="which stability regime a scene's parameters fall in",
-                       description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = sub.add_parser(
+        "stability",
+        help="which stability regime a scene's parameters fall in",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     p.add_argument("scene", type=Path, nargs="?", default=None, help="scene TOML file (default: no file, the defaults)")
-    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="SECTION.KEY=VALUE",
-                   help="override a scene key (TOML value syntax), repeatable")
-    p.add_argument("--near", type=float, default=NEAR_DEFAULT, metavar="TOL",
-                   help=f"warn when |relative margin| < TOL (default {NEAR_DEFAULT:g})")
+    p.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="SECTION.KEY=VALUE",
+        help="override a scene key (TOML value syntax), repeatable",
+    )
+    p.add_argument(
+        "--near",
+        type=float,
+        default=NEAR_DEFAULT,
+        metavar="TOL",
+        help=f"warn when |relative margin| < TOL (default {NEAR_DEFAULT:g})",
+    )
     p.add_argument("--json", action="store_true", help="print the report as JSON")
     p.set_defaults(func=run)
 
@@ -39,14 +54,16 @@ def _fmt(x: float | None) -> str:
 
 
 def format_report(rep: StabilityReport, source: str) -> str:
-    lines = [f"scene: {source}",
-             f"energy: {rep.energy}, {'incompressible' if rep.incompressible else 'compressible'} model; "
-             f"uniform isotropic state M = M0 I, cell area A = pi M0 = {rep.A:.6g}",
-             f"K = {rep.K:.6g}{' (inert: incompressible)' if rep.incompressible else ''}, A0 = {rep.A0:.6g}, "
-             f"gamma0 = {rep.gamma0:.6g}, kappa0 = {rep.kappa0:.6g}",
-             f"gamma0_bar = gamma0/(K A^3/2) = {_fmt(rep.gamma0_bar)}, kappa0_bar = kappa0/(K A) = {_fmt(rep.kappa0_bar)}",
-             "",
-             f"regime: {rep.regime}" + (f" (ground-state anisotropy c* = {rep.c_star:.6g})" if rep.c_star > 0 else "")]
+    lines = [
+        f"scene: {source}",
+        f"energy: {rep.energy}, {'incompressible' if rep.incompressible else 'compressible'} model; "
+        f"uniform isotropic state M = M0 I, cell area A = pi M0 = {rep.A:.6g}",
+        f"K = {rep.K:.6g}{' (inert: incompressible)' if rep.incompressible else ''}, A0 = {rep.A0:.6g}, "
+        f"gamma0 = {rep.gamma0:.6g}, kappa0 = {rep.kappa0:.6g}",
+        f"gamma0_bar = gamma0/(K A^3/2) = {_fmt(rep.gamma0_bar)}, kappa0_bar = kappa0/(K A) = {_fmt(rep.kappa0_bar)}",
+        "",
+        f"regime: {rep.regime}" + (f" (ground-state anisotropy c* = {rep.c_star:.6g})" if rep.c_star > 0 else ""),
+    ]
     for m in (rep.area, rep.shape):
         head = f"{m.name} stability [{m.condition}]: "
         if not m.applicable:
@@ -54,17 +71,19 @@ def format_report(rep: StabilityReport, source: str) -> str:
             continue
         side = "gamma0 < gamma0_c" if m.name == "area" else "gamma0 > gamma0_c"
         state = "stable" if m.stable else "UNSTABLE"
-        bar = f" [gamma0_bar_c = {_fmt(m.gamma0_crit / (rep.K * rep.A ** 1.5))}]" if rep.K > 0 else ""
-        lines.append(head + f"{state}; needs {side}, gamma0_c = {_fmt(m.gamma0_crit)} (numerical, ufl.diff), "
-                     f"{_fmt(m.gamma0_crit_closed)} (closed form){bar}; "
-                     f"curvature {_fmt(m.curvature)}, relative margin {_fmt(m.relative)}")
+        bar = f" [gamma0_bar_c = {_fmt(m.gamma0_crit / (rep.K * rep.A**1.5))}]" if rep.K > 0 else ""
+        lines.append(
+            head + f"{state}; needs {side}, gamma0_c = {_fmt(m.gamma0_crit)} (numerical, ufl.diff), "
+            f"{_fmt(m.gamma0_crit_closed)} (closed form){bar}; "
+            f"curvature {_fmt(m.curvature)}, relative margin {_fmt(m.relative)}"
+        )
     return "\n".join(lines)
 
 
 def run(args: argparse.Namespace) -> int:
+    from epimech.analysis.stability import analyse
     from epimech.errors import EpimechError
     from epimech.scene.schema import load_scene
-    from epimech.analysis.stability import analyse
 
     try:
         if args.near < 0:

@@ -11,18 +11,19 @@ from epimech.commands import run_reporting
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("sweep", help="run a parameter sweep of a scene (MPI batch)", description=__doc__)
     p.add_argument("sweep", type=Path, help="sweep TOML file ([sweep] scene, set, ranks_per_point; [grid])")
-    p.add_argument("--out", type=Path, default=None,
-                   help="output directory (default: results/<sweep>-<date-time>); must not exist")
+    p.add_argument(
+        "--out", type=Path, default=None, help="output directory (default: results/<sweep>-<date-time>); must not exist"
+    )
     p.add_argument("--force", action="store_true", help="overwrite an existing output directory")
     p.add_argument("--no-progress", action="store_true", help="no progress lines")
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
-    from mpi4py import MPI
-
     from epimech.run.output import default_directory
     from epimech.run.sweep import load_sweep, run_sweep
+
+    from mpi4py import MPI
 
     def action() -> Path:
         comm = MPI.COMM_WORLD

@@ -16,17 +16,16 @@ from typing import Any
 import numpy as np
 
 from epimech import _dolfinx  # noqa: F401
-import dolfinx
-import ufl
-
-from geometry import Domain
-
 from epimech.discretisation import jit
 from epimech.physics.tensors import Expr
 from epimech.scene.expressions import to_ufl
 from epimech.scene.keys import BoundaryConfig
 from epimech.scene.loadings import HomogeneousConstraints, Loading, PointConstraint, make_loading
 from epimech.scene.schema import LoadingConfig
+from geometry import Domain
+
+import dolfinx
+import ufl
 
 
 @dataclass
@@ -87,8 +86,7 @@ def as_boundary(b: BoundaryConfig | Mapping[str, Any]) -> BoundaryConfig:
     if isinstance(b, BoundaryConfig):
         return b
     value = b.get("value")
-    return BoundaryConfig(name=b["name"], type=b.get("type", "free"),
-                          value=None if value is None else tuple(value))
+    return BoundaryConfig(name=b["name"], type=b.get("type", "free"), value=None if value is None else tuple(value))
 
 
 @dataclass
@@ -181,9 +179,15 @@ def namespace(x: Expr, t: Expr, constants: Mapping[str, Any]) -> dict[str, Any]:
     return {"x": x[0], "y": x[1], "t": t, **constants}
 
 
-def build_boundaries(domain: Domain, W: dolfinx.fem.FunctionSpace, iv: int,
-                     entries: Sequence[BoundaryConfig | Mapping[str, Any]],
-                     x: Expr, t: Expr, constants: Mapping[str, Any]) -> Boundaries:
+def build_boundaries(
+    domain: Domain,
+    W: dolfinx.fem.FunctionSpace,
+    iv: int,
+    entries: Sequence[BoundaryConfig | Mapping[str, Any]],
+    x: Expr,
+    t: Expr,
+    constants: Mapping[str, Any],
+) -> Boundaries:
     """Dirichlet conditions and traction terms for the velocity block ``W.sub(iv)``."""
     mesh = domain.mesh
     fdim = mesh.topology.dim - 1
@@ -200,8 +204,9 @@ def build_boundaries(domain: Domain, W: dolfinx.fem.FunctionSpace, iv: int,
             continue
         if b.type == "traction":
             ns = namespace(x, t, constants)
-            out.traction.append((tag, ufl.as_vector([to_ufl(c, ns, f"{where}.value[{j}]")
-                                                     for j, c in enumerate(b.value)])))
+            out.traction.append(
+                (tag, ufl.as_vector([to_ufl(c, ns, f"{where}.value[{j}]") for j, c in enumerate(b.value)]))
+            )
             out.has_natural = True
             continue
         facets = domain.boundary_facets(name)
@@ -225,8 +230,11 @@ def build_boundaries(domain: Domain, W: dolfinx.fem.FunctionSpace, iv: int,
             else:
                 e = jit.expression(data, Vj.element.interpolation_points)
             dofs = dolfinx.fem.locate_dofs_topological((sub, Vj), fdim, facets)
-            out.dirichlet.append(VelocityData(dolfinx.fem.dirichletbc(g, dofs, sub), g, e, cells,
-                                              (np.asarray(dofs[0]), np.asarray(dofs[1]))))
+            out.dirichlet.append(
+                VelocityData(
+                    dolfinx.fem.dirichletbc(g, dofs, sub), g, e, cells, (np.asarray(dofs[0]), np.asarray(dofs[1]))
+                )
+            )
     all_ids = set(domain.boundaries)
     if all_ids - named:
         out.has_natural = True  # unnamed boundaries are traction-free
@@ -246,11 +254,13 @@ def pressure_pin(W: dolfinx.fem.FunctionSpace, ip: int) -> dolfinx.fem.Dirichlet
     local = tuple(map(float, xs[np.lexsort((xs[:, 1], xs[:, 0]))[0]])) if nloc else (np.inf, np.inf)
     gx0 = min(W.mesh.comm.allgather(local))
     dofs = dolfinx.fem.locate_dofs_geometrical(
-        (sub, Vp), lambda x: np.isclose(x[0], gx0[0], rtol=0, atol=1e-13) & np.isclose(x[1], gx0[1], rtol=0, atol=1e-13))
+        (sub, Vp), lambda x: np.isclose(x[0], gx0[0], rtol=0, atol=1e-13) & np.isclose(x[1], gx0[1], rtol=0, atol=1e-13)
+    )
     zero = dolfinx.fem.Function(Vp)
     return dolfinx.fem.dirichletbc(zero, dofs, sub)
 
 
 def _max_op() -> Any:
     from mpi4py import MPI
+
     return MPI.MAX

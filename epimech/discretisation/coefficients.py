@@ -20,15 +20,14 @@ from typing import Any
 import numpy as np
 
 from epimech import _dolfinx  # noqa: F401
-import dolfinx
-import ufl
-
+from epimech.physics.parameters import DEFAULTS, PARAMETER_NAMES
+from epimech.physics.tensors import Expr, direction, signal_tensor
+from epimech.scene.expressions import FIELD_NAMES, ExpressionError, names_in, to_ufl
+from epimech.scene.schema import ModelConfig, SignalConfig
 from geometry import Domain, GeometryError
 
-from epimech.scene.expressions import FIELD_NAMES, ExpressionError, names_in, to_ufl
-from epimech.physics.parameters import DEFAULTS, PARAMETER_NAMES
-from epimech.scene.schema import ModelConfig, SignalConfig
-from epimech.physics.tensors import Expr, direction, signal_tensor
+import dolfinx
+import ufl
 
 
 class CoefficientFactory:
@@ -38,8 +37,15 @@ class CoefficientFactory:
     initial position of each material point and ``t`` the evaluation time (UFL scalars).
     """
 
-    def __init__(self, domain: Domain | dolfinx.mesh.Mesh, namespace: Mapping[str, Any] | None = None, *,
-                 x: Expr | None = None, X: Expr | None = None, t: Expr | None = None) -> None:
+    def __init__(
+        self,
+        domain: Domain | dolfinx.mesh.Mesh,
+        namespace: Mapping[str, Any] | None = None,
+        *,
+        x: Expr | None = None,
+        X: Expr | None = None,
+        t: Expr | None = None,
+    ) -> None:
         self.domain = domain if isinstance(domain, Domain) else Domain(domain)
         self.mesh = self.domain.mesh
         self.namespace = dict(namespace or {})
@@ -49,7 +55,7 @@ class CoefficientFactory:
         self.constants: dict[str, dolfinx.fem.Constant] = {}
         self.fields: dict[str, dolfinx.fem.Function] = {}
 
-    def with_configuration(self, x: Expr, t: Expr) -> "CoefficientFactory":
+    def with_configuration(self, x: Expr, t: Expr) -> CoefficientFactory:
         """The same values (same Constants and region fields) evaluated at another (x, t)."""
         other = CoefficientFactory(self.domain, self.namespace, x=x, X=self.X, t=t)
         other.constants, other.fields = self.constants, self.fields

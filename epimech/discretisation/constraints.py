@@ -17,14 +17,14 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from epimech import _dolfinx  # noqa: F401
+from epimech.errors import EpimechError
+
 import dolfinx
 from mpi4py import MPI
 from petsc4py import PETSc
-from scipy.spatial import cKDTree
-
-from epimech.errors import EpimechError
 
 SubPath = tuple[int, ...]
 
@@ -52,8 +52,11 @@ def sub_dofs(W: dolfinx.fem.FunctionSpace, path: SubPath) -> tuple[np.ndarray, n
         S = S.sub(i)
     V, parent = S.collapse()
     x = V.tabulate_dof_coordinates()[:, :2]
-    parent = np.concatenate([np.asarray(a, dtype=np.int64) for a in parent]) if isinstance(parent, list) \
+    parent = (
+        np.concatenate([np.asarray(a, dtype=np.int64) for a in parent])
+        if isinstance(parent, list)
         else np.asarray(parent, dtype=np.int64)
+    )
     n_own = W.dofmap.index_map.size_local * W.dofmap.index_map_bs
     own = parent < n_own
     return parent[own], x[own]
@@ -62,8 +65,9 @@ def sub_dofs(W: dolfinx.fem.FunctionSpace, path: SubPath) -> tuple[np.ndarray, n
 class ReducedSystem:
     """The prolongation P of a set of ties, and the Newton solve of P^T F(P u_r) = 0."""
 
-    def __init__(self, W: dolfinx.fem.FunctionSpace, ties: Sequence[Tie], bc_dofs: np.ndarray,
-                 tol: float = 1e-8) -> None:
+    def __init__(
+        self, W: dolfinx.fem.FunctionSpace, ties: Sequence[Tie], bc_dofs: np.ndarray, tol: float = 1e-8
+    ) -> None:
         comm = W.mesh.comm
         self.comm = comm
         imap = W.dofmap.index_map
@@ -117,8 +121,11 @@ class ReducedSystem:
             cols[d] = R[j]
             vals[d] = ties[k].coeff
         indptr = np.arange(n_own + 1, dtype=PETSc.IntType)
-        self.P = PETSc.Mat().createAIJ(((n_own, PETSc.DETERMINE), (n_red, self.n_red_global)),
-                                       csr=(indptr, cols.astype(PETSc.IntType), vals), comm=comm)
+        self.P = PETSc.Mat().createAIJ(
+            ((n_own, PETSc.DETERMINE), (n_red, self.n_red_global)),
+            csr=(indptr, cols.astype(PETSc.IntType), vals),
+            comm=comm,
+        )
         self.P.assemble()
         self.n_own = n_own
         self.offset = offset
@@ -145,9 +152,17 @@ def periodic_x_ties(W: dolfinx.fem.FunctionSpace, fields: Sequence[SubPath], x0:
     matching nodes, as on the structured rectangle)."""
     length = x1 - x0
     tol = 1e-10 * max(length, 1.0)
-    return [Tie(path, path, lambda x: np.abs(x[:, 0] - x1) < tol,
-                lambda x: np.column_stack([x[:, 0] - length, x[:, 1]]), 1.0, f"periodic x {path}")
-            for path in fields]
+    return [
+        Tie(
+            path,
+            path,
+            lambda x: np.abs(x[:, 0] - x1) < tol,
+            lambda x: np.column_stack([x[:, 0] - length, x[:, 1]]),
+            1.0,
+            f"periodic x {path}",
+        )
+        for path in fields
+    ]
 
 
 def nearest_dof_position(W: dolfinx.fem.FunctionSpace, path: SubPath, target: np.ndarray) -> np.ndarray:

@@ -12,20 +12,25 @@ from dataclasses import dataclass
 import numpy as np
 
 from epimech import _dolfinx  # noqa: F401
+from epimech.discretisation import jit
+from epimech.physics.tensors import Expr
+
 import basix
 import dolfinx
 import ufl
 from mpi4py import MPI
 
-from epimech.discretisation import jit
-from epimech.physics.tensors import Expr
-
 
 class AreaAverages:
     """Area averages of named UFL expressions (scalars or tensors) over the mesh."""
 
-    def __init__(self, mesh: dolfinx.mesh.Mesh, quantities: Mapping[str, Expr], degree: int = 2,
-                 volume_factor: Expr | float = 1.0) -> None:
+    def __init__(
+        self,
+        mesh: dolfinx.mesh.Mesh,
+        quantities: Mapping[str, Expr],
+        degree: int = 2,
+        volume_factor: Expr | float = 1.0,
+    ) -> None:
         """``volume_factor`` maps the mesh's area element to the configuration averaged over
         (the Lagrangian frame's J_e for quantities of the scheme's evaluation configuration)."""
         self.mesh = mesh
@@ -57,7 +62,7 @@ class AreaAverages:
         i = 1
         for k in self.names:
             n = int(np.prod(self.shapes[k])) if self.shapes[k] else 1
-            out[k] = (total[i:i + n] / total[0]).reshape(self.shapes[k])
+            out[k] = (total[i : i + n] / total[0]).reshape(self.shapes[k])
             i += n
         return out
 
@@ -131,5 +136,6 @@ def check_shape(M: dolfinx.fem.Function) -> ShapeCheck:
         local, dmin, dmax, where = (np.inf, comm.rank), np.inf, -np.inf, np.zeros(2)
     lam, owner = comm.allreduce(local, op=MPI.MINLOC)
     where = comm.bcast(where, root=owner)
-    return ShapeCheck(lam, np.asarray(where), comm.allreduce(dmin, op=MPI.MIN),
-                      comm.allreduce(dmax, op=MPI.MAX), finite)
+    return ShapeCheck(
+        lam, np.asarray(where), comm.allreduce(dmin, op=MPI.MIN), comm.allreduce(dmax, op=MPI.MAX), finite
+    )

@@ -14,6 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from epimech import _dolfinx  # noqa: F401
+
 import dolfinx
 from mpi4py import MPI
 from petsc4py import PETSc

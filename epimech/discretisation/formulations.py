@@ -26,9 +26,7 @@ import numpy as np
 
 from epimech.physics import kinematics
 from epimech.physics.tensors import Expr, expm_sym
-
 from epimech.scene.choices import FORMULATIONS
-
 
 
 @dataclass(frozen=True)

@@ -25,13 +25,13 @@ from typing import Protocol
 import numpy as np
 
 from epimech import _dolfinx  # noqa: F401
+from epimech.discretisation import jit
+from epimech.discretisation.schemes import SchemeConstants
+from epimech.physics.tensors import I2, Expr
+from epimech.scene.choices import FRAMES
+
 import dolfinx
 import ufl
-
-from epimech.discretisation import jit
-from epimech.physics.tensors import I2, Expr
-from epimech.discretisation.schemes import SchemeConstants
-from epimech.scene.choices import FRAMES
 
 
 class Frame(Protocol):
@@ -76,8 +76,7 @@ class LagrangianFrame:
         self.X = ufl.SpatialCoordinate(mesh)
         self._node_map = _geometry_to_dofs(mesh, P1)
         self._step = dolfinx.fem.Function(P1)
-        self._step_expr = jit.expression(sc.gv * sc.dt * v + sc.gd * self.d_prev,
-                                          P1.element.interpolation_points)
+        self._step_expr = jit.expression(sc.gv * sc.dt * v + sc.gd * self.d_prev, P1.element.interpolation_points)
         self._area0 = _signed_areas(mesh)  # reference orientation of each owned cell
 
     # --- kinematics on the evaluation configuration -----------------------------------
@@ -238,8 +237,6 @@ def _signed_areas(mesh: dolfinx.mesh.Mesh) -> np.ndarray:
     nloc = mesh.topology.index_map(mesh.topology.dim).size_local
     p = mesh.geometry.x[mesh.geometry.dofmaps[0][:nloc]]
     return (p[:, 1, 0] - p[:, 0, 0]) * (p[:, 2, 1] - p[:, 0, 1]) - (p[:, 2, 0] - p[:, 0, 0]) * (p[:, 1, 1] - p[:, 0, 1])
-
-
 
 
 def make_frame(name: str, mesh: dolfinx.mesh.Mesh, sc: SchemeConstants, v: Expr, *, supg: float = 1.0) -> Frame:

@@ -26,10 +26,10 @@ import h5py
 import numpy as np
 
 from epimech import _dolfinx  # noqa: F401
+from epimech.errors import EpimechError
+
 import dolfinx
 from mpi4py import MPI
-
-from epimech.errors import EpimechError
 
 FORMAT = "epimech-shape-samples"
 
@@ -65,8 +65,11 @@ def _xdmf_shape_samples(path: Path) -> tuple[np.ndarray, np.ndarray]:
     except (ET.ParseError, OSError) as e:
         raise InitialShapeError(f"initial shape file '{path}' is not a readable XDMF file: {e}") from None
     domain = root.find("Domain")
-    meshes = [g for g in (domain if domain is not None else []) if g.tag == "Grid"
-              and g.get("GridType", "Uniform") == "Uniform"]
+    meshes = [
+        g
+        for g in (domain if domain is not None else [])
+        if g.tag == "Grid" and g.get("GridType", "Uniform") == "Uniform"
+    ]
     holders = [g for g in root.iter("Grid") if g.find("Attribute[@Name='M']") is not None]
     if not holders:
         raise InitialShapeError(f"XDMF file '{path}' has no field named 'M'")
@@ -91,8 +94,10 @@ def _xdmf_shape_samples(path: Path) -> tuple[np.ndarray, np.ndarray]:
     pts, vals = h5_data(geom.find("DataItem")), h5_data(attr.find("DataItem"))
     comps = {9: [0, 1, 3], 4: [0, 1, 3], 3: [0, 1, 2]}  # DOLFINx pads 2x2 as (m00, m01, m10, m11, 0, ...)
     if vals.ndim != 2 or vals.shape[1] not in comps or len(vals) != len(pts):
-        raise InitialShapeError(f"XDMF file '{path}': field 'M' has shape {vals.shape}; expected one "
-                                f"symmetric 2x2 tensor per node ({len(pts)} nodes)")
+        raise InitialShapeError(
+            f"XDMF file '{path}': field 'M' has shape {vals.shape}; expected one "
+            f"symmetric 2x2 tensor per node ({len(pts)} nodes)"
+        )
     return pts[:, :2], vals[:, comps[vals.shape[1]]]
 
 
@@ -108,8 +113,10 @@ def read_shape_samples(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
         with h5py.File(path, "r") as f:
             missing = [k for k in ("points", "M") if k not in f]
             if missing:
-                raise InitialShapeError(f"initial shape file '{path}' lacks dataset(s) {missing} "
-                                        "(expected points (n, 2) and M (n, 3) = Mxx, Mxy, Myy)")
+                raise InitialShapeError(
+                    f"initial shape file '{path}' lacks dataset(s) {missing} "
+                    "(expected points (n, 2) and M (n, 3) = Mxx, Mxy, Myy)"
+                )
             pts = np.asarray(f["points"][...], dtype=float)
             M = np.asarray(f["M"][...], dtype=float)
     except OSError as e:
@@ -132,8 +139,10 @@ def _check_samples(path: Path, pts: np.ndarray, M: np.ndarray) -> tuple[np.ndarr
     bad = np.flatnonzero((M[:, 0] <= 0) | (det <= 0))
     if len(bad):
         i = bad[0]
-        raise InitialShapeError(f"'{path}': M is not positive definite at {len(bad)} sample(s), first at "
-                                f"point {pts[i, :2].tolist()}: M = {M[i].tolist()}")
+        raise InitialShapeError(
+            f"'{path}': M is not positive definite at {len(bad)} sample(s), first at "
+            f"point {pts[i, :2].tolist()}: M = {M[i].tolist()}"
+        )
     return pts[:, :2], M
 
 

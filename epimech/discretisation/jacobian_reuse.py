@@ -40,9 +40,14 @@ class JacobianReuse:
     their count right after P was built.
     """
 
-    def __init__(self, assemble: Assemble, rate: float = 0.1, enabled: bool = True,
-                 precondition: Callable[[PETSc.Mat, PETSc.Mat], None] | None = None,
-                 krylov_growth: float = 1.5) -> None:
+    def __init__(
+        self,
+        assemble: Assemble,
+        rate: float = 0.1,
+        enabled: bool = True,
+        precondition: Callable[[PETSc.Mat, PETSc.Mat], None] | None = None,
+        krylov_growth: float = 1.5,
+    ) -> None:
         self.assemble = assemble
         self.precondition = precondition
         self.rate = rate
@@ -78,8 +83,12 @@ class JacobianReuse:
         its = snes.getKSP().getIterationNumber()  # of the previous linear solve
         if self._measure_base:
             self.base_krylov, self._measure_base = its, False
-        keep = self.enabled and self.valid and self.base_krylov is not None and \
-            its <= self.krylov_growth * max(self.base_krylov, 1)
+        keep = (
+            self.enabled
+            and self.valid
+            and self.base_krylov is not None
+            and its <= self.krylov_growth * max(self.base_krylov, 1)
+        )
         if keep:
             self.reused += 1
             return

@@ -15,10 +15,10 @@ from typing import Any
 import numpy as np
 
 from epimech import _dolfinx  # noqa: F401
-import dolfinx
-
 from epimech.physics.labels import canonical
 from epimech.physics.tensors import Expr
+
+import dolfinx
 
 
 def expression(e: Expr, points: np.ndarray, **kwargs: Any) -> dolfinx.fem.Expression:

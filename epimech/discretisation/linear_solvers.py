@@ -35,15 +35,13 @@ from typing import Any
 import numpy as np
 
 from epimech import _dolfinx  # noqa: F401
+from epimech.discretisation.spaces import MixedSpace
+from epimech.scene.choices import LINEAR_SOLVERS
+
 import dolfinx
 import dolfinx.fem.petsc
 import ufl
 from petsc4py import PETSc
-
-from epimech.discretisation.spaces import MixedSpace
-
-from epimech.scene.choices import LINEAR_SOLVERS
-
 
 MUMPS_OPTIONS: dict[str, Any] = {
     "ksp_type": "preonly",
@@ -97,8 +95,15 @@ def owned_global(W: dolfinx.fem.FunctionSpace, local: np.ndarray) -> np.ndarray:
 class SchurFieldSplit:
     """The v | (p, M) split, the near-nullspace and the preconditioning matrix P of a SNES."""
 
-    def __init__(self, space: MixedSpace, A: PETSc.Mat, jacobian_ctx: Mapping[str, Any],
-                 viscosity: float, bcs: list[dolfinx.fem.DirichletBC], graddiv: float = 0.5) -> None:
+    def __init__(
+        self,
+        space: MixedSpace,
+        A: PETSc.Mat,
+        jacobian_ctx: Mapping[str, Any],
+        viscosity: float,
+        bcs: list[dolfinx.fem.DirichletBC],
+        graddiv: float = 0.5,
+    ) -> None:
         W = space.W
         comm = W.mesh.comm
         self.A = A
@@ -143,8 +148,9 @@ class SchurFieldSplit:
         P.axpy(1.0, self.Q, structure=PETSc.Mat.Structure.SAME_NONZERO_PATTERN)
 
     @staticmethod
-    def _rigid_modes(Vv: dolfinx.fem.FunctionSpace, v_dofs: np.ndarray, W: dolfinx.fem.FunctionSpace,
-                     comm) -> PETSc.NullSpace:
+    def _rigid_modes(
+        Vv: dolfinx.fem.FunctionSpace, v_dofs: np.ndarray, W: dolfinx.fem.FunctionSpace, comm
+    ) -> PETSc.NullSpace:
         """Translations and the rotation (-y, x), in the order of the v index set."""
         x = Vv.tabulate_dof_coordinates()
         owned = v_dofs < W.dofmap.index_map.size_local
@@ -153,8 +159,7 @@ class SchurFieldSplit:
         comp = np.arange(len(v_dofs)) % 2
         node, comp = node[owned], comp[owned]
         xy = x[node, :2]
-        modes = [np.where(comp == 0, 1.0, 0.0), np.where(comp == 1, 1.0, 0.0),
-                 np.where(comp == 0, -xy[:, 1], xy[:, 0])]
+        modes = [np.where(comp == 0, 1.0, 0.0), np.where(comp == 1, 1.0, 0.0), np.where(comp == 0, -xy[:, 1], xy[:, 0])]
         vecs = []
         for m in modes:
             vec = PETSc.Vec().createMPI((n, PETSc.DECIDE), comm=comm)

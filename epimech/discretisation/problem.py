@@ -16,12 +16,6 @@ from typing import Any
 import numpy as np
 
 from epimech import _dolfinx  # noqa: F401
-import dolfinx
-import ufl
-from mpi4py import MPI
-
-from geometry import Domain
-
 from epimech.discretisation import jit
 from epimech.discretisation.boundaries import Boundaries, build_boundaries, pressure_pin
 from epimech.discretisation.coefficients import CoefficientFactory
@@ -38,27 +32,41 @@ from epimech.discretisation.spaces import mixed_space
 from epimech.discretisation.step_solver import StepSolver
 from epimech.physics.model import TissueModel
 from epimech.physics.tensors import components_from_symmetric, symmetric_from_components
-from epimech.scene import (BoundaryConfig, DiscretisationConfig, ModelConfig, SceneError, SignalConfig,
-                           SolverConfig)
+from epimech.scene import BoundaryConfig, DiscretisationConfig, ModelConfig, SceneError, SignalConfig, SolverConfig
 from epimech.scene.loadings import PointConstraint
+from geometry import Domain
+
+import dolfinx
+import ufl
+from mpi4py import MPI
 
 
 class StepProblem:
     """Spaces, state, weak form and solver for the (v, p, q) step of a scene on a domain."""
 
-    def __init__(self, domain: Domain, *, model: ModelConfig, signal: SignalConfig,
-                 discretisation: DiscretisationConfig, solver: SolverConfig, scheme: str,
-                 boundaries: Sequence[BoundaryConfig | Mapping[str, Any]],
-                 constants: Mapping[str, dolfinx.fem.Constant], prefix: str | None = None,
-                 jit_options: dict | None = None, points: Sequence[PointConstraint] = (),
-                 periodic_x: bool = False, sources: Sources | SourceFactory | None = None) -> None:
+    def __init__(
+        self,
+        domain: Domain,
+        *,
+        model: ModelConfig,
+        signal: SignalConfig,
+        discretisation: DiscretisationConfig,
+        solver: SolverConfig,
+        scheme: str,
+        boundaries: Sequence[BoundaryConfig | Mapping[str, Any]],
+        constants: Mapping[str, dolfinx.fem.Constant],
+        prefix: str | None = None,
+        jit_options: dict | None = None,
+        points: Sequence[PointConstraint] = (),
+        periodic_x: bool = False,
+        sources: Sources | SourceFactory | None = None,
+    ) -> None:
         """``prefix``: the PETSc options prefix (default: a new ``epimech_<n>_``)."""
         mesh = domain.mesh
         self.domain, self.jit_options, self.constants = domain, jit_options, dict(constants)
         self.incompressible = bool(model.incompressible)
         self._model_config, self._signal_config = model, signal
-        self.space = sp = mixed_space(mesh, self.incompressible, discretisation.M_degree,
-                                      discretisation.v_degree)
+        self.space = sp = mixed_space(mesh, self.incompressible, discretisation.M_degree, discretisation.v_degree)
         self._init_state(model.formulation)
         self.sc = sc = SchemeConstants(mesh, scheme)
         self.t_eval = sc.t_eval
@@ -68,11 +76,13 @@ class StepProblem:
         # coefficients: expressions see x = x_e, X = the initial position, t = t_eval
         self.X0 = dolfinx.fem.Function(self.frame.V1, name="X0")
         self.X0.interpolate(lambda x: x[:2])
-        self.coefficients = CoefficientFactory(domain, self.constants, x=self.frame.position(), X=self.X0,
-                                               t=self.t_eval)
+        self.coefficients = CoefficientFactory(
+            domain, self.constants, x=self.frame.position(), X=self.X0, t=self.t_eval
+        )
         self.model = self._build_model(self.coefficients)
         self.boundaries: Boundaries = build_boundaries(
-            domain, sp.W, sp.iv, list(boundaries), self.frame.position(), self.t_eval, self.constants)
+            domain, sp.W, sp.iv, list(boundaries), self.frame.position(), self.t_eval, self.constants
+        )
         self.bcs = self.boundaries.bcs
         self.pressure_pinned = self.incompressible and not self.boundaries.has_natural
         if self.pressure_pinned:
@@ -81,20 +91,36 @@ class StepProblem:
         if callable(sources):
             sources = sources(self.model)
         self.form = form = step_residual(
-            model=self.model, frame=self.frame, space=sp, scheme=sc, formulation=self.formulation,
-            fields=StepFields(self.w, self.q_n, self.q_nm1, self.M_in0, self.M_in1), domain=domain,
-            boundaries=self.boundaries, sources=sources,
-            quadrature_degree=discretisation.quadrature_degree)
+            model=self.model,
+            frame=self.frame,
+            space=sp,
+            scheme=sc,
+            formulation=self.formulation,
+            fields=StepFields(self.w, self.q_n, self.q_nm1, self.M_in0, self.M_in1),
+            domain=domain,
+            boundaries=self.boundaries,
+            sources=sources,
+            quadrature_degree=discretisation.quadrature_degree,
+        )
         self.v, self.p, self.q1, self.M1 = form.v, form.p, form.q1, form.M1
         self.M_e, self.L, self.fluxes, self.sigma = form.M_e, form.L, form.fluxes, form.sigma
         self.residual = form.residual
         eta = model.eta
         self.solver = StepSolver(
-            form.residual, self.w, sp, self.boundaries, self.bcs, linear=solver.linear,
-            petsc_options=solver.petsc_options, reuse_jacobian=solver.reuse_jacobian,
+            form.residual,
+            self.w,
+            sp,
+            self.boundaries,
+            self.bcs,
+            linear=solver.linear,
+            petsc_options=solver.petsc_options,
+            reuse_jacobian=solver.reuse_jacobian,
             reuse_rate=solver.reuse_rate,
-            viscosity=eta if isinstance(eta, float) and eta > 0 else 1.0, ties=ties, jit_options=jit_options,
-            prefix=prefix)
+            viscosity=eta if isinstance(eta, float) and eta > 0 else 1.0,
+            ties=ties,
+            jit_options=jit_options,
+            prefix=prefix,
+        )
         if self.solver.reduced is not None:
             self.constraint_info["reduced_dofs"] = self.solver.reduced.n_red_global
             self.constraint_info.update(self.solver.reduced.counts)
@@ -119,10 +145,13 @@ class StepProblem:
         ties, self.constraint_info = self._point_constraints(points)
         if periodic_x:
             if frame != "eulerian":
-                raise SceneError("a loading periodic in x needs discretisation.frame = 'eulerian' (a Lagrangian "
-                                 "mesh would be sheared by the flow)")
-            fields = [(sp.iv, 0), (sp.iv, 1)] + ([(sp.ip,)] if self.incompressible else []) + \
-                     [(sp.iM, j) for j in range(3)]
+                raise SceneError(
+                    "a loading periodic in x needs discretisation.frame = 'eulerian' (a Lagrangian "
+                    "mesh would be sheared by the flow)"
+                )
+            fields = (
+                [(sp.iv, 0), (sp.iv, 1)] + ([(sp.ip,)] if self.incompressible else []) + [(sp.iM, j) for j in range(3)]
+            )
             lo, hi = self._bounding_box()
             ties += periodic_x_ties(sp.W, fields, lo[0], hi[0])
             self.constraint_info["periodic"] = "x"
@@ -163,16 +192,23 @@ class StepProblem:
                 sub = W.sub(sp.iv).sub(pc.slave)
                 Vj, _ = sub.collapse()
                 dofs = dolfinx.fem.locate_dofs_geometrical(
-                    (sub, Vj), lambda x, xs=xs: np.isclose(x[0], xs[0]) & np.isclose(x[1], xs[1]))
+                    (sub, Vj), lambda x, xs=xs: np.isclose(x[0], xs[0]) & np.isclose(x[1], xs[1])
+                )
                 zero = dolfinx.fem.Function(Vj)
                 self.bcs.append(dolfinx.fem.dirichletbc(zero, dofs, sub))
                 info["points"].append({"v": pc.slave, "at": xs.tolist(), "value": 0.0})
                 continue
             xm = nearest_dof_position(W, (sp.iv, pc.master), lo + np.asarray(pc.master_where) * size)
-            ties.append(Tie(path, (sp.iv, pc.master),
-                            lambda x, xs=xs: np.isclose(x[:, 0], xs[0]) & np.isclose(x[:, 1], xs[1]),
-                            lambda x, xm=xm: np.tile(xm, (len(x), 1)), 1.0,
-                            f"v{'xy'[pc.slave]}({xs[0]:.4g}, {xs[1]:.4g}) = v{'xy'[pc.master]}({xm[0]:.4g}, {xm[1]:.4g})"))
+            ties.append(
+                Tie(
+                    path,
+                    (sp.iv, pc.master),
+                    lambda x, xs=xs: np.isclose(x[:, 0], xs[0]) & np.isclose(x[:, 1], xs[1]),
+                    lambda x, xm=xm: np.tile(xm, (len(x), 1)),
+                    1.0,
+                    f"v{'xy'[pc.slave]}({xs[0]:.4g}, {xs[1]:.4g}) = v{'xy'[pc.master]}({xm[0]:.4g}, {xm[1]:.4g})",
+                )
+            )
             info["points"].append({"v": pc.slave, "at": xs.tolist(), "equals_v": pc.master, "at_master": xm.tolist()})
         return ties, info
 
@@ -185,25 +221,33 @@ class StepProblem:
     def _build_model(self, cf: CoefficientFactory) -> TissueModel:
         m = self._model_config
         return TissueModel.from_values(
-            cf.model_values(m), cf.constant, energy=m.energy,
-            hexagon_factor=m.hexagon_factor, incompressible=self.incompressible,
-            Q=cf.signal(self._signal_config))
+            cf.model_values(m),
+            cf.constant,
+            energy=m.energy,
+            hexagon_factor=m.hexagon_factor,
+            incompressible=self.incompressible,
+            Q=cf.signal(self._signal_config),
+        )
 
     def model_at(self, x: ufl.core.expr.Expr, t: ufl.core.expr.Expr) -> TissueModel:
         """The same model with its expressions evaluated at position ``x`` and time ``t`` (diagnostics)."""
         return self._build_model(self.coefficients.with_configuration(x, t))
 
-    def set_initial(self, M0: float, shape: Callable[[np.ndarray], np.ndarray] | ufl.core.expr.Expr | None = None) -> None:
+    def set_initial(
+        self, M0: float, shape: Callable[[np.ndarray], np.ndarray] | ufl.core.expr.Expr | None = None
+    ) -> None:
         """v = 0, p = 0 and M = M0 I (M0 the model parameter), or M = shape(x) ((3, n) values (Mxx, Mxy, Myy) at points x (3, n)),
         or M = shape, a symmetric 2x2 UFL tensor (e.g. of the mesh's coordinates); the unknown q_n is
         that M's nodal values, or their logarithm (log formulation)."""
         M = dolfinx.fem.Function(self.VM)
         if shape is None:
-            M.interpolate(lambda x: np.vstack([np.full(x.shape[1], M0), np.zeros(x.shape[1]),
-                                               np.full(x.shape[1], M0)]))
+            M.interpolate(lambda x: np.vstack([np.full(x.shape[1], M0), np.zeros(x.shape[1]), np.full(x.shape[1], M0)]))
         elif isinstance(shape, ufl.core.expr.Expr):
-            M.interpolate(jit.expression(components_from_symmetric(shape), self.VM.element.interpolation_points,
-                                         comm=self.domain.mesh.comm))
+            M.interpolate(
+                jit.expression(
+                    components_from_symmetric(shape), self.VM.element.interpolation_points, comm=self.domain.mesh.comm
+                )
+            )
         else:
             M.interpolate(shape)
         M.x.scatter_forward()
@@ -255,8 +299,7 @@ class StepProblem:
             return
         if not hasattr(self, "_M_from_q"):
             M = self.formulation.shape(symmetric_from_components(self.q_n))
-            self._M_from_q = jit.expression(components_from_symmetric(M),
-                                            self.VM.element.interpolation_points)
+            self._M_from_q = jit.expression(components_from_symmetric(M), self.VM.element.interpolation_points)
         self.M_n.interpolate(self._M_from_q)
 
     def prepare(self, t: float, dt: float, dt_prev: float | None) -> None:
@@ -290,9 +333,13 @@ class StepProblem:
         snes = self.solver.snes
         finite = self.domain.mesh.comm.allreduce(bool(np.all(np.isfinite(self.w.x.array))), op=MPI.LAND)
         ok = reason > 0 and finite
-        return StepResult(ok, snes.getIterationNumber(), reason,
-                          detail="" if ok else self._failure_detail(reason, finite),
-                          linear_iterations=snes.getLinearSolveIterations())
+        return StepResult(
+            ok,
+            snes.getIterationNumber(),
+            reason,
+            detail="" if ok else self._failure_detail(reason, finite),
+            linear_iterations=snes.getLinearSolveIterations(),
+        )
 
     def _failure_detail(self, reason: int, finite: bool) -> str:
         """The reason's name and meaning; for NaN/Inf, the first field and point that has one."""
@@ -300,8 +347,7 @@ class StepProblem:
         text = f"{name}: {EXPLANATIONS[name]}" if name in EXPLANATIONS else name
         if not hasattr(self, "_locator"):
             sp = self.space
-            names = ["v"] + (["p"] if sp.incompressible else []) + \
-                    ["M" if self.formulation.is_direct else "log M"]
+            names = ["v"] + (["p"] if sp.incompressible else []) + ["M" if self.formulation.is_direct else "log M"]
             self._locator = DofLocator(sp.W, names)
         where = None
         if name in NAN_REASONS:

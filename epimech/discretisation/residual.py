@@ -20,11 +20,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from epimech import _dolfinx  # noqa: F401
-import dolfinx
-import ufl
-
-from geometry import Domain
-
 from epimech.discretisation.boundaries import Boundaries
 from epimech.discretisation.formulations import DirectFormulation, LogFormulation
 from epimech.discretisation.frames import Frame
@@ -34,6 +29,10 @@ from epimech.discretisation.sources import Sources
 from epimech.discretisation.spaces import MixedSpace
 from epimech.physics.model import Fluxes, TissueModel
 from epimech.physics.tensors import Expr, components_from_symmetric, symmetric_from_components
+from geometry import Domain
+
+import dolfinx
+import ufl
 
 
 @dataclass(frozen=True)
@@ -63,10 +62,19 @@ class StepForm:
     sigma: Expr
 
 
-def step_residual(*, model: TissueModel, frame: Frame, space: MixedSpace, scheme: SchemeConstants,
-                  formulation: DirectFormulation | LogFormulation, fields: StepFields, domain: Domain,
-                  boundaries: Boundaries, sources: Sources | None = None,
-                  quadrature_degree: int) -> StepForm:
+def step_residual(
+    *,
+    model: TissueModel,
+    frame: Frame,
+    space: MixedSpace,
+    scheme: SchemeConstants,
+    formulation: DirectFormulation | LogFormulation,
+    fields: StepFields,
+    domain: Domain,
+    boundaries: Boundaries,
+    sources: Sources | None = None,
+    quadrature_degree: int,
+) -> StepForm:
     """The residual F(w) of one step (see the module docstring); its Jacobian is ``ufl.derivative``."""
     mesh = domain.mesh
     v, p, q1 = space.split(fields.w)
@@ -99,8 +107,17 @@ def step_residual(*, model: TissueModel, frame: Frame, space: MixedSpace, scheme
         R -= ufl.inner(g(x_e, t_e, frame.normal()), w_t) * dA * ds(domain.boundary_id(name))
 
     # kinematics (Eq. 2), time-discretised, in the frame's material rate
-    R_M = shape_equation(scheme, q1, q0, qm, scheme.dt, L, fluxes.Dr, formulation=formulation,
-                         material_rate=lambda rate, q_e: frame.material_rate(rate, q_e, v))
+    R_M = shape_equation(
+        scheme,
+        q1,
+        q0,
+        qm,
+        scheme.dt,
+        L,
+        fluxes.Dr,
+        formulation=formulation,
+        material_rate=lambda rate, q_e: frame.material_rate(rate, q_e, v),
+    )
     if sources.shape is not None:
         if not formulation.is_direct:
             raise ValueError("a source of dM/dt (Sources.shape) needs model.formulation = 'direct'")
@@ -108,8 +125,7 @@ def step_residual(*, model: TissueModel, frame: Frame, space: MixedSpace, scheme
     R += ufl.inner(components_from_symmetric(R_M), frame.shape_test(N_t, v)) * dx
     # material entering a fixed mesh carries M_in (evaluated like M_e); the weak inflow condition
     # compares M itself for both formulations (M_e = M_in <=> q_e = q(M_in))
-    M_in = evaluation_state(scheme, symmetric_from_components(fields.M_in1),
-                            symmetric_from_components(fields.M_in0))
+    M_in = evaluation_state(scheme, symmetric_from_components(fields.M_in1), symmetric_from_components(fields.M_in0))
     inflow = frame.inflow(components_from_symmetric(M_e - M_in), N_t, v)
     if inflow is not None:
         R += inflow * ufl.Measure("ds", domain=mesh, metadata=metadata)

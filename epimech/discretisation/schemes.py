@@ -25,9 +25,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from epimech import _dolfinx  # noqa: F401
-import dolfinx
-
 from epimech.scene.choices import SCHEMES
+
+import dolfinx
 
 ORDER = {"midpoint": 2, "bdf2": 2, "backward_euler": 1}
 

@@ -26,9 +26,18 @@ MaterialRate = Callable[[Expr, Expr], Expr]
 DIRECT = DirectFormulation()
 
 
-def shape_equation(weights: Any, q1: Expr, q0: Expr, qm: Expr, dt: Expr | float, L: Expr, Dr: Expr, *,
-                   formulation: DirectFormulation | LogFormulation = DIRECT,
-                   material_rate: MaterialRate | None = None) -> Expr:
+def shape_equation(
+    weights: Any,
+    q1: Expr,
+    q0: Expr,
+    qm: Expr,
+    dt: Expr | float,
+    L: Expr,
+    Dr: Expr,
+    *,
+    formulation: DirectFormulation | LogFormulation = DIRECT,
+    material_rate: MaterialRate | None = None,
+) -> Expr:
     """R_M of one step (a symmetric 2x2 tensor; see the module docstring). ``weights`` holds a1, a0,
     am, alpha (numbers, Constants or UFL); ``Dr`` is D_r(L, M_e) of the model."""
     q_e = evaluation_state(weights, q1, q0)

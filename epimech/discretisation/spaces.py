@@ -7,11 +7,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from epimech import _dolfinx  # noqa: F401
+from epimech.physics.tensors import Expr, symmetric_from_components
+
 import basix.ufl
 import dolfinx
 import ufl
-
-from epimech.physics.tensors import Expr, symmetric_from_components
 
 
 @dataclass
@@ -56,8 +56,7 @@ class MixedSpace:
         return V, np.asarray(dofs, dtype=np.int32).ravel()
 
 
-def mixed_space(mesh: dolfinx.mesh.Mesh, incompressible: bool, M_degree: int = 1,
-                v_degree: int = 2) -> MixedSpace:
+def mixed_space(mesh: dolfinx.mesh.Mesh, incompressible: bool, M_degree: int = 1, v_degree: int = 2) -> MixedSpace:
     cell = mesh.basix_cell()
     Ve = basix.ufl.element("Lagrange", cell, v_degree, shape=(2,))
     Me = basix.ufl.element("Lagrange", cell, M_degree, shape=(3,))

@@ -18,11 +18,6 @@ from typing import Any
 import numpy as np
 
 from epimech import _dolfinx  # noqa: F401
-import dolfinx
-import dolfinx.fem.petsc
-import ufl
-from petsc4py import PETSc
-
 from epimech.discretisation.boundaries import Boundaries
 from epimech.discretisation.constraints import ReducedSystem, Tie
 from epimech.discretisation.jacobian_reuse import JacobianReuse
@@ -30,6 +25,11 @@ from epimech.discretisation.linear_solvers import SchurFieldSplit, default_optio
 from epimech.discretisation.petsc_options import ScopedOptions
 from epimech.discretisation.spaces import MixedSpace
 from epimech.scene.schema import SceneError
+
+import dolfinx
+import dolfinx.fem.petsc
+import ufl
+from petsc4py import PETSc
 
 SNES_OPTIONS: dict[str, Any] = {
     "snes_type": "newtonls",
@@ -47,18 +47,30 @@ Callback = Callable[[PETSc.SNES, PETSc.Vec, PETSc.Vec], None]
 class StepSolver:
     """SNES, linear solver, Jacobian reuse and reduced system for the residual F(w) = 0 of one step."""
 
-    def __init__(self, residual: ufl.Form, w: dolfinx.fem.Function, space: MixedSpace,
-                 boundaries: Boundaries, bcs: list[dolfinx.fem.DirichletBC], *, linear: str,
-                 petsc_options: Mapping[str, Any], reuse_jacobian: bool, reuse_rate: float,
-                 viscosity: float, ties: Sequence[Tie] = (), jit_options: dict | None = None,
-                 prefix: str | None = None) -> None:
+    def __init__(
+        self,
+        residual: ufl.Form,
+        w: dolfinx.fem.Function,
+        space: MixedSpace,
+        boundaries: Boundaries,
+        bcs: list[dolfinx.fem.DirichletBC],
+        *,
+        linear: str,
+        petsc_options: Mapping[str, Any],
+        reuse_jacobian: bool,
+        reuse_rate: float,
+        viscosity: float,
+        ties: Sequence[Tie] = (),
+        jit_options: dict | None = None,
+        prefix: str | None = None,
+    ) -> None:
         self.linear = linear
         self.options = ScopedOptions({**SNES_OPTIONS, **default_options(linear), **petsc_options}, prefix)
         self.w, self.bcs = w, bcs
         self.jacobian = ufl.derivative(residual, w, ufl.TrialFunction(space.W))
         self.problem = dolfinx.fem.petsc.NonlinearProblem(
-            residual, w, bcs=bcs, J=self.jacobian, petsc_options_prefix=self.options.prefix,
-            jit_options=jit_options)
+            residual, w, bcs=bcs, J=self.jacobian, petsc_options_prefix=self.options.prefix, jit_options=jit_options
+        )
         self.snes: PETSc.SNES = self.problem.solver
         self.fieldsplit: SchurFieldSplit | None = None
         self._set_jacobian(space, viscosity, reuse_jacobian, reuse_rate)
@@ -89,18 +101,25 @@ class StepSolver:
             self.fieldsplit = fs = SchurFieldSplit(space, A, jctx, viscosity, self.bcs)
             assemble, precondition, P = fs.assemble, fs.precondition, fs.P
         else:
+
             def assemble(snes: PETSc.SNES, x: PETSc.Vec, J: PETSc.Mat, P_: PETSc.Mat) -> None:
                 dolfinx.fem.petsc.assemble_jacobian(snes, x, J, None, **jctx)
+
         self.jacobian_policy = JacobianReuse(assemble, rate, reuse, precondition)
         self.snes.setJacobian(self.jacobian_policy, A, P)
 
     def _reduce(self, space: MixedSpace, ties: Sequence[Tie], reuse: bool, rate: float) -> None:
         """Replace the SNES by Newton on the reduced unknowns: P^T F(P u_r) = 0, Jacobian P^T J P."""
         if self.linear == "fieldsplit":
-            raise SceneError("solver.linear = 'fieldsplit' does not handle tied dofs (periodic sides, a "
-                             "rigid-rotation tie) yet: use solver.linear = 'mumps'")
-        bc_dofs = np.unique(np.concatenate([bc.dof_indices()[0] for bc in self.bcs])) if self.bcs \
+            raise SceneError(
+                "solver.linear = 'fieldsplit' does not handle tied dofs (periodic sides, a "
+                "rigid-rotation tie) yet: use solver.linear = 'mumps'"
+            )
+        bc_dofs = (
+            np.unique(np.concatenate([bc.dof_indices()[0] for bc in self.bcs]))
+            if self.bcs
             else np.zeros(0, dtype=np.int32)
+        )
         self.reduced = red = ReducedSystem(space.W, ties, bc_dofs)
         A, x, b = self.problem.A, self.problem.x, self.problem.b
         jctx, full_residual = self._jacobian_ctx(), self._residual
@@ -149,8 +168,12 @@ class StepSolver:
             self.fieldsplit.mesh_moved()
 
 
-def residual_callback(problem: dolfinx.fem.petsc.NonlinearProblem, boundaries: Boundaries,
-                      w: dolfinx.fem.Function, bcs: list[dolfinx.fem.DirichletBC]) -> Callback:
+def residual_callback(
+    problem: dolfinx.fem.petsc.NonlinearProblem,
+    boundaries: Boundaries,
+    w: dolfinx.fem.Function,
+    bcs: list[dolfinx.fem.DirichletBC],
+) -> Callback:
     """The SNES residual. Dirichlet data depend on the evaluation configuration x_e(v): before every
     residual they are made a fixed point v = g(x_e(v), t_e) on the boundary, given the current
     iterate elsewhere (the Jacobian's identity rows do not see dg/dv; without this Newton converges
@@ -170,8 +193,9 @@ def residual_callback(problem: dolfinx.fem.petsc.NonlinearProblem, boundaries: B
     return residual
 
 
-def assemble_residual_lifted(x: PETSc.Vec, b: PETSc.Vec, ctx: Mapping[str, Any], boundaries: Boundaries,
-                             w: dolfinx.fem.Function) -> None:
+def assemble_residual_lifted(
+    x: PETSc.Vec, b: PETSc.Vec, ctx: Mapping[str, Any], boundaries: Boundaries, w: dolfinx.fem.Function
+) -> None:
     """F(x) with the Dirichlet rows x - g, as dolfinx's assemble_residual; the lifting
     -J_ib (g - x)_b of the other rows is skipped when it vanishes (x = g to round-off at every
     constrained dof, as from the second Newton iteration of a step on), which saves assembling J on

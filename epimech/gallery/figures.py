@@ -42,30 +42,78 @@ class FigureDemo:
 
 #: Every paper figure the project reproduces, in the paper's order.
 GALLERY: tuple[FigureDemo, ...] = (
-    FigureDemo("2a,b", ("2a", "2b"), "fig2ab_vertex_stress.py", False,
-               "coarse-grained stress from M vs the vertex-model (CVM) stress, kappa0/(K A0) = 0.04", "issue 7",
-               ("fig2ab_vertex_stress.png", "fig2ab_vertex_stress.json", "fig2ab_vertex_stress.csv")),
-    FigureDemo("2c-e", ("2c", "2d", "2e"), "fig2cde_energy_landscape.py", False,
-               "energy per cell f(A) at c = 0, energy density F(c) at fixed A, ground-state phase diagram",
-               "issue 8", ("fig2c.png", "fig2c.json", "fig2d.png", "fig2d.json", "fig2e.png", "fig2e.json")),
-    FigureDemo("3b", ("3b",), "fig3_stretch_relaxation.py", True,
-               "cell anisotropy c(t) during a uniaxial stretch to a = 5 and the passive relaxation", "core",
-               ("fig3_stretch_relaxation.png", "fig3_stretch_relaxation.json")),
-    FigureDemo("4b", ("4b",), "fig4b_phase_diagram.py", True,
-               "active contraction-elongation: c and d_x v_x against zetaQ dmu and betaQ dmu", "issue 3",
-               ("fig4b_phase_diagram.png", "fig4b_phase_diagram.csv")),
-    FigureDemo("5b-f", ("5b", "5c", "5d", "5e", "5f"), "fig5_shear_thinning.py", True,
-               "shear flow: shear rate, effective viscosity, c and theta against the driving stress", "issue 3",
-               ("fig5_shear_thinning.png", "fig5_shear_thinning.csv")),
-    FigureDemo("S1", ("S1",), "figS1_euler_perimeter.py", False,
-               "ellipse perimeter: Euler's zero- and second-order formulas vs the exact value, a = 1",
-               "issue 8", ("figS1.png", "figS1.json")),
-    FigureDemo("S2", ("S2",), "figS2_vertex_stress.py", False,
-               "macroscopic vs CVM stress for kappa0/(K A0) = 0.02, 0.04 and three external stresses", "issue 7",
-               ("figS2_vertex_stress.png", "figS2_vertex_stress.json", "figS2_vertex_stress.csv")),
-    FigureDemo("S3", ("S3",), "figS3_shear_thinning.py", True,
-               "shear thinning: eta_eff - eta_eff^inf against the shear rate (log-log, slope -2)", "issue 3",
-               ("figS3_shear_thinning.png", "figS3_shear_thinning.json")),
+    FigureDemo(
+        "2a,b",
+        ("2a", "2b"),
+        "fig2ab_vertex_stress.py",
+        False,
+        "coarse-grained stress from M vs the vertex-model (CVM) stress, kappa0/(K A0) = 0.04",
+        "issue 7",
+        ("fig2ab_vertex_stress.png", "fig2ab_vertex_stress.json", "fig2ab_vertex_stress.csv"),
+    ),
+    FigureDemo(
+        "2c-e",
+        ("2c", "2d", "2e"),
+        "fig2cde_energy_landscape.py",
+        False,
+        "energy per cell f(A) at c = 0, energy density F(c) at fixed A, ground-state phase diagram",
+        "issue 8",
+        ("fig2c.png", "fig2c.json", "fig2d.png", "fig2d.json", "fig2e.png", "fig2e.json"),
+    ),
+    FigureDemo(
+        "3b",
+        ("3b",),
+        "fig3_stretch_relaxation.py",
+        True,
+        "cell anisotropy c(t) during a uniaxial stretch to a = 5 and the passive relaxation",
+        "core",
+        ("fig3_stretch_relaxation.png", "fig3_stretch_relaxation.json"),
+    ),
+    FigureDemo(
+        "4b",
+        ("4b",),
+        "fig4b_phase_diagram.py",
+        True,
+        "active contraction-elongation: c and d_x v_x against zetaQ dmu and betaQ dmu",
+        "issue 3",
+        ("fig4b_phase_diagram.png", "fig4b_phase_diagram.csv"),
+    ),
+    FigureDemo(
+        "5b-f",
+        ("5b", "5c", "5d", "5e", "5f"),
+        "fig5_shear_thinning.py",
+        True,
+        "shear flow: shear rate, effective viscosity, c and theta against the driving stress",
+        "issue 3",
+        ("fig5_shear_thinning.png", "fig5_shear_thinning.csv"),
+    ),
+    FigureDemo(
+        "S1",
+        ("S1",),
+        "figS1_euler_perimeter.py",
+        False,
+        "ellipse perimeter: Euler's zero- and second-order formulas vs the exact value, a = 1",
+        "issue 8",
+        ("figS1.png", "figS1.json"),
+    ),
+    FigureDemo(
+        "S2",
+        ("S2",),
+        "figS2_vertex_stress.py",
+        False,
+        "macroscopic vs CVM stress for kappa0/(K A0) = 0.02, 0.04 and three external stresses",
+        "issue 7",
+        ("figS2_vertex_stress.png", "figS2_vertex_stress.json", "figS2_vertex_stress.csv"),
+    ),
+    FigureDemo(
+        "S3",
+        ("S3",),
+        "figS3_shear_thinning.py",
+        True,
+        "shear thinning: eta_eff - eta_eff^inf against the shear rate (log-log, slope -2)",
+        "issue 3",
+        ("figS3_shear_thinning.png", "figS3_shear_thinning.json"),
+    ),
 )
 
 
@@ -131,9 +179,13 @@ def select(only: str | Sequence[str] | None = None, gallery: Sequence[FigureDemo
         m = re.match(r"S?\d+", token)
         figure = m.group(0) if m else ""
         for tok in _expand(token):
-            hits = [i for i, d in enumerate(gallery)
-                    if tok in {_normalise(p) for p in d.panels} or tok == _normalise(d.key)
-                    or any(re.fullmatch(re.escape(tok) + r"[A-Z]", _normalise(p)) for p in d.panels)]
+            hits = [
+                i
+                for i, d in enumerate(gallery)
+                if tok in {_normalise(p) for p in d.panels}
+                or tok == _normalise(d.key)
+                or any(re.fullmatch(re.escape(tok) + r"[A-Z]", _normalise(p)) for p in d.panels)
+            ]
             if not hits:
                 unknown.append(raw.strip())
             wanted.update(hits)
@@ -164,8 +216,9 @@ def mpiexec() -> str:
     return found
 
 
-def command(demo: FigureDemo, out: Path, quick: bool = False, nprocs: int = 1,
-            directory: Path | None = None) -> list[str]:
+def command(
+    demo: FigureDemo, out: Path, quick: bool = False, nprocs: int = 1, directory: Path | None = None
+) -> list[str]:
     """``[mpiexec -n N] python demos/<script> --out DIR [--quick]``."""
     cmd = [sys.executable, str(script_path(demo, directory)), "--out", str(out)]
     if quick:
@@ -185,8 +238,9 @@ class FigureResult:
     written: list[str] = field(default_factory=list)
 
 
-def run_demo(demo: FigureDemo, out: Path, quick: bool = False, nprocs: int = 1,
-             directory: Path | None = None) -> FigureResult:
+def run_demo(
+    demo: FigureDemo, out: Path, quick: bool = False, nprocs: int = 1, directory: Path | None = None
+) -> FigureResult:
     """Run one demo; its stdout and stderr go to DIR/logs/<script>.log."""
     if not is_available(demo, directory):
         return FigureResult(demo, "not available", detail=f"{script_path(demo, directory)} does not exist")
@@ -204,8 +258,7 @@ def run_demo(demo: FigureDemo, out: Path, quick: bool = False, nprocs: int = 1,
         fh.flush()
         proc = subprocess.run(cmd, stdout=fh, stderr=subprocess.STDOUT, env=env)
     seconds = time.perf_counter() - t0
-    written = sorted(p.name for p in out.iterdir()
-                     if p.is_file() and before.get(p.name) != p.stat().st_mtime_ns)
+    written = sorted(p.name for p in out.iterdir() if p.is_file() and before.get(p.name) != p.stat().st_mtime_ns)
     if proc.returncode != 0:
         return FigureResult(demo, "failed", seconds, log, f"exit status {proc.returncode}", written)
     missing = [name for name in demo.outputs if name not in written]
@@ -215,6 +268,7 @@ def run_demo(demo: FigureDemo, out: Path, quick: bool = False, nprocs: int = 1,
 
 
 # --- helpers shared by the figure demos ----------------------------------------------------------
+
 
 def demo_arguments(description: str, argv: Sequence[str] | None = None):
     """Parse ``[--out DIR] [--quick]`` (the demo convention) and create DIR (default results/figures)."""
@@ -239,13 +293,12 @@ def sweep_rows(scene: Path, overrides: Sequence[str], grid: dict, name: str, com
     gathered rows, on every rank (the demos' way to run a parameter grid, also under mpiexec)."""
     import tempfile
 
-    from mpi4py import MPI
-
     from epimech.run.sweep import parse_sweep, run_sweep
 
+    from mpi4py import MPI
+
     comm = comm or MPI.COMM_WORLD
-    raw = {"sweep": {"name": name, "scene": str(Path(scene).resolve()), "set": list(overrides)},
-           "grid": dict(grid)}
+    raw = {"sweep": {"name": name, "scene": str(Path(scene).resolve()), "set": list(overrides)}, "grid": dict(grid)}
     tmp = comm.bcast(tempfile.mkdtemp(prefix=f"epimech-{name}-") if comm.rank == 0 else None, root=0)
     return run_sweep(parse_sweep(raw), Path(tmp) / "sweep", comm, progress=False)
 

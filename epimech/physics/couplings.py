@@ -13,10 +13,10 @@ from __future__ import annotations
 
 from collections.abc import Iterable
 
-import ufl
-
 from epimech.physics.parameters import Coefficients
 from epimech.physics.tensors import I2, Expr, anticommutator, ddot, dev, tr
+
+import ufl
 
 
 def _sum(terms: Iterable[Expr]) -> Expr:

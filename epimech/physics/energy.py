@@ -14,10 +14,10 @@ import importlib
 import math
 from collections.abc import Callable, Mapping
 
-import ufl
-
 from epimech.physics.parameters import Coefficients, as_coefficients
 from epimech.physics.tensors import Expr
+
+import ufl
 
 #: The coefficients an energy density takes: :class:`Coefficients` or a mapping name -> UFL scalar.
 Coeffs = Coefficients | Mapping[str, Expr]

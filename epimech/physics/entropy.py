@@ -48,8 +48,9 @@ class OnsagerCheck:
     def describe(self) -> str:
         parts = list(self.violated)
         if math.isfinite(self.max_anisotropy):
-            parts.append(f"T s_dot >= 0 only while |M'| <= 2 sqrt(eta eta') / |2 mu + mu1 + mu2| = "
-                         f"{self.max_anisotropy:.4g}")
+            parts.append(
+                f"T s_dot >= 0 only while |M'| <= 2 sqrt(eta eta') / |2 mu + mu1 + mu2| = {self.max_anisotropy:.4g}"
+            )
         if self.active:
             parts.append("active terms (dmu != 0) make T s_dot sign-indefinite")
         return "; ".join(parts) if parts else "T s_dot >= 0 for every flow (Onsager conditions hold)"
@@ -105,5 +106,7 @@ class EntropyMonitor:
             return None
         self.warned = True
         x = ", ".join(f"{c:.4g}" for c in where)
-        return (f"entropy production T s_dot = {minimum:.3e} < 0 at t = {t:.6g}, x = ({x}) in a passive run: "
-                f"the Onsager positivity conditions are violated ({self.check.describe()})")
+        return (
+            f"entropy production T s_dot = {minimum:.3e} < 0 at t = {t:.6g}, x = ({x}) in a passive run: "
+            f"the Onsager positivity conditions are violated ({self.check.describe()})"
+        )

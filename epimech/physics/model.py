@@ -12,8 +12,7 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
-from epimech.physics import couplings
-from epimech.physics import kinematics
+from epimech.physics import couplings, kinematics
 from epimech.physics.energy import EnergyDensity, resolve_energy
 from epimech.physics.parameters import ACTIVE_COEFFICIENTS, PARAMETER_NAMES, Coefficients, is_active
 from epimech.physics.stress import elastic_stress
@@ -32,8 +31,9 @@ def _kept(name: str, v: Any, incompressible: bool) -> bool:
     return not isinstance(v, (int, float)) or is_active(name, float(v))
 
 
-def model_coefficients(values: Mapping[str, Any], constant: Callable[[str, float], Expr],
-                 incompressible: bool, Q: Expr | None = None) -> Coefficients:
+def model_coefficients(
+    values: Mapping[str, Any], constant: Callable[[str, float], Expr], incompressible: bool, Q: Expr | None = None
+) -> Coefficients:
     """The model's coefficients (one place that decides which terms are assembled).
 
     ``values`` maps parameter names to floats or to UFL expressions (spatially varying fields).
@@ -85,9 +85,16 @@ class TissueModel:
     info: dict[str, Any] = field(default_factory=dict)
 
     @classmethod
-    def from_values(cls, values: Mapping[str, Any], constant: Callable[[str, float], Expr], *,
-                    energy: str | EnergyDensity = "isotropic", hexagon_factor: bool = False,
-                    incompressible: bool = True, Q: Expr | None = None) -> "TissueModel":
+    def from_values(
+        cls,
+        values: Mapping[str, Any],
+        constant: Callable[[str, float], Expr],
+        *,
+        energy: str | EnergyDensity = "isotropic",
+        hexagon_factor: bool = False,
+        incompressible: bool = True,
+        Q: Expr | None = None,
+    ) -> TissueModel:
         c = model_coefficients(values, constant, incompressible, Q)
         return cls(resolve_energy(energy, hexagon_factor), c, incompressible, {"active": sorted(c.names())})
 

@@ -51,7 +51,13 @@ M0_DEFAULT = 1.0 / math.pi
 PARAMETERS: tuple[Parameter, ...] = (
     Parameter("K", 10.0, "area elasticity modulus K (Eq. 3); compressible model only", _nonneg, ">= 0"),
     Parameter("A0", 1.0, "preferred cell area A0 (Eq. 3)", _pos, "> 0"),
-    Parameter("gamma0", 0.2 * math.sqrt(M0_DEFAULT), "junction line tension gamma0 (Eq. 3); may be negative", _finite, "finite"),
+    Parameter(
+        "gamma0",
+        0.2 * math.sqrt(M0_DEFAULT),
+        "junction line tension gamma0 (Eq. 3); may be negative",
+        _finite,
+        "finite",
+    ),
     Parameter("kappa0", 0.4 / (2.0 * math.pi), "perimeter contractility kappa0 (Eq. 3)", _nonneg, ">= 0"),
     Parameter("M0", M0_DEFAULT, "initial isotropic shape M = M0 I (cell area pi M0)", _pos, "> 0"),
     Parameter("eta", 5.0, "shear viscosity eta (Eq. 15)", _nonneg, ">= 0 (Onsager)"),
@@ -62,14 +68,24 @@ PARAMETERS: tuple[Parameter, ...] = (
     Parameter("nu1", 0.1, "flow-rearrangement coupling nu1 (Eqs. 15-16)", _finite, "finite"),
     Parameter("nu2", 0.0, "flow-rearrangement coupling nu2 (Eqs. 15-16)", _finite, "finite"),
     Parameter("nu3", 0.0, "flow-rearrangement coupling nu3 (Eqs. 15-16)", _finite, "finite"),
-    Parameter("eta1", 1.0, "rearrangement viscosity eta1 (Eq. 16); inf removes the term", _pos_or_inf, "> 0 (inf allowed)"),
-    Parameter("eta2", math.inf, "rearrangement viscosity eta2 (Eq. 16); inf removes the term", lambda x: x != 0.0, "non-zero (inf allowed)"),
+    Parameter(
+        "eta1", 1.0, "rearrangement viscosity eta1 (Eq. 16); inf removes the term", _pos_or_inf, "> 0 (inf allowed)"
+    ),
+    Parameter(
+        "eta2",
+        math.inf,
+        "rearrangement viscosity eta2 (Eq. 16); inf removes the term",
+        lambda x: x != 0.0,
+        "non-zero (inf allowed)",
+    ),
     Parameter("zeta1", 0.0, "isotropic active stress zeta1 (Eq. 15)", _finite, "finite"),
     Parameter("zeta2", 0.0, "shape-aligned active stress zeta2 (Eq. 15)", _finite, "finite"),
     Parameter("beta2", 0.0, "shape-aligned active rearrangement beta2 (Eq. 16)", _finite, "finite"),
     Parameter("zetaQ", 0.0, "signal-oriented active stress zetaQ (Eq. 22)", _finite, "finite"),
     Parameter("betaQ", 0.0, "signal-oriented active rearrangement betaQ (Eq. 23)", _finite, "finite"),
-    Parameter("xi", 0.0, "substrate friction xi: external force f_ex = -xi v in the force balance (Eq. 17)", _nonneg, ">= 0"),
+    Parameter(
+        "xi", 0.0, "substrate friction xi: external force f_ex = -xi v in the force balance (Eq. 17)", _nonneg, ">= 0"
+    ),
     Parameter("dmu", 0.0, "chemical potential difference Delta mu driving all active terms", _finite, "finite"),
 )
 
@@ -123,7 +139,8 @@ def relaxation_time(p: Mapping[str, float]) -> float:
 PARTNERS: tuple[tuple[str, str], ...] = (
     ("K", "A0"),
     *((a, "dmu") for a in ACTIVE_COEFFICIENTS),
-    ("zetaQ", "Q"), ("betaQ", "Q"),
+    ("zetaQ", "Q"),
+    ("betaQ", "Q"),
 )
 
 
@@ -163,11 +180,13 @@ class Coefficients:
     def __post_init__(self) -> None:
         for name, partner in PARTNERS:
             if getattr(self, name) is not None and getattr(self, partner) is None:
-                raise ParameterError(f"coefficient '{name}' is given but its term also needs '{partner}', "
-                                     f"which is absent (a term is never dropped silently)")
+                raise ParameterError(
+                    f"coefficient '{name}' is given but its term also needs '{partner}', "
+                    f"which is absent (a term is never dropped silently)"
+                )
 
     @classmethod
-    def from_mapping(cls, values: Mapping[str, Expr]) -> "Coefficients":
+    def from_mapping(cls, values: Mapping[str, Expr]) -> Coefficients:
         """From name -> UFL scalar (e.g. symbols of a pointwise evaluation); unknown names are an error."""
         unknown = sorted(set(values) - set(COEFFICIENT_NAMES) - {"Q"})
         if unknown:

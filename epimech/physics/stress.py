@@ -9,10 +9,10 @@ with M and is symmetric (paper, below Eq. 8).
 
 from __future__ import annotations
 
-import ufl
-
 from epimech.physics.energy import Coeffs, EnergyDensity
 from epimech.physics.tensors import I2, Expr, sym
+
+import ufl
 
 
 def energy_gradient(energy: EnergyDensity, M: Expr, c: Coeffs) -> tuple[Expr, Expr]:

@@ -144,5 +144,4 @@ def expm_sym(psi: Expr) -> Expr:
 
 def coth_factor(x: Expr) -> Expr:
     """g(r) = (r coth r - 1) / r^2 as a function of x = r^2 (smooth, g(0) = 1/3)."""
-    return _smooth_even(x, lambda r: (r / ufl.tanh(r) - 1.0) / (r * r),
-                        (1 / 3, -1 / 45, 2 / 945, -1 / 4725, 2 / 93555))
+    return _smooth_even(x, lambda r: (r / ufl.tanh(r) - 1.0) / (r * r), (1 / 3, -1 / 45, 2 / 945, -1 / 4725, 2 / 93555))

@@ -30,11 +30,12 @@ import math
 from collections.abc import Sequence
 
 import numpy as np
-from mpi4py import MPI
 
-from epimech.run.step_control import FixedStepControl, StateFunction, StepFailure
 from epimech.discretisation.schemes import ORDER, weights
+from epimech.run.step_control import FixedStepControl, StateFunction, StepFailure
 from epimech.scene import TimeConfig
+
+from mpi4py import MPI
 
 SAFETY = 0.9
 SHRINK = 0.2  # the largest cut of dt after a rejection
@@ -54,11 +55,12 @@ def extrapolation_weights(times: Sequence[float], t: float) -> np.ndarray:
 
 def corrector_error(scheme: str, h: float, h_prev: float | None, p: int) -> float:
     """Error of one step of ``scheme`` on y = (t - t_{n+1})^(p+1) (exact history; t_{n+1} = 0)."""
+
     def y(t: float) -> float:
         return t ** (p + 1)
 
     def dy(t: float) -> float:
-        return (p + 1) * t ** p
+        return (p + 1) * t**p
 
     if scheme == "midpoint":  # trapezoidal constant (see the module docstring)
         yc = y(-h) + 0.5 * h * (dy(-h) + dy(0.0))
@@ -84,9 +86,20 @@ class AdaptiveStepControl(FixedStepControl):
 
     state_keys = (*FixedStepControl.state_keys, "total_rejections")
 
-    def __init__(self, scheme: str, dt: float, t_end: float, tolerance: float, comm: MPI.Comm,
-                 breakpoints: Sequence[float] = (), max_cutbacks: int = 6, dt_min: float = 1e-10,
-                 dt_max: float = math.inf, growth: float = 2.0, max_rejections: int = 10) -> None:
+    def __init__(
+        self,
+        scheme: str,
+        dt: float,
+        t_end: float,
+        tolerance: float,
+        comm: MPI.Comm,
+        breakpoints: Sequence[float] = (),
+        max_cutbacks: int = 6,
+        dt_min: float = 1e-10,
+        dt_max: float = math.inf,
+        growth: float = 2.0,
+        max_rejections: int = 10,
+    ) -> None:
         super().__init__(dt, t_end, breakpoints, max_cutbacks)
         self.scheme = scheme
         self.order = ORDER[scheme]
@@ -108,7 +121,7 @@ class AdaptiveStepControl(FixedStepControl):
     def _estimate(self, t1: float, y1: list[np.ndarray], h: float) -> float:
         """err = max_b max|est_b| / (tol max|y_b|) for the candidate y1 at t1 (collective)."""
         p = self.order
-        past = self.history[-(p + 1):]
+        past = self.history[-(p + 1) :]
         times = [tk - t1 for tk, _ in past]
         h_prev = past[-1][0] - past[-2][0] if len(past) > 1 else None
         cc = corrector_error(self.scheme, h, h_prev if self.scheme == "bdf2" else None, p)
@@ -119,8 +132,7 @@ class AdaptiveStepControl(FixedStepControl):
         for b, yc in enumerate(y1):
             yp = sum(w * yk[b] for w, (_, yk) in zip(lw, past))
             est = ratio * (yc - yp)
-            local += [float(np.max(np.abs(est))) if est.size else 0.0,
-                      float(np.max(np.abs(yc))) if yc.size else 0.0]
+            local += [float(np.max(np.abs(est))) if est.size else 0.0, float(np.max(np.abs(yc))) if yc.size else 0.0]
         glob = np.empty(len(local))
         self.comm.Allreduce(np.array(local), glob, op=MPI.MAX)
         glob = glob.reshape(-1, 2)
@@ -148,8 +160,10 @@ class AdaptiveStepControl(FixedStepControl):
         self.total_rejections += 1
         self.dt = h * min(1.0, max(SHRINK, factor))
         if self.rejections > self.max_rejections or self.dt < self.dt_min:
-            raise StepFailure(f"error estimate {err:.3g} x time.tolerance at t = {t:.6g} after "
-                              f"{self.rejections} rejections (dt = {h:.3g}; time.dt_min = {self.dt_min:.3g})")
+            raise StepFailure(
+                f"error estimate {err:.3g} x time.tolerance at t = {t:.6g} after "
+                f"{self.rejections} rejections (dt = {h:.3g}; time.dt_min = {self.dt_min:.3g})"
+            )
         return False
 
     def reject(self, t: float, h: float, why: str) -> float:
@@ -167,7 +181,7 @@ class AdaptiveStepControl(FixedStepControl):
             self.history = [(t1, self._candidate)]
             self.dt = self.dt_target
             return
-        self.history = (self.history + [(t1, self._candidate)])[-(self.order + 2):]
+        self.history = (self.history + [(t1, self._candidate)])[-(self.order + 2) :]
         self.dt = max(self._next_dt, self.dt_min)
 
 
@@ -175,5 +189,15 @@ def make_control(time: TimeConfig, scheme: str, breakpoints: Sequence[float], co
     """The step controller a scene's [time] section selects (``time.adaptive``)."""
     if not time.adaptive:
         return FixedStepControl(time.dt, time.t_end, breakpoints, time.max_cutbacks)
-    return AdaptiveStepControl(scheme, time.dt, time.t_end, time.tolerance, comm, breakpoints,
-                               time.max_cutbacks, time.dt_min, time.dt_max, time.growth)
+    return AdaptiveStepControl(
+        scheme,
+        time.dt,
+        time.t_end,
+        time.tolerance,
+        comm,
+        breakpoints,
+        time.max_cutbacks,
+        time.dt_min,
+        time.dt_max,
+        time.growth,
+    )

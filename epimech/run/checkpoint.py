@@ -35,10 +35,10 @@ import h5py
 import numpy as np
 
 from epimech import _dolfinx  # noqa: F401
+from epimech.errors import EpimechError
+
 import dolfinx
 from mpi4py import MPI
-
-from epimech.errors import EpimechError
 
 DIRECTORY = "checkpoint"
 STATE_FILE = "state.h5"
@@ -67,6 +67,7 @@ class LoopState:
 
 
 # --- cellwise gather/scatter ----------------------------------------------------------
+
 
 def _cell_dofs(V: dolfinx.fem.FunctionSpace) -> np.ndarray:
     """(local cells, dofs per cell * bs): the unrolled local dof indices of every local cell."""
@@ -124,12 +125,19 @@ def set_geometry(mesh: dolfinx.mesh.Mesh, table: np.ndarray) -> None:
 
 # --- writing and reading ----------------------------------------------------------------
 
+
 def checkpoint_path(out: Path) -> Path:
     return out / DIRECTORY / STATE_FILE
 
 
-def write_checkpoint(out: Path, problem: Any, state: LoopState, scene: Mapping[str, Any],
-                     geometry0: np.ndarray, scene_file: Path | None = None) -> Path:
+def write_checkpoint(
+    out: Path,
+    problem: Any,
+    state: LoopState,
+    scene: Mapping[str, Any],
+    geometry0: np.ndarray,
+    scene_file: Path | None = None,
+) -> Path:
     """Write the state of ``problem`` (a :class:`epimech.discretisation.problem.StepProblem`) and the loop (collective).
 
     ``geometry0``: :func:`geometry_rows` of the mesh as the scene built it (before it moved);
@@ -155,9 +163,14 @@ def write_checkpoint(out: Path, problem: Any, state: LoopState, scene: Mapping[s
             with h5py.File(tmp, "w") as f:
                 for k, v in tables.items():
                     f.create_dataset(k, data=v)
-                meta = {**asdict(state), "format": FORMAT_VERSION, "ranks": comm.size,
-                        "formulation": problem.formulation.name, "dofs": problem.num_dofs,
-                        "scene_file": str(Path(scene_file).resolve()) if scene_file else None}
+                meta = {
+                    **asdict(state),
+                    "format": FORMAT_VERSION,
+                    "ranks": comm.size,
+                    "formulation": problem.formulation.name,
+                    "dofs": problem.num_dofs,
+                    "scene_file": str(Path(scene_file).resolve()) if scene_file else None,
+                }
                 f.attrs["state"] = json.dumps(meta)
                 f.attrs["scene"] = json.dumps(scene)
             tmp.replace(path)
@@ -192,8 +205,10 @@ def check_restart_overrides(overrides: list[str]) -> None:
     for text in overrides:
         section, key, _ = parse_override(text)
         if f"{section}.{key}" not in RESTART_OVERRIDES:
-            raise SceneError(f"--set {text!r}: '{section}.{key}' cannot be changed on a restart (it would not "
-                             f"continue the same run); allowed: {', '.join(RESTART_OVERRIDES)}")
+            raise SceneError(
+                f"--set {text!r}: '{section}.{key}' cannot be changed on a restart (it would not "
+                f"continue the same run); allowed: {', '.join(RESTART_OVERRIDES)}"
+            )
 
 
 def _read_attr(out: Path, comm: MPI.Comm, name: str) -> dict[str, Any]:
@@ -201,8 +216,10 @@ def _read_attr(out: Path, comm: MPI.Comm, name: str) -> dict[str, Any]:
     text, err = None, None
     if comm.rank == 0:
         if not path.is_file():
-            err = (f"no checkpoint in '{out}' ({DIRECTORY}/{STATE_FILE} is missing): the run stopped before "
-                   "its first checkpoint (see output.checkpoint_interval); start it again")
+            err = (
+                f"no checkpoint in '{out}' ({DIRECTORY}/{STATE_FILE} is missing): the run stopped before "
+                "its first checkpoint (see output.checkpoint_interval); start it again"
+            )
         else:
             try:
                 with h5py.File(path, "r") as f:
@@ -223,8 +240,10 @@ def read_checkpoint(out: Path, problem: Any, geometry0: np.ndarray | None = None
     if meta.get("format") != FORMAT_VERSION:
         raise CheckpointError(f"checkpoint format {meta.get('format')} is not {FORMAT_VERSION}")
     if meta["formulation"] != problem.formulation.name:
-        raise CheckpointError(f"the checkpoint holds model.formulation = '{meta['formulation']}', "
-                              f"the scene asks for '{problem.formulation.name}'")
+        raise CheckpointError(
+            f"the checkpoint holds model.formulation = '{meta['formulation']}', "
+            f"the scene asks for '{problem.formulation.name}'"
+        )
     with h5py.File(checkpoint_path(out), "r") as f:
         tables = {k: f[k][...] for k in ("geometry", "geometry0", "w", "q_n", "q_nm1", "d_prev") if k in f}
     n_cells = mesh.topology.index_map(mesh.topology.dim).size_global
@@ -234,16 +253,19 @@ def read_checkpoint(out: Path, problem: Any, geometry0: np.ndarray | None = None
         scale = max(1.0, float(np.abs(tables["geometry0"]).max()))
         ok = bool(np.abs(tables["geometry0"][idx] - geometry0).max(initial=0.0) <= 1e-12 * scale)
     if not comm.allreduce(ok, op=MPI.LAND):
-        raise CheckpointError(f"the checkpoint in '{out}' does not fit the mesh/spaces the scene builds "
-                              f"({n_cells} cells, {problem.num_dofs} dofs; checkpoint: "
-                              f"{tables['geometry'].shape[0]} cells, {meta['dofs']} dofs)")
+        raise CheckpointError(
+            f"the checkpoint in '{out}' does not fit the mesh/spaces the scene builds "
+            f"({n_cells} cells, {problem.num_dofs} dofs; checkpoint: "
+            f"{tables['geometry'].shape[0]} cells, {meta['dofs']} dofs)"
+        )
     set_geometry(mesh, tables["geometry"])
     for name in ("w", "q_n", "q_nm1"):
         set_function(getattr(problem, name), tables[name])
     if (d_prev := getattr(problem.frame, "d_prev", None)) is not None:
         if "d_prev" not in tables:
-            raise CheckpointError(f"the checkpoint in '{out}' has no mesh displacement for the "
-                                  f"{problem.frame.name} frame")
+            raise CheckpointError(
+                f"the checkpoint in '{out}' has no mesh displacement for the {problem.frame.name} frame"
+            )
         set_function(d_prev, tables["d_prev"])
     problem.w_start.x.array[:] = problem.w.x.array
     problem.update_shape()
@@ -252,6 +274,7 @@ def read_checkpoint(out: Path, problem: Any, geometry0: np.ndarray | None = None
 
 
 # --- signals ----------------------------------------------------------------------------
+
 
 class StopRequest:
     """Set by SIGTERM/SIGINT; the time loop polls it (collectively) between steps."""

@@ -26,24 +26,30 @@ from typing import Any
 import numpy as np
 
 from epimech import _dolfinx  # noqa: F401
-import dolfinx
-import ufl
-from mpi4py import MPI
-
-from epimech.discretisation.diagnostics import ShapeCheck
-from epimech.discretisation.failures import reason_name
-from epimech.scene.expressions import to_ufl
 from epimech.discretisation.boundaries import MeshLoading as Loading
 from epimech.discretisation.boundaries import build_loading
+from epimech.discretisation.diagnostics import ShapeCheck
+from epimech.discretisation.failures import (
+    NEWTON_CONVERGED,
+    NEWTON_MAX_IT,
+    NEWTON_NAN,
+    NEWTON_SINGULAR,
+    StepResult,
+    reason_name,
+)
+from epimech.discretisation.schemes import SCHEMES, Weights, evaluation_state, weights
+from epimech.discretisation.shape_equation import shape_equation
 from epimech.physics.model import TissueModel
 from epimech.physics.parameters import PARAMETER_NAMES, is_active
 from epimech.physics.pointwise import PointwiseExpression
-from epimech.discretisation.failures import NEWTON_CONVERGED, NEWTON_MAX_IT, NEWTON_NAN, NEWTON_SINGULAR, StepResult
-from epimech.scene import ModelConfig, Scene, SignalConfig
-from epimech.run.loop import SceneRun, SimulationError, elongation_tensor, state_row
 from epimech.physics.tensors import components_from_symmetric, ddot, direction, signal_tensor, symmetric_from_components
-from epimech.discretisation.schemes import SCHEMES, Weights, evaluation_state, weights
-from epimech.discretisation.shape_equation import shape_equation
+from epimech.run.loop import SceneRun, SimulationError, elongation_tensor, state_row
+from epimech.scene import ModelConfig, Scene, SignalConfig
+from epimech.scene.expressions import to_ufl
+
+import dolfinx
+import ufl
+from mpi4py import MPI
 
 SCHEME_INPUTS = ("a1", "a0", "am", "alpha")
 MAX_NEWTON = 30
@@ -56,15 +62,16 @@ class HomogeneousProblem:
         """``loading``: the scene's loading (of type ``kind``) on a mesh."""
         hom = loading.homogeneous
         if hom is None:
-            raise SimulationError(f"solver.kind = 'homogeneous' needs a loading with a uniform solution; "
-                                  f"loading.type = {kind!r} has none (known: stretch, contraction_elongation, "
-                                  "shear)")
+            raise SimulationError(
+                f"solver.kind = 'homogeneous' needs a loading with a uniform solution; "
+                f"loading.type = {kind!r} has none (known: stretch, contraction_elongation, "
+                "shear)"
+            )
         self.incompressible = bool(model.incompressible)
         self.n = 8 if self.incompressible else 7
         self.loading_names = sorted(loading.constants)
         self.values, self.phi = scene_numbers(model, signal)
-        inputs: dict[str, tuple[int, ...]] = {"u": (self.n,), "M_n": (3,), "M_nm1": (3,), "dt": (), "t": (),
-                                              "phi": ()}
+        inputs: dict[str, tuple[int, ...]] = {"u": (self.n,), "M_n": (3,), "M_nm1": (3,), "dt": (), "t": (), "phi": ()}
         inputs |= {k: () for k in SCHEME_INPUTS}
         inputs |= {f"model_{k}": () for k in PARAMETER_NAMES}
         inputs |= {f"loading_{k}": () for k in self.loading_names}
@@ -72,9 +79,14 @@ class HomogeneousProblem:
 
         def build(C: Mapping[str, Any], part: str) -> dict[str, Any]:
             Q = signal_tensor(direction(C["phi"]))
-            tissue = TissueModel.from_values(self.values, lambda name, v: C[f"model_{name}"],
-                                             energy=model.energy, hexagon_factor=model.hexagon_factor,
-                                             incompressible=self.incompressible, Q=Q)
+            tissue = TissueModel.from_values(
+                self.values,
+                lambda name, v: C[f"model_{name}"],
+                energy=model.energy,
+                hexagon_factor=model.hexagon_factor,
+                incompressible=self.incompressible,
+                Q=Q,
+            )
             info["active"] = tissue.info["active"]
             u = ufl.variable(C["u"])
             M1 = symmetric_from_components(ufl.as_vector([u[0], u[1], u[2]]))
@@ -97,8 +109,13 @@ class HomogeneousProblem:
                 J = ufl.diff(R, u)
                 return {"RJ": ufl.as_vector(rows + [J[i, j] for i in range(self.n) for j in range(self.n)])}
             c, _, cT = elongation_tensor(M1)
-            return {"sigma": sigma, "Dr": fl.Dr, "entropy_production": tissue.entropy_production(L, M_e),
-                    "c": c, "elongation": cT}
+            return {
+                "sigma": sigma,
+                "Dr": fl.Dr,
+                "entropy_production": tissue.entropy_production(L, M_e),
+                "c": c,
+                "elongation": cT,
+            }
 
         self.exprs = [PointwiseExpression(lambda C, part=part: build(C, part), inputs) for part in ("newton", "diag")]
         self.active = info["active"]
@@ -122,18 +139,31 @@ class HomogeneousProblem:
         for e in self.exprs:
             e.set(**values)
 
-    def set_step(self, w: Weights, dt: float, t_eval: float, M_n: np.ndarray, M_nm1: np.ndarray,
-                 loading_values: Mapping[str, float]) -> None:
+    def set_step(
+        self,
+        w: Weights,
+        dt: float,
+        t_eval: float,
+        M_n: np.ndarray,
+        M_nm1: np.ndarray,
+        loading_values: Mapping[str, float],
+    ) -> None:
         """The step's inputs: scheme weights, dt, t_eval, M at t_n and t_{n-1} (3 components), loading."""
-        self.set(M_n=M_n, M_nm1=M_nm1, dt=dt, t=t_eval, **{k: getattr(w, k) for k in SCHEME_INPUTS},
-                      **{f"loading_{k}": loading_values[k] for k in self.loading_names})
+        self.set(
+            M_n=M_n,
+            M_nm1=M_nm1,
+            dt=dt,
+            t=t_eval,
+            **{k: getattr(w, k) for k in SCHEME_INPUTS},
+            **{f"loading_{k}": loading_values[k] for k in self.loading_names},
+        )
 
     def newton(self, u: np.ndarray, rtol: float) -> tuple[np.ndarray, bool, int, int]:
         """Newton from ``u`` until the update is below ``rtol`` relative to u; returns (u, converged,
         iterations, reason), the reason as the SNES one of the same outcome."""
         for it in range(1, MAX_NEWTON + 1):
             RJ = self.exprs[0](u=u)["RJ"]
-            R, J = RJ[: self.n], RJ[self.n:].reshape(self.n, self.n)
+            R, J = RJ[: self.n], RJ[self.n :].reshape(self.n, self.n)
             if not np.all(np.isfinite(R)):
                 return u, False, it, NEWTON_NAN
             try:
@@ -154,8 +184,10 @@ def scene_numbers(model: ModelConfig, signal: SignalConfig) -> tuple[dict[str, f
     values = model.coefficient_values()
     bad = [k for k, v in values.items() if not isinstance(v, (int, float))]
     if bad:
-        raise SimulationError(f"solver.kind = 'homogeneous' needs numbers for the model coefficients; "
-                              f"model.{bad[0]} is {values[bad[0]]!r}")
+        raise SimulationError(
+            f"solver.kind = 'homogeneous' needs numbers for the model coefficients; "
+            f"model.{bad[0]} is {values[bad[0]]!r}"
+        )
     if not isinstance(signal.phi, (int, float)):
         raise SimulationError("solver.kind = 'homogeneous' needs a number for signal.phi")
     return {k: float(v) for k, v in values.items()}, float(signal.phi)
@@ -179,8 +211,9 @@ class HomogeneousRun(SceneRun):
     series_buffered = True
     newton_label = "Newton (uniform field)"
 
-    def __init__(self, scene: Scene, comm: MPI.Comm = MPI.COMM_SELF,
-                 problems: dict[tuple, HomogeneousProblem] | None = None) -> None:
+    def __init__(
+        self, scene: Scene, comm: MPI.Comm = MPI.COMM_SELF, problems: dict[tuple, HomogeneousProblem] | None = None
+    ) -> None:
         """``problems``: compiled problems to reuse, by :meth:`HomogeneousProblem.structure` (a sweep
         passes one dict to all its points; new structures are added to it)."""
         t0 = time.perf_counter()
@@ -188,8 +221,10 @@ class HomogeneousRun(SceneRun):
         self.comm = comm
         self.scheme = scene.time.scheme
         if scene.initial.M != "isotropic":
-            raise SimulationError(f"solver.kind = 'homogeneous' starts from M = M0 I; initial.M = "
-                                  f"{scene.initial.M!r} needs solver.kind = 'fem'")
+            raise SimulationError(
+                f"solver.kind = 'homogeneous' starts from M = M0 I; initial.M = "
+                f"{scene.initial.M!r} needs solver.kind = 'fem'"
+            )
         if self.scheme not in SCHEMES:
             raise SimulationError(f"time.scheme = {self.scheme!r} is not known")
         # the loading's constants live on a one-cell mesh; their numbers are read each step
@@ -200,8 +235,9 @@ class HomogeneousRun(SceneRun):
             self.problem = problems[key]
             self.problem.configure(model=scene.model, signal=scene.signal)
         else:
-            self.problem = HomogeneousProblem(model=scene.model, signal=scene.signal, loading=self.loading,
-                                              kind=scene.loading.type)
+            self.problem = HomogeneousProblem(
+                model=scene.model, signal=scene.signal, loading=self.loading, kind=scene.loading.type
+            )
             if problems is not None:
                 problems[key] = self.problem
         self.rtol = scene.solver.newton_rtol
@@ -248,8 +284,12 @@ class HomogeneousRun(SceneRun):
         u = self.u_trial
         d = self.problem.diagnostics(u)
         L = to_tensor_full(u[3:7])
-        self._step = {"grad_v": L, "sigma": d["sigma"], "Dr": d["Dr"],
-                      "entropy_production": float(d["entropy_production"])}
+        self._step = {
+            "grad_v": L,
+            "sigma": d["sigma"],
+            "Dr": d["Dr"],
+            "entropy_production": float(d["entropy_production"]),
+        }
         self.area *= float(np.exp(self._h * np.trace(L)))
         self.m_nm1, self.m_n = self.m_n, u[:3].copy()
         self.u = u.copy()
@@ -266,23 +306,42 @@ class HomogeneousRun(SceneRun):
     def check(self, t: float) -> None:
         chk = shape_check(self.m_n)
         if not chk.finite or chk.min_eigenvalue <= 0.0:
-            raise SimulationError(f"M lost positive-definiteness at t = {t:.6g} (smallest eigenvalue "
-                                  f"{chk.min_eigenvalue:.3e})")
+            raise SimulationError(
+                f"M lost positive-definiteness at t = {t:.6g} (smallest eigenvalue {chk.min_eigenvalue:.3e})"
+            )
 
     def row(self, t: float, dt: float, t_eval: float, its: int, cutbacks: int, solved: bool) -> dict[str, Any]:
         u = self.u.copy()
         u[:3] = self.m_n
         d = self.problem.diagnostics(u)
-        return state_row(t, dt, t_eval, its, cutbacks, c=float(d["c"]), elongation=d["elongation"], M=to_tensor(self.m_n),
-                         step=self._step if solved else None, area=self.area, shape=shape_check(self.m_n))
+        return state_row(
+            t,
+            dt,
+            t_eval,
+            its,
+            cutbacks,
+            c=float(d["c"]),
+            elongation=d["elongation"],
+            M=to_tensor(self.m_n),
+            step=self._step if solved else None,
+            area=self.area,
+            shape=shape_check(self.m_n),
+        )
 
     def describe(self) -> str:
         return f"uniform field ({self.problem.n} unknowns)"
 
     def info(self) -> dict[str, Any]:
-        return {**self.base_info(), "dofs": self.problem.n, "cells": 0, "frame": "uniform",
-                "active_coefficients": self.problem.active, "pressure_pinned": False,
-                "constraints": {"homogeneous": _describe(self.loading)}, "petsc_options": {}}
+        return {
+            **self.base_info(),
+            "dofs": self.problem.n,
+            "cells": 0,
+            "frame": "uniform",
+            "active_coefficients": self.problem.active,
+            "pressure_pinned": False,
+            "constraints": {"homogeneous": _describe(self.loading)},
+            "petsc_options": {},
+        }
 
 
 def to_tensor_full(l4: np.ndarray) -> np.ndarray:
@@ -297,5 +356,7 @@ def _describe(loading: Loading) -> dict[str, list[str]]:
         terms = [f"{c:g} {name}_{'xy'[i]}{'xy'[j]}" for i, row in enumerate(Cm) for j, c in enumerate(row) if c]
         return " + ".join(terms) + f" = {val}"
 
-    return {"velocity": [text(C, v, "L") for C, v in hom.velocity], "stress": [text(C, v, "sigma") for C, v in hom.stress]}
-
+    return {
+        "velocity": [text(C, v, "L") for C, v in hom.velocity],
+        "stress": [text(C, v, "sigma") for C, v in hom.stress],
+    }

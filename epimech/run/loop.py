@@ -34,20 +34,22 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from epimech import __version__
-from epimech import _dolfinx  # noqa: F401
-import dolfinx
-import ufl
-from mpi4py import MPI
-
+from epimech import (
+    __version__,
+    _dolfinx,  # noqa: F401
+)
+from epimech.discretisation.boundaries import MeshLoading
 from epimech.errors import EpimechError
 from epimech.physics.tensors import dev, shape_anisotropy
 from epimech.run.adaptive import make_control
 from epimech.run.checkpoint import CheckpointError, LoopState, RunInterrupted, StopRequest, stop_on_signals
 from epimech.run.output import SeriesWriter, prepare_directory, write_json
 from epimech.run.step_control import FixedStepControl, Step, StepFailure, take_step
-from epimech.discretisation.boundaries import MeshLoading
 from epimech.scene.schema import Scene
+
+import dolfinx
+import ufl
+from mpi4py import MPI
 
 if TYPE_CHECKING:
     from epimech.discretisation.problem import StepResult
@@ -92,21 +94,41 @@ def mean_angle(cT: np.ndarray) -> float:
     return 0.5 * math.atan2(cT[0, 1], cT[0, 0])
 
 
-def state_row(t: float, dt: float, t_eval: float, its: int, cutbacks: int, *, c: float, elongation: np.ndarray,
-              M: np.ndarray, step: Mapping[str, Any] | None, area: float, shape: Any) -> dict[str, Any]:
+def state_row(
+    t: float,
+    dt: float,
+    t_eval: float,
+    its: int,
+    cutbacks: int,
+    *,
+    c: float,
+    elongation: np.ndarray,
+    M: np.ndarray,
+    step: Mapping[str, Any] | None,
+    area: float,
+    shape: Any,
+) -> dict[str, Any]:
     """One series.h5 row (the output contract); ``step`` holds grad_v, sigma, Dr, entropy_production
     of the step just taken, evaluated at t_eval (None before the first step)."""
     nan22 = np.full((2, 2), np.nan)
     return {
-        "t": t, "dt": dt, "t_eval": t_eval, "c": float(c),
+        "t": t,
+        "dt": dt,
+        "t_eval": t_eval,
+        "c": float(c),
         "theta": mean_angle(elongation),
-        "elongation": elongation, "M": M,
-        "grad_v": step["grad_v"] if step else nan22, "sigma": step["sigma"] if step else nan22,
+        "elongation": elongation,
+        "M": M,
+        "grad_v": step["grad_v"] if step else nan22,
+        "sigma": step["sigma"] if step else nan22,
         "Dr": step["Dr"] if step else nan22,
         "entropy_production": float(step["entropy_production"]) if step else np.nan,
-        "area": float(area), "min_eig_M": shape.min_eigenvalue,
-        "det_M_min": shape.det_min, "det_M_max": shape.det_max,
-        "newton_iterations": int(its), "cutbacks": int(cutbacks),
+        "area": float(area),
+        "min_eig_M": shape.min_eigenvalue,
+        "det_M_min": shape.det_min,
+        "det_M_max": shape.det_max,
+        "newton_iterations": int(its),
+        "cutbacks": int(cutbacks),
     }
 
 
@@ -141,9 +163,15 @@ def _progress_bar(enabled: bool, total: float) -> Any:
     if not enabled:
         return None
     from tqdm import tqdm
-    return tqdm(total=total, unit="t", file=sys.stderr, dynamic_ncols=True,
-                mininterval=0.5 if sys.stderr.isatty() else 10.0,
-                bar_format="{l_bar}{bar}| t={n:.3g}/{total:.3g} [{elapsed}<{remaining}{postfix}]")
+
+    return tqdm(
+        total=total,
+        unit="t",
+        file=sys.stderr,
+        dynamic_ncols=True,
+        mininterval=0.5 if sys.stderr.isatty() else 10.0,
+        bar_format="{l_bar}{bar}| t={n:.3g}/{total:.3g} [{elapsed}<{remaining}{postfix}]",
+    )
 
 
 @dataclass
@@ -169,9 +197,15 @@ class LoopRun:
 
     def state(self) -> LoopState:
         """The loop's state for a checkpoint."""
-        return LoopState(self.t, self.step, self.dt_prev, self.newton_iterations, self.control.state(),
-                         self.fields.count if self.fields is not None else 0,
-                         self.step + 1 if self.series else 0)
+        return LoopState(
+            self.t,
+            self.step,
+            self.dt_prev,
+            self.newton_iterations,
+            self.control.state(),
+            self.fields.count if self.fields is not None else 0,
+            self.step + 1 if self.series else 0,
+        )
 
 
 class SceneRun:
@@ -266,13 +300,21 @@ class SceneRun:
     def __enter__(self) -> SceneRun:
         return self
 
-    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
-                 tb: TracebackType | None) -> None:
+    def __exit__(
+        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
+    ) -> None:
         self.close()
 
     # --- the time loop ----------------------------------------------------------------
-    def run(self, out: Path, force: bool = False, progress: bool = True, quiet: bool = False,
-            observers: Sequence[Observer] = (), restart: bool = False) -> RunSummary:
+    def run(
+        self,
+        out: Path,
+        force: bool = False,
+        progress: bool = True,
+        quiet: bool = False,
+        observers: Sequence[Observer] = (),
+        restart: bool = False,
+    ) -> RunSummary:
         """Integrate to time.t_end (or a steady state) writing into ``out``; ``quiet``: log to run.log
         only; each observer is called as ``observer(run, t, step)`` at t = 0 and after every accepted step.
         ``restart``: continue the run in ``out`` from its checkpoint (series.h5 drops the rows written
@@ -299,8 +341,9 @@ class SceneRun:
                 raise
             finally:
                 self._finish(loop)
-        return RunSummary(out, loop.step, loop.t, loop.newton_iterations, loop.control.total_cutbacks,
-                          info["wall_time"], info)
+        return RunSummary(
+            out, loop.step, loop.t, loop.newton_iterations, loop.control.total_cutbacks, info["wall_time"], info
+        )
 
     def _start(self) -> tuple[dict[str, Any], LoopState]:
         """A fresh run: the initial state; the run's info and the loop state at t = 0."""
@@ -313,25 +356,62 @@ class SceneRun:
         st = self.load_state(out)
         info = comm.bcast(json.loads((out / "run.json").read_text()) if comm.rank == 0 else None, root=0)
         restarts = info.get("restarts", [])
-        restarts.append({"t": st.t, "step": st.step, "previous_status": info.get("status"),
-                         "previous_t_final": info.get("t_final"), "ranks": comm.size,
-                         "overrides": self.scene.overrides, "command": " ".join(sys.argv)})
-        info.update({"restarts": restarts, "ranks": comm.size, "scene": self.scene.to_dict(),
-                     "wall_time_before_restart": info.get("wall_time") or 0.0})
-        log.info("restart %d from the checkpoint at t = %.6g (step %d); the previous run was '%s' at t = %s",
-                 len(restarts), st.t, st.step, info.get("status"), info.get("t_final"))
+        restarts.append(
+            {
+                "t": st.t,
+                "step": st.step,
+                "previous_status": info.get("status"),
+                "previous_t_final": info.get("t_final"),
+                "ranks": comm.size,
+                "overrides": self.scene.overrides,
+                "command": " ".join(sys.argv),
+            }
+        )
+        info.update(
+            {
+                "restarts": restarts,
+                "ranks": comm.size,
+                "scene": self.scene.to_dict(),
+                "wall_time_before_restart": info.get("wall_time") or 0.0,
+            }
+        )
+        log.info(
+            "restart %d from the checkpoint at t = %.6g (step %d); the previous run was '%s' at t = %s",
+            len(restarts),
+            st.t,
+            st.step,
+            info.get("status"),
+            info.get("t_final"),
+        )
         return info, st
 
     def _open(self, out: Path, info: dict[str, Any], st: LoopState, restart: bool, progress: bool) -> LoopRun:
         """Log the header, open run.json, series.h5, the fields and the step control at ``st``."""
         comm, tcfg = self.comm, self.scene.time
-        log.info("epimech %s, DOLFINx %s, %d rank(s), %s, scheme %s, dt %g, t_end %g", __version__,
-                 dolfinx.__version__, comm.size, self.describe(), self.scheme, tcfg.dt, tcfg.t_end)
+        log.info(
+            "epimech %s, DOLFINx %s, %d rank(s), %s, scheme %s, dt %g, t_end %g",
+            __version__,
+            dolfinx.__version__,
+            comm.size,
+            self.describe(),
+            self.scheme,
+            tcfg.dt,
+            tcfg.t_end,
+        )
         log.info("active coefficients: %s", ", ".join(info["active_coefficients"]))
         self.log_warnings()
         write_json(out / "run.json", {**info, "status": "running"}, comm)
-        series = (SeriesWriter(out / "series.h5", comm, {"scene": self.scene.name}, buffered=self.series_buffered,
-                               flush_interval=SERIES_FLUSH_INTERVAL) if self.scene.output.series else None)
+        series = (
+            SeriesWriter(
+                out / "series.h5",
+                comm,
+                {"scene": self.scene.name},
+                buffered=self.series_buffered,
+                flush_interval=SERIES_FLUSH_INTERVAL,
+            )
+            if self.scene.output.series
+            else None
+        )
         if series and restart:
             series.resume(st.series_rows)
         fields = self.open_fields(out, st.fields_written)
@@ -342,8 +422,19 @@ class SceneRun:
         bar = _progress_bar(progress and comm.rank == 0, tcfg.t_end)
         if bar and st.t:
             bar.update(st.t)
-        return LoopRun(out, info, control, series, fields, bar, stop_on_signals(), t=st.t, step=st.step,
-                       newton_iterations=st.newton_iterations, dt_prev=st.dt_prev)
+        return LoopRun(
+            out,
+            info,
+            control,
+            series,
+            fields,
+            bar,
+            stop_on_signals(),
+            t=st.t,
+            step=st.step,
+            newton_iterations=st.newton_iterations,
+            dt_prev=st.dt_prev,
+        )
 
     def _integrate(self, loop: LoopRun, observers: Sequence[Observer], first_outputs: bool) -> None:
         """The step loop, from the outputs at its start to the last fields and the final checkpoint."""
@@ -359,8 +450,9 @@ class SceneRun:
                 obs(self, loop.t, loop.step)
             self._checkpoint_if_due(loop)
             if loop.bar:
-                loop.bar.set_postfix_str(f"step {loop.step}, dt {stp.h:.3g}, Newton its {stp.result.iterations}",
-                                         refresh=False)
+                loop.bar.set_postfix_str(
+                    f"step {loop.step}, dt {stp.h:.3g}, Newton its {stp.result.iterations}", refresh=False
+                )
                 loop.bar.update(stp.h)
             if self._steady(loop):
                 break
@@ -418,9 +510,14 @@ class SceneRun:
         """SIGTERM/SIGINT: a checkpoint, then :class:`RunInterrupted`."""
         if (sig := loop.stop.requested(self.comm)) and not loop.control.done(loop.t):
             self.save_state(loop.out, loop.state())
-            raise RunInterrupted(f"stopped by {sig} at t = {loop.t:.6g} (step {loop.step}) " + (
-                f"after writing a checkpoint; resume with: epimech run --restart {loop.out}" if self.restartable
-                else "(this run cannot be restarted: no checkpoint)"))
+            raise RunInterrupted(
+                f"stopped by {sig} at t = {loop.t:.6g} (step {loop.step}) "
+                + (
+                    f"after writing a checkpoint; resume with: epimech run --restart {loop.out}"
+                    if self.restartable
+                    else "(this run cannot be restarted: no checkpoint)"
+                )
+            )
 
     def _finish(self, loop: LoopRun) -> None:
         """Close the outputs; run.json with the final status and timings; the last log line."""
@@ -430,32 +527,49 @@ class SceneRun:
                 output.close()
         wall = time.perf_counter() - loop.wall0
         times, info = loop.step_times, loop.info
-        info.update({
-            "status": loop.status, "error": loop.error, "steps": loop.step, "t_final": loop.t,
-            "wall_time": info.get("wall_time_before_restart", 0.0) + wall,
-            "time_per_step": float(np.mean(times)) if times else None,
-            "time_first_step": times[0] if times else None,  # + symbolic factorisation
-            "time_per_step_after_first": float(np.mean(times[1:])) if len(times) > 1 else None,
-            "newton_iterations": loop.newton_iterations, "cutbacks": loop.control.total_cutbacks,
-            "rejections": loop.control.total_rejections, "steady": loop.steady,
-        })
+        info.update(
+            {
+                "status": loop.status,
+                "error": loop.error,
+                "steps": loop.step,
+                "t_final": loop.t,
+                "wall_time": info.get("wall_time_before_restart", 0.0) + wall,
+                "time_per_step": float(np.mean(times)) if times else None,
+                "time_first_step": times[0] if times else None,  # + symbolic factorisation
+                "time_per_step_after_first": float(np.mean(times[1:])) if len(times) > 1 else None,
+                "newton_iterations": loop.newton_iterations,
+                "cutbacks": loop.control.total_cutbacks,
+                "rejections": loop.control.total_rejections,
+                "steady": loop.steady,
+            }
+        )
         write_json(loop.out / "run.json", info, self.comm)
         if loop.status == "interrupted":
             log.warning("%s", loop.error)
         elif loop.error:
             log.error("run stopped: %s (outputs so far are in %s)", loop.error, loop.out)
         else:
-            log.info("done: %d steps, %.3g s (%.3g s/step), %d Newton iterations; output in %s",
-                     loop.step, wall, info["time_per_step"] or 0.0, loop.newton_iterations, loop.out)
+            log.info(
+                "done: %d steps, %.3g s (%.3g s/step), %d Newton iterations; output in %s",
+                loop.step,
+                wall,
+                info["time_per_step"] or 0.0,
+                loop.newton_iterations,
+                loop.out,
+            )
 
     def base_info(self) -> dict[str, Any]:
         """run.json entries every solver writes."""
         return {
-            "epimech_version": __version__, "dolfinx_version": dolfinx.__version__,
-            "python": platform.python_version(), "ranks": self.comm.size,
+            "epimech_version": __version__,
+            "dolfinx_version": dolfinx.__version__,
+            "python": platform.python_version(),
+            "ranks": self.comm.size,
             "solver": self.scene.solver.kind,
             "scene_file": str(self.scene.path) if self.scene.path else None,
-            "overrides": self.scene.overrides, "scene": self.scene.to_dict(),
-            "loading": self.loading.info, "compile_time": self.setup_time,
+            "overrides": self.scene.overrides,
+            "scene": self.scene.to_dict(),
+            "loading": self.loading.info,
+            "compile_time": self.setup_time,
             "command": " ".join(sys.argv),
         }

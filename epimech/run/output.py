@@ -17,9 +17,9 @@ from __future__ import annotations
 
 import json
 import math
-import xml.etree.ElementTree as ET
 import shutil
 import time
+import xml.etree.ElementTree as ET
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -28,10 +28,10 @@ import h5py
 import numpy as np
 
 from epimech import _dolfinx  # noqa: F401
+from epimech.errors import EpimechError
+
 import dolfinx
 from mpi4py import MPI
-
-from epimech.errors import EpimechError
 
 
 class OutputError(EpimechError, RuntimeError):
@@ -45,11 +45,15 @@ def prepare_directory(path: Path, comm: MPI.Comm, force: bool = False, marker: s
         try:
             if path.exists():
                 if not force:
-                    raise OutputError(f"output directory '{path}' already exists; choose another --out or "
-                                      "pass --force to overwrite it")
+                    raise OutputError(
+                        f"output directory '{path}' already exists; choose another --out or "
+                        "pass --force to overwrite it"
+                    )
                 if not (path / marker).exists() and any(path.iterdir()):
-                    raise OutputError(f"'{path}' exists and does not look like an epimech output directory "
-                                      f"(no {marker}); refusing to empty it even with --force")
+                    raise OutputError(
+                        f"'{path}' exists and does not look like an epimech output directory "
+                        f"(no {marker}); refusing to empty it even with --force"
+                    )
                 shutil.rmtree(path)
             path.mkdir(parents=True)
         except OutputError as e:
@@ -103,8 +107,14 @@ class SeriesWriter:
     at most that much of its series (opening the file per row was 40 % of a small 2D run).
     """
 
-    def __init__(self, path: Path, comm: MPI.Comm, attrs: Mapping[str, Any] | None = None,
-                 buffered: bool = False, flush_interval: float = 0.0) -> None:
+    def __init__(
+        self,
+        path: Path,
+        comm: MPI.Comm,
+        attrs: Mapping[str, Any] | None = None,
+        buffered: bool = False,
+        flush_interval: float = 0.0,
+    ) -> None:
         self.path = path
         self.comm = comm
         self.created = False
@@ -166,8 +176,9 @@ class SeriesWriter:
                     f.attrs[k] = v
                 for k, v in row.items():
                     a = np.asarray(v, dtype=np.int64 if isinstance(v, (int, np.integer)) else np.float64)
-                    f.create_dataset(k, shape=(0, *a.shape), maxshape=(None, *a.shape), dtype=a.dtype,
-                                     chunks=(64, *a.shape))
+                    f.create_dataset(
+                        k, shape=(0, *a.shape), maxshape=(None, *a.shape), dtype=a.dtype, chunks=(64, *a.shape)
+                    )
                 self.created = True
             for k in row:
                 d = f[k]
@@ -242,13 +253,15 @@ class FieldWriter:
         domain = ET.SubElement(root, "Domain")
         domain.extend(self._meshes)
         for name, grids in self._series.items():
-            coll = ET.SubElement(domain, "Grid", {"Name": name, "GridType": "Collection",
-                                                  "CollectionType": "Temporal"})
+            coll = ET.SubElement(domain, "Grid", {"Name": name, "GridType": "Collection", "CollectionType": "Temporal"})
             coll.extend(grids)
         ET.indent(root)
         tmp = self.path.with_suffix(".xdmf.tmp")
-        tmp.write_text('<?xml version="1.0"?>\n<!DOCTYPE Xdmf SYSTEM "Xdmf.dtd" []>\n'
-                       + ET.tostring(root, encoding="unicode") + "\n")
+        tmp.write_text(
+            '<?xml version="1.0"?>\n<!DOCTYPE Xdmf SYSTEM "Xdmf.dtd" []>\n'
+            + ET.tostring(root, encoding="unicode")
+            + "\n"
+        )
         tmp.replace(self.path)
 
     @property

@@ -6,10 +6,10 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from mpi4py import MPI
-
 from epimech.run.output import default_directory
 from epimech.scene.schema import Scene, load_scene
+
+from mpi4py import MPI
 
 if TYPE_CHECKING:
     from epimech.run.homogeneous import HomogeneousRun
@@ -17,8 +17,15 @@ if TYPE_CHECKING:
     from epimech.run.simulation import Simulation
 
 
-def run_scene(path: Path, overrides: Sequence[str] = (), out: Path | None = None, *, force: bool = False,
-              progress: bool = True, comm: MPI.Comm = MPI.COMM_WORLD) -> RunSummary:
+def run_scene(
+    path: Path,
+    overrides: Sequence[str] = (),
+    out: Path | None = None,
+    *,
+    force: bool = False,
+    progress: bool = True,
+    comm: MPI.Comm = MPI.COMM_WORLD,
+) -> RunSummary:
     """Load, validate and run the scene at ``path``; returns the run summary."""
     scene = load_scene(path, overrides)
     if out is None:
@@ -26,8 +33,9 @@ def run_scene(path: Path, overrides: Sequence[str] = (), out: Path | None = None
     return run_loaded(scene, Path(out), force=force, progress=progress, comm=comm)
 
 
-def restart_run(out: Path, overrides: Sequence[str] = (), *, progress: bool = True,
-                comm: MPI.Comm = MPI.COMM_WORLD) -> RunSummary:
+def restart_run(
+    out: Path, overrides: Sequence[str] = (), *, progress: bool = True, comm: MPI.Comm = MPI.COMM_WORLD
+) -> RunSummary:
     """Continue the run in directory ``out`` from its checkpoint (the scene stored with it)."""
     from epimech.run.checkpoint import check_restart_overrides, read_scene
 
@@ -38,22 +46,32 @@ def restart_run(out: Path, overrides: Sequence[str] = (), *, progress: bool = Tr
         return run.run(Path(out), progress=progress, restart=True)
 
 
-def make_run(scene: Scene, comm: MPI.Comm = MPI.COMM_WORLD,
-             cache: dict[Any, Any] | None = None) -> Simulation | HomogeneousRun:
+def make_run(
+    scene: Scene, comm: MPI.Comm = MPI.COMM_WORLD, cache: dict[Any, Any] | None = None
+) -> Simulation | HomogeneousRun:
     """The run object for ``solver.kind``: 'fem' (2D finite elements) or 'homogeneous' (uniform field).
 
     ``cache``: a dict in which uniform runs keep their compiled problems for reuse (sweeps)."""
     kind = scene.solver.kind
     if kind == "homogeneous":
         from epimech.run.homogeneous import HomogeneousRun
+
         return HomogeneousRun(scene, comm, problems=cache)
     from epimech.run.simulation import Simulation
+
     return Simulation(scene, comm)
 
 
-def run_loaded(scene: Scene, out: Path, *, force: bool = False, progress: bool = True,
-               comm: MPI.Comm = MPI.COMM_WORLD, quiet: bool = False,
-               cache: dict[Any, Any] | None = None) -> RunSummary:
+def run_loaded(
+    scene: Scene,
+    out: Path,
+    *,
+    force: bool = False,
+    progress: bool = True,
+    comm: MPI.Comm = MPI.COMM_WORLD,
+    quiet: bool = False,
+    cache: dict[Any, Any] | None = None,
+) -> RunSummary:
     """Run a validated scene into ``out`` with the solver it names."""
     with make_run(scene, comm, cache) as run:  # the solver is torn down on every rank when the run ends
         return run.run(Path(out), force=force, progress=progress, quiet=quiet)

@@ -19,19 +19,11 @@ from typing import Any
 import numpy as np
 
 from epimech import _dolfinx  # noqa: F401
-import dolfinx
-import ufl
-from mpi4py import MPI
-from petsc4py import PETSc
-
-from geometry import build_domain
-
 from epimech.discretisation import jit
-from epimech.discretisation.diagnostics import AreaAverages, PointwiseMinimum, check_shape
 from epimech.discretisation.boundaries import build_loading
-from epimech.discretisation.failures import first_nonfinite_node, format_point
+from epimech.discretisation.diagnostics import AreaAverages, PointwiseMinimum, check_shape
+from epimech.discretisation.failures import StepResult, first_nonfinite_node, format_point
 from epimech.discretisation.initial_data import SampledShape, shape_from_file
-from epimech.discretisation.failures import StepResult
 from epimech.discretisation.problem import StepProblem
 from epimech.physics.entropy import EntropyMonitor, onsager_check
 from epimech.run.checkpoint import CheckpointError, LoopState, geometry_rows, read_checkpoint, write_checkpoint
@@ -39,6 +31,12 @@ from epimech.run.loop import SceneRun, SimulationError, elongation_tensor, mean_
 from epimech.run.output import FieldWriter
 from epimech.scene.loadings import merged_boundaries
 from epimech.scene.schema import Scene
+from geometry import build_domain
+
+import dolfinx
+import ufl
+from mpi4py import MPI
+from petsc4py import PETSc
 
 log = logging.getLogger(__name__)
 
@@ -62,14 +60,26 @@ class Simulation(SceneRun):
         disc = scene.discretisation
         if disc.frame == "eulerian" and disc.inflow_M == "homogeneous":
             if self.loading.homogeneous is None:
-                raise SimulationError(f"discretisation.inflow_M = 'homogeneous' needs a loading with a uniform "
-                                      f"solution (loading.type = {scene.loading.type!r} has none); use 'initial'")
+                raise SimulationError(
+                    f"discretisation.inflow_M = 'homogeneous' needs a loading with a uniform "
+                    f"solution (loading.type = {scene.loading.type!r} has none); use 'initial'"
+                )
             from epimech.run.homogeneous import HomogeneousRun
+
             self.companion = HomogeneousRun(scene)
         self.problem = pb = StepProblem(
-            self.domain, model=scene.model, signal=scene.signal, discretisation=scene.discretisation,
-            solver=scene.solver, scheme=scene.time.scheme, boundaries=entries, constants=self.loading.constants,
-            jit_options=jit_options, points=self.loading.points, periodic_x=self.loading.periodic_x)
+            self.domain,
+            model=scene.model,
+            signal=scene.signal,
+            discretisation=scene.discretisation,
+            solver=scene.solver,
+            scheme=scene.time.scheme,
+            boundaries=entries,
+            constants=self.loading.constants,
+            jit_options=jit_options,
+            points=self.loading.points,
+            periodic_x=self.loading.periodic_x,
+        )
         self.geometry0 = geometry_rows(mesh).copy()  # the mesh as built, to check a checkpoint against
         self.scheme = scene.time.scheme
         self._set_up_diagnostics()
@@ -88,8 +98,10 @@ class Simulation(SceneRun):
         self.state_averages = AreaAverages(mesh, {"c": c, "elongation": cT, "M": pb.M1})
         entropy = pb.model.entropy_production(pb.L, pb.M_e)
         self.rate_averages = AreaAverages(
-            mesh, {"grad_v": pb.L, "sigma": pb.sigma, "Dr": pb.fluxes.Dr, "entropy_production": entropy},
-            volume_factor=pb.frame.volume_factor())
+            mesh,
+            {"grad_v": pb.L, "sigma": pb.sigma, "Dr": pb.fluxes.Dr, "entropy_production": entropy},
+            volume_factor=pb.frame.volume_factor(),
+        )
         self.entropy_minimum = PointwiseMinimum(mesh, entropy, pb.frame.position())
         self.entropy_monitor = EntropyMonitor(onsager_check(self.scene.model.coefficient_values(), pb.incompressible))
         self.region_cells = {r: self.domain.region_cells(r) for r in self.domain.regions}
@@ -109,10 +121,15 @@ class Simulation(SceneRun):
         P1v = dolfinx.fem.functionspace(mesh, ("Lagrange", 1, (2,)))
         P1t = dolfinx.fem.functionspace(mesh, ("Lagrange", 1, (2, 2)))
         DG0t = dolfinx.fem.functionspace(mesh, ("DG", 0, (2, 2)))
-        spec = [("v", P1v, v), ("M", P1t, M1), ("c", P1, c), ("theta", P1, angle),
-                ("sigma", DG0t, sigma), ("Dr", DG0t, fl_end.Dr),
-                ("entropy_production", dolfinx.fem.functionspace(mesh, ("DG", 0)),
-                 end_model.entropy_production(L_end, M1))]
+        spec = [
+            ("v", P1v, v),
+            ("M", P1t, M1),
+            ("c", P1, c),
+            ("theta", P1, angle),
+            ("sigma", DG0t, sigma),
+            ("Dr", DG0t, fl_end.Dr),
+            ("entropy_production", dolfinx.fem.functionspace(mesh, ("DG", 0)), end_model.entropy_production(L_end, M1)),
+        ]
         if p is not None:
             spec.insert(1, ("p", P1, p))
         self.fields = []
@@ -192,9 +209,13 @@ class Simulation(SceneRun):
         t_eval = float(sc.t.value + sc.alpha.value * sc.dt.value)
         if msg := self.entropy_monitor.observe(t_eval, entropy_min, where, float(r["entropy_production"])):
             log.warning(msg)
-        out: dict[str, Any] = {"grad_v": r["grad_v"], "sigma": r["sigma"], "Dr": r["Dr"],
-                               "entropy_production": float(r["entropy_production"]),
-                               "entropy_production_min": entropy_min}
+        out: dict[str, Any] = {
+            "grad_v": r["grad_v"],
+            "sigma": r["sigma"],
+            "Dr": r["Dr"],
+            "entropy_production": float(r["entropy_production"]),
+            "entropy_production_min": entropy_min,
+        }
         for name, ar in self.rate_averages.by_region(self.region_cells).items():
             out.update({f"regions/{name}/sigma": ar["sigma"], f"regions/{name}/Dr": ar["Dr"]})
         return out
@@ -207,11 +228,27 @@ class Simulation(SceneRun):
             rates = {f"regions/{r}/{k}": nan22 for r in self.region_cells for k in ("sigma", "Dr")}
         regions: dict[str, Any] = {}
         for r, ar in self.state_averages.by_region(self.region_cells).items():
-            regions.update({f"regions/{r}/area": float(ar["area"]), f"regions/{r}/c": float(ar["c"]),
-                            f"regions/{r}/theta": mean_angle(ar["elongation"]),
-                            f"regions/{r}/elongation": ar["elongation"]})
-        row = state_row(t, dt, t_eval, its, cutbacks, c=a["c"], elongation=a["elongation"], M=a["M"],
-                        step=self._rates if solved else None, area=a["area"], shape=check_shape(self.problem.M_n))
+            regions.update(
+                {
+                    f"regions/{r}/area": float(ar["area"]),
+                    f"regions/{r}/c": float(ar["c"]),
+                    f"regions/{r}/theta": mean_angle(ar["elongation"]),
+                    f"regions/{r}/elongation": ar["elongation"],
+                }
+            )
+        row = state_row(
+            t,
+            dt,
+            t_eval,
+            its,
+            cutbacks,
+            c=a["c"],
+            elongation=a["elongation"],
+            M=a["M"],
+            step=self._rates if solved else None,
+            area=a["area"],
+            shape=check_shape(self.problem.M_n),
+        )
         row["entropy_production_min"] = rates.get("entropy_production_min", np.nan)
         row.update({k: v for k, v in rates.items() if k.startswith("regions/")})
         row.update(regions)
@@ -221,22 +258,29 @@ class Simulation(SceneRun):
         chk = check_shape(self.problem.M_n)
         if not chk.finite:
             x = first_nonfinite_node(self.problem.M_n)
-            raise SimulationError(f"NaN or Inf in M at t = {t:.6g}" + (f", x = {format_point(x)}" if x is not None else ""))
+            raise SimulationError(
+                f"NaN or Inf in M at t = {t:.6g}" + (f", x = {format_point(x)}" if x is not None else "")
+            )
         if chk.min_eigenvalue <= 0.0:
             x = ", ".join(f"{c:.4g}" for c in chk.where)
-            raise SimulationError(f"M lost positive-definiteness at t = {t:.6g}, x = ({x}): smallest "
-                                  f"eigenvalue {chk.min_eigenvalue:.3e}")
+            raise SimulationError(
+                f"M lost positive-definiteness at t = {t:.6g}, x = ({x}): smallest eigenvalue {chk.min_eigenvalue:.3e}"
+            )
         amin, where = self.problem.frame.check_orientation()
         glob = self.comm.allreduce((amin, self.comm.rank), op=MPI.MINLOC)
         if glob[0] <= 0.0:
             where = self.comm.bcast(where, root=glob[1])
             x = ", ".join(f"{c:.4g}" for c in where)
-            raise SimulationError(f"a mesh cell inverted at t = {t:.6g} near x = ({x}) (Lagrangian frame): "
-                                  "reduce time.dt or refine the mesh")
+            raise SimulationError(
+                f"a mesh cell inverted at t = {t:.6g} near x = ({x}) (Lagrangian frame): "
+                "reduce time.dt or refine the mesh"
+            )
 
     def describe(self) -> str:
-        return (f"{self.problem.num_dofs} dofs, {self.problem.frame.name} frame, "
-                f"formulation {self.problem.formulation.name}")
+        return (
+            f"{self.problem.num_dofs} dofs, {self.problem.frame.name} frame, "
+            f"formulation {self.problem.formulation.name}"
+        )
 
     def log_warnings(self) -> None:
         if not self.entropy_monitor.check.unconditional:
@@ -257,8 +301,10 @@ class Simulation(SceneRun):
 
     def load_state(self, out: Path) -> LoopState:
         if self.companion is not None:
-            raise CheckpointError("an Eulerian run with discretisation.inflow_M = 'homogeneous' cannot be restarted "
-                                  "(its uniform companion run is not checkpointed)")
+            raise CheckpointError(
+                "an Eulerian run with discretisation.inflow_M = 'homogeneous' cannot be restarted "
+                "(its uniform companion run is not checkpointed)"
+            )
         st = read_checkpoint(out, self.problem, self.geometry0)
         iso = self.scene.model.M0 * np.eye(2)
         self.problem.set_inflow(iso, iso)  # as set_initial: the Eulerian inflow state (inflow_M = 'initial')
@@ -268,12 +314,14 @@ class Simulation(SceneRun):
         pb = self.problem
         return {
             **self.base_info(),
-            "dofs": pb.num_dofs, "cells": self.domain.mesh.topology.index_map(2).size_global,
-            "frame": pb.frame.name, "active_coefficients": pb.model.info["active"],
-            "pressure_pinned": pb.pressure_pinned, "constraints": pb.constraint_info,
+            "dofs": pb.num_dofs,
+            "cells": self.domain.mesh.topology.index_map(2).size_global,
+            "frame": pb.frame.name,
+            "active_coefficients": pb.model.info["active"],
+            "pressure_pinned": pb.pressure_pinned,
+            "constraints": pb.constraint_info,
             "petsc_options": pb.petsc_options,
         }
-
 
 
 def petsc_objects(owner: Any) -> list[PETSc.Object]:

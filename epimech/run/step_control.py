@@ -104,7 +104,7 @@ class Step:
 
     h: float
     alpha: float  # the scheme's evaluation weight: t_eval = t + alpha h
-    result: "StepResult"
+    result: StepResult
     iterations: int  # Newton iterations of every attempt of this step
     cutbacks: int  # failed Newton solves of this step
     rejections: int  # solved attempts the error estimate rejected
@@ -117,13 +117,18 @@ class Stepper(Protocol):
 
     scheme: str
 
-    def attempt(self, t: float, h: float, dt_prev: float | None) -> "StepResult": ...
+    def attempt(self, t: float, h: float, dt_prev: float | None) -> StepResult: ...
     def rollback(self) -> None: ...
     def step_state(self) -> Sequence[np.ndarray]: ...
 
 
-def take_step(run: Stepper, control: FixedStepControl, t: float, dt_prev: float | None,
-              before_solve: Callable[[float], None] = lambda t_eval: None) -> Step:
+def take_step(
+    run: Stepper,
+    control: FixedStepControl,
+    t: float,
+    dt_prev: float | None,
+    before_solve: Callable[[float], None] = lambda t_eval: None,
+) -> Step:
     """Solve the step from t: propose dt, solve, let the controller judge; retry until accepted.
 
     ``dt_prev`` is the previous step (None at the start and after a breakpoint: BDF2 then takes a
@@ -145,8 +150,13 @@ def take_step(run: Stepper, control: FixedStepControl, t: float, dt_prev: float 
             rejections += 1
             run.rollback()
             h_new = control.propose(t)
-            log.info("t = %.6g: step dt = %.3g rejected (error estimate %.3g x tolerance); retrying with "
-                     "dt = %.3g", t, h, control.last_error or float("nan"), h_new)
+            log.info(
+                "t = %.6g: step dt = %.3g rejected (error estimate %.3g x tolerance); retrying with dt = %.3g",
+                t,
+                h,
+                control.last_error or float("nan"),
+                h_new,
+            )
             h = h_new
             continue
         run.rollback()
@@ -158,4 +168,3 @@ def take_step(run: Stepper, control: FixedStepControl, t: float, dt_prev: float 
         h = h_new
     control.accept(t, h)
     return Step(h, alpha, res, its, cuts, rejections, control.last_error)
-

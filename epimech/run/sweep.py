@@ -33,11 +33,11 @@ from typing import Any
 import numpy as np
 
 from epimech import _dolfinx  # noqa: F401
-from mpi4py import MPI
-
 from epimech.errors import EpimechError
 from epimech.run.output import prepare_directory, write_json
 from epimech.scene.schema import ARRAY_SECTIONS, SCHEMA, SceneError, load_scene, read_toml
+
+from mpi4py import MPI
 
 SWEEP_KEYS = {"name", "scene", "set", "ranks_per_point"}
 RANGE_KEYS = {"start", "stop", "num", "spacing"}
@@ -176,8 +176,9 @@ def _summary_row(i: int, sweep: Sweep, run_dir: Path, status: str, error: str | 
     return row
 
 
-def run_sweep(sweep: Sweep, out: Path, comm: MPI.Comm = MPI.COMM_WORLD, force: bool = False,
-              progress: bool = True) -> list[dict[str, Any]] | None:
+def run_sweep(
+    sweep: Sweep, out: Path, comm: MPI.Comm = MPI.COMM_WORLD, force: bool = False, progress: bool = True
+) -> list[dict[str, Any]] | None:
     """Run every point; returns the gathered rows on rank 0 (None elsewhere)."""
     from epimech.run.runner import run_loaded
 
@@ -190,8 +191,17 @@ def run_sweep(sweep: Sweep, out: Path, comm: MPI.Comm = MPI.COMM_WORLD, force: b
     prepare_directory(out, comm, force, marker="sweep.json")
     comm.barrier()
     npts = len(sweep.points)
-    cfg = {"name": sweep.name, "scene": str(sweep.scene), "set": sweep.overrides, "grid": dict(zip(sweep.keys, sweep.values)),
-           "points": npts, "ranks": comm.size, "ranks_per_point": rpp, "groups": ngroups, "status": "running"}
+    cfg = {
+        "name": sweep.name,
+        "scene": str(sweep.scene),
+        "set": sweep.overrides,
+        "grid": dict(zip(sweep.keys, sweep.values)),
+        "points": npts,
+        "ranks": comm.size,
+        "ranks_per_point": rpp,
+        "groups": ngroups,
+        "status": "running",
+    }
     write_json(out / "sweep.json", cfg, comm)
     if comm.rank == 0 and progress:
         print(f"epimech: sweep '{sweep.name}': {npts} point(s) on {ngroups} group(s) of {rpp} rank(s)", flush=True)
@@ -212,8 +222,11 @@ def run_sweep(sweep: Sweep, out: Path, comm: MPI.Comm = MPI.COMM_WORLD, force: b
             rows.append(_summary_row(i, sweep, run_dir, status, error, time.perf_counter() - ts))
         if comm.rank == 0 and progress:
             done = len(range(0, i + 1, ngroups))
-            print(f"epimech: point {i} ({_label(sweep.points[i])}): {status}; rank 0 has run {done} of "
-                  f"{len(range(0, npts, ngroups))}", flush=True)
+            print(
+                f"epimech: point {i} ({_label(sweep.points[i])}): {status}; rank 0 has run {done} of "
+                f"{len(range(0, npts, ngroups))}",
+                flush=True,
+            )
     sub.Free()
     gathered = comm.gather(rows, root=0)
     result = None
@@ -225,12 +238,19 @@ def run_sweep(sweep: Sweep, out: Path, comm: MPI.Comm = MPI.COMM_WORLD, force: b
         except Exception as e:  # noqa: BLE001 - a figure problem must not lose the table
             print(f"epimech: sweep.png not drawn: {e}")
         failed = [r["point"] for r in result if r["status"] != "completed"]
-        cfg.update({"status": "completed" if not failed else "completed with failures", "failed_points": failed,
-                    "wall_time": time.perf_counter() - t0})
+        cfg.update(
+            {
+                "status": "completed" if not failed else "completed with failures",
+                "failed_points": failed,
+                "wall_time": time.perf_counter() - t0,
+            }
+        )
         write_json(out / "sweep.json", cfg, MPI.COMM_SELF)
         if progress:
-            print(f"epimech: sweep done in {cfg['wall_time']:.3g} s ({len(failed)} failed); table in {out / 'sweep.csv'}",
-                  flush=True)
+            print(
+                f"epimech: sweep done in {cfg['wall_time']:.3g} s ({len(failed)} failed); table in {out / 'sweep.csv'}",
+                flush=True,
+            )
     return comm.bcast(result, root=0)
 
 
@@ -274,8 +294,11 @@ def plot_sweep(rows: Sequence[Mapping[str, Any]], sweep: Sweep, path: Path) -> N
 
     from epimech.plotting import cell_grid
 
-    numeric = [k for k, vals in zip(sweep.keys, sweep.values) if len(vals) > 1
-               and all(isinstance(v, (int, float)) for v in vals)]
+    numeric = [
+        k
+        for k, vals in zip(sweep.keys, sweep.values)
+        if len(vals) > 1 and all(isinstance(v, (int, float)) for v in vals)
+    ]
     fig, ax = plt.subplots(figsize=(6, 5))
     if len(numeric) >= 2:
         kx, ky = numeric[:2]

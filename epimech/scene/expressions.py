@@ -13,25 +13,56 @@ import math
 from collections.abc import Mapping
 from typing import Any
 
-import ufl
-
 from epimech.errors import EpimechError
 from epimech.physics.tensors import Expr
 
+import ufl
+
 FUNCTIONS: dict[str, Any] = {
-    "sin": ufl.sin, "cos": ufl.cos, "tan": ufl.tan, "exp": ufl.exp, "ln": ufl.ln, "log": ufl.ln,
-    "sqrt": ufl.sqrt, "abs": abs, "tanh": ufl.tanh, "sinh": ufl.sinh, "cosh": ufl.cosh,
-    "atan": ufl.atan, "atan2": ufl.atan2, "min": ufl.min_value, "max": ufl.max_value,
-    "conditional": ufl.conditional, "lt": ufl.lt, "le": ufl.le, "gt": ufl.gt, "ge": ufl.ge,
-    "pi": math.pi, "e": math.e,
+    "sin": ufl.sin,
+    "cos": ufl.cos,
+    "tan": ufl.tan,
+    "exp": ufl.exp,
+    "ln": ufl.ln,
+    "log": ufl.ln,
+    "sqrt": ufl.sqrt,
+    "abs": abs,
+    "tanh": ufl.tanh,
+    "sinh": ufl.sinh,
+    "cosh": ufl.cosh,
+    "atan": ufl.atan,
+    "atan2": ufl.atan2,
+    "min": ufl.min_value,
+    "max": ufl.max_value,
+    "conditional": ufl.conditional,
+    "lt": ufl.lt,
+    "le": ufl.le,
+    "gt": ufl.gt,
+    "ge": ufl.ge,
+    "pi": math.pi,
+    "e": math.e,
 }
 
 #: Names a scene value (a model coefficient, the signal angle) may use to vary in space and time:
 #: the evaluation position x, y, the initial (material) position X, Y and the time t.
 FIELD_NAMES = ("x", "y", "X", "Y", "t")
 
-_ALLOWED_NODES = (ast.Expression, ast.BinOp, ast.UnaryOp, ast.Call, ast.Name, ast.Load, ast.Constant,
-                  ast.Add, ast.Sub, ast.Mult, ast.Div, ast.Pow, ast.USub, ast.UAdd)
+_ALLOWED_NODES = (
+    ast.Expression,
+    ast.BinOp,
+    ast.UnaryOp,
+    ast.Call,
+    ast.Name,
+    ast.Load,
+    ast.Constant,
+    ast.Add,
+    ast.Sub,
+    ast.Mult,
+    ast.Div,
+    ast.Pow,
+    ast.USub,
+    ast.UAdd,
+)
 
 
 class ExpressionError(EpimechError, ValueError):
@@ -54,8 +85,10 @@ def check_expression(text: str, names: set[str] | frozenset[str], where: str) ->
         raise ExpressionError(f"'{where}' = {text!r}: '{bad[0]}' is not allowed in expressions")
     unknown = sorted(names_in(text) - set(names) - set(FUNCTIONS))
     if unknown:
-        raise ExpressionError(f"'{where}' = {text!r}: unknown name(s) {unknown}; an expression may use "
-                              f"{sorted(names)} and the functions {sorted(FUNCTIONS)}")
+        raise ExpressionError(
+            f"'{where}' = {text!r}: unknown name(s) {unknown}; an expression may use "
+            f"{sorted(names)} and the functions {sorted(FUNCTIONS)}"
+        )
 
 
 def to_ufl(value: float | int | str, namespace: Mapping[str, Any], where: str = "expression") -> Expr:
@@ -76,8 +109,7 @@ def to_ufl(value: float | int | str, namespace: Mapping[str, Any], where: str = 
     scope = {**FUNCTIONS, **namespace}
     unknown = sorted(names_in(value) - set(scope))
     if unknown:
-        raise ExpressionError(f"'{where}' = {value!r}: unknown name(s) {unknown}; "
-                              f"available: {sorted(scope)}")
+        raise ExpressionError(f"'{where}' = {value!r}: unknown name(s) {unknown}; available: {sorted(scope)}")
     try:
         out = eval(compile(tree, where, "eval"), {"__builtins__": {}}, scope)  # noqa: S307 (AST-checked)
     except Exception as e:  # noqa: BLE001 - report any evaluation problem with its location

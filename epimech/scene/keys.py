@@ -32,8 +32,14 @@ class _Required:
 REQUIRED: Any = _Required()
 
 
-_TYPE_NAMES = {float: "a number", int: "an integer", str: "a string", bool: "true/false",
-               list: "a list", dict: "a table"}
+_TYPE_NAMES = {
+    float: "a number",
+    int: "an integer",
+    str: "a string",
+    bool: "true/false",
+    list: "a list",
+    dict: "a table",
+}
 
 
 @dataclass(frozen=True)
@@ -82,8 +88,14 @@ def plain_value(v: Any) -> Any:
     return v
 
 
-def key(default: Any, doc: str, *, types: tuple[type, ...] | None = None,
-        choices: tuple[Any, ...] | None = None, check: Callable[[Any], str | None] | None = None) -> Any:
+def key(
+    default: Any,
+    doc: str,
+    *,
+    types: tuple[type, ...] | None = None,
+    choices: tuple[Any, ...] | None = None,
+    check: Callable[[Any], str | None] | None = None,
+) -> Any:
     """A dataclass field for one scene key; ``default`` :data:`REQUIRED` makes the key required."""
     if types is None:
         types = (type(default),)
@@ -170,9 +182,15 @@ class BoundaryConfig(Section):
     """One ``[[boundary]]`` entry (or one that a loading sets): a named facet set and its condition."""
 
     name: str = key(REQUIRED, "boundary (facet tag) name", types=(str,))
-    type: str = key("free", "'velocity' (Dirichlet), 'traction' (Neumann, force per current length), "
-                    "'free' (traction-free) or 'anchored' (v = 0, e.g. attached to the cuticle)",
-                    choices=BOUNDARY_TYPES)
+    type: str = key(
+        "free",
+        "'velocity' (Dirichlet), 'traction' (Neumann, force per current length), "
+        "'free' (traction-free) or 'anchored' (v = 0, e.g. attached to the cuticle)",
+        choices=BOUNDARY_TYPES,
+    )
     value: tuple[float | str, float | str] | None = key(
-        None, "[x, y] components: numbers or expressions of x, y, t (strings); for a velocity, 'free' "
-        "leaves that component unconstrained", types=(list,))
+        None,
+        "[x, y] components: numbers or expressions of x, y, t (strings); for a velocity, 'free' "
+        "leaves that component unconstrained",
+        types=(list,),
+    )

@@ -107,13 +107,20 @@ def stretch(rate: float, ratio: float) -> Loading:
         # still stretches: steps never straddle the breakpoint, so only t > t_stop is the hold
         return rate if t <= t_stop * (1.0 + 1e-12) else 0.0
 
-    b = (BoundaryConfig(name="left", type="velocity", value=(0.0, "free")),
-         BoundaryConfig(name="right", type="velocity", value=("lam * x", "free")),
-         BoundaryConfig(name="bottom", type="velocity", value=("free", 0.0)),
-         BoundaryConfig(name="top", type="free", value=None))
+    b = (
+        BoundaryConfig(name="left", type="velocity", value=(0.0, "free")),
+        BoundaryConfig(name="right", type="velocity", value=("lam * x", "free")),
+        BoundaryConfig(name="bottom", type="velocity", value=("free", 0.0)),
+        BoundaryConfig(name="top", type="free", value=None),
+    )
     hom = HomogeneousConstraints(velocity=((XX, "lam"), (XY, 0.0), (YX, 0.0)), stress=((YY, 0.0),))
-    return Loading(b, MappingProxyType({"lam": LoadingConstant(0.0, lam)}), (t_stop,),
-                   MappingProxyType({"t_stop": t_stop, "rate": rate, "ratio": ratio}), hom)
+    return Loading(
+        b,
+        MappingProxyType({"lam": LoadingConstant(0.0, lam)}),
+        (t_stop,),
+        MappingProxyType({"t_stop": t_stop, "rate": rate, "ratio": ratio}),
+        hom,
+    )
 
 
 def contraction_elongation() -> Loading:
@@ -128,8 +135,11 @@ def contraction_elongation() -> Loading:
     As a uniform run: sigma = 0 and L_xy = L_yx.
     """
     hom = HomogeneousConstraints(velocity=((SKEW, 0.0),), stress=((XX, 0.0), (YY, 0.0), (XY, 0.0)))
-    points = (PointConstraint((0.5, 0.5), 0), PointConstraint((0.5, 0.5), 1),
-              PointConstraint((0.75, 0.5), 1, master=0, master_where=(0.5, 0.75)))
+    points = (
+        PointConstraint((0.5, 0.5), 0),
+        PointConstraint((0.5, 0.5), 1),
+        PointConstraint((0.75, 0.5), 1, master=0, master_where=(0.5, 0.75)),
+    )
     return Loading(homogeneous=hom, points=points)
 
 
@@ -141,12 +151,21 @@ def shear(sigma_b: float) -> Loading:
     (translations). As a uniform run: d_x v_x = d_x v_y = 0 (periodicity), sigma_xy = sigma_b,
     sigma_yy = 0; gamma_dot = d_y v_x is solved for.
     """
-    b = (BoundaryConfig(name="top", type="traction", value=("sigma_b", 0.0)),
-         BoundaryConfig(name="bottom", type="traction", value=("-sigma_b", 0.0)))
+    b = (
+        BoundaryConfig(name="top", type="traction", value=("sigma_b", 0.0)),
+        BoundaryConfig(name="bottom", type="traction", value=("-sigma_b", 0.0)),
+    )
     hom = HomogeneousConstraints(velocity=((XX, 0.0), (YX, 0.0)), stress=((XY, "sigma_b"), (YY, 0.0)))
     points = (PointConstraint((0.5, 0.5), 0), PointConstraint((0.5, 0.5), 1))
-    return Loading(b, MappingProxyType({"sigma_b": LoadingConstant(float(sigma_b))}), (),
-                   MappingProxyType({"sigma_b": sigma_b}), hom, points, periodic_x=True)
+    return Loading(
+        b,
+        MappingProxyType({"sigma_b": LoadingConstant(float(sigma_b))}),
+        (),
+        MappingProxyType({"sigma_b": sigma_b}),
+        hom,
+        points,
+        periodic_x=True,
+    )
 
 
 @dataclass(frozen=True)
@@ -157,12 +176,14 @@ class LoadingKind:
     constants: tuple[str, ...] = ()
 
 
-LOADINGS: Mapping[str, LoadingKind] = MappingProxyType({
-    "none": LoadingKind(lambda c: Loading()),
-    "stretch": LoadingKind(lambda c: stretch(c.rate, c.ratio), ("lam",)),
-    "contraction_elongation": LoadingKind(lambda c: contraction_elongation()),
-    "shear": LoadingKind(lambda c: shear(c.sigma_b), ("sigma_b",)),
-})
+LOADINGS: Mapping[str, LoadingKind] = MappingProxyType(
+    {
+        "none": LoadingKind(lambda c: Loading()),
+        "stretch": LoadingKind(lambda c: stretch(c.rate, c.ratio), ("lam",)),
+        "contraction_elongation": LoadingKind(lambda c: contraction_elongation()),
+        "shear": LoadingKind(lambda c: shear(c.sigma_b), ("sigma_b",)),
+    }
+)
 
 #: The values of loading.type.
 LOADING_TYPES: tuple[str, ...] = tuple(LOADINGS)
@@ -172,15 +193,19 @@ LOADING_TYPES: tuple[str, ...] = tuple(LOADINGS)
 class LoadingConfig(Section):
     """The ``[loading]`` section: a named experiment (epimech.scene.loadings)."""
 
-    type: str = key("none", "'stretch': uniaxial stretch along x at rate `rate` until the length is "
-                    "`ratio` L0, then held (paper Fig. 3); 'contraction_elongation': traction-free tissue, active "
-                    "terms drive it (Fig. 4; rigid-body modes pinned); 'shear': plane Couette flow, traction "
-                    "(+-sigma_b, 0) on top/bottom, periodic in x (Fig. 5); 'none': only the [[boundary]] list",
-                    choices=LOADING_TYPES)
+    type: str = key(
+        "none",
+        "'stretch': uniaxial stretch along x at rate `rate` until the length is "
+        "`ratio` L0, then held (paper Fig. 3); 'contraction_elongation': traction-free tissue, active "
+        "terms drive it (Fig. 4; rigid-body modes pinned); 'shear': plane Couette flow, traction "
+        "(+-sigma_b, 0) on top/bottom, periodic in x (Fig. 5); 'none': only the [[boundary]] list",
+        choices=LOADING_TYPES,
+    )
     rate: float = key(1.0, "stretch rate lambda = d_x v_x while stretching", check=positive)
     ratio: float = key(5.0, "final length / initial length, a", check=gt_one)
-    sigma_b: float = key(0.0, "shear loading: boundary shear stress sigma_b (sigma_xy on y = top, "
-                         "opposite on the bottom)", check=finite)
+    sigma_b: float = key(
+        0.0, "shear loading: boundary shear stress sigma_b (sigma_xy on y = top, opposite on the bottom)", check=finite
+    )
 
 
 def loading_constant_names(kind: str) -> tuple[str, ...]:

@@ -22,20 +22,53 @@ from epimech.errors import EpimechError
 from epimech.physics.parameters import PARAMETER_BY_NAME, PARAMETER_NAMES, PARAMETERS, ParameterError, check_parameter
 from epimech.scene.choices import FORMULATIONS, FRAMES, GEOMETRY_SHAPES, LINEAR_SOLVERS, SCHEMES, SOLVER_KINDS
 from epimech.scene.expressions import FIELD_NAMES, ExpressionError, check_expression, names_in, to_ufl
-from epimech.scene.keys import (BOUNDARY_TYPES, REQUIRED, BoundaryConfig, Key, SceneError, Section, finite, gt_one, key,
-                                nonneg, positive, section_from_table, section_keys, section_to_table, unit_interval,
-                                validate_table)
+from epimech.scene.keys import (
+    BOUNDARY_TYPES,
+    REQUIRED,
+    BoundaryConfig,
+    Key,
+    SceneError,
+    Section,
+    gt_one,
+    key,
+    nonneg,
+    positive,
+    section_from_table,
+    section_keys,
+    section_to_table,
+    unit_interval,
+    validate_table,
+)
 from epimech.scene.loadings import LoadingConfig, loading_constant_names
 
-__all__ = ["ARRAY_SECTIONS", "BOUNDARY_TYPES", "SCHEMA", "SECTIONS", "BoundaryConfig", "DiscretisationConfig",
-           "GeometryConfig", "InitialConfig", "Key", "LoadingConfig", "ModelConfig", "OutputConfig", "Scene",
-           "SceneError", "SceneMeta", "SignalConfig", "SolverConfig", "TimeConfig", "load_scene",
-           "schema_markdown"]
+__all__ = [
+    "ARRAY_SECTIONS",
+    "BOUNDARY_TYPES",
+    "SCHEMA",
+    "SECTIONS",
+    "BoundaryConfig",
+    "DiscretisationConfig",
+    "GeometryConfig",
+    "InitialConfig",
+    "Key",
+    "LoadingConfig",
+    "ModelConfig",
+    "OutputConfig",
+    "Scene",
+    "SceneError",
+    "SceneMeta",
+    "SignalConfig",
+    "SolverConfig",
+    "TimeConfig",
+    "load_scene",
+    "schema_markdown",
+]
 
 #: What a spatially varying scene value may be (docs/geometry.md): a number, an expression of
 #: x, y (evaluation configuration), X, Y (initial positions) and t, or a table region -> number.
-FIELD_DOC = ("; a number, an expression of x, y, X, Y, t, or a table {region = number} (unlisted regions "
-             "take the default)")
+FIELD_DOC = (
+    "; a number, an expression of x, y, X, Y, t, or a table {region = number} (unlisted regions take the default)"
+)
 
 #: A model coefficient or the signal angle: a number, an expression string or a region table.
 FieldValue = float | str | Mapping[str, float]
@@ -53,36 +86,52 @@ class SceneMeta(Section):
 class GeometryConfig(Section):
     """The ``[geometry]`` section: the domain ``geometry.build_domain`` makes."""
 
-    shape: str = key("rectangle", "domain: 'rectangle' (boundaries left, right, bottom, top; region "
-                     "tissue), 'channel' (the same, gmsh-meshed: walls bottom/top, ends left/right), 'ellipse' "
-                     "(axes length x height, centred at 0; boundary 'boundary'), 'disk' (radius), 'wing' (regions "
-                     "hinge, blade; boundaries hinge_end, distal, anterior, posterior) or 'file' (a gmsh .msh "
-                     "with named physical groups); see docs/geometry.md", choices=GEOMETRY_SHAPES)
-    mesher: str = key("auto", "'structured' (builtin crossed/left/right triangles, rectangle only), "
-                      "'gmsh' (unstructured); 'auto': structured for the rectangle, gmsh otherwise",
-                      choices=("auto", "structured", "gmsh"))
-    length: float = key(1.0, "size along x (L0): rectangle/channel length, ellipse x-axis, wing blade "
-                        "length (hinge junction to distal tip)", check=positive)
-    height: float = key(1.0, "size along y: rectangle/channel height, ellipse y-axis, wing blade width",
-                        check=positive)
+    shape: str = key(
+        "rectangle",
+        "domain: 'rectangle' (boundaries left, right, bottom, top; region "
+        "tissue), 'channel' (the same, gmsh-meshed: walls bottom/top, ends left/right), 'ellipse' "
+        "(axes length x height, centred at 0; boundary 'boundary'), 'disk' (radius), 'wing' (regions "
+        "hinge, blade; boundaries hinge_end, distal, anterior, posterior) or 'file' (a gmsh .msh "
+        "with named physical groups); see docs/geometry.md",
+        choices=GEOMETRY_SHAPES,
+    )
+    mesher: str = key(
+        "auto",
+        "'structured' (builtin crossed/left/right triangles, rectangle only), "
+        "'gmsh' (unstructured); 'auto': structured for the rectangle, gmsh otherwise",
+        choices=("auto", "structured", "gmsh"),
+    )
+    length: float = key(
+        1.0,
+        "size along x (L0): rectangle/channel length, ellipse x-axis, wing blade length (hinge junction to distal tip)",
+        check=positive,
+    )
+    height: float = key(1.0, "size along y: rectangle/channel height, ellipse y-axis, wing blade width", check=positive)
     nx: int = key(16, "cells along x (structured rectangle)", check=positive)
     ny: int = key(16, "cells along y (structured rectangle)", check=positive)
-    diagonal: str = key("crossed", "triangulation of the structured rectangle's squares",
-                        choices=("left", "right", "crossed"))
+    diagonal: str = key(
+        "crossed", "triangulation of the structured rectangle's squares", choices=("left", "right", "crossed")
+    )
     radius: float = key(0.5, "disk radius", check=positive)
     hinge_length: float = key(0.25, "wing: length of the hinge region (proximal to x = 0)", check=positive)
     hinge_width: float = key(0.3, "wing: width of the hinge (< height)", check=positive)
-    tip_length: float = key(0.3, "wing: length of the rounded distal tip (< length); its arc is the "
-                            "'distal' boundary", check=positive)
-    mesh_size: float = key(0.0, "gmsh target element size (0: max(length, height)/20, disk: radius/10)",
-                           check=nonneg)
+    tip_length: float = key(
+        0.3, "wing: length of the rounded distal tip (< length); its arc is the 'distal' boundary", check=positive
+    )
+    mesh_size: float = key(0.0, "gmsh target element size (0: max(length, height)/20, disk: radius/10)", check=nonneg)
     refine: tuple[str, ...] = key([], "gmsh: names of boundaries near which elements have size refine_size")
     refine_size: float = key(0.0, "element size at the refined boundaries (0: mesh_size/4)", check=nonneg)
-    refine_distance: float = key(0.0, "distance from the refined boundaries within which refine_size "
-                                 "holds (growing back to mesh_size over the same distance; 0: 4 refine_size)",
-                                 check=nonneg)
-    file: str = key("", "shape = 'file': path of a gmsh .msh file (relative to the scene file) whose "
-                    "physical groups name the regions (surfaces) and boundaries (curves)")
+    refine_distance: float = key(
+        0.0,
+        "distance from the refined boundaries within which refine_size "
+        "holds (growing back to mesh_size over the same distance; 0: 4 refine_size)",
+        check=nonneg,
+    )
+    file: str = key(
+        "",
+        "shape = 'file': path of a gmsh .msh file (relative to the scene file) whose "
+        "physical groups name the regions (surfaces) and boundaries (curves)",
+    )
 
 
 def param(name: str) -> Any:
@@ -119,14 +168,23 @@ class ModelConfig(Section):
     betaQ: FieldValue = param("betaQ")
     xi: FieldValue = param("xi")
     dmu: FieldValue = param("dmu")
-    energy: str = key("isotropic", "energy density F(M): 'isotropic' (Eq. 7), 'euler2' "
-                      "(2nd-order Euler perimeter, Eq. A8), 'exact' (exact ellipse perimeter) or 'module:function'")
+    energy: str = key(
+        "isotropic",
+        "energy density F(M): 'isotropic' (Eq. 7), 'euler2' "
+        "(2nd-order Euler perimeter, Eq. A8), 'exact' (exact ellipse perimeter) or 'module:function'",
+    )
     hexagon_factor: bool = key(False, "multiply the euler2 perimeter by c_h = (2 sqrt 3 / pi)^(1/2)")
-    incompressible: bool = key(True, "div v = 0 enforced by a pressure p (SI, 'Incompressible "
-                               "case'); false: compressible, area elasticity K, no p")
-    formulation: str = key("direct", "shape unknown: 'direct' (M itself, Eq. 2) or 'log' "
-                           "(log-conformation psi = log M, M = exp(psi): SPD by construction); see "
-                           "docs/robustness.md", choices=FORMULATIONS)
+    incompressible: bool = key(
+        True,
+        "div v = 0 enforced by a pressure p (SI, 'Incompressible case'); false: compressible, area elasticity K, no p",
+    )
+    formulation: str = key(
+        "direct",
+        "shape unknown: 'direct' (M itself, Eq. 2) or 'log' "
+        "(log-conformation psi = log M, M = exp(psi): SPD by construction); see "
+        "docs/robustness.md",
+        choices=FORMULATIONS,
+    )
 
     def coefficient_values(self) -> dict[str, FieldValue]:
         """The coefficients by parameter name (numbers, expression strings or region tables), without the flags."""
@@ -137,20 +195,29 @@ class ModelConfig(Section):
 class SignalConfig(Section):
     """The ``[signal]`` section: the direction of the signal tensor Q (Eqs. 22-23)."""
 
-    phi: FieldValue = key(math.pi / 2, "direction angle of the signal n = (cos phi, sin phi) that "
-                          "orients zetaQ, betaQ (Eqs. 22-23)" + FIELD_DOC, types=(float, str, dict))
+    phi: FieldValue = key(
+        math.pi / 2,
+        "direction angle of the signal n = (cos phi, sin phi) that orients zetaQ, betaQ (Eqs. 22-23)" + FIELD_DOC,
+        types=(float, str, dict),
+    )
 
 
 @dataclass(frozen=True, kw_only=True)
 class InitialConfig(Section):
     """The ``[initial]`` section: the initial shape tensor."""
 
-    M: str = key("isotropic", "initial shape tensor: 'isotropic' (M = model.M0 I) or 'file' (point "
-                 "samples in initial.file, interpolated linearly; format in docs/geometry.md)",
-                 choices=("isotropic", "file"))
-    file: str = key("", "initial.M = 'file': HDF5 file with datasets points (n, 2) and M (n, 3) = "
-                    "(Mxx, Mxy, Myy), or an XDMF file with a nodal field M (last time), relative to the "
-                    "scene file")
+    M: str = key(
+        "isotropic",
+        "initial shape tensor: 'isotropic' (M = model.M0 I) or 'file' (point "
+        "samples in initial.file, interpolated linearly; format in docs/geometry.md)",
+        choices=("isotropic", "file"),
+    )
+    file: str = key(
+        "",
+        "initial.M = 'file': HDF5 file with datasets points (n, 2) and M (n, 3) = "
+        "(Mxx, Mxy, Myy), or an XDMF file with a nodal field M (last time), relative to the "
+        "scene file",
+    )
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -159,39 +226,63 @@ class TimeConfig(Section):
 
     t_end: float = key(1.0, "end time (units of the scene, tau_r = 1 in the demos)", check=positive)
     dt: float = key(0.01, "time step (the initial one where it adapts)", check=positive)
-    scheme: str = key("midpoint", "'midpoint' (implicit midpoint: 2nd order, keeps det M in "
-                      "incompressible flow), 'bdf2' (variable-step BDF2, first step BE) or 'backward_euler'",
-                      choices=SCHEMES)
-    breakpoints: tuple[float, ...] = key([], "times that steps end on exactly (e.g. where an expression of t "
-                                         "switches)")
-    max_cutbacks: int = key(6, "how many times a step whose Newton solve fails is retried with dt/2",
-                            check=nonneg)
-    adaptive: bool = key(False, "adapt dt to a local error estimate (Milne's device: the step against a "
-                         "polynomial extrapolation of the last states; docs/verification.md); dt is the first step")
-    tolerance: float = key(1e-4, "adaptive: local error per step allowed, relative to the largest nodal "
-                           "value of M and of the node positions", check=positive)
+    scheme: str = key(
+        "midpoint",
+        "'midpoint' (implicit midpoint: 2nd order, keeps det M in "
+        "incompressible flow), 'bdf2' (variable-step BDF2, first step BE) or 'backward_euler'",
+        choices=SCHEMES,
+    )
+    breakpoints: tuple[float, ...] = key([], "times that steps end on exactly (e.g. where an expression of t switches)")
+    max_cutbacks: int = key(6, "how many times a step whose Newton solve fails is retried with dt/2", check=nonneg)
+    adaptive: bool = key(
+        False,
+        "adapt dt to a local error estimate (Milne's device: the step against a "
+        "polynomial extrapolation of the last states; docs/verification.md); dt is the first step",
+    )
+    tolerance: float = key(
+        1e-4,
+        "adaptive: local error per step allowed, relative to the largest nodal value of M and of the node positions",
+        check=positive,
+    )
     dt_min: float = key(1e-8, "adaptive: smallest step before the run stops", check=positive)
     dt_max: float = key(math.inf, "adaptive: largest step", check=positive)
     growth: float = key(2.0, "adaptive: largest factor between successive steps", check=gt_one)
-    steady_tol: float = key(0.0, "stop before t_end once max |M(t+dt) - M(t)| / (dt |M|) < steady_tol "
-                            "(a steady state; 0: always run to t_end)", check=nonneg)
+    steady_tol: float = key(
+        0.0,
+        "stop before t_end once max |M(t+dt) - M(t)| / (dt |M|) < steady_tol (a steady state; 0: always run to t_end)",
+        check=nonneg,
+    )
 
 
 @dataclass(frozen=True, kw_only=True)
 class DiscretisationConfig(Section):
     """The ``[discretisation]`` section: frame, elements and quadrature."""
 
-    frame: str = key("lagrangian", "'lagrangian': the mesh moves with v (no advection term); "
-                     "'eulerian': fixed mesh, M advected with SUPG stabilisation and a weak upwind inflow "
-                     "condition", choices=FRAMES)
-    inflow_M: str = key("homogeneous", "Eulerian frame: M carried in where v.n < 0: 'homogeneous' (the "
-                        "state of the same loading solved as a uniform field, step by step) or 'initial' (M0 I)",
-                        choices=("homogeneous", "initial"))
-    supg: float = key(1.0, "Eulerian frame: SUPG parameter scale (tau = supg / sqrt((2/dt)^2 + "
-                      "(2|v|/h)^2)); 0 switches stabilisation off", check=nonneg)
-    v_degree: int = key(2, "Lagrange degree of v; p has one degree less (Taylor-Hood P2-P1 or P3-P2). "
-                        "P3 makes grad v third-order accurate, so that M in P2 converges faster than h^2; raise "
-                        "quadrature_degree to 6 with it (docs/verification.md)", choices=(2, 3))
+    frame: str = key(
+        "lagrangian",
+        "'lagrangian': the mesh moves with v (no advection term); "
+        "'eulerian': fixed mesh, M advected with SUPG stabilisation and a weak upwind inflow "
+        "condition",
+        choices=FRAMES,
+    )
+    inflow_M: str = key(
+        "homogeneous",
+        "Eulerian frame: M carried in where v.n < 0: 'homogeneous' (the "
+        "state of the same loading solved as a uniform field, step by step) or 'initial' (M0 I)",
+        choices=("homogeneous", "initial"),
+    )
+    supg: float = key(
+        1.0,
+        "Eulerian frame: SUPG parameter scale (tau = supg / sqrt((2/dt)^2 + (2|v|/h)^2)); 0 switches stabilisation off",
+        check=nonneg,
+    )
+    v_degree: int = key(
+        2,
+        "Lagrange degree of v; p has one degree less (Taylor-Hood P2-P1 or P3-P2). "
+        "P3 makes grad v third-order accurate, so that M in P2 converges faster than h^2; raise "
+        "quadrature_degree to 6 with it (docs/verification.md)",
+        choices=(2, 3),
+    )
     M_degree: int = key(1, "Lagrange degree of M", choices=(1, 2))
     quadrature_degree: int = key(4, "quadrature degree of the forms", check=positive)
 
@@ -200,21 +291,37 @@ class DiscretisationConfig(Section):
 class SolverConfig(Section):
     """The ``[solver]`` section: run kind, linear solver, Newton options."""
 
-    kind: str = key("fem", "'fem': 2D finite elements, one SNES solve per step; 'homogeneous': the "
-                    "scene as a spatially uniform field (ODEs in M with the loading's constraints on grad v "
-                    "and sigma, same model and time scheme), milliseconds per run", choices=SOLVER_KINDS)
-    linear: str = key("mumps", "fem: linear solver of each Newton iteration: 'mumps' (direct LU, the "
-                      "default for small runs) or 'fieldsplit' (GMRES with a Schur-complement fieldsplit: AMG on "
-                      "v, pressure mass and the M block on the complement; for large meshes, docs/performance.md)",
-                      choices=LINEAR_SOLVERS)
-    reuse_jacobian: bool = key(True, "fem: keep the factorised Jacobian (MUMPS: modified Newton) or the "
-                               "AMG set-up (fieldsplit) across iterations and steps while they work (same "
-                               "tolerances, ~3x fewer factorisations; docs/performance.md)")
-    reuse_rate: float = key(0.1, "reuse_jacobian with MUMPS: the least residual reduction per iteration "
-                            "that keeps the Jacobian", check=unit_interval)
+    kind: str = key(
+        "fem",
+        "'fem': 2D finite elements, one SNES solve per step; 'homogeneous': the "
+        "scene as a spatially uniform field (ODEs in M with the loading's constraints on grad v "
+        "and sigma, same model and time scheme), milliseconds per run",
+        choices=SOLVER_KINDS,
+    )
+    linear: str = key(
+        "mumps",
+        "fem: linear solver of each Newton iteration: 'mumps' (direct LU, the "
+        "default for small runs) or 'fieldsplit' (GMRES with a Schur-complement fieldsplit: AMG on "
+        "v, pressure mass and the M block on the complement; for large meshes, docs/performance.md)",
+        choices=LINEAR_SOLVERS,
+    )
+    reuse_jacobian: bool = key(
+        True,
+        "fem: keep the factorised Jacobian (MUMPS: modified Newton) or the "
+        "AMG set-up (fieldsplit) across iterations and steps while they work (same "
+        "tolerances, ~3x fewer factorisations; docs/performance.md)",
+    )
+    reuse_rate: float = key(
+        0.1,
+        "reuse_jacobian with MUMPS: the least residual reduction per iteration that keeps the Jacobian",
+        check=unit_interval,
+    )
     newton_rtol: float = key(1e-12, "homogeneous path: Newton tolerance on the scaled residual", check=positive)
-    petsc_options: Mapping[str, Any] = key({}, "PETSc options for the SNES (prefix added by epimech), e.g. "
-                                           "{ snes_rtol = 1e-10 }; they override those `linear` selects")
+    petsc_options: Mapping[str, Any] = key(
+        {},
+        "PETSc options for the SNES (prefix added by epimech), e.g. "
+        "{ snes_rtol = 1e-10 }; they override those `linear` selects",
+    )
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -223,9 +330,13 @@ class OutputConfig(Section):
 
     interval: int = key(10, "write fields.xdmf every `interval` steps (0: initial and final only)", check=nonneg)
     series: bool = key(True, "write series.h5 (area averages each step)")
-    checkpoint_interval: int = key(100, "write a checkpoint (checkpoint/state.h5, for `epimech run "
-                                   "--restart`) every `checkpoint_interval` steps and at the end (0: only at the "
-                                   "end and on SIGTERM/SIGINT)", check=nonneg)
+    checkpoint_interval: int = key(
+        100,
+        "write a checkpoint (checkpoint/state.h5, for `epimech run "
+        "--restart`) every `checkpoint_interval` steps and at the end (0: only at the "
+        "end and on SIGTERM/SIGINT)",
+        check=nonneg,
+    )
 
 
 #: (TOML section, Scene attribute, section class), in the order of the docs; [[boundary]] is an array.
@@ -277,8 +388,9 @@ class Scene:
         out: dict[str, Any] = {}
         for section, attr, _ in SECTIONS:
             value = getattr(self, attr)
-            out[section] = ([section_to_table(b) for b in value] if section in ARRAY_SECTIONS
-                            else section_to_table(value))
+            out[section] = (
+                [section_to_table(b) for b in value] if section in ARRAY_SECTIONS else section_to_table(value)
+            )
         return out
 
 
@@ -422,8 +534,9 @@ def scene_from_data(data: Mapping[str, Any], path: Path | None = None, overrides
     return Scene(**sections, path=path, overrides=tuple(overrides))
 
 
-def load_scene(path: str | Path | None = None, overrides: Sequence[str] = (),
-               raw: Mapping[str, Any] | None = None) -> Scene:
+def load_scene(
+    path: str | Path | None = None, overrides: Sequence[str] = (), raw: Mapping[str, Any] | None = None
+) -> Scene:
     """Read, override and validate a scene (from a TOML file or a ready table ``raw``)."""
     p = Path(path) if path is not None else None
     if raw is None:
@@ -443,10 +556,14 @@ def _doc_row(name: str, spec: Key) -> str:
 
 def schema_markdown() -> str:
     """The scene reference (docs/scene.md), generated from the section dataclasses."""
-    lines = ["# Scene reference", "",
-             "Generated from `epimech/scene/schema.py` by `python -m epimech.scene > docs/scene.md`; "
-             "a test keeps it in sync. Any key can be set from the command line with "
-             "`--set section.key=value` (value in TOML syntax; bare words are strings).", ""]
+    lines = [
+        "# Scene reference",
+        "",
+        "Generated from `epimech/scene/schema.py` by `python -m epimech.scene > docs/scene.md`; "
+        "a test keeps it in sync. Any key can be set from the command line with "
+        "`--set section.key=value` (value in TOML syntax; bare words are strings).",
+        "",
+    ]
     for section, keys in SCHEMA.items():
         title = f"[[{section}]] (array of tables)" if section in ARRAY_SECTIONS else f"[{section}]"
         lines += [f"## {title}", "", "| key | type | default | meaning |", "|---|---|---|---|"]
