@@ -9,8 +9,7 @@ from __future__ import annotations
 from collections.abc import Callable
 
 import ufl
-
-Expr = ufl.core.expr.Expr
+from ufl.core.expr import Expr as Expr  # the UFL expression type of every signature here (re-exported)
 
 I2 = ufl.Identity(2)
 
