@@ -74,7 +74,7 @@ def plot(results: list[dict], png: Path) -> None:
 
     fig, ax = plt.subplots(figsize=(6.4, 4.0))
     colors = plt.cm.viridis(np.linspace(0.0, 0.85, len(results)))
-    for r, col in zip(results, colors):
+    for r, col in zip(results, colors, strict=True):
         t, c, ref = np.array(r["t"]), np.array(r["c_pde"]), np.array(r["c_reduced"])
         stretch = t <= r["t_stop"]
         ax.plot(t[stretch], ref[stretch], "--", color=col, lw=1.4)

@@ -49,14 +49,14 @@ if MPI.COMM_WORLD.rank == 0:
     y = np.array([r["model.betaQ"] for r in rows])
     Ms, gs = tensors(rows, "M"), tensors(rows, "grad_v")
     ref = [cf.ce_steady({**p, "zetaQ": r["model.zetaQ"], "betaQ": r["model.betaQ"]}) for r in rows]
-    err_c = max(abs(r["c"] - q["c"]) for r, q in zip(rows, ref))
-    err_g = max(abs(r["grad_v_xx"] - q["dxvx"]) for r, q in zip(rows, ref))
+    err_c = max(abs(r["c"] - q["c"]) for r, q in zip(rows, ref, strict=True))
+    err_g = max(abs(r["grad_v_xx"] - q["dxvx"]) for r, q in zip(rows, ref, strict=True))
     dx, dy = 2 * amp / (n - 1), 0.8 * amp / (n - 1)
     fig, ax = plt.subplots(figsize=(6.4, 5.6))
     # plot in units where both grid spacings are 1, so that c = 0 cells are circles
     X, Y = x / dx, y / dy
     rate = max(np.abs(np.linalg.eigvalsh(0.5 * (g + g.T))).max() for g in gs)
-    for xi, yi, M, g in zip(X, Y, Ms, gs):
+    for xi, yi, M, g in zip(X, Y, Ms, gs, strict=True):
         draw_cell(ax, xi, yi, M, 0.42)
         draw_flow(ax, xi, yi, g, 0.26, 0.2, rate, width=0.012, head_width=0.07)
     s = cf.ce_flow_line_slopes(p)

@@ -40,7 +40,9 @@ if MPI.COMM_WORLD.rank == 0:
     c = np.array([r["c"] for r in rows])
     th = np.array([r["theta"] for r in rows])
     ref = [cf.shear_passive_at(s, p) for s in sb]
-    err = max(max(abs(g - q["gamma_dot"]) / q["gamma_dot"], abs(ci - q["c"])) for g, ci, q in zip(gd, c, ref))
+    err = max(
+        max(abs(g - q["gamma_dot"]) / q["gamma_dot"], abs(ci - q["c"])) for g, ci, q in zip(gd, c, ref, strict=True)
+    )
     line = cf.shear_passive(np.linspace(1e-4, cf.c_infinity(p) * (1 - 1e-9), 400) ** 1.0, p)
     keep = (line["sigma_b"] >= sb.min() * 0.8) & (line["sigma_b"] <= sb.max() * 1.2)
     fig, axs = plt.subplots(2, 3, figsize=(11, 6.6))

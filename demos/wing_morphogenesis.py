@@ -178,14 +178,14 @@ def plot_maps(path: Path, snaps: list[dict], spacing: float) -> None:
     cmax = max(float(s["c"].max()) for s in snaps) or 1.0
     smax = max(float(abs(s["sigma_xx"]).max()) for s in snaps) or 1.0
     dmax = max(float(abs(s["Dr_xx"]).max()) for s in snaps) or 1.0
-    for row, s in zip(axes, snaps):
+    for row, s in zip(axes, snaps, strict=True):
         plot_cells(row[0], s["tris"], s["c"], "viridis", vmin=0, vmax=cmax)
         plot_bars(row[0], s["tris"], s["c"], s["theta"], spacing, scale=1.2 * spacing / cmax, color="k")
         plot_cells(row[1], s["tris"], s["sigma_xx"], "RdBu_r", vmin=-smax, vmax=smax)
         plot_cells(row[2], s["tris"], s["Dr_xx"], "PuOr_r", vmin=-dmax, vmax=dmax)
         row[0].set_ylabel(f"t = {s['t']:.2f}")
     titles = [r"c (bars: major axis $\theta$)", r"$\sigma_{xx}$ (PD)", r"$D_{r,xx}$ (PD)"]
-    for ax, title in zip(axes[0], titles):
+    for ax, title in zip(axes[0], titles, strict=True):
         ax.set_title(title)
     for j, (cmap, lo, hi) in enumerate([("viridis", 0, cmax), ("RdBu_r", -smax, smax), ("PuOr_r", -dmax, dmax)]):
         sm = plt.cm.ScalarMappable(cmap=cmap, norm=plt.Normalize(lo, hi))

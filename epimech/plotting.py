@@ -211,8 +211,8 @@ def draw_flow(ax, x: float, y: float, grad_v: np.ndarray, offset: float, length:
 
 def cell_grid(
     ax,
-    xs: Sequence[float],
-    ys: Sequence[float],
+    xs: Sequence[float] | np.ndarray,
+    ys: Sequence[float] | np.ndarray,
     Ms: Sequence[np.ndarray],
     grad_vs: Sequence[np.ndarray],
     spacing: tuple[float, float],

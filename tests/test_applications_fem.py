@@ -33,7 +33,7 @@ def shared(tmp_path: Path) -> Path:
 
 def run(path: str, overrides: list[str], out: Path) -> tuple[dict, dict]:
     scene = load_scene(path, overrides)
-    summary = run_loaded(scene, out, progress=False, comm=comm if scene.solver.kind == "fem" else MPI.COMM_SELF)
+    run_loaded(scene, out, progress=False, comm=comm if scene.solver.kind == "fem" else MPI.COMM_SELF)
     comm.barrier()
     series = None
     if comm.rank == 0:

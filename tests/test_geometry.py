@@ -97,13 +97,13 @@ def test_scene_geometry_keys_build_domains():
     sc = load_scene(raw={"geometry": {"shape": "wing", **WING, "mesh_size": 0.3}})
     d = build_domain(sc["geometry"], COMM)
     assert d.info["mesher"] == "gmsh" and set(d.regions) == {"hinge", "blade"}
-    rect = build_domain(load_scene(raw={"geometry": {"nx": 4, "ny": 2}})["geometry"], COMM)
+    rect = build_domain(load_scene(raw={"geometry": {"nx": 4, "ny": 2}}).geometry, COMM)
     assert rect.info["mesher"] == "structured" and rect.mesh.topology.index_map(2).size_global == 4 * 2 * 4
     assert set(rect.regions) == {"tissue"}
-    g = build_domain(load_scene(raw={"geometry": {"mesher": "gmsh", "mesh_size": 0.25}})["geometry"], COMM)
+    g = build_domain(load_scene(raw={"geometry": {"mesher": "gmsh", "mesh_size": 0.25}}).geometry, COMM)
     assert g.info["mesher"] == "gmsh"
     with pytest.raises(GeometryError, match="structured.*rectangle. only"):
-        build_domain(load_scene(raw={"geometry": {"shape": "disk", "mesher": "structured"}})["geometry"], COMM)
+        build_domain(load_scene(raw={"geometry": {"shape": "disk", "mesher": "structured"}}).geometry, COMM)
     with pytest.raises(GeometryError, match="no region named 'wingtip'.*blade.*hinge"):
         d.region_id("wingtip")
 

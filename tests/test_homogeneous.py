@@ -54,7 +54,7 @@ def test_ce_steady_state_matches_closed_form(tmp_path, zq, bq, z2, b2, phi):
 
 def test_ce_flow_and_shape_signs_follow_the_phase_diagram_lines(tmp_path):
     """Across the line betaQ = (1 - nu1)/eta (-zetaQ) the cells turn by 90 degrees (Fig. 4b)."""
-    p = load_scene(CE)["model"]
+    p = load_scene(CE).model.as_table()
     slope = cf.ce_flow_line_slopes(p)["c_zero"]
     out = []
     for k, bq in enumerate((0.5 * slope * 0.5, 1.5 * slope * 0.5)):  # -zetaQ = 0.5: below, above the line
@@ -97,7 +97,7 @@ def test_shear_passive_matches_closed_form(tmp_path, sigma_b):
 
 def test_shear_closed_form_against_the_tensor_ode():
     """Integrate dM/dt = (L - Dr) M + M (L - Dr)^T with gamma_dot from sigma_xy = sigma_b (numpy, Eqs. 2, 8, 15-16)."""
-    p = load_scene(SHEAR)["model"]
+    p = load_scene(SHEAR).model.as_table()
     sb = 0.8
 
     def parts(m):

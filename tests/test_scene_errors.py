@@ -197,7 +197,7 @@ def test_typed_sections_and_the_resolved_dict_agree():
         raw = scene.to_dict()
         raw["boundary"] = [{k: v for k, v in b.items() if v is not None} for b in raw["boundary"]]  # TOML has no None
         assert load_scene(raw=raw) == dataclasses_replace_path(scene)
-        for b, d in zip(scene.boundaries, expected["boundary"]):
+        for b, d in zip(scene.boundaries, expected["boundary"], strict=True):
             assert (b.name, b.type) == (d["name"], d["type"])
             assert b.value == (None if d["value"] is None else tuple(d["value"]))
 

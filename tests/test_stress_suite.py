@@ -36,7 +36,7 @@ def test_thresholds_as_derived():
         g_a = suite.area_threshold(c=c)
         A0 = suite.rest_area_A0(g_a)
 
-        def f(A):
+        def f(A, A0=A0, g_a=g_a, c=c):  # this iteration's values, bound now
             return (
                 0.5 * suite.K_AREA * (A - A0) ** 2
                 + g_a * math.sqrt(math.pi * A * math.cosh(c))

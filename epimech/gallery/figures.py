@@ -162,7 +162,8 @@ def select(only: str | Sequence[str] | None = None, gallery: Sequence[FigureDemo
     """The demos that draw the requested panels, in gallery order.
 
     ``only``: comma-separated ids: panels ("2c", "S1"), ranges ("5b-f"), whole figures ("2", "5") or
-    a letter continuing the previous figure ("2a,b"); case-insensitive. None: every figure. An id no demo draws is a :class:`FigureError`.
+    a letter continuing the previous figure ("2a,b"); case-insensitive. None: every figure. An id no
+    demo draws is a :class:`FigureError`.
     """
     if only is None:
         return list(gallery)

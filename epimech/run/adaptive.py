@@ -19,9 +19,10 @@ quadrature, so the estimate is then conservative by 2).
 The error of a step is err = max over blocks of max|est| / (tol * max|y|) (max norms, reduced
 over ranks); err <= 1 accepts the step. The next step is h * min(growth, max(shrink,
 safety * err^(-1/(p+1)))), within [dt_min, dt_max]; a growth below 1.2 keeps dt, so that the
-factorised Jacobian, kept while the scheme's coefficients are unchanged, serves several steps. The first p steps (and the first p after a
-loading breakpoint, where the solution has a kink) have no history to extrapolate: they are taken
-with the scene's initial dt and accepted unchecked.
+factorised Jacobian, kept while the scheme's coefficients are unchanged, serves several steps.
+The first p steps (and the first p after a loading breakpoint, where the solution has a kink)
+have no history to extrapolate: they are taken with the scene's initial dt and accepted
+unchecked.
 """
 
 from __future__ import annotations
@@ -130,13 +131,13 @@ class AdaptiveStepControl(FixedStepControl):
         ratio = cc / (cp - cc)
         local = []
         for b, yc in enumerate(y1):
-            yp = sum(w * yk[b] for w, (_, yk) in zip(lw, past))
+            yp = sum(w * yk[b] for w, (_, yk) in zip(lw, past, strict=True))
             est = ratio * (yc - yp)
             local += [float(np.max(np.abs(est))) if est.size else 0.0, float(np.max(np.abs(yc))) if yc.size else 0.0]
         glob = np.empty(len(local))
         self.comm.Allreduce(np.array(local), glob, op=MPI.MAX)
-        glob = glob.reshape(-1, 2)
-        return float(max(e / (self.tolerance * max(s, 1e-300)) for e, s in glob))
+        pairs = glob.reshape(-1, 2)  # (max|est_b|, max|y_b|) per block
+        return float(max(e / (self.tolerance * max(s, 1e-300)) for e, s in pairs))
 
     def check(self, t: float, h: float, state: StateFunction) -> bool:
         y1 = [np.array(a, copy=True) for a in state()]
@@ -175,13 +176,15 @@ class AdaptiveStepControl(FixedStepControl):
     def accept(self, t: float, h: float) -> None:
         self.cuts = 0
         t1 = t + h
+        candidate = self._candidate
+        assert candidate is not None, "accept() follows check(), which stores the candidate state"
         if self.last_error is not None:
             self.errors.append(self.last_error)
         if self.at_breakpoint(t1):  # the solution has a kink: restart the history and the initial dt
-            self.history = [(t1, self._candidate)]
+            self.history = [(t1, candidate)]
             self.dt = self.dt_target
             return
-        self.history = (self.history + [(t1, self._candidate)])[-(self.order + 2) :]
+        self.history = (self.history + [(t1, candidate)])[-(self.order + 2) :]
         self.dt = max(self._next_dt, self.dt_min)
 
 

@@ -24,6 +24,7 @@ need MPI-enabled ADIOS2 Python bindings or h5py, while the PyPI wheels of both a
 
 from __future__ import annotations
 
+import contextlib
 import json
 import signal
 from collections.abc import Mapping
@@ -303,8 +304,6 @@ def stop_on_signals(signals: tuple[int, ...] = (signal.SIGTERM, signal.SIGINT)) 
     """Install handlers that turn the signals into a stop request; ``restore()`` puts the old ones back."""
     req = StopRequest()
     for s in signals:
-        try:
+        with contextlib.suppress(ValueError):  # not the main thread: signals stay as they are
             req.previous[s] = signal.signal(s, req.handler)
-        except ValueError:  # not the main thread: signals stay as they are
-            pass
     return req

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Mapping
+from functools import partial
 from types import SimpleNamespace
 from typing import Any
 
@@ -117,7 +118,7 @@ class HomogeneousProblem:
                 "elongation": cT,
             }
 
-        self.exprs = [PointwiseExpression(lambda C, part=part: build(C, part), inputs) for part in ("newton", "diag")]
+        self.exprs = [PointwiseExpression(partial(build, part=part), inputs) for part in ("newton", "diag")]
         self.active = info["active"]
         self.configure(model=model, signal=signal)
 
@@ -176,13 +177,16 @@ class HomogeneousProblem:
         return u, False, MAX_NEWTON, NEWTON_MAX_IT
 
     def diagnostics(self, u: np.ndarray) -> dict[str, np.ndarray]:
-        return self.exprs[1](u=u)
+        d = self.exprs[1](u=u)
+        assert isinstance(d, dict)  # the "diag" part builds a mapping of named expressions
+        return d
 
 
 def scene_numbers(model: ModelConfig, signal: SignalConfig) -> tuple[dict[str, float], float]:
     """The [model] coefficients and signal.phi as numbers (a uniform run has no fields)."""
     values = model.coefficient_values()
-    bad = [k for k, v in values.items() if not isinstance(v, (int, float))]
+    numbers = {k: float(v) for k, v in values.items() if isinstance(v, (int, float))}
+    bad = [k for k in values if k not in numbers]
     if bad:
         raise SimulationError(
             f"solver.kind = 'homogeneous' needs numbers for the model coefficients; "
@@ -190,7 +194,7 @@ def scene_numbers(model: ModelConfig, signal: SignalConfig) -> tuple[dict[str, f
         )
     if not isinstance(signal.phi, (int, float)):
         raise SimulationError("solver.kind = 'homogeneous' needs a number for signal.phi")
-    return {k: float(v) for k, v in values.items()}, float(signal.phi)
+    return numbers, float(signal.phi)
 
 
 def to_tensor(m: np.ndarray) -> np.ndarray:
@@ -231,14 +235,14 @@ class HomogeneousRun(SceneRun):
         self._mesh = dolfinx.mesh.create_unit_square(MPI.COMM_SELF, 1, 1)
         self.loading = build_loading(self._mesh, loading=scene.loading)
         key = HomogeneousProblem.structure(scene) if self.loading.homogeneous is not None else None
-        if problems is not None and key in problems:
+        if problems is not None and key is not None and key in problems:
             self.problem = problems[key]
             self.problem.configure(model=scene.model, signal=scene.signal)
-        else:
+        else:  # raises if the loading has no uniform solution (key None)
             self.problem = HomogeneousProblem(
                 model=scene.model, signal=scene.signal, loading=self.loading, kind=scene.loading.type
             )
-            if problems is not None:
+            if problems is not None and key is not None:
                 problems[key] = self.problem
         self.rtol = scene.solver.newton_rtol
         self.setup_time = time.perf_counter() - t0

@@ -238,13 +238,14 @@ class FieldWriter:
     def _collect(self, part: Path) -> None:
         """Add one output file's grids, with their HDF5 paths made relative to fields.xdmf."""
         domain = ET.parse(part).getroot().find("Domain")
+        assert domain is not None, f"{part}: no Domain element (DOLFINx writes one per file)"
         prefix = f"{self.dir.name}/"
         for item in domain.iter("DataItem"):
             if item.get("Format") == "HDF" and item.text:
                 item.text = prefix + item.text.strip()
         for grid in domain.findall("Grid"):
             if grid.get("GridType") == "Collection":
-                self._series.setdefault(grid.get("Name"), []).extend(grid.findall("Grid"))
+                self._series.setdefault(grid.attrib["Name"], []).extend(grid.findall("Grid"))
             else:
                 self._meshes.append(grid)
 
@@ -270,7 +271,10 @@ class FieldWriter:
         t = None
         if self.mesh.comm.rank == 0 and self._series:
             grids = next(iter(self._series.values()))
-            t = float(grids[-1].find("Time").get("Value")) if grids else None
+            if grids:
+                stamp = grids[-1].find("Time")
+                assert stamp is not None, "each grid of a temporal collection has a Time"
+                t = float(stamp.attrib["Value"])
         return self.mesh.comm.bcast(t, root=0)
 
     def close(self) -> None:

@@ -67,7 +67,7 @@ class Simulation(SceneRun):
             from epimech.run.homogeneous import HomogeneousRun
 
             self.companion = HomogeneousRun(scene)
-        self.problem = pb = StepProblem(
+        self.problem = StepProblem(
             self.domain,
             model=scene.model,
             signal=scene.signal,
@@ -242,11 +242,11 @@ class Simulation(SceneRun):
             t_eval,
             its,
             cutbacks,
-            c=a["c"],
+            c=float(a["c"]),
             elongation=a["elongation"],
             M=a["M"],
             step=self._rates if solved else None,
-            area=a["area"],
+            area=float(a["area"]),
             shape=check_shape(self.problem.M_n),
         )
         row["entropy_production_min"] = rates.get("entropy_production_min", np.nan)
@@ -262,17 +262,17 @@ class Simulation(SceneRun):
                 f"NaN or Inf in M at t = {t:.6g}" + (f", x = {format_point(x)}" if x is not None else "")
             )
         if chk.min_eigenvalue <= 0.0:
-            x = ", ".join(f"{c:.4g}" for c in chk.where)
+            at = ", ".join(f"{c:.4g}" for c in chk.where)
             raise SimulationError(
-                f"M lost positive-definiteness at t = {t:.6g}, x = ({x}): smallest eigenvalue {chk.min_eigenvalue:.3e}"
+                f"M lost positive-definiteness at t = {t:.6g}, x = ({at}): smallest eigenvalue {chk.min_eigenvalue:.3e}"
             )
         amin, where = self.problem.frame.check_orientation()
         glob = self.comm.allreduce((amin, self.comm.rank), op=MPI.MINLOC)
         if glob[0] <= 0.0:
             where = self.comm.bcast(where, root=glob[1])
-            x = ", ".join(f"{c:.4g}" for c in where)
+            at = ", ".join(f"{c:.4g}" for c in where)
             raise SimulationError(
-                f"a mesh cell inverted at t = {t:.6g} near x = ({x}) (Lagrangian frame): "
+                f"a mesh cell inverted at t = {t:.6g} near x = ({at}) (Lagrangian frame): "
                 "reduce time.dt or refine the mesh"
             )
 

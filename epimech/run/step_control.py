@@ -82,7 +82,7 @@ class FixedStepControl:
         return self.dt
 
     #: Attributes that change during a run (what a checkpoint must keep); the rest comes from the scene.
-    state_keys = ("dt", "cuts", "total_cutbacks")
+    state_keys: tuple[str, ...] = ("dt", "cuts", "total_cutbacks")
 
     def state(self) -> dict[str, float | int]:
         return {k: getattr(self, k) for k in self.state_keys}
@@ -115,7 +115,8 @@ class Stepper(Protocol):
     """What :func:`take_step` drives: a scene run (:class:`epimech.run.loop.SceneRun`) or a bare
     :class:`epimech.discretisation.problem.StepProblem`."""
 
-    scheme: str
+    @property
+    def scheme(self) -> str: ...
 
     def attempt(self, t: float, h: float, dt_prev: float | None) -> StepResult: ...
     def rollback(self) -> None: ...

@@ -134,7 +134,7 @@ def parse_sweep(raw: Mapping[str, Any], path: Path | None = None) -> Sweep:
         values.append(_grid_values(key, spec))
     name = sw.get("name") or (path.stem if path else "sweep")
     out = Sweep(str(name), base, list(overrides), rpp, keys, values, path)
-    out.points = [dict(zip(keys, combo)) for combo in itertools.product(*values)]
+    out.points = [dict(zip(keys, combo, strict=True)) for combo in itertools.product(*values)]
     for i in range(len(out.points)):
         try:
             load_scene(base, out.point_overrides(i))
@@ -156,8 +156,8 @@ def _summary_row(i: int, sweep: Sweep, run_dir: Path, status: str, error: str | 
     import h5py
 
     row: dict[str, Any] = {"point": i, **sweep.points[i], "status": status, "error": error or "", "wall_time": wall}
-    nan4 = [math.nan] * 4
-    last = {"t": math.nan, "c": math.nan, "theta": math.nan, "M": nan4, "grad_v": nan4, "sigma": nan4}
+    last = {"t": math.nan, "c": math.nan, "theta": math.nan}
+    last_tensor = {k: [math.nan] * 4 for k in ("M", "grad_v", "sigma")}  # xx, xy, yx, yy
     steps = its = 0
     series = run_dir / "series.h5"
     if series.exists():
@@ -165,21 +165,21 @@ def _summary_row(i: int, sweep: Sweep, run_dir: Path, status: str, error: str | 
             if len(f["t"]):
                 for k in ("t", "c", "theta"):
                     last[k] = float(f[k][-1])
-                for k in ("M", "grad_v", "sigma"):
-                    last[k] = [float(x) for x in np.ravel(f[k][-1])]
+                for k in last_tensor:
+                    last_tensor[k] = [float(x) for x in np.ravel(f[k][-1])]
                 steps = len(f["t"]) - 1
                 its = int(np.sum(f["newton_iterations"][:]))
     row.update({"t_final": last["t"], "steps": steps, "newton_iterations": its, "c": last["c"], "theta": last["theta"]})
-    for k in ("M", "grad_v", "sigma"):
-        for (a, b), v in zip(((0, 0), (0, 1), (1, 0), (1, 1)), last[k]):
+    for k, flat in last_tensor.items():
+        for (a, b), v in zip(((0, 0), (0, 1), (1, 0), (1, 1)), flat, strict=True):
             row[f"{k}_{'xy'[a]}{'xy'[b]}"] = v
     return row
 
 
 def run_sweep(
     sweep: Sweep, out: Path, comm: MPI.Comm = MPI.COMM_WORLD, force: bool = False, progress: bool = True
-) -> list[dict[str, Any]] | None:
-    """Run every point; returns the gathered rows on rank 0 (None elsewhere)."""
+) -> list[dict[str, Any]]:
+    """Run every point; returns the gathered rows (sorted by point) on every rank."""
     from epimech.run.runner import run_loaded
 
     rpp = sweep.ranks_per_point
@@ -195,7 +195,7 @@ def run_sweep(
         "name": sweep.name,
         "scene": str(sweep.scene),
         "set": sweep.overrides,
-        "grid": dict(zip(sweep.keys, sweep.values)),
+        "grid": dict(zip(sweep.keys, sweep.values, strict=True)),
         "points": npts,
         "ranks": comm.size,
         "ranks_per_point": rpp,
@@ -296,7 +296,7 @@ def plot_sweep(rows: Sequence[Mapping[str, Any]], sweep: Sweep, path: Path) -> N
 
     numeric = [
         k
-        for k, vals in zip(sweep.keys, sweep.values)
+        for k, vals in zip(sweep.keys, sweep.values, strict=True)
         if len(vals) > 1 and all(isinstance(v, (int, float)) for v in vals)
     ]
     fig, ax = plt.subplots(figsize=(6, 5))
