@@ -95,7 +95,7 @@ def test_refinement_near_named_boundary():
 
 def test_scene_geometry_keys_build_domains():
     sc = load_scene(raw={"geometry": {"shape": "wing", **WING, "mesh_size": 0.3}})
-    d = build_domain(sc["geometry"], COMM)
+    d = build_domain(sc.geometry, COMM)
     assert d.info["mesher"] == "gmsh" and set(d.regions) == {"hinge", "blade"}
     rect = build_domain(load_scene(raw={"geometry": {"nx": 4, "ny": 2}}).geometry, COMM)
     assert rect.info["mesher"] == "structured" and rect.mesh.topology.index_map(2).size_global == 4 * 2 * 4
@@ -139,7 +139,7 @@ def test_msh_file_with_and_without_physical_groups(tmp_path):
     # through a scene, relative to the scene's directory
     (tmp_path / "s.toml").write_text('[geometry]\nshape = "file"\nfile = "good.msh"\n')
     sc = load_scene(tmp_path / "s.toml")
-    assert build_domain(sc["geometry"], MPI.COMM_SELF, base_dir=tmp_path).regions == {"sheet": 7}
+    assert build_domain(sc.geometry, MPI.COMM_SELF, base_dir=tmp_path).regions == {"sheet": 7}
 
 
 def test_mesh_command_writes_xdmf_png_and_tags(tmp_path):

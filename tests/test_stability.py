@@ -192,7 +192,7 @@ def test_phase_diagram_grid_matches_closed_form(lands):
 def model(**kw):
     from epimech.scene.schema import load_scene
 
-    return load_scene(raw={}, overrides=[f"model.{k}={v}" for k, v in kw.items()])["model"]
+    return load_scene(raw={}, overrides=[f"model.{k}={v}" for k, v in kw.items()]).model.as_table()
 
 
 def test_relative_margin_is_one_minus_x_over_one_plus_x():
