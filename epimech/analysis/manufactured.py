@@ -34,7 +34,7 @@ from epimech.physics import kinematics
 from epimech.physics.model import TissueModel
 from epimech.physics.tensors import Expr, symmetric_from_components
 from epimech.run.adaptive import make_control
-from epimech.run.step_control import take_step
+from epimech.run.step_control import FixedStepControl, take_step
 from epimech.scene.schema import SCHEMA, load_scene
 from geometry import build_domain
 
@@ -272,6 +272,26 @@ class ErrorForms:
         return self._eval(self.final)
 
 
+def _integrate(
+    pb: StepProblem, control: FixedStepControl, err: ErrorForms
+) -> tuple[float, dict[str, float], int, int, int]:
+    """Step from t = 0 until ``control`` is done: (t, the errors of the last solved step, steps,
+    Newton iterations, linear iterations)."""
+    t, dt_prev, steps, its, lin = 0.0, None, 0, 0, 0
+    e_solved: dict[str, float] = {}
+    while not control.done(t):
+        st = take_step(pb, control, t, dt_prev)
+        its += st.iterations
+        lin += st.result.linear_iterations
+        if control.done(t + st.h):
+            e_solved = err.of_solved_step()
+        pb.accept()
+        t += st.h
+        dt_prev = None if control.at_breakpoint(t) else st.h
+        steps += 1
+    return t, e_solved, steps, its, lin
+
+
 def run(
     nx: int,
     dt: float,
@@ -317,19 +337,8 @@ def run(
     control = make_control(scene.time, scheme, [], comm)
     control.start(0.0, pb.state)
     setup = time.perf_counter() - start
-    t, dt_prev, steps, its, lin = 0.0, None, 0, 0, 0
     w0 = time.perf_counter()
-    e_solved: dict[str, float] = {}
-    while not control.done(t):
-        st = take_step(pb, control, t, dt_prev)
-        its += st.iterations
-        lin += st.result.linear_iterations
-        if control.done(t + st.h):
-            e_solved = err.of_solved_step()
-        pb.accept()
-        t += st.h
-        dt_prev = None if control.at_breakpoint(t) else st.h
-        steps += 1
+    t, e_solved, steps, its, lin = _integrate(pb, control, err)
     wall = time.perf_counter() - w0
     errors = {**e_solved, **err.of_state(t)}
     return Result(

@@ -61,10 +61,8 @@ def run(args: argparse.Namespace) -> int:
     failed = 0
     for d in demos:
         if fg.is_available(d, where):
-            print(
-                f"[{d.key}] demos/{d.script}{' (MPI, %d ranks)' % args.nprocs if d.mpi and args.nprocs > 1 else ''} ...",
-                flush=True,
-            )
+            ranks = f" (MPI, {args.nprocs} ranks)" if d.mpi and args.nprocs > 1 else ""
+            print(f"[{d.key}] demos/{d.script}{ranks} ...", flush=True)
         r = fg.run_demo(d, out, quick=args.quick, nprocs=args.nprocs, directory=where)
         if r.status == "ok":
             print(f"[{d.key}] ok in {r.seconds:.1f} s: {', '.join(r.written) or '(no new files)'}", flush=True)

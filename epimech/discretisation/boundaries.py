@@ -19,7 +19,7 @@ from epimech import _dolfinx  # noqa: F401
 from epimech.discretisation import jit
 from epimech.physics.tensors import Expr
 from epimech.scene.expressions import to_ufl
-from epimech.scene.keys import BoundaryConfig
+from epimech.scene.keys import BoundaryConfig, SceneError
 from epimech.scene.loadings import HomogeneousConstraints, Loading, PointConstraint, make_loading
 from epimech.scene.schema import LoadingConfig
 from geometry import Domain
@@ -96,8 +96,8 @@ class VelocityData:
     bc: dolfinx.fem.DirichletBC
     g: dolfinx.fem.Function
     expr: dolfinx.fem.Expression | None  # None: a constant number, set once
-    cells: np.ndarray | None = None  # the cells next to the boundary (g is only read there)
-    dofs: tuple[np.ndarray, np.ndarray] | None = None  # (mixed-space dofs, dofs of g) of the condition
+    cells: np.ndarray  # the cells next to the boundary (g is only read there)
+    dofs: tuple[np.ndarray, np.ndarray]  # (mixed-space dofs, dofs of g) of the condition
 
 
 @dataclass
@@ -148,7 +148,8 @@ class Boundaries:
         last = np.inf
         it = 0
         try:
-            for it in range(1, max_it + 1):
+            while it < max_it:
+                it += 1
                 self.update()
                 change = scale = 0.0
                 for d in moving:
@@ -163,13 +164,13 @@ class Boundaries:
                 if change <= rtol * scale or change == 0.0:
                     break
                 if change >= last:  # not contracting: keep the first refresh
-                    for d, old in zip(moving, saved):
+                    for d, old in zip(moving, saved, strict=True):
                         arr[d.dofs[0]] = old
                     self.update()
                     break
                 last = change
         finally:
-            for d, old in zip(moving, saved):
+            for d, old in zip(moving, saved, strict=True):
                 arr[d.dofs[0]] = old
         return it
 
@@ -204,15 +205,16 @@ def build_boundaries(
             continue
         if b.type == "traction":
             ns = namespace(x, t, constants)
+            components = _value(b, where)
             out.traction.append(
-                (tag, ufl.as_vector([to_ufl(c, ns, f"{where}.value[{j}]") for j, c in enumerate(b.value)]))
+                (tag, ufl.as_vector([to_ufl(c, ns, f"{where}.value[{j}]") for j, c in enumerate(components)]))
             )
             out.has_natural = True
             continue
         facets = domain.boundary_facets(name)
         cells = dolfinx.mesh.compute_incident_entities(mesh.topology, facets, fdim, fdim + 1)
         ns = namespace(x, t, constants)
-        value = (0.0, 0.0) if b.type == "anchored" else b.value
+        value = (0.0, 0.0) if b.type == "anchored" else _value(b, where)
         for j, comp in enumerate(value):
             if comp == "free":
                 out.has_natural = True
@@ -239,6 +241,13 @@ def build_boundaries(
     if all_ids - named:
         out.has_natural = True  # unnamed boundaries are traction-free
     return out
+
+
+def _value(b: BoundaryConfig, where: str) -> tuple[float | str, float | str]:
+    """The [x, y] components of a velocity or traction boundary (numbers, strings or callables)."""
+    if b.value is None:  # the scene schema requires one; a hand-built entry may lack it
+        raise SceneError(f"{where}: a '{b.type}' boundary needs a 'value' [x, y]")
+    return b.value
 
 
 def pressure_pin(W: dolfinx.fem.FunctionSpace, ip: int) -> dolfinx.fem.DirichletBC:

@@ -98,16 +98,18 @@ class CoefficientFactory:
         ids = {r: d.region_id(r) for r in table}  # GeometryError names an unknown region
         values = {r: float(x) for r, x in table.items()}
         unlisted = sorted(set(d.regions) - set(table))
-        if unlisted and default is None:
-            raise GeometryError(f"'{name}': no value for region(s) {unlisted} and no default")
-        used = set(values.values()) | ({float(default)} if unlisted else set())
+        used = set(values.values())
+        if unlisted:
+            if default is None:
+                raise GeometryError(f"'{name}': no value for region(s) {unlisted} and no default")
+            used.add(float(default))
         if len(used) == 1:
             return used.pop()
         V = dolfinx.fem.functionspace(self.mesh, ("DG", 0))
         f = dolfinx.fem.Function(V, name=name)
         f.x.array[:] = float(default) if default is not None else np.nan
-        for r, tag in ids.items():
-            f.x.array[d.cell_tags.find(tag)] = values[r]
+        for r in ids:
+            f.x.array[d.region_cells(r)] = values[r]
         f.x.scatter_forward()
         self.fields[name] = f
         return f

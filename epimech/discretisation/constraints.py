@@ -80,7 +80,7 @@ class ReducedSystem:
         for k, tie in enumerate(ties):
             dofs, x = sub_dofs(W, tie.slave_space)
             mask = tie.where(x)
-            for d, xm in zip(dofs[mask], tie.to_master(x[mask])):
+            for d, xm in zip(dofs[mask], tie.to_master(x[mask]), strict=True):
                 if slave_of[d] >= 0:
                     raise ConstraintError(f"dof at {xm} is the slave of two constraints ({tie.label})")
                 slave_of[d] = k
@@ -99,7 +99,7 @@ class ReducedSystem:
         # masters: owned non-slave dofs of each master space, gathered from all ranks
         cols = red_index.copy()
         vals = np.ones(n_own)
-        trees: dict[SubPath, tuple[cKDTree, np.ndarray]] = {}
+        trees: dict[SubPath, tuple[cKDTree | None, np.ndarray, np.ndarray]] = {}  # (tree, red. index, on a bc)
         bc_set = np.zeros(n_own, dtype=bool)
         bc_set[bc_dofs[bc_dofs < n_own]] = True
         for path in {t.master_space for t in ties}:

@@ -55,7 +55,9 @@ def _xdmf_shape_samples(path: Path) -> tuple[np.ndarray, np.ndarray]:
     """(points, M) of the last nodal field 'M' in an XDMF file (the mesh nodes and their values)."""
     import xml.etree.ElementTree as ET
 
-    def h5_data(item: ET.Element) -> np.ndarray:
+    def h5_data(item: ET.Element | None) -> np.ndarray:
+        if item is None:
+            raise InitialShapeError(f"XDMF file '{path}': field 'M' or its geometry has no DataItem")
         fname, _, dset = (item.text or "").strip().partition(":")
         with h5py.File(path.parent / fname, "r") as f:
             return np.asarray(f[dset][...], dtype=float)
@@ -75,6 +77,7 @@ def _xdmf_shape_samples(path: Path) -> tuple[np.ndarray, np.ndarray]:
         raise InitialShapeError(f"XDMF file '{path}' has no field named 'M'")
     g = holders[-1]
     attr = g.find("Attribute[@Name='M']")
+    assert attr is not None  # g is one of the holders of this attribute
     if attr.get("Center", "Node") != "Node":
         raise InitialShapeError(f"XDMF file '{path}': field 'M' is not nodal (write a P1 field)")
     geom = g.find("Geometry")

@@ -79,6 +79,7 @@ class JacobianReuse:
         self.last_norm = norm
 
     def _krylov(self, snes: PETSc.SNES, x: PETSc.Vec, J: PETSc.Mat, P: PETSc.Mat) -> None:
+        assert self.precondition is not None  # __call__ takes this path only with one
         self.assemble(snes, x, J, P)
         its = snes.getKSP().getIterationNumber()  # of the previous linear solve
         if self._measure_base:

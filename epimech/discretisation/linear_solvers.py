@@ -121,7 +121,7 @@ class SchurFieldSplit:
         w, q = space.split(ufl.TestFunction(W))[:2]
         self.gamma = dolfinx.fem.Constant(W.mesh, graddiv * viscosity)
         extra = self.gamma * ufl.div(v) * ufl.div(w) * ufl.dx
-        if space.incompressible:
+        if p is not None and q is not None:  # incompressible: a pressure field
             extra += -(1.0 / viscosity) * p * q * ufl.dx
         self.extra_form = dolfinx.fem.form(extra)
         self.Q = dolfinx.fem.petsc.create_matrix(self.extra_form)

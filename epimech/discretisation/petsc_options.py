@@ -38,7 +38,7 @@ class ScopedOptions:
         db = PETSc.Options()
         names = [f"{self.prefix}{k}" for k in self.options]
         saved = {n: db.getString(n) for n in names if db.hasName(n)}
-        for n, val in zip(names, self.options.values()):
+        for n, val in zip(names, self.options.values(), strict=True):
             db[n] = val
         try:
             yield

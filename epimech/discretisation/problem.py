@@ -19,7 +19,7 @@ from epimech import _dolfinx  # noqa: F401
 from epimech.discretisation import jit
 from epimech.discretisation.boundaries import Boundaries, build_boundaries, pressure_pin
 from epimech.discretisation.coefficients import CoefficientFactory
-from epimech.discretisation.constraints import Tie, nearest_dof_position, periodic_x_ties
+from epimech.discretisation.constraints import SubPath, Tie, nearest_dof_position, periodic_x_ties
 from epimech.discretisation.failures import EXPLANATIONS, NAN_REASONS, PETSC_ERROR, DofLocator, StepResult, reason_name
 from epimech.discretisation.formulations import make_formulation
 from epimech.discretisation.frames import Frame, make_frame
@@ -39,6 +39,16 @@ from geometry import Domain
 import dolfinx
 import ufl
 from mpi4py import MPI
+
+
+def _at_node(xs: np.ndarray) -> Callable[[np.ndarray], np.ndarray]:
+    """The mask of the points (n, 2) at the node ``xs`` (a tie's ``where``)."""
+    return lambda x: np.isclose(x[:, 0], xs[0]) & np.isclose(x[:, 1], xs[1])
+
+
+def _to_node(xm: np.ndarray) -> Callable[[np.ndarray], np.ndarray]:
+    """Every point (n, 2) mapped to the node ``xm`` (a tie's ``to_master``)."""
+    return lambda x: np.tile(xm, (len(x), 1))
 
 
 class StepProblem:
@@ -85,7 +95,7 @@ class StepProblem:
         )
         self.bcs = self.boundaries.bcs
         self.pressure_pinned = self.incompressible and not self.boundaries.has_natural
-        if self.pressure_pinned:
+        if self.pressure_pinned and sp.ip is not None:  # (sp.ip is set in the incompressible model)
             self.bcs.append(pressure_pin(sp.W, sp.ip))
         ties = self._constraints(points, periodic_x, frame_name)
         if callable(sources):
@@ -149,9 +159,8 @@ class StepProblem:
                     "a loading periodic in x needs discretisation.frame = 'eulerian' (a Lagrangian "
                     "mesh would be sheared by the flow)"
                 )
-            fields = (
-                [(sp.iv, 0), (sp.iv, 1)] + ([(sp.ip,)] if self.incompressible else []) + [(sp.iM, j) for j in range(3)]
-            )
+            pressure: list[SubPath] = [(sp.ip,)] if sp.ip is not None else []  # p exists if incompressible
+            fields = [(sp.iv, 0), (sp.iv, 1), *pressure, *[(sp.iM, j) for j in range(3)]]
             lo, hi = self._bounding_box()
             ties += periodic_x_ties(sp.W, fields, lo[0], hi[0])
             self.constraint_info["periodic"] = "x"
@@ -203,8 +212,8 @@ class StepProblem:
                 Tie(
                     path,
                     (sp.iv, pc.master),
-                    lambda x, xs=xs: np.isclose(x[:, 0], xs[0]) & np.isclose(x[:, 1], xs[1]),
-                    lambda x, xm=xm: np.tile(xm, (len(x), 1)),
+                    _at_node(xs),
+                    _to_node(xm),
                     1.0,
                     f"v{'xy'[pc.slave]}({xs[0]:.4g}, {xs[1]:.4g}) = v{'xy'[pc.master]}({xm[0]:.4g}, {xm[1]:.4g})",
                 )
@@ -236,9 +245,10 @@ class StepProblem:
     def set_initial(
         self, M0: float, shape: Callable[[np.ndarray], np.ndarray] | ufl.core.expr.Expr | None = None
     ) -> None:
-        """v = 0, p = 0 and M = M0 I (M0 the model parameter), or M = shape(x) ((3, n) values (Mxx, Mxy, Myy) at points x (3, n)),
-        or M = shape, a symmetric 2x2 UFL tensor (e.g. of the mesh's coordinates); the unknown q_n is
-        that M's nodal values, or their logarithm (log formulation)."""
+        """v = 0, p = 0 and M = M0 I (M0 the model parameter), or M = shape(x) ((3, n) values
+        (Mxx, Mxy, Myy) at points x (3, n)), or M = shape, a symmetric 2x2 UFL tensor (e.g. of the
+        mesh's coordinates); the unknown q_n is that M's nodal values, or their logarithm (log
+        formulation)."""
         M = dolfinx.fem.Function(self.VM)
         if shape is None:
             M.interpolate(lambda x: np.vstack([np.full(x.shape[1], M0), np.zeros(x.shape[1]), np.full(x.shape[1], M0)]))
@@ -289,7 +299,8 @@ class StepProblem:
         return self.sc.scheme
 
     def attempt(self, t: float, dt: float, dt_prev: float | None) -> StepResult:
-        """Prepare and solve the step [t, t + dt] (the stepping protocol, see :func:`epimech.run.step_control.take_step`)."""
+        """Prepare and solve the step [t, t + dt] (the stepping protocol, see
+        :func:`epimech.run.step_control.take_step`)."""
         self.prepare(t, dt, dt_prev)
         return self.solve()
 

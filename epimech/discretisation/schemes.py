@@ -58,6 +58,7 @@ def weights(scheme: str, dt: float, dt_prev: float | None) -> Weights:
     if scheme == "midpoint":
         return Weights(1.0, -1.0, 0.0, 0.5, 0.5, 0.0, 1.0, 0.0)
     if scheme == "bdf2":
+        assert dt_prev is not None  # the first step (no dt_prev) took the backward-Euler branch above
         w = dt / dt_prev
         a1, a0, am = (1 + 2 * w) / (1 + w), -(1 + w), w * w / (1 + w)
         return Weights(a1, a0, am, 1.0, 1.0 / a1, am / a1, 1.0 / a1, am / a1)
@@ -78,6 +79,15 @@ class SchemeConstants:
     """The scheme's coefficients, dt and t_n as DOLFINx Constants on a mesh."""
 
     names = ("a1", "a0", "am", "alpha", "bv", "bd", "gv", "gd")
+    # one Constant per name (a field of :class:`Weights`), created in __init__ and set by set()
+    a1: dolfinx.fem.Constant
+    a0: dolfinx.fem.Constant
+    am: dolfinx.fem.Constant
+    alpha: dolfinx.fem.Constant
+    bv: dolfinx.fem.Constant
+    bd: dolfinx.fem.Constant
+    gv: dolfinx.fem.Constant
+    gd: dolfinx.fem.Constant
 
     def __init__(self, mesh: dolfinx.mesh.Mesh, scheme: str) -> None:
         if scheme not in SCHEMES:

@@ -20,7 +20,7 @@ import numpy as np
 from epimech import _dolfinx  # noqa: F401
 from epimech.discretisation.boundaries import Boundaries
 from epimech.discretisation.constraints import ReducedSystem, Tie
-from epimech.discretisation.jacobian_reuse import JacobianReuse
+from epimech.discretisation.jacobian_reuse import Assemble, JacobianReuse
 from epimech.discretisation.linear_solvers import SchurFieldSplit, default_options
 from epimech.discretisation.petsc_options import ScopedOptions
 from epimech.discretisation.spaces import MixedSpace
@@ -96,15 +96,17 @@ class StepSolver:
         """The SNES Jacobian: J itself (MUMPS), or J and the fieldsplit's preconditioning matrix P."""
         A = P = self.problem.A
         jctx = self._jacobian_ctx()
-        precondition = None
+        assemble: Assemble
+        precondition: Callable[[PETSc.Mat, PETSc.Mat], None] | None = None
         if self.linear == "fieldsplit":
             self.fieldsplit = fs = SchurFieldSplit(space, A, jctx, viscosity, self.bcs)
             assemble, precondition, P = fs.assemble, fs.precondition, fs.P
         else:
 
-            def assemble(snes: PETSc.SNES, x: PETSc.Vec, J: PETSc.Mat, P_: PETSc.Mat) -> None:
+            def assemble_direct(snes: PETSc.SNES, x: PETSc.Vec, J: PETSc.Mat, P_: PETSc.Mat) -> None:
                 dolfinx.fem.petsc.assemble_jacobian(snes, x, J, None, **jctx)
 
+            assemble = assemble_direct
         self.jacobian_policy = JacobianReuse(assemble, rate, reuse, precondition)
         self.snes.setJacobian(self.jacobian_policy, A, P)
 

@@ -27,7 +27,7 @@ The active terms (zeta, beta with dmu) are not sign-definite; Eq. 14 adds r dmu 
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 
 from epimech.physics.parameters import ACTIVE_COEFFICIENTS
@@ -98,7 +98,7 @@ class EntropyMonitor:
         self.rtol = rtol
         self.warned = False
 
-    def observe(self, t: float, minimum: float, where: Sequence[float], average: float) -> str | None:
+    def observe(self, t: float, minimum: float, where: Iterable[float], average: float) -> str | None:
         """The warning text for this step's pointwise minimum, or None."""
         if self.warned or self.check.active or not math.isfinite(minimum):
             return None

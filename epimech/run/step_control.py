@@ -115,7 +115,8 @@ class Stepper(Protocol):
     """What :func:`take_step` drives: a scene run (:class:`epimech.run.loop.SceneRun`) or a bare
     :class:`epimech.discretisation.problem.StepProblem`."""
 
-    scheme: str
+    @property
+    def scheme(self) -> str: ...
 
     def attempt(self, t: float, h: float, dt_prev: float | None) -> StepResult: ...
     def rollback(self) -> None: ...
