@@ -25,7 +25,7 @@ from epimech.discretisation.formulations import make_formulation
 from epimech.discretisation.frames import Frame, make_frame
 from epimech.discretisation.initial_data import InitialShapeError
 from epimech.discretisation.jacobian_reuse import JacobianReuse
-from epimech.discretisation.residual import StepFields, step_residual
+from epimech.discretisation.residual import StepFields, StepForm, step_residual
 from epimech.discretisation.schemes import SchemeConstants
 from epimech.discretisation.sources import SourceFactory, Sources
 from epimech.discretisation.spaces import mixed_space
@@ -98,28 +98,36 @@ class StepProblem:
         if self.pressure_pinned and sp.ip is not None:  # (sp.ip is set in the incompressible model)
             self.bcs.append(pressure_pin(sp.W, sp.ip))
         ties = self._constraints(points, periodic_x, frame_name)
-        if callable(sources):
-            sources = sources(self.model)
-        self.form = form = step_residual(
-            model=self.model,
-            frame=self.frame,
-            space=sp,
-            scheme=sc,
-            formulation=self.formulation,
-            fields=StepFields(self.w, self.q_n, self.q_nm1, self.M_in0, self.M_in1),
-            domain=domain,
-            boundaries=self.boundaries,
-            sources=sources,
-            quadrature_degree=discretisation.quadrature_degree,
-        )
+        self.form = form = self._step_form(sources, discretisation.quadrature_degree)
         self.v, self.p, self.q1, self.M1 = form.v, form.p, form.q1, form.M1
         self.M_e, self.L, self.fluxes, self.sigma = form.M_e, form.L, form.fluxes, form.sigma
         self.residual = form.residual
-        eta = model.eta
-        self.solver = StepSolver(
-            form.residual,
+        self.solver = self._step_solver(solver, model.eta, ties, prefix)
+
+    def _step_form(self, sources: Sources | SourceFactory | None, quadrature_degree: int) -> StepForm:
+        """The weak form of the step (:func:`~epimech.discretisation.residual.step_residual`); a source
+        factory is called with the problem's own model."""
+        if callable(sources):
+            sources = sources(self.model)
+        return step_residual(
+            model=self.model,
+            frame=self.frame,
+            space=self.space,
+            scheme=self.sc,
+            formulation=self.formulation,
+            fields=StepFields(self.w, self.q_n, self.q_nm1, self.M_in0, self.M_in1),
+            domain=self.domain,
+            boundaries=self.boundaries,
+            sources=sources,
+            quadrature_degree=quadrature_degree,
+        )
+
+    def _step_solver(self, solver: SolverConfig, eta: Any, ties: list[Tie], prefix: str | None) -> StepSolver:
+        """Newton for the step's residual (SNES, linear solver, Jacobian reuse, tied dofs)."""
+        out = StepSolver(
+            self.residual,
             self.w,
-            sp,
+            self.space,
             self.boundaries,
             self.bcs,
             linear=solver.linear,
@@ -128,12 +136,13 @@ class StepProblem:
             reuse_rate=solver.reuse_rate,
             viscosity=eta if isinstance(eta, float) and eta > 0 else 1.0,
             ties=ties,
-            jit_options=jit_options,
+            jit_options=self.jit_options,
             prefix=prefix,
         )
-        if self.solver.reduced is not None:
-            self.constraint_info["reduced_dofs"] = self.solver.reduced.n_red_global
-            self.constraint_info.update(self.solver.reduced.counts)
+        if out.reduced is not None:
+            self.constraint_info["reduced_dofs"] = out.reduced.n_red_global
+            self.constraint_info.update(out.reduced.counts)
+        return out
 
     def _init_state(self, formulation: str) -> None:
         """The iterate w, its copy at t_n, and the shape unknown q at t_n, t_{n-1} (q = M or log M),

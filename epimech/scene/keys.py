@@ -13,7 +13,7 @@ import math
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from types import MappingProxyType
-from typing import Any
+from typing import Any, TypeVar
 
 from epimech.errors import EpimechError
 
@@ -131,7 +131,10 @@ def validate_table(table: Any, keys: Mapping[str, Key], where: str) -> dict[str,
     return out
 
 
-def section_from_table[S](cls: type[S], table: Mapping[str, Any]) -> S:
+S = TypeVar("S")
+
+
+def section_from_table(cls: type[S], table: Mapping[str, Any]) -> S:
     """The section dataclass of a validated table (lists as tuples, tables as read-only mappings)."""
     return cls(**{k: frozen_value(v) for k, v in table.items()})
 
