@@ -120,28 +120,17 @@ def log(msg: str) -> None:
 
 # --- the floor: one linear Taylor-Hood Stokes solve ------------------------------------------
 
-STOKES_FIELDSPLIT = {
-    "ksp_type": "gmres",
-    "ksp_pc_side": "right",
-    "ksp_rtol": 1e-8,
-    "ksp_atol": 1e-14,
-    "ksp_max_it": 500,
-    "ksp_gmres_restart": 200,
-    "pc_type": "fieldsplit",
-    "pc_fieldsplit_type": "schur",
-    "pc_fieldsplit_schur_fact_type": "lower",
-    "pc_fieldsplit_schur_precondition": "a11",
-    "fieldsplit_v_ksp_type": "preonly",
-    "fieldsplit_v_pc_type": "gamg",
-    "fieldsplit_v_pc_gamg_type": "agg",
-    "fieldsplit_v_pc_gamg_agg_nsmooths": 1,
-    "fieldsplit_v_pc_gamg_threshold": 0.02,
-    "fieldsplit_v_mg_levels_ksp_type": "richardson",
-    "fieldsplit_v_mg_levels_pc_type": "sor",
-    "fieldsplit_v_mg_levels_ksp_max_it": 1,
-    "fieldsplit_p_ksp_type": "preonly",
-    "fieldsplit_p_pc_type": "jacobi",
-}
+
+def stokes_fieldsplit_options() -> dict[str, object]:
+    """The step's fieldsplit options (``linear_solvers.FIELDSPLIT_OPTIONS``) for the Stokes blocks
+    v | p: the same Krylov method, AMG on v and Jacobi on the pressure block, set up once."""
+    from epimech.discretisation.linear_solvers import FIELDSPLIT_OPTIONS
+
+    return {
+        k.replace("fieldsplit_s_", "fieldsplit_p_"): v
+        for k, v in FIELDSPLIT_OPTIONS.items()
+        if not k.endswith("reuse_interpolation")
+    }
 
 
 @dataclass
@@ -197,7 +186,7 @@ def _stokes_ksp(s: _Stokes, linear: str, comm: MPI.Comm) -> PETSc.KSP:
     prefix = f"stokes_{linear}_"
     ksp.setOptionsPrefix(prefix)
     opts = PETSc.Options()
-    for k, val in (MUMPS_OPTIONS if linear == "mumps" else STOKES_FIELDSPLIT).items():
+    for k, val in (MUMPS_OPTIONS if linear == "mumps" else stokes_fieldsplit_options()).items():
         opts[f"{prefix}{k}"] = val
     ksp.setOperators(s.A, s.P if s.P is not None else s.A)
     ksp.setFromOptions()

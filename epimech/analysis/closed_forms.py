@@ -20,11 +20,6 @@ from scipy.optimize import brentq, fsolve
 from epimech.physics.parameters import junction_strength
 
 
-def stretch_rate(t: float, rate: float, ratio: float) -> float:
-    """d_x v_x of the stretch experiment: `rate` until L_x = ratio L0 (t = ln(ratio)/rate), then 0."""
-    return rate if t < math.log(ratio) / rate else 0.0
-
-
 def stretch_c(t: np.ndarray, p: Mapping[str, float], rate: float, ratio: float) -> np.ndarray:
     """c(t) of the uniform stretch-relaxation (incompressible, isotropic energy, theta = 0):
 

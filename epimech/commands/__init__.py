@@ -2,9 +2,22 @@
 
 from __future__ import annotations
 
+import argparse
 import sys
 from collections.abc import Callable
 from pathlib import Path
+
+
+def add_set_option(p: argparse.ArgumentParser, metavar: str = "SECTION.KEY=VALUE") -> None:
+    """The repeatable ``--set section.key=value`` scene override (values in TOML syntax)."""
+    p.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar=metavar,
+        help="override a scene key (TOML value syntax), repeatable",
+    )
 
 
 def run_reporting(action: Callable[[], Path], done: str) -> int:

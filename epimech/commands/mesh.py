@@ -13,6 +13,8 @@ import sys
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from epimech.commands import add_set_option
+
 if TYPE_CHECKING:
     from epimech.scene.schema import Scene
 
@@ -28,14 +30,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("scene", type=Path, nargs="?", default=None, help="scene TOML file (its [geometry] is used)")
     p.add_argument("--shape", default=None, help="a geometry.shape instead of a scene (e.g. wing, disk, channel)")
-    p.add_argument(
-        "--set",
-        dest="overrides",
-        action="append",
-        default=[],
-        metavar="geometry.KEY=VALUE",
-        help="override a scene key (TOML value syntax), repeatable",
-    )
+    add_set_option(p, "geometry.KEY=VALUE")
     p.add_argument("--out", type=Path, default=Path("mesh"), help="output directory (default: ./mesh)")
     p.set_defaults(func=run)
 

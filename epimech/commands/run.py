@@ -11,7 +11,7 @@ import argparse
 from pathlib import Path
 from typing import Any
 
-from epimech.commands import run_reporting
+from epimech.commands import add_set_option, run_reporting
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -27,14 +27,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--out", type=Path, default=None, help="output directory (default: results/<scene>-<date-time>); must not exist"
     )
-    p.add_argument(
-        "--set",
-        dest="overrides",
-        action="append",
-        default=[],
-        metavar="SECTION.KEY=VALUE",
-        help="override a scene key (TOML value syntax), repeatable",
-    )
+    add_set_option(p)
     p.add_argument("--force", action="store_true", help="overwrite an existing output directory")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=run)

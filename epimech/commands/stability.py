@@ -14,6 +14,8 @@ import sys
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from epimech.commands import add_set_option
+
 if TYPE_CHECKING:
     from epimech.analysis.stability import StabilityReport
 
@@ -28,14 +30,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("scene", type=Path, nargs="?", default=None, help="scene TOML file (default: no file, the defaults)")
-    p.add_argument(
-        "--set",
-        dest="overrides",
-        action="append",
-        default=[],
-        metavar="SECTION.KEY=VALUE",
-        help="override a scene key (TOML value syntax), repeatable",
-    )
+    add_set_option(p)
     p.add_argument(
         "--near",
         type=float,

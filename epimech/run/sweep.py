@@ -211,7 +211,7 @@ def run_sweep(
     for i in range(group, npts, ngroups):
         run_dir = out / "points" / f"{i:04d}"
         scene = load_scene(sweep.scene, sweep.point_overrides(i))
-        ts = time.perf_counter()
+        started = time.perf_counter()
         status, error = "completed", None
         try:
             run_loaded(scene, run_dir, progress=False, comm=sub, quiet=True, cache=cache)
@@ -219,7 +219,7 @@ def run_sweep(
             status, error = "failed", str(e)
         sub.barrier()
         if sub.rank == 0:
-            rows.append(_summary_row(i, sweep, run_dir, status, error, time.perf_counter() - ts))
+            rows.append(_summary_row(i, sweep, run_dir, status, error, time.perf_counter() - started))
         if comm.rank == 0 and progress:
             done = len(range(0, i + 1, ngroups))
             print(
