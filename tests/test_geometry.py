@@ -156,3 +156,12 @@ def test_mesh_command_writes_xdmf_png_and_tags(tmp_path):
         ct = f.read_meshtags(mesh, name="regions")
     assert set(np.unique(ct.values)) == {tags["regions"]["hinge"]["id"], tags["regions"]["blade"]["id"]}
     assert main(["mesh", "--shape", "wing", "--set", "geometry.refine=['nowhere']", "--out", str(out)]) == 2
+
+
+def test_scene_shape_choices_are_the_shapes_build_domain_knows():
+    """geometry.shape is validated against epimech.scene.choices (the scene layer imports no
+    geometry); it must list exactly the gmsh shapes (the rectangle among them) and 'file'."""
+    from epimech.scene.choices import GEOMETRY_SHAPES
+    from geometry.gmsh_shapes import GMSH_SHAPES
+
+    assert sorted(GEOMETRY_SHAPES) == sorted((*GMSH_SHAPES, "file"))

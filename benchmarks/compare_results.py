@@ -1,0 +1,92 @@
+"""Compare the targets of two benchmark runs (two ``summary.json`` files of ``run_all.py``).
+
+    python benchmarks/compare_results.py BEFORE_DIR AFTER_DIR [--out PATH_STEM]
+
+Each directory holds a ``summary.json`` (and the per-benchmark JSON files next to it), e.g. the
+results of ``run_all.py --quick`` on two versions of the code, run one after the other on the same
+idle machine. Writes ``PATH_STEM.json`` (every numeric target: before, after, after/before) and
+``PATH_STEM.png`` (the ratios), and prints a Markdown table.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+from typing import Any
+
+
+def numeric_targets(summary: dict[str, Any]) -> dict[tuple[str, str], float]:
+    """(benchmark, target name) -> measured value, for the targets measured as one number."""
+    out = {}
+    for t in summary["targets"]:
+        m = t.get("measured")
+        if isinstance(m, (int, float)) and not isinstance(m, bool):
+            out[(t["benchmark"], t["name"])] = float(m)
+    return out
+
+
+def compare(before: Path, after: Path) -> list[dict[str, Any]]:
+    a = json.loads((before / "summary.json").read_text())
+    b = json.loads((after / "summary.json").read_text())
+    ta, tb = numeric_targets(a), numeric_targets(b)
+    rows = []
+    for key in ta.keys() & tb.keys():
+        rows.append(
+            {
+                "benchmark": key[0],
+                "target": key[1],
+                "before": ta[key],
+                "after": tb[key],
+                "after_over_before": tb[key] / ta[key] if ta[key] else float("nan"),
+            }
+        )
+    return sorted(rows, key=lambda r: (r["benchmark"], r["target"]))
+
+
+def commit_of(results: Path) -> str | None:
+    """The commit the benchmarks in ``results`` ran on (recorded in each benchmark's JSON)."""
+    for f in sorted(results.glob("*.json")):
+        commit = json.loads(f.read_text()).get("machine_start", {}).get("commit")
+        if commit:
+            return str(commit)
+    return None
+
+
+def plot(rows: list[dict[str, Any]], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7.5, 0.45 * len(rows) + 1.2))
+    y = range(len(rows))
+    ax.barh(list(y), [r["after_over_before"] for r in rows], color="C0")
+    ax.axvline(1.0, color="k", lw=0.8)
+    ax.set_yticks(list(y), [f"{r['benchmark']}: {r['target'][:55]}" for r in rows], fontsize=7)
+    ax.set_xlabel("after / before")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("before", type=Path)
+    ap.add_argument("after", type=Path)
+    ap.add_argument("--out", type=Path, default=Path("results") / "benchmark_comparison")
+    args = ap.parse_args()
+    rows = compare(args.before, args.after)
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    doc = {"before_commit": commit_of(args.before), "after_commit": commit_of(args.after), "rows": rows}
+    args.out.with_suffix(".json").write_text(json.dumps(doc, indent=1) + "\n")
+    plot(rows, args.out.with_suffix(".png"))
+    print("| benchmark | target | before | after | after / before |\n|---|---|---|---|---|")
+    for r in rows:
+        print(
+            f"| {r['benchmark']} | {r['target']} | {r['before']:.3g} | {r['after']:.3g} "
+            f"| {r['after_over_before']:.2f} |"
+        )
+
+
+if __name__ == "__main__":
+    main()
