@@ -136,7 +136,8 @@ def test_closed_simulation_has_destroyed_its_solver(tmp_path):
     communicators per run, and MPICH has 2048: a batch of ~100 runs in one process aborted)."""
     import weakref
 
-    from epimech.run.simulation import Simulation, petsc_objects
+    from epimech.discretisation.problem import petsc_objects
+    from epimech.run.simulation import Simulation
 
     from petsc4py import PETSc
 

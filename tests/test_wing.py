@@ -48,7 +48,8 @@ import sys
 from pathlib import Path
 from mpi4py import MPI
 from epimech.scene.schema import load_scene
-from epimech.run.simulation import Simulation, petsc_objects
+from epimech.discretisation.problem import petsc_objects
+from epimech.run.simulation import Simulation
 
 
 def main() -> int:

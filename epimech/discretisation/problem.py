@@ -39,6 +39,7 @@ from geometry import Domain
 import dolfinx
 import ufl
 from mpi4py import MPI
+from petsc4py import PETSc
 
 
 def _at_node(xs: np.ndarray) -> Callable[[np.ndarray], np.ndarray]:
@@ -384,6 +385,11 @@ class StepProblem:
         self.w.x.array[:] = self.w_start.x.array
         self.jacobian_policy.invalidate()
 
+    def close(self) -> None:
+        """Destroy the PETSc objects of the step (SNES, KSP, MUMPS factor, matrices, vectors, index
+        sets) on every rank (collective, idempotent; see :func:`destroy_petsc_objects`)."""
+        destroy_petsc_objects(self)
+
     def accept(self) -> None:
         """After a converged step: move the mesh and shift the M history."""
         self.frame.advance(self.v)
@@ -391,3 +397,40 @@ class StepProblem:
         self.q_nm1.x.array[:] = self.q_n.x.array
         self.q_n.x.array[:] = self.w.x.array[self._M_dofs]
         self.update_shape()
+
+
+def petsc_objects(owner: Any) -> list[PETSc.Object]:
+    """The PETSc objects that ``owner`` holds, directly or through the epimech and dolfinx objects
+    (and containers) it holds; nonlinear solvers first, the rest in the order found (the same on
+    every rank)."""
+    found: list[PETSc.Object] = []
+    seen: set[int] = set()
+
+    def walk(obj: Any) -> None:
+        if id(obj) in seen:
+            return
+        seen.add(id(obj))
+        if isinstance(obj, PETSc.Object):
+            found.append(obj)
+        elif isinstance(obj, dict):
+            for item in obj.values():
+                walk(item)
+        elif isinstance(obj, (list, tuple)):
+            for item in obj:
+                walk(item)
+        elif type(obj).__module__.startswith(("epimech.", "dolfinx.fem.petsc")) and hasattr(obj, "__dict__"):
+            for item in vars(obj).values():
+                walk(item)
+
+    walk(owner)
+    return sorted(found, key=lambda o: not isinstance(o, PETSc.SNES))
+
+
+def destroy_petsc_objects(owner: Any) -> int:
+    """Destroy :func:`petsc_objects` of ``owner``; returns how many. Collective: every rank destroys
+    the same objects in the same order, so the MPI communication of a destroy (MUMPS' finalisation)
+    is matched on all ranks. Destroying twice is harmless."""
+    objects = petsc_objects(owner)
+    for obj in objects:
+        obj.destroy()
+    return len(objects)

@@ -36,7 +36,6 @@ from geometry import build_domain
 import dolfinx
 import ufl
 from mpi4py import MPI
-from petsc4py import PETSc
 
 log = logging.getLogger(__name__)
 
@@ -142,7 +141,7 @@ class Simulation(SceneRun):
         on every rank of the run's communicator (collective; idempotent). The run's writers are closed
         at the end of each :meth:`run`. A closed simulation cannot run again."""
         if not self.closed:
-            destroy_petsc_objects(self.problem)
+            self.problem.close()
         super().close()
 
     # ------------------------------------------------------------------------------------
@@ -322,40 +321,3 @@ class Simulation(SceneRun):
             "constraints": pb.constraint_info,
             "petsc_options": pb.petsc_options,
         }
-
-
-def petsc_objects(owner: Any) -> list[PETSc.Object]:
-    """The PETSc objects that ``owner`` holds, directly or through the epimech and dolfinx objects
-    (and containers) it holds; nonlinear solvers first, the rest in the order found (the same on
-    every rank)."""
-    found: list[PETSc.Object] = []
-    seen: set[int] = set()
-
-    def walk(obj: Any) -> None:
-        if id(obj) in seen:
-            return
-        seen.add(id(obj))
-        if isinstance(obj, PETSc.Object):
-            found.append(obj)
-        elif isinstance(obj, dict):
-            for item in obj.values():
-                walk(item)
-        elif isinstance(obj, (list, tuple)):
-            for item in obj:
-                walk(item)
-        elif type(obj).__module__.startswith(("epimech.", "dolfinx.fem.petsc")) and hasattr(obj, "__dict__"):
-            for item in vars(obj).values():
-                walk(item)
-
-    walk(owner)
-    return sorted(found, key=lambda o: not isinstance(o, PETSc.SNES))
-
-
-def destroy_petsc_objects(owner: Any) -> int:
-    """Destroy :func:`petsc_objects` of ``owner``; returns how many. Collective: every rank destroys
-    the same objects in the same order, so the MPI communication of a destroy (MUMPS' finalisation)
-    is matched on all ranks. Destroying twice is harmless."""
-    objects = petsc_objects(owner)
-    for obj in objects:
-        obj.destroy()
-    return len(objects)
