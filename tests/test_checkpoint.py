@@ -101,7 +101,7 @@ def check_outputs_readable(out: Path) -> int:
         file, _, dset = item.partition(":")
         with h5py.File(out / file, "r") as f:
             assert dset in f
-    meshes = [g.get("Name") for g in root.find("Domain").findall("Grid") if g.get("GridType") == "Uniform"]
+    meshes = [g.get("Name") for g in root.find("Domain").findall("Grid[@Name='fields']/Grid")]  # one per output
     import dolfinx_solver  # noqa: F401
 
     import dolfinx
@@ -151,11 +151,11 @@ def test_killed_run_resumes_to_the_uninterrupted_result(
     assert check_outputs_readable(out) == 41
     times = [
         float(g.find("Time").get("Value"))
-        for g in ET.parse(out / "fields.xdmf").getroot().find("Domain").findall("Grid[@Name='v']/Grid")
+        for g in ET.parse(out / "fields.xdmf").getroot().find("Domain").findall("Grid[@Name='fields']/Grid")
     ]
     ref_times = [
         float(g.find("Time").get("Value"))
-        for g in ET.parse(ref / "fields.xdmf").getroot().find("Domain").findall("Grid[@Name='v']/Grid")
+        for g in ET.parse(ref / "fields.xdmf").getroot().find("Domain").findall("Grid[@Name='fields']/Grid")
     ]
     assert np.allclose(times, ref_times, rtol=0, atol=1e-12)  # no output lost or duplicated
 

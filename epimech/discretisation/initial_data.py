@@ -95,7 +95,10 @@ def _xdmf_shape_samples(path: Path) -> tuple[np.ndarray, np.ndarray]:
     if geom is None:
         raise InitialShapeError(f"XDMF file '{path}': cannot find the geometry of field 'M'")
     pts, vals = h5_data(geom.find("DataItem")), h5_data(attr.find("DataItem"))
-    comps = {9: [0, 1, 3], 4: [0, 1, 3], 3: [0, 1, 2]}  # DOLFINx pads 2x2 as (m00, m01, m10, m11, 0, ...)
+    # 9 components: a 3x3 tensor (epimech's fields.xdmf: m11 at 4), or a 2x2 one as DOLFINx pads it
+    # (m00, m01, m10, m11, 0, ...; m11 at 3); M is SPD, so m11 > 0 tells them apart
+    padded = vals.ndim == 2 and vals.shape[1] == 9 and not np.all(vals[:, 4] > 0)
+    comps = {9: [0, 1, 3] if padded else [0, 1, 4], 4: [0, 1, 3], 3: [0, 1, 2]}
     if vals.ndim != 2 or vals.shape[1] not in comps or len(vals) != len(pts):
         raise InitialShapeError(
             f"XDMF file '{path}': field 'M' has shape {vals.shape}; expected one "

@@ -4,8 +4,10 @@
 - ``series.h5``: one row per step of area averages (datasets ``t``, ``dt``, ``c``, ``theta``,
   ``M`` (n,2,2), ``grad_v`` (n,2,2), ``sigma`` (n,2,2), ``newton_iterations``, ...), and per region
   r of the mesh the group ``regions/<r>/`` (``area``, ``c``, ``theta``, ``elongation``, ``sigma``, ``Dr``);
-- ``fields.xdmf``: v, p, M, c, theta, sigma, D_r, T s_dot on the (moving) mesh, one file pair
-  ``fields/NNNNNN.xdmf/.h5`` per output (see :class:`FieldWriter`);
+- ``fields.xdmf``: one grid per output time on that time's (moving) mesh, holding every field:
+  point data v, p, M, c, theta, cell data sigma, D_r, T s_dot (and ``region`` when the mesh has
+  named regions); one file pair ``fields/NNNNNN.xdmf/.h5`` per output (see :class:`FieldWriter`);
+- ``view.py``: a ParaView script that opens fields.xdmf (:mod:`epimech.run.view_script`);
 - ``checkpoint/``: the state to resume from (``epimech run --restart``, :mod:`epimech.run.checkpoint`);
 - ``run.log``: the log of the run.
 
@@ -31,6 +33,7 @@ from epimech import _dolfinx  # noqa: F401
 from epimech.errors import EpimechError
 
 import dolfinx
+import ufl
 from mpi4py import MPI
 
 
@@ -189,25 +192,81 @@ class SeriesWriter:
 
 ET.register_namespace("xi", "https://www.w3.org/2001/XInclude")  # keep DOLFINx's xi:include prefix
 
+#: The name of the temporal collection in ``fields.xdmf`` (one grid per output time in it).
+SERIES_NAME = "fields"
+
+
+def merged_grid(domain: ET.Element, part: Path) -> ET.Element:
+    """One grid holding the mesh and every field of one output, from the XDMF that DOLFINx writes
+    (a mesh grid, then one temporal collection per field, each field pointing to the mesh)."""
+    grids = domain.findall("Grid")
+    mesh = next((g for g in grids if g.get("GridType", "Uniform") == "Uniform"), None)
+    if mesh is None or mesh.find("Topology") is None or mesh.find("Geometry") is None:
+        raise OutputError(f"'{part}' has no mesh grid (Topology and Geometry)")
+    if not any(g.get("GridType") == "Collection" for g in grids):
+        return mesh  # already one grid (written by this writer)
+    grid = ET.Element("Grid", {"Name": mesh.attrib["Name"], "GridType": "Uniform"})
+    grid.extend([mesh.find("Topology"), mesh.find("Geometry")])  # type: ignore[list-item]
+    for coll in (g for g in grids if g.get("GridType") == "Collection"):
+        for field in coll.findall("Grid"):
+            if grid.find("Time") is None and (stamp := field.find("Time")) is not None:
+                grid.append(stamp)
+            grid.extend(field.findall("Attribute"))
+    for item in grid.iter("DataItem"):
+        if "NumberType" not in item.attrib:  # DOLFINx's doubles: without this ParaView reads float32
+            item.attrib.update({"NumberType": "Float", "Precision": "8"})
+    return grid
+
+
+def _write_xdmf(path: Path, domain_children: list[ET.Element]) -> None:
+    """An XDMF 3 file with these grids in its Domain, replaced atomically."""
+    root = ET.Element("Xdmf", {"Version": "3.0"})
+    ET.SubElement(root, "Domain").extend(domain_children)
+    ET.indent(root)
+    tmp = path.with_suffix(".xdmf.tmp")
+    tmp.write_text(
+        '<?xml version="1.0"?>\n<!DOCTYPE Xdmf SYSTEM "Xdmf.dtd" []>\n' + ET.tostring(root, encoding="unicode") + "\n"
+    )
+    tmp.replace(path)
+
+
+def tensor_3x3(A: ufl.core.expr.Expr) -> ufl.core.expr.Expr:
+    """A 2x2 tensor as the 3x3 one (zero third row and column) that fields.xdmf stores: DOLFINx
+    writes a 2x2 tensor as the 9 components (A00, A01, A10, A11, 0, ...), which ParaView reads as
+    a 3x3 tensor with A11 in the wrong place."""
+    return ufl.as_matrix([[A[i, j] if i < 2 and j < 2 else 0.0 for j in range(3)] for i in range(3)])
+
 
 class FieldWriter:
-    """XDMF output on a moving mesh that survives a killed run.
+    """XDMF output on a moving mesh, one grid per output time holding every field, that survives a
+    killed run.
 
-    Each output (the current mesh and the fields on it) is its own XDMF/HDF5 pair
-    ``fields/NNNNNN.xdmf`` + ``.h5``, closed as soon as it is written: a killed run cannot leave an
-    HDF5 file open (an HDF5 file open at SIGKILL is unreadable, earlier steps included).
-    ``fields.xdmf`` collects them as one temporal series for ParaView; rank 0 rewrites it
-    atomically after each output. ``start`` > 0 continues a run (restart): outputs numbered
-    ``start`` and above (written after the checkpoint) are removed first.
+    Public interface (what the run loop uses): ``FieldWriter(path, mesh, start=0, notes=None)``,
+    :meth:`write` ``(t, functions)`` (collective), :attr:`count` (outputs written, the checkpoint's
+    ``fields_written``), :attr:`last_time` and :meth:`close`. Every file operation is in
+    ``__init__`` and :meth:`write`.
+
+    Each output is its own XDMF/HDF5 pair ``fields/NNNNNN.xdmf`` + ``.h5``: DOLFINx writes the mesh
+    and the functions into it collectively (parallel HDF5, each rank its own nodes and cells), then
+    rank 0 rewrites its XDMF as ONE grid with the mesh's topology and geometry, the time and every
+    function as an attribute (P1: point data; DG0: cell data), its doubles marked as such. The pair
+    is closed as soon as it is written: a killed run cannot leave an HDF5 file open (an HDF5 file open at SIGKILL is
+    unreadable, earlier outputs included). ``fields.xdmf`` collects the grids as one temporal
+    collection named :data:`SERIES_NAME`; rank 0 rewrites it atomically after each output.
+    ``start`` > 0 continues a run (restart): outputs numbered ``start`` and above (written after
+    the checkpoint) are removed first. ``notes``: name -> text, kept as XDMF ``Information`` on
+    every grid (e.g. the region names of the ``region`` array).
     """
 
-    def __init__(self, path: Path, mesh: dolfinx.mesh.Mesh, start: int = 0) -> None:
+    def __init__(
+        self, path: Path, mesh: dolfinx.mesh.Mesh, start: int = 0, notes: Mapping[str, str] | None = None
+    ) -> None:
         self.mesh = mesh
         self.path = path
         self.dir = path.with_suffix("")
         self.count = start
-        self._meshes: list[ET.Element] = []
-        self._series: dict[str, list[ET.Element]] = {}
+        self.notes = dict(notes or {})
+        self._grids: list[ET.Element] = []
         comm = mesh.comm
         if comm.rank == 0:
             self.dir.mkdir(exist_ok=True)
@@ -222,6 +281,7 @@ class FieldWriter:
         comm.barrier()
 
     def write(self, t: float, functions: list[dolfinx.fem.Function]) -> None:
+        """Output ``functions`` (P1 or DG0, on the writer's mesh) at time ``t`` on the current mesh."""
         name = f"mesh_{self.count}"
         part = self.dir / f"{self.count:06d}.xdmf"
         self.mesh.name = name
@@ -231,50 +291,39 @@ class FieldWriter:
             for fn in functions:
                 f.write_function(fn, t, mesh_xpath=xpath)
         if self.mesh.comm.rank == 0:
+            grid = merged_grid(ET.parse(part).getroot().find("Domain"), part)  # type: ignore[arg-type]
+            for key, text in self.notes.items():
+                ET.SubElement(grid, "Information", {"Name": key, "Value": text})
+            _write_xdmf(part, [grid])
             self._collect(part)
             self._write_index()
         self.count += 1
 
     def _collect(self, part: Path) -> None:
-        """Add one output file's grids, with their HDF5 paths made relative to fields.xdmf."""
+        """Add one output's grid, with its HDF5 paths made relative to fields.xdmf."""
         domain = ET.parse(part).getroot().find("Domain")
-        assert domain is not None, f"{part}: no Domain element (DOLFINx writes one per file)"
+        if domain is None:
+            raise OutputError(f"'{part}' has no Domain element")
+        grid = merged_grid(domain, part)
         prefix = f"{self.dir.name}/"
-        for item in domain.iter("DataItem"):
+        for item in grid.iter("DataItem"):
             if item.get("Format") == "HDF" and item.text:
                 item.text = prefix + item.text.strip()
-        for grid in domain.findall("Grid"):
-            if grid.get("GridType") == "Collection":
-                self._series.setdefault(grid.attrib["Name"], []).extend(grid.findall("Grid"))
-            else:
-                self._meshes.append(grid)
+        self._grids.append(grid)
 
     def _write_index(self) -> None:
-        root = ET.Element("Xdmf", {"Version": "3.0"})
-        domain = ET.SubElement(root, "Domain")
-        domain.extend(self._meshes)
-        for name, grids in self._series.items():
-            coll = ET.SubElement(domain, "Grid", {"Name": name, "GridType": "Collection", "CollectionType": "Temporal"})
-            coll.extend(grids)
-        ET.indent(root)
-        tmp = self.path.with_suffix(".xdmf.tmp")
-        tmp.write_text(
-            '<?xml version="1.0"?>\n<!DOCTYPE Xdmf SYSTEM "Xdmf.dtd" []>\n'
-            + ET.tostring(root, encoding="unicode")
-            + "\n"
-        )
-        tmp.replace(self.path)
+        coll = ET.Element("Grid", {"Name": SERIES_NAME, "GridType": "Collection", "CollectionType": "Temporal"})
+        coll.extend(self._grids)
+        _write_xdmf(self.path, [coll])
 
     @property
     def last_time(self) -> float | None:
         """The time of the last output (None before the first), on every rank."""
         t = None
-        if self.mesh.comm.rank == 0 and self._series:
-            grids = next(iter(self._series.values()))
-            if grids:
-                stamp = grids[-1].find("Time")
-                assert stamp is not None, "each grid of a temporal collection has a Time"
-                t = float(stamp.attrib["Value"])
+        if self.mesh.comm.rank == 0 and self._grids:
+            stamp = self._grids[-1].find("Time")
+            assert stamp is not None, "each grid of the temporal collection has a Time"
+            t = float(stamp.attrib["Value"])
         return self.mesh.comm.bcast(t, root=0)
 
     def close(self) -> None:

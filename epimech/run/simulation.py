@@ -28,7 +28,8 @@ from epimech.discretisation.problem import StepProblem
 from epimech.physics.entropy import EntropyMonitor, onsager_check
 from epimech.run.checkpoint import CheckpointError, LoopState, geometry_rows, read_checkpoint, write_checkpoint
 from epimech.run.loop import SceneRun, SimulationError, elongation_tensor, mean_angle, state_row
-from epimech.run.output import FieldWriter
+from epimech.run.output import FieldWriter, tensor_3x3
+from epimech.run.view_script import region_names, write_view_script
 from epimech.scene.loadings import merged_boundaries
 from epimech.scene.schema import Scene
 from geometry import build_domain
@@ -118,15 +119,15 @@ class Simulation(SceneRun):
         self.quantities = {"c": c, "elongation": cT, "M": M1, "sigma": sigma, "Dr": fl_end.Dr}
         P1 = dolfinx.fem.functionspace(mesh, ("Lagrange", 1))
         P1v = dolfinx.fem.functionspace(mesh, ("Lagrange", 1, (2,)))
-        P1t = dolfinx.fem.functionspace(mesh, ("Lagrange", 1, (2, 2)))
-        DG0t = dolfinx.fem.functionspace(mesh, ("DG", 0, (2, 2)))
+        P1t = dolfinx.fem.functionspace(mesh, ("Lagrange", 1, (3, 3)))  # tensors as ParaView reads them
+        DG0t = dolfinx.fem.functionspace(mesh, ("DG", 0, (3, 3)))
         spec = [
             ("v", P1v, v),
-            ("M", P1t, M1),
+            ("M", P1t, tensor_3x3(M1)),
             ("c", P1, c),
             ("theta", P1, angle),
-            ("sigma", DG0t, sigma),
-            ("Dr", DG0t, fl_end.Dr),
+            ("sigma", DG0t, tensor_3x3(sigma)),
+            ("Dr", DG0t, tensor_3x3(fl_end.Dr)),
             ("entropy_production", dolfinx.fem.functionspace(mesh, ("DG", 0)), end_model.entropy_production(L_end, M1)),
         ]
         if p is not None:
@@ -135,6 +136,16 @@ class Simulation(SceneRun):
         for name, V, e in spec:
             f = dolfinx.fem.Function(V, name=name)
             self.fields.append((f, jit.expression(e, V.element.interpolation_points, comm=mesh.comm)))
+        self.region_field = self._region_field()
+
+    def _region_field(self) -> dolfinx.fem.Function | None:
+        """The cell array ``region`` of fields.xdmf: each cell's region tag (None: no named regions)."""
+        if not self.domain.regions:
+            return None
+        f = dolfinx.fem.Function(dolfinx.fem.functionspace(self.domain.mesh, ("DG", 0)), name="region")
+        for name, tag in self.domain.regions.items():
+            f.x.array[self.domain.region_cells(name)] = tag
+        return f
 
     def close(self) -> None:
         """Destroy the solver's PETSc objects (SNES, KSP, MUMPS factor, matrices, vectors, index sets)
@@ -192,12 +203,17 @@ class Simulation(SceneRun):
         return self.problem.step_state()
 
     def open_fields(self, out: Path, start: int = 0) -> FieldWriter:
-        return FieldWriter(out / "fields.xdmf", self.domain.mesh, start=start)
+        """fields.xdmf (its ``region`` array's names as a note), and view.py, the ParaView script for it."""
+        write_view_script(out / "view.py", self.domain.regions, self.comm)
+        names = region_names(self.domain.regions)
+        notes = {"region": names} if names else None
+        return FieldWriter(out / "fields.xdmf", self.domain.mesh, start=start, notes=notes)
 
     def write_fields(self, writer: FieldWriter, t: float) -> None:
         for f, e in self.fields:
             f.interpolate(e)
-        writer.write(t, [f for f, _ in self.fields])
+        fixed = [self.region_field] if self.region_field is not None else []
+        writer.write(t, [f for f, _ in self.fields] + fixed)
 
     def rates(self) -> dict[str, Any]:
         """Rate/stress averages of the step just solved, over the domain and each region (call before
