@@ -181,3 +181,20 @@ def test_view_script_renders_the_run_off_screen(runs, tmp_path):
     for shape, inked, _ in shots.values():
         assert shape == (500, 800, 3) and inked > 0.05
     assert shots[0.5][2] > 1e-3 and shots[1.0][2] == 0.0  # v = 0 once the stretch is held
+
+
+def test_epimech_view_draws_the_field_with_cell_shapes_and_velocity(runs, tmp_path, capsys):
+    """`epimech view`: a 1200 x 750 PNG of the tissue, with v arrows while it moves and none after."""
+    from epimech.cli import main
+
+    shots = {}
+    for t in (0.5, 1.0):
+        png = tmp_path / f"view-{t}.png"
+        assert main(["view", str(runs[2]), "--field", "c", "--time", str(t), "--out", str(png)]) == 0
+        shots[t] = red_fraction(png)
+    for shape, inked, _ in shots.values():
+        assert shape == (750, 1200, 3) and inked > 0.05
+    assert shots[0.5][2] > 1e-3 and shots[1.0][2] == 0.0  # v = 0 once the stretch is held
+    assert main(["view", str(runs[2]), "--field", "sigma_xy", "--out", str(tmp_path / "s.png")]) == 0
+    assert main(["view", str(runs[2]), "--field", "q"]) == 2
+    assert "--field 'q': no such array or component; arrays: Dr, M, c," in capsys.readouterr().err

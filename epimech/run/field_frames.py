@@ -94,3 +94,14 @@ def read_frame(path: Path, time: float | None = None) -> Frame:
         point_data=data["Node"],
         cell_data=data["Cell"],
     )
+
+
+def largest_norm(path: Path, name: str) -> float:
+    """The largest |value| of the array ``name`` over every output of ``path`` (0 if it has none)."""
+    top = 0.0
+    for grid in output_grids(path):
+        attr = grid.find(f"Attribute[@Name='{name}']")
+        if attr is not None:
+            a = _data(path, attr.find("DataItem"))
+            top = max(top, float(np.max(np.linalg.norm(a.reshape(len(a), -1), axis=1), initial=0.0)))
+    return top
