@@ -70,7 +70,8 @@ def field_values(frame: Frame, name: str) -> tuple[np.ndarray, bool]:
         if base in data:
             a = data[base]
             if comp and a.ndim == 1 + len(COMPONENTS[comp]):
-                return a[(slice(None), *COMPONENTS[comp])], nodal
+                index: tuple[slice | int, ...] = (slice(None), *COMPONENTS[comp])
+                return a[index], nodal
             if not comp and a.ndim == 1:
                 return a, nodal
             if not comp and a.ndim == 2:
