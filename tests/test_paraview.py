@@ -198,3 +198,43 @@ def test_epimech_view_draws_the_field_with_cell_shapes_and_velocity(runs, tmp_pa
     assert main(["view", str(runs[2]), "--field", "sigma_xy", "--out", str(tmp_path / "s.png")]) == 0
     assert main(["view", str(runs[2]), "--field", "q"]) == 2
     assert "--field 'q': no such array or component; arrays: Dr, M, c," in capsys.readouterr().err
+
+
+@needs_paraview
+def test_view_script_ellipses_trace_the_cell_shape(runs):
+    """The ring glyph of view.py, mapped by its RING_MAP, is the ellipse x^T M^-1 x = const, in the plane."""
+    r = subprocess.run(
+        [PVPYTHON, str(PROBE.with_name("paraview_ring_check.py")), str(runs[2] / "view.py")],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert r.returncode == 0, r.stderr
+    for relative_spread, height in json.loads(r.stdout.strip().splitlines()[-1]):
+        assert relative_spread < 1e-2 and height < 1e-2
+
+
+def test_region_cell_array_tags_the_wing_regions(tmp_path):
+    """The wing (regions hinge = [-hinge_length, 0] x ..., blade x > 0): the cell array `region` holds
+    each cell's tag, named in every grid's Information and in view.py."""
+    from epimech.run.simulation import Simulation
+    from epimech.scene.schema import load_scene
+
+    scene = load_scene(
+        Path(__file__).parents[1] / "demos" / "scenes" / "wing.toml",
+        ("geometry.mesh_size=0.4", "geometry.refine=[]", "time.t_end=0.02", "output.interval=0"),
+    )
+    with Simulation(scene) as sim:
+        sim.run(tmp_path / "wing", progress=False)
+        tags = sim.domain.regions
+    frame = read_frame(tmp_path / "wing" / "fields.xdmf", 0.0)
+    x = frame.points[frame.cells].mean(axis=1)[:, 0]  # cell centroids, initial configuration
+    region = frame.cell_data["region"]
+    assert np.all(region[x < 0] == tags["hinge"]) and np.all(region[x > 0] == tags["blade"])
+    assert (x < 0).any() and (x > 0).any()
+    names = f"{tags['hinge']} = hinge, {tags['blade']} = blade"
+    assert all(
+        g.find("Information[@Name='region']").get("Value") == names
+        for g in output_grids(tmp_path / "wing" / "fields.xdmf")
+    )
+    assert f"Cell array ``region``: {names}." in (tmp_path / "wing" / "view.py").read_text()
