@@ -167,6 +167,16 @@ def red_fraction(png: Path) -> tuple[tuple[int, ...], float, float]:
     return img.shape, float(inked), float(np.mean((r > 0.6) & (g < 0.35) & (b < 0.35)))
 
 
+def render(cmd: list[str]) -> subprocess.CompletedProcess:
+    """``cmd`` under ``xvfb-run -a``; once more if the X server was not ready for its window (seen when
+    several xvfb-run start at once: pvbatch aborts in vtkXOpenGLRenderWindow::CreateAWindow)."""
+    full = ([XVFB, "-a"] if XVFB else []) + cmd
+    r = subprocess.run(full, capture_output=True, text=True, timeout=600)
+    if r.returncode != 0 and "CreateAWindow" in r.stderr:
+        r = subprocess.run(full, capture_output=True, text=True, timeout=600)
+    return r
+
+
 @pytest.mark.skipif(PVBATCH is None or (XVFB is None and not os.environ.get("DISPLAY")), reason="no pvbatch/X")
 def test_view_script_renders_the_run_off_screen(runs, tmp_path):
     """pvbatch DIR/view.py: the tissue, coloured by c, with v arrows while it moves and none after."""
@@ -175,7 +185,7 @@ def test_view_script_renders_the_run_off_screen(runs, tmp_path):
     for t in (0.5, 1.0):
         png = tmp_path / f"view-{t}.png"
         cmd = [PVBATCH, str(out / "view.py"), "--png", str(png), "--time", str(t), "--size", "800x500"]
-        r = subprocess.run(([XVFB, "-a"] if XVFB else []) + cmd, capture_output=True, text=True, timeout=600)
+        r = render(cmd)
         assert r.returncode == 0, r.stderr
         shots[t] = red_fraction(png)
     for shape, inked, _ in shots.values():
@@ -238,3 +248,15 @@ def test_region_cell_array_tags_the_wing_regions(tmp_path):
         for g in output_grids(tmp_path / "wing" / "fields.xdmf")
     )
     assert f"Cell array ``region``: {names}." in (tmp_path / "wing" / "view.py").read_text()
+
+
+def test_a_runs_fields_are_an_initial_shape_file(runs):
+    """[initial] M = "file" reads the last M of a run's fields.xdmf (3x3 tensors) at its nodes."""
+    from epimech.discretisation.initial_data import read_shape_samples
+
+    points, M = read_shape_samples(runs[1] / "fields.xdmf")
+    frame = read_frame(runs[1] / "fields.xdmf")
+    assert np.array_equal(points, frame.points)
+    Mf = frame.point_data["M"]
+    assert np.array_equal(M, np.stack([Mf[:, 0, 0], Mf[:, 0, 1], Mf[:, 1, 1]], axis=1))
+    assert np.all(M[:, 2] > 0.1)  # Myy of the stretched cells, not the zero a 2x2 padding would put there
