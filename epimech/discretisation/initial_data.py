@@ -7,8 +7,9 @@ File format (HDF5, docs/geometry.md), version 1:
   squared mesh units (cell area = pi sqrt(det M));
 - optional attribute ``format = "epimech-shape-samples"``.
 
-An XDMF file with a nodal (P1) field named ``M`` is read too: the 2x2 tensor field (9 padded
-components as DOLFINx writes it, 4, or 3 = (Mxx, Mxy, Myy)) at the last time it holds, its mesh
+An XDMF file with a nodal (P1) field named ``M`` is read too: the tensor field (9 components: a 3x3
+tensor as in fields.xdmf, or a 2x2 one padded as DOLFINx writes it; 4; or 3 = (Mxx, Mxy, Myy)) at
+the last time it holds, its mesh
 nodes being the sample points; e.g. ``fields.xdmf`` of an earlier run (a restart from its final
 shapes, on its final configuration).
 

@@ -6,8 +6,8 @@ v as arrows, the time slider on the outputs.
     ParaView: View > Python Shell > Run Script (DIR/view.py)
 
 This file is copied into every run directory as ``view.py`` with ``RUN_DIR`` set to that directory
-(:mod:`epimech.run.view_script`); it runs under ParaView's own Python (ParaView >= 5.10, its XDMF3
-reader), never inside epimech.
+(:mod:`epimech.run.view_script`); it runs under ParaView's own Python (tested with Debian's
+ParaView 5.11 and its XDMF3 reader), never inside epimech.
 
 The ellipse of a node is that of its cell-shape tensor M (semi-axes = square roots of M's
 eigenvalues, the cell's shape) drawn at a common scale; arrows are v, with a common scale over the
