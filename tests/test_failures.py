@@ -4,6 +4,7 @@ and the place, and keep the outputs written so far (run.json says why)."""
 from __future__ import annotations
 
 import json
+import re
 import xml.etree.ElementTree as ET
 
 import h5py
@@ -43,11 +44,12 @@ def clamped(formulation: str, **time) -> dict:
 
 
 def test_direct_formulation_losing_spd_is_named_and_log_keeps_it(tmp_path):
-    """Backward Euler at lam dt = 0.25: the direct M becomes indefinite at a node; log M cannot."""
+    """Backward Euler at lam dt = 0.25: the direct M becomes indefinite at a node (a grip corner,
+    named at its place at the start of the step: x = 1.78 at t = 0.1); log M cannot."""
     with pytest.raises(
         SimulationError,
-        match=r"M lost positive-definiteness at t = 0\.15, x = \(2\.\d+, [-\d.e]+\): "
-        r"smallest eigenvalue -\d",
+        match=r"M lost positive-definiteness at x = \(1\.7\d+, [-\d.e]+\) \(smallest eigenvalue -\d.*\) "
+        r"at t = 0\.1 with dt = 0\.05 after 0 cut-backs",
     ):
         run_raw(clamped("direct"), tmp_path / "direct")
     s = read_series(tmp_path / "direct")
@@ -57,6 +59,22 @@ def test_direct_formulation_losing_spd_is_named_and_log_keeps_it(tmp_path):
     run_raw(clamped("log"), tmp_path / "log")
     s = read_series(tmp_path / "log")
     assert len(s["t"]) == 4 and np.all(s["min_eig_M"] > 0)
+
+
+def test_spd_loss_is_retried_then_named(tmp_path):
+    """The same direct scene with cut-backs allowed: the indefinite end state of the step from t = 0.1
+    is rejected before it is accepted and the step retried at dt/2, dt/4, dt/8 (the log says so);
+    here the direct M is indefinite at the grip corner for every dt (its smallest eigenvalue tends to 0
+    with dt, it does not turn positive), so the run stops after time.max_cutbacks halvings, naming it."""
+    out = tmp_path / "retry"
+    with pytest.raises(SimulationError, match=r"M lost positive-definiteness at x = .* after 3 cut-backs") as e:
+        run_raw(clamped("direct", max_cutbacks=3), out)
+    log = (out / "run.log").read_text()
+    for dt, dt_new in (("0.05", "0.025"), ("0.025", "0.0125"), ("0.0125", "0.00625")):
+        assert re.search(rf"M lost positive-definiteness at x = .* with dt = {dt}; retrying with dt = {dt_new}", log)
+    s = read_series(out)
+    assert np.all(s["min_eig_M"] > 0)
+    assert_outputs_kept(out, len(s["t"]), str(e.value))
 
 
 def test_nan_in_the_residual_is_named_with_field_and_place(tmp_path):
@@ -82,27 +100,48 @@ def test_nan_in_the_residual_is_named_with_field_and_place(tmp_path):
     assert_outputs_kept(tmp_path / "nan", 1, info["error"])
 
 
-def test_inverted_cell_is_named(tmp_path):
-    """The right side pushed left by 1.2 in one midpoint step (the midpoint configuration is still
-    valid, the end one is folded): the run stops naming the inverted cell's place."""
-    raw = {
+def fold(max_cutbacks: int) -> dict:
+    """The right side pushed left at speed 2.4 (it reaches the left side at t = 1/2.4)."""
+    return {
         "geometry": {"nx": 2, "ny": 2},
         "model": {"formulation": "log", "incompressible": False},
         "boundary": [
             {"name": "left", "type": "velocity", "value": [0.0, 0.0]},
             {"name": "right", "type": "velocity", "value": [-2.4, 0.0]},
         ],
-        "time": {"t_end": 0.5, "dt": 0.5, "max_cutbacks": 0},
+        "time": {"t_end": 0.5, "dt": 0.5, "max_cutbacks": max_cutbacks},
         "output": {"interval": 1},
     }
+
+
+def test_inverted_cell_is_named(tmp_path):
+    """The right side pushed left by 1.2 in one midpoint step (the midpoint configuration is still
+    valid, the end one is folded): the run stops naming the inverted cell's place."""
     with pytest.raises(
         SimulationError,
-        match=r"a mesh cell inverted at t = 0\.5 near x = \(-?[\d.]+, [\d.]+\) "
-        r"\(Lagrangian frame\): reduce time\.dt",
+        match=r"a mesh cell inverted near x = \(-?[\d.]+, [\d.]+\) \(Lagrangian frame\) at t = 0 with dt = 0\.5 "
+        r"after 0 cut-backs",
     ):
-        run_raw(raw, tmp_path / "fold")
+        run_raw(fold(0), tmp_path / "fold")
     info = json.loads((tmp_path / "fold" / "run.json").read_text())
     assert_outputs_kept(tmp_path / "fold", 1, info["error"])
+
+
+def test_inverted_cell_is_retried_with_a_smaller_step(tmp_path):
+    """The right side pulled in at v = -2.5 sin(2 pi t): one midpoint step of 0.5 takes v at its
+    peak and folds the mesh, two steps of 0.25 do not (the exact motion stops at x = 0.2). The folded
+    end state is rejected before it is accepted and the step retried at dt = 0.25: the run equals one
+    made with dt = 0.25 from the start (the rejected attempt leaves nothing behind)."""
+    raw = fold(2)
+    raw["boundary"][1]["value"] = ["-2.5 * sin(2 * pi * t)", 0.0]
+    summary = run_raw(raw, tmp_path / "retried")
+    assert summary.cutbacks == 1
+    raw["time"]["dt"] = 0.25
+    run_raw(raw, tmp_path / "small")
+    a, b = read_series(tmp_path / "retried"), read_series(tmp_path / "small")
+    assert np.array_equal(a["t"], b["t"]) and list(a["cutbacks"]) == [0, 1, 0]
+    for k in ("area", "M", "c", "sigma"):
+        assert np.allclose(a[k][1:], b[k][1:], rtol=1e-12, atol=1e-14), k
 
 
 def test_bad_toml_and_bad_formulation_are_named(tmp_path):
@@ -117,16 +156,17 @@ def test_bad_toml_and_bad_formulation_are_named(tmp_path):
 
 
 def test_nonfinite_m_names_the_node():
-    """The end-of-step check: a NaN in the nodal M is reported with that node's position."""
+    """The end-of-step check (of the step's end state, before it is accepted): a NaN in the nodal M
+    is reported with that node's position."""
     from epimech.run.simulation import Simulation
 
     sim = Simulation(load_scene(raw={"geometry": {"nx": 1, "ny": 1}}))
     pb = sim.problem
     pb.set_initial(0.3)
+    assert sim.check_step() is None
     x = pb.M_n.function_space.tabulate_dof_coordinates()
-    pb.M_n.x.array[3 * 2 + 1] = np.inf
-    with pytest.raises(SimulationError, match=rf"NaN or Inf in M at t = 0\.3, x = \({x[2, 0]:.4g}, {x[2, 1]:.4g}\)"):
-        sim.check(0.3)
+    pb.w.x.array[pb._M_dofs[3 * 2 + 1]] = np.inf  # the iterate: the end state of a step
+    assert sim.check_step() == f"NaN or Inf in M at x = ({x[2, 0]:.4g}, {x[2, 1]:.4g})"
 
 
 def test_closed_simulation_has_destroyed_its_solver(tmp_path):

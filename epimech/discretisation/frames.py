@@ -53,7 +53,7 @@ class Frame(Protocol):
     def positions(self) -> np.ndarray: ...
     def step_displacement(self) -> np.ndarray: ...
     def advance(self, v: dolfinx.fem.Function) -> None: ...
-    def check_orientation(self) -> tuple[float, np.ndarray]: ...
+    def check_orientation(self, displacement: np.ndarray | None = None) -> tuple[float, np.ndarray]: ...
 
 
 class LagrangianFrame:
@@ -133,15 +133,16 @@ class LagrangianFrame:
         self.d_prev.x.array[:] = self._step.x.array
         self.d_prev.x.scatter_forward()
 
-    def check_orientation(self) -> tuple[float, np.ndarray]:
-        """Smallest ratio (current / initial signed area) over owned cells, and that cell's midpoint."""
-        a = _signed_areas(self.mesh)
+    def check_orientation(self, displacement: np.ndarray | None = None) -> tuple[float, np.ndarray]:
+        """Smallest ratio (current / initial signed area) over owned cells, and that cell's midpoint;
+        ``displacement`` (geometry nodes, (n, 2)): of the mesh moved by it (a step not yet accepted)."""
+        x = self.mesh.geometry.x[:, :2] if displacement is None else self.mesh.geometry.x[:, :2] + displacement
+        a = _signed_areas(self.mesh, x)
         if len(a) == 0:
             return np.inf, np.zeros(2)
         r = a / self._area0
         i = int(np.argmin(r))
-        p = self.mesh.geometry.x[self.mesh.geometry.dofmaps[0][i]]
-        return float(r[i]), p.mean(axis=0)[:2]
+        return float(r[i]), x[self.mesh.geometry.dofmaps[0][i]].mean(axis=0)
 
 
 class EulerianFrame:
@@ -216,7 +217,7 @@ class EulerianFrame:
     def advance(self, v: dolfinx.fem.Function) -> None:
         """The mesh does not move."""
 
-    def check_orientation(self) -> tuple[float, np.ndarray]:
+    def check_orientation(self, displacement: np.ndarray | None = None) -> tuple[float, np.ndarray]:
         return 1.0, np.zeros(2)
 
 
@@ -232,10 +233,10 @@ def _geometry_to_dofs(mesh: dolfinx.mesh.Mesh, V1: dolfinx.fem.FunctionSpace) ->
     return out
 
 
-def _signed_areas(mesh: dolfinx.mesh.Mesh) -> np.ndarray:
-    """Twice the signed area of each owned (affine) triangle."""
+def _signed_areas(mesh: dolfinx.mesh.Mesh, x: np.ndarray | None = None) -> np.ndarray:
+    """Twice the signed area of each owned (affine) triangle (nodes at ``x``, default the mesh's)."""
     nloc = mesh.topology.index_map(mesh.topology.dim).size_local
-    p = mesh.geometry.x[mesh.geometry.dofmaps[0][:nloc]]
+    p = (mesh.geometry.x if x is None else x)[mesh.geometry.dofmaps[0][:nloc]]
     return (p[:, 1, 0] - p[:, 0, 0]) * (p[:, 2, 1] - p[:, 0, 1]) - (p[:, 2, 0] - p[:, 0, 0]) * (p[:, 1, 1] - p[:, 0, 1])
 
 

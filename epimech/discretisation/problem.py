@@ -323,6 +323,20 @@ class StepProblem:
             self._M_from_q = jit.expression(components_from_symmetric(M), self.VM.element.interpolation_points)
         self.M_n.interpolate(self._M_from_q)
 
+    def trial_shape(self) -> dolfinx.fem.Function:
+        """M at t_n + dt from the current iterate: the M_n that :meth:`accept` would make (for the
+        end-of-step checks, before the step is accepted)."""
+        if not hasattr(self, "_q_trial"):
+            self._q_trial = dolfinx.fem.Function(self.VM, name="q_trial")
+            self._M_trial = self._q_trial if self.formulation.is_direct else dolfinx.fem.Function(self.VM)
+            if not self.formulation.is_direct:
+                M = self.formulation.shape(symmetric_from_components(self._q_trial))
+                self._M_from_trial = jit.expression(components_from_symmetric(M), self.VM.element.interpolation_points)
+        self._q_trial.x.array[:] = self.w.x.array[self._M_dofs]
+        if not self.formulation.is_direct:
+            self._M_trial.interpolate(self._M_from_trial)
+        return self._M_trial
+
     def prepare(self, t: float, dt: float, dt_prev: float | None) -> None:
         """Set the scheme for the step [t, t + dt] and refresh the Dirichlet data."""
         w = self.sc.set(t, dt, dt_prev)

@@ -307,12 +307,11 @@ class HomogeneousRun(SceneRun):
     def step_state(self) -> list[np.ndarray]:
         return [self.u_trial[:3]]
 
-    def check(self, t: float) -> None:
-        chk = shape_check(self.m_n)
+    def check_step(self) -> str | None:
+        chk = shape_check(self.u_trial[:3])
         if not chk.finite or chk.min_eigenvalue <= 0.0:
-            raise SimulationError(
-                f"M lost positive-definiteness at t = {t:.6g} (smallest eigenvalue {chk.min_eigenvalue:.3e})"
-            )
+            return f"M lost positive-definiteness (smallest eigenvalue {chk.min_eigenvalue:.3e})"
+        return None
 
     def row(self, t: float, dt: float, t_eval: float, its: int, cutbacks: int, solved: bool) -> dict[str, Any]:
         u = self.u.copy()

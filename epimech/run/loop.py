@@ -7,9 +7,10 @@ finite-element run :class:`epimech.run.simulation.Simulation` and the uniform-fi
 to ``time.max_cutbacks`` times; with ``time.adaptive`` an error estimate also rejects steps and sets
 the next dt (:mod:`epimech.run.adaptive`), otherwise dt grows back by 2x per step after a cut-back.
 Loading breakpoints (the end of a stretch) are hit exactly, and multistep schemes restart there.
-After every step the solver checks its state (:meth:`SceneRun.check`); a failure stops the run
-with a :class:`SimulationError` that names the cause, the time and the place, after the outputs
-written so far are closed.
+The solver checks the end state of every solved step before it is accepted
+(:meth:`SceneRun.check_step`: M SPD, no inverted cell); a failure is a cut-back like a failed
+solve. A step that cannot be made stops the run with a :class:`SimulationError` that names the
+cause, the time and the place, after the outputs written so far are closed.
 
 The run's log (INFO and above, on rank 0) goes to ``run.log`` in its directory through a handler
 that is attached to the ``epimech`` package logger for the duration of the run only
@@ -248,8 +249,10 @@ class SceneRun:
         """One series.h5 row; ``t_eval``: where the step's rates and stresses were evaluated."""
         raise NotImplementedError
 
-    def check(self, t: float) -> None:
-        pass
+    def check_step(self) -> str | None:
+        """Why the end state of the step just solved (not yet accepted) is inadmissible, or None:
+        :func:`epimech.run.step_control.take_step` then retries with a smaller dt."""
+        return None
 
     def step_change(self) -> float:
         raise NotImplementedError
@@ -475,7 +478,6 @@ class SceneRun:
         loop.t += h
         loop.step += 1
         loop.step_times.append(time.perf_counter() - wall)
-        self.check(loop.t)
         if loop.series:
             loop.series.append(self.row(loop.t, h, t_eval, stp.result.iterations, stp.cutbacks, solved=True))
         interval = self.scene.output.interval

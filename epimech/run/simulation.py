@@ -2,8 +2,11 @@
 system (:mod:`epimech.discretisation.problem`), driven by the shared time loop
 (:class:`epimech.run.loop.SceneRun`).
 
-After every step M is checked for positive-definiteness and finiteness, and the mesh for inverted
-cells. The solver holds collective PETSc objects (SNES, KSP, the MUMPS factor): :meth:`Simulation.close`
+The end state of every solved step is checked before it is accepted: M for positive-definiteness
+and finiteness, the moved mesh for inverted cells; a failure is a cut-back (a retry with dt/2,
+within ``time.max_cutbacks``) and then a named stop.
+
+The solver holds collective PETSc objects (SNES, KSP, the MUMPS factor): :meth:`Simulation.close`
 (or leaving ``with Simulation(...) as sim:``) destroys them on every rank at the same point, so
 that work done afterwards on rank 0 alone cannot deadlock in a teardown that the other ranks'
 garbage collectors reach at other times.
@@ -269,27 +272,26 @@ class Simulation(SceneRun):
         row.update(regions)
         return row
 
-    def check(self, t: float) -> None:
-        chk = check_shape(self.problem.M_n)
+    def check_step(self) -> str | None:
+        """Why the solved step's end state is inadmissible (NaN/Inf in M, M not SPD, an inverted
+        cell), or None; judged before the step is accepted, so a failure is a cut-back."""
+        pb = self.problem
+        M = pb.trial_shape()
+        chk = check_shape(M)
         if not chk.finite:
-            x = first_nonfinite_node(self.problem.M_n)
-            raise SimulationError(
-                f"NaN or Inf in M at t = {t:.6g}" + (f", x = {format_point(x)}" if x is not None else "")
-            )
+            x = first_nonfinite_node(M)
+            return "NaN or Inf in M" + (f" at x = {format_point(x)}" if x is not None else "")
         if chk.min_eigenvalue <= 0.0:
-            at = ", ".join(f"{c:.4g}" for c in chk.where)
-            raise SimulationError(
-                f"M lost positive-definiteness at t = {t:.6g}, x = ({at}): smallest eigenvalue {chk.min_eigenvalue:.3e}"
+            return (
+                f"M lost positive-definiteness at x = {format_point(chk.where)} "
+                f"(smallest eigenvalue {chk.min_eigenvalue:.3e})"
             )
-        amin, where = self.problem.frame.check_orientation()
+        amin, where = pb.frame.check_orientation(pb.frame.step_displacement() if pb.frame.moves_mesh else None)
         glob = self.comm.allreduce((amin, self.comm.rank), op=MPI.MINLOC)
         if glob[0] <= 0.0:
             where = self.comm.bcast(where, root=glob[1])
-            at = ", ".join(f"{c:.4g}" for c in where)
-            raise SimulationError(
-                f"a mesh cell inverted at t = {t:.6g} near x = ({at}) (Lagrangian frame): "
-                "reduce time.dt or refine the mesh"
-            )
+            return f"a mesh cell inverted near x = {format_point(where)} (Lagrangian frame)"
+        return None
 
     def describe(self) -> str:
         return (

@@ -2,8 +2,9 @@
 
 The fixed-step controller uses the scene's dt, clipped so that t_end and the loading's
 breakpoints (e.g. the end of a stretch, where the loading rate jumps) are hit exactly. A step
-whose Newton solve fails is retried with dt/2, at most ``max_cutbacks`` times in a row; after a
-cut-back, dt grows back by 2x per accepted step. The adaptive controller
+whose Newton solve fails, or whose converged end state fails the run's end-of-step checks (M not
+SPD, an inverted cell: ``check_step``), is retried with dt/2, at most ``max_cutbacks`` times in a
+row; after a cut-back, dt grows back by 2x per accepted step. The adaptive controller
 (:mod:`epimech.run.adaptive`) adds an error estimate to the same protocol.
 
 :func:`take_step` is the one place where a step is tried, judged and retried; the time loops of
@@ -123,6 +124,13 @@ class Stepper(Protocol):
     def step_state(self) -> Sequence[np.ndarray]: ...
 
 
+def end_state_failure(run: Stepper) -> str | None:
+    """Why the converged step's end state is not admissible (``run.check_step()``: M not SPD, NaN in
+    M, an inverted cell), or None; a bare step problem has no such checks."""
+    check: Callable[[], str | None] | None = getattr(run, "check_step", None)
+    return check() if check is not None else None
+
+
 def take_step(
     run: Stepper,
     control: FixedStepControl,
@@ -134,8 +142,10 @@ def take_step(
 
     ``dt_prev`` is the previous step (None at the start and after a breakpoint: BDF2 then takes a
     backward-Euler step). ``before_solve(t_eval)`` runs before each attempt (the loading's
-    time-dependent constants). The run is left with the accepted step's solution, not yet
-    advanced (call its ``accept()`` after the step's diagnostics). Raises :class:`StepFailure`.
+    time-dependent constants). A converged step is judged first by the run's end-of-step checks
+    (:func:`end_state_failure`; a failure is a cut-back like a failed solve), then by the controller.
+    The run is left with the accepted step's solution, not yet advanced (call its ``accept()`` after
+    the step's diagnostics). Raises :class:`StepFailure`.
     """
     label = getattr(run, "newton_label", "Newton (SNES)")
     h = control.propose(t)
@@ -145,7 +155,8 @@ def take_step(
         before_solve(t + alpha * h)
         res = run.attempt(t, h, dt_prev)
         its += res.iterations
-        if res.converged:
+        why = None if not res.converged else end_state_failure(run)
+        if res.converged and why is None:
             if control.check(t, h, run.step_state):
                 break
             rejections += 1
@@ -161,8 +172,9 @@ def take_step(
             h = h_new
             continue
         run.rollback()
-        detail = getattr(res, "detail", "") or f"reason {res.reason}"
-        why = f"{label} did not converge ({detail}; {res.iterations} iterations)"
+        if why is None:
+            detail = getattr(res, "detail", "") or f"reason {res.reason}"
+            why = f"{label} did not converge ({detail}; {res.iterations} iterations)"
         h_new = control.reject(t, h, why)
         cuts += 1
         log.warning("t = %.6g: %s with dt = %.3g; retrying with dt = %.3g", t, why, h, h_new)
