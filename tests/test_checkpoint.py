@@ -199,3 +199,64 @@ def test_eulerian_periodic_run_restarts(tmp_path):
         make_run(load_scene(raw=raw)).run(tmp_path / name, progress=False)
     restart_run(tmp_path / "a", ["time.t_end=1.0"], progress=False)
     assert_same_series(read_series(tmp_path / "ref"), read_series(tmp_path / "a"))
+
+
+UNIFORM = {
+    "loading": {"type": "stretch", "rate": 1.0, "ratio": 5.0},
+    "solver": {"kind": "homogeneous"},
+    "time": {"t_end": 3.0, "dt": 0.02, "scheme": "bdf2"},
+    "output": {"checkpoint_interval": 25},
+}
+
+
+class Stop:
+    """An observer that interrupts a run at ``step``: by SIGTERM to this process (the run writes a
+    checkpoint and stops) or by an error (a crash after the last checkpoint)."""
+
+    def __init__(self, step: int, how: str) -> None:
+        self.step, self.how = step, how
+
+    def __call__(self, run, t: float, step: int) -> None:
+        if step == self.step:
+            if self.how == "signal":
+                os.kill(os.getpid(), signal.SIGTERM)
+            else:
+                from epimech.run.loop import SimulationError
+
+                raise SimulationError(f"crash at step {step}")
+
+
+@pytest.mark.parametrize("how", ["signal", "crash"])
+def test_uniform_run_restarts_to_the_uninterrupted_result(tmp_path, how):
+    """solver.kind = 'homogeneous' checkpoints like the 2D run: stopped by SIGTERM at step 60 (a
+    checkpoint there) or crashed at step 70 (series.h5 holds 20 rows past the checkpoint at step 50,
+    which the restart drops), the restarted run equals the uninterrupted one, row by row, exactly
+    (through the breakpoint at the end of the stretch, t = ln 5, with BDF2's history)."""
+    from epimech.run.checkpoint import RunInterrupted
+    from epimech.run.loop import SimulationError
+    from epimech.run.runner import make_run, restart_run
+    from epimech.scene.schema import load_scene
+
+    make_run(load_scene(raw=UNIFORM)).run(tmp_path / "ref", progress=False)
+    out = tmp_path / "run"
+    with pytest.raises(RunInterrupted if how == "signal" else SimulationError):
+        make_run(load_scene(raw=UNIFORM)).run(out, progress=False, observers=[Stop(60 if how == "signal" else 70, how)])
+    assert json.loads((out / "run.json").read_text())["status"] == ("interrupted" if how == "signal" else "failed")
+    assert len(read_series(out)["t"]) == (61 if how == "signal" else 71)
+    summary = restart_run(out, progress=False)
+    info = json.loads((out / "run.json").read_text())
+    assert info["status"] == "completed" and info["restarts"][0]["step"] == (60 if how == "signal" else 50)
+    ref, got = read_series(tmp_path / "ref"), read_series(out)
+    assert summary.steps == 151 and set(ref) == set(got)  # 150 steps of 0.02 and the one to t = ln 5
+    for k in ref:
+        assert np.array_equal(ref[k], got[k], equal_nan=True), k
+
+
+def test_uniform_checkpoint_is_not_read_as_a_2d_one(tmp_path):
+    from epimech.run.runner import make_run
+    from epimech.scene.schema import load_scene
+
+    make_run(load_scene(raw={**UNIFORM, "time": {"t_end": 0.1, "dt": 0.05}})).run(tmp_path / "u", progress=False)
+    raw = {**UNIFORM, "solver": {"kind": "fem"}, "geometry": {"nx": 1, "ny": 1}}
+    with pytest.raises(CheckpointError, match=r"is of a solver\.kind = 'homogeneous' run, the scene asks for 'fem'"):
+        make_run(load_scene(raw=raw)).run(tmp_path / "u", progress=False, restart=True)

@@ -10,6 +10,10 @@ The checkpoint (``<run>/checkpoint/state.h5``) holds everything that defines the
 - the loop state: t, step, dt_prev, Newton iteration count, the step controller's state, how many
   rows series.h5 and how many outputs fields.xdmf had; the resolved scene (JSON).
 
+A uniform run (``solver.kind = 'homogeneous'``) has no mesh: its checkpoint holds its state arrays
+(M_n, M_{n-1}, the last step's unknowns, the tissue area) by name (:func:`write_arrays`), with the
+same loop state and scene, in the same file.
+
 Everything derived (M_n from q_n, boundary data, the loading constants, scheme coefficients) is
 recomputed. A dof's position within its cell is fixed by the cell's vertex order, which DOLFINx
 keeps from the input, so (original cell, local dof) names the same node on any partition (Lagrange
@@ -155,32 +159,98 @@ def write_checkpoint(
     }
     if (d_prev := getattr(problem.frame, "d_prev", None)) is not None:  # moving-mesh frames only
         tables["d_prev"] = _gather_rows(mesh, function_rows(d_prev))
+    meta = {"solver": "fem", "formulation": problem.formulation.name, "dofs": problem.num_dofs}
+    return _write_file(out, comm, tables, state, meta, scene, scene_file)
+
+
+def _write_file(
+    out: Path,
+    comm: MPI.Comm,
+    tables: Mapping[str, np.ndarray | None],
+    state: LoopState,
+    meta: Mapping[str, Any],
+    scene: Mapping[str, Any],
+    scene_file: Path | None,
+) -> Path:
+    """Rank 0 writes ``tables`` (gathered) and the metadata into ``state.h5.tmp`` and renames it
+    (collective: every rank raises a failure)."""
     path = checkpoint_path(out)
     err = None
     if comm.rank == 0:
+        tmp = path.with_suffix(".h5.tmp")
         try:
             path.parent.mkdir(exist_ok=True)
-            tmp = path.with_suffix(".h5.tmp")
             with h5py.File(tmp, "w") as f:
                 for k, v in tables.items():
                     f.create_dataset(k, data=v)
-                meta = {
-                    **asdict(state),
-                    "format": FORMAT_VERSION,
-                    "ranks": comm.size,
-                    "formulation": problem.formulation.name,
-                    "dofs": problem.num_dofs,
-                    "scene_file": str(Path(scene_file).resolve()) if scene_file else None,
-                }
-                f.attrs["state"] = json.dumps(meta)
+                f.attrs["state"] = json.dumps(
+                    {
+                        **asdict(state),
+                        **meta,
+                        "format": FORMAT_VERSION,
+                        "ranks": comm.size,
+                        "scene_file": str(Path(scene_file).resolve()) if scene_file else None,
+                    }
+                )
                 f.attrs["scene"] = json.dumps(scene)
             tmp.replace(path)
-        except OSError as e:
-            err = f"cannot write the checkpoint '{path}': {e}"
+        except OSError as e:  # e.g. a full disk: the previous checkpoint stays, the partial one goes
+            with contextlib.suppress(OSError):
+                tmp.unlink(missing_ok=True)
+            err = f"cannot write the checkpoint '{path}': {e} (the previous checkpoint, if any, is kept)"
     err = comm.bcast(err, root=0)
     if err:
         raise CheckpointError(err)
     return path
+
+
+def write_arrays(
+    out: Path,
+    comm: MPI.Comm,
+    arrays: Mapping[str, np.ndarray],
+    state: LoopState,
+    *,
+    solver: str,
+    scene: Mapping[str, Any],
+    scene_file: Path | None = None,
+) -> Path:
+    """The checkpoint of a run whose state is a few arrays held alike on every rank (the uniform run,
+    ``solver.kind = 'homogeneous'``): ``arrays`` by name, and the loop ``state`` (collective)."""
+    return _write_file(out, comm, dict(arrays), state, {"solver": solver}, scene, scene_file)
+
+
+def read_arrays(
+    out: Path, comm: MPI.Comm, names: tuple[str, ...], *, solver: str
+) -> tuple[dict[str, np.ndarray], LoopState]:
+    """The arrays ``names`` and the loop state of a checkpoint written by :func:`write_arrays`."""
+    meta = _check_meta(out, comm, solver)
+    arrays, err = None, None
+    if comm.rank == 0:
+        try:
+            with h5py.File(checkpoint_path(out), "r") as f:
+                missing = [k for k in names if k not in f]
+                if missing:
+                    raise KeyError(f"no {', '.join(missing)}")
+                arrays = {k: f[k][...] for k in names}
+        except (OSError, KeyError) as e:
+            err = f"the checkpoint '{checkpoint_path(out)}' cannot be read: {e}"
+    arrays, err = comm.bcast((arrays, err), root=0)
+    if err:
+        raise CheckpointError(err)
+    return arrays, LoopState(**{k: meta[k] for k in LoopState.__dataclass_fields__})
+
+
+def _check_meta(out: Path, comm: MPI.Comm, solver: str) -> dict[str, Any]:
+    """The checkpoint's metadata, checked to be of this format and of a ``solver`` run."""
+    meta = _read_attr(out, comm, "state")
+    if meta.get("format") != FORMAT_VERSION:
+        raise CheckpointError(f"checkpoint format {meta.get('format')} is not {FORMAT_VERSION}")
+    if meta.get("solver", "fem") != solver:
+        raise CheckpointError(
+            f"the checkpoint in '{out}' is of a solver.kind = '{meta.get('solver', 'fem')}' run, "
+            f"the scene asks for '{solver}'"
+        )
+    return meta
 
 
 #: Scene keys a restart may change (``--set``): they do not change the state or how it evolves.
@@ -237,9 +307,7 @@ def read_checkpoint(out: Path, problem: Any, geometry0: np.ndarray | None = None
     """Load the checkpoint of ``out`` into ``problem`` (collective); returns the loop state."""
     mesh = problem.domain.mesh
     comm = mesh.comm
-    meta = _read_attr(out, comm, "state")
-    if meta.get("format") != FORMAT_VERSION:
-        raise CheckpointError(f"checkpoint format {meta.get('format')} is not {FORMAT_VERSION}")
+    meta = _check_meta(out, comm, "fem")
     if meta["formulation"] != problem.formulation.name:
         raise CheckpointError(
             f"the checkpoint holds model.formulation = '{meta['formulation']}', "

@@ -301,6 +301,15 @@ class HomogeneousRun(SceneRun):
     def step_change(self) -> float:
         return float(np.max(np.abs(self.m_n - self.m_nm1)) / (self._h * np.max(np.abs(self.m_n))))
 
+    checkpoint_names = ("m_n", "m_nm1", "u", "area")  # the state a restart continues from
+
+    def checkpoint_arrays(self) -> dict[str, np.ndarray]:
+        return {"m_n": self.m_n, "m_nm1": self.m_nm1, "u": self.u, "area": np.array(self.area)}
+
+    def restore_arrays(self, arrays: dict[str, np.ndarray]) -> None:
+        self.m_n, self.m_nm1, self.u = arrays["m_n"], arrays["m_nm1"], arrays["u"]
+        self.u_trial, self.area = self.u.copy(), float(arrays["area"])
+
     def state(self) -> list[np.ndarray]:
         return [self.m_n]
 

@@ -43,8 +43,18 @@ from epimech.discretisation.boundaries import MeshLoading
 from epimech.errors import EpimechError
 from epimech.physics.tensors import dev, shape_anisotropy
 from epimech.run.adaptive import make_control
-from epimech.run.checkpoint import CheckpointError, LoopState, RunInterrupted, StopRequest, stop_on_signals
-from epimech.run.output import SeriesWriter, prepare_directory, write_json
+from epimech.run.checkpoint import (
+    CheckpointError,
+    LoopState,
+    RunInterrupted,
+    StopRequest,
+    read_arrays,
+    stop_on_signals,
+    write_arrays,
+)
+from epimech.run.output import SeriesWriter, write_json
+from epimech.run.output_faults import OutputGuard, describe
+from epimech.run.output_lock import OutputLock
 from epimech.run.step_control import FixedStepControl, Step, StepFailure, take_step
 from epimech.scene.schema import Scene
 
@@ -186,6 +196,7 @@ class LoopRun:
     fields: Any
     bar: Any
     stop: StopRequest
+    guard: OutputGuard
     t: float = 0.0
     step: int = 0
     newton_iterations: int = 0
@@ -281,20 +292,49 @@ class SceneRun:
     def log_warnings(self) -> None:
         """Warnings about the scene, logged at the start of a run."""
 
+    #: The names of :meth:`checkpoint_arrays` (empty: the solver writes its own checkpoint, or none).
+    checkpoint_names: tuple[str, ...] = ()
+
+    def checkpoint_arrays(self) -> dict[str, np.ndarray]:
+        """The state of a solver whose state is a few arrays alike on every rank (the uniform run), by
+        :attr:`checkpoint_names`: what :meth:`save_state` writes by default."""
+        raise NotImplementedError
+
+    def restore_arrays(self, arrays: dict[str, np.ndarray]) -> None:
+        """Continue from :meth:`checkpoint_arrays` (after :meth:`set_initial`)."""
+        raise NotImplementedError
+
     @property
     def restartable(self) -> bool:
         """Whether :meth:`save_state` writes checkpoints that :meth:`load_state` can resume from."""
-        return False
+        return bool(self.checkpoint_names)
 
     def save_state(self, out: Path, state: LoopState) -> None:
         """Write a checkpoint of the run's state and ``state`` (see :mod:`epimech.run.checkpoint`)."""
+        if not self.checkpoint_names:
+            return
+        write_arrays(
+            out,
+            self.comm,
+            self.checkpoint_arrays(),
+            state,
+            solver=self.scene.solver.kind,
+            scene=self.scene.to_dict(),
+            scene_file=self.scene.path,
+        )
+        log.info("checkpoint at t = %.6g (step %d)", state.t, state.step)
 
     def fresh_start(self) -> None:
         """Drop what a restart could not restore (e.g. a kept Jacobian)."""
 
     def load_state(self, out: Path) -> LoopState:
         """Load the checkpoint in ``out``; the loop state to continue from."""
-        raise CheckpointError(f"solver.kind = {self.scene.solver.kind!r} runs cannot be restarted")
+        if not self.checkpoint_names:
+            raise CheckpointError(f"solver.kind = {self.scene.solver.kind!r} runs cannot be restarted")
+        arrays, st = read_arrays(out, self.comm, self.checkpoint_names, solver=self.scene.solver.kind)
+        self.set_initial()
+        self.restore_arrays(arrays)
+        return st
 
     def close(self) -> None:
         """Release the solver's resources (collective: call on every rank; idempotent)."""
@@ -325,21 +365,16 @@ class SceneRun:
         the current step with a checkpoint (:class:`RunInterrupted`)."""
         if self.closed:
             raise SimulationError("this run was closed: create a new one to run again")
-        if restart:
-            if not (out / "run.json").is_file():
-                raise CheckpointError(f"'{out}' is not a run directory (no run.json)")
-        else:
-            self.load_inputs()
-            prepare_directory(out, self.comm, force)
-        with run_log(out / "run.log", self.comm, append=restart, quiet=quiet):
+        with self._locked(out, force, restart), run_log(out / "run.log", self.comm, append=restart, quiet=quiet):
             info, st = self._resume(out) if restart else self._start()
             loop = self._open(out, info, st, restart, progress)
             try:
                 self._integrate(loop, observers, first_outputs=not restart)
+                self._close_outputs(loop)
             except RunInterrupted as e:
                 loop.status, loop.error = "interrupted", str(e)
                 raise
-            except (SimulationError, KeyboardInterrupt) as e:
+            except (EpimechError, KeyboardInterrupt) as e:
                 loop.status, loop.error = "failed", str(e) or type(e).__name__
                 raise
             finally:
@@ -347,6 +382,16 @@ class SceneRun:
         return RunSummary(
             out, loop.step, loop.t, loop.newton_iterations, loop.control.total_cutbacks, info["wall_time"], info
         )
+
+    def _locked(self, out: Path, force: bool, restart: bool) -> OutputLock:
+        """The run directory, locked for this run (:mod:`epimech.run.output_lock`): a fresh one (an
+        earlier run's emptied with ``force``) or, on a restart, the run's own."""
+        if restart:
+            if not (out / "run.json").is_file():
+                raise CheckpointError(f"'{out}' is not a run directory (no run.json)")
+            return OutputLock(out, self.comm).take()
+        self.load_inputs()  # before the directory is touched: a bad input file loses nothing
+        return OutputLock(out, self.comm).create(force)
 
     def _start(self) -> tuple[dict[str, Any], LoopState]:
         """A fresh run: the initial state; the run's info and the loop state at t = 0."""
@@ -403,7 +448,11 @@ class SceneRun:
         )
         log.info("active coefficients: %s", ", ".join(info["active_coefficients"]))
         self.log_warnings()
-        write_json(out / "run.json", {**info, "status": "running"}, comm)
+        guard = OutputGuard(out, comm, self.restartable)
+        if restart:
+            guard.last_checkpoint = (st.t, st.step)
+        guard.write("run.json", write_json, out / "run.json", {**info, "status": "running"}, comm)
+        guard.check(st.t, st.step)
         series = (
             SeriesWriter(
                 out / "series.h5",
@@ -433,6 +482,7 @@ class SceneRun:
             fields,
             bar,
             stop_on_signals(),
+            guard,
             t=st.t,
             step=st.step,
             newton_iterations=st.newton_iterations,
@@ -441,16 +491,19 @@ class SceneRun:
 
     def _integrate(self, loop: LoopRun, observers: Sequence[Observer], first_outputs: bool) -> None:
         """The step loop, from the outputs at its start to the last fields and the final checkpoint."""
+        guard = loop.guard
         if first_outputs:
             if loop.series:
-                loop.series.append(self.row(0.0, 0.0, 0.0, 0, 0, solved=False))
-            self.write_fields(loop.fields, 0.0)
+                guard.write("series.h5", loop.series.append, self.row(0.0, 0.0, 0.0, 0, 0, solved=False))
+            guard.write("fields.xdmf", self.write_fields, loop.fields, 0.0)
+            guard.check(loop.t, loop.step)
         for obs in observers:
             obs(self, loop.t, loop.step)
         while not loop.control.done(loop.t):
             stp = self._advance(loop)
             for obs in observers:
                 obs(self, loop.t, loop.step)
+            guard.check(loop.t, loop.step)
             self._checkpoint_if_due(loop)
             if loop.bar:
                 loop.bar.set_postfix_str(
@@ -461,8 +514,25 @@ class SceneRun:
                 break
             self._stop_if_requested(loop)
         if loop.fields is not None and (loop.fields.last_time is None or loop.fields.last_time < loop.t):
-            self.write_fields(loop.fields, loop.t)
-        self.save_state(loop.out, loop.state())  # a completed run can be extended (--set time.t_end=...)
+            guard.write("fields.xdmf", self.write_fields, loop.fields, loop.t)
+        self._checkpoint(loop)  # a completed run can be extended (--set time.t_end=...)
+
+    def _checkpoint(self, loop: LoopRun) -> None:
+        """Write the series rows kept so far, then a checkpoint (which counts the rows on disk); after a
+        failed output nothing is written (:class:`OutputFault`, the previous checkpoint stays)."""
+        if loop.series:
+            loop.guard.write("series.h5", loop.series.flush)
+        loop.guard.check(loop.t, loop.step)
+        self.save_state(loop.out, loop.state())
+        if self.restartable:
+            loop.guard.last_checkpoint = (loop.t, loop.step)
+
+    def _close_outputs(self, loop: LoopRun) -> None:
+        """Close the writers of a run that reached its end (the last series rows); raises OutputFault."""
+        for name, output in (("fields.xdmf", loop.fields), ("series.h5", loop.series)):
+            if output is not None:
+                loop.guard.write(name, output.close)
+        loop.guard.check(loop.t, loop.step)
 
     def _advance(self, loop: LoopRun) -> Step:
         """Take, accept and check one step; its series row and (every output.interval steps) fields."""
@@ -479,10 +549,11 @@ class SceneRun:
         loop.step += 1
         loop.step_times.append(time.perf_counter() - wall)
         if loop.series:
-            loop.series.append(self.row(loop.t, h, t_eval, stp.result.iterations, stp.cutbacks, solved=True))
+            row = self.row(loop.t, h, t_eval, stp.result.iterations, stp.cutbacks, solved=True)
+            loop.guard.write("series.h5", loop.series.append, row)
         interval = self.scene.output.interval
         if interval and loop.step % interval == 0:
-            self.write_fields(loop.fields, loop.t)
+            loop.guard.write("fields.xdmf", self.write_fields, loop.fields, loop.t)
         # BDF2 restarts (a backward-Euler step) at a breakpoint: its history would carry the motion
         # before the kink on (a stretch held after t_stop kept moving, losing tissue area)
         loop.dt_prev = None if loop.control.at_breakpoint(loop.t) else h
@@ -492,9 +563,7 @@ class SceneRun:
         every = self.scene.output.checkpoint_interval
         if not (every and loop.step % every == 0):
             return
-        if loop.series:
-            loop.series.flush()  # the checkpoint counts the rows on disk
-        self.save_state(loop.out, loop.state())
+        self._checkpoint(loop)
         # a restart from here must repeat this run exactly: both start afresh (the kept Jacobian, the
         # adaptive step history)
         self.fresh_start()
@@ -511,7 +580,7 @@ class SceneRun:
     def _stop_if_requested(self, loop: LoopRun) -> None:
         """SIGTERM/SIGINT: a checkpoint, then :class:`RunInterrupted`."""
         if (sig := loop.stop.requested(self.comm)) and not loop.control.done(loop.t):
-            self.save_state(loop.out, loop.state())
+            self._checkpoint(loop)
             raise RunInterrupted(
                 f"stopped by {sig} at t = {loop.t:.6g} (step {loop.step}) "
                 + (
@@ -524,9 +593,11 @@ class SceneRun:
     def _finish(self, loop: LoopRun) -> None:
         """Close the outputs; run.json with the final status and timings; the last log line."""
         loop.stop.restore()
-        for output in (loop.fields, loop.series, loop.bar):
-            if output is not None:
-                output.close()
+        for name, output in (("fields.xdmf", loop.fields), ("series.h5", loop.series)):
+            if output is not None:  # closed already unless the run stopped; nothing after a fault
+                loop.guard.write(name, output.close)
+        if loop.bar is not None:
+            loop.bar.close()
         wall = time.perf_counter() - loop.wall0
         times, info = loop.step_times, loop.info
         info.update(
@@ -545,7 +616,10 @@ class SceneRun:
                 "steady": loop.steady,
             }
         )
-        write_json(loop.out / "run.json", info, self.comm)
+        try:
+            write_json(loop.out / "run.json", info, self.comm)
+        except OSError as e:  # an output fault: the error is on its way (logged below, raised by run)
+            log.error("run.json not updated (it still says 'running'): %s", describe(e))
         if loop.status == "interrupted":
             log.warning("%s", loop.error)
         elif loop.error:

@@ -1,0 +1,105 @@
+"""Output faults during a run: a directory that becomes unwritable, a disk that fills up.
+
+The time loop (:mod:`epimech.run.loop`) makes every write of a running run (run.json, series.h5
+rows, fields.xdmf outputs) through an :class:`OutputGuard`. A write that fails with an ``OSError``
+(or the ``RuntimeError`` DOLFINx raises for a failed HDF5 write) is recorded; the loop calls
+:meth:`OutputGuard.check` once per step (collective), and every rank then stops with the same
+:class:`OutputFault`, which names the file, the time, the OS error, and the last checkpoint to
+resume from. Each writer keeps what it wrote before readable: series.h5 rows are appended to a file
+that is closed after each write, each fields output is its own file pair indexed by an atomically
+replaced fields.xdmf, and run.json and the checkpoint are written to a temporary file and renamed.
+A run that stops this way writes nothing more (its last checkpoint is not overwritten by a
+partial one).
+"""
+
+from __future__ import annotations
+
+import errno
+import logging
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from epimech.run.output import OutputError
+
+from mpi4py import MPI
+
+log = logging.getLogger(__name__)
+
+#: What to do about an OS error, by errno.
+REMEDIES = {
+    errno.ENOSPC: "free disk space",
+    errno.EDQUOT: "free space within the disk quota",
+    errno.EFBIG: "raise the file size limit (ulimit -f)",
+    errno.EACCES: "make the directory writable",
+    errno.EPERM: "make the directory writable",
+    errno.EROFS: "remount the file system read-write",
+}
+
+
+class OutputFault(OutputError):
+    """An output of a running run could not be written; the message names the file, the time and the
+    error, and says where to resume from."""
+
+
+def describe(e: BaseException) -> str:
+    """The OS error's text and what to do about it."""
+    remedy = REMEDIES.get(getattr(e, "errno", None) or -1)
+    return f"{e}" + (f" ({remedy})" if remedy else "")
+
+
+class OutputGuard:
+    """The writes of one run into ``out``: :meth:`write` records the first failure, :meth:`check`
+    raises it on every rank of ``comm``."""
+
+    def __init__(self, out: Path, comm: MPI.Comm, restartable: bool) -> None:
+        self.out = out
+        self.comm = comm
+        self.restartable = restartable
+        self.fault: str | None = None  # this rank's first failed write
+        self.stopped = False  # set on every rank by the check that found a failure
+        self.last_checkpoint: tuple[float, int] | None = None  # (t, step) of the last checkpoint written
+
+    def write(self, what: str, write: Callable[..., Any], *args: Any) -> None:
+        """``write(*args)``; a failure is recorded (``what``: the file, e.g. 'series.h5'), not raised.
+        Until :meth:`check` the writes go on (a collective one must be entered by every rank); after
+        the check that found a failure nothing more is written: the outputs stay as they were."""
+        if self.stopped:
+            return
+        try:
+            write(*args)
+        except OSError as e:
+            self.fault = self.fault or f"cannot write {what}: {describe(e)}"
+        except RuntimeError as e:  # DOLFINx/HDF5 report a failed file write as RuntimeError
+            text = str(e).strip()
+            self.fault = self.fault or f"cannot write {what}: {text.splitlines()[-1] if text else repr(e)}"
+
+    def failed(self) -> str | None:
+        """The first recorded failure of any rank (collective), or None."""
+        comm = self.comm
+        owner = comm.allreduce(comm.rank if self.fault is not None else comm.size, op=MPI.MIN)
+        if owner == comm.size:
+            return None
+        return comm.bcast(self.fault, root=owner)
+
+    def check(self, t: float, step: int) -> None:
+        """Raise :class:`OutputFault` on every rank if a write failed on any (collective)."""
+        fault = self.failed()
+        if fault is None:
+            return
+        self.fault, self.stopped = self.fault or fault, True  # every rank now stops writing
+        raise OutputFault(self.message(fault, t, step))
+
+    def message(self, fault: str, t: float, step: int) -> str:
+        where = f"{fault} in '{self.out}' at t = {t:.6g} (step {step})"
+        if self.last_checkpoint is None:
+            kept = "the outputs written before are kept; there is no checkpoint to resume from"
+        elif not self.restartable:
+            kept = "the outputs written before are kept"
+        else:
+            tc, sc = self.last_checkpoint
+            kept = (
+                f"the outputs written before are kept, and the checkpoint at t = {tc:.6g} (step {sc}): "
+                f"resume with: epimech run --restart {self.out}"
+            )
+        return f"{where}; the run stopped: {kept}"
