@@ -10,7 +10,6 @@ import json
 import logging
 import os
 import re
-import resource
 import signal
 import socket
 import subprocess
@@ -25,7 +24,6 @@ import pytest
 from runs import read_series, run_raw
 
 import epimech.run.loop as loop_module
-from epimech.run import checkpoint as checkpoint_module
 from epimech.run.checkpoint import CheckpointError
 from epimech.run.output import FieldWriter, OutputError, SeriesWriter
 from epimech.run.output_faults import OutputFault
@@ -58,6 +56,14 @@ UNIFORM = {
     "time": {"t_end": 4.0, "dt": 0.002, "scheme": "bdf2"},
     "output": {"checkpoint_interval": 100},
 }
+
+
+def write_toml(path: Path, raw: dict) -> Path:
+    """A scene table (one level of sections, values TOML can take from JSON) as a TOML file."""
+    path.write_text(
+        "\n".join(f"[{sec}]\n" + "\n".join(f"{k} = {json.dumps(v)}" for k, v in t.items()) for sec, t in raw.items())
+    )
+    return path
 
 
 def fail_from(k: int, error: OSError):
@@ -112,8 +118,8 @@ def assert_same(a: dict, b: dict, atol: float = 1e-12) -> None:
 @pytest.mark.parametrize(
     "where,k,error,named",
     [
-        ("series", 11, OSError(errno.ENOSPC, "No space left on device"), r"series\.h5: \[Errno 28\].*\(free disk space\)"),
-        ("fields", 4, PermissionError(errno.EACCES, "Permission denied"), r"fields\.xdmf: \[Errno 13\].*writable\)"),
+        ("series", 11, OSError(errno.ENOSPC, "No space left on device"), r"series\.h5: \[Errno 28\].*\(free disk"),
+        ("fields", 4, PermissionError(errno.EACCES, "Permission denied"), r"fields\.xdmf: \[Errno 13\].*writable"),
     ],
 )
 def test_output_fault_stops_the_run_and_keeps_what_was_written(tmp_path, monkeypatch, where, k, error, named):
@@ -150,22 +156,22 @@ def test_checkpoint_that_cannot_be_written_keeps_the_previous_one(tmp_path, monk
     """The second checkpoint's file cannot be created (disk full): CheckpointError, status failed,
     no partial state.h5.tmp, and the first checkpoint (step 4) restarts to the uninterrupted result."""
     run_raw(CLAMPED, tmp_path / "ref")
-    original = checkpoint_module.h5py.File
+    original = Path.write_bytes
     calls = {"n": 0}
 
-    def file(path, mode="r", *args, **kwargs):
-        if mode == "w":
+    def write_bytes(self, data):
+        if self.name == "state.h5.tmp":
             calls["n"] += 1
             if calls["n"] == 2:
-                Path(path).write_bytes(b"partial")  # what a full disk leaves
+                original(self, data[: len(data) // 2])  # what a full disk leaves
                 raise OSError(errno.ENOSPC, "No space left on device")
-        return original(path, mode, *args, **kwargs)
+        return original(self, data)
 
-    monkeypatch.setattr(checkpoint_module.h5py, "File", file)
+    monkeypatch.setattr(Path, "write_bytes", write_bytes)
     out = tmp_path / "run"
     with pytest.raises(CheckpointError, match=r"No space left on device \(the previous checkpoint, if any, is kept\)"):
         run_raw(CLAMPED, out)
-    monkeypatch.setattr(checkpoint_module.h5py, "File", original)
+    monkeypatch.setattr(Path, "write_bytes", original)
     assert json.loads((out / "run.json").read_text())["status"] == "failed"
     assert not (out / "checkpoint" / "state.h5.tmp").exists()
     restart_run(out, progress=False)
@@ -185,14 +191,17 @@ def test_unwritable_directory_at_the_start_is_named(tmp_path, monkeypatch):
         run_raw(CLAMPED, tmp_path / "run")
 
 
-def limited(limit: int):
-    """preexec_fn: files of the child may not grow beyond ``limit`` bytes (RLIMIT_FSIZE; writes beyond
-    fail with EFBIG, as CPython ignores SIGXFSZ): a disk that fills, for every user, without a mount."""
-
-    def apply() -> None:
-        resource.setrlimit(resource.RLIMIT_FSIZE, (limit, limit))
-
-    return apply
+#: ``epimech run`` in a child whose files may not grow beyond argv[1] bytes (RLIMIT_FSIZE: writes
+#: beyond fail with EFBIG, as CPython ignores SIGXFSZ): a disk that fills, for any user, without a
+#: mount. The limit is set once MPI is up (MPICH's UCX start-up maps files larger than the limit).
+LIMITED_RUN = """
+import resource, sys
+from mpi4py import MPI
+limit = int(sys.argv[1])
+resource.setrlimit(resource.RLIMIT_FSIZE, (limit, limit))
+from epimech.cli import main
+sys.exit(main(["run", *sys.argv[2:], "--no-progress"]))
+"""
 
 
 def test_file_size_limit_stops_a_run_with_outputs_readable(tmp_path):
@@ -200,16 +209,11 @@ def test_file_size_limit_stops_a_run_with_outputs_readable(tmp_path):
     written at each) whose series.h5 may not grow past 300 kB. The run stops with exit status 2 and the
     named error; series.h5 (extended in place when the write failed) still opens with every dataset at
     the checkpoint's rows, and the restart without the limit equals the uninterrupted run exactly."""
-    scene = tmp_path / "uniform.toml"
-    scene.write_text(
-        "\n".join(
-            f"[{sec}]\n" + "\n".join(f"{k} = {json.dumps(v)}" for k, v in tbl.items()) for sec, tbl in UNIFORM.items()
-        )
-    )
+    scene = write_toml(tmp_path / "uniform.toml", UNIFORM)
     make_run(load_scene(scene)).run(tmp_path / "ref", progress=False)  # also fills the JIT cache
     out = tmp_path / "run"
-    cli = [sys.executable, "-m", "epimech.cli", "run", str(scene), "--out", str(out), "--no-progress"]
-    r = subprocess.run(cli, env=ENV, capture_output=True, text=True, timeout=600, preexec_fn=limited(300_000))
+    cli = [sys.executable, "-c", LIMITED_RUN, "300000", str(scene), "--out", str(out)]
+    r = subprocess.run(cli, env=ENV, capture_output=True, text=True, timeout=600)
     assert r.returncode == 2, r.stderr
     assert re.search(r"cannot write series\.h5: \[Errno 27\] File too large \(raise the file size limit", r.stderr)
     info = json.loads((out / "run.json").read_text())
@@ -232,10 +236,7 @@ def test_live_run_holds_its_directory_even_against_force(tmp_path):
     with --force, and a --restart of it refuse, naming the owner; its outputs are untouched; when the
     child exits the lock is gone and --force takes the directory."""
     raw = {**UNIFORM, "time": {**UNIFORM["time"], "t_end": 1e9}, "output": {"checkpoint_interval": 50}}
-    scene = tmp_path / "long.toml"
-    scene.write_text(
-        "\n".join(f"[{sec}]\n" + "\n".join(f"{k} = {json.dumps(v)}" for k, v in tbl.items()) for sec, tbl in raw.items())
-    )
+    scene = write_toml(tmp_path / "long.toml", raw)
     out = tmp_path / "live"
     cli = [sys.executable, "-m", "epimech.cli", "run", str(scene), "--out", str(out), "--no-progress"]
     child = subprocess.Popen(cli, env=ENV, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)

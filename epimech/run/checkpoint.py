@@ -19,16 +19,18 @@ recomputed. A dof's position within its cell is fixed by the cell's vertex order
 keeps from the input, so (original cell, local dof) names the same node on any partition (Lagrange
 elements of degree <= 2 have at most one dof per edge: no orientation to match).
 
-Rank 0 gathers and writes with (serial) h5py into ``state.h5.tmp`` and renames it: a run killed
-while writing keeps its previous checkpoint. Every rank reads the file on restart. The io4dolfinx /
-adios4dolfinx packages cannot be used on this stack: both require the ``fenics-dolfinx``
-distribution (this stack ships DOLFINx as ``dolfinx-solver-real``), and their parallel backends
-need MPI-enabled ADIOS2 Python bindings or h5py, while the PyPI wheels of both are serial.
+Rank 0 gathers, builds the file in memory with (serial) h5py, writes it into ``state.h5.tmp`` and
+renames it: a run killed while writing, or a full disk, keeps its previous checkpoint. Every rank
+reads the file on restart. The io4dolfinx / adios4dolfinx packages cannot be used on this stack:
+both require the ``fenics-dolfinx`` distribution (this stack ships DOLFINx as
+``dolfinx-solver-real``), and their parallel backends need MPI-enabled ADIOS2 Python bindings or h5py, while the PyPI
+wheels of both are serial.
 """
 
 from __future__ import annotations
 
 import contextlib
+import io
 import json
 import signal
 from collections.abc import Mapping
@@ -41,6 +43,7 @@ import numpy as np
 
 from epimech import _dolfinx  # noqa: F401
 from epimech.errors import EpimechError
+from epimech.run.output import write_atomic
 
 import dolfinx
 from mpi4py import MPI
@@ -177,26 +180,24 @@ def _write_file(
     path = checkpoint_path(out)
     err = None
     if comm.rank == 0:
-        tmp = path.with_suffix(".h5.tmp")
+        image = io.BytesIO()  # built in memory: HDF5 never writes to a full disk (which leaves it unusable)
+        with h5py.File(image, "w") as f:
+            for k, v in tables.items():
+                f.create_dataset(k, data=v)
+            f.attrs["state"] = json.dumps(
+                {
+                    **asdict(state),
+                    **meta,
+                    "format": FORMAT_VERSION,
+                    "ranks": comm.size,
+                    "scene_file": str(Path(scene_file).resolve()) if scene_file else None,
+                }
+            )
+            f.attrs["scene"] = json.dumps(scene)
         try:
             path.parent.mkdir(exist_ok=True)
-            with h5py.File(tmp, "w") as f:
-                for k, v in tables.items():
-                    f.create_dataset(k, data=v)
-                f.attrs["state"] = json.dumps(
-                    {
-                        **asdict(state),
-                        **meta,
-                        "format": FORMAT_VERSION,
-                        "ranks": comm.size,
-                        "scene_file": str(Path(scene_file).resolve()) if scene_file else None,
-                    }
-                )
-                f.attrs["scene"] = json.dumps(scene)
-            tmp.replace(path)
-        except OSError as e:  # e.g. a full disk: the previous checkpoint stays, the partial one goes
-            with contextlib.suppress(OSError):
-                tmp.unlink(missing_ok=True)
+            write_atomic(path, image.getvalue())  # through state.h5.tmp: a failure keeps the previous one
+        except OSError as e:
             err = f"cannot write the checkpoint '{path}': {e} (the previous checkpoint, if any, is kept)"
     err = comm.bcast(err, root=0)
     if err:

@@ -17,8 +17,10 @@ An existing directory is never reused unless ``force`` is given.
 
 from __future__ import annotations
 
+import io
 import json
 import math
+import os
 import shutil
 import time
 import xml.etree.ElementTree as ET
@@ -96,9 +98,7 @@ jsonable = _jsonable
 
 def write_json(path: Path, data: Mapping[str, Any], comm: MPI.Comm) -> None:
     if comm.rank == 0:
-        tmp = path.with_suffix(".json.tmp")
-        tmp.write_text(json.dumps(_jsonable(dict(data)), indent=2, sort_keys=False) + "\n")
-        tmp.replace(path)
+        write_atomic(path, (json.dumps(_jsonable(dict(data)), indent=2, sort_keys=False) + "\n").encode())
 
 
 class SeriesWriter:
@@ -171,23 +171,60 @@ class SeriesWriter:
         self.flush()
 
     def _write(self, rows: list[Mapping[str, Any]]) -> None:
-        row = rows[0]
-        # no HDF5 file lock: a reader that has series.h5 open (monitoring a run) must not crash the run
-        with h5py.File(self.path, "a", locking=False) as f:
-            if not self.created:
+        """Append ``rows``. The file is created whole (in memory, then written and renamed); later rows
+        extend it in place, after :func:`reserve` has made room for them: a full disk or a file size
+        limit then fails before HDF5 writes (an HDF5 write that fails half-way leaves the file
+        unreadable, earlier rows included)."""
+        if not self.created:
+            image = io.BytesIO()
+            with h5py.File(image, "w") as f:
                 for k, v in self.attrs.items():
                     f.attrs[k] = v
-                for k, v in row.items():
-                    a = np.asarray(v, dtype=np.int64 if isinstance(v, (int, np.integer)) else np.float64)
-                    f.create_dataset(
-                        k, shape=(0, *a.shape), maxshape=(None, *a.shape), dtype=a.dtype, chunks=(64, *a.shape)
-                    )
-                self.created = True
-            for k in row:
-                d = f[k]
-                n = d.shape[0]
-                d.resize(n + len(rows), axis=0)
-                d[n:] = np.asarray([r[k] for r in rows], dtype=d.dtype)
+                self._append(f, rows, create=True)
+            write_atomic(self.path, image.getvalue())
+            self.created = True
+            return
+        reserve(self.path, (len(rows) + CHUNK_ROWS) * sum(np.asarray(v).nbytes for v in rows[0].values()) + 65536)
+        # no HDF5 file lock: a reader that has series.h5 open (monitoring a run) must not crash the run
+        with h5py.File(self.path, "a", locking=False) as f:
+            self._append(f, rows)
+
+    @staticmethod
+    def _append(f: h5py.File, rows: list[Mapping[str, Any]], create: bool = False) -> None:
+        for k, v in rows[0].items():
+            if create:
+                a = np.asarray(v, dtype=np.int64 if isinstance(v, (int, np.integer)) else np.float64)
+                f.create_dataset(
+                    k, shape=(0, *a.shape), maxshape=(None, *a.shape), dtype=a.dtype, chunks=(CHUNK_ROWS, *a.shape)
+                )
+            d = f[k]
+            n = d.shape[0]
+            d.resize(n + len(rows), axis=0)
+            d[n:] = np.asarray([r[k] for r in rows], dtype=d.dtype)
+
+
+#: Rows per HDF5 chunk of series.h5.
+CHUNK_ROWS = 64
+
+
+def reserve(path: Path, nbytes: int) -> None:
+    """Allocate ``nbytes`` of disk past the end of ``path`` (which HDF5 is about to extend in place):
+    a full disk (ENOSPC) or a file size limit (EFBIG) raises OSError here, the file as it was. HDF5
+    writes into the reserved bytes and truncates the file to its own end when it closes it."""
+    with open(path, "r+b") as f:
+        os.posix_fallocate(f.fileno(), f.seek(0, os.SEEK_END), nbytes)
+
+
+def write_atomic(path: Path, data: bytes) -> None:
+    """Write ``data`` to ``path`` through a temporary file and a rename: a failed write (full disk)
+    leaves the previous file, if any, and no partial one."""
+    tmp = path.with_name(path.name + ".tmp")
+    try:
+        tmp.write_bytes(data)
+        tmp.replace(path)
+    except OSError:
+        tmp.unlink(missing_ok=True)
+        raise
 
 
 ET.register_namespace("xi", "https://www.w3.org/2001/XInclude")  # keep DOLFINx's xi:include prefix
