@@ -24,6 +24,7 @@ import pytest
 from runs import read_series, run_raw
 
 import epimech.run.loop as loop_module
+from epimech.run import output_faults
 from epimech.run.checkpoint import CheckpointError
 from epimech.run.output import FieldWriter, OutputError, SeriesWriter
 from epimech.run.output_faults import OutputFault
@@ -115,24 +116,43 @@ def assert_same(a: dict, b: dict, atol: float = 1e-12) -> None:
 # --- output faults --------------------------------------------------------------------------
 
 
+class Full:
+    """os.statvfs of a disk that is full from the k-th call on (the room check before a fields output)."""
+
+    def __init__(self, k: int) -> None:
+        self.k, self.n, self.statvfs = k, 0, os.statvfs
+
+    def __call__(self, path):
+        self.n += 1
+        st = self.statvfs(path)
+        if self.n < self.k:
+            return st
+        return os.statvfs_result((*st[:4], 10, *st[5:]))  # f_bavail: 10 blocks
+
+
 @pytest.mark.parametrize(
     "where,k,error,named",
     [
         ("series", 11, OSError(errno.ENOSPC, "No space left on device"), r"series\.h5: \[Errno 28\].*\(free disk"),
         ("fields", 4, PermissionError(errno.EACCES, "Permission denied"), r"fields\.xdmf: \[Errno 13\].*writable"),
+        ("room", 4, None, r"fields\.xdmf: \[Errno 28\] No space left on device \(\d+ bytes free, an output needs"),
     ],
 )
 def test_output_fault_stops_the_run_and_keeps_what_was_written(tmp_path, monkeypatch, where, k, error, named):
     """The k-th write of series.h5 (a full disk: the row of step 10) or of fields.xdmf (a directory
-    made read-only: the output at step 6) fails: the run stops after that step with an OutputFault
-    naming the file, the error, the time and the checkpoint at step 8 resp. 4; run.json says so, the
-    earlier rows and outputs are readable, the lock is released, and a restart (disk freed) from the
-    last checkpoint ends equal to the uninterrupted run."""
+    made read-only, or a disk too full for another output: the output at step 6) fails: the run stops
+    after that step with an OutputFault naming the file, the error, the time and the checkpoint at
+    step 8 resp. 4; run.json says so, the earlier rows and outputs are readable, the lock is released,
+    and a restart (disk freed) from the last checkpoint ends equal to the uninterrupted run."""
     monkeypatch.setattr(loop_module, "SERIES_FLUSH_INTERVAL", 0.0)  # every row is a write
     run_raw(CLAMPED, tmp_path / "ref")
-    cls, name = (SeriesWriter, "_write") if where == "series" else (FieldWriter, "write")
-    original = getattr(cls, name)
-    monkeypatch.setattr(cls, name, fail_from(k, error)(original))
+    if where == "room":
+        cls, name, original, patched = output_faults.os, "statvfs", os.statvfs, Full(k)
+    else:
+        cls, name = (SeriesWriter, "_write") if where == "series" else (FieldWriter, "write")
+        original = getattr(cls, name)
+        patched = fail_from(k, error)(original)
+    monkeypatch.setattr(cls, name, patched)
     out = tmp_path / "run"
     step, t_ck, step_ck = (10, 0.16, 8) if where == "series" else (6, 0.08, 4)
     with pytest.raises(OutputFault, match=named) as e:
@@ -144,7 +164,7 @@ def test_output_fault_stops_the_run_and_keeps_what_was_written(tmp_path, monkeyp
     assert info["status"] == "failed" and info["error"] == msg
     rows, times = outputs_readable(out)
     assert rows == (10 if where == "series" else step + 1)
-    assert np.allclose(times, 0.02 * np.arange(0, 6 if where == "fields" else step + 1, 2))
+    assert np.allclose(times, 0.02 * np.arange(0, step + 1 if where == "series" else 6, 2))
     assert not (out / LOCK_FILE).exists()
     monkeypatch.setattr(cls, name, original)  # the disk has space again
     restart_run(out, progress=False)

@@ -53,7 +53,7 @@ from epimech.run.checkpoint import (
     write_arrays,
 )
 from epimech.run.output import SeriesWriter, write_json
-from epimech.run.output_faults import OutputGuard, describe
+from epimech.run.output_faults import OutputGuard, check_room, describe
 from epimech.run.output_lock import OutputLock
 from epimech.run.step_control import FixedStepControl, Step, StepFailure, take_step
 from epimech.scene.schema import Scene
@@ -495,7 +495,7 @@ class SceneRun:
         if first_outputs:
             if loop.series:
                 guard.write("series.h5", loop.series.append, self.row(0.0, 0.0, 0.0, 0, 0, solved=False))
-            guard.write("fields.xdmf", self.write_fields, loop.fields, 0.0)
+            guard.write("fields.xdmf", self._write_fields, loop.fields, 0.0)
             guard.check(loop.t, loop.step)
         for obs in observers:
             obs(self, loop.t, loop.step)
@@ -514,7 +514,7 @@ class SceneRun:
                 break
             self._stop_if_requested(loop)
         if loop.fields is not None and (loop.fields.last_time is None or loop.fields.last_time < loop.t):
-            guard.write("fields.xdmf", self.write_fields, loop.fields, loop.t)
+            guard.write("fields.xdmf", self._write_fields, loop.fields, loop.t)
         self._checkpoint(loop)  # a completed run can be extended (--set time.t_end=...)
 
     def _checkpoint(self, loop: LoopRun) -> None:
@@ -526,6 +526,12 @@ class SceneRun:
         self.save_state(loop.out, loop.state())
         if self.restartable:
             loop.guard.last_checkpoint = (loop.t, loop.step)
+
+    def _write_fields(self, writer: Any, t: float) -> None:
+        """One fields output, if the disk has room for it (:func:`check_room`)."""
+        if (path := getattr(writer, "path", None)) is not None:  # fields.xdmf, its outputs in fields/
+            check_room(path.parent, path.with_suffix(""))
+        self.write_fields(writer, t)
 
     def _close_outputs(self, loop: LoopRun) -> None:
         """Close the writers of a run that reached its end (the last series rows); raises OutputFault."""
@@ -553,7 +559,7 @@ class SceneRun:
             loop.guard.write("series.h5", loop.series.append, row)
         interval = self.scene.output.interval
         if interval and loop.step % interval == 0:
-            loop.guard.write("fields.xdmf", self.write_fields, loop.fields, loop.t)
+            loop.guard.write("fields.xdmf", self._write_fields, loop.fields, loop.t)
         # BDF2 restarts (a backward-Euler step) at a breakpoint: its history would carry the motion
         # before the kink on (a stretch held after t_stop kept moving, losing tissue area)
         loop.dt_prev = None if loop.control.at_breakpoint(loop.t) else h

@@ -16,6 +16,8 @@ from __future__ import annotations
 
 import errno
 import logging
+import os
+import resource
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -35,6 +37,29 @@ REMEDIES = {
     errno.EPERM: "make the directory writable",
     errno.EROFS: "remount the file system read-write",
 }
+
+
+#: Free space an output needs at least (bytes), and its multiple of the largest earlier output file.
+MIN_ROOM = 1 << 20
+ROOM_FACTOR = 2
+
+
+def check_room(directory: Path, earlier: Path | None = None) -> None:
+    """Raise OSError (ENOSPC, EFBIG) when the disk of ``directory`` has less free space than an output
+    needs (``ROOM_FACTOR`` x the largest file in ``earlier``, at least ``MIN_ROOM``), or that file
+    would exceed the file size limit. For writers whose HDF5 cannot be made to fail cleanly (DOLFINx's
+    XDMF: an HDF5 write that fails leaves the library unable to close the file, and the process
+    aborts at exit); a disk that fills faster than this is still a named stop."""
+    sizes = [f.stat().st_size for f in earlier.glob("*.h5")] if earlier is not None and earlier.is_dir() else []
+    largest = max(sizes, default=0)
+    st = os.statvfs(directory)
+    free = st.f_bavail * st.f_frsize
+    need = max(MIN_ROOM, ROOM_FACTOR * largest)
+    if free < need:
+        raise OSError(errno.ENOSPC, f"No space left on device ({free} bytes free, an output needs ~{need})")
+    soft = resource.getrlimit(resource.RLIMIT_FSIZE)[0]
+    if soft != resource.RLIM_INFINITY and largest > soft // ROOM_FACTOR:
+        raise OSError(errno.EFBIG, f"File too large (an output file of ~{largest} bytes, the limit is {soft})")
 
 
 class OutputFault(OutputError):
@@ -72,7 +97,8 @@ class OutputGuard:
             self.fault = self.fault or f"cannot write {what}: {describe(e)}"
         except RuntimeError as e:  # DOLFINx/HDF5 report a failed file write as RuntimeError
             text = str(e).strip()
-            self.fault = self.fault or f"cannot write {what}: {text.splitlines()[-1] if text else repr(e)}"
+            text = text.splitlines()[-1] if text else repr(e)
+            self.fault = self.fault or f"cannot write {what}: {text} (a full disk, a file size limit or permissions)"
 
     def failed(self) -> str | None:
         """The first recorded failure of any rank (collective), or None."""
