@@ -55,7 +55,7 @@ def check_room(directory: Path, earlier: Path | None = None) -> None:
     st = os.statvfs(directory)
     free = st.f_bavail * st.f_frsize
     need = max(MIN_ROOM, ROOM_FACTOR * largest)
-    if free < need:
+    if st.f_blocks > 0 and free < need:  # (a file system that reports no size at all is not judged)
         raise OSError(errno.ENOSPC, f"No space left on device ({free} bytes free, an output needs ~{need})")
     soft = resource.getrlimit(resource.RLIMIT_FSIZE)[0]
     if soft != resource.RLIM_INFINITY and largest > soft // ROOM_FACTOR:
