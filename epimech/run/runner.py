@@ -6,9 +6,13 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from epimech import _dolfinx  # noqa: F401
+from epimech.discretisation import jit
+from epimech.errors import EpimechError
 from epimech.run.output import default_directory
 from epimech.scene.schema import Scene, load_scene
 
+import dolfinx.jit
 from mpi4py import MPI
 
 if TYPE_CHECKING:
@@ -28,6 +32,7 @@ def run_scene(
 ) -> RunSummary:
     """Load, validate and run the scene at ``path``; returns the run summary."""
     scene = load_scene(path, overrides)
+    jit.repair_cache(comm=comm)
     if out is None:
         out = comm.bcast(default_directory(scene.name) if comm.rank == 0 else None, root=0)
     return run_loaded(scene, Path(out), force=force, progress=progress, comm=comm)
@@ -42,6 +47,7 @@ def restart_run(
     check_restart_overrides(list(overrides))
     raw, scene_file = read_scene(Path(out), comm)
     scene = load_scene(scene_file, overrides=overrides, raw=raw)  # the file only places relative paths
+    jit.repair_cache(comm=comm)
     with make_run(scene, comm) as run:  # the solver is torn down on every rank when the run ends
         return run.run(Path(out), progress=progress, restart=True)
 
@@ -51,7 +57,22 @@ def make_run(
 ) -> Simulation | HomogeneousRun:
     """The run object for ``solver.kind``: 'fem' (2D finite elements) or 'homogeneous' (uniform field).
 
-    ``cache``: a dict in which uniform runs keep their compiled problems for reuse (sweeps)."""
+    ``cache``: a dict in which uniform runs keep their compiled problems for reuse (sweeps). If building
+    fails on a broken FFCx cache entry (a compile killed half-way), the entries FFCx gave up waiting
+    for are removed with a warning (:func:`epimech.discretisation.jit.repair_cache`) and the run is
+    built once more."""
+    try:
+        return _build(scene, comm, cache)
+    except (TimeoutError, ImportError, RuntimeError, OSError) as e:
+        if not jit.is_cache_failure(e):
+            raise
+        timeout = float(dolfinx.jit.get_options()["timeout"])  # FFCx waited this long for the entry
+        if not jit.repair_cache(stale_after=timeout, comm=comm):
+            raise EpimechError(f"the FFCx JIT cache ({jit.cache_directory()}) failed: {e}") from None
+    return _build(scene, comm, cache)
+
+
+def _build(scene: Scene, comm: MPI.Comm, cache: dict[Any, Any] | None) -> Simulation | HomogeneousRun:
     kind = scene.solver.kind
     if kind == "homogeneous":
         from epimech.run.homogeneous import HomogeneousRun
