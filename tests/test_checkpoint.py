@@ -183,15 +183,17 @@ def test_completed_run_can_be_extended_and_restart_checks(tmp_path):
         restart_run(tmp_path, progress=False)
 
 
-def test_eulerian_periodic_run_restarts(tmp_path):
-    """The Eulerian frame (fixed mesh, no displacement history) and the periodic reduced system restart too."""
+@pytest.mark.parametrize("inflow", ["initial", "homogeneous"])
+def test_eulerian_periodic_run_restarts(tmp_path, inflow):
+    """The Eulerian frame (fixed mesh, no displacement history) and the periodic reduced system restart
+    too, also with the inflow state from a uniform companion run (whose state the checkpoint keeps)."""
     import tomllib
 
     from epimech.run.runner import make_run, restart_run
     from epimech.scene.schema import load_scene
 
     raw = tomllib.loads((Path(__file__).resolve().parents[1] / "demos" / "scenes" / "shear_flow.toml").read_text())
-    raw.setdefault("discretisation", {})["inflow_M"] = "initial"
+    raw.setdefault("discretisation", {})["inflow_M"] = inflow
     raw["output"] = {"interval": 0, "checkpoint_interval": 0}
     raw.setdefault("solver", {})["reuse_jacobian"] = False  # exact Newton: restarts repeat to 1e-12
     for name, t_end in (("a", 0.5), ("ref", 1.0)):

@@ -145,11 +145,14 @@ def write_checkpoint(
     scene: Mapping[str, Any],
     geometry0: np.ndarray,
     scene_file: Path | None = None,
+    extra: Mapping[str, np.ndarray] | None = None,
 ) -> Path:
     """Write the state of ``problem`` (a :class:`epimech.discretisation.problem.StepProblem`) and the loop (collective).
 
     ``geometry0``: :func:`geometry_rows` of the mesh as the scene built it (before it moved);
-    ``scene_file``: the scene's TOML file (relative paths in the scene are relative to its folder).
+    ``scene_file``: the scene's TOML file (relative paths in the scene are relative to its folder);
+    ``extra``: arrays alike on every rank, stored by name (read back with :func:`read_arrays`), e.g.
+    the state of the uniform companion run that feeds an Eulerian inflow.
     """
     mesh = problem.domain.mesh
     comm = mesh.comm
@@ -162,6 +165,7 @@ def write_checkpoint(
     }
     if (d_prev := getattr(problem.frame, "d_prev", None)) is not None:  # moving-mesh frames only
         tables["d_prev"] = _gather_rows(mesh, function_rows(d_prev))
+    tables.update(extra or {})
     meta = {"solver": "fem", "formulation": problem.formulation.name, "dofs": problem.num_dofs}
     return _write_file(out, comm, tables, state, meta, scene, scene_file)
 

@@ -29,7 +29,7 @@ from epimech.discretisation.failures import StepResult, first_nonfinite_node, fo
 from epimech.discretisation.initial_data import SampledShape, shape_from_file
 from epimech.discretisation.problem import StepProblem
 from epimech.physics.entropy import EntropyMonitor, onsager_check
-from epimech.run.checkpoint import CheckpointError, LoopState, geometry_rows, read_checkpoint, write_checkpoint
+from epimech.run.checkpoint import LoopState, geometry_rows, read_arrays, read_checkpoint, write_checkpoint
 from epimech.run.loop import SceneRun, SimulationError, elongation_tensor, mean_angle, state_row
 from epimech.run.output import FieldWriter, tensor_3x3
 from epimech.run.view_script import region_names, write_view_script
@@ -305,26 +305,30 @@ class Simulation(SceneRun):
 
     @property
     def restartable(self) -> bool:
-        return self.companion is None  # the uniform companion's state is not checkpointed
+        return True
 
     def fresh_start(self) -> None:
         self.problem.jacobian_policy.invalidate()
 
+    def _companion_names(self) -> tuple[str, ...]:
+        """The checkpoint's names of the uniform companion run's state (none without one)."""
+        return tuple(f"companion/{k}" for k in self.companion.checkpoint_names) if self.companion else ()
+
     def save_state(self, out: Path, state: LoopState) -> None:
-        if not self.restartable:
-            return
-        write_checkpoint(out, self.problem, state, self.scene.to_dict(), self.geometry0, self.scene.path)
+        extra = None
+        if self.companion is not None:
+            extra = {f"companion/{k}": v for k, v in self.companion.checkpoint_arrays().items()}
+        write_checkpoint(out, self.problem, state, self.scene.to_dict(), self.geometry0, self.scene.path, extra)
         log.info("checkpoint at t = %.6g (step %d)", state.t, state.step)
 
     def load_state(self, out: Path) -> LoopState:
-        if self.companion is not None:
-            raise CheckpointError(
-                "an Eulerian run with discretisation.inflow_M = 'homogeneous' cannot be restarted "
-                "(its uniform companion run is not checkpointed)"
-            )
         st = read_checkpoint(out, self.problem, self.geometry0)
         iso = self.scene.model.M0 * np.eye(2)
-        self.problem.set_inflow(iso, iso)  # as set_initial: the Eulerian inflow state (inflow_M = 'initial')
+        self.problem.set_inflow(iso, iso)  # as set_initial; a companion run sets it at every step
+        if self.companion is not None:
+            arrays, _ = read_arrays(out, self.comm, self._companion_names(), solver="fem")
+            self.companion.set_initial()
+            self.companion.restore_arrays({k.split("/", 1)[1]: v for k, v in arrays.items()})
         return st
 
     def info(self) -> dict[str, Any]:
