@@ -98,7 +98,7 @@ def outputs_readable(out: Path) -> tuple[int, list[float]]:
                 file, _, dset = item.text.strip().partition(":")
                 with h5py.File(out / file, "r") as f:
                     assert dset in f
-        times = [float(g.find("Time").get("Value")) for g in root.find("Domain").findall("Grid[@Name='v']/Grid")]
+        times = [float(g.find("Time").get("Value")) for g in root.find("Domain").findall("Grid[@Name='fields']/Grid")]
     return rows, times
 
 

@@ -466,7 +466,10 @@ class SceneRun:
         )
         if series and restart:
             series.resume(st.series_rows)
-        fields = self.open_fields(out, st.fields_written)
+        opened: list[Any] = []  # the field writer (its files: fields/, view.py), if it can be made
+        guard.write("fields.xdmf", lambda: opened.append(self.open_fields(out, st.fields_written)))
+        guard.check(st.t, st.step)
+        fields = opened[0]
         control = make_control(tcfg, self.scheme, [*self.loading.breakpoints, *tcfg.breakpoints], comm)
         if restart:
             control.restore(st.control)
