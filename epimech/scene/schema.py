@@ -233,7 +233,12 @@ class TimeConfig(Section):
         choices=SCHEMES,
     )
     breakpoints: tuple[float, ...] = key([], "times that steps end on exactly (e.g. where an expression of t switches)")
-    max_cutbacks: int = key(6, "how many times a step whose Newton solve fails is retried with dt/2", check=nonneg)
+    max_cutbacks: int = key(
+        6,
+        "how many times in a row a step whose Newton solve fails, or whose end state fails the checks "
+        "(M not SPD, NaN in M, an inverted cell), is retried with dt/2",
+        check=nonneg,
+    )
     adaptive: bool = key(
         False,
         "adapt dt to a local error estimate (Milne's device: the step against a "
