@@ -199,6 +199,21 @@ def test_checkpoint_that_cannot_be_written_keeps_the_previous_one(tmp_path, monk
     assert_same(read_series(tmp_path / "ref"), read_series(out))
 
 
+def test_field_writer_that_cannot_be_opened_is_named(tmp_path, monkeypatch):
+    """The fields/ directory (or view.py) cannot be made: the run stops before its first step naming
+    fields.xdmf, and run.json says failed, not running."""
+
+    def refuse(*args, **kwargs):
+        raise PermissionError(errno.EACCES, "Permission denied")
+
+    monkeypatch.setattr(FieldWriter, "__init__", refuse)
+    with pytest.raises(OutputFault, match=r"cannot write fields\.xdmf: \[Errno 13\]") as e:
+        run_raw(CLAMPED, tmp_path / "run")
+    info = json.loads((tmp_path / "run" / "run.json").read_text())
+    assert info["status"] == "failed" and info["error"] == str(e.value)
+    assert not (tmp_path / "run" / LOCK_FILE).exists()
+
+
 def test_unwritable_directory_at_the_start_is_named(tmp_path, monkeypatch):
     """run.json cannot be written (the directory turned read-only right after it was made): the run
     stops before its first step, naming the file; there is no checkpoint to resume from."""

@@ -20,6 +20,7 @@ them on rank 0's stderr).
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import math
@@ -53,7 +54,7 @@ from epimech.run.checkpoint import (
     write_arrays,
 )
 from epimech.run.output import SeriesWriter, write_json
-from epimech.run.output_faults import OutputGuard, check_room, describe
+from epimech.run.output_faults import OutputFault, OutputGuard, check_room, describe
 from epimech.run.output_lock import OutputLock
 from epimech.run.step_control import FixedStepControl, Step, StepFailure, take_step
 from epimech.scene.schema import Scene
@@ -468,7 +469,12 @@ class SceneRun:
             series.resume(st.series_rows)
         opened: list[Any] = []  # the field writer (its files: fields/, view.py), if it can be made
         guard.write("fields.xdmf", lambda: opened.append(self.open_fields(out, st.fields_written)))
-        guard.check(st.t, st.step)
+        try:
+            guard.check(st.t, st.step)
+        except OutputFault as e:  # run.json said 'running': say why not, if it can still be written
+            with contextlib.suppress(OSError):
+                write_json(out / "run.json", {**info, "status": "failed", "error": str(e)}, comm)
+            raise
         fields = opened[0]
         control = make_control(tcfg, self.scheme, [*self.loading.breakpoints, *tcfg.breakpoints], comm)
         if restart:
