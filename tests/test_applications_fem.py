@@ -62,6 +62,23 @@ def test_ce_2d_equals_uniform_and_closed_form(tmp_path):
     assert fem["run"]["constraints"]["reduced_dofs"] == fem["run"]["dofs"] - 1  # one tied dof
 
 
+@pytest.mark.mpi
+@pytest.mark.parametrize(
+    "geometry", [["geometry.nx=4", "geometry.ny=2"], ["geometry.shape=ellipse", "geometry.mesh_size=0.3"]]
+)
+def test_ce_rotation_tie_is_exact_on_a_non_square_domain(tmp_path, geometry):
+    """A 2 x 1 box (structured) and a 2 x 1 ellipse (gmsh: no node in line with the centre) at an
+    oblique signal: no rigid rotation, so the 2D run equals the uniform run (theta included). A tie
+    v_y(3/4, 1/2) = v_x(1/2, 3/4) gave Omega = D_xy (Lx - Ly)/(Lx + Ly) here: theta off by 1.3e-2."""
+    d = shared(tmp_path)
+    ov = ["geometry.length=2", "geometry.height=1", *geometry, "signal.phi=0.7", "time.dt=0.4", "time.t_end=8"]
+    _, fem = run(CE, ov, d / "fem")
+    hom = run_hom_on_root(CE, ov + ["solver.kind=homogeneous"], d / "hom")
+    assert abs(fem["grad_v"][-1][0, 1]) > 1e-2  # an oblique flow: D_xy != 0, so a rotation would show
+    assert compare(fem, hom, ("c", "M", "grad_v", "sigma", "theta")) < 1e-8
+    assert fem["run"]["constraints"]["reduced_dofs"] == fem["run"]["dofs"] - 1
+
+
 def run_hom_on_root(path: str, overrides: list[str], d: Path) -> dict:
     hom = None
     if comm.rank == 0:

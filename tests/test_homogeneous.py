@@ -191,6 +191,26 @@ def test_active_shear_with_every_term_and_the_corrected_formula(tmp_path):
     assert abs(printed - gd) > 1e-3
 
 
+def test_active_stress_shifts_the_boundary_stress_with_a_plus_sign(tmp_path):
+    """The active stress -zetaQ dmu Q acts as the boundary stress sigma'_b = sigma_b + zetaQ dmu sin 2phi / 2
+    (Eq. C23; the SI's text prints a minus): a shear run with zetaQ equals one without it at that sigma'_b,
+    and not one at the SI's sigma_b - zetaQ dmu sin 2phi / 2."""
+    base = STEADY + ["model.betaQ=0.2", "model.zeta2=0.2", "model.beta2=0.1", "model.dmu=1.0", "signal.phi=1.0"]
+    shift = -0.3 * math.sin(2.0) / 2
+    runs = {
+        name: run(SHEAR, base + ov, tmp_path / name)[2]
+        for name, ov in (
+            ("active", ["loading.sigma_b=0.3", "model.zetaQ=-0.3"]),
+            ("plus", [f"loading.sigma_b={0.3 + shift!r}", "model.zetaQ=0.0"]),
+            ("minus", [f"loading.sigma_b={0.3 - shift!r}", "model.zetaQ=0.0"]),
+        )
+    }
+    gd = {k: s["grad_v"][-1][0, 1] for k, s in runs.items()}
+    assert abs(gd["active"] - gd["plus"]) < 1e-9
+    assert abs(runs["active"]["c"][-1] - runs["plus"]["c"][-1]) < 1e-9
+    assert abs(gd["active"] - gd["minus"]) > 1e-2
+
+
 def test_bad_uniform_and_frame_requests_are_named(tmp_path):
     from epimech.errors import EpimechError
 

@@ -20,7 +20,7 @@ from epimech.discretisation import jit
 from epimech.physics.tensors import Expr
 from epimech.scene.expressions import to_ufl
 from epimech.scene.keys import BoundaryConfig, SceneError
-from epimech.scene.loadings import HomogeneousConstraints, Loading, PointConstraint, make_loading
+from epimech.scene.loadings import HomogeneousConstraints, Loading, PointConstraint, RotationConstraint, make_loading
 from epimech.scene.schema import LoadingConfig
 from geometry import Domain
 
@@ -53,7 +53,7 @@ class MeshLoading:
         return self.spec.homogeneous
 
     @property
-    def points(self) -> tuple[PointConstraint, ...]:
+    def points(self) -> tuple[PointConstraint | RotationConstraint, ...]:
         return self.spec.points
 
     @property

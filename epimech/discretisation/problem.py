@@ -19,7 +19,7 @@ from epimech import _dolfinx  # noqa: F401
 from epimech.discretisation import jit
 from epimech.discretisation.boundaries import Boundaries, build_boundaries, pressure_pin
 from epimech.discretisation.coefficients import CoefficientFactory
-from epimech.discretisation.constraints import SubPath, Tie, nearest_dof_position, periodic_x_ties
+from epimech.discretisation.constraints import SubPath, Tie, nearest_dof_position, periodic_x_ties, rotation_tie
 from epimech.discretisation.failures import EXPLANATIONS, NAN_REASONS, PETSC_ERROR, DofLocator, StepResult, reason_name
 from epimech.discretisation.formulations import make_formulation
 from epimech.discretisation.frames import Frame, make_frame
@@ -33,23 +33,13 @@ from epimech.discretisation.step_solver import StepSolver
 from epimech.physics.model import TissueModel
 from epimech.physics.tensors import components_from_symmetric, symmetric_from_components
 from epimech.scene import BoundaryConfig, DiscretisationConfig, ModelConfig, SceneError, SignalConfig, SolverConfig
-from epimech.scene.loadings import PointConstraint
+from epimech.scene.loadings import PointConstraint, RotationConstraint
 from geometry import Domain
 
 import dolfinx
 import ufl
 from mpi4py import MPI
 from petsc4py import PETSc
-
-
-def _at_node(xs: np.ndarray) -> Callable[[np.ndarray], np.ndarray]:
-    """The mask of the points (n, 2) at the node ``xs`` (a tie's ``where``)."""
-    return lambda x: np.isclose(x[:, 0], xs[0]) & np.isclose(x[:, 1], xs[1])
-
-
-def _to_node(xm: np.ndarray) -> Callable[[np.ndarray], np.ndarray]:
-    """Every point (n, 2) mapped to the node ``xm`` (a tie's ``to_master``)."""
-    return lambda x: np.tile(xm, (len(x), 1))
 
 
 class StepProblem:
@@ -68,7 +58,7 @@ class StepProblem:
         constants: Mapping[str, dolfinx.fem.Constant],
         prefix: str | None = None,
         jit_options: dict | None = None,
-        points: Sequence[PointConstraint] = (),
+        points: Sequence[PointConstraint | RotationConstraint] = (),
         periodic_x: bool = False,
         sources: Sources | SourceFactory | None = None,
     ) -> None:
@@ -159,7 +149,9 @@ class StepProblem:
         self.M_in0 = dolfinx.fem.Constant(mesh, np.zeros(3))
         self.M_in1 = dolfinx.fem.Constant(mesh, np.zeros(3))
 
-    def _constraints(self, points: Sequence[PointConstraint], periodic_x: bool, frame: str) -> list[Tie]:
+    def _constraints(
+        self, points: Sequence[PointConstraint | RotationConstraint], periodic_x: bool, frame: str
+    ) -> list[Tie]:
         """Point constraints (Dirichlet ones appended to ``bcs``) and periodic ties; sets ``constraint_info``."""
         sp = self.space
         ties, self.constraint_info = self._point_constraints(points)
@@ -195,8 +187,10 @@ class StepProblem:
         comm.Allreduce(MPI.IN_PLACE, hi, op=MPI.MAX)
         return lo, hi
 
-    def _point_constraints(self, points: Sequence[PointConstraint]) -> tuple[list[Tie], dict[str, Any]]:
-        """Zero velocity components at nodes (Dirichlet) and ties between two nodes (reduction)."""
+    def _point_constraints(
+        self, points: Sequence[PointConstraint | RotationConstraint]
+    ) -> tuple[list[Tie], dict[str, Any]]:
+        """Zero velocity components at nodes (Dirichlet) and the rotation tie (reduction)."""
         sp, W = self.space, self.space.W
         ties: list[Tie] = []
         info: dict[str, Any] = {"points": []}
@@ -204,31 +198,25 @@ class StepProblem:
             return ties, info
         lo, hi = self._bounding_box()
         size = hi - lo
+
+        def node(where: tuple[float, float], component: int) -> np.ndarray:
+            return nearest_dof_position(W, (sp.iv, component), lo + np.asarray(where) * size)
+
         for pc in points:
-            path = (sp.iv, pc.slave)
-            xs = nearest_dof_position(W, path, lo + np.asarray(pc.where) * size)
-            if pc.master is None:
-                sub = W.sub(sp.iv).sub(pc.slave)
-                Vj, _ = sub.collapse()
-                dofs = dolfinx.fem.locate_dofs_geometrical(
-                    (sub, Vj), lambda x, xs=xs: np.isclose(x[0], xs[0]) & np.isclose(x[1], xs[1])
-                )
-                zero = dolfinx.fem.Function(Vj)
-                self.bcs.append(dolfinx.fem.dirichletbc(zero, dofs, sub))
-                info["points"].append({"v": pc.slave, "at": xs.tolist(), "value": 0.0})
+            if isinstance(pc, RotationConstraint):
+                nodes = [node(pc.centre, 0), node(pc.first, 0), node(pc.second, 0)]
+                ties.append(rotation_tie(W, sp.iv, nodes))
+                info["points"].append({"rotation": ties[-1].label, "nodes": [x.tolist() for x in nodes]})
                 continue
-            xm = nearest_dof_position(W, (sp.iv, pc.master), lo + np.asarray(pc.master_where) * size)
-            ties.append(
-                Tie(
-                    path,
-                    (sp.iv, pc.master),
-                    _at_node(xs),
-                    _to_node(xm),
-                    1.0,
-                    f"v{'xy'[pc.slave]}({xs[0]:.4g}, {xs[1]:.4g}) = v{'xy'[pc.master]}({xm[0]:.4g}, {xm[1]:.4g})",
-                )
+            xs = node(pc.where, pc.slave)
+            sub = W.sub(sp.iv).sub(pc.slave)
+            Vj, _ = sub.collapse()
+            dofs = dolfinx.fem.locate_dofs_geometrical(
+                (sub, Vj), lambda x, xs=xs: np.isclose(x[0], xs[0]) & np.isclose(x[1], xs[1])
             )
-            info["points"].append({"v": pc.slave, "at": xs.tolist(), "equals_v": pc.master, "at_master": xm.tolist()})
+            zero = dolfinx.fem.Function(Vj)
+            self.bcs.append(dolfinx.fem.dirichletbc(zero, dofs, sub))
+            info["points"].append({"v": pc.slave, "at": xs.tolist(), "value": 0.0})
         return ties, info
 
     # ------------------------------------------------------------------------------------

@@ -51,17 +51,23 @@ class HomogeneousConstraints:
 
 @dataclass(frozen=True)
 class PointConstraint:
-    """A velocity condition at the mesh node nearest to ``where(length, height)``.
+    """A velocity component ``slave`` pinned to 0 at the mesh node nearest to ``where(length, height)``."""
 
-    ``slave`` is the velocity component constrained; with ``master`` None it is pinned to 0,
-    otherwise it equals the component ``master`` at the node nearest ``master_where`` (a
-    multi-point constraint, used to forbid a rigid rotation).
-    """
-
-    where: tuple[float, float]  # fractions of (length, height)
+    where: tuple[float, float]  # fractions of the bounding box (length, height)
     slave: int
-    master: int | None = None
-    master_where: tuple[float, float] | None = None
+
+
+@dataclass(frozen=True)
+class RotationConstraint:
+    """No rigid rotation of a free body: L_xy = L_yx for the uniform flow v = L (x - x_c), read from
+    the velocities at the mesh nodes nearest to ``first`` and ``second``, x_c the node nearest to
+    ``centre`` (all fractions of the bounding box). The weights are computed from the nodes' actual
+    positions (:func:`epimech.discretisation.constraints.rotation_tie`), so the tie is exact on any
+    rectangle and on unstructured meshes, whatever the offsets of the two nodes from the centre."""
+
+    centre: tuple[float, float] = (0.5, 0.5)
+    first: tuple[float, float] = (0.75, 0.5)
+    second: tuple[float, float] = (0.5, 0.75)
 
 
 @dataclass(frozen=True)
@@ -84,7 +90,7 @@ class Loading:
     breakpoints: tuple[float, ...] = ()
     info: Mapping[str, Any] = field(default_factory=lambda: MappingProxyType({}))
     homogeneous: HomogeneousConstraints | None = None
-    points: tuple[PointConstraint, ...] = ()
+    points: tuple[PointConstraint | RotationConstraint, ...] = ()
     periodic_x: bool = False
 
     def values(self, t: float) -> dict[str, float]:
@@ -128,18 +134,15 @@ def contraction_elongation() -> Loading:
 
     All sides are traction-free (no boundary is named, so any geometry works), so the stress is zero
     (isotropic: p absorbs the rest). A free body has rigid-body modes that no stress sees: the node
-    nearest the centre of the bounding box is pinned (translations) and d_x v_y = d_y v_x is imposed
-    between the nodes nearest (3/4, 1/2) and (1/2, 3/4) of the box, as
-    v_y(3/4, 1/2) = v_x(1/2, 3/4) (rotation). Both conditions hold exactly for the uniform,
-    rotation-free flow v = D (x - x_c), D symmetric, and stay so as the nodes move with it.
+    nearest the centre of the bounding box is pinned (translations), and the rotation is removed by
+    a :class:`RotationConstraint` through the nodes nearest (3/4, 1/2) and (1/2, 3/4) of the box,
+    weighted by their actual offsets from the centre node, so that it reads L_xy = L_yx for any
+    uniform flow on any box or mesh (a tie v_y(3/4, 1/2) = v_x(1/2, 3/4) would impose
+    L_yx L_x = L_xy L_y, a rigid rotation Omega = D_xy (L_x - L_y)/(L_x + L_y) unless L_x = L_y).
     As a uniform run: sigma = 0 and L_xy = L_yx.
     """
     hom = HomogeneousConstraints(velocity=((SKEW, 0.0),), stress=((XX, 0.0), (YY, 0.0), (XY, 0.0)))
-    points = (
-        PointConstraint((0.5, 0.5), 0),
-        PointConstraint((0.5, 0.5), 1),
-        PointConstraint((0.75, 0.5), 1, master=0, master_where=(0.5, 0.75)),
-    )
+    points = (PointConstraint((0.5, 0.5), 0), PointConstraint((0.5, 0.5), 1), RotationConstraint())
     return Loading(homogeneous=hom, points=points)
 
 
