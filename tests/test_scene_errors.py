@@ -56,16 +56,14 @@ def test_missing_boundary_tag_is_named(tmp_path):
         run_raw(raw, tmp_path / "x")
 
 
-def test_unknown_expression_name_is_named(tmp_path):
+def test_unknown_expression_name_is_named():
     raw = {
         "geometry": {"nx": 1, "ny": 1},
         "time": {"t_end": 0.02},
         "boundary": [{"name": "left", "type": "velocity", "value": ["2 * z", 0.0]}],
     }
-    from epimech.scene.expressions import ExpressionError
-
-    with pytest.raises(ExpressionError, match=r"boundary\[0\] \('left'\)\.value\[0\].*unknown name\(s\) \['z'\]"):
-        run_raw(raw, tmp_path / "x")
+    with pytest.raises(SceneError, match=r"boundary\[0\] \('left'\)\.value\[0\].*unknown name\(s\) \['z'\]"):
+        load_scene(raw=raw)  # when the scene is loaded, before any mesh is built
 
 
 def test_existing_output_folder_is_not_overwritten(tmp_path):

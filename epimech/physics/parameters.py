@@ -106,9 +106,14 @@ def check_parameter(name: str, value: Any, where: str = "model") -> float:
         raise ParameterError(f"unknown parameter '{where}.{name}'")
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise ParameterError(f"'{where}.{name}' must be a number, got {value!r}")
-    x = float(value)
+    try:
+        x = float(value)
+    except OverflowError:
+        raise ParameterError(f"'{where}.{name}' = {value}: too large for a floating-point number") from None
     if math.isnan(x):
         raise ParameterError(f"'{where}.{name}' is NaN")
+    if math.isinf(x) and name not in INVERSE_COEFFICIENTS:
+        raise ParameterError(f"'{where}.{name}' = {x!r}: must be finite (inf is a value of eta1 and eta2 only)")
     p = PARAMETER_BY_NAME[name]
     if p.check is not None and not p.check(x):
         raise ParameterError(f"'{where}.{name}' = {x!r} is not physical: {p.doc} must be {p.requirement}")

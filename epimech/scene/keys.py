@@ -51,11 +51,18 @@ class Key:
     doc: str
     choices: tuple[Any, ...] | None = None
     check: Callable[[Any], str | None] | None = None  # returns an error text or None
+    infinite: bool = False  # inf is a documented value (its meaning is in ``doc``); NaN never is
 
     def validate(self, where: str, value: Any) -> Any:
         """``value`` with ints promoted where a number is expected; a :class:`SceneError` naming ``where``."""
         if float in self.types and isinstance(value, int) and not isinstance(value, bool):
-            value = float(value)
+            try:
+                value = float(value)
+            except OverflowError:
+                raise SceneError(f"'{where}' = {value}: too large for a floating-point number") from None
+        if isinstance(value, float) and not (math.isfinite(value) or (self.infinite and value == math.inf)):
+            allowed = " (inf is allowed)" if self.infinite else ""
+            raise SceneError(f"'{where}' = {value!r}: must be a finite number{allowed}")
         if isinstance(value, bool) and bool not in self.types:
             raise SceneError(f"'{where}' must be {self.type_name()}, got {value!r}")
         if not isinstance(value, self.types):
@@ -95,11 +102,13 @@ def key(
     types: tuple[type, ...] | None = None,
     choices: tuple[Any, ...] | None = None,
     check: Callable[[Any], str | None] | None = None,
+    infinite: bool = False,
 ) -> Any:
-    """A dataclass field for one scene key; ``default`` :data:`REQUIRED` makes the key required."""
+    """A dataclass field for one scene key; ``default`` :data:`REQUIRED` makes the key required;
+    ``infinite``: inf is a value whose meaning ``doc`` gives (a float is otherwise finite, never NaN)."""
     if types is None:
         types = (type(default),)
-    meta = {"key": Key(types, default, doc, choices, check)}
+    meta = {"key": Key(types, default, doc, choices, check, infinite)}
     if default is REQUIRED:
         return dataclasses.field(metadata=meta)
     value = frozen_value(default)

@@ -19,7 +19,14 @@ from pathlib import Path
 from typing import Any
 
 from epimech.errors import EpimechError
-from epimech.physics.parameters import PARAMETER_BY_NAME, PARAMETER_NAMES, PARAMETERS, ParameterError, check_parameter
+from epimech.physics.parameters import (
+    INVERSE_COEFFICIENTS,
+    PARAMETER_BY_NAME,
+    PARAMETER_NAMES,
+    PARAMETERS,
+    ParameterError,
+    check_parameter,
+)
 from epimech.scene.choices import FORMULATIONS, FRAMES, GEOMETRY_SHAPES, LINEAR_SOLVERS, SCHEMES, SOLVER_KINDS
 from epimech.scene.expressions import FIELD_NAMES, ExpressionError, check_expression, names_in, to_ufl
 from epimech.scene.keys import (
@@ -139,7 +146,7 @@ def param(name: str) -> Any:
     p = PARAMETER_BY_NAME[name]
     if name == "M0":  # an initial condition: a number only
         return key(p.default, p.doc, types=(float,))
-    return key(p.default, p.doc + FIELD_DOC, types=(float, str, dict))
+    return key(p.default, p.doc + FIELD_DOC, types=(float, str, dict), infinite=name in INVERSE_COEFFICIENTS)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -245,7 +252,7 @@ class TimeConfig(Section):
         check=positive,
     )
     dt_min: float = key(1e-8, "adaptive: smallest step before the run stops", check=positive)
-    dt_max: float = key(math.inf, "adaptive: largest step", check=positive)
+    dt_max: float = key(math.inf, "adaptive: largest step (inf: no limit)", check=positive, infinite=True)
     growth: float = key(2.0, "adaptive: largest factor between successive steps", check=gt_one)
     steady_tol: float = key(
         0.0,
@@ -395,8 +402,9 @@ class Scene:
 
 
 def _check_field(where: str, v: Any, names: frozenset[str]) -> None:
-    """A region table must map names to numbers (region names are checked against the mesh); an
-    expression must parse and use only ``names`` and the expression functions."""
+    """A region table must map names to finite numbers (region names are checked against the mesh);
+    an expression must parse, use only ``names`` and the expression functions, and its constant
+    arithmetic must be finite (:func:`~epimech.scene.expressions.check_expression`)."""
     if isinstance(v, str):
         try:
             check_expression(v, names, where)
@@ -410,14 +418,30 @@ def _check_field(where: str, v: Any, names: frozenset[str]) -> None:
                 raise SceneError(f"'{where}.{r}' = {x!r}: a region table maps region names to numbers")
 
 
+def _check_finite(where: str, v: Any, names: frozenset[str]) -> None:
+    """The numbers of a field value (a number, the values of a region table, a constant expression)
+    are finite."""
+    values = v.values() if isinstance(v, dict) else [v]
+    for x in values:
+        if isinstance(x, str):
+            x = _constant_value(where, x, names)
+        if isinstance(x, (int, float)) and not math.isfinite(float(x)):
+            raise SceneError(f"'{where}' = {x!r}: must be a finite number")
+
+
 def _constant_value(where: str, text: str, names: frozenset[str]) -> float | None:
     """The number an expression without free names (``"2 * pi"``) is; None for a field expression."""
     if names_in(text) & names:
         return None
     try:
-        return float(to_ufl(text, {}, where))
-    except (TypeError, ValueError):
+        x = float(to_ufl(text, {}, where))
+    except ExpressionError as e:
+        raise SceneError(str(e)) from None
+    except (TypeError, ValueError, ArithmeticError):
         raise SceneError(f"'{where}' = {text!r} does not evaluate to a number") from None
+    if not math.isfinite(x):
+        raise SceneError(f"'{where}' = {text!r} evaluates to {x}, not a finite number")
+    return x
 
 
 def _check_model(model: Mapping[str, Any], names: frozenset[str]) -> None:
@@ -436,7 +460,8 @@ def _check_model(model: Mapping[str, Any], names: frozenset[str]) -> None:
                 raise SceneError(str(e)) from None
 
 
-def _check_boundary(i: int, b: Mapping[str, Any]) -> None:
+def _check_boundary(i: int, b: Mapping[str, Any], constants: frozenset[str]) -> None:
+    """Type, value and expressions (of x, y, t and the loading's constants) of a [[boundary]] entry."""
     where = f"boundary[{i}] ('{b['name']}')"
     if b["type"] in ("free", "anchored"):
         if b["value"] is not None:
@@ -449,14 +474,18 @@ def _check_boundary(i: int, b: Mapping[str, Any]) -> None:
         ok = isinstance(comp, (int, float, str)) and not isinstance(comp, bool)
         if not ok:
             raise SceneError(f"{where}.value[{j}] = {comp!r}: a number or an expression string")
+        if isinstance(comp, float) and not math.isfinite(comp):
+            raise SceneError(f"{where}.value[{j}] = {comp!r}: must be a finite number")
         if comp == "free" and b["type"] != "velocity":
             raise SceneError(f"{where}.value[{j}]: 'free' components exist for velocity boundaries only")
+        if isinstance(comp, str) and comp != "free":
+            _check_field(f"{where}.value[{j}]", comp, frozenset({"x", "y", "t"}) | constants)
 
 
 def _check_lists(data: Mapping[str, Any]) -> None:
     for j, t in enumerate(data["time"]["breakpoints"]):
-        if isinstance(t, bool) or not isinstance(t, (int, float)) or not t > 0:
-            raise SceneError(f"'time.breakpoints[{j}]' = {t!r}: a time > 0")
+        if isinstance(t, bool) or not isinstance(t, (int, float)) or not 0 < t < math.inf:
+            raise SceneError(f"'time.breakpoints[{j}]' = {t!r}: a finite time > 0")
     for j, r in enumerate(data["geometry"]["refine"]):
         if not isinstance(r, str):
             raise SceneError(f"'geometry.refine[{j}]' = {r!r}: a boundary name")
@@ -479,12 +508,14 @@ def validate(raw: Mapping[str, Any]) -> dict[str, Any]:
     names = frozenset(FIELD_NAMES) | frozenset(loading_constant_names(data["loading"]["type"]))
     _check_model(data["model"], names)
     _check_field("signal.phi", data["signal"]["phi"], names)
+    _check_finite("signal.phi", data["signal"]["phi"], names)
     _check_lists(data)
     data["time"]["breakpoints"] = [float(t) for t in data["time"]["breakpoints"]]
     if data["initial"]["M"] == "file" and not data["initial"]["file"]:
         raise SceneError("initial.M = 'file' needs initial.file (an HDF5 file of shape samples)")
+    constants = frozenset(loading_constant_names(data["loading"]["type"]))
     for i, b in enumerate(data["boundary"]):
-        _check_boundary(i, b)
+        _check_boundary(i, b, constants)
     return data
 
 
