@@ -137,7 +137,7 @@ def test_negative_entropy_production_is_warned(tmp_path):
     """Compressible uniaxial extension with |2mu + mu' + mu''| |M'| > 2 sqrt(eta eta'): T s_dot < 0, warned."""
     raw = {
         "geometry": {"nx": 1, "ny": 1},
-        "model": {"incompressible": False, "eta": 0.5, "eta_bulk": 0.5, "mu2": -10.0},
+        "model": {"incompressible": False, "eta": 0.5, "eta_bulk": 0.5, "mu1": -5.0, "mu2": -5.0},  # mu' = mu''
         "boundary": [
             {"name": n, "type": "velocity", "value": ["1.0 * x", 0.0]} for n in ("left", "right", "bottom", "top")
         ],

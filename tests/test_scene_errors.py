@@ -254,3 +254,154 @@ def test_loadings_are_typed_and_dolfinx_free():
     load_scene(raw={"loading": {"type": "shear"}, "model": {"zetaQ": "sigma_b * 2"}})
     with pytest.raises(SceneError, match=r"unknown name\(s\) \['lam'\]"):
         load_scene(raw={"loading": {"type": "shear"}, "model": {"zetaQ": "lam"}})
+
+
+@pytest.mark.parametrize(
+    "value,pattern",
+    [
+        ("9**9**9", r"9 \*\* 9 \*\* 9: OverflowError"),
+        ("x * 9**9**9", r"OverflowError"),
+        ("1e308 * 10", r"overflows"),
+        ("1e400", r"the constant inf is not finite"),
+        ("exp(1000)", r"exp\(1000\): OverflowError"),
+        ("sqrt(-1)", r"math domain error"),
+        ("(-8) ** (1/3)", r"not a real number"),
+        ("1 / 0", r"ZeroDivisionError"),
+        ("1" + "+1" * 3000, r"longer than 4000 characters"),
+        ("sin(" * 70 + "1" + ")" * 70, r"nested deeper than 64 levels"),
+        ("-" * 100 + "1", r"nested deeper than 64 levels"),
+        ("'a'", r"'a' is not a number"),
+        ("sin", r"the function 'sin' is used as a value"),
+        ("x(1)", r"can be called"),
+        ("sin(1, 2)", r"TypeError"),
+        ("lt(x, 1)", r"not a scalar expression"),
+    ],
+)
+def test_unbounded_or_invalid_expression_is_refused_fast(value, pattern):
+    """Constant arithmetic is done in floats, with limits: an error naming the key in well under a second."""
+    import time
+
+    t0 = time.perf_counter()
+    with pytest.raises(SceneError, match=r"'model\.eta' = .*" + pattern):
+        load_scene(raw={"model": {"eta": value}})
+    assert time.perf_counter() - t0 < 0.5
+
+
+def _float_keys() -> list[tuple[str, str, bool]]:
+    from epimech.scene.schema import ARRAY_SECTIONS, SCHEMA
+
+    return [
+        (section, name, spec.infinite)
+        for section, keys in SCHEMA.items()
+        if section not in ARRAY_SECTIONS
+        for name, spec in keys.items()
+        if float in spec.types
+    ]
+
+
+@pytest.mark.parametrize("section,name,infinite", _float_keys())
+def test_every_float_key_refuses_nan_and_undocumented_inf(section, name, infinite):
+    from epimech.scene.schema import SCHEMA
+
+    for bad in ("nan", "-inf") + (() if infinite else ("inf",)):
+        with pytest.raises(SceneError, match=rf"'{section}\.{name}' = .*(finite|NaN)"):
+            load_scene(raw={}, overrides=[f"{section}.{name}={bad}"])
+    if infinite:  # a documented inf: its meaning is in the key's doc
+        assert "inf" in SCHEMA[section][name].doc
+        load_scene(raw={}, overrides=[f"{section}.{name}=inf"])
+
+
+def test_inf_in_tables_lists_and_boundary_values_is_refused():
+    with pytest.raises(SceneError, match=r"'model\.eta' = inf"):
+        load_scene(raw={"model": {"eta": {"tissue": float("inf")}}})
+    with pytest.raises(SceneError, match=r"'time\.breakpoints\[0\]' = inf"):
+        load_scene(raw={"time": {"breakpoints": [float("inf")]}})
+    with pytest.raises(SceneError, match=r"boundary\[0\] \('left'\)\.value\[1\] = nan"):
+        load_scene(raw={"boundary": [{"name": "left", "type": "velocity", "value": [0.0, float("nan")]}]})
+    with pytest.raises(SceneError, match=r"'signal\.phi' = inf"):
+        load_scene(raw={"signal": {"phi": float("inf")}})
+    with pytest.raises(SceneError, match=r"too large for a floating-point number"):
+        load_scene(raw={}, overrides=["time.dt=" + "9" * 400])
+
+
+def test_mu1_different_from_mu2_is_refused_with_the_reason():
+    with pytest.raises(SceneError, match=r"'model\.mu1' = 1\.0 != 'model\.mu2' = 0\.0: Onsager reciprocity of chi\^ss"):
+        load_scene(raw={"model": {"mu1": 1.0}})
+    with pytest.raises(SceneError, match=r"Onsager reciprocity"):
+        load_scene(raw={"model": {"mu1": "x", "mu2": "y"}})
+    for same in (
+        {"mu1": 0.5, "mu2": "1 / 2"},
+        {"mu1": "x", "mu2": "x"},
+        {"mu1": {"tissue": 1.0}, "mu2": {"tissue": 1.0}},
+    ):
+        load_scene(raw={"model": same})
+
+
+ENERGIES_PY = """
+import ufl
+from epimech.physics.energy import perimeter_isotropic
+
+
+def isotropic(M, c):  # Eq. 7, typed again: F = (gamma0 L / 2 + kappa0 L^2 / 2) / A
+    L = perimeter_isotropic(M)
+    return (0.5 * c["gamma0"] * L + 0.5 * c["kappa0"] * L * L) / (3.141592653589793 * ufl.sqrt(ufl.det(M)))
+
+
+def anisotropic(M, c):
+    return M[0, 0] ** 2 + ufl.tr(M)
+
+
+def matrix(M, c):
+    return M
+
+
+def number(M, c):
+    return 1.0
+
+
+def constant(M, c):
+    return ufl.as_ufl(2.0)
+
+
+def needs_K(M, c):
+    return c.K * ufl.tr(M)
+"""
+
+
+@pytest.mark.parametrize(
+    "spec,pattern",
+    [
+        ("os:system", r"F\(M, c\) fails .*TypeError"),
+        ("user_energies_x:anisotropic", r"2 \(dF/dM\) M is not symmetric"),
+        ("user_energies_x:matrix", r"fails .*shape \(2, 2\), not a scalar"),
+        ("user_energies_x:number", r"fails .*returns float, not a UFL expression"),
+        ("user_energies_x:constant", r"does not depend on M"),
+        ("user_energies_x:needs_K", r"fails .*NoneType"),
+        ("user_energies_x:absent", r"cannot import 'absent'"),
+        ("no_such_module_x:f", r"cannot import 'f' from 'no_such_module_x' \(ModuleNotFoundError"),
+        ("math:pi", r"is not callable"),
+    ],
+)
+def test_user_energy_is_checked_when_the_scene_is_loaded(tmp_path, monkeypatch, spec, pattern):
+    (tmp_path / "user_energies_x.py").write_text(ENERGIES_PY)
+    monkeypatch.syspath_prepend(str(tmp_path))
+    with pytest.raises(SceneError, match=rf"model\.energy = '{spec}'.*{pattern}"):
+        load_scene(raw={"model": {"energy": spec}})
+
+
+def test_a_checked_user_energy_runs_as_the_built_in_one(tmp_path, monkeypatch):
+    (tmp_path / "user_energies_y.py").write_text(ENERGIES_PY)
+    monkeypatch.syspath_prepend(str(tmp_path))
+    import h5py
+
+    ov = ["solver.kind=homogeneous", "time.t_end=2", "signal.phi=0.7"]
+    out = {}
+    for energy in ("isotropic", "user_energies_y:isotropic"):
+        from epimech.run.runner import run_loaded
+
+        d = tmp_path / energy.replace(":", "_")
+        run_loaded(load_scene("demos/scenes/contraction_elongation.toml", [*ov, f'model.energy="{energy}"']), d)
+        with h5py.File(d / "series.h5") as f:
+            out[energy] = f["M"][:]
+    assert abs(out["isotropic"][-1] - out["isotropic"][0]).max() > 1e-3  # the shape changed
+    assert abs(out["isotropic"] - out["user_energies_y:isotropic"]).max() < 1e-12

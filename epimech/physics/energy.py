@@ -14,7 +14,8 @@ import importlib
 import math
 from collections.abc import Callable, Mapping
 
-from epimech.physics.parameters import Coefficients, as_coefficients
+from epimech.errors import EpimechError
+from epimech.physics.parameters import DEFAULTS, Coefficients, as_coefficients
 from epimech.physics.tensors import Expr
 
 import ufl
@@ -125,6 +126,11 @@ ENERGIES: dict[str, EnergyDensity] = {
 }
 
 
+class EnergyError(EpimechError, ValueError):
+    """A ``model.energy`` that cannot be used: not importable, not callable as F(M, c), or not a
+    scalar, isotropic UFL function of M."""
+
+
 def resolve_energy(spec: str | EnergyDensity, hexagon_factor: bool = False) -> EnergyDensity:
     """An energy F(M, c) by name (``isotropic``, ``euler2``, ``exact``), ``"module:function"`` or callable.
 
@@ -140,9 +146,65 @@ def resolve_energy(spec: str | EnergyDensity, hexagon_factor: bool = False) -> E
         mod, _, fn = spec.partition(":")
         try:
             f = getattr(importlib.import_module(mod), fn)
-        except (ImportError, AttributeError) as e:
-            raise ValueError(f"model.energy = {spec!r}: cannot import {fn!r} from {mod!r} ({e})") from e
+        except Exception as e:  # noqa: BLE001 - a user module may fail to import in any way
+            raise EnergyError(
+                f"model.energy = {spec!r}: cannot import {fn!r} from {mod!r} ({type(e).__name__}: {e})"
+            ) from None
         if not callable(f):
-            raise ValueError(f"model.energy = {spec!r} is not callable")
+            raise EnergyError(f"model.energy = {spec!r} is not callable")
         return f
-    raise ValueError(f"model.energy = {spec!r}: expected one of {sorted(ENERGIES)} or 'module:function'")
+    raise EnergyError(f"model.energy = {spec!r}: expected one of {sorted(ENERGIES)} or 'module:function'")
+
+
+#: Shape tensors at which a user energy is checked: SPD and not diagonal, so that a dependence of F
+#: on the orientation of M (an anisotropic F) shows in the symmetry of the stress.
+ENERGY_PROBES: tuple[tuple[tuple[float, float], tuple[float, float]], ...] = (
+    ((1.3, 0.4), (0.4, 0.7)),
+    ((0.35, -0.1), (-0.1, 0.3)),
+)
+
+
+def _probe(F: EnergyDensity, M: Expr, c: Coefficients) -> tuple[Expr, Expr]:
+    """(F(M), 2 sym(dF/dM) M) at a numeric M (the stress of Eq. A3 without F I)."""
+    Mv = ufl.variable(M)
+    f = F(Mv, c)
+    if not isinstance(f, ufl.core.expr.Expr):
+        raise TypeError(f"it returns {type(f).__name__}, not a UFL expression of M")
+    if f.ufl_shape != ():
+        raise TypeError(f"it returns a UFL expression of shape {f.ufl_shape}, not a scalar")
+    G = ufl.diff(f, Mv)
+    return f, ufl.algorithms.expand_derivatives(2.0 * 0.5 * (G + G.T) * Mv)
+
+
+def check_energy(spec: str | EnergyDensity, hexagon_factor: bool = False, *, area_term: bool = False) -> EnergyDensity:
+    """The energy ``spec`` (:func:`resolve_energy`), checked at :data:`ENERGY_PROBES` with the default
+    coefficients: callable as F(M, c), a scalar UFL expression of M with finite values, and
+    2 (dF/dM) M symmetric (an isotropic F: the elastic stress of Eq. A3 is symmetric; below Eq. 8).
+    ``area_term``: c also holds K and A0 (the compressible model). Errors name ``model.energy``."""
+    F = resolve_energy(spec, hexagon_factor)
+    names = ("gamma0", "kappa0", "K", "A0") if area_term else ("gamma0", "kappa0")
+    c = Coefficients(**{n: ufl.as_ufl(DEFAULTS[n]) for n in names})
+    depends = False
+    for probe in ENERGY_PROBES:
+        try:
+            f, S = _probe(F, ufl.as_matrix(probe), c)
+            value = float(f)
+            stress = [[float(S[i, j]) for j in range(2)] for i in range(2)]
+        except Exception as e:  # noqa: BLE001 - any failure of user code is reported with its key
+            raise EnergyError(
+                f"model.energy = {spec!r}: F(M, c) fails at M = {probe} ({type(e).__name__}: {e})"
+            ) from None
+        flat = [value, *stress[0], *stress[1]]
+        if not all(math.isfinite(x) for x in flat):
+            raise EnergyError(f"model.energy = {spec!r}: F or its stress is not finite at M = {probe}")
+        scale = max(1.0, *(abs(x) for x in flat))
+        if abs(stress[0][1] - stress[1][0]) > 1e-10 * scale:
+            raise EnergyError(
+                f"model.energy = {spec!r}: 2 (dF/dM) M is not symmetric at M = {probe} "
+                f"({stress[0][1]:.6g} != {stress[1][0]:.6g}): F must depend on M through its invariants "
+                "(tr M, det M), or the elastic stress (Eq. A3) is not symmetric"
+            )
+        depends = depends or any(abs(x) > 0.0 for x in flat[1:])
+    if not depends:
+        raise EnergyError(f"model.energy = {spec!r}: F does not depend on M (dF/dM = 0)")
+    return F

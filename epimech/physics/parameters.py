@@ -100,6 +100,26 @@ INVERSE_COEFFICIENTS = ("eta1", "eta2")
 ACTIVE_COEFFICIENTS = ("zeta1", "zeta2", "beta2", "zetaQ", "betaQ")
 
 
+#: Coefficients that Onsager reciprocity makes equal. chi^ss (SI Eq. B11) couples sigma_p to D, a
+#: flux to its own force, so chi^ss_ijkl = chi^ss_klij (main text below Eqs. 12-13); its terms
+#: mu' M'_ij delta_kl and mu'' M'_lk delta_ij are each other's transposes, so mu' = mu''.
+RECIPROCAL_PAIRS: tuple[tuple[str, str], ...] = (("mu1", "mu2"),)
+
+
+def check_reciprocity(values: Mapping[str, Any], where: str = "model") -> None:
+    """Each pair of :data:`RECIPROCAL_PAIRS` has one value (numbers equal, or the same expression or
+    region table); a :class:`ParameterError` naming both keys and the reason otherwise."""
+    for a, b in RECIPROCAL_PAIRS:
+        va, vb = values[a], values[b]
+        numbers = all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in (va, vb))
+        if (float(va) == float(vb)) if numbers else (va == vb):
+            continue
+        raise ParameterError(
+            f"'{where}.{a}' = {va!r} != '{where}.{b}' = {vb!r}: Onsager reciprocity of chi^ss "
+            f"(chi^ss_ijkl = chi^ss_klij, SI Eq. B11) needs mu' = mu'' (docs/model.md); set both to one value"
+        )
+
+
 def check_parameter(name: str, value: Any, where: str = "model") -> float:
     """Return ``value`` as float, or raise :class:`ParameterError` naming ``where.name``."""
     if name not in PARAMETER_BY_NAME:

@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import Any
 
 from epimech.errors import EpimechError
+from epimech.physics.energy import ENERGIES, EnergyError, check_energy
 from epimech.physics.parameters import (
     INVERSE_COEFFICIENTS,
     PARAMETER_BY_NAME,
@@ -26,6 +27,7 @@ from epimech.physics.parameters import (
     PARAMETERS,
     ParameterError,
     check_parameter,
+    check_reciprocity,
 )
 from epimech.scene.choices import FORMULATIONS, FRAMES, GEOMETRY_SHAPES, LINEAR_SOLVERS, SCHEMES, SOLVER_KINDS
 from epimech.scene.expressions import FIELD_NAMES, ExpressionError, check_expression, names_in, to_ufl
@@ -445,7 +447,9 @@ def _constant_value(where: str, text: str, names: frozenset[str]) -> float | Non
 
 
 def _check_model(model: Mapping[str, Any], names: frozenset[str]) -> None:
-    """Every [model] number (also in region tables and constant expressions) is physical (once, here)."""
+    """Every [model] number (also in region tables and constant expressions) is physical, and
+    reciprocal coefficients are equal (once, here)."""
+    constants: dict[str, Any] = {}
     for p in PARAMETERS:
         where = f"model.{p.name}"
         v = model[p.name]
@@ -458,6 +462,22 @@ def _check_model(model: Mapping[str, Any], names: frozenset[str]) -> None:
                 check_parameter(p.name, x)
             except ParameterError as e:
                 raise SceneError(str(e)) from None
+        constants[p.name] = _constant_value(where, v, names) if isinstance(v, str) else v
+    try:
+        check_reciprocity({k: v if v is not None else model[k] for k, v in constants.items()})
+    except ParameterError as e:
+        raise SceneError(str(e)) from None
+
+
+def _check_energy(model: Mapping[str, Any]) -> None:
+    """A user energy ``module:function`` is imported and probed here, before any mesh is built
+    (:func:`epimech.physics.energy.check_energy`); a built-in name needs no probe."""
+    if model["energy"] in ENERGIES:
+        return
+    try:
+        check_energy(model["energy"], model["hexagon_factor"], area_term=not model["incompressible"])
+    except EnergyError as e:
+        raise SceneError(str(e)) from None
 
 
 def _check_boundary(i: int, b: Mapping[str, Any], constants: frozenset[str]) -> None:
@@ -507,6 +527,7 @@ def validate(raw: Mapping[str, Any]) -> dict[str, Any]:
             data[section] = validate_table(raw.get(section, {}), keys, section)
     names = frozenset(FIELD_NAMES) | frozenset(loading_constant_names(data["loading"]["type"]))
     _check_model(data["model"], names)
+    _check_energy(data["model"])
     _check_field("signal.phi", data["signal"]["phi"], names)
     _check_finite("signal.phi", data["signal"]["phi"], names)
     _check_lists(data)
