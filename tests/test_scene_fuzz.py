@@ -1,0 +1,80 @@
+"""The fast, seeded subset of the scene fuzzer (benchmarks/fuzz_scene.py; docs/robustness.md): random
+well-typed, ill-typed and extreme values of every scene key, alone and in combinations, are refused with
+an EpimechError that names a key they set, or run on the uniform path to a finite SPD M or a named stop;
+never a traceback, a hang, a NaN in a completed run, or a changed earlier output."""
+
+from __future__ import annotations
+
+import importlib.util
+import re
+import sys
+from pathlib import Path
+
+import pytest
+
+pytest.importorskip("hypothesis")
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def load_fuzzer():
+    spec = importlib.util.spec_from_file_location("fuzz_scene", ROOT / "benchmarks" / "fuzz_scene.py")
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = mod  # dataclasses look their module up
+    spec.loader.exec_module(mod)
+    return mod
+
+
+fz = load_fuzzer()
+
+
+@pytest.fixture(scope="module")
+def results(tmp_path_factory):
+    import logging
+
+    logging.getLogger("epimech").setLevel(logging.CRITICAL)
+    return fz.fuzz(100, seed=16, work=tmp_path_factory.mktemp("fuzz"), timeout=30.0)
+
+
+def test_no_case_gets_through_unnamed(results):
+    bad = [(r.outcome, r.violation, repr(r.settings)[:200]) for r in results if r.violation]
+    assert not bad, bad
+    assert len(results) == 100
+
+
+def test_the_subset_reaches_every_outcome_class_that_is_not_a_violation(results):
+    """The property is not vacuous: cases are refused (at load), and others run to completion."""
+    outcomes = {r.outcome for r in results}
+    assert {"refused", "completed"} <= outcomes
+    assert outcomes <= {"refused", "completed", "stopped", "not run"}
+
+
+@pytest.mark.parametrize(
+    "table,pattern",
+    [
+        ({"model": {"eta": "9**9**9"}}, r"model\.eta.*OverflowError"),
+        ({"loading": {"rate": float("inf")}}, r"loading\.rate.*finite"),
+        ({"time": {"t_end": float("inf")}}, r"time\.t_end.*finite"),
+        ({"model": {"energy": "os:system"}}, r"model\.energy = 'os:system'.*TypeError"),
+        ({"model": {"mu1": 0.5}}, r"model\.mu1.*Onsager"),
+    ],
+)
+def test_the_issue_cases_are_refused_by_name_fast(tmp_path, table, pattern):
+    r = fz.run_case("stretch_relaxation", table, tmp_path)
+    assert r.outcome == "refused" and not r.violation and r.seconds < 1.0
+    assert re.search(pattern, r.message), r.message
+
+
+def test_the_classifier_sees_a_nan_in_a_completed_run(tmp_path):
+    """The property can fail: a series with NaN is a violation of a completed run."""
+    import h5py
+    import numpy as np
+
+    out = tmp_path / "run"
+    out.mkdir()
+    with h5py.File(out / "series.h5", "w") as f:
+        f["M"] = np.array([[1.0, 0.0, 1.0], [np.nan, 0.0, 1.0]])
+        f["min_eig_M"] = np.array([1.0, np.nan])
+    assert fz._check_run(out) == "completed with NaN/Inf in series.h5"
+    assert not fz._names_a_key("'time.dt' = nan: must be a finite number", {"model": {"eta": 1.0}})
+    assert fz._names_a_key("'model.eta' = inf: must be finite", {"model": {"eta": 1.0}})
