@@ -17,7 +17,8 @@ limit. The property: every case
 
 and never raises anything else (a traceback), never exceeds the time limit (a hang), never completes
 with NaN/Inf, and never touches another run's output (a sibling run directory made first is compared
-byte for byte). A scene with more than MAX_STEPS fixed steps, or one that asks for the 2D solver, is
+byte for byte). Form compilation is not timed (a first FFCx compile on a loaded machine can take
+longer than the limit). A scene with more than MAX_STEPS fixed steps, or one that asks for the 2D solver, is
 only loaded (reported as "loaded, not run"). The JSON table (cases tried, outcomes by class,
 violations with their cases) goes to benchmarks/results/fuzz_scene.json, the plot next to it; the
 fast seeded subset is tests/test_scene_fuzz.py. Exit status 1 if there is a violation.
@@ -213,17 +214,41 @@ def cases(draw: st.DrawFn) -> tuple[str, dict[str, Any]]:
 
 
 # ---- one case -----------------------------------------------------------------------------------
-class Hang(Exception):
-    """The wall-clock limit of a case."""
+class Hang(BaseException):
+    """The wall-clock limit of a case (a BaseException: no ``except Exception`` in the code under test
+    turns it into an outcome)."""
+
+
+#: Code that compiles forms (FFCx, cffi, the C compiler's driver): a case is not timed while it runs,
+#: since a first compile on a loaded machine can take longer than the limit, and interrupting it
+#: would leave a half-written cache entry.
+_COMPILERS = ("/ffcx/", "/cffi/", "dolfinx/jit.py", "/setuptools/", "/distutils/")
+
+
+def _compiling(frame: Any) -> bool:
+    while frame is not None:
+        if any(p in frame.f_code.co_filename for p in _COMPILERS):
+            return True
+        frame = frame.f_back
+    return False
 
 
 @contextmanager
-def time_limit(seconds: float) -> Iterator[None]:
+def time_limit(seconds: float, hard: float = 600.0, tick: float = 0.5) -> Iterator[None]:
+    """Raise :class:`Hang` after ``seconds`` of wall time outside form compilation (``hard``: in all),
+    looking every ``tick`` seconds."""
+    t0 = time.perf_counter()
+    left = [seconds]
+
     def alarm(signum: int, frame: Any) -> None:
-        raise Hang(f"no result after {seconds:g} s")
+        if not _compiling(frame):
+            left[0] -= tick
+        if left[0] <= 0 or time.perf_counter() - t0 > hard:
+            signal.setitimer(signal.ITIMER_REAL, 0)
+            raise Hang(f"no result after {time.perf_counter() - t0:.0f} s")
 
     old = signal.signal(signal.SIGALRM, alarm)
-    signal.setitimer(signal.ITIMER_REAL, seconds)
+    signal.setitimer(signal.ITIMER_REAL, tick, tick)
     try:
         yield
     finally:

@@ -19,6 +19,10 @@ Groups (tau_r = eta1 / (2 Gamma(0)) = 1 with the default parameters):
 - ``area``: compressible, gamma0 = 0.9 and 1.1 times the area-instability threshold
   gamma0 = 4 K A^(3/2) / (pi^(1/2) (cosh c)^(1/2)) at c = 0, A = 1 (A0 chosen so that A = 1 is at
   rest), after a small stretch (a = 1.2) that perturbs the area;
+- ``input``: the bad inputs of issue 16, each refused by name before any step (an integer power
+  9**9**9, loading.rate = inf, time.t_end = inf, a user energy os:system, mu' != mu'', an overflowing
+  boundary expression), and contraction-elongation on a 2 x 1 box at an oblique signal, whose 2D run
+  must equal the uniform run (no rigid rotation from the rotation tie);
 - ``active``: a tissue held on its left side only, driven by a signal-oriented active stress
   zetaQ = +-0.5 along y (phi = pi/2; active contraction-elongation) with shape-aligned feedback
   zeta2 = +-1 (extensile > 0, contractile < 0), dmu = 1.
@@ -31,6 +35,7 @@ import csv
 import itertools
 import json
 import math
+import re
 import shutil
 import sys
 import time
@@ -53,6 +58,8 @@ class Case:
     name: str
     raw: dict[str, Any]
     reference: dict[str, float] | None = None  # stretch_c parameters (rate, ratio, model values)
+    refusal: str = ""  # bad input: a regex that the named error, raised before any step, must match
+    uniform: bool = False  # compare the 2D run with the uniform run of the same scene
 
 
 @dataclass
@@ -76,6 +83,7 @@ class Outcome:
     error_c: float | None
     wall_time: float
     violation: str = ""
+    diff_uniform: float | None = None  # max |2D - uniform| over theta and L_xy - L_yx (``Case.uniform``)
 
 
 def shape_threshold(kappa0: float = KAPPA0, m0: float = M0) -> float:
@@ -153,6 +161,44 @@ def cases(fast: bool = False, schemes: tuple[str, ...] = ("midpoint",)) -> list[
         }
         kind = "extensile" if z2 > 0 else "contractile"
         out.append(Case("active", f"zetaQ={zq:+g} zeta2={z2:+g} ({kind})", raw))
+    return out + input_cases()
+
+
+def input_cases() -> list[Case]:
+    """Bad inputs that must be refused by name before any step, and the oblique CE on a 2 x 1 box."""
+    base = _stretch_raw(1.0, 1.2, 0.05, 0.1)
+    bad: list[tuple[str, str, str, Any]] = [
+        ("eta = 9**9**9", "model", "eta", "9**9**9"),
+        ("loading.rate = inf", "loading", "rate", math.inf),
+        ("time.t_end = inf", "time", "t_end", math.inf),
+        ("energy = os:system", "model", "energy", "os:system"),
+        ("mu1 = 0.5 != mu2", "model", "mu1", 0.5),
+    ]
+    patterns = {
+        "eta": r"'model\.eta' = '9\*\*9\*\*9'.*OverflowError",
+        "rate": r"'loading\.rate' = inf: must be a finite number",
+        "t_end": r"'time\.t_end' = inf: must be a finite number",
+        "energy": r"model\.energy = 'os:system'.*TypeError",
+        "mu1": r"'model\.mu1' = 0\.5 != 'model\.mu2' = 0\.0: Onsager reciprocity",
+    }
+    out = []
+    for name, section, key, value in bad:
+        raw = json.loads(json.dumps(base))
+        raw.setdefault(section, {})[key] = value
+        out.append(Case("input", name, raw, refusal=patterns[key]))
+    raw = json.loads(json.dumps(base))
+    raw["loading"] = {"type": "none"}
+    raw["boundary"] = [{"name": "right", "type": "velocity", "value": ["x + 1e308 * 10", 0.0]}]
+    out.append(Case("input", "boundary value x + 1e308 * 10", raw, refusal=r"boundary\[0\].*overflows"))
+    ce = {
+        "geometry": {"length": 2.0, "height": 1.0, "nx": 4, "ny": 2},
+        "model": {"dmu": 1.0, "zetaQ": -0.5, "betaQ": 0.05, "nu1": 0.1, "eta": 5.0},
+        "signal": {"phi": 0.7},
+        "loading": {"type": "contraction_elongation"},
+        "time": {"t_end": 8.0, "dt": 0.4},
+        "output": {"interval": 0, "checkpoint_interval": 0},
+    }
+    out.append(Case("input", "CE 2 x 1 box, phi = 0.7: 2D = uniform", ce, uniform=True))
     return out
 
 
@@ -222,6 +268,13 @@ def run_case(case: Case, formulation: str, work: Path) -> Outcome:
     t0 = time.perf_counter()
     outcome, message, violation = _simulate(raw, out)
     wall = time.perf_counter() - t0
+    if case.refusal:  # bad input: the named refusal is the expected outcome
+        if outcome == "completed":
+            violation = "bad input accepted"
+        elif not re.search(case.refusal, message):
+            violation = violation or f"refused, but not as expected ({case.refusal!r})"
+        head = {"group": case.group, "case": case.name, "formulation": formulation, "scheme": "-", "dt": 0.0}
+        return Outcome(**head, outcome="refused", message=message, wall_time=wall, **_NO_SERIES, violation=violation)
     head = {
         "group": case.group,
         "case": case.name,
@@ -242,6 +295,9 @@ def run_case(case: Case, formulation: str, work: Path) -> Outcome:
     if outcome == "completed" and not (spd and finite):
         violation = "completed with " + ("a non-finite value" if not finite else "an indefinite M")
     its = s["newton_iterations"][1:]
+    diff = _diff_uniform(raw, s, work / f"{case.group}-{slug}-{formulation}-uniform") if case.uniform else None
+    if diff is not None and not diff < 1e-8:
+        violation = violation or f"2D differs from the uniform run by {diff:.2e}"
     return Outcome(
         **head,
         spd=spd,
@@ -255,22 +311,51 @@ def run_case(case: Case, formulation: str, work: Path) -> Outcome:
         cutbacks=int(s["cutbacks"].sum()),
         error_c=_error_c(case, s),
         violation=violation,
+        diff_uniform=diff,
+    )
+
+
+def _diff_uniform(raw: dict[str, Any], s: dict[str, np.ndarray], out: Path) -> float:
+    """max |2D - uniform| over theta and the rotation rate L_xy - L_yx of the same scene run with
+    solver.kind = homogeneous (which rotates neither; its state ignores model.formulation, so c and M
+    differ from a log-formulation 2D run by the time discretisation, docs/robustness.md)."""
+    import h5py
+
+    from epimech.run.runner import run_loaded
+    from epimech.scene.schema import load_scene
+
+    from mpi4py import MPI
+
+    raw = {**raw, "solver": {"kind": "homogeneous"}}
+    run_loaded(load_scene(raw=raw), out, force=True, progress=False, comm=MPI.COMM_SELF, quiet=True)
+    with h5py.File(out / "series.h5", "r") as f:
+        u = {k: f[k][...] for k in ("theta", "grad_v")}
+    if len(u["theta"]) != len(s["theta"]):
+        return math.inf
+
+    def rotation(g: np.ndarray) -> np.ndarray:
+        return g[:, 0, 1] - g[:, 1, 0]
+
+    return max(
+        float(np.max(np.abs(s["theta"] - u["theta"]))),
+        float(np.max(np.abs(rotation(s["grad_v"]) - rotation(u["grad_v"])))),
     )
 
 
 def markdown(outcomes: list[Outcome]) -> str:
     head = (
         "| group | case | formulation | outcome | SPD | min eig M | max c | area change | t reached | steps "
-        "| Newton its (max/step) | cut-backs | max error in c |"
+        "| Newton its (max/step) | cut-backs | max error in c | max diff. to uniform |"
     )
-    lines = [head, "|" + "---|" * 13]
+    lines = [head, "|" + "---|" * 14]
     for o in outcomes:
         err = "" if o.error_c is None else f"{o.error_c:.2e}"
+        uni = "" if o.diff_uniform is None else f"{o.diff_uniform:.2e}"
         lines.append(
             f"| {o.group} | {o.case} | {o.formulation} | {o.outcome}{' **VIOLATION**' if o.violation else ''} "
             f"| {'yes' if o.spd else 'no'} | {o.min_eig_M:.3e} | {o.c_max:.3f} | {o.area_change:+.2e} "
             f"| {o.t_reached:.4g} | {o.steps} "
-            f"| {o.newton_iterations} ({o.max_newton_per_step}) | {o.cutbacks} | {err} |"
+            f"| {o.newton_iterations} ({o.max_newton_per_step}) | {o.cutbacks} | {err} | {uni} |"
         )
     return "\n".join(lines) + "\n"
 

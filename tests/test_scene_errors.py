@@ -405,3 +405,9 @@ def test_a_checked_user_energy_runs_as_the_built_in_one(tmp_path, monkeypatch):
             out[energy] = f["M"][:]
     assert abs(out["isotropic"][-1] - out["isotropic"][0]).max() > 1e-3  # the shape changed
     assert abs(out["isotropic"] - out["user_energies_y:isotropic"]).max() < 1e-12
+
+
+def test_an_absurd_number_of_fixed_steps_is_refused():
+    with pytest.raises(SceneError, match=r"'time\.t_end' / 'time\.dt' = 1e\+300 / 0\.01: more than 1e\+09 steps"):
+        load_scene(raw={"time": {"t_end": 1e300}})
+    load_scene(raw={"time": {"t_end": 1e300, "adaptive": True}})  # the adaptive step is not fixed

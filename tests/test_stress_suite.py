@@ -63,7 +63,7 @@ def test_every_run_completes_spd_or_stops_with_a_named_failure(outcomes):
     for key, o in outcomes.items():
         assert not o.violation, (key, o.violation)
         assert o.outcome == "completed" or o.message, key
-        if o.formulation == "log":
+        if o.formulation == "log" and o.outcome != "refused":
             assert o.spd and o.min_eig_M > 0, key  # every row of every log run, failed ones included
 
 
@@ -89,3 +89,14 @@ def test_above_the_area_threshold_the_area_runs_away(outcomes):
         o = outcomes[("area", "gamma0 = 1.1 x threshold (above)", form)]
         assert o.outcome == "completed" or o.message
         assert abs(o.area_change) > 0.05
+
+
+def test_bad_input_is_refused_by_name_and_the_rotation_tie_is_exact(outcomes):
+    """The input group (issue 16): each bad input refused before any step with its named error; the
+    oblique contraction-elongation on a 2 x 1 box does not rotate (theta and L_xy - L_yx as uniform)."""
+    group = {k: o for k, o in outcomes.items() if k[0] == "input"}
+    refused = [o for o in group.values() if o.outcome == "refused"]
+    assert len(refused) == 2 * 6 and all(not o.violation and o.steps == 0 for o in refused)
+    for form in ("direct", "log"):
+        o = group[("input", "CE 2 x 1 box, phi = 0.7: 2D = uniform", form)]
+        assert o.outcome == "completed" and o.diff_uniform < 1e-8

@@ -502,7 +502,17 @@ def _check_boundary(i: int, b: Mapping[str, Any], constants: frozenset[str]) -> 
             _check_field(f"{where}.value[{j}]", comp, frozenset({"x", "y", "t"}) | constants)
 
 
+#: More fixed steps than this is a typing error (t_end = 1e300, dt = 5e-324), not a run to wait for.
+MAX_FIXED_STEPS = 1e9
+
+
 def _check_lists(data: Mapping[str, Any]) -> None:
+    """The lists of [time] and [geometry], and the number of fixed steps."""
+    time = data["time"]
+    if not time["adaptive"] and time["t_end"] / time["dt"] > MAX_FIXED_STEPS:
+        raise SceneError(
+            f"'time.t_end' / 'time.dt' = {time['t_end']:g} / {time['dt']:g}: more than {MAX_FIXED_STEPS:.0e} steps"
+        )
     for j, t in enumerate(data["time"]["breakpoints"]):
         if isinstance(t, bool) or not isinstance(t, (int, float)) or not 0 < t < math.inf:
             raise SceneError(f"'time.breakpoints[{j}]' = {t!r}: a finite time > 0")
