@@ -37,7 +37,8 @@ def dev(A):
     return A - 0.5 * np.trace(A) * np.eye(2)
 
 
-PASSIVE = dict(eta=0.7, eta_bulk=0.4, mu=0.3, mu1=-1.0, mu2=0.4, nu1=0.9, nu2=-0.6, nu3=0.5, eta1=0.8, eta2=1.5)
+# mu1 = mu2: Onsager reciprocity of chi^ss (docs/model.md)
+PASSIVE = dict(eta=0.7, eta_bulk=0.4, mu=0.3, mu1=-0.3, mu2=-0.3, nu1=0.9, nu2=-0.6, nu3=0.5, eta1=0.8, eta2=1.5)
 
 
 def test_entropy_production_reduces_to_quadratic_form():
