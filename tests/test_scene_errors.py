@@ -411,3 +411,10 @@ def test_an_absurd_number_of_fixed_steps_is_refused():
     with pytest.raises(SceneError, match=r"'time\.t_end' / 'time\.dt' = 1e\+300 / 0\.01: more than 1e\+09 steps"):
         load_scene(raw={"time": {"t_end": 1e300}})
     load_scene(raw={"time": {"t_end": 1e300, "adaptive": True}})  # the adaptive step is not fixed
+
+
+def test_file_names_the_os_cannot_open_are_refused_with_a_short_message():
+    with pytest.raises(SceneError, match=r"'geometry\.file' = 'a+\.\.\. \(5002 characters\): file name too long"):
+        load_scene(raw={"geometry": {"shape": "file", "file": "a" * 5000}})
+    with pytest.raises(SceneError, match=r"'initial\.file' = 'x\\x00': a file name cannot contain a NUL"):
+        load_scene(raw={"initial": {"M": "file", "file": "x\x00"}})

@@ -64,17 +64,23 @@ class Key:
             allowed = " (inf is allowed)" if self.infinite else ""
             raise SceneError(f"'{where}' = {value!r}: must be a finite number{allowed}")
         if isinstance(value, bool) and bool not in self.types:
-            raise SceneError(f"'{where}' must be {self.type_name()}, got {value!r}")
+            raise SceneError(f"'{where}' must be {self.type_name()}, got {shown(value)}")
         if not isinstance(value, self.types):
-            raise SceneError(f"'{where}' must be {self.type_name()}, got {value!r}")
+            raise SceneError(f"'{where}' must be {self.type_name()}, got {shown(value)}")
         if self.choices is not None and value not in self.choices:
-            raise SceneError(f"'{where}' = {value!r}: expected one of {list(self.choices)}")
+            raise SceneError(f"'{where}' = {shown(value)}: expected one of {list(self.choices)}")
         if self.check is not None and (msg := self.check(value)):
-            raise SceneError(f"'{where}' = {value!r}: {msg}")
+            raise SceneError(f"'{where}' = {shown(value)}: {msg}")
         return value
 
     def type_name(self) -> str:
         return " or ".join(_TYPE_NAMES.get(t, t.__name__) for t in self.types)
+
+
+def shown(value: Any, limit: int = 80) -> str:
+    """``repr(value)`` for a message, shortened if long (a 100 000-character string stays readable)."""
+    text = repr(value)
+    return text if len(text) <= limit else f"{text[: limit - 20]}... ({len(text)} characters)"
 
 
 def frozen_value(v: Any) -> Any:
@@ -181,6 +187,15 @@ def gt_one(v: float) -> str | None:
 
 def unit_interval(v: float) -> str | None:
     return None if 0 < v < 1 else "must be in (0, 1)"
+
+
+def path_name(v: str) -> str | None:
+    """A file name the OS can open: no NUL, parts of at most 255 bytes, 4096 in all (Linux's limits)."""
+    if "\x00" in v:
+        return "a file name cannot contain a NUL character"
+    if len(v.encode()) > 4096 or any(len(part.encode()) > 255 for part in v.split("/")):
+        return "file name too long (at most 255 bytes per part, 4096 in all)"
+    return None
 
 
 BOUNDARY_TYPES: tuple[str, ...] = ("velocity", "traction", "free", "anchored")

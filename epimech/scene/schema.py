@@ -41,6 +41,7 @@ from epimech.scene.keys import (
     gt_one,
     key,
     nonneg,
+    path_name,
     positive,
     section_from_table,
     section_keys,
@@ -140,6 +141,7 @@ class GeometryConfig(Section):
         "",
         "shape = 'file': path of a gmsh .msh file (relative to the scene file) whose "
         "physical groups name the regions (surfaces) and boundaries (curves)",
+        check=path_name,
     )
 
 
@@ -226,6 +228,7 @@ class InitialConfig(Section):
         "initial.M = 'file': HDF5 file with datasets points (n, 2) and M (n, 3) = "
         "(Mxx, Mxy, Myy), or an XDMF file with a nodal field M (last time), relative to the "
         "scene file",
+        check=path_name,
     )
 
 
