@@ -18,10 +18,11 @@ limit. The property: every case
 and never raises anything else (a traceback), never exceeds the time limit (a hang), never completes
 with NaN/Inf, and never touches another run's output (a sibling run directory made first is compared
 byte for byte). Form compilation is not timed (a first FFCx compile on a loaded machine can take
-longer than the limit). A scene with more than MAX_STEPS fixed steps, or one that asks for the 2D solver, is
-only loaded (reported as "loaded, not run"). The JSON table (cases tried, outcomes by class,
-violations with their cases) goes to benchmarks/results/fuzz_scene.json, the plot next to it; the
-fast seeded subset is tests/test_scene_fuzz.py. Exit status 1 if there is a violation.
+longer than the limit). A scene with more than MAX_STEPS fixed steps, or one that asks for the 2D
+solver, is only loaded (reported as "not run"); output.series is always on (the property is read
+from it). The JSON table (cases tried, outcomes by class, violations with their cases) goes to
+benchmarks/results/fuzz_scene.json, the plot next to it; the fast seeded subset is
+tests/test_scene_fuzz.py. Exit status 1 if there is a violation.
 """
 
 from __future__ import annotations
@@ -318,7 +319,8 @@ def run_case(scene: str, table: dict[str, Any], work: Path, timeout: float = 30.
 
     raw = merged(scene, table)
     raw.setdefault("solver", {}).setdefault("kind", "homogeneous")
-    raw.setdefault("output", {})
+    if isinstance(raw.get("output"), dict) and isinstance(raw["output"].get("series", True), bool):
+        raw["output"]["series"] = True  # the property is checked on series.h5 (an ill-typed value stays)
     out = work / "run"
     t0 = time.perf_counter()
     stage = "load"
@@ -343,7 +345,11 @@ def run_case(scene: str, table: dict[str, Any], work: Path, timeout: float = 30.
     except Exception as e:  # noqa: BLE001 - what the fuzzer looks for
         message = f"{type(e).__name__}: {e}"
         return Result(scene, table, "traceback", message, time.perf_counter() - t0, f"{stage}: {message}")
-    return Result(scene, table, "completed", "", time.perf_counter() - t0, _check_run(out))
+    try:
+        violation = _check_run(out)
+    except Exception as e:  # noqa: BLE001 - a completed run whose series cannot be read
+        violation = f"completed, but series.h5 cannot be read ({type(e).__name__}: {e})"
+    return Result(scene, table, "completed", "", time.perf_counter() - t0, violation)
 
 
 class Fuzzer:
