@@ -37,7 +37,8 @@ def dev(A):
     return A - 0.5 * np.trace(A) * np.eye(2)
 
 
-PASSIVE = dict(eta=0.7, eta_bulk=0.4, mu=0.3, mu1=-1.0, mu2=0.4, nu1=0.9, nu2=-0.6, nu3=0.5, eta1=0.8, eta2=1.5)
+# mu1 = mu2: Onsager reciprocity of chi^ss (docs/model.md)
+PASSIVE = dict(eta=0.7, eta_bulk=0.4, mu=0.3, mu1=-0.3, mu2=-0.3, nu1=0.9, nu2=-0.6, nu3=0.5, eta1=0.8, eta2=1.5)
 
 
 def test_entropy_production_reduces_to_quadratic_form():
@@ -137,7 +138,7 @@ def test_negative_entropy_production_is_warned(tmp_path):
     """Compressible uniaxial extension with |2mu + mu' + mu''| |M'| > 2 sqrt(eta eta'): T s_dot < 0, warned."""
     raw = {
         "geometry": {"nx": 1, "ny": 1},
-        "model": {"incompressible": False, "eta": 0.5, "eta_bulk": 0.5, "mu2": -10.0},
+        "model": {"incompressible": False, "eta": 0.5, "eta_bulk": 0.5, "mu1": -5.0, "mu2": -5.0},  # mu' = mu''
         "boundary": [
             {"name": n, "type": "velocity", "value": ["1.0 * x", 0.0]} for n in ("left", "right", "bottom", "top")
         ],
