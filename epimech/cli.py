@@ -21,6 +21,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "epimech.commands.figures",
     "epimech.commands.mesh",
     "epimech.commands.sweep",
+    "epimech.commands.shapes",
 )
 
 

@@ -1,7 +1,7 @@
 """The layer rules of docs/architecture.md, checked on the source (AST) of epimech/ and geometry/.
 
-Imports only go down: physics <- scene <- discretisation <- run <- (analysis, gallery, commands,
-cli); the vertex model and the stability analysis use physics only; geometry uses epimech.errors
+Imports only go down: physics <- scene <- discretisation <- run <- (analysis, experiments, gallery,
+commands, cli); the vertex model and the stability analysis use physics only; geometry uses epimech.errors
 only. Module-level and function-level imports count alike.
 """
 
@@ -204,8 +204,26 @@ def test_scene_layer_imports_no_dolfinx_and_nothing_from_the_layers_above():
 
 
 def test_discretisation_imports_nothing_from_the_layers_above():
-    above = ("epimech.run", "epimech.analysis", "epimech.gallery", "epimech.commands", "epimech.cli")
+    above = (
+        "epimech.run",
+        "epimech.analysis",
+        "epimech.experiments",
+        "epimech.gallery",
+        "epimech.commands",
+        "epimech.cli",
+    )
     assert violations(_layer("epimech.discretisation"), above) == []
+
+
+def test_run_layer_imports_no_top_layer():
+    top = ("epimech.analysis", "epimech.experiments", "epimech.gallery", "epimech.commands", "epimech.cli")
+    assert violations(_layer("epimech.run"), top) == []
+
+
+def test_experiments_use_the_layers_below_only():
+    """experiments (label images, fits) is a top layer: physics, scene, discretisation, run; no CLI."""
+    below = ("epimech.physics", "epimech.scene", "epimech.discretisation", "epimech.run", "epimech.errors")
+    assert project_violations("epimech.experiments", below) == []
 
 
 def test_only_the_cli_imports_the_commands():
@@ -246,7 +264,14 @@ def long_functions(modules: list[str]) -> list[str]:
     return found
 
 
-OWN_LAYERS = ("geometry", "epimech.vertex", "epimech.analysis", "epimech.plotting", "epimech.physics.pointwise")
+OWN_LAYERS = (
+    "geometry",
+    "epimech.vertex",
+    "epimech.analysis",
+    "epimech.experiments",
+    "epimech.plotting",
+    "epimech.physics.pointwise",
+)
 
 
 def test_no_function_longer_than_80_lines_in_the_settled_modules():
