@@ -22,6 +22,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "epimech.commands.mesh",
     "epimech.commands.sweep",
     "epimech.commands.shapes",
+    "epimech.commands.fit",
 )
 
 

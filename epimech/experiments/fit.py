@@ -1,0 +1,302 @@
+"""Bounded least squares of scene parameters against measured curves (scipy.optimize.least_squares).
+
+:class:`RunEvaluator` is the one place the model is evaluated: the scene (``fit.scene`` +
+``fit.set``) with the parameter values as overrides, run by the run layer's solver for
+``solver.kind`` (the uniform path for "homogeneous", the 2D path, collectively on the
+communicator, for "fem"), its steps ending exactly on every data time (``time.breakpoints``), and
+the observables read from series.h5 at those rows: no interpolation. :meth:`RunEvaluator.many`
+evaluates several parameter vectors (the finite-difference Jacobian's columns); a batched
+uniform-path solver plugs in there.
+
+The residuals are r_ij = (m_j(t_i; x) - y_ij) / sigma_ij. Where the data give no sigma_<obs>, the
+uncertainty of observable j is estimated from the residuals of the fit,
+sigma_j^2 = SS_j / (n_j (1 - p / n)) (p parameters, n points, n_j of them of observable j), and the
+fit repeated with it when more than one observable is estimated. Standard errors and
+correlations come from the covariance (J^T J)^-1 of the weighted residuals at the optimum.
+"""
+
+from __future__ import annotations
+
+import logging
+import shutil
+import tempfile
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import h5py
+import numpy as np
+from scipy.optimize import least_squares
+
+from epimech.errors import EpimechError
+from epimech.experiments.fit_file import FitSpec
+from epimech.run.runner import make_run
+from epimech.scene import Scene, load_scene
+
+from mpi4py import MPI
+
+log = logging.getLogger(__name__)
+
+#: A parameter vector (in the order of the fit's parameters).
+Params = Sequence[float] | np.ndarray
+
+#: Relative step of the forward-difference Jacobian (the runs are smooth in the parameters to
+#: Newton tolerance: fixed steps, breakpoints at fixed times).
+FD_STEP = 1e-6
+
+
+class EvaluationError(EpimechError, RuntimeError):
+    """A run of the fitted scene failed at some parameter values; the message names them."""
+
+
+def _toml_list(values: Sequence[float]) -> str:
+    return "[" + ", ".join(repr(float(v)) for v in values) + "]"
+
+
+def read_series(path: Path, comm: MPI.Comm) -> dict[str, np.ndarray]:
+    """series.h5 as arrays by dataset path, read on rank 0 and broadcast."""
+    data: dict[str, np.ndarray] | None = None
+    if comm.rank == 0:
+        data = {}
+        with h5py.File(path, "r") as f:
+            f.visititems(lambda k, d: data.__setitem__(k, d[...]) if isinstance(d, h5py.Dataset) else None)
+    return comm.bcast(data, root=0)
+
+
+class RunEvaluator:
+    """The observables of the fitted scene at the data times, for parameter vectors x."""
+
+    def __init__(self, spec: FitSpec, comm: MPI.Comm = MPI.COMM_WORLD) -> None:
+        self.spec, self.comm = spec, comm
+        base = load_scene(spec.scene, spec.overrides)
+        t = spec.data.t
+        self.t_end = float(t.max()) if t.max() > 0 else base.time.t_end
+        stops = sorted({*base.time.breakpoints, *(float(x) for x in t if 0.0 < x < self.t_end)})
+        self.fixed = [
+            *spec.overrides,
+            f"time.t_end={self.t_end!r}",
+            "time.steady_tol=0.0",
+            f"time.breakpoints={_toml_list(stops)}",
+            "output.interval=0",
+            "output.checkpoint_interval=0",
+        ]
+        self.cache: dict[Any, Any] = {}  # compiled uniform problems, reused by every evaluation
+        self.evaluations = 0
+        self._memo: dict[tuple[float, ...], np.ndarray] = {}
+        scratch = tempfile.mkdtemp(prefix="epimech-fit-") if comm.rank == 0 else None
+        self.scratch = Path(comm.bcast(scratch, root=0))
+
+    def scene(self, x: Params, extra: Sequence[str] = ()) -> Scene:
+        return load_scene(self.spec.scene, [*self.fixed, *self.spec.parameter_overrides(x), *extra])
+
+    def _run(self, x: Params, out: Path, series: bool, observers: Sequence[Any] = ()) -> None:
+        scene = self.scene(x, [f"output.series={'true' if series else 'false'}"])
+        try:
+            with make_run(scene, self.comm, self.cache) as run:  # torn down on every rank when it ends
+                run.run(out, force=True, progress=False, quiet=True, observers=observers)
+        except EpimechError as e:
+            values = ", ".join(f"{k} = {v:.6g}" for k, v in zip(self.spec.keys, x, strict=True))
+            raise EvaluationError(f"the run at {values} failed: {e}") from None
+
+    def run(self, x: Params, out: Path) -> dict[str, np.ndarray]:
+        """Run the scene at ``x`` into the run directory ``out`` (replaced); its whole series.h5."""
+        self._run(x, out, series=True)
+        return read_series(out / "series.h5", self.comm)
+
+    def observe(self, x: Params) -> dict[str, np.ndarray]:
+        """The series rows of a run at ``x`` at the data times only, kept in memory (no series.h5):
+        the run's own row (:meth:`~epimech.run.loop.SceneRun.row`) taken by an observer as each
+        step ends on a data time."""
+        t_data = self.spec.data.t
+        tol = 1e-9 * np.maximum(1.0, np.abs(t_data))
+        rows: list[dict[str, Any]] = []
+
+        def at_data_time(run: Any, t: float, step: int) -> None:
+            if len(rows) < len(t_data) and abs(t - t_data[len(rows)]) <= tol[len(rows)]:
+                rows.append(run.row(t, 0.0, t, 0, 0, solved=step > 0))
+
+        self._run(x, self.scratch / "run", series=False, observers=[at_data_time])
+        if len(rows) < len(t_data):
+            raise EvaluationError(f"the run has no step ending at the data time t = {t_data[len(rows)]}")
+        table = {k: np.asarray([r[k] for r in rows]) for k in rows[0]}
+        return self.comm.bcast(table if self.comm.rank == 0 else None, root=0)
+
+    def __call__(self, x: Params) -> np.ndarray:
+        """(n, k) observables at the data times (each x evaluated once)."""
+        key = tuple(float(v) for v in x)
+        if key not in self._memo:
+            self.evaluations += 1
+            table = self.observe(key)
+            idx = np.arange(len(self.spec.data.t))
+            m = np.column_stack([o.values(table, idx) for o in self.spec.observables])
+            if not np.all(np.isfinite(m)):
+                i, j = np.argwhere(~np.isfinite(m))[0]
+                raise EvaluationError(
+                    f"observable '{self.spec.observables[j].name}' is {m[i, j]} at the data time t = "
+                    f"{self.spec.data.t[i]}"
+                    + (" (a stress or rate belongs to a step: none at t = 0)" if i == 0 else "")
+                )
+            self._memo[key] = m
+        return self._memo[key]
+
+    def many(self, X: Sequence[Params]) -> list[np.ndarray]:
+        """The observables at several parameter vectors (one run each; the hook for a batched path)."""
+        return [self(x) for x in X]
+
+    def close(self) -> None:
+        if self.comm.rank == 0:
+            shutil.rmtree(self.scratch, ignore_errors=True)
+
+
+def fd_jacobian(
+    f_many: Callable[[list[np.ndarray]], list[np.ndarray]],
+    x: np.ndarray,
+    f0: np.ndarray,
+    lb: np.ndarray,
+    ub: np.ndarray,
+) -> np.ndarray:
+    """Forward differences, each column one evaluation (all passed to ``f_many`` at once); a step
+    that would leave the bounds is taken the other way."""
+    h = FD_STEP * np.maximum(np.abs(x), FD_STEP * (ub - lb))
+    h = np.where(x + h > ub, -h, h)
+    points = [x + h[k] * np.eye(len(x))[k] for k in range(len(x))]
+    return np.column_stack([(fk - f0) / h[k] for k, fk in enumerate(f_many(points))])
+
+
+@dataclass
+class Weights:
+    """sigma (n, k) of every data point and where it came from ('data' or 'estimated') per observable."""
+
+    sigma: np.ndarray
+    source: list[str]
+
+
+@dataclass
+class FitResult:
+    """The outcome of :func:`fit_parameters` (fit.json is written from it)."""
+
+    status: str
+    x: np.ndarray
+    standard_errors: np.ndarray
+    correlation: np.ndarray
+    cost: float
+    chi2: float
+    evaluations: int
+    message: str
+    weights: Weights
+    model: np.ndarray
+    profiles: dict[str, Any] = field(default_factory=dict)
+
+
+class Residuals:
+    """Weighted residuals r(x) = (m(x) - y) / sigma (flattened) and their Jacobian, of a subset of
+    the parameters (the others held at ``x_full``)."""
+
+    def __init__(self, ev: RunEvaluator, sigma: np.ndarray, free: Sequence[int], x_full: np.ndarray) -> None:
+        self.ev, self.sigma, self.free, self.x_full = ev, sigma, list(free), np.asarray(x_full, dtype=float)
+        self.y = ev.spec.data.y
+
+    def full(self, z: np.ndarray) -> np.ndarray:
+        x = self.x_full.copy()
+        x[self.free] = z
+        return x
+
+    def _r(self, m: np.ndarray) -> np.ndarray:
+        return ((m - self.y) / self.sigma).ravel()
+
+    def __call__(self, z: np.ndarray) -> np.ndarray:
+        return self._r(self.ev(self.full(z)))
+
+    def jac(self, z: np.ndarray, lb: np.ndarray, ub: np.ndarray) -> np.ndarray:
+        def f_many(points: list[np.ndarray]) -> list[np.ndarray]:
+            return [self._r(m) for m in self.ev.many([self.full(p) for p in points])]
+
+        return fd_jacobian(f_many, np.asarray(z, dtype=float), self(z), lb, ub)
+
+
+def solve(
+    res: Residuals, z0: np.ndarray, lb: np.ndarray, ub: np.ndarray, max_nfev: int = 100, tol: float = 1e-10
+) -> Any:
+    """scipy's bounded trust-region least squares on ``res`` from ``z0`` (``tol``: on x, chi2 and the gradient)."""
+    scale = np.maximum(np.abs(z0), 1e-3 * (ub - lb))
+    return least_squares(
+        res,
+        np.clip(z0, lb, ub),
+        jac=lambda z: res.jac(z, lb, ub),
+        bounds=(lb, ub),
+        x_scale=scale,
+        method="trf",
+        max_nfev=max_nfev,
+        xtol=tol,
+        ftol=tol,
+        gtol=tol,
+    )
+
+
+def initial_weights(spec: FitSpec) -> Weights:
+    """The data's sigma where given; elsewhere, for a start, the spread of each observable's data."""
+    d = spec.data
+    sigma = d.sigma.copy()
+    source = []
+    for j, given in enumerate(d.given_sigma):
+        if not given:
+            spread = float(np.std(d.y[:, j])) or float(np.max(np.abs(d.y[:, j]))) or 1.0
+            sigma[:, j] = spread
+        source.append("data" if given else "estimated")
+    return Weights(sigma, source)
+
+
+def estimated_weights(spec: FitSpec, model: np.ndarray, w: Weights) -> Weights:
+    """sigma_j^2 = SS_j / (n_j (1 - p / n)) for the observables without data sigma."""
+    d = spec.data
+    n, p = d.y.size, len(spec.parameters)
+    sigma = w.sigma.copy()
+    for j, src in enumerate(w.source):
+        if src == "estimated":
+            ss = float(np.sum((model[:, j] - d.y[:, j]) ** 2))
+            sigma[:, j] = max(np.sqrt(ss / (len(d.t) * (1.0 - p / n))), 1e-300)
+    return Weights(sigma, w.source)
+
+
+def covariance(J: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(standard errors, correlation) from (J^T J)^-1 (pseudo-inverse where J is rank-deficient)."""
+    cov = np.linalg.pinv(J.T @ J)
+    se = np.sqrt(np.maximum(np.diag(cov), 0.0))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        corr = cov / np.outer(se, se)
+    corr = np.clip(np.nan_to_num(corr, nan=0.0), -1.0, 1.0)
+    np.fill_diagonal(corr, 1.0)
+    return se, corr
+
+
+def fit_parameters(spec: FitSpec, ev: RunEvaluator) -> FitResult:
+    """Bounded least squares from the initial values (see the module doc)."""
+    lb = np.array([p.min for p in spec.parameters])
+    ub = np.array([p.max for p in spec.parameters])
+    x = np.array([p.initial for p in spec.parameters])
+    w = initial_weights(spec)
+    estimated = w.source.count("estimated")
+    sol = None
+    for _ in range(2 if estimated > 1 else 1):
+        res = Residuals(ev, w.sigma, range(len(x)), x)
+        sol = solve(res, x, lb, ub)
+        x = sol.x
+        if estimated:
+            w = estimated_weights(spec, ev(x), w)
+    assert sol is not None
+    res = Residuals(ev, w.sigma, range(len(x)), x)
+    r = res(x)
+    se, corr = covariance(res.jac(x, lb, ub))
+    return FitResult(
+        status="converged" if sol.success else "failed",
+        x=x,
+        standard_errors=se,
+        correlation=corr,
+        cost=0.5 * float(r @ r),
+        chi2=float(r @ r),
+        evaluations=ev.evaluations,
+        message=str(sol.message),
+        weights=w,
+        model=ev(x),
+    )

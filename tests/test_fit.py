@@ -1,0 +1,274 @@
+"""`epimech fit`: parameters from measured curves, their uncertainties and identifiability.
+
+The synthetic data come from an independent reference, the reduced stretch equation Eq. 18
+integrated by scipy (:func:`epimech.analysis.closed_forms.stretch_c`), not from the fitted path
+(the scene run by the uniform solver through UFL), plus seeded Gaussian noise.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from epimech.analysis.closed_forms import stretch_c
+from epimech.cli import main
+from epimech.experiments.fit import EvaluationError, RunEvaluator, fit_parameters
+from epimech.experiments.fit_file import (
+    BoundsError,
+    FitDataError,
+    FitFileError,
+    TimeRangeError,
+    UnknownKeyError,
+    load_fit,
+)
+from epimech.experiments.fit_report import run_fit
+from epimech.experiments.identifiability import THRESHOLD, profile
+from epimech.experiments.observables import UnknownObservableError
+
+from mpi4py import MPI
+
+#: The scene's coefficients (Gamma(0) = 0.5, tau_r = eta1) and loading, in the reduced units.
+TRUE = {"M0": 1.0 / math.pi, "gamma0": 0.1128379167095513, "kappa0": 0.0636619772367581, "eta1": 1.0, "nu1": 0.1}
+RATE, RATIO = 1.0, 2.0
+
+SCENE = """
+[model]
+M0 = 0.3183098861837907
+gamma0 = 0.1128379167095513
+kappa0 = 0.0636619772367581
+eta1 = 1.0
+nu1 = 0.1
+[loading]
+type = "stretch"
+rate = {rate}
+ratio = {ratio}
+[time]
+t_end = {t_end}
+dt = {dt}
+[solver]
+kind = "{kind}"
+[geometry]
+nx = 2
+ny = 2
+"""
+
+
+def write_case(
+    d: Path,
+    t: np.ndarray,
+    columns: dict[str, np.ndarray],
+    parameters: str,
+    *,
+    observables: str = '["c"]',
+    t_end: float = 3.0,
+    dt: float = 0.05,
+    kind: str = "homogeneous",
+    extra: str = "",
+) -> Path:
+    """scene.toml, data.csv and fit.toml in ``d``; the fit file's path."""
+    d.mkdir(parents=True, exist_ok=True)
+    (d / "scene.toml").write_text(SCENE.format(rate=RATE, ratio=RATIO, t_end=t_end, dt=dt, kind=kind))
+    header = ",".join(["t", *columns])
+    rows = [",".join(repr(float(v)) for v in (ti, *(c[i] for c in columns.values()))) for i, ti in enumerate(t)]
+    (d / "data.csv").write_text("\n".join([header, *rows]) + "\n")
+    text = f'[fit]\nscene = "scene.toml"\ndata = "data.csv"\nobservables = {observables}\n{extra}\n'
+    (d / "fit.toml").write_text(text + "[fit.parameters]\n" + parameters)
+    return d / "fit.toml"
+
+
+def noisy_c(t: np.ndarray, sigma: float, seed: int, **changes: float) -> np.ndarray:
+    c = stretch_c(t, {**TRUE, **changes}, RATE, RATIO)
+    return c + np.random.default_rng(seed).normal(0.0, sigma, len(t))
+
+
+ETA1_NU1 = """
+"model.eta1" = { initial = 2.0, min = 0.1, max = 10.0 }
+"model.nu1" = { initial = 0.3, min = -0.5, max = 0.9 }
+"""
+
+
+@pytest.mark.parametrize("given_sigma", [True, False])
+def test_parameters_recovered_within_three_standard_errors(tmp_path, given_sigma):
+    t = np.linspace(0.0, 3.0, 31)
+    sigma = 0.01
+    cols = {"c": noisy_c(t, sigma, seed=3)}
+    if given_sigma:
+        cols["sigma_c"] = np.full_like(t, sigma)
+    spec = load_fit(write_case(tmp_path, t, cols, ETA1_NU1))
+    ev = RunEvaluator(spec, MPI.COMM_SELF)
+    try:
+        res = fit_parameters(spec, ev)
+    finally:
+        ev.close()
+    assert res.status == "converged"
+    for k, key in enumerate(("eta1", "nu1")):
+        assert abs(res.x[k] - TRUE[key]) < 3.0 * res.standard_errors[k], (key, res.x[k], res.standard_errors[k])
+    # the standard errors mean something: eta1 is known to ~1 %, not to 1e-6 or 100 %
+    assert 1e-3 < res.standard_errors[0] < 0.05
+    if not given_sigma:  # estimated from the residuals: close to the noise that was added
+        assert res.weights.source == ["estimated"]
+        assert res.weights.sigma[0, 0] == pytest.approx(sigma, rel=0.35)
+    assert abs(res.correlation[0, 1]) < 1.0 and res.correlation[0, 0] == pytest.approx(1.0)
+
+
+def test_run_is_evaluated_at_the_data_times_not_interpolated(tmp_path):
+    """Data times between the scene's steps (dt = 0.3) are hit exactly: the evaluated c at the
+    stop of the stretch (a kink) and at irregular times equals the reference to the scheme's accuracy."""
+    t_stop = math.log(RATIO) / RATE
+    t = np.array([0.0, 0.13, 0.41, t_stop, 0.97, 1.51, 2.2])
+    exact = stretch_c(t, TRUE, RATE, RATIO)
+    spec = load_fit(
+        write_case(tmp_path, t, {"c": exact}, '"model.eta1" = { initial = 1.0, min = 0.1, max = 10.0 }', dt=0.01)
+    )
+    ev = RunEvaluator(spec, MPI.COMM_SELF)
+    try:
+        m = ev([1.0])[:, 0]
+    finally:
+        ev.close()
+    assert np.allclose(m, exact, atol=2e-5)  # midpoint at dt <= 0.01; linear interpolation would be off by ~1e-3
+
+
+def test_gamma0_and_eta1_are_not_identifiable_separately(tmp_path):
+    """Stretch-relaxation at small c depends on tau_r = eta1 / (2 Gamma(0)) only. gamma0's profile
+    is flat (eta1, with wide bounds, keeps tau_r); eta1's rises only where gamma0 reaches a bound."""
+    t = np.linspace(0.0, 3.0, 16)
+    params = """
+"model.gamma0" = { initial = 0.2, min = 0.05, max = 0.5 }
+"model.eta1" = { initial = 1.2, min = 0.2, max = 8.0 }
+"""
+    spec = load_fit(write_case(tmp_path / "pair", t, {"c": noisy_c(t, 0.01, seed=5)}, params, dt=0.1))
+    ev = RunEvaluator(spec, MPI.COMM_SELF)
+    try:
+        res = fit_parameters(spec, ev)
+        prof = [profile(spec, ev, res, k) for k in range(2)]
+    finally:
+        ev.close()
+    assert [p.identifiable for p in prof] == [False, False]
+    assert np.max(prof[0].delta_chi2) < THRESHOLD
+    assert prof[1].interval == (None, None)
+    assert prof[0].values.min() == 0.05 and prof[0].values.max() == 0.5  # followed to both bounds
+    # what is identified is their combination tau_r = eta1 / (2 Gamma(0))
+    g0 = res.x[0] / (2.0 * math.sqrt(TRUE["M0"])) + 2.0 * math.pi * TRUE["kappa0"]
+    assert res.x[1] / (2.0 * g0) == pytest.approx(1.0, rel=0.05)
+    # and eta1 alone, with gamma0 known, is identifiable with a closed 95 % interval around 1
+    spec1 = load_fit(write_case(tmp_path / "one", t, {"c": noisy_c(t, 0.01, seed=5)}, params.splitlines()[2], dt=0.1))
+    ev1 = RunEvaluator(spec1, MPI.COMM_SELF)
+    try:
+        p1 = profile(spec1, ev1, fit_parameters(spec1, ev1), 0)
+    finally:
+        ev1.close()
+    assert p1.identifiable and p1.interval[0] is not None and p1.interval[1] is not None
+    assert p1.interval[0] < 1.0 < p1.interval[1] and p1.interval[1] - p1.interval[0] < 0.2
+
+
+def test_fit_command_writes_its_outputs(tmp_path):
+    t = np.linspace(0.0, 3.0, 16)
+    path = write_case(
+        tmp_path, t, {"c": noisy_c(t, 0.01, seed=7)}, '"model.eta1" = { initial = 2.0, min = 0.1, max = 10.0 }', dt=0.1
+    )
+    out = tmp_path / "out"
+    assert main(["fit", str(path), "--out", str(out)]) == 0
+    fit = json.loads((out / "fit.json").read_text())
+    for key in ("status", "parameters", "standard_errors", "correlation", "cost", "evaluations", "message"):
+        assert key in fit
+    assert fit["status"] == "converged" and fit["identifiable"] == {"model.eta1": True}
+    assert abs(fit["parameters"]["model.eta1"] - 1.0) < 3 * fit["standard_errors"]["model.eta1"]
+    assert fit["correlation"] == [[1.0]]
+    for name in ("fit.png", "profiles.png", "fit.csv", "run/series.h5"):
+        assert (out / name).is_file(), name
+    lines = (out / "fit.csv").read_text().splitlines()
+    assert lines[0] == "t,c_data,c_sigma,c_model,c_residual" and len(lines) == 17
+    assert main(["fit", str(path), "--out", str(out)]) == 2  # existing output is kept
+    assert json.loads((out / "fit.json").read_text()) == fit
+
+
+def test_fem_path_gives_the_uniform_paths_values(tmp_path):
+    """The 2D path (solver.kind = 'fem', all ranks) and the uniform path evaluate the same curve."""
+    t = np.array([0.1, 0.25, 0.5, 0.9])
+    values = {}
+    for kind in ("homogeneous", "fem"):
+        spec = load_fit(
+            write_case(
+                tmp_path / kind,
+                t,
+                {"c": t, "sigma_xx": t},
+                '"model.eta1" = { initial = 1.0, min = 0.1, max = 10.0 }',
+                observables='["c", "sigma_xx"]',
+                t_end=1.0,
+                dt=0.05,
+                kind=kind,
+            )
+        )
+        ev = RunEvaluator(spec, MPI.COMM_WORLD)
+        try:
+            values[kind] = ev([1.3])
+        finally:
+            ev.close()
+    assert np.allclose(values["fem"], values["homogeneous"], rtol=1e-6, atol=1e-8)
+
+
+BAD_T = np.linspace(0.0, 1.0, 5)
+ONE = '"model.eta1" = { initial = 1.0, min = 0.1, max = 10.0 }'
+
+
+@pytest.mark.parametrize(
+    "t, columns, parameters, kwargs, error, match",
+    [
+        (BAD_T, {"c": np.array([0, 1, np.nan, 2, 3])}, ONE, {}, FitDataError, "NaN"),
+        (np.array([0, 0.5, 0.4, 0.8, 1.0]), {"c": BAD_T}, ONE, {}, FitDataError, "not sorted"),
+        (np.array([0, 0.5, 0.5, 0.8, 1.0]), {"c": BAD_T}, ONE, {}, FitDataError, "repeated"),
+        (BAD_T * 5.0, {"c": BAD_T}, ONE, {}, TimeRangeError, "outside the run"),
+        (BAD_T, {"c": BAD_T}, ONE, {"observables": '["c", "pressure"]'}, UnknownObservableError, "pressure"),
+        (BAD_T, {"c": BAD_T}, ONE, {"observables": '["theta"]'}, FitDataError, "no column 'theta'"),
+        (BAD_T, {"c": BAD_T}, '"model.eta7" = { initial = 1.0, min = 0.1, max = 10.0 }', {}, UnknownKeyError, "eta7"),
+        (
+            BAD_T,
+            {"c": BAD_T},
+            '"model.energy" = { initial = 1.0, min = 0.1, max = 10.0 }',
+            {},
+            UnknownKeyError,
+            "numeric",
+        ),
+        (BAD_T, {"c": BAD_T}, '"model.eta1" = { initial = 20.0, min = 0.1, max = 10.0 }', {}, BoundsError, "exclude"),
+        (BAD_T, {"c": BAD_T}, '"model.eta1" = { initial = 1.0, min = 5.0, max = 2.0 }', {}, BoundsError, "< max"),
+        (BAD_T, {"c": BAD_T}, '"model.eta1" = { initial = 1.0, min = -1.0, max = 2.0 }', {}, BoundsError, "rejects"),
+        (
+            BAD_T[:1],
+            {"c": BAD_T[:1]},
+            ONE + '\n"model.nu1" = { initial = 0.1, min = 0.0, max = 0.5 }',
+            {},
+            FitDataError,
+            "fewer points than parameters",
+        ),
+        (BAD_T, {"c": BAD_T}, ONE, {"extra": "tolerance = 1"}, FitFileError, "unknown key 'fit.tolerance'"),
+    ],
+)
+def test_bad_fit_input_is_named(tmp_path, t, columns, parameters, kwargs, error, match):
+    path = write_case(tmp_path, t, columns, parameters, t_end=1.0, **kwargs)
+    with pytest.raises(error, match=match):
+        load_fit(path)
+    out = tmp_path / "out"
+    assert main(["fit", str(path), "--out", str(out)]) == 2
+    assert not out.exists()  # nothing is written on bad input
+
+
+def test_a_stress_at_t0_is_named(tmp_path):
+    t = np.array([0.0, 0.5])
+    path = write_case(tmp_path, t, {"sigma_xx": t}, ONE, observables='["sigma_xx"]', t_end=1.0)
+    with pytest.raises(EvaluationError, match="'sigma_xx' is nan at the data time t = 0.0 .*none at t = 0"):
+        run_fit(path, tmp_path / "out", comm=MPI.COMM_SELF)
+    assert not (tmp_path / "out").exists()
+
+
+def test_unknown_region_is_named_before_output(tmp_path):
+    t = np.array([0.0, 0.5])
+    path = write_case(
+        tmp_path, t, {"regions/hinge/c": t}, ONE, observables='["regions/hinge/c"]', t_end=1.0, kind="fem"
+    )
+    with pytest.raises(UnknownObservableError, match="regions of this mesh: \\['tissue'\\]"):
+        run_fit(path, tmp_path / "out", comm=MPI.COMM_WORLD)
+    assert not (tmp_path / "out").exists()
