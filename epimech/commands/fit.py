@@ -44,7 +44,7 @@ def run(args: argparse.Namespace) -> int:
                 flag = summary["identifiable"].get(key)
                 note = "" if flag is None else ("" if flag else "  (not identifiable from these data)")
                 print(f"epimech: {key} = {value:.6g} +- {se:.2g}{note}")
-            print(f"epimech: fit {summary['status']} after {summary['evaluations']} evaluations")
+            print(f"epimech: fit {summary['status']}; {summary['evaluations']} runs in all (fit and profiles)")
         if summary["status"] != "converged":
             raise EpimechError(f"the fit failed: {summary['message']} (see {out / 'fit.json'})")
         return out

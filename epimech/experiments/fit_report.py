@@ -1,9 +1,10 @@
 """``epimech fit``: run a fit file and write what it found.
 
 DIR/fit.json: ``status`` ("converged" or "failed"), ``parameters``, ``standard_errors``,
-``correlation`` (in the order of ``parameters``), ``cost`` (1/2 chi2), ``chi2``, ``evaluations``,
-``message``, ``identifiable`` and ``profiles`` (:mod:`~epimech.experiments.identifiability`),
-``sigma`` (per observable: from the data or estimated), the data and scene used.
+``correlation`` (in the order of ``parameters``), ``cost`` (1/2 chi2), ``chi2``, ``evaluations``
+(runs, profiles included; ``fit_evaluations``: those of the fit alone), ``message``,
+``identifiable`` and ``profiles`` (:mod:`~epimech.experiments.identifiability`), ``sigma`` (per
+observable: from the data or estimated), the data and scene used.
 DIR/fit.csv: t, and per observable the data, sigma, the fitted model and the residual.
 DIR/fit.png: data with error bars, the fitted curve (every step of the run at the optimum),
 residuals. DIR/profiles.png: Delta chi2 of each parameter's profile and the 95 % threshold.
@@ -129,9 +130,15 @@ def plot_profiles(prof: dict[str, Profile], best: dict[str, float], path: Path) 
     plt.close(fig)
 
 
-def _fit_and_profile(spec: FitSpec, ev: RunEvaluator, identify: bool) -> tuple[FitResult, dict[str, Profile]]:
+def _fit_and_profile(
+    spec: FitSpec, ev: RunEvaluator, identify: bool, extra: dict[str, Any]
+) -> tuple[FitResult, dict[str, Profile]]:
+    t0 = time.perf_counter()
     res = fit_parameters(spec, ev)
-    log.info("fit %s after %d evaluations: %s", res.status, ev.evaluations, res.message)
+    extra.update({"fit_evaluations": ev.evaluations, "fit_wall_time": time.perf_counter() - t0})
+    log.info(
+        "fit %s after %d evaluations (%.3g s): %s", res.status, ev.evaluations, extra["fit_wall_time"], res.message
+    )
     prof = profiles(spec, ev, res) if identify else {}
     res.evaluations = ev.evaluations
     return res, prof
@@ -163,7 +170,7 @@ def run_fit(
         prof: dict[str, Profile] = {}
         extra: dict[str, Any] = {"fit_file": str(path), "ranks": comm.size}
         try:
-            res, prof = _fit_and_profile(spec, ev, identify)
+            res, prof = _fit_and_profile(spec, ev, identify, extra)
         except EvaluationError as e:
             extra.update({"message": str(e), "evaluations": ev.evaluations})
             log.error("fit failed: %s", e)

@@ -72,7 +72,7 @@ def side_values(best: float, bound: float, se: float) -> list[float]:
     sign = 1.0 if bound > best else -1.0
     near = [best + sign * m * se for m in SE_STEPS] if np.isfinite(se) and se > 0 else []
     points = sorted({v for v in [*near, *far] if sign * (bound - v) >= 0}, key=lambda v: abs(v - best))
-    gap = 1e-2 * abs(bound - best)  # a step point next to a fraction point adds nothing
+    gap = 1e-4 * abs(bound - best)  # a step point on top of a fraction point adds nothing
     return [v for i, v in enumerate(points) if i + 1 == len(points) or abs(points[i + 1] - v) > gap]
 
 

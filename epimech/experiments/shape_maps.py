@@ -1,8 +1,9 @@
 """shapes.png: cells coloured by c with bars along their major axis; principal stress directions.
 
-Flagged cells are drawn grey and carry no bar. Bar lengths: c sqrt(A) / c_max (left, so that the
-most elongated cell's bar is about its diameter), (sigma_1 - sigma_2) sqrt(A) / max (right,
-along the most tensile principal direction, on cells coloured by the pressure).
+Flagged cells are drawn grey and carry no bar. Bar lengths: c sqrt(A) / c_99 (left; c_99 the 99th
+percentile of c, so that a strongly elongated cell's bar is about its diameter),
+(sigma_1 - sigma_2) sqrt(A) / its 99th percentile (right, along the most tensile principal
+direction, on cells coloured by the pressure). Colour scales span the 1st-99th percentiles.
 """
 
 from __future__ import annotations
@@ -54,9 +55,10 @@ def plot_shapes(labels: np.ndarray, table: CellTable, pixel_size: float, path: P
         img = _per_pixel(labels, g.ids, colour, g.flagged)
         bg = np.where(np.isnan(img) & (labels > 0), 0.8, np.nan)  # flagged cells grey
         ax.imshow(bg, extent=extent, cmap="gray", vmin=0, vmax=1, origin="upper", interpolation="nearest")
-        im = ax.imshow(img, extent=extent, cmap=cmap, origin="upper", interpolation="nearest")
-        fig.colorbar(im, ax=ax, shrink=0.8, label=label)
-        scale = np.max(np.abs(length[ok])) if ok.any() else 1.0
+        lo, hi = np.percentile(colour[ok], (1, 99)) if ok.any() else (0.0, 1.0)  # a few odd cells do not set the scale
+        im = ax.imshow(img, extent=extent, cmap=cmap, vmin=lo, vmax=hi, origin="upper", interpolation="nearest")
+        fig.colorbar(im, ax=ax, shrink=0.8, label=label, extend="both")
+        scale = np.percentile(np.abs(length[ok]), 99) if ok.any() else 1.0
         _bars(ax, g.centroid[ok], angle[ok], size[ok] * length[ok] / (scale or 1.0), "k")
         ax.set_title(name, fontsize=10)
         ax.set_xlim(extent[:2])
