@@ -186,6 +186,7 @@ def test_fit_command_writes_its_outputs(tmp_path):
     assert json.loads((out / "fit.json").read_text()) == fit
 
 
+@pytest.mark.mpi
 def test_fem_path_gives_the_uniform_paths_values(tmp_path):
     """The 2D path (solver.kind = 'fem', all ranks) and the uniform path evaluate the same curve."""
     t = np.array([0.1, 0.25, 0.5, 0.9])
@@ -209,6 +210,29 @@ def test_fem_path_gives_the_uniform_paths_values(tmp_path):
         finally:
             ev.close()
     assert np.allclose(values["fem"], values["homogeneous"], rtol=1e-6, atol=1e-8)
+
+
+@pytest.mark.mpi
+def test_fit_through_the_2d_path_on_all_ranks(shared_tmp):
+    """`epimech fit` of a 2D scene: every evaluation runs on all ranks; eta1 recovered within 3 SE."""
+    t = np.linspace(0.1, 1.2, 12)
+    sigma = np.full_like(t, 0.01)
+    cols = {"c": noisy_c(t, 0.01, seed=11), "sigma_c": sigma}
+    path = write_case(
+        shared_tmp / "case",
+        t,
+        cols,
+        '"model.eta1" = { initial = 2.0, min = 0.2, max = 5.0 }',
+        t_end=1.2,
+        dt=0.1,
+        kind="fem",
+    )
+    fit = run_fit(path, shared_tmp / "out", comm=MPI.COMM_WORLD, identify=False)
+    assert fit["status"] == "converged" and fit["ranks"] == MPI.COMM_WORLD.size
+    assert abs(fit["parameters"]["model.eta1"] - 1.0) < 3.0 * fit["standard_errors"]["model.eta1"]
+    assert fit["standard_errors"]["model.eta1"] < 0.1
+    if MPI.COMM_WORLD.rank == 0:
+        assert (shared_tmp / "out" / "run" / "fields.xdmf").is_file()  # the optimum's 2D run
 
 
 BAD_T = np.linspace(0.0, 1.0, 5)

@@ -228,3 +228,18 @@ def test_all_flagged_and_field_coefficients_are_named(packing):
         segment(tiny, 1.0, load_scene(raw={}))
     with pytest.raises(ModelNumbersError, match="model.gamma0"):
         ShapeStress(load_scene(raw={"model": {"gamma0": "0.1 + 0.01 * x"}}).model)
+
+
+@pytest.mark.mpi
+def test_shapes_command_under_mpi_writes_once(shared_tmp, packing):
+    """Under mpiexec rank 0 measures and writes; every rank returns its status (and bad input's)."""
+    comm = MPI.COMM_WORLD
+    if comm.rank == 0:
+        np.save(shared_tmp / "cells.npy", packing)
+        np.save(shared_tmp / "float.npy", packing.astype(float))
+    comm.barrier()
+    out = shared_tmp / "out"
+    assert main(["shapes", str(shared_tmp / "cells.npy"), "--pixel-size", str(PIXEL), "--out", str(out)]) == 0
+    assert main(["shapes", str(shared_tmp / "float.npy"), "--out", str(shared_tmp / "bad")]) == 2
+    comm.barrier()
+    assert (out / "cells.csv").is_file() and not (shared_tmp / "bad").exists()
