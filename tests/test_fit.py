@@ -296,3 +296,24 @@ def test_unknown_region_is_named_before_output(tmp_path):
     with pytest.raises(UnknownObservableError, match="regions of this mesh: \\['tissue'\\]"):
         run_fit(path, tmp_path / "out", comm=MPI.COMM_WORLD)
     assert not (tmp_path / "out").exists()
+
+
+def test_a_run_failing_during_the_fit_is_reported_in_fit_json(tmp_path, monkeypatch):
+    """The run fails at the fifth evaluation: fit.json says 'failed' with the run's message, exit 2."""
+    t = np.linspace(0.0, 1.0, 6)
+    path = write_case(tmp_path, t, {"c": noisy_c(t, 0.01, seed=1)}, ONE, t_end=1.0, dt=0.1)
+    calls = {"n": 0}
+    original = RunEvaluator.observe
+
+    def failing(self, x):
+        calls["n"] += 1
+        if calls["n"] >= 5:
+            raise EvaluationError("the run at model.eta1 = 3 failed: M lost positive-definiteness at t = 0.5")
+        return original(self, x)
+
+    monkeypatch.setattr(RunEvaluator, "observe", failing)
+    out = tmp_path / "out"
+    assert main(["fit", str(path), "--out", str(out)]) == 2
+    fit = json.loads((out / "fit.json").read_text())
+    assert fit["status"] == "failed" and "positive-definiteness" in fit["message"]
+    assert fit["parameters"] == {} and fit["evaluations"] == 5  # the failed run counts
