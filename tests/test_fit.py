@@ -168,7 +168,13 @@ def test_gamma0_and_eta1_are_not_identifiable_separately(tmp_path):
 def test_fit_command_writes_its_outputs(tmp_path):
     t = np.linspace(0.0, 3.0, 16)
     path = write_case(
-        tmp_path, t, {"c": noisy_c(t, 0.01, seed=7)}, '"model.eta1" = { initial = 2.0, min = 0.1, max = 10.0 }', dt=0.1
+        tmp_path,
+        t,
+        {"c": noisy_c(t, 0.01, seed=7)},
+        '"model.eta1" = { initial = 2.0, min = 0.1, max = 10.0 }',
+        dt=0.1,
+        kind="fem",
+        extra='set = ["solver.kind=\\"homogeneous\\""]',  # the example: a 2D scene fitted on the uniform path
     )
     out = tmp_path / "out"
     assert main(["fit", str(path), "--out", str(out)]) == 0
@@ -180,6 +186,7 @@ def test_fit_command_writes_its_outputs(tmp_path):
     assert fit["correlation"] == [[1.0]]
     for name in ("fit.png", "profiles.png", "fit.csv", "run/series.h5"):
         assert (out / name).is_file(), name
+    assert json.loads((out / "run" / "run.json").read_text())["solver"] == "homogeneous"
     lines = (out / "fit.csv").read_text().splitlines()
     assert lines[0] == "t,c_data,c_sigma,c_model,c_residual" and len(lines) == 17
     assert main(["fit", str(path), "--out", str(out)]) == 2  # existing output is kept
@@ -269,6 +276,7 @@ ONE = '"model.eta1" = { initial = 1.0, min = 0.1, max = 10.0 }'
             "fewer points than parameters",
         ),
         (BAD_T, {"c": BAD_T}, ONE, {"extra": "tolerance = 1"}, FitFileError, "unknown key 'fit.tolerance'"),
+        (BAD_T, {"c": BAD_T}, ONE, {"extra": 'set = ["model.eta1=2.0"]'}, UnknownKeyError, "also set in fit.set"),
     ],
 )
 def test_bad_fit_input_is_named(tmp_path, t, columns, parameters, kwargs, error, match):

@@ -115,6 +115,17 @@ def test_stress_is_the_isotropic_energys_closed_form(packing):
         assert np.allclose(S @ g.M[i], g.M[i] @ S, atol=1e-12)
 
 
+def test_compressible_pressure_has_the_area_term(packing):
+    """With K (compressible model) sigma_e gains K (A - A0) I: d(A f)/dA of f = K (A - A0)^2 / (2 A)
+    (Eq. 5); the pressure drops by K (A - A0), the deviator is unchanged."""
+    g = measure_cells(packing, PIXEL * 1.1)  # cells of area 1.21 against A0 = 1
+    K, A0 = 7.0, 1.0
+    inc = cell_table(g, ShapeStress(load_scene(raw={}).model))
+    comp = cell_table(g, ShapeStress(load_scene(raw={"model": {"incompressible": False, "K": K, "A0": A0}}).model))
+    assert np.allclose(comp.pressure - inc.pressure, -K * (g.area - A0), rtol=1e-12, atol=1e-12)
+    assert np.allclose(comp.sigma - inc.sigma, (K * (g.area - A0))[:, None, None] * np.eye(2), atol=1e-12)
+
+
 def test_flags_border_background_and_small_cells():
     labels = np.ones((40, 40), dtype=np.int32)
     labels[10:30, 10:30] = 2  # interior cell
