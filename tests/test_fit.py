@@ -148,8 +148,9 @@ def test_gamma0_and_eta1_are_not_identifiable_separately(tmp_path):
     finally:
         ev.close()
     assert [p.identifiable for p in prof] == [False, False]
-    assert np.max(prof[0].delta_chi2) < THRESHOLD
-    assert prof[1].interval == (None, None)
+    assert np.max(prof[0].delta_chi2) < THRESHOLD and prof[0].verdict == "not identifiable: flat profile"
+    assert prof[1].interval == (None, None) and prof[1].pinned[np.argmax(prof[1].delta_chi2)]
+    assert "another parameter is at a bound" in prof[1].verdict
     assert prof[0].values.min() == 0.05 and prof[0].values.max() == 0.5  # followed to both bounds
     # what is identified is their combination tau_r = eta1 / (2 Gamma(0))
     g0 = res.x[0] / (2.0 * math.sqrt(TRUE["M0"])) + 2.0 * math.pi * TRUE["kappa0"]

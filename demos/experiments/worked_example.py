@@ -67,7 +67,8 @@ def run(out: Path) -> dict:
         "tau_r": fit["parameters"]["model.eta1"],  # tau_r = eta1 / (2 Gamma(0)), Gamma(0) = 0.5
         "tau_r_standard_error": fit["standard_errors"]["model.eta1"],
         "tau_r_interval_95": fit["profiles"]["model.eta1"]["interval"],
-        "fit_wall_time": fit["wall_time"],
+        "fit_wall_time": fit["fit_wall_time"],
+        "fit_runs": fit["fit_evaluations"],
         "pair_identifiable": pair["identifiable"],
         "pair_correlation": pair["correlation"][0][1],
     }

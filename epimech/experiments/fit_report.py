@@ -118,13 +118,28 @@ def plot_profiles(prof: dict[str, Profile], best: dict[str, float], path: Path) 
 
     fig, axes = plt.subplots(1, len(prof), figsize=(4.5 * len(prof), 3.8), squeeze=False)
     for ax, (key, p) in zip(axes[0], prof.items(), strict=True):
-        ax.plot(p.values, p.delta_chi2, "o-")
+        top = min(max(1.05 * float(np.max(p.delta_chi2)), 1.5 * THRESHOLD), 6.0 * THRESHOLD)
+        shown = np.minimum(p.delta_chi2, 0.97 * top)  # steeper points sit on the top edge (triangles)
+        off = p.delta_chi2 > shown
+        ax.plot(p.values, shown, "-", color="C0")
+        for mask, mfc, label in ((~p.pinned, "C0", None), (p.pinned, "none", "another parameter at a bound")):
+            for sel, marker in ((mask & ~off, "o"), (mask & off, "^")):
+                if sel.any():
+                    ax.plot(
+                        p.values[sel],
+                        shown[sel],
+                        marker,
+                        mfc=mfc,
+                        color="C0",
+                        label=label if marker == "o" or not (mask & ~off).any() else None,
+                    )
         ax.axhline(THRESHOLD, color="r", ls="--", label="95 % threshold")
         ax.axvline(best[key], color="k", lw=0.8)
+        ax.set_ylim(-0.05 * top, top)
         ax.set_xlabel(key)
         ax.set_ylabel("Delta chi2 (profile)")
-        ax.set_title("identifiable" if p.identifiable else "not identifiable (flat profile)", fontsize=9)
-        ax.legend(fontsize=8)
+        ax.set_title(p.verdict, fontsize=8)
+        ax.legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)

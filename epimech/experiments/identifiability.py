@@ -47,16 +47,27 @@ class Profile:
     key: str
     values: np.ndarray
     delta_chi2: np.ndarray
+    pinned: np.ndarray  # bool: another parameter pushed onto one of its bounds there
     interval: tuple[float | None, float | None]
     identifiable: bool
+
+    @property
+    def verdict(self) -> str:
+        if self.identifiable:
+            return "identifiable"
+        if np.max(self.delta_chi2) < THRESHOLD:
+            return "not identifiable: flat profile"
+        return "not identifiable: rises only where another parameter is at a bound"
 
     def to_dict(self) -> dict[str, Any]:
         return {
             "values": self.values.tolist(),
             "delta_chi2": self.delta_chi2.tolist(),
+            "other_at_bound": self.pinned.tolist(),
             "threshold": THRESHOLD,
             "interval": list(self.interval),
             "identifiable": self.identifiable,
+            "verdict": self.verdict,
         }
 
 
@@ -122,9 +133,10 @@ def profile(spec: FitSpec, ev: RunEvaluator, best: FitResult, k: int) -> Profile
     (lo_v, lo_d, lo_p), (hi_v, hi_d, hi_p) = sides
     all_v = np.array([*reversed(lo_v), xb, *hi_v])
     all_d = np.array([*reversed(lo_d), 0.0, *hi_d])
+    all_p = np.array([*reversed(lo_p), False, *hi_p])
     lo, hi = _crossing(lo_v, lo_d, lo_p, xb), _crossing(hi_v, hi_d, hi_p, xb)
     crossed = [d >= THRESHOLD and not q for d, q in zip([*lo_d, *hi_d], [*lo_p, *hi_p], strict=True)]
-    return Profile(p.key, all_v, all_d, (lo, hi), any(crossed))
+    return Profile(p.key, all_v, all_d, all_p, (lo, hi), any(crossed))
 
 
 def profiles(spec: FitSpec, ev: RunEvaluator, best: FitResult) -> dict[str, Profile]:
