@@ -22,6 +22,8 @@ COMMAND_MODULES: tuple[str, ...] = (
     "epimech.commands.mesh",
     "epimech.commands.sweep",
     "epimech.commands.view",
+    "epimech.commands.shapes",
+    "epimech.commands.fit",
 )
 
 
