@@ -37,17 +37,26 @@ set = ["solver.kind=homogeneous", "time.t_end=3.0"]
 '''
 
 
+def last_row(path: Path) -> dict:
+    with h5py.File(path) as f:
+        return {k: f[k][-1] for k in ("t", "c", "theta", "M", "grad_v", "sigma")}
+
+
 @pytest.mark.mpi
-def test_sweep_points_equal_single_runs(tmp_path):
+@pytest.mark.parametrize("uniform_runs", [False, True])
+def test_sweep_points_equal_single_runs(tmp_path, uniform_runs):
+    """Batched (default) or one run per point: each row is the single run's last series row (to
+    1e-10 batched, exactly with uniform_runs, whose point directories hold the same series)."""
     d = shared(tmp_path)
-    path = write(d, BASE + '[grid]\n"model.zetaQ" = [-0.5, 0.3]\n"model.betaQ" = [0.1, 0.2]\n')
+    opt = "uniform_runs = true\n" if uniform_runs else ""
+    path = write(d, BASE + opt + '[grid]\n"model.zetaQ" = [-0.5, 0.3]\n"model.betaQ" = [0.1, 0.2]\n')
     sweep = load_sweep(path)
     rows = run_sweep(sweep, d / "out", comm, progress=False)
     assert [r["status"] for r in rows] == ["completed"] * 4
     table = read_table(d / "out" / "sweep.h5")
     assert list(table["point"]) == [0, 1, 2, 3]
     assert (d / "out" / "sweep.png").exists() and (d / "out" / "sweep.csv").exists()
-    # each point, run alone (serially, without the shared compiled problem), gives the same series
+    assert (d / "out" / "points").exists() == uniform_runs
     if comm.rank == 0:
         for i, (zq, bq) in enumerate([(-0.5, 0.1), (-0.5, 0.2), (0.3, 0.1), (0.3, 0.2)]):
             assert table["model.zetaQ"][i] == zq and table["model.betaQ"][i] == bq
@@ -55,13 +64,20 @@ def test_sweep_points_equal_single_runs(tmp_path):
                 SCENE, ["solver.kind=homogeneous", "time.t_end=3.0", f"model.zetaQ={zq}", f"model.betaQ={bq}"]
             )
             run_loaded(scene, d / f"single{i}", progress=False, comm=MPI.COMM_SELF)
-            with (
-                h5py.File(d / f"single{i}" / "series.h5") as a,
-                h5py.File(d / "out" / "points" / f"{i:04d}" / "series.h5") as b,
-            ):
-                for k in ("c", "M", "grad_v", "sigma"):
-                    assert np.array_equal(a[k][:], b[k][:], equal_nan=True)
-            assert table["c"][i] == pytest.approx(float(h5py.File(d / f"single{i}" / "series.h5")["c"][-1]), abs=0)
+            ref = last_row(d / f"single{i}" / "series.h5")
+            tol = 0.0 if uniform_runs else 1e-10
+            assert table["t_final"][i] == ref["t"]
+            assert abs(table["c"][i] - ref["c"]) <= tol
+            for k in ("M", "grad_v", "sigma"):
+                got = [table[f"{k}_{a}"][i] for a in ("xx", "xy", "yx", "yy")]
+                assert np.max(np.abs(np.array(got) - np.ravel(ref[k]))) <= tol
+            if uniform_runs:
+                with (
+                    h5py.File(d / f"single{i}" / "series.h5") as a,
+                    h5py.File(d / "out" / "points" / f"{i:04d}" / "series.h5") as b,
+                ):
+                    for k in ("c", "M", "grad_v", "sigma"):
+                        assert np.array_equal(a[k][:], b[k][:], equal_nan=True)
     comm.barrier()
 
 

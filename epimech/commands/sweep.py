@@ -1,4 +1,6 @@
-"""``epimech sweep SWEEP.toml [--out DIR] [--force]``: run a parameter grid of a scene as an MPI batch."""
+"""``epimech sweep SWEEP.toml [--out DIR] [--force] | --resume DIR``: run the points of a scene (a grid,
+a CSV point list or a Latin-hypercube sample) as an MPI batch; ``--resume DIR`` runs only the
+points that DIR's table lacks or has failed, leaving the completed rows as they are."""
 
 from __future__ import annotations
 
@@ -10,26 +12,36 @@ from epimech.commands import run_reporting
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("sweep", help="run a parameter sweep of a scene (MPI batch)", description=__doc__)
-    p.add_argument("sweep", type=Path, help="sweep TOML file ([sweep] scene, set, ranks_per_point; [grid])")
+    p.add_argument("sweep", type=Path, help="sweep TOML file ([sweep] scene, set, ...; [grid], [points] or [sample])")
     p.add_argument(
         "--out", type=Path, default=None, help="output directory (default: results/<sweep>-<date-time>); must not exist"
     )
     p.add_argument("--force", action="store_true", help="overwrite an existing output directory")
+    p.add_argument(
+        "--resume",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="continue the sweep in DIR (killed, or with failed points): run only its missing and failed points",
+    )
     p.add_argument("--no-progress", action="store_true", help="no progress lines")
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
     from epimech.run.output import default_directory
-    from epimech.run.sweep import load_sweep, run_sweep
+    from epimech.run.sweep import SweepError, load_sweep, run_sweep
 
     from mpi4py import MPI
 
     def action() -> Path:
         comm = MPI.COMM_WORLD
+        if args.resume is not None and (args.out is not None or args.force):
+            raise SweepError("--resume DIR continues DIR: it takes no --out and no --force")
         sweep = load_sweep(args.sweep)
-        out = Path(args.out or comm.bcast(default_directory(sweep.name) if comm.rank == 0 else None, root=0))
-        run_sweep(sweep, out, comm, force=args.force, progress=not args.no_progress)
+        out = args.resume or args.out
+        out = Path(out or comm.bcast(default_directory(sweep.name) if comm.rank == 0 else None, root=0))
+        run_sweep(sweep, out, comm, force=args.force, progress=not args.no_progress, resume=args.resume is not None)
         return out
 
     return run_reporting(action, "sweep written to")

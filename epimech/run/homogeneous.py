@@ -47,6 +47,7 @@ from epimech.physics.tensors import components_from_symmetric, ddot, direction, 
 from epimech.run.loop import SceneRun, SimulationError, elongation_tensor, state_row
 from epimech.scene import ModelConfig, Scene, SignalConfig
 from epimech.scene.expressions import to_ufl
+from epimech.scene.loadings import Loading as LoadingSpec
 
 import dolfinx
 import ufl
@@ -59,8 +60,9 @@ MAX_NEWTON = 30
 class HomogeneousProblem:
     """The compiled residual, Jacobian and step diagnostics of one uniform step of a scene."""
 
-    def __init__(self, *, model: ModelConfig, signal: SignalConfig, loading: Loading, kind: str) -> None:
-        """``loading``: the scene's loading (of type ``kind``) on a mesh."""
+    def __init__(self, *, model: ModelConfig, signal: SignalConfig, loading: Loading | LoadingSpec, kind: str) -> None:
+        """``loading``: the scene's loading (of type ``kind``), on a mesh or as the scene layer's spec
+        (only its uniform constraints and the names of its constants are used)."""
         hom = loading.homogeneous
         if hom is None:
             raise SimulationError(

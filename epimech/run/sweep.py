@@ -1,4 +1,4 @@
-"""Parameter sweeps: one base scene, a grid of scene keys, every point run on a split communicator.
+"""Parameter sweeps: one base scene, a set of points (scene keys), run as an MPI batch.
 
 A sweep file (TOML)::
 
@@ -7,20 +7,41 @@ A sweep file (TOML)::
     scene = "../scenes/contraction_elongation.toml"   # relative to the sweep file
     set = ["solver.kind=homogeneous"]   # overrides for every point (as `epimech run --set`)
     ranks_per_point = 1                 # ranks per group; the world size must be a multiple
+    batch_size = 0                      # uniform points per batch (0: split evenly over the groups)
+    uniform_runs = false                # true: uniform points also write points/NNNN (series.h5)
+    continuation = "model.betaQ"        # optional: along this grid axis, each point starts from
+                                        # its neighbour's final state
+
+and the points, one of:
 
     [grid]                              # the cartesian product of these values
     "model.zetaQ" = [-1.0, 0.0, 1.0]
     "loading.sigma_b" = { start = 0.01, stop = 10.0, num = 20, spacing = "log" }
 
-The world communicator is split into groups of ``ranks_per_point`` ranks; point i runs on group
-i mod (number of groups), into DIR/points/NNNN (a normal run directory). Rank 0 gathers one row
-per point into DIR/sweep.csv and DIR/sweep.h5 and draws DIR/sweep.png (cell ellipses and flow
-arrows over a 2-key grid; c and the strain rate against a 1-key grid).
+    [points]                            # a list from a CSV file: a header of scene keys,
+    csv = "points.csv"                  # one point per line (relative to the sweep file)
+
+    [sample]                            # Latin-hypercube sampling of ranges
+    method = "latin_hypercube"
+    points = 200
+    seed = 1
+    [sample.ranges]
+    "model.zetaQ" = { min = -1.0, max = 1.0 }
+    "model.eta" = { min = 0.1, max = 10.0, spacing = "log" }
+
+Uniform points of one structure (:func:`epimech.run.batched.batch_key`) are integrated together
+as one vectorised system (:class:`epimech.run.batched.UniformBatch`); the others (2D, adaptive)
+are run one by one into DIR/points/NNNN. The work is cut into tasks (a batch, or one point) that
+the rank groups take as they become free (an MPI counter: dynamic distribution); each task's rows
+are appended to DIR/sweep.csv and DIR/sweep.h5 when it finishes (:mod:`epimech.run.sweep_table`),
+so a killed sweep keeps them and ``--resume`` runs only the missing and failed points. At the end
+rank 0 rewrites the table sorted by point and draws DIR/sweep.png.
 """
 
 from __future__ import annotations
 
 import csv
+import dataclasses
 import itertools
 import json
 import math
@@ -35,12 +56,18 @@ import numpy as np
 from epimech import _dolfinx  # noqa: F401
 from epimech.errors import EpimechError
 from epimech.run.output import prepare_directory, write_json
-from epimech.scene.schema import ARRAY_SECTIONS, SCHEMA, SceneError, load_scene, read_toml
+from epimech.scene.schema import ARRAY_SECTIONS, SCHEMA, SECTIONS, Scene, SceneError, load_scene, read_toml
 
 from mpi4py import MPI
 
-SWEEP_KEYS = {"name", "scene", "set", "ranks_per_point"}
+SWEEP_KEYS = {"name", "scene", "set", "ranks_per_point", "batch_size", "uniform_runs", "continuation"}
 RANGE_KEYS = {"start", "stop", "num", "spacing"}
+SAMPLE_KEYS = {"method", "points", "seed", "ranges"}
+SAMPLE_RANGE_KEYS = {"min", "max", "spacing"}
+SAMPLING_METHODS = ("latin_hypercube",)
+POINT_SECTIONS = ("grid", "points", "sample")
+MAX_CELLS = 9  # sweep.png draws at most this many cells along an axis
+SECTION_ATTRS = {section: attr for section, attr, _ in SECTIONS}
 
 
 class SweepError(EpimechError, ValueError):
@@ -54,9 +81,14 @@ class Sweep:
     overrides: list[str]
     ranks_per_point: int
     keys: list[str]
-    values: list[list[Any]]
+    values: list[list[Any]]  # the grid's values per key ([] for a point list or a sample)
     path: Path | None = None
     points: list[dict[str, Any]] = field(default_factory=list)
+    sampling: dict[str, Any] = field(default_factory=dict)  # how the points were made (sweep.json)
+    batch_size: int = 0
+    uniform_runs: bool = False
+    continuation: str | None = None
+    scenes: list[Scene] = field(default_factory=list)  # each point's validated scene
 
     def point_overrides(self, i: int) -> list[str]:
         return self.overrides + [f"{k}={_toml_value(v)}" for k, v in self.points[i].items()]
@@ -96,14 +128,112 @@ def _grid_values(key: str, spec: Any) -> list[Any]:
     return list(spec)
 
 
-def parse_sweep(raw: Mapping[str, Any], path: Path | None = None) -> Sweep:
-    """Validate a sweep table (see the module doc); every point's scene is loaded and checked."""
-    for section in raw:
-        if section not in ("sweep", "grid"):
-            raise SweepError(f"unknown section '[{section}]' in the sweep file (valid: [sweep], [grid])")
-    sw = raw.get("sweep", {})
-    if not isinstance(sw, Mapping):
-        raise SweepError("'[sweep]' must be a table")
+def _check_key(key: str, overrides: Sequence[str], where: str) -> None:
+    section, dot, name = key.partition(".")
+    if not dot or section not in SCHEMA or section in ARRAY_SECTIONS or name not in SCHEMA[section]:
+        raise SweepError(f"{where} key '{key}' is not a scene key (expected 'section.key' of docs/scene.md)")
+    if any(o.partition("=")[0].strip() == key for o in overrides):
+        raise SweepError(f"'{key}' is both in sweep.set and in the {where}")
+
+
+def _grid(grid: Any, overrides: Sequence[str]) -> tuple[list[str], list[list[Any]], list[dict[str, Any]]]:
+    if not isinstance(grid, Mapping) or not grid:
+        raise SweepError("the sweep has an empty grid: give at least one '[grid]' entry \"section.key\" = [values]")
+    keys, values = [], []
+    for key, spec in grid.items():
+        _check_key(key, overrides, "grid")
+        keys.append(key)
+        values.append(_grid_values(key, spec))
+    return keys, values, [dict(zip(keys, combo, strict=True)) for combo in itertools.product(*values)]
+
+
+def _csv_value(text: str) -> Any:
+    """A CSV cell as TOML would read it (numbers, booleans), else the string."""
+    import tomllib
+
+    try:
+        return tomllib.loads(f"v = {text}")["v"]
+    except tomllib.TOMLDecodeError:
+        return text
+
+
+def _csv_points(spec: Any, path: Path | None, overrides: Sequence[str]) -> tuple[list[str], list[dict[str, Any]]]:
+    if not isinstance(spec, Mapping) or set(spec) != {"csv"} or not isinstance(spec["csv"], str):
+        raise SweepError("'[points]' takes one key: csv = \"file.csv\" (a header of scene keys, one point per line)")
+    f = Path(spec["csv"])
+    if path is not None and not f.is_absolute():
+        f = path.parent / f
+    if not f.is_file():
+        raise SweepError(f"points.csv: file '{f}' does not exist")
+    with open(f, newline="") as fh:
+        table = [r for r in csv.reader(fh) if r and any(c.strip() for c in r)]
+    if len(table) < 2:
+        raise SweepError(f"points.csv '{f}': needs a header of scene keys and at least one point")
+    keys = [k.strip() for k in table[0]]
+    for k in keys:
+        _check_key(k, overrides, f"points.csv '{f.name}'")
+    points = []
+    for line, r in enumerate(table[1:], start=2):
+        if len(r) != len(keys):
+            raise SweepError(f"points.csv '{f}' line {line}: {len(r)} values for {len(keys)} keys")
+        points.append({k: _csv_value(v.strip()) for k, v in zip(keys, r, strict=True)})
+    return keys, points
+
+
+def _sample(spec: Any, overrides: Sequence[str]) -> tuple[list[str], list[dict[str, Any]]]:
+    """Latin-hypercube sampling: each range is cut into ``points`` equal strata (in log for
+    spacing = "log"), each stratum used once, at a uniform random place in it (seeded)."""
+    if not isinstance(spec, Mapping):
+        raise SweepError("'[sample]' must be a table")
+    unknown = set(spec) - SAMPLE_KEYS
+    if unknown:
+        raise SweepError(f"unknown key(s) {sorted(unknown)} in [sample] (valid: {sorted(SAMPLE_KEYS)})")
+    method = spec.get("method")
+    if method not in SAMPLING_METHODS:
+        raise SweepError(f"sample.method = {method!r} is not a known sampling (known: {', '.join(SAMPLING_METHODS)})")
+    n, seed = spec.get("points"), spec.get("seed", 0)
+    if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+        raise SweepError(f"sample.points = {n!r}: must be an integer >= 1")
+    if isinstance(seed, bool) or not isinstance(seed, int):
+        raise SweepError(f"sample.seed = {seed!r}: must be an integer")
+    ranges = spec.get("ranges")
+    if not isinstance(ranges, Mapping) or not ranges:
+        raise SweepError('[sample.ranges] is empty: give "section.key" = { min = ..., max = ... }')
+    rng = np.random.default_rng(seed)
+    keys, columns = [], []
+    for key, r in ranges.items():
+        _check_key(key, overrides, "sample")
+        lo, hi, log = _sample_range(key, r)
+        u = (rng.permutation(n) + rng.random(n)) / n
+        columns.append(np.exp(np.log(lo) + u * (np.log(hi) - np.log(lo))) if log else lo + u * (hi - lo))
+        keys.append(key)
+    return keys, [{k: float(c[j]) for k, c in zip(keys, columns, strict=True)} for j in range(n)]
+
+
+def _sample_range(key: str, r: Any) -> tuple[float, float, bool]:
+    if not isinstance(r, Mapping):
+        raise SweepError(f"sample range '{key}' must be a table {{ min = ..., max = ... }}")
+    unknown = set(r) - SAMPLE_RANGE_KEYS
+    if unknown:
+        raise SweepError(f"sample range '{key}': unknown key(s) {sorted(unknown)} (valid: {sorted(SAMPLE_RANGE_KEYS)})")
+    missing = [b for b in ("min", "max") if b not in r]
+    if missing:
+        raise SweepError(f"sample range '{key}' has no bound {' and '.join(missing)}: give min and max")
+    lo, hi = r["min"], r["max"]
+    if not all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in (lo, hi)):
+        raise SweepError(f"sample range '{key}': min and max must be finite numbers")
+    if not lo < hi:
+        raise SweepError(f"sample range '{key}': min = {lo} must be below max = {hi}")
+    spacing = r.get("spacing", "linear")
+    if spacing not in ("linear", "log"):
+        raise SweepError(f"sample range '{key}': spacing = {spacing!r}: expected 'linear' or 'log'")
+    if spacing == "log" and lo <= 0:
+        raise SweepError(f"sample range '{key}': a log range needs min > 0")
+    return float(lo), float(hi), spacing == "log"
+
+
+def _options(sw: Mapping[str, Any], path: Path | None) -> tuple[Path, list[str]]:
+    """The [sweep] table, checked: the base scene and the overrides of every point."""
     for k in sw:
         if k not in SWEEP_KEYS:
             raise SweepError(f"unknown key 'sweep.{k}' (valid keys: {', '.join(sorted(SWEEP_KEYS))})")
@@ -117,30 +247,81 @@ def parse_sweep(raw: Mapping[str, Any], path: Path | None = None) -> Sweep:
     overrides = sw.get("set", [])
     if not isinstance(overrides, list) or not all(isinstance(o, str) for o in overrides):
         raise SweepError("'sweep.set' must be a list of 'section.key=value' strings")
-    rpp = sw.get("ranks_per_point", 1)
-    if isinstance(rpp, bool) or not isinstance(rpp, int) or rpp < 1:
-        raise SweepError(f"'sweep.ranks_per_point' = {rpp!r}: must be an integer >= 1")
-    grid = raw.get("grid", {})
-    if not isinstance(grid, Mapping) or not grid:
-        raise SweepError("the sweep has an empty grid: give at least one '[grid]' entry \"section.key\" = [values]")
-    keys, values = [], []
-    for key, spec in grid.items():
-        section, dot, name = key.partition(".")
-        if not dot or section not in SCHEMA or section in ARRAY_SECTIONS or name not in SCHEMA[section]:
-            raise SweepError(f"grid key '{key}' is not a scene key (expected 'section.key' of docs/scene.md)")
-        if any(o.partition("=")[0].strip() == key for o in overrides):
-            raise SweepError(f"'{key}' is both in sweep.set and in the grid")
-        keys.append(key)
-        values.append(_grid_values(key, spec))
+    for name, least in (("ranks_per_point", 1), ("batch_size", 0)):
+        v = sw.get(name, least)
+        if isinstance(v, bool) or not isinstance(v, int) or v < least:
+            raise SweepError(f"'sweep.{name}' = {v!r}: must be an integer >= {least}")
+    if not isinstance(sw.get("uniform_runs", False), bool):
+        raise SweepError("'sweep.uniform_runs' must be true or false")
+    return base, list(overrides)
+
+
+def _points(raw: Mapping[str, Any], path: Path | None, overrides: list[str]) -> tuple[Any, ...]:
+    """(keys, grid values, points, how they were made) from [grid], [points] or [sample]."""
+    given = [s for s in POINT_SECTIONS if s in raw]
+    if len(given) > 1:
+        raise SweepError(f"the sweep gives its points twice ([{'], ['.join(given)}]): use one of them")
+    if given == ["points"]:
+        keys, points = _csv_points(raw["points"], path, overrides)
+        return keys, [], points, {"points": dict(raw["points"])}
+    if given == ["sample"]:
+        keys, points = _sample(raw["sample"], overrides)
+        return keys, [], points, {"sample": dict(raw["sample"])}
+    keys, values, points = _grid(raw.get("grid", {}), overrides)
+    return keys, values, points, {"grid": dict(zip(keys, values, strict=True))}
+
+
+def parse_sweep(raw: Mapping[str, Any], path: Path | None = None) -> Sweep:
+    """Validate a sweep table (see the module doc); every point's scene is loaded and checked."""
+    for section in raw:
+        if section not in ("sweep", *POINT_SECTIONS):
+            raise SweepError(
+                f"unknown section '[{section}]' in the sweep file (valid: [sweep], [grid], [points], [sample])"
+            )
+    sw = raw.get("sweep", {})
+    if not isinstance(sw, Mapping):
+        raise SweepError("'[sweep]' must be a table")
+    base, overrides = _options(sw, path)
+    keys, values, points, sampling = _points(raw, path, overrides)
+    cont = sw.get("continuation")
+    if cont is not None and ("grid" not in sampling or cont not in keys):
+        raise SweepError(f"sweep.continuation = {cont!r} must be one of the [grid] keys ({', '.join(keys)})")
     name = sw.get("name") or (path.stem if path else "sweep")
-    out = Sweep(str(name), base, list(overrides), rpp, keys, values, path)
-    out.points = [dict(zip(keys, combo, strict=True)) for combo in itertools.product(*values)]
-    for i in range(len(out.points)):
-        try:
-            load_scene(base, out.point_overrides(i))
-        except SceneError as e:
-            raise SweepError(f"sweep point {i} ({_label(out.points[i])}): {e}") from None
+    out = Sweep(str(name), base, overrides, sw.get("ranks_per_point", 1), keys, values, path, points, sampling)
+    out.batch_size, out.uniform_runs, out.continuation = sw.get("batch_size", 0), sw.get("uniform_runs", False), cont
+    out.scenes = point_scenes(out)
     return out
+
+
+def point_scenes(sweep: Sweep) -> list[Scene]:
+    """Every point's scene. The first point with each value of each key is loaded and validated as
+    a scene file with its overrides (an error names that point); the others are that base scene
+    with the validated values put in (``dataclasses.replace``: ~1000x cheaper than a load)."""
+    raw = read_toml(sweep.scene, "scene", SweepError)
+    first: dict[tuple[str, str], int] = {}
+    for i, p in enumerate(sweep.points):
+        for k, v in p.items():
+            first.setdefault((k, repr(v)), i)
+    loaded: dict[int, Scene] = {}
+    for i in sorted(set(first.values())):
+        try:
+            loaded[i] = load_scene(sweep.scene, sweep.point_overrides(i), raw=raw)
+        except SceneError as e:
+            raise SweepError(f"sweep point {i} ({_label(sweep.points[i])}): {e}") from None
+    base = load_scene(sweep.scene, sweep.overrides, raw=raw)
+    scenes = []
+    for i, p in enumerate(sweep.points):
+        if i in loaded:
+            scenes.append(loaded[i])
+            continue
+        sections: dict[str, dict[str, Any]] = {}
+        for k, v in p.items():
+            section, _, name = k.partition(".")
+            attr = SECTION_ATTRS[section]
+            sections.setdefault(attr, {})[name] = getattr(getattr(loaded[first[(k, repr(v))]], attr), name)
+        changed = {attr: dataclasses.replace(getattr(base, attr), **kv) for attr, kv in sections.items()}
+        scenes.append(dataclasses.replace(base, **changed, overrides=tuple(sweep.point_overrides(i))))
+    return scenes
 
 
 def load_sweep(path: str | Path) -> Sweep:
@@ -152,127 +333,110 @@ def _label(point: Mapping[str, Any]) -> str:
     return ", ".join(f"{k} = {v}" for k, v in point.items())
 
 
-def _summary_row(i: int, sweep: Sweep, run_dir: Path, status: str, error: str | None, wall: float) -> dict[str, Any]:
-    import h5py
-
-    row: dict[str, Any] = {"point": i, **sweep.points[i], "status": status, "error": error or "", "wall_time": wall}
-    last = {"t": math.nan, "c": math.nan, "theta": math.nan}
-    last_tensor = {k: [math.nan] * 4 for k in ("M", "grad_v", "sigma")}  # xx, xy, yx, yy
-    steps = its = 0
-    series = run_dir / "series.h5"
-    if series.exists():
-        with h5py.File(series) as f:
-            if len(f["t"]):
-                for k in ("t", "c", "theta"):
-                    last[k] = float(f[k][-1])
-                for k in last_tensor:
-                    last_tensor[k] = [float(x) for x in np.ravel(f[k][-1])]
-                steps = len(f["t"]) - 1
-                its = int(np.sum(f["newton_iterations"][:]))
-    row.update({"t_final": last["t"], "steps": steps, "newton_iterations": its, "c": last["c"], "theta": last["theta"]})
-    for k, flat in last_tensor.items():
-        for (a, b), v in zip(((0, 0), (0, 1), (1, 0), (1, 1)), flat, strict=True):
-            row[f"{k}_{'xy'[a]}{'xy'[b]}"] = v
-    return row
-
-
 def run_sweep(
-    sweep: Sweep, out: Path, comm: MPI.Comm = MPI.COMM_WORLD, force: bool = False, progress: bool = True
+    sweep: Sweep,
+    out: Path,
+    comm: MPI.Comm = MPI.COMM_WORLD,
+    force: bool = False,
+    progress: bool = True,
+    resume: bool = False,
 ) -> list[dict[str, Any]]:
-    """Run every point; returns the gathered rows (sorted by point) on every rank."""
-    from epimech.run.runner import run_loaded
+    """Run every point (``resume``: only those that DIR's table lacks or has failed); returns the
+    rows (sorted by point) on every rank."""
+    from epimech.run.sweep_work import SweepWork
 
     rpp = sweep.ranks_per_point
     if comm.size % rpp:
         raise SweepError(f"sweep.ranks_per_point = {rpp} does not divide the {comm.size} MPI ranks")
-    ngroups = comm.size // rpp
-    group = comm.rank // rpp
-    sub = comm.Split(group, comm.rank)
-    prepare_directory(out, comm, force, marker="sweep.json")
+    done = _resume_rows(sweep, out, comm) if resume else {}
+    if not resume:
+        prepare_directory(out, comm, force, marker="sweep.json")
     comm.barrier()
-    npts = len(sweep.points)
-    cfg = {
-        "name": sweep.name,
-        "scene": str(sweep.scene),
-        "set": sweep.overrides,
-        "grid": dict(zip(sweep.keys, sweep.values, strict=True)),
-        "points": npts,
-        "ranks": comm.size,
-        "ranks_per_point": rpp,
-        "groups": ngroups,
-        "status": "running",
-    }
+    cfg = _config(sweep, comm, len(done))
     write_json(out / "sweep.json", cfg, comm)
+    todo = [i for i in range(len(sweep.points)) if i not in done]
     if comm.rank == 0 and progress:
-        print(f"epimech: sweep '{sweep.name}': {npts} point(s) on {ngroups} group(s) of {rpp} rank(s)", flush=True)
-    rows: list[dict[str, Any]] = []
-    cache: dict = {}  # compiled uniform problems of this group, reused across its points
-    t0 = time.perf_counter()
-    for i in range(group, npts, ngroups):
-        run_dir = out / "points" / f"{i:04d}"
-        scene = load_scene(sweep.scene, sweep.point_overrides(i))
-        started = time.perf_counter()
-        status, error = "completed", None
-        try:
-            run_loaded(scene, run_dir, progress=False, comm=sub, quiet=True, cache=cache)
-        except EpimechError as e:
-            status, error = "failed", str(e)
-        sub.barrier()
-        if sub.rank == 0:
-            rows.append(_summary_row(i, sweep, run_dir, status, error, time.perf_counter() - started))
-        if comm.rank == 0 and progress:
-            done = len(range(0, i + 1, ngroups))
-            print(
-                f"epimech: point {i} ({_label(sweep.points[i])}): {status}; rank 0 has run {done} of "
-                f"{len(range(0, npts, ngroups))}",
-                flush=True,
-            )
-    sub.Free()
-    gathered = comm.gather(rows, root=0)
-    result = None
-    if comm.rank == 0:
-        result = sorted((r for part in gathered for r in part), key=lambda r: r["point"])
-        write_table(result, out, sweep)
-        try:
-            plot_sweep(result, sweep, out / "sweep.png")
-        except Exception as e:  # noqa: BLE001 - a figure problem must not lose the table
-            print(f"epimech: sweep.png not drawn: {e}")
-        failed = [r["point"] for r in result if r["status"] != "completed"]
-        cfg.update(
-            {
-                "status": "completed" if not failed else "completed with failures",
-                "failed_points": failed,
-                "wall_time": time.perf_counter() - t0,
-            }
+        print(
+            f"epimech: sweep '{sweep.name}': {len(todo)} of {len(sweep.points)} point(s) to run on "
+            f"{comm.size // rpp} group(s) of {rpp} rank(s)",
+            flush=True,
         )
-        write_json(out / "sweep.json", cfg, MPI.COMM_SELF)
-        if progress:
-            print(
-                f"epimech: sweep done in {cfg['wall_time']:.3g} s ({len(failed)} failed); table in {out / 'sweep.csv'}",
-                flush=True,
-            )
+    t0 = time.perf_counter()
+    SweepWork(sweep, out, comm, progress).run(todo)
+    comm.barrier()
+    result = _finish(sweep, out, cfg, t0, progress) if comm.rank == 0 else None
     return comm.bcast(result, root=0)
 
 
-def write_table(rows: Sequence[Mapping[str, Any]], out: Path, sweep: Sweep) -> None:
-    """sweep.csv (one row per point) and sweep.h5 (one dataset per column; grid keys as attributes)."""
-    import h5py
+def _config(sweep: Sweep, comm: MPI.Comm, kept: int) -> dict[str, Any]:
+    return {
+        "name": sweep.name,
+        "scene": str(sweep.scene),
+        "set": sweep.overrides,
+        **sweep.sampling,
+        "keys": sweep.keys,
+        "continuation": sweep.continuation,
+        "points": len(sweep.points),
+        "kept_from_before": kept,
+        "ranks": comm.size,
+        "ranks_per_point": sweep.ranks_per_point,
+        "groups": comm.size // sweep.ranks_per_point,
+        "status": "running",
+    }
 
-    cols = list(rows[0])
-    with open(out / "sweep.csv", "w", newline="") as fh:
-        w = csv.DictWriter(fh, fieldnames=cols)
-        w.writeheader()
-        w.writerows(rows)
-    with h5py.File(out / "sweep.h5", "w") as f:
-        f.attrs["grid_keys"] = json.dumps(sweep.keys)
-        f.attrs["scene"] = str(sweep.scene)
-        f.attrs["set"] = json.dumps(sweep.overrides)
-        for c in cols:
-            vals = [r[c] for r in rows]
-            if all(isinstance(v, (int, float, np.floating, np.integer)) and not isinstance(v, bool) for v in vals):
-                f.create_dataset(c, data=np.asarray(vals, dtype=float))
+
+def _resume_rows(sweep: Sweep, out: Path, comm: MPI.Comm) -> dict[int, dict[str, Any]]:
+    """The completed rows of the sweep in ``out`` (the same sweep, checked against its sweep.json)."""
+    from epimech.run.sweep_table import read_rows
+
+    err, rows = None, None
+    if comm.rank == 0:
+        cfg_path = out / "sweep.json"
+        if not cfg_path.is_file():
+            err = f"--resume: '{out}' is not a sweep directory (no sweep.json)"
+        else:
+            cfg = json.loads(cfg_path.read_text())
+            if cfg.get("points") != len(sweep.points) or cfg.get("keys", sweep.keys) != sweep.keys:
+                err = (
+                    f"--resume: '{out}' holds a different sweep ({cfg.get('points')} points of "
+                    f"{cfg.get('keys')}; this file has {len(sweep.points)} of {sweep.keys})"
+                )
             else:
-                f.create_dataset(c, data=np.asarray([str(v) for v in vals], dtype=h5py.string_dtype()))
+                rows = {i: r for i, r in read_rows(out, sweep.points).items() if r["status"] == "completed"}
+    err = comm.bcast(err, root=0)
+    if err:
+        raise SweepError(err)
+    return comm.bcast(rows, root=0)
+
+
+def _finish(sweep: Sweep, out: Path, cfg: dict[str, Any], t0: float, progress: bool) -> list[dict[str, Any]]:
+    """Rank 0: the table sorted by point (rewritten from sweep.csv), sweep.png, sweep.json."""
+    from epimech.run.sweep_table import read_rows, result_columns, table_meta, write_table
+
+    rows = read_rows(out, sweep.points)
+    missing = [i for i in range(len(sweep.points)) if i not in rows]
+    result = [rows[i] for i in sorted(rows)]
+    write_table(out, result, result_columns(sweep.keys), table_meta(sweep.keys, sweep.scene, sweep.overrides))
+    try:
+        plot_sweep(result, sweep, out / "sweep.png")
+    except Exception as e:  # noqa: BLE001 - a figure problem must not lose the table
+        print(f"epimech: sweep.png not drawn: {e}")
+    failed = [r["point"] for r in result if r["status"] != "completed"]
+    cfg.update(
+        {
+            "status": "completed" if not failed and not missing else "completed with failures",
+            "failed_points": failed,
+            "missing_points": missing,
+            "wall_time": time.perf_counter() - t0,
+        }
+    )
+    write_json(out / "sweep.json", cfg, MPI.COMM_SELF)
+    if progress:
+        print(
+            f"epimech: sweep done in {cfg['wall_time']:.3g} s ({len(failed)} failed); table in {out / 'sweep.csv'}",
+            flush=True,
+        )
+    return result
 
 
 def read_table(path: Path) -> dict[str, np.ndarray]:
@@ -305,9 +469,14 @@ def plot_sweep(rows: Sequence[Mapping[str, Any]], sweep: Sweep, path: Path) -> N
         xs, ys = [float(r[kx]) for r in rows], [float(r[ky]) for r in rows]
         ux, uy = np.unique(xs), np.unique(ys)
         # draw in grid-index units so that ellipses are round where c = 0
-        X = np.searchsorted(ux, xs).astype(float)
-        Y = np.searchsorted(uy, ys).astype(float)
-        cell_grid(ax, X, Y, tensors(rows, "M"), tensors(rows, "grad_v"), (1.0, 1.0))
+        X, Y = np.searchsorted(ux, xs), np.searchsorted(uy, ys)
+        # at most MAX_CELLS cells per axis (every k-th grid value): a figure, not a table
+        sx, sy = (math.ceil(len(u) / MAX_CELLS) for u in (ux, uy))
+        keep = [j for j in range(len(rows)) if X[j] % sx == 0 and Y[j] % sy == 0]
+        ux, uy = ux[::sx], uy[::sy]
+        X, Y = (X[keep] // sx).astype(float), (Y[keep] // sy).astype(float)
+        kept = [rows[j] for j in keep]
+        cell_grid(ax, X, Y, tensors(kept, "M"), tensors(kept, "grad_v"), (1.0, 1.0))
         ax.set_xticks(range(len(ux)), [f"{v:.3g}" for v in ux], rotation=45)
         ax.set_yticks(range(len(uy)), [f"{v:.3g}" for v in uy])
         ax.set_xlim(-0.7, len(ux) - 0.3)
