@@ -11,6 +11,7 @@ from scipy.integrate import solve_ivp
 
 from epimech.analysis import closed_forms as cf
 from epimech.physics.parameters import junction_strength
+from epimech.run.loop import SimulationError
 from epimech.run.runner import run_loaded
 from epimech.scene.schema import load_scene
 
@@ -201,3 +202,93 @@ def test_bad_uniform_and_frame_requests_are_named(tmp_path):
     with pytest.raises(EpimechError, match="loading.sigma_b"):
         load_scene(SHEAR, ["loading.sigma_b=nan"])
     assert not (tmp_path / "a").exists() and not (tmp_path / "b").exists()
+
+
+def reference_series(scene, out):
+    """The single-point run through the generic time loop (the reference of the batched solver)."""
+    from epimech.run.homogeneous import HomogeneousRun
+
+    with HomogeneousRun(scene) as r:
+        r.batched_loop = False
+        try:
+            r.run(out, progress=False, quiet=True)
+            error = None
+        except SimulationError as e:
+            error = str(e)
+    with h5py.File(out / "series.h5") as f:
+        return {k: f[k][:] for k in f}, error
+
+
+BATCHES = {
+    "contraction-elongation, per-point dt and t_end": (
+        CE,
+        ["solver.kind=homogeneous", "time.steady_tol=1e-10"],
+        [
+            ["model.zetaQ=-0.5", "model.betaQ=0.05"],
+            ["model.zetaQ=0.7", "model.betaQ=-0.2", "time.dt=0.13", "signal.phi=0.3"],
+            ["model.zetaQ=-0.2", "model.betaQ=0.3", "time.t_end=7.5", "time.dt=0.5"],
+        ],
+    ),
+    "stretch, midpoint, breakpoints per point": (
+        STRETCH,
+        ["solver.kind=homogeneous", "output.interval=0"],
+        [["loading.rate=1.0"], ["loading.rate=2.5", "time.breakpoints=[4.0]"]],
+    ),
+    "stretch, BDF2 restarted at the breakpoint": (
+        STRETCH,
+        ["solver.kind=homogeneous", "output.interval=0", "time.scheme=bdf2", "time.t_end=3.0"],
+        [["loading.rate=1.0"], ["loading.rate=3.0", "time.dt=0.03"]],
+    ),
+    "shear, backward Euler": (
+        SHEAR,
+        ["solver.kind=homogeneous", "time.scheme=backward_euler"],
+        [["loading.sigma_b=0.2"], ["loading.sigma_b=1.0", "model.eta=2.0"]],
+    ),
+    "failed points are isolated": (
+        SHEAR,
+        ["solver.kind=homogeneous", "time.dt=5.0", "time.max_cutbacks=0", "time.t_end=20.0"],
+        [["loading.sigma_b=0.5"], ["loading.sigma_b=50.0"], ["loading.sigma_b=1.0"], ["loading.sigma_b=80.0"]],
+    ),
+}
+
+
+@pytest.mark.parametrize("case", list(BATCHES))
+def test_batched_points_equal_single_point_runs(tmp_path, case):
+    """Every point of one batch: the same series as its own run (every column, to 1e-10), the same
+    error where that run fails, while the other points go on."""
+    from epimech.run.batched import FAILED, UniformBatch, series_rows
+
+    path, common, points = BATCHES[case]
+    scenes = [load_scene(path, common + p) for p in points]
+    batch = UniformBatch(scenes, record=True).run()
+    errors = []
+    for i, scene in enumerate(scenes):
+        ref, error = reference_series(scene, tmp_path / f"p{i}")
+        errors.append(error)
+        assert batch.errors[i] == error
+        assert (batch.status[i] == FAILED) == (error is not None)
+        rows = series_rows(batch, i)
+        assert len(rows) == len(ref["t"])
+        for k, col in ref.items():
+            got = np.array([r[k] for r in rows])
+            assert np.allclose(got, col, rtol=0, atol=1e-10, equal_nan=True), (i, k)
+    if case == "failed points are isolated":
+        assert errors[1] and errors[3] and not errors[0] and not errors[2]
+        assert "did not converge" in errors[1]
+
+
+def test_single_uniform_run_takes_the_batched_loop(tmp_path):
+    """HomogeneousRun.run goes through the batch of one point: the same series.h5 and run.json
+    counts as the generic loop."""
+    import json
+
+    scene = load_scene(STRETCH, ["solver.kind=homogeneous", "output.interval=0", "time.scheme=bdf2"])
+    ref, _ = reference_series(scene, tmp_path / "ref")
+    summary = run_loaded(scene, tmp_path / "fast", progress=False)
+    assert summary.info["time_loop"] == "batched"
+    with h5py.File(tmp_path / "fast" / "series.h5") as f:
+        for k, col in ref.items():
+            assert np.allclose(f[k][:], col, rtol=0, atol=1e-10, equal_nan=True), k
+    a, b = (json.loads((tmp_path / d / "run.json").read_text()) for d in ("ref", "fast"))
+    for k in ("status", "steps", "t_final", "newton_iterations", "cutbacks", "steady"):
+        assert a[k] == b[k], k

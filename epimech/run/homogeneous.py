@@ -18,11 +18,12 @@ run (:class:`HomogeneousRun`).
 
 from __future__ import annotations
 
+import logging
 import time
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from functools import partial
 from types import SimpleNamespace
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -44,7 +45,8 @@ from epimech.physics.model import TissueModel
 from epimech.physics.parameters import PARAMETER_NAMES, is_active
 from epimech.physics.pointwise import PointwiseExpression
 from epimech.physics.tensors import components_from_symmetric, ddot, direction, signal_tensor, symmetric_from_components
-from epimech.run.loop import SceneRun, SimulationError, elongation_tensor, state_row
+from epimech.run.loop import LoopRun, Observer, SceneRun, SimulationError, elongation_tensor, state_row
+from epimech.run.step_control import FixedStepControl
 from epimech.scene import ModelConfig, Scene, SignalConfig
 from epimech.scene.expressions import to_ufl
 from epimech.scene.loadings import Loading as LoadingSpec
@@ -52,6 +54,11 @@ from epimech.scene.loadings import Loading as LoadingSpec
 import dolfinx
 import ufl
 from mpi4py import MPI
+
+if TYPE_CHECKING:
+    from epimech.run.batched import UniformBatch
+
+log = logging.getLogger(__name__)
 
 SCHEME_INPUTS = ("a1", "a0", "am", "alpha")
 MAX_NEWTON = 30
@@ -216,6 +223,10 @@ class HomogeneousRun(SceneRun):
 
     series_buffered = True
     newton_label = "Newton (uniform field)"
+    #: Integrate as a batch of one point (:class:`epimech.run.batched.UniformBatch`, the same steps)
+    #: when nothing needs the step-by-step loop: no observers, no restart, no adaptive steps. It
+    #: writes the final checkpoint only (save_state at the end; the whole run takes milliseconds).
+    batched_loop = True
 
     def __init__(
         self, scene: Scene, comm: MPI.Comm = MPI.COMM_SELF, problems: dict[tuple, HomogeneousProblem] | None = None
@@ -336,6 +347,46 @@ class HomogeneousRun(SceneRun):
 
     def describe(self) -> str:
         return f"uniform field ({self.problem.n} unknowns)"
+
+    def _integrate(self, loop: LoopRun, observers: Sequence[Observer], first_outputs: bool) -> None:
+        """The time loop as a batch of one point where it can be (:attr:`batched_loop`), else the
+        generic loop; both take the same steps and write the same rows."""
+        plain = type(loop.control) is FixedStepControl
+        if not (self.batched_loop and plain and first_outputs and not observers):
+            loop.info["time_loop"] = "generic"
+            return super()._integrate(loop, observers, first_outputs)
+        from epimech.run.batched import UniformBatch, series_rows
+
+        loop.info["time_loop"] = "batched"
+        batch = UniformBatch([self.scene], {HomogeneousProblem.structure(self.scene): self.problem}, record=True)
+        batch.run()
+        if loop.series:
+            for row in series_rows(batch, 0):
+                loop.series.append(row)
+        self._adopt(batch, loop)
+        if batch.errors[0]:
+            raise SimulationError(batch.errors[0])
+        if loop.steady:
+            log.info("steady state at t = %.6g (step change < %g)", loop.t, self.scene.time.steady_tol)
+        if loop.bar:
+            loop.bar.update(loop.t)
+        self.save_state(loop.out, loop.state())  # as the generic loop: a completed run can be extended
+
+    def _adopt(self, batch: UniformBatch, loop: LoopRun) -> None:
+        """Take the batch's final state and counters, as if the generic loop had taken its steps."""
+        steps = int(batch.steps[0])
+        loop.t, loop.step = float(batch.t[0]), steps
+        loop.newton_iterations = int(batch.iterations[0])
+        loop.dt_prev = None if np.isnan(batch.dt_prev[0]) else float(batch.dt_prev[0])
+        loop.steady = bool(batch.steady[0])
+        loop.step_times = [batch.wall_time / steps] * steps if steps else []
+        control = {"dt": float(batch.dt[0]), "cuts": int(batch.cuts[0]), "total_cutbacks": int(batch.total_cuts[0])}
+        loop.control.restore(control)
+        self.m_n, self.m_nm1 = batch.m_n[0].copy(), batch.m_nm1[0].copy()
+        self.u = batch.u[0].copy()
+        self.u_trial = self.u.copy()
+        self.area = float(batch.area[0])
+        self._h = float(batch.last[0, 1])
 
     def info(self) -> dict[str, Any]:
         return {
