@@ -171,6 +171,7 @@ class _Compiled:
             raise ValueError("a pointwise expression takes constants only (no functions, no arguments)")
         names = {c: name for name, c in inputs.items()}
         order = ufl.algorithms.analysis.extract_constants(e)  # FFCx's packing order (offsets in sequence)
+        self.order: list[ufl.Constant] = list(order)
         if any(c not in names for c in order):
             raise ValueError("a pointwise expression may use only the constants it is given as inputs")
         self.packed = np.zeros(sum(int(np.prod(c.ufl_shape)) for c in order))
@@ -279,7 +280,7 @@ class PointBatch:
         self._compiled = expr._compiled
         primary = primary or next(iter(self._compiled))
         constant_name = {c: name for name, c in expr.constants.items()}
-        first = [constant_name[c] for c in ufl.algorithms.analysis.extract_constants(self._compiled[primary].expr)]
+        first = [constant_name[c] for c in self._compiled[primary].order]
         names = first + [k for k in expr.constants if k not in first]
         self.columns: dict[str, slice] = {}
         self.shapes: dict[str, tuple[int, ...]] = {}
@@ -294,7 +295,7 @@ class PointBatch:
         self.primary = primary
         self._order = {}  # each kernel's columns of ``inputs``, in its packing order
         for k, comp in self._compiled.items():
-            order = [constant_name[c] for c in ufl.algorithms.analysis.extract_constants(comp.expr)]
+            order = [constant_name[c] for c in comp.order]
             cols = [np.arange(self.columns[m].start, self.columns[m].stop) for m in order]
             self._order[k] = np.concatenate(cols) if cols else np.zeros(0, dtype=int)
         self._loop = _batch_loop()

@@ -20,6 +20,7 @@ batched (:func:`batch_key` is None): such scenes run one by one.
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -28,7 +29,14 @@ from typing import Any
 import numpy as np
 
 from epimech import _dolfinx  # noqa: F401
-from epimech.discretisation.failures import NEWTON_CONVERGED, NEWTON_MAX_IT, NEWTON_NAN, NEWTON_SINGULAR, reason_name
+from epimech.discretisation.failures import (
+    NEWTON_CONVERGED,
+    NEWTON_MAX_IT,
+    NEWTON_NAN,
+    NEWTON_SINGULAR,
+    StepResult,
+    reason_name,
+)
 from epimech.discretisation.schemes import SCHEMES, weights
 from epimech.run.homogeneous import MAX_NEWTON, SCHEME_INPUTS, HomogeneousProblem, scene_numbers
 from epimech.run.loop import SimulationError, mean_angle
@@ -348,11 +356,15 @@ def min_eigenvalue(m: np.ndarray) -> np.ndarray:
 def series_rows(batch: UniformBatch, i: int) -> list[dict[str, Any]]:
     """Point i's series (``record=True``) as series.h5 rows (:func:`epimech.run.loop.state_row`),
     from t = 0; the diagnostics of all its steps are evaluated in one call."""
+    return history_rows(batch, batch.initial_inputs[i], batch.initial_area[i], batch.history[i])
+
+
+def history_rows(batch: UniformBatch, initial: np.ndarray, area0: float, hist: PointHistory) -> list[dict[str, Any]]:
+    """series.h5 rows from the inputs at t = 0 and the recorded steps of one point."""
     from epimech.discretisation.diagnostics import ShapeCheck
     from epimech.run.loop import state_row
 
-    hist = batch.history[i]
-    rows_in = np.vstack([batch.initial_inputs[i][None], *(r[None] for r in hist.inputs)])
+    rows_in = np.vstack([initial[None], *(r[None] for r in hist.inputs)])
     d = batch.diagnostics(rows_in)
     u = rows_in[:, batch.batch.columns["u"]]
     m = u[:, :3]
@@ -361,7 +373,7 @@ def series_rows(batch: UniformBatch, i: int) -> list[dict[str, Any]]:
     lam = np.full(len(m), -np.inf)
     lam[finite] = np.linalg.eigvalsh(M[finite]).min(axis=1)
     det = m[:, 0] * m[:, 2] - m[:, 1] ** 2
-    meta = [(0.0, 0.0, 0.0, 0, 0, batch.initial_area[i])]
+    meta = [(0.0, 0.0, 0.0, 0, 0, area0)]
     meta += list(zip(hist.t, hist.dt, hist.t_eval, hist.iterations, hist.cutbacks, hist.area, strict=True))
     rows = []
     for k, (t, dt, t_eval, its, cuts, area) in enumerate(meta):
@@ -377,3 +389,71 @@ def series_rows(batch: UniformBatch, i: int) -> list[dict[str, Any]]:
         c, cT = d["c"][k], d["elongation"][k]
         rows.append(state_row(t, dt, t_eval, its, cuts, c=c, elongation=cT, M=M[k], step=step, area=area, shape=shape))
     return rows
+
+
+class OnePoint:
+    """The step of one uniform scene on a one-row :class:`UniformBatch`, for
+    :func:`epimech.run.step_control.take_step` (the single run's own controller): the inputs are
+    written into the row and one call of the C Newton solves it. No diagnostics per step: the
+    accepted steps are recorded and their series rows evaluated at the end in one call."""
+
+    newton_label = NEWTON_LABEL
+
+    def __init__(self, scene: Scene, problems: dict[tuple, HomogeneousProblem]) -> None:
+        self.one = UniformBatch([scene], problems)
+        self.scheme = self.one.scheme
+        b = self.one.batch
+        self.row = b.inputs[0]
+        self.cols = {k: b.columns[k] for k in ("u", "M_n", "M_nm1", "dt", "t", *SCHEME_INPUTS)}
+        self.timed = [(b.columns[f"loading_{k}"], at) for k, [(_, at)] in self.one.timed.items()]
+        self.rows = np.zeros(1, dtype=np.intc)
+        self.m_n = self.one.m_n[0].copy()
+        self.m_nm1 = self.m_n.copy()
+        self.u = self.one.u[0].copy()
+        self.area = float(self.one.area[0])
+        self.history = PointHistory()
+        self._weights: dict[tuple[float, float | None], Any] = {}
+
+    def attempt(self, t: float, h: float, dt_prev: float | None) -> StepResult:
+        w = self._weights.get((h, dt_prev))
+        if w is None:
+            w = self._weights[(h, dt_prev)] = weights(self.scheme, h, dt_prev)
+        t_eval = t + w.alpha * h
+        row, cols = self.row, self.cols
+        row[cols["u"]] = self.u
+        row[cols["u"].start : cols["u"].start + 3] = self.m_n
+        row[cols["M_n"]] = self.m_n
+        row[cols["M_nm1"]] = self.m_nm1
+        row[cols["dt"]], row[cols["t"]] = h, t_eval
+        for k in SCHEME_INPUTS:
+            row[cols[k]] = getattr(w, k)
+        for col, at in self.timed:
+            row[col] = at(t_eval)
+        ok, its, outcome = self.one.batch.newton("u", self.rows, self.one.rtol, MAX_NEWTON)
+        reason = int(OUTCOME_REASONS[outcome[0]])
+        return StepResult(bool(ok[0]), int(its[0]), reason, detail="" if ok[0] else reason_name(reason))
+
+    def rollback(self) -> None:
+        """Nothing to undo: every attempt starts from the accepted state."""
+
+    def step_state(self) -> list[np.ndarray]:
+        u = self.cols["u"].start
+        return [self.row[u : u + 3]]
+
+    def accept(self, t: float, h: float, t_eval: float, its: int, cuts: int) -> float:
+        """Take the solved step (t: its start); returns the step change max|dM| / (h max|M|)."""
+        u = self.row[self.cols["u"]].copy()
+        self.area *= math.exp(h * (u[3] + u[6]))
+        self.m_nm1, self.m_n, self.u = self.m_n, u[:3].copy(), u
+        hist = self.history
+        hist.t.append(t + h)
+        hist.dt.append(h)
+        hist.t_eval.append(t_eval)
+        hist.iterations.append(its)
+        hist.cutbacks.append(cuts)
+        hist.area.append(self.area)
+        hist.inputs.append(self.row.copy())
+        return float(np.max(np.abs(self.m_n - self.m_nm1)) / (h * np.max(np.abs(self.m_n))))
+
+    def rows_so_far(self) -> list[dict[str, Any]]:
+        return history_rows(self.one, self.one.initial_inputs[0], float(self.one.initial_area[0]), self.history)

@@ -19,6 +19,7 @@ run (:class:`HomogeneousRun`).
 from __future__ import annotations
 
 import logging
+import math
 import time
 from collections.abc import Mapping, Sequence
 from functools import partial
@@ -46,7 +47,7 @@ from epimech.physics.parameters import PARAMETER_NAMES, is_active
 from epimech.physics.pointwise import PointwiseExpression
 from epimech.physics.tensors import components_from_symmetric, ddot, direction, signal_tensor, symmetric_from_components
 from epimech.run.loop import LoopRun, Observer, SceneRun, SimulationError, elongation_tensor, state_row
-from epimech.run.step_control import FixedStepControl
+from epimech.run.step_control import FixedStepControl, StepFailure, take_step
 from epimech.scene import ModelConfig, Scene, SignalConfig
 from epimech.scene.expressions import to_ufl
 from epimech.scene.loadings import Loading as LoadingSpec
@@ -56,7 +57,7 @@ import ufl
 from mpi4py import MPI
 
 if TYPE_CHECKING:
-    from epimech.run.batched import UniformBatch
+    from epimech.run.batched import OnePoint
 
 log = logging.getLogger(__name__)
 
@@ -349,44 +350,58 @@ class HomogeneousRun(SceneRun):
         return f"uniform field ({self.problem.n} unknowns)"
 
     def _integrate(self, loop: LoopRun, observers: Sequence[Observer], first_outputs: bool) -> None:
-        """The time loop as a batch of one point where it can be (:attr:`batched_loop`), else the
-        generic loop; both take the same steps and write the same rows."""
-        plain = type(loop.control) is FixedStepControl
-        if not (self.batched_loop and plain and first_outputs and not observers):
+        """The lean loop where it can be (:attr:`batched_loop`), else the generic loop; both take the
+        same steps with the same controller and write the same rows."""
+        if not (self.batched_loop and first_outputs and not observers and type(loop.control) is FixedStepControl):
             loop.info["time_loop"] = "generic"
             return super()._integrate(loop, observers, first_outputs)
-        from epimech.run.batched import UniformBatch, series_rows
+        from epimech.run.batched import OnePoint
 
         loop.info["time_loop"] = "batched"
-        batch = UniformBatch([self.scene], {HomogeneousProblem.structure(self.scene): self.problem}, record=True)
-        batch.run()
-        if loop.series:
-            for row in series_rows(batch, 0):
-                loop.series.append(row)
-        self._adopt(batch, loop)
-        if batch.errors[0]:
-            raise SimulationError(batch.errors[0])
-        if loop.steady:
-            log.info("steady state at t = %.6g (step change < %g)", loop.t, self.scene.time.steady_tol)
+        one = OnePoint(self.scene, {HomogeneousProblem.structure(self.scene): self.problem})
+        try:
+            self._lean_steps(loop, one)
+        finally:
+            if loop.series:
+                for row in one.rows_so_far():
+                    loop.series.append(row)
+            self.m_n, self.m_nm1, self.u, self.area = one.m_n, one.m_nm1, one.u, one.area
+            self.u_trial = self.u.copy()
         if loop.bar:
             loop.bar.update(loop.t)
         self.save_state(loop.out, loop.state())  # as the generic loop: a completed run can be extended
 
-    def _adopt(self, batch: UniformBatch, loop: LoopRun) -> None:
-        """Take the batch's final state and counters, as if the generic loop had taken its steps."""
-        steps = int(batch.steps[0])
-        loop.t, loop.step = float(batch.t[0]), steps
-        loop.newton_iterations = int(batch.iterations[0])
-        loop.dt_prev = None if np.isnan(batch.dt_prev[0]) else float(batch.dt_prev[0])
-        loop.steady = bool(batch.steady[0])
-        loop.step_times = [batch.wall_time / steps] * steps if steps else []
-        control = {"dt": float(batch.dt[0]), "cuts": int(batch.cuts[0]), "total_cutbacks": int(batch.total_cuts[0])}
-        loop.control.restore(control)
-        self.m_n, self.m_nm1 = batch.m_n[0].copy(), batch.m_nm1[0].copy()
-        self.u = batch.u[0].copy()
-        self.u_trial = self.u.copy()
-        self.area = float(batch.area[0])
-        self._h = float(batch.last[0, 1])
+    def _lean_steps(self, loop: LoopRun, one: OnePoint) -> None:
+        """The generic loop's steps (:meth:`SceneRun._advance`, the check, the steady test) on
+        :class:`OnePoint`, with the rows evaluated afterwards."""
+        control, tol = loop.control, self.scene.time.steady_tol
+        wall = time.perf_counter()
+        while not control.done(loop.t):
+            try:
+                stp = take_step(one, control, loop.t, loop.dt_prev)
+            except StepFailure as e:
+                raise SimulationError(str(e)) from None
+            loop.newton_iterations += stp.iterations
+            h = stp.h
+            change = one.accept(loop.t, h, loop.t + stp.alpha * h, stp.result.iterations, stp.cutbacks)
+            loop.t += h
+            loop.step += 1
+            self._h = h
+            m = one.m_n
+            lam = 0.5 * (m[0] + m[2]) - math.hypot(0.5 * (m[0] - m[2]), m[1])
+            if not (math.isfinite(lam) and lam > 0.0):
+                one.history.t.pop()  # the generic loop writes no row for a step that fails its check
+                for k in ("dt", "t_eval", "iterations", "cutbacks", "area", "inputs"):
+                    getattr(one.history, k).pop()
+                self.m_n = one.m_n
+                self.check(loop.t)
+            loop.dt_prev = None if control.at_breakpoint(loop.t) else h
+            if tol > 0 and all(b <= loop.t for b in control.breakpoints) and change < tol:
+                loop.steady = True
+                log.info("steady state at t = %.6g (step change < %g)", loop.t, tol)
+                break
+        steps = max(loop.step, 1)
+        loop.step_times = [(time.perf_counter() - wall) / steps] * loop.step
 
     def info(self) -> dict[str, Any]:
         return {
