@@ -81,6 +81,10 @@ def test_sweep_points_equal_single_runs(tmp_path, uniform_runs):
     comm.barrier()
 
 
+SAMPLE = '[sweep]\nscene = "SCENE"\n[sample]\nmethod = "latin_hypercube"\n'
+RANGE = 'points = 4\n[sample.ranges]\n"model.eta" = {min = 1, max = 2}\n'
+
+
 @pytest.mark.parametrize(
     "text, message",
     [
@@ -103,6 +107,31 @@ def test_sweep_points_equal_single_runs(tmp_path, uniform_runs):
             '[sweep]\nscene = "SCENE"\nset = ["model.eta=2.0"]\n[grid]\n"model.eta" = [1.0]\n',
             "both in sweep.set and in the grid",
         ),
+        (
+            SAMPLE.replace("latin_hypercube", "sobol") + RANGE,
+            "sample.method = 'sobol' is not a known sampling (known: latin_hypercube)",
+        ),
+        (
+            SAMPLE + 'points = 4\n[sample.ranges]\n"model.eta" = {min = 1}\n',
+            "sample range 'model.eta' has no bound max",
+        ),
+        (
+            SAMPLE + 'points = 4\n[sample.ranges]\n"model.eta" = {}\n',
+            "sample range 'model.eta' has no bound min and max",
+        ),
+        (
+            SAMPLE + 'points = 0\n[sample.ranges]\n"model.eta" = {min = 1, max = 2}\n',
+            "sample.points = 0",
+        ),
+        ('[sweep]\nscene = "SCENE"\n[points]\ncsv = "nowhere.csv"\n', "does not exist"),
+        (
+            '[sweep]\nscene = "SCENE"\n[points]\ncsv = "p.csv"\n[grid]\n"model.eta" = [1.0]\n',
+            "gives its points twice",
+        ),
+        (
+            '[sweep]\nscene = "SCENE"\ncontinuation = "model.eta"\n[grid]\n"model.zetaQ" = [1.0]\n',
+            "sweep.continuation = 'model.eta' must be one of the [grid] keys",
+        ),
     ],
 )
 def test_bad_sweep_input(tmp_path, text, message):
@@ -111,6 +140,124 @@ def test_bad_sweep_input(tmp_path, text, message):
 
     with pytest.raises(SweepError, match=message.replace("(", r"\(").replace(")", r"\)").replace("[", r"\[")):
         parse_sweep(tomllib.loads(raw_text), tmp_path / "s.toml")
+
+
+def test_csv_with_unknown_keys_is_named(tmp_path):
+    (tmp_path / "p.csv").write_text("model.zetaQ,model.bogus\n0.1,2\n")
+    raw = {"sweep": {"scene": str(SCENE)}, "points": {"csv": "p.csv"}}
+    with pytest.raises(SweepError, match=r"points.csv 'p.csv' key 'model.bogus' is not a scene key"):
+        parse_sweep(raw, tmp_path / "s.toml")
+    (tmp_path / "p.csv").write_text("model.zetaQ,model.betaQ\n0.1\n")
+    with pytest.raises(SweepError, match="line 2: 1 values for 2 keys"):
+        parse_sweep(raw, tmp_path / "s.toml")
+
+
+def test_latin_hypercube_uses_every_stratum_once(tmp_path):
+    ranges = {"model.zetaQ": {"min": -1.0, "max": 1.0}, "model.eta": {"min": 0.1, "max": 10.0, "spacing": "log"}}
+    raw = {
+        "sweep": {"scene": str(SCENE)},
+        "sample": {"method": "latin_hypercube", "points": 17, "seed": 3, "ranges": ranges},
+    }
+    sweep = parse_sweep(raw, tmp_path / "s.toml")
+    z = np.array([p["model.zetaQ"] for p in sweep.points])
+    e = np.array([p["model.eta"] for p in sweep.points])
+    assert sorted(np.floor((z + 1.0) / 2.0 * 17).astype(int)) == list(range(17))
+    assert sorted(np.floor(np.log(e / 0.1) / np.log(100.0) * 17).astype(int)) == list(range(17))
+    again = parse_sweep(raw, tmp_path / "s.toml")
+    assert again.points == sweep.points  # seeded
+    assert [s.model.zetaQ for s in sweep.scenes] == list(z)
+
+
+def table_without_wall_time(path: Path) -> dict:
+    return {k: v for k, v in read_table(path).items() if k != "wall_time"}
+
+
+def assert_tables_equal(a: dict, b: dict) -> None:
+    assert a.keys() == b.keys()
+    for k in a:
+        if a[k].dtype.kind == "f":
+            assert np.array_equal(a[k], b[k], equal_nan=True), k
+        else:
+            assert list(a[k]) == list(b[k]), k
+
+
+def test_csv_point_list_equals_the_grid(tmp_path):
+    grid = write(tmp_path, BASE + '[grid]\n"model.zetaQ" = [-0.5, 0.3]\n"model.betaQ" = [0.1, 0.2]\n')
+    run_sweep(load_sweep(grid), tmp_path / "grid", MPI.COMM_SELF, progress=False)
+    (tmp_path / "p.csv").write_text("model.zetaQ,model.betaQ\n-0.5,0.1\n-0.5,0.2\n0.3,0.1\n0.3,0.2\n")
+    (tmp_path / "l.toml").write_text(BASE + '[points]\ncsv = "p.csv"\n')
+    run_sweep(load_sweep(tmp_path / "l.toml"), tmp_path / "list", MPI.COMM_SELF, progress=False)
+    assert_tables_equal(
+        table_without_wall_time(tmp_path / "grid" / "sweep.h5"), table_without_wall_time(tmp_path / "list" / "sweep.h5")
+    )
+
+
+def test_continuation_starts_each_point_from_its_neighbours_final_state(tmp_path):
+    """Along the continuation axis a point starts from the final M of the one before: a repeated
+    value is steady at once; the steady states are those of fresh starts."""
+    steady = f'''[sweep]
+scene = "{SCENE}"
+set = ["solver.kind=homogeneous", "time.t_end=200.0", "time.steady_tol=1e-11"]
+CONT
+[grid]
+"model.zetaQ" = [-0.6, -0.3]
+"model.betaQ" = [0.05, 0.15, 0.15, 0.2]
+'''
+    (tmp_path / "a.toml").write_text(steady.replace("CONT", ""))
+    (tmp_path / "b.toml").write_text(steady.replace("CONT", 'continuation = "model.betaQ"'))
+    fresh = run_sweep(load_sweep(tmp_path / "a.toml"), tmp_path / "a", MPI.COMM_SELF, progress=False)
+    cont = run_sweep(load_sweep(tmp_path / "b.toml"), tmp_path / "b", MPI.COMM_SELF, progress=False)
+    for f, c in zip(fresh, cont, strict=True):
+        assert c["status"] == "completed"
+        assert abs(c["c"] - f["c"]) < 1e-8 and abs(c["grad_v_xx"] - f["grad_v_xx"]) < 1e-8
+    for line in (0, 4):  # zetaQ = -0.6: points 0-3, -0.3: 4-7
+        assert cont[line]["steps"] == fresh[line]["steps"]  # a line's first point starts afresh
+        assert fresh[line + 2]["steps"] > 50 and cont[line + 2]["steps"] <= 3  # the repeat is steady at once
+    assert sum(r["steps"] for r in cont) < sum(r["steps"] for r in fresh)
+
+
+def test_killed_sweep_resumes_to_the_table_of_an_uninterrupted_one(tmp_path):
+    """SIGKILL while the table grows, then --resume: the completed rows stay as they were (their
+    wall times too), the others are run, and the table equals that of a sweep never stopped."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    text = f'''[sweep]
+scene = "{SCENE}"
+set = ["solver.kind=homogeneous", "time.t_end=100.0", "time.steady_tol=0.0", "time.dt=0.1"]
+batch_size = 1
+[grid]
+"model.zetaQ" = [-0.5, -0.4, -0.3, -0.2, -0.1, 0.1, 0.2, 0.3]
+'''
+    (tmp_path / "s.toml").write_text(text)
+    run_sweep(load_sweep(tmp_path / "s.toml"), tmp_path / "whole", MPI.COMM_SELF, progress=False)
+    env = {**os.environ, "PYTHONPATH": str(Path.cwd()), "OMP_NUM_THREADS": "1"}
+    cmd = [sys.executable, "-m", "epimech.cli", "sweep", str(tmp_path / "s.toml"), "--out", str(tmp_path / "k")]
+    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    csv_path = tmp_path / "k" / "sweep.csv"
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and proc.poll() is None:
+        if csv_path.exists() and csv_path.read_text().count("\n") >= 3:  # header + 2 points
+            break
+        time.sleep(0.01)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    before = csv_path.read_text().splitlines()
+    assert 3 <= len(before) <= 8  # killed part-way
+    assert main(["sweep", str(tmp_path / "s.toml"), "--resume", str(tmp_path / "k"), "--no-progress"]) == 0
+    assert_tables_equal(
+        table_without_wall_time(tmp_path / "whole" / "sweep.h5"), table_without_wall_time(tmp_path / "k" / "sweep.h5")
+    )
+    kept = {line.split(",")[0]: line for line in before[1:]}
+    after = {line.split(",")[0]: line for line in (tmp_path / "k" / "sweep.csv").read_text().splitlines()[1:]}
+    for point, line in kept.items():
+        assert after[point] == line  # left untouched, wall time included
+    with pytest.raises(SweepError, match="holds a different sweep"):
+        other = load_sweep(write(tmp_path, BASE + '[grid]\n"model.zetaQ" = [1.0]\n'))
+        run_sweep(other, tmp_path / "k", MPI.COMM_SELF, progress=False, resume=True)
 
 
 def test_bad_sweep_from_the_command_line(tmp_path, capsys):

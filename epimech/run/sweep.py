@@ -387,7 +387,7 @@ def _config(sweep: Sweep, comm: MPI.Comm, kept: int) -> dict[str, Any]:
 
 def _resume_rows(sweep: Sweep, out: Path, comm: MPI.Comm) -> dict[int, dict[str, Any]]:
     """The completed rows of the sweep in ``out`` (the same sweep, checked against its sweep.json)."""
-    from epimech.run.sweep_table import read_rows
+    from epimech.run.sweep_table import read_rows, result_columns, table_meta, write_table
 
     err, rows = None, None
     if comm.rank == 0:
@@ -403,6 +403,9 @@ def _resume_rows(sweep: Sweep, out: Path, comm: MPI.Comm) -> dict[int, dict[str,
                 )
             else:
                 rows = {i: r for i, r in read_rows(out, sweep.points).items() if r["status"] == "completed"}
+                # the table restarts from its completed rows (a sweep.h5 cut by the kill is rebuilt)
+                meta = table_meta(sweep.keys, sweep.scene, sweep.overrides)
+                write_table(out, [rows[i] for i in sorted(rows)], result_columns(sweep.keys), meta)
     err = comm.bcast(err, root=0)
     if err:
         raise SweepError(err)

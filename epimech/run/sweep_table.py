@@ -12,6 +12,7 @@ from __future__ import annotations
 import csv
 import fcntl
 import json
+import logging
 import math
 from collections.abc import Iterator, Mapping, Sequence
 from contextlib import contextmanager
@@ -19,6 +20,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+log = logging.getLogger(__name__)
 
 #: Result columns after the point's keys (the tensors as _xx, _xy, _yx, _yy).
 STATUS_COLUMNS = ("status", "error")
@@ -94,7 +97,10 @@ def append_rows(out: Path, rows: Sequence[Mapping[str, Any]], columns: Sequence[
                 w.writeheader()
             w.writerows(rows)
             fh.flush()
-        _append_h5(out / "sweep.h5", rows, columns, meta)
+        try:
+            _append_h5(out / "sweep.h5", rows, columns, meta)
+        except OSError as e:  # sweep.csv holds the rows; the sweep's end rebuilds sweep.h5 from it
+            log.warning("sweep.h5 not appended (%s); sweep.csv has the rows", e)
 
 
 def _is_number(v: Any) -> bool:
