@@ -292,3 +292,24 @@ def test_single_uniform_run_takes_the_batched_loop(tmp_path):
     a, b = (json.loads((tmp_path / d / "run.json").read_text()) for d in ("ref", "fast"))
     for k in ("status", "steps", "t_final", "newton_iterations", "cutbacks", "steady"):
         assert a[k] == b[k], k
+
+
+def test_in_memory_uniform_runs_equal_the_run_directory(tmp_path):
+    """run_uniform / uniform_series (the fitting API): the series of `epimech run`, at given times
+    linear between the steps; many parameter sets in one call."""
+    from epimech.run.uniform import run_uniform, uniform_series
+
+    _, _, series = run(STRETCH, ["solver.kind=homogeneous", "model.eta=3.0"], tmp_path / "dir")
+    full = run_uniform(STRETCH, ["model.eta=3.0"])
+    assert full["status"] == "completed" and full["error"] is None
+    for k in ("t", "c", "M", "sigma"):
+        assert np.allclose(full["series"][k], series[k], rtol=0, atol=1e-10, equal_nan=True)
+    times = [0.01, 1.0, 1.005, 5.5]
+    at = run_uniform(STRETCH, ["model.eta=3.0"], times=times)["series"]
+    assert np.allclose(at["c"], np.interp(times, series["t"], series["c"]), rtol=0, atol=1e-10)
+    assert np.allclose(at["M"][:, 0, 0], np.interp(times, series["t"], series["M"][:, 0, 0]), rtol=0, atol=1e-10)
+    scenes = [load_scene(STRETCH, ["solver.kind=homogeneous", f"model.eta={e}"]) for e in (3.0, 1.0, 8.0)]
+    scenes[1:] = [load_scene(STRETCH, ["solver.kind=homogeneous", f"model.eta1={e}"]) for e in (0.5, 2.0)]
+    many = uniform_series(scenes, times)
+    assert np.array_equal(many[0]["series"]["c"], at["c"])
+    assert many[1]["series"]["c"][-1] != many[2]["series"]["c"][-1]
