@@ -1,7 +1,7 @@
 """Many uniform scenes of one structure integrated together: one vectorised implicit system.
 
 The scenes of a batch share what the compiled uniform problem depends on
-(:meth:`epimech.run.homogeneous.HomogeneousProblem.structure`: loading type, energy, active
+(:meth:`epimech.run.uniform_problem.HomogeneousProblem.structure`: loading type, energy, active
 coefficients), the time scheme and the Newton tolerance; everything else (coefficient values,
 signal angle, loading constants, dt, t_end, breakpoints, steady_tol, max_cutbacks) is per point.
 Each point's inputs are one row of a :class:`epimech.physics.pointwise.PointBatch`; one call of
@@ -38,8 +38,8 @@ from epimech.discretisation.failures import (
     reason_name,
 )
 from epimech.discretisation.schemes import SCHEMES, weights
-from epimech.run.homogeneous import MAX_NEWTON, SCHEME_INPUTS, HomogeneousProblem, scene_numbers
 from epimech.run.loop import SimulationError, mean_angle
+from epimech.run.uniform_problem import MAX_NEWTON, SCHEME_INPUTS, HomogeneousProblem, scene_numbers
 from epimech.scene import Scene
 from epimech.scene.loadings import Loading, make_loading
 
@@ -52,8 +52,14 @@ DIAGNOSTICS = ("sigma", "Dr", "entropy_production", "c", "elongation")
 
 def batch_key(scene: Scene) -> tuple | None:
     """Scenes with equal keys can be integrated in one batch; None: this scene is not batched
-    (a 2D run, adaptive steps, a non-isotropic initial M, no uniform solution, a field coefficient)."""
-    if scene.solver.kind != "homogeneous" or scene.time.adaptive or scene.initial.M != "isotropic":
+    (a 2D run, or :func:`uniform_key` is None)."""
+    return uniform_key(scene) if scene.solver.kind == "homogeneous" else None
+
+
+def uniform_key(scene: Scene) -> tuple | None:
+    """What a scene run as a uniform field shares with the others of its batch; None: it cannot be
+    batched (adaptive steps, a non-isotropic initial M, no uniform solution, a field coefficient)."""
+    if scene.time.adaptive or scene.initial.M != "isotropic":
         return None
     if scene.time.scheme not in SCHEMES or make_loading(loading=scene.loading).homogeneous is None:
         return None
@@ -101,7 +107,7 @@ class UniformBatch:
         initial: np.ndarray | None = None,
     ) -> None:
         t0 = time.perf_counter()
-        keys = {batch_key(s) for s in scenes}
+        keys = {uniform_key(s) for s in scenes}
         if not scenes or None in keys or len(keys) != 1:
             raise SimulationError("a uniform batch needs scenes of one structure, scheme and Newton tolerance")
         self.scenes = list(scenes)

@@ -1,19 +1,12 @@
 """The homogeneous (uniform-field) path: a scene whose fields do not depend on position.
 
-For a uniform state the force balance (Eq. 17) holds identically, and what is left is the shape
-equation (Eq. 2) with the loading's constraints on the velocity gradient L and the stress sigma
-(:class:`epimech.scene.loadings.HomogeneousConstraints`). One implicit step, with the same time scheme
-as the finite-element run (:mod:`epimech.discretisation.schemes`), solves for u = (M1, L, p):
-
-    (a1 M1 + a0 M_n + am M_nm1) / dt - f(M_e, L) = 0      (3 components, f from Eq. 2)
-    C_k : L = l_k(t_e),   C_k : sigma(L, M_e, p) = s_k(t_e)  (the loading's 4 constraints)
-    tr L = 0                                              (incompressible model only)
-
-The residual is built from the same :class:`epimech.physics.model.TissueModel` as the FE forms, compiled
-once by :class:`epimech.physics.pointwise.PointwiseExpression`, and its Jacobian is ``ufl.diff`` of it:
-no formula is written twice. Newton on these 7-8 unknowns costs ~30 us per iteration, so a run
-to a steady state takes milliseconds; it writes the same run.json / series.h5 contract as a 2D
-run (:class:`HomogeneousRun`).
+The step is :class:`epimech.run.uniform_problem.HomogeneousProblem` (the shape equation, Eq. 2,
+with the loading's constraints on L and sigma; force balance, Eq. 17, holds identically). A run
+writes the same run.json / series.h5 contract as a 2D run (:class:`HomogeneousRun`). Its time loop
+is the shared one of :class:`epimech.run.loop.SceneRun`, or, when nothing needs it step by step
+(no observers, no restart, fixed steps), a lean loop with the same controller and the same steps
+on a one-row batch of the C Newton (:class:`epimech.run.batched.OnePoint`), whose rows are
+evaluated after the loop: ~30 us a step.
 """
 
 from __future__ import annotations
@@ -21,9 +14,7 @@ from __future__ import annotations
 import logging
 import math
 import time
-from collections.abc import Mapping, Sequence
-from functools import partial
-from types import SimpleNamespace
+from collections.abc import Sequence
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -31,192 +22,30 @@ import numpy as np
 from epimech import _dolfinx  # noqa: F401
 from epimech.discretisation.boundaries import MeshLoading as Loading
 from epimech.discretisation.boundaries import build_loading
-from epimech.discretisation.diagnostics import ShapeCheck
 from epimech.discretisation.failures import (
-    NEWTON_CONVERGED,
-    NEWTON_MAX_IT,
-    NEWTON_NAN,
-    NEWTON_SINGULAR,
     StepResult,
     reason_name,
 )
-from epimech.discretisation.schemes import SCHEMES, Weights, evaluation_state, weights
-from epimech.discretisation.shape_equation import shape_equation
-from epimech.physics.model import TissueModel
-from epimech.physics.parameters import PARAMETER_NAMES, is_active
-from epimech.physics.pointwise import PointwiseExpression
-from epimech.physics.tensors import components_from_symmetric, ddot, direction, signal_tensor, symmetric_from_components
-from epimech.run.loop import LoopRun, Observer, SceneRun, SimulationError, elongation_tensor, state_row
+from epimech.discretisation.schemes import SCHEMES, weights
+from epimech.run.loop import LoopRun, Observer, SceneRun, SimulationError, state_row
 from epimech.run.step_control import FixedStepControl, StepFailure, take_step
-from epimech.scene import ModelConfig, Scene, SignalConfig
-from epimech.scene.expressions import to_ufl
-from epimech.scene.loadings import Loading as LoadingSpec
+from epimech.run.uniform_problem import (  # noqa: F401  (the uniform path's public names)
+    MAX_NEWTON,
+    SCHEME_INPUTS,
+    HomogeneousProblem,
+    scene_numbers,
+    shape_check,
+    to_tensor,
+)
+from epimech.scene import Scene
 
 import dolfinx
-import ufl
 from mpi4py import MPI
 
 if TYPE_CHECKING:
     from epimech.run.batched import OnePoint
 
 log = logging.getLogger(__name__)
-
-SCHEME_INPUTS = ("a1", "a0", "am", "alpha")
-MAX_NEWTON = 30
-
-
-class HomogeneousProblem:
-    """The compiled residual, Jacobian and step diagnostics of one uniform step of a scene."""
-
-    def __init__(self, *, model: ModelConfig, signal: SignalConfig, loading: Loading | LoadingSpec, kind: str) -> None:
-        """``loading``: the scene's loading (of type ``kind``), on a mesh or as the scene layer's spec
-        (only its uniform constraints and the names of its constants are used)."""
-        hom = loading.homogeneous
-        if hom is None:
-            raise SimulationError(
-                f"solver.kind = 'homogeneous' needs a loading with a uniform solution; "
-                f"loading.type = {kind!r} has none (known: stretch, contraction_elongation, "
-                "shear)"
-            )
-        self.incompressible = bool(model.incompressible)
-        self.n = 8 if self.incompressible else 7
-        self.loading_names = sorted(loading.constants)
-        self.values, self.phi = scene_numbers(model, signal)
-        inputs: dict[str, tuple[int, ...]] = {"u": (self.n,), "M_n": (3,), "M_nm1": (3,), "dt": (), "t": (), "phi": ()}
-        inputs |= {k: () for k in SCHEME_INPUTS}
-        inputs |= {f"model_{k}": () for k in PARAMETER_NAMES}
-        inputs |= {f"loading_{k}": () for k in self.loading_names}
-        info: dict[str, Any] = {}
-
-        def build(C: Mapping[str, Any], part: str) -> dict[str, Any]:
-            Q = signal_tensor(direction(C["phi"]))
-            tissue = TissueModel.from_values(
-                self.values,
-                lambda name, v: C[f"model_{name}"],
-                energy=model.energy,
-                hexagon_factor=model.hexagon_factor,
-                incompressible=self.incompressible,
-                Q=Q,
-            )
-            info["active"] = tissue.info["active"]
-            u = ufl.variable(C["u"])
-            M1 = symmetric_from_components(ufl.as_vector([u[0], u[1], u[2]]))
-            L = ufl.as_matrix([[u[3], u[4]], [u[5], u[6]]])
-            p = u[7] if self.incompressible else None
-            M_n, M_nm1 = symmetric_from_components(C["M_n"]), symmetric_from_components(C["M_nm1"])
-            w = SimpleNamespace(**{k: C[k] for k in SCHEME_INPUTS})
-            M_e = evaluation_state(w, M1, M_n)
-            fl = tissue.fluxes(L, M_e)
-            sigma = tissue.stress(L, M_e, p)
-            shape = components_from_symmetric(shape_equation(w, M1, M_n, M_nm1, C["dt"], L, fl.Dr))
-            ns = {"t": C["t"], **{k: C[f"loading_{k}"] for k in self.loading_names}}
-            rows = [shape[i] for i in range(3)]
-            rows += [ddot(ufl.as_matrix(Cm), L) - to_ufl(val, ns, "loading constraint") for Cm, val in hom.velocity]
-            rows += [ddot(ufl.as_matrix(Cm), sigma) - to_ufl(val, ns, "loading constraint") for Cm, val in hom.stress]
-            if self.incompressible:
-                rows.append(ufl.tr(L))
-            R = ufl.as_vector(rows)
-            if part == "newton":  # one packed expression: [R, J row by row]
-                J = ufl.diff(R, u)
-                return {"RJ": ufl.as_vector(rows + [J[i, j] for i in range(self.n) for j in range(self.n)])}
-            c, _, cT = elongation_tensor(M1)
-            return {
-                "sigma": sigma,
-                "Dr": fl.Dr,
-                "entropy_production": tissue.entropy_production(L, M_e),
-                "c": c,
-                "elongation": cT,
-            }
-
-        self.exprs = [PointwiseExpression(partial(build, part=part), inputs) for part in ("newton", "diag")]
-        self.active = info["active"]
-        self.configure(model=model, signal=signal)
-
-    @staticmethod
-    def structure(scene: Scene) -> tuple:
-        """What the compiled expressions depend on (not the coefficient values, which are inputs):
-        two scenes with the same structure share one compiled problem."""
-        m = scene.model
-        values, _ = scene_numbers(m, scene.signal)
-        active = tuple(sorted(k for k, v in values.items() if is_active(k, v)))
-        return (scene.loading.type, m.energy, m.hexagon_factor, m.incompressible, active)
-
-    def configure(self, *, model: ModelConfig, signal: SignalConfig) -> None:
-        """Set the coefficient values and the signal angle (a scene of the same structure)."""
-        self.values, self.phi = scene_numbers(model, signal)
-        self.set(phi=self.phi, **{f"model_{k}": (v if np.isfinite(v) else 0.0) for k, v in self.values.items()})
-
-    def set(self, **values: Any) -> None:
-        for e in self.exprs:
-            e.set(**values)
-
-    def set_step(
-        self,
-        w: Weights,
-        dt: float,
-        t_eval: float,
-        M_n: np.ndarray,
-        M_nm1: np.ndarray,
-        loading_values: Mapping[str, float],
-    ) -> None:
-        """The step's inputs: scheme weights, dt, t_eval, M at t_n and t_{n-1} (3 components), loading."""
-        self.set(
-            M_n=M_n,
-            M_nm1=M_nm1,
-            dt=dt,
-            t=t_eval,
-            **{k: getattr(w, k) for k in SCHEME_INPUTS},
-            **{f"loading_{k}": loading_values[k] for k in self.loading_names},
-        )
-
-    def newton(self, u: np.ndarray, rtol: float) -> tuple[np.ndarray, bool, int, int]:
-        """Newton from ``u`` until the update is below ``rtol`` relative to u; returns (u, converged,
-        iterations, reason), the reason as the SNES one of the same outcome."""
-        for it in range(1, MAX_NEWTON + 1):
-            RJ = self.exprs[0](u=u)["RJ"]
-            R, J = RJ[: self.n], RJ[self.n :].reshape(self.n, self.n)
-            if not np.all(np.isfinite(R)):
-                return u, False, it, NEWTON_NAN
-            try:
-                du = np.linalg.solve(J, -R)
-            except np.linalg.LinAlgError:
-                return u, False, it, NEWTON_SINGULAR
-            u = u + du
-            if np.max(np.abs(du)) <= rtol * max(np.max(np.abs(u)), 1e-300):
-                return u, bool(np.all(np.isfinite(u))), it, NEWTON_CONVERGED
-        return u, False, MAX_NEWTON, NEWTON_MAX_IT
-
-    def diagnostics(self, u: np.ndarray) -> dict[str, np.ndarray]:
-        d = self.exprs[1](u=u)
-        assert isinstance(d, dict)  # the "diag" part builds a mapping of named expressions
-        return d
-
-
-def scene_numbers(model: ModelConfig, signal: SignalConfig) -> tuple[dict[str, float], float]:
-    """The [model] coefficients and signal.phi as numbers (a uniform run has no fields)."""
-    values = model.coefficient_values()
-    numbers = {k: float(v) for k, v in values.items() if isinstance(v, (int, float))}
-    bad = [k for k in values if k not in numbers]
-    if bad:
-        raise SimulationError(
-            f"solver.kind = 'homogeneous' needs numbers for the model coefficients; "
-            f"model.{bad[0]} is {values[bad[0]]!r}"
-        )
-    if not isinstance(signal.phi, (int, float)):
-        raise SimulationError("solver.kind = 'homogeneous' needs a number for signal.phi")
-    return numbers, float(signal.phi)
-
-
-def to_tensor(m: np.ndarray) -> np.ndarray:
-    return np.array([[m[0], m[1]], [m[1], m[2]]])
-
-
-def shape_check(m: np.ndarray) -> ShapeCheck:
-    """Eigenvalues and determinant of one M (the uniform analogue of diagnostics.check_shape)."""
-    finite = bool(np.all(np.isfinite(m)))
-    lam = np.linalg.eigvalsh(to_tensor(m)).min() if finite else -np.inf
-    det = m[0] * m[2] - m[1] ** 2
-    return ShapeCheck(float(lam), np.zeros(2), float(det), float(det), finite)
 
 
 class HomogeneousRun(SceneRun):

@@ -20,8 +20,8 @@ from typing import Any
 import numpy as np
 
 from epimech.run.batched import FAILED, UniformBatch, batch_key, series_rows
-from epimech.run.homogeneous import HomogeneousProblem
 from epimech.run.loop import SimulationError
+from epimech.run.uniform_problem import HomogeneousProblem
 from epimech.scene.schema import Scene, load_scene
 
 
