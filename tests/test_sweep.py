@@ -266,3 +266,20 @@ def test_bad_sweep_from_the_command_line(tmp_path, capsys):
     assert main(["sweep", str(p), "--out", str(tmp_path / "o")]) == 2
     assert "grid key 'model.nonsense' is not a scene key" in capsys.readouterr().err
     assert not (tmp_path / "o").exists()
+
+
+def test_a_failed_point_of_a_batch_is_recorded_and_the_others_go_on(tmp_path):
+    shear = Path("demos/scenes/shear_flow.toml").resolve()
+    text = f"""[sweep]
+scene = "{shear}"
+set = ["solver.kind=homogeneous", "time.dt=5.0", "time.max_cutbacks=0", "time.t_end=20.0"]
+[grid]
+"loading.sigma_b" = [0.5, 50.0, 1.0]
+"""
+    rows = run_sweep(load_sweep(write(tmp_path, text)), tmp_path / "out", MPI.COMM_SELF, progress=False)
+    assert [r["status"] for r in rows] == ["completed", "failed", "completed"]
+    assert "did not converge (DIVERGED_FUNCTION_NANORINF" in rows[1]["error"] and not rows[0]["error"]
+    single = load_scene(shear, ["solver.kind=homogeneous", "time.dt=5.0", "time.max_cutbacks=0", "time.t_end=20.0"])
+    run_loaded(single, tmp_path / "alone", progress=False, comm=MPI.COMM_SELF)
+    assert abs(rows[0]["c"] - last_row(tmp_path / "alone" / "series.h5")["c"]) < 1e-10
+    assert read_table(tmp_path / "out" / "sweep.h5")["status"][1] == "failed"
