@@ -396,7 +396,13 @@ def _resume_rows(sweep: Sweep, out: Path, comm: MPI.Comm) -> dict[int, dict[str,
             err = f"--resume: '{out}' is not a sweep directory (no sweep.json)"
         else:
             cfg = json.loads(cfg_path.read_text())
-            if cfg.get("points") != len(sweep.points) or cfg.get("keys", sweep.keys) != sweep.keys:
+            same_scene = Path(cfg.get("scene", "")).resolve() == Path(sweep.scene).resolve()
+            if not same_scene or cfg.get("set") != sweep.overrides:
+                err = (
+                    f"--resume: '{out}' holds a sweep of another scene or other overrides "
+                    f"({cfg.get('scene')}, set {cfg.get('set')}; this file: {sweep.scene}, set {sweep.overrides})"
+                )
+            elif cfg.get("points") != len(sweep.points) or cfg.get("keys", sweep.keys) != sweep.keys:
                 err = (
                     f"--resume: '{out}' holds a different sweep ({cfg.get('points')} points of "
                     f"{cfg.get('keys')}; this file has {len(sweep.points)} of {sweep.keys})"
