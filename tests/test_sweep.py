@@ -255,9 +255,15 @@ batch_size = 1
     after = {line.split(",")[0]: line for line in (tmp_path / "k" / "sweep.csv").read_text().splitlines()[1:]}
     for point, line in kept.items():
         assert after[point] == line  # left untouched, wall time included
-    with pytest.raises(SweepError, match="holds a different sweep"):
+    with pytest.raises(SweepError, match="holds a sweep of another scene or other overrides"):
         other = load_sweep(write(tmp_path, BASE + '[grid]\n"model.zetaQ" = [1.0]\n'))
         run_sweep(other, tmp_path / "k", MPI.COMM_SELF, progress=False, resume=True)
+    with pytest.raises(SweepError, match="holds a different sweep"):
+        fewer = load_sweep(write(tmp_path, text.replace("-0.5, -0.4, ", "")))
+        run_sweep(fewer, tmp_path / "k", MPI.COMM_SELF, progress=False, resume=True)
+    assert_tables_equal(
+        table_without_wall_time(tmp_path / "whole" / "sweep.h5"), table_without_wall_time(tmp_path / "k" / "sweep.h5")
+    )
 
 
 def test_bad_sweep_from_the_command_line(tmp_path, capsys):
