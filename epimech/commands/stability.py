@@ -21,8 +21,6 @@ if TYPE_CHECKING:
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
-    from epimech.analysis.stability import NEAR_DEFAULT
-
     p = sub.add_parser(
         "stability",
         help="which stability regime a scene's parameters fall in",
@@ -34,9 +32,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--near",
         type=float,
-        default=NEAR_DEFAULT,
+        default=None,
         metavar="TOL",
-        help=f"warn when |relative margin| < TOL (default {NEAR_DEFAULT:g})",
+        help="warn when |relative margin| < TOL (default: analysis.stability.NEAR_DEFAULT, 0.1)",
     )
     p.add_argument("--json", action="store_true", help="print the report as JSON")
     p.set_defaults(func=run)
@@ -76,15 +74,16 @@ def format_report(rep: StabilityReport, source: str) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    from epimech.analysis.stability import analyse
+    from epimech.analysis.stability import NEAR_DEFAULT, analyse
     from epimech.errors import EpimechError
     from epimech.scene.schema import load_scene
 
     try:
-        if args.near < 0:
-            raise EpimechError(f"--near {args.near}: must be >= 0")
+        near = NEAR_DEFAULT if args.near is None else args.near
+        if near < 0:
+            raise EpimechError(f"--near {near}: must be >= 0")
         scene = load_scene(args.scene, args.overrides) if args.scene else load_scene(raw={}, overrides=args.overrides)
-        rep = analyse(scene.model.as_table(), near=args.near)
+        rep = analyse(scene.model.as_table(), near=near)
     except EpimechError as e:
         print(f"epimech: error: {e}", file=sys.stderr)
         return 2
