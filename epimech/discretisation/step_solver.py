@@ -23,6 +23,7 @@ from epimech.discretisation.constraints import ReducedSystem, Tie
 from epimech.discretisation.jacobian_reuse import Assemble, JacobianReuse
 from epimech.discretisation.linear_solvers import SchurFieldSplit, default_options
 from epimech.discretisation.petsc_options import ScopedOptions
+from epimech.discretisation.solver_metrics import SolverMetrics, describe
 from epimech.discretisation.spaces import MixedSpace
 from epimech.scene.schema import SceneError
 
@@ -72,17 +73,25 @@ class StepSolver:
             residual, w, bcs=bcs, J=self.jacobian, petsc_options_prefix=self.options.prefix, jit_options=jit_options
         )
         self.snes: PETSc.SNES = self.problem.solver
+        self.metrics = SolverMetrics()
         self.fieldsplit: SchurFieldSplit | None = None
         self._set_jacobian(space, viscosity, reuse_jacobian, reuse_rate)
         with self.options.inserted():
             self.snes.setFromOptions()
         if self.fieldsplit is not None:
             self.fieldsplit.attach(self.snes)
-        self._residual = residual_callback(self.problem, boundaries, w, bcs)
+        self._residual = self.metrics.wrap("residual", residual_callback(self.problem, boundaries, w, bcs))
         self.snes.setFunction(self._residual, self.problem.b)
         self.reduced: ReducedSystem | None = None
         if ties:
             self._reduce(space, ties, reuse_jacobian, reuse_rate)
+        self._time_solves()
+
+    def _time_solves(self) -> None:
+        """KSP hooks that time each linear solve (the set-up is done, and timed, by :func:`set_up_pc`)."""
+        ksp = self.snes.getKSP()
+        ksp.setPreSolve(self.metrics.solve_started)
+        ksp.setPostSolve(self.metrics.solve_ended)
 
     @property
     def petsc_options(self) -> dict[str, Any]:
@@ -93,20 +102,28 @@ class StepSolver:
         return {"u": self.w, "jacobian": self.problem.J, "preconditioner": None, "bcs": self.bcs}
 
     def _set_jacobian(self, space: MixedSpace, viscosity: float, reuse: bool, rate: float) -> None:
-        """The SNES Jacobian: J itself (MUMPS), or J and the fieldsplit's preconditioning matrix P."""
+        """The SNES Jacobian: J itself (MUMPS), or J and the fieldsplit's preconditioning matrix P;
+        each assembly timed as ``jacobian``, each factorisation or preconditioner set-up as ``setup``."""
         A = P = self.problem.A
         jctx = self._jacobian_ctx()
+        m, ksp = self.metrics, self.snes.getKSP()
         assemble: Assemble
         precondition: Callable[[PETSc.Mat, PETSc.Mat], None] | None = None
         if self.linear == "fieldsplit":
             self.fieldsplit = fs = SchurFieldSplit(space, A, jctx, viscosity, self.bcs)
-            assemble, precondition, P = fs.assemble, fs.precondition, fs.P
+            assemble, P = m.wrap("jacobian", fs.assemble), fs.P
+
+            def build_and_set_up(J: PETSc.Mat, P_: PETSc.Mat) -> None:
+                fs.precondition(J, P_)
+                set_up_pc(ksp, J, P_)
+
+            precondition = m.wrap("setup", build_and_set_up)
         else:
 
             def assemble_direct(snes: PETSc.SNES, x: PETSc.Vec, J: PETSc.Mat, P_: PETSc.Mat) -> None:
                 dolfinx.fem.petsc.assemble_jacobian(snes, x, J, None, **jctx)
 
-            assemble = assemble_direct
+            assemble = factorised(m.wrap("jacobian", assemble_direct), m)
         self.jacobian_policy = JacobianReuse(assemble, rate, reuse, precondition)
         self.snes.setJacobian(self.jacobian_policy, A, P)
 
@@ -142,10 +159,19 @@ class StepSolver:
         self.snes = PETSc.SNES().create(space.W.mesh.comm)
         self.snes.setOptionsPrefix(self.options.prefix)
         self.snes.setFunction(reduced_residual, self.fr)
-        self.jacobian_policy = JacobianReuse(reduced_jacobian, rate, reuse)
+        self.jacobian_policy = JacobianReuse(
+            factorised(self.metrics.wrap("jacobian", reduced_jacobian), self.metrics), rate, reuse
+        )
         self.snes.setJacobian(self.jacobian_policy, Jr, Jr)
         with self.options.inserted():
             self.snes.setFromOptions()
+
+    def metrics_summary(self) -> dict[str, Any]:
+        """run.json's solver metrics (collective): the linear solver and why, iterations, time per
+        phase, peak memory, and a one-line description."""
+        out = {"linear": self.linear, **self.metrics.summary(self.w.function_space.mesh.comm)}
+        out["description"] = f"{self.linear}: {describe(out)}"
+        return out
 
     @property
     def residual_vector(self) -> PETSc.Vec:
@@ -155,19 +181,41 @@ class StepSolver:
     def solve(self) -> int:
         """Newton from the current w (w is updated); returns the SNES converged reason. PETSc's
         errors propagate (RuntimeError)."""
-        with self.options.inserted():
-            if self.reduced is None:
-                self.problem.solve()
-            else:
-                self.reduced.restrict(self.w, self.xr)
-                self.snes.solve(None, self.xr)
-                self.reduced.prolong(self.xr, self.problem.x)
-                dolfinx.fem.petsc.assign(self.problem.x, self.w)
+        try:
+            with self.options.inserted():
+                if self.reduced is None:
+                    self.problem.solve()
+                else:
+                    self.reduced.restrict(self.w, self.xr)
+                    self.snes.solve(None, self.xr)
+                    self.reduced.prolong(self.xr, self.problem.x)
+                    dolfinx.fem.petsc.assign(self.problem.x, self.w)
+        finally:
+            self.metrics.record(self.snes.getIterationNumber(), self.snes.getLinearSolveIterations())
         return self.snes.getConvergedReason()
 
     def mesh_moved(self) -> None:
         if self.fieldsplit is not None:
             self.fieldsplit.mesh_moved()
+
+
+def set_up_pc(ksp: PETSc.KSP, J: PETSc.Mat, P: PETSc.Mat) -> None:
+    """Factorise (MUMPS) or set the preconditioner up now, to be timed apart from the solve: the
+    set-up inside KSPSolve then finds P unchanged and does nothing."""
+    ksp.setOperators(J, P)
+    ksp.getPC().setUp()
+
+
+def factorised(assemble: Assemble, metrics: SolverMetrics) -> Assemble:
+    """``assemble`` followed by the set-up of the SNES's PC (direct solver: the factorisation), timed
+    as ``setup``. (Holds no reference to the step solver: the SNES keeps it alive from C.)"""
+    set_up = metrics.wrap("setup", set_up_pc)
+
+    def assemble_and_set_up(snes: PETSc.SNES, x: PETSc.Vec, J: PETSc.Mat, P: PETSc.Mat) -> None:
+        assemble(snes, x, J, P)
+        set_up(snes.getKSP(), J, P)
+
+    return assemble_and_set_up
 
 
 def residual_callback(

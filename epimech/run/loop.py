@@ -272,6 +272,10 @@ class SceneRun:
     def info(self) -> dict[str, Any]:
         raise NotImplementedError
 
+    def solver_metrics(self) -> dict[str, Any]:
+        """run.json's ``solver_metrics`` (collective; empty: none) and their log line."""
+        return {}
+
     def describe(self) -> str:
         return ""
 
@@ -543,6 +547,9 @@ class SceneRun:
                 "steady": loop.steady,
             }
         )
+        if metrics := self.solver_metrics():
+            info["solver_metrics"] = metrics
+            log.info("solver: %s", metrics["description"])
         write_json(loop.out / "run.json", info, self.comm)
         if loop.status == "interrupted":
             log.warning("%s", loop.error)

@@ -309,6 +309,9 @@ class Simulation(SceneRun):
         self.problem.set_inflow(iso, iso)  # as set_initial: the Eulerian inflow state (inflow_M = 'initial')
         return st
 
+    def solver_metrics(self) -> dict[str, Any]:
+        return self.problem.solver.metrics_summary()
+
     def info(self) -> dict[str, Any]:
         pb = self.problem
         return {
