@@ -1,5 +1,5 @@
 """PETSc options: each step problem has its own prefix, its options reach the solver pieces that
-are set up during the first solve (MUMPS factor, fieldsplit sub-solvers), and PETSc's global
+are set up during the first solve (MUMPS factor, the M-first PC's inner solvers), and PETSc's global
 options database is left as it was."""
 
 from __future__ import annotations
@@ -25,7 +25,7 @@ def test_two_runs_leave_the_options_database_unchanged_and_reach_the_solver(tmp_
     before = PETSc.Options().getAll()
     mumps = Simulation(scene("mumps", mat_mumps_icntl_14=150))
     mumps.run(tmp_path / "mumps", progress=False)
-    fs = Simulation(scene("fieldsplit", fieldsplit_s_pc_type="none"))
+    fs = Simulation(scene("fieldsplit", m_first_M_pc_type="jacobi"))
     fs.run(tmp_path / "fieldsplit", progress=False)
     assert PETSc.Options().getAll() == before
     assert mumps.problem.solver.options.prefix != fs.problem.solver.options.prefix
@@ -36,13 +36,13 @@ def test_two_runs_leave_the_options_database_unchanged_and_reach_the_solver(tmp_
     assert pc.getFactorSolverType() == "mumps"
     assert pc.getFactorMatrix().getMumpsIcntl(14) == 150
 
-    # fieldsplit: GMRES, Schur split; the sub-solvers (created during the first solve) have the
-    # default sub-options (AMG on v) and the scene's (no preconditioner on s, the default is Jacobi)
+    # fieldsplit: GMRES, the M-first PC; its inner solvers (created during the first solve) have the
+    # default options (AMG on v) and the scene's (Jacobi on the M block, the default is SOR)
     ksp = fs.problem.solver.snes.getKSP()
-    assert ksp.getType() == "gmres" and ksp.getPC().getType() == "fieldsplit"
-    sub_v, sub_s = ksp.getPC().getFieldSplitSubKSP()
-    assert sub_v.getPC().getType() == "gamg" and sub_v.getType() == "preonly"
-    assert sub_s.getPC().getType() == "none"
+    assert ksp.getType() == "gmres" and ksp.getPC().getType() == "python"
+    inner = ksp.getPC().getPythonContext()
+    assert inner.ksp_v.getPC().getType() == "gamg" and inner.ksp_v.getType() == "preonly"
+    assert inner.ksp_M.getPC().getType() == "jacobi"
 
 
 def test_scoped_options_restore_an_existing_entry():

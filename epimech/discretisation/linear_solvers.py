@@ -1,46 +1,38 @@
-"""The linear solver of each Newton iteration: MUMPS (default) or GMRES with a Schur fieldsplit.
+"""The linear solver of each Newton iteration: MUMPS, or GMRES with the M-first preconditioner.
 
-``solver.linear = "mumps"``: LU by MUMPS, robust and fastest up to ~1e5 dofs.
+``solver.linear = "mumps"``: LU by MUMPS, robust and fastest up to ~1e5 dofs on one rank.
 
-``solver.linear = "fieldsplit"``: for large meshes. The unknowns split into v and s = (p, M):
+``solver.linear = "fieldsplit"``: for large meshes and many ranks. Right-preconditioned GMRES on
+the Jacobian J of (v, p, M) with the block preconditioner of :mod:`epimech.discretisation.m_first`:
+M is eliminated first with a node-block lumped inverse of its block (in the Lagrangian frame a mass
+matrix plus local terms), an augmented-Lagrangian transform (exact: the same Newton step) makes the
+pressure Schur complement ~ the lumped pressure mass matrix / (eta + gamma), and the velocity block
+of the reduced (v, p) system, A_vv - A_vM D^-1 A_Mv + gamma B^T W B, gets one V-cycle of
+smoothed-aggregation AMG (gamg; the wheel has no hypre) with the rigid-body near-nullspace.
+Measured counts: ~17-19 Krylov iterations per Newton iteration from 3e3 to 1e5 dofs
+(docs/performance.md; the v | (p, M) split this replaced took ~50).
 
-    J = [[A_vv, A_vs], [A_sv, A_ss]],   S = A_ss - A_sv A_vv^-1 A_vs
-
-right-preconditioned GMRES on J with the lower block-triangular factor of J (PCFIELDSPLIT,
-Schur) built from a preconditioning matrix P that differs from J in two blocks:
-
-- v: P_vv = A_vv + (eta/2) int div v div w. The incompressible model's viscous stress is
-  eta D'(v), whose operator is not elliptic (every v = (Re f, Im f) with f holomorphic has
-  D' = 0; along a traction-free boundary A_vv has near-null modes), so neither AMG nor the Schur
-  complement can work with A_vv itself; eta D(v) (Korn) is elliptic, equal to eta D' on
-  divergence-free fields. P_vv^-1 is one V-cycle of smoothed-aggregation AMG (gamg, the wheel
-  has no hypre; SOR smoothing), block size 2 and the rigid-body modes as near-nullspace.
-- s: P_ss = blockdiag(-Q_p / eta, A_MM) (Jacobi), with Q_p the pressure mass matrix: for Stokes
-  -B P_vv^-1 B^T is spectrally equivalent to -Q_p / eta uniformly in h, and
-  A_MM = (a1/dt) Q_M + O(1) (the M equation is a local ODE) dominates A_MM - A_Mv A_vv^-1 A_vM for
-  dt below the viscous time eta / |sigma_e|.
-
-P is J plus the assembled added blocks (one copy and one axpy after each Jacobian; the blocks
-are reassembled after the mesh moves). Only the preconditioner differs from Newton with LU: the
-converged solutions agree to the Newton tolerance. PETSc options under the problem's prefix
-override the defaults here; the index sets are attached after ``setFromOptions`` (they cannot be
-given as options). Measured iteration counts and costs: benchmarks/solver_scaling.py.
+``solver.linear = "auto"`` (the default) is resolved by :func:`choose_linear` from the number of
+dofs and of ranks. Only the preconditioner differs from Newton with LU: the converged solutions
+agree to the Newton tolerance. PETSc options under the problem's prefix override the defaults here.
 """
 
 from __future__ import annotations
 
-from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
 
 from epimech import _dolfinx  # noqa: F401
+from epimech.discretisation.constraints import ReducedSystem
+from epimech.discretisation.m_first import M_FIRST_INNER_OPTIONS, MFirstPC
 from epimech.discretisation.spaces import MixedSpace
 from epimech.scene.choices import LINEAR_SOLVERS
 
 import dolfinx
 import dolfinx.fem.petsc
 import ufl
+from mpi4py import MPI
 from petsc4py import PETSc
 
 MUMPS_OPTIONS: dict[str, Any] = {
@@ -57,22 +49,34 @@ FIELDSPLIT_OPTIONS: dict[str, Any] = {
     "ksp_atol": 1e-14,
     "ksp_max_it": 500,
     "ksp_gmres_restart": 200,
-    "pc_type": "fieldsplit",
-    "pc_fieldsplit_type": "schur",
-    "pc_fieldsplit_schur_fact_type": "lower",
-    "pc_fieldsplit_schur_precondition": "a11",
-    "fieldsplit_v_ksp_type": "preonly",
-    "fieldsplit_v_pc_type": "gamg",
-    "fieldsplit_v_pc_gamg_type": "agg",
-    "fieldsplit_v_pc_gamg_agg_nsmooths": 1,
-    "fieldsplit_v_pc_gamg_threshold": 0.02,
-    "fieldsplit_v_pc_gamg_reuse_interpolation": True,
-    "fieldsplit_v_mg_levels_ksp_type": "richardson",
-    "fieldsplit_v_mg_levels_pc_type": "sor",
-    "fieldsplit_v_mg_levels_ksp_max_it": 1,
-    "fieldsplit_s_ksp_type": "preonly",
-    "fieldsplit_s_pc_type": "jacobi",
+    **M_FIRST_INNER_OPTIONS,
 }
+
+#: the augmented-Lagrangian weight gamma of the M-first PC, in units of eta (PETSc option
+#: ``m_first_al_gamma``); 1 ... 3 measured best (docs/performance.md)
+AL_GAMMA = 2.0
+
+#: ``auto``: MUMPS below this many dofs per rank on one rank (the measured crossover), the
+#: iterative solver above it or on more ranks when the dofs per rank exceed MIN_DOFS_PER_RANK
+AUTO_CROSSOVER_DOFS = 1.5e6
+AUTO_MIN_DOFS_PER_RANK = 1.5e5
+
+
+def choose_linear(requested: str, dofs: int, ranks: int) -> tuple[str, str]:
+    """The linear solver for ``solver.linear = requested`` and why (``auto`` resolved from the size)."""
+    if requested != "auto":
+        return requested, "solver.linear"
+    if ranks == 1:
+        if dofs < AUTO_CROSSOVER_DOFS:
+            return "mumps", f"auto: {dofs} dofs on 1 rank < {AUTO_CROSSOVER_DOFS:.3g} (MUMPS is faster below)"
+        return (
+            "fieldsplit",
+            f"auto: {dofs} dofs on 1 rank >= {AUTO_CROSSOVER_DOFS:.3g} (MUMPS' memory and time grow faster)",
+        )
+    per_rank = dofs / ranks
+    if per_rank < AUTO_MIN_DOFS_PER_RANK:
+        return "mumps", f"auto: {per_rank:.3g} dofs per rank on {ranks} ranks < {AUTO_MIN_DOFS_PER_RANK:.3g}"
+    return "fieldsplit", f"auto: {per_rank:.3g} dofs per rank on {ranks} ranks >= {AUTO_MIN_DOFS_PER_RANK:.3g}"
 
 
 def default_options(linear: str) -> dict[str, Any]:
@@ -83,103 +87,119 @@ def default_options(linear: str) -> dict[str, Any]:
     raise ValueError(f"solver.linear = {linear!r}: expected one of {LINEAR_SOLVERS}")
 
 
-def owned_global(W: dolfinx.fem.FunctionSpace, local: np.ndarray) -> np.ndarray:
-    """Global indices of the owned entries of ``local`` (dofs of the mixed space, block size 1), in order."""
-    im = W.dofmap.index_map
-    assert W.dofmap.index_map_bs == 1
-    local = np.asarray(local, dtype=np.int32)
-    local = local[local < im.size_local]
-    return im.local_to_global(local).astype(PETSc.IntType)
+class MFirstSplit:
+    """The index sets, lumped pressure mass and preconditioning matrix (a copy of J, kept while the
+    reuse policy keeps it) of the M-first PC (:mod:`epimech.discretisation.m_first`).
 
-
-class SchurFieldSplit:
-    """The v | (p, M) split, the near-nullspace and the preconditioning matrix P of a SNES."""
+    ``reduced``: the system is the reduced one of tied dofs, P^T J P (periodic sides): the index sets
+    number the reduced unknowns (the free dofs), the lumped pressure mass is P^T of the full one."""
 
     def __init__(
         self,
         space: MixedSpace,
-        A: PETSc.Mat,
-        jacobian_ctx: Mapping[str, Any],
         viscosity: float,
-        bcs: list[dolfinx.fem.DirichletBC],
-        graddiv: float = 0.5,
+        gamma: float,
+        reduced: ReducedSystem | None = None,
     ) -> None:
         W = space.W
-        comm = W.mesh.comm
-        self.A = A
+        self.comm = comm = W.mesh.comm
+        self.space, self.viscosity, self.gamma, self.reduced = space, viscosity, gamma, reduced
         Vv, v_dofs = space.collapse_with_dofs(space.iv)
-        # v in node-major order (x, y of a node consecutive: block size 2 for gamg)
-        is_v = PETSc.IS().createGeneral(owned_global(W, v_dofs), comm=comm)
-        is_v.setBlockSize(2)
-        rest = np.setdiff1d(np.arange(W.dofmap.index_map.size_local, dtype=np.int32), v_dofs)
-        is_s = PETSc.IS().createGeneral(owned_global(W, rest), comm=comm)
-        is_v.compose("nearnullspace", self._rigid_modes(Vv, v_dofs, W, comm))
-        self.is_v, self.is_s = is_v, is_s
-        # the preconditioning blocks added to J: -Q_p / eta (pressure), gamma div v div w (velocity);
-        # zero rows/columns at Dirichlet dofs
-        v, p = space.split(ufl.TrialFunction(W))[:2]
-        w, q = space.split(ufl.TestFunction(W))[:2]
-        self.gamma = dolfinx.fem.Constant(W.mesh, graddiv * viscosity)
-        extra = self.gamma * ufl.div(v) * ufl.div(w) * ufl.dx
-        if p is not None and q is not None:  # incompressible: a pressure field
-            extra += -(1.0 / viscosity) * p * q * ufl.dx
-        self.extra_form = dolfinx.fem.form(extra)
-        self.Q = dolfinx.fem.petsc.create_matrix(self.extra_form)
-        ctx = dict(jacobian_ctx)
-        self.P = dolfinx.fem.petsc.create_matrix(ctx["jacobian"])  # J's sparsity, fixed by one assembly
-        dolfinx.fem.petsc.assemble_matrix(self.P, ctx["jacobian"], bcs, diag=1.0)
-        self.P.assemble()
+        _, M_dofs = space.collapse_with_dofs(space.iM)
+        vx = Vv.tabulate_dof_coordinates()[np.arange(len(v_dofs)) // 2, :2]
+        keep_v, self.is_v = self._index_set(v_dofs)
+        self.is_v.setBlockSize(2)
+        self.is_v.compose("nearnullspace", rigid_modes(vx[keep_v], (np.arange(len(v_dofs)) % 2)[keep_v], comm))
+        self.is_M = self._index_set(M_dofs)[1]
+        self.is_p: PETSc.IS | None = None
+        self.lumped_Qp: PETSc.Vec | None = None
+        if space.ip is not None:
+            _, p_dofs = space.collapse_with_dofs(space.ip)
+            self.is_p = self._index_set(p_dofs)[1]
+            q = space.split(ufl.TestFunction(W))[1]
+            self.mass_form = dolfinx.fem.form(q * ufl.dx)
+        self.P: PETSc.Mat | None = None
+        self.stale = True
 
-        self.ctx, self.bcs = ctx, bcs
-        self.stale = True  # Q is assembled on the mesh at t_n: again after the mesh moves
+    def _index_set(self, local: np.ndarray) -> tuple[np.ndarray, PETSc.IS]:
+        """Which of the W-local dofs ``local`` are unknowns of the system (owned, and free if reduced),
+        and their index set, in the order of ``local``."""
+        im = self.space.W.dofmap.index_map
+        keep = local < im.size_local
+        if self.reduced is None:
+            glob = im.local_to_global(local[keep].astype(np.int32))
+        else:
+            red = self.reduced
+            keep &= red.free[np.minimum(local, red.n_own - 1)]
+            index = red.P.getOwnershipRangeColumn()[0] + np.cumsum(red.free) - 1
+            glob = index[local[keep]]
+        return keep, PETSc.IS().createGeneral(np.asarray(glob, dtype=PETSc.IntType), comm=self.comm)
 
-    def assemble(self, snes: PETSc.SNES, x: PETSc.Vec, J: PETSc.Mat, P: PETSc.Mat) -> None:
-        """The Jacobian J (the operator)."""
-        dolfinx.fem.petsc.assemble_jacobian(snes, x, J, None, **self.ctx)
+    def preconditioning_matrix(self, J: PETSc.Mat) -> PETSc.Mat:
+        """The matrix P (J's pattern; the SNES's preconditioning matrix), made once from an assembled J."""
+        if self.P is None:
+            self.P = J.duplicate(copy=True)
+        return self.P
+
+    def _lumped_pressure_mass(self) -> None:
+        """Row sums of the pressure mass matrix on the current mesh (a vector on is_p)."""
+        if self.is_p is None:
+            return
+        b = dolfinx.fem.petsc.assemble_vector(self.mass_form)
+        b.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
+        if self.reduced is not None:
+            br = self.reduced.P.createVecRight()
+            self.reduced.P.multTranspose(b, br)
+            b.destroy()
+            b = br
+        sub = b.getSubVector(self.is_p)
+        if self.lumped_Qp is None:
+            self.lumped_Qp = sub.copy()
+        else:
+            sub.copy(self.lumped_Qp)
+        b.restoreSubVector(self.is_p, sub)
+        b.destroy()
 
     def precondition(self, J: PETSc.Mat, P: PETSc.Mat) -> None:
-        """P = J + the added blocks (the preconditioner is then set up again)."""
+        """P = J (the PC's set-up then builds its blocks)."""
         if self.stale:
-            self.Q.zeroEntries()
-            dolfinx.fem.petsc.assemble_matrix(self.Q, self.extra_form, self.bcs, diag=0.0)
-            self.Q.assemble()
+            self._lumped_pressure_mass()
             self.stale = False
         J.copy(P, structure=PETSc.Mat.Structure.SAME_NONZERO_PATTERN)
-        P.axpy(1.0, self.Q, structure=PETSc.Mat.Structure.SAME_NONZERO_PATTERN)
-
-    @staticmethod
-    def _rigid_modes(
-        Vv: dolfinx.fem.FunctionSpace, v_dofs: np.ndarray, W: dolfinx.fem.FunctionSpace, comm
-    ) -> PETSc.NullSpace:
-        """Translations and the rotation (-y, x), in the order of the v index set."""
-        x = Vv.tabulate_dof_coordinates()
-        owned = v_dofs < W.dofmap.index_map.size_local
-        n = int(owned.sum())
-        node = np.arange(len(v_dofs)) // 2
-        comp = np.arange(len(v_dofs)) % 2
-        node, comp = node[owned], comp[owned]
-        xy = x[node, :2]
-        modes = [np.where(comp == 0, 1.0, 0.0), np.where(comp == 1, 1.0, 0.0), np.where(comp == 0, -xy[:, 1], xy[:, 0])]
-        vecs = []
-        for m in modes:
-            vec = PETSc.Vec().createMPI((n, PETSc.DECIDE), comm=comm)
-            vec.setArray(m)
-            vecs.append(vec)
-        # orthonormalise (PETSc requires it for a NullSpace)
-        basis: list[PETSc.Vec] = []
-        for vec in vecs:
-            for b in basis:
-                vec.axpy(-vec.dot(b), b)
-            vec.normalize()
-            basis.append(vec)
-        return PETSc.NullSpace().create(vectors=basis, comm=comm)
 
     def mesh_moved(self) -> None:
-        """The mesh moved: reassemble the added blocks at the next Jacobian."""
         self.stale = True
 
     def attach(self, snes: PETSc.SNES) -> None:
-        """Give the PC its index sets (after ``setFromOptions``, which made it a fieldsplit PC)."""
+        """Make the SNES's PC the M-first PC."""
+        if self.stale:
+            self._lumped_pressure_mass()
+            self.stale = False
         pc = snes.getKSP().getPC()
-        if pc.getType() == PETSc.PC.Type.FIELDSPLIT:
-            pc.setFieldSplitIS(("v", self.is_v), ("s", self.is_s))
+        pc.setType(PETSc.PC.Type.PYTHON)
+        pc.setPythonContext(
+            MFirstPC(
+                self.is_M,
+                self.is_v,
+                self.is_p,
+                self.lumped_Qp,
+                snes.getOptionsPrefix(),
+                viscosity=self.viscosity,
+                gamma=self.gamma,
+            )
+        )
+
+
+def rigid_modes(x: np.ndarray, comp: np.ndarray, comm: MPI.Comm) -> PETSc.NullSpace:
+    """Translations and the rotation (-y, x) of velocity dofs at points ``x`` (n, 2) with components
+    ``comp`` (0: x, 1: y), orthonormalised (as PETSc's NullSpace requires)."""
+    modes = [np.where(comp == 0, 1.0, 0.0), np.where(comp == 1, 1.0, 0.0), np.where(comp == 0, -x[:, 1], x[:, 0])]
+    basis: list[PETSc.Vec] = []
+    for m in modes:
+        vec = PETSc.Vec().createMPI((len(m), PETSc.DECIDE), comm=comm)
+        vec.setArray(m)
+        for b in basis:
+            vec.axpy(-vec.dot(b), b)
+        vec.normalize()
+        basis.append(vec)
+    return PETSc.NullSpace().create(vectors=basis, comm=comm)

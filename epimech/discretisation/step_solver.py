@@ -21,11 +21,10 @@ from epimech import _dolfinx  # noqa: F401
 from epimech.discretisation.boundaries import Boundaries
 from epimech.discretisation.constraints import ReducedSystem, Tie
 from epimech.discretisation.jacobian_reuse import Assemble, JacobianReuse
-from epimech.discretisation.linear_solvers import SchurFieldSplit, default_options
+from epimech.discretisation.linear_solvers import AL_GAMMA, MFirstSplit, choose_linear, default_options
 from epimech.discretisation.petsc_options import ScopedOptions
 from epimech.discretisation.solver_metrics import SolverMetrics, describe
 from epimech.discretisation.spaces import MixedSpace
-from epimech.scene.schema import SceneError
 
 import dolfinx
 import dolfinx.fem.petsc
@@ -65,7 +64,10 @@ class StepSolver:
         jit_options: dict | None = None,
         prefix: str | None = None,
     ) -> None:
-        self.linear = linear
+        W = space.W
+        dofs = W.dofmap.index_map.size_global * W.dofmap.index_map_bs
+        self.linear, self.linear_reason = choose_linear(linear, dofs, W.mesh.comm.size)
+        linear = self.linear
         self.options = ScopedOptions({**SNES_OPTIONS, **default_options(linear), **petsc_options}, prefix)
         self.w, self.bcs = w, bcs
         self.jacobian = ufl.derivative(residual, w, ufl.TrialFunction(space.W))
@@ -74,17 +76,18 @@ class StepSolver:
         )
         self.snes: PETSc.SNES = self.problem.solver
         self.metrics = SolverMetrics()
-        self.fieldsplit: SchurFieldSplit | None = None
-        self._set_jacobian(space, viscosity, reuse_jacobian, reuse_rate)
-        with self.options.inserted():
-            self.snes.setFromOptions()
-        if self.fieldsplit is not None:
-            self.fieldsplit.attach(self.snes)
+        self.fieldsplit: MFirstSplit | None = None
         self._residual = self.metrics.wrap("residual", residual_callback(self.problem, boundaries, w, bcs))
         self.snes.setFunction(self._residual, self.problem.b)
         self.reduced: ReducedSystem | None = None
         if ties:
-            self._reduce(space, ties, reuse_jacobian, reuse_rate)
+            self._reduce(space, ties, viscosity, reuse_jacobian, reuse_rate)
+        else:
+            self._set_jacobian(space, viscosity, reuse_jacobian, reuse_rate)
+            with self.options.inserted():
+                self.snes.setFromOptions()
+            if self.fieldsplit is not None:
+                self.fieldsplit.attach(self.snes)
         self._time_solves()
 
     def _time_solves(self) -> None:
@@ -102,38 +105,43 @@ class StepSolver:
         return {"u": self.w, "jacobian": self.problem.J, "preconditioner": None, "bcs": self.bcs}
 
     def _set_jacobian(self, space: MixedSpace, viscosity: float, reuse: bool, rate: float) -> None:
-        """The SNES Jacobian: J itself (MUMPS), or J and the fieldsplit's preconditioning matrix P;
+        """The SNES Jacobian: J itself (MUMPS), or J and the M-first PC's preconditioning matrix P;
         each assembly timed as ``jacobian``, each factorisation or preconditioner set-up as ``setup``."""
-        A = P = self.problem.A
+        A = self.problem.A
         jctx = self._jacobian_ctx()
-        m, ksp = self.metrics, self.snes.getKSP()
-        assemble: Assemble
-        precondition: Callable[[PETSc.Mat, PETSc.Mat], None] | None = None
+
+        def assemble(snes: PETSc.SNES, x: PETSc.Vec, J: PETSc.Mat, P_: PETSc.Mat) -> None:
+            dolfinx.fem.petsc.assemble_jacobian(snes, x, J, None, **jctx)
+
         if self.linear == "fieldsplit":
-            self.fieldsplit = fs = SchurFieldSplit(space, A, jctx, viscosity, self.bcs)
-            assemble, P = m.wrap("jacobian", fs.assemble), fs.P
-
-            def build_and_set_up(J: PETSc.Mat, P_: PETSc.Mat) -> None:
-                fs.precondition(J, P_)
-                set_up_pc(ksp, J, P_)
-
-            precondition = m.wrap("setup", build_and_set_up)
+            dolfinx.fem.petsc.assemble_matrix(A, self.problem.J, self.bcs, diag=1.0)
+            A.assemble()
+            self.fieldsplit = MFirstSplit(space, viscosity, AL_GAMMA * viscosity)
+            self._krylov_jacobian(assemble, A, reuse, rate)
         else:
-
-            def assemble_direct(snes: PETSc.SNES, x: PETSc.Vec, J: PETSc.Mat, P_: PETSc.Mat) -> None:
-                dolfinx.fem.petsc.assemble_jacobian(snes, x, J, None, **jctx)
-
-            assemble = factorised(m.wrap("jacobian", assemble_direct), m)
-        self.jacobian_policy = JacobianReuse(assemble, rate, reuse, precondition)
-        self.snes.setJacobian(self.jacobian_policy, A, P)
-
-    def _reduce(self, space: MixedSpace, ties: Sequence[Tie], reuse: bool, rate: float) -> None:
-        """Replace the SNES by Newton on the reduced unknowns: P^T F(P u_r) = 0, Jacobian P^T J P."""
-        if self.linear == "fieldsplit":
-            raise SceneError(
-                "solver.linear = 'fieldsplit' does not handle tied dofs (periodic sides, a "
-                "rigid-rotation tie) yet: use solver.linear = 'mumps'"
+            self.jacobian_policy = JacobianReuse(
+                factorised(self.metrics.wrap("jacobian", assemble), self.metrics), rate, reuse
             )
+            self.snes.setJacobian(self.jacobian_policy, A, A)
+
+    def _krylov_jacobian(self, assemble: Assemble, J: PETSc.Mat, reuse: bool, rate: float) -> None:
+        """The SNES's Jacobian callback with the Krylov reuse policy: J (the operator) fresh at every
+        iteration, P (a copy of J) and the PC's set-up kept while they work."""
+        fs, ksp, m = self.fieldsplit, self.snes.getKSP(), self.metrics
+        assert fs is not None
+        P = fs.preconditioning_matrix(J)
+
+        def build_and_set_up(J_: PETSc.Mat, P_: PETSc.Mat) -> None:
+            fs.precondition(J_, P_)
+            set_up_pc(ksp, J_, P_)
+
+        self.jacobian_policy = JacobianReuse(
+            m.wrap("jacobian", assemble), rate, reuse, m.wrap("setup", build_and_set_up)
+        )
+        self.snes.setJacobian(self.jacobian_policy, J, P)
+
+    def _reduce(self, space: MixedSpace, ties: Sequence[Tie], viscosity: float, reuse: bool, rate: float) -> None:
+        """Replace the SNES by Newton on the reduced unknowns: P^T F(P u_r) = 0, Jacobian P^T J P."""
         bc_dofs = (
             np.unique(np.concatenate([bc.dof_indices()[0] for bc in self.bcs]))
             if self.bcs
@@ -159,17 +167,27 @@ class StepSolver:
         self.snes = PETSc.SNES().create(space.W.mesh.comm)
         self.snes.setOptionsPrefix(self.options.prefix)
         self.snes.setFunction(reduced_residual, self.fr)
-        self.jacobian_policy = JacobianReuse(
-            factorised(self.metrics.wrap("jacobian", reduced_jacobian), self.metrics), rate, reuse
-        )
-        self.snes.setJacobian(self.jacobian_policy, Jr, Jr)
+        if self.linear == "fieldsplit":
+            self.fieldsplit = MFirstSplit(space, viscosity, AL_GAMMA * viscosity, reduced=red)
+            self._krylov_jacobian(reduced_jacobian, Jr, reuse, rate)
+        else:
+            self.jacobian_policy = JacobianReuse(
+                factorised(self.metrics.wrap("jacobian", reduced_jacobian), self.metrics), rate, reuse
+            )
+            self.snes.setJacobian(self.jacobian_policy, Jr, Jr)
         with self.options.inserted():
             self.snes.setFromOptions()
+        if self.fieldsplit is not None:
+            self.fieldsplit.attach(self.snes)
 
     def metrics_summary(self) -> dict[str, Any]:
         """run.json's solver metrics (collective): the linear solver and why, iterations, time per
         phase, peak memory, and a one-line description."""
-        out = {"linear": self.linear, **self.metrics.summary(self.w.function_space.mesh.comm)}
+        out = {
+            "linear": self.linear,
+            "linear_reason": self.linear_reason,
+            **self.metrics.summary(self.w.function_space.mesh.comm),
+        }
         out["description"] = f"{self.linear}: {describe(out)}"
         return out
 

@@ -11,7 +11,7 @@ from __future__ import annotations
 SCHEMES: tuple[str, ...] = ("midpoint", "bdf2", "backward_euler")
 
 #: Linear solvers of each Newton iteration (epimech.discretisation.linear_solvers).
-LINEAR_SOLVERS: tuple[str, ...] = ("mumps", "fieldsplit")
+LINEAR_SOLVERS: tuple[str, ...] = ("auto", "mumps", "fieldsplit")
 
 #: Shape unknowns: M itself or its logarithm (epimech.discretisation.formulations).
 FORMULATIONS: tuple[str, ...] = ("direct", "log")

@@ -299,10 +299,12 @@ class SolverConfig(Section):
         choices=SOLVER_KINDS,
     )
     linear: str = key(
-        "mumps",
-        "fem: linear solver of each Newton iteration: 'mumps' (direct LU, the "
-        "default for small runs) or 'fieldsplit' (GMRES with a Schur-complement fieldsplit: AMG on "
-        "v, pressure mass and the M block on the complement; for large meshes, docs/performance.md)",
+        "auto",
+        "fem: linear solver of each Newton iteration: 'mumps' (direct LU), 'fieldsplit' (GMRES "
+        "with the M-first block preconditioner: M eliminated by its lumped block, AMG on the "
+        "velocity, lumped pressure mass; for large meshes and many ranks) or 'auto' (MUMPS or "
+        "fieldsplit from the dofs and the rank count; run.json's solver_metrics say which and why; "
+        "docs/performance.md)",
         choices=LINEAR_SOLVERS,
     )
     reuse_jacobian: bool = key(

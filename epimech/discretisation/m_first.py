@@ -1,0 +1,236 @@
+"""The "M first" preconditioner of the (v, p, M) Jacobian: eliminate M with a diagonal inverse, then Stokes.
+
+Ordered as x = (M, u) with u = (v, p), the Jacobian (or the preconditioning matrix P built from it,
+see :class:`~epimech.discretisation.linear_solvers.SchurFieldSplit`) is
+
+    P = [[A_MM, A_Mu], [A_uM, A_uu]],   S = A_uu - A_uM D^-1 A_Mu,   D = diag(A_MM).
+
+In the Lagrangian frame the M equation (kinematics, Eq. 2) has no spatial derivative of M: A_MM is
+(a1 / dt) times a P1 mass matrix plus local terms, and D^-1 is spectrally equivalent to A_MM^-1
+uniformly in h. S is then a Stokes operator whose velocity block carries the viscoelastic response
+of M over the step, A_vv - A_vM D^-1 A_Mv (the elastic stress of Eq. A3 relaxed over dt), so it is
+preconditioned as Stokes is: S_vv by smoothed-aggregation AMG (gamg, block size 2, rigid-body
+near-nullspace), the pressure Schur complement by the pressure mass matrix -Q_p / eta that P
+already carries in its (p, p) block. S is assembled (a sparse triple product) at each set-up of P.
+
+The PC applies the block factorisation of P with these pieces (``factorisation``):
+
+- ``"full"``: y_M0 = A_MM^-1 x_M, y_u = S^-1 (x_u - A_uM y_M0), y_M = A_MM^-1 (x_M - A_Mu y_u);
+- ``"lower"``: the first two (one product fewer, more Krylov iterations).
+
+A_MM^-1 and S^-1 are inner KSPs under the prefixes ``<prefix>m_first_M_`` and ``<prefix>m_first_u_``
+(preonly with SOR, and preonly with a v | p Schur fieldsplit), so PETSc options tune them. In the
+Eulerian frame A_MM also holds the SUPG-stabilised advection v . grad M: SOR on it is a Gauss-Seidel
+sweep of the advection, and D^-1 in S stays a good approximation while the cell Courant number
+|v| dt / h is below ~1 (measured: docs/performance.md).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from epimech import _dolfinx  # noqa: F401
+
+from petsc4py import PETSc
+
+#: the options of the inner solvers, under the outer prefix
+M_FIRST_INNER_OPTIONS: dict[str, Any] = {
+    "m_first_M_ksp_type": "preonly",
+    "m_first_M_pc_type": "sor",
+    "m_first_v_ksp_type": "preonly",
+    "m_first_v_pc_type": "gamg",
+    "m_first_v_pc_gamg_type": "agg",
+    "m_first_v_pc_gamg_agg_nsmooths": 1,
+    "m_first_v_pc_gamg_threshold": 0.1,
+    "m_first_v_pc_gamg_reuse_interpolation": True,
+    "m_first_v_mg_levels_ksp_type": "richardson",
+    "m_first_v_mg_levels_pc_type": "sor",
+    "m_first_v_mg_levels_ksp_max_it": 1,
+}
+
+
+class MFirstPC:
+    """A petsc4py Python PC context: the factorisation above.
+
+    ``is_M``, ``is_v``, ``is_p``: index sets of M (node-major), v (node-major, block size 2, with
+    the rigid-body modes composed as "nearnullspace") and p (None: compressible) in the system's
+    numbering; ``lumped_Qp``: the row sums of the pressure mass matrix (a vector on ``is_p``);
+    ``gamma``: the augmented-Lagrangian weight (a viscosity); ``viscosity``: eta."""
+
+    def __init__(
+        self,
+        is_M: PETSc.IS,
+        is_v: PETSc.IS,
+        is_p: PETSc.IS | None,
+        lumped_Qp: PETSc.Vec | None,
+        prefix: str,
+        *,
+        viscosity: float,
+        gamma: float,
+        factorisation: str = "full",
+    ) -> None:
+        self.is_M, self.is_v, self.is_p, self.prefix = is_M, is_v, is_p, prefix
+        self.lumped_Qp, self.viscosity, self.gamma = lumped_Qp, viscosity, gamma
+        self.factorisation = factorisation
+        self.blocks: dict[str, PETSc.Mat] = {}
+        self.S: PETSc.Mat | None = None
+        self.ksp_M: PETSc.KSP | None = None
+        self.ksp_v: PETSc.KSP | None = None
+        self.sigma = 0.0  # J_pv = sigma J_vp^T (+1 or -1), found at the first set-up
+        self.W: PETSc.Vec | None = None  # 1 / lumped Qp
+
+    def _pairs(self) -> dict[str, tuple[PETSc.IS, PETSc.IS]]:
+        out = {"MM": (self.is_M, self.is_M), "Mv": (self.is_M, self.is_v), "vM": (self.is_v, self.is_M)}
+        out["vv"] = (self.is_v, self.is_v)
+        if self.is_p is not None:
+            out.update({"vp": (self.is_v, self.is_p), "pv": (self.is_p, self.is_v)})
+        return out
+
+    def _symmetry(self) -> float:
+        """sigma with J_pv = sigma J_vp^T, from one random pair of vectors."""
+        b = self.blocks
+        xv, xp = b["pv"].createVecRight(), b["vp"].createVecRight()
+        xv.setRandom()
+        xp.setRandom()
+        yp, yv = b["pv"].createVecLeft(), b["vp"].createVecLeft()
+        b["pv"].mult(xv, yp)
+        b["vp"].mult(xp, yv)
+        ratio = xp.dot(yp) / yv.dot(xv)
+        for vec in (xv, xp, yp, yv):
+            vec.destroy()
+        if not np.isclose(abs(ratio), 1.0, rtol=1e-6):
+            raise RuntimeError(f"M-first PC: the pressure rows are not (+-) the transposed columns ({ratio})")
+        return float(np.sign(ratio))
+
+    def _velocity_block(self) -> PETSc.Mat:
+        """S_vv = A_vv - A_vM D^-1 A_Mv + gamma B^T W B (B = -sigma J_pv, so that the last term is
+        positive semi-definite: the augmented Lagrangian transform T J, see :meth:`apply`)."""
+        b = self.blocks
+        Dinv = block_lumped_inverse(b["MM"])
+        C = Dinv.matMult(b["Mv"])
+        S = b["vM"].matMult(C)
+        S.aypx(-1.0, b["vv"], structure=PETSc.Mat.Structure.DIFFERENT_NONZERO_PATTERN)
+        C.destroy()
+        Dinv.destroy()
+        if self.is_p is not None and self.gamma > 0:
+            assert self.W is not None
+            WB = b["pv"].copy()
+            WB.diagonalScale(L=self.W)
+            G = b["vp"].matMult(WB)  # sigma B^T W B
+            S.axpy(self.sigma * self.gamma, G, structure=PETSc.Mat.Structure.DIFFERENT_NONZERO_PATTERN)
+            WB.destroy()
+            G.destroy()
+        return S
+
+    def setUp(self, pc: PETSc.PC) -> None:
+        _, P = pc.getOperators()
+        db = PETSc.Options(self.prefix)
+        self.gamma = db.getReal("m_first_al_gamma", self.gamma / self.viscosity) * self.viscosity
+        self.factorisation = db.getString("m_first_factorisation", self.factorisation)
+        for name, (rows, cols) in self._pairs().items():
+            self.blocks[name] = P.createSubMatrix(rows, cols, submat=self.blocks.get(name))
+        if self.is_p is not None:
+            if not self.sigma:
+                self.sigma = self._symmetry()
+            assert self.lumped_Qp is not None
+            self.W = self.lumped_Qp.copy()
+            self.W.reciprocal()
+        S = self._velocity_block()
+        S.setBlockSize(2)
+        S.setNearNullSpace(self.is_v.query("nearnullspace"))
+        if self.S is not None:
+            self.S.destroy()
+        self.S = S
+        if self.ksp_M is None:
+            self.ksp_M = self._inner(P.getComm(), "m_first_M_")
+            self.ksp_v = self._inner(P.getComm(), "m_first_v_")
+        assert self.ksp_v is not None
+        self.ksp_M.setOperators(self.blocks["MM"], self.blocks["MM"])
+        self.ksp_v.setOperators(S, S)
+        self.ksp_M.setUp()
+        self.ksp_v.setUp()
+
+    def _inner(self, comm: PETSc.Comm, name: str) -> PETSc.KSP:
+        ksp = PETSc.KSP().create(comm)
+        ksp.setOptionsPrefix(self.prefix + name)
+        ksp.setFromOptions()
+        return ksp
+
+    def _work(self, x: PETSc.Vec) -> None:
+        """Scatters from the system's vectors to each field's, and work vectors (once)."""
+        fields = {"M": self.is_M, "v": self.is_v} | ({"p": self.is_p} if self.is_p is not None else {})
+        self.scatters: dict[str, PETSc.Scatter] = {}
+        self.vecs: dict[str, PETSc.Vec] = {}
+        for name, iset in fields.items():
+            sub = PETSc.Vec().createMPI((iset.getLocalSize(), PETSc.DETERMINE), comm=x.getComm())
+            self.scatters[name] = PETSc.Scatter().create(x, iset, sub, None)
+            for role in ("x", "y", "t"):
+                self.vecs[role + name] = sub if role == "x" else sub.duplicate()
+
+    def apply(self, pc: PETSc.PC, x: PETSc.Vec, y: PETSc.Vec) -> None:
+        """y = P^-1 x: (0) the augmented-Lagrangian transform x_v += sigma gamma J_vp W x_p (T J has
+        the same solution as J; its Schur complement is ~ -sigma (eta + gamma) W^-1 whatever the
+        velocity block), (1) y_M = A_MM^-1 x_M, (2) x_v -= A_vM y_M, (3) y_p = -sigma (eta + gamma)
+        W x_p, y_v = S_vv^-1 (x_v - J_vp y_p), (4) ``full``: y_M = A_MM^-1 (x_M - A_Mv y_v)."""
+        assert self.ksp_M is not None and self.ksp_v is not None
+        if not hasattr(self, "scatters"):
+            self._work(x)
+        b, w, sc = self.blocks, self.vecs, self.scatters
+        fwd, ins = PETSc.ScatterMode.FORWARD, PETSc.InsertMode.INSERT
+        for name in sc:
+            sc[name].scatter(x, w["x" + name], ins, fwd)
+        xM, xv, yM, yv, tM, tv = w["xM"], w["xv"], w["yM"], w["yv"], w["tM"], w["tv"]
+        if self.is_p is not None:
+            assert self.W is not None
+            xp, yp = w["xp"], w["yp"]
+            yp.pointwiseMult(xp, self.W)
+            b["vp"].mult(yp, tv)
+            xv.axpy(self.gamma * self.sigma, tv)
+            yp.scale(-self.sigma * (self.viscosity + self.gamma))
+        self.ksp_M.solve(xM, yM)
+        b["vM"].mult(yM, tv)
+        xv.axpy(-1.0, tv)
+        if self.is_p is not None:
+            b["vp"].mult(yp, tv)
+            xv.axpy(-1.0, tv)
+        self.ksp_v.solve(xv, yv)
+        if self.factorisation == "full":
+            b["Mv"].mult(yv, tM)
+            tM.aypx(-1.0, xM)
+            self.ksp_M.solve(tM, yM)
+        for name in sc:
+            sc[name].scatter(w["y" + name], y, ins, PETSc.ScatterMode.REVERSE)
+
+    def destroy(self, pc: PETSc.PC) -> None:
+        work = [*getattr(self, "scatters", {}).values(), *getattr(self, "vecs", {}).values()]
+        for obj in [*self.blocks.values(), self.S, self.ksp_M, self.ksp_v, self.W, *work]:
+            if obj is not None:
+                obj.destroy()
+        self.blocks = {}
+
+
+def block_lumped_inverse(A: PETSc.Mat, bs: int = 3) -> PETSc.Mat:
+    """The inverse of the node-block lumping of A (rows and columns node-major, ``bs`` components per
+    node): D_(i a),(i b) = sum_j A_(i a),(j b). For a mass matrix (times a local 3 x 3 operator)
+    this is the lumped mass, exact on smooth fields, where the plain diagonal is off by 2x (P1)."""
+    n = A.getLocalSize()[0]
+    start = A.getOwnershipRange()[0]
+    e, r = A.createVecs()
+    sums = np.empty((n, bs))
+    for b in range(bs):
+        arr = np.zeros(n)
+        arr[b::bs] = 1.0
+        e.setArray(arr)
+        A.mult(e, r)
+        sums[:, b] = r.getArray(readonly=True)
+    blocks = np.linalg.inv(sums.reshape(n // bs, bs, bs))  # blocks[i, a, b] = D_(i a),(i b)^-1
+    indptr = np.arange(0, bs * n + 1, bs, dtype=PETSc.IntType)
+    node_cols = start + bs * np.arange(n // bs)[:, None] + np.arange(bs)[None, :]
+    indices = np.repeat(node_cols, bs, axis=0).ravel().astype(PETSc.IntType)
+    Dinv = PETSc.Mat().createAIJ(A.getSizes(), csr=(indptr, indices, blocks.reshape(n, bs).ravel()), comm=A.getComm())
+    Dinv.assemble()
+    e.destroy()
+    r.destroy()
+    return Dinv

@@ -1,0 +1,76 @@
+"""The linear solvers of the Newton iterations: the M-first preconditioned GMRES keeps its Krylov count
+within the bound on two mesh sizes, in both frames and with periodic ties, and gives MUMPS's
+solution; ``solver.linear = "auto"`` and the run's solver metrics."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from epimech import _dolfinx  # noqa: F401
+from epimech.discretisation.linear_solvers import AUTO_CROSSOVER_DOFS, AUTO_MIN_DOFS_PER_RANK, choose_linear
+from epimech.run.simulation import Simulation
+from epimech.scene.schema import load_scene
+
+ROOT = Path(__file__).resolve().parents[1]
+
+#: Krylov iterations per Newton iteration that the preconditioner must stay within (issue bound)
+KRYLOV_BOUND = 20
+
+
+def run(tmp_path: Path, scene: str, linear: str, nx: int, *overrides: str) -> tuple[np.ndarray, dict]:
+    """The final state and the run.json info of a short run of a demo scene."""
+    sc = load_scene(
+        ROOT / f"demos/scenes/{scene}.toml",
+        [f"geometry.nx={nx}", f"geometry.ny={nx}", f"solver.linear='{linear}'", "output.interval=0", *overrides],
+    )
+    with Simulation(sc) as sim:
+        summary = sim.run(tmp_path / f"{scene}-{linear}-{nx}", progress=False, quiet=True)
+        state = sim.problem.w.x.array.copy()
+    return state, summary.info
+
+
+@pytest.mark.parametrize(
+    ("scene", "overrides"),
+    [
+        ("stretch_relaxation", ("time.t_end=0.06",)),  # Lagrangian, moving mesh, free top and bottom
+        ("shear_flow", ("time.t_end=0.5",)),  # Eulerian, periodic ties in x
+    ],
+)
+def test_krylov_count_is_bounded_flat_in_h_and_the_solution_is_mumps(tmp_path, scene, overrides):
+    per_newton = []
+    for nx in (8, 16):
+        direct, _ = run(tmp_path, scene, "mumps", nx, *overrides, "solver.reuse_jacobian=false")
+        iterative, info = run(tmp_path, scene, "fieldsplit", nx, *overrides, "solver.reuse_jacobian=false")
+        # the same Newton iterates to the Newton tolerance (snes_rtol 1e-10 on the residual)
+        assert np.max(np.abs(iterative - direct)) <= 1e-7 * np.max(np.abs(direct)), nx
+        metrics = info["solver_metrics"]
+        assert metrics["linear"] == "fieldsplit"
+        per_newton.append(metrics["linear_iterations_per_newton"])
+    assert max(per_newton) <= KRYLOV_BOUND, per_newton
+    assert per_newton[1] <= 1.15 * per_newton[0], per_newton  # does not grow with h
+
+
+def test_metrics_count_the_direct_solves_and_split_the_time(tmp_path):
+    """MUMPS: one back-substitution per Newton iteration; the phases' times add up to less than the
+    run's wall time; auto picks MUMPS for a small run on one rank and says so."""
+    _, info = run(tmp_path, "stretch_relaxation", "auto", 6, "time.t_end=0.06")
+    m = info["solver_metrics"]
+    assert m["linear"] == "mumps" and m["linear_reason"].startswith("auto:")
+    assert m["linear_iterations"] == info["newton_iterations"]
+    assert m["calls"]["solve"] == info["newton_iterations"]
+    assert m["calls"]["setup"] == m["calls"]["jacobian"] <= info["newton_iterations"]
+    phases = [m[f"time_{p}"] for p in ("residual", "jacobian", "setup", "solve")]
+    assert all(t > 0 for t in phases) and sum(phases) < info["wall_time"]
+    assert m["peak_rss_mb"] > 10
+
+
+def test_auto_switches_at_the_crossover():
+    assert choose_linear("mumps", 10**8, 1)[0] == "mumps"  # an explicit choice is kept
+    assert choose_linear("auto", int(AUTO_CROSSOVER_DOFS) - 1, 1)[0] == "mumps"
+    assert choose_linear("auto", int(AUTO_CROSSOVER_DOFS), 1)[0] == "fieldsplit"
+    n = int(4 * AUTO_MIN_DOFS_PER_RANK)
+    assert choose_linear("auto", n - 4, 4)[0] == "mumps"
+    assert choose_linear("auto", n, 4)[0] == "fieldsplit"
