@@ -122,15 +122,29 @@ def log(msg: str) -> None:
 
 
 def stokes_fieldsplit_options() -> dict[str, object]:
-    """The step's fieldsplit options (``linear_solvers.FIELDSPLIT_OPTIONS``) for the Stokes blocks
-    v | p: the same Krylov method, AMG on v and Jacobi on the pressure block, set up once."""
+    """The step's iterative options (``linear_solvers.FIELDSPLIT_OPTIONS``) for a v | p Schur
+    fieldsplit of Stokes: the same Krylov method and velocity AMG, Jacobi on the pressure mass."""
     from epimech.discretisation.linear_solvers import FIELDSPLIT_OPTIONS
 
-    return {
-        k.replace("fieldsplit_s_", "fieldsplit_p_"): v
-        for k, v in FIELDSPLIT_OPTIONS.items()
-        if not k.endswith("reuse_interpolation")
-    }
+    out: dict[str, object] = {k: v for k, v in FIELDSPLIT_OPTIONS.items() if k.startswith("ksp_")}
+    out.update(
+        {
+            "pc_type": "fieldsplit",
+            "pc_fieldsplit_type": "schur",
+            "pc_fieldsplit_schur_fact_type": "upper",
+            "pc_fieldsplit_schur_precondition": "a11",
+            "fieldsplit_p_ksp_type": "preonly",
+            "fieldsplit_p_pc_type": "jacobi",
+        }
+    )
+    out.update(
+        {
+            k.replace("m_first_v_", "fieldsplit_v_"): v
+            for k, v in FIELDSPLIT_OPTIONS.items()
+            if k.startswith("m_first_v_") and not k.endswith("reuse_interpolation")
+        }
+    )
+    return out
 
 
 @dataclass
@@ -180,7 +194,7 @@ def _stokes_system(nx: int, fieldsplit: bool, comm: MPI.Comm, eta: float = 5.0) 
 
 def _stokes_ksp(s: _Stokes, linear: str, comm: MPI.Comm) -> PETSc.KSP:
     """The KSP with the project's MUMPS or Schur-fieldsplit options (and the v/p index sets)."""
-    from epimech.discretisation.linear_solvers import MUMPS_OPTIONS, SchurFieldSplit, owned_global
+    from epimech.discretisation.linear_solvers import MUMPS_OPTIONS, rigid_modes
 
     ksp = PETSc.KSP().create(comm)
     prefix = f"stokes_{linear}_"
@@ -193,11 +207,15 @@ def _stokes_ksp(s: _Stokes, linear: str, comm: MPI.Comm) -> PETSc.KSP:
     if linear == "fieldsplit":
         _, v_dofs = s.W.sub(0).collapse()
         v_dofs = np.asarray(v_dofs, dtype=np.int32).ravel()
-        is_v = PETSc.IS().createGeneral(owned_global(s.W, v_dofs), comm=comm)
+        im = s.W.dofmap.index_map
+        owned = v_dofs < im.size_local
+        is_v = PETSc.IS().createGeneral(im.local_to_global(v_dofs[owned]).astype(PETSc.IntType), comm=comm)
         is_v.setBlockSize(2)
-        rest = np.setdiff1d(np.arange(s.W.dofmap.index_map.size_local, dtype=np.int32), v_dofs)
-        is_p = PETSc.IS().createGeneral(owned_global(s.W, rest), comm=comm)
-        is_v.compose("nearnullspace", SchurFieldSplit._rigid_modes(s.Vv, v_dofs, s.W, comm))
+        rest = np.setdiff1d(np.arange(im.size_local, dtype=np.int32), v_dofs)
+        is_p = PETSc.IS().createGeneral(im.local_to_global(rest).astype(PETSc.IntType), comm=comm)
+        node = np.arange(len(v_dofs)) // 2
+        xy = s.Vv.tabulate_dof_coordinates()[node[owned], :2]
+        is_v.compose("nearnullspace", rigid_modes(xy, (np.arange(len(v_dofs)) % 2)[owned], comm))
         ksp.getPC().setFieldSplitIS(("v", is_v), ("p", is_p))
     return ksp
 

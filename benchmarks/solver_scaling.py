@@ -1,18 +1,24 @@
-"""Time per step against the number of dofs, for MUMPS and for the iterative solver (GMRES + Schur
-fieldsplit with AMG), with the fitted exponent, and the ratio of one step to one linear
-Taylor-Hood Stokes solve on the same mesh with the same solver.
+"""Time per step, Krylov iterations per Newton iteration and peak memory per dof against the number
+of dofs, for MUMPS and for the iterative solver (GMRES + the M-first preconditioner), a 1 -> 2 rank
+table, and the ratio of one step to one linear Taylor-Hood Stokes solve on the same mesh.
 
-The stretch-relaxation scene (paper Fig. 3) on nx x nx crossed triangles, 10 steps (midpoint,
-dt = 0.02) during the stretch; the first step (symbolic factorisation, AMG set-up) is reported
-apart. Targets: time-per-step exponent of the iterative solver <= 1.15; one step / one Stokes
-solve <= 2 (at ~1e5 dofs).
+The stretch-relaxation scene (paper Fig. 3) on nx x nx crossed triangles, ``--steps`` steps
+(midpoint, dt = 0.02) during the stretch; the first step (symbolic factorisation, AMG set-up) is
+reported apart. Every run is its own process (``mpiexec -n R ... --worker``), so that its peak RSS
+(run.json's ``solver_metrics``, max over ranks) is its own. Targets (issue 13): iterative / MUMPS
+per step <= 2 at ~1e5 dofs on 1 rank; <= 20 Krylov iterations per Newton iteration at every size;
+a MUMPS step <= 1.5 Stokes solves; 1 -> 2 ranks >= 1.8x for the iterative solver.
 
-    python benchmarks/solver_scaling.py [--quick] [--max-dofs N]
+    python benchmarks/solver_scaling.py [--quick] [--max-dofs N] [--ranks-nx 96 200]
 """
 
 from __future__ import annotations
 
 import argparse
+import json
+import os
+import subprocess
+import sys
 import tempfile
 from pathlib import Path
 
@@ -22,141 +28,119 @@ NAME = "solver_scaling"
 
 #: nx of the meshes; dofs ~ 24.3 nx^2 (v P2, p P1, M P1 on 4 nx^2 crossed triangles)
 MESHES = (6, 12, 24, 48, 64, 96, 128, 200)
+LINEARS = ("mumps", "fieldsplit")
+
+
+def worker(nx: int, linear: str, steps: int, out: Path) -> None:
+    from mpi4py import MPI
+
+    info = common.timed_run(
+        [f"geometry.nx={nx}", f"geometry.ny={nx}", f"solver.linear='{linear}'", f"time.t_end={0.02 * steps}"],
+        out / "run",
+    )
+    if MPI.COMM_WORLD.rank == 0:
+        keys = ("dofs", "ranks", "time_per_step_after_first", "time_first_step", "newton_iterations", "steps")
+        (out / "result.json").write_text(json.dumps({**{k: info[k] for k in keys}, **info["solver_metrics"]}))
+
+
+def measure(nx: int, linear: str, steps: int, ranks: int, tmp: Path) -> dict:
+    """One run in its own ``mpiexec -n ranks`` process; its run.json numbers."""
+    out = tmp / f"{linear}-{nx}-{ranks}"
+    out.mkdir(parents=True, exist_ok=True)
+    mpiexec = str(Path(sys.executable).with_name("mpiexec"))
+    load = os.getloadavg()[0]
+    subprocess.run(
+        [mpiexec, "-n", str(ranks), sys.executable, __file__, "--worker", str(nx), linear, str(steps), str(out)],
+        check=True,
+        env={**os.environ, "OMP_NUM_THREADS": "1"},
+    )
+    r = json.loads((out / "result.json").read_text())
+    r.update(nx=nx, load_average_before=load, memory_per_dof_kb=1024 * r["peak_rss_mb"] * ranks / r["dofs"])
+    common.log(
+        f"{linear:10s} nx {nx:4d} ranks {ranks} dofs {r['dofs']:8d}  step {r['time_per_step_after_first']:8.3f} s  "
+        f"Krylov/Newton {r['linear_iterations_per_newton']:5.1f}  {r['memory_per_dof_kb']:.2f} kB/dof  load {load:.1f}"
+    )
+    return r
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--quick", action="store_true", help="up to ~1e5 dofs")
-    ap.add_argument("--max-dofs", type=float, default=1.1e6, help="largest problem (memory: ~24 GiB at 1e6)")
-    ap.add_argument("--steps", type=int, default=10)
+    ap.add_argument("--quick", action="store_true", help="up to ~1e5 dofs, the rank table at 64 x 64 only")
+    ap.add_argument("--max-dofs", type=float, default=1.1e6, help="largest problem (MUMPS: ~5 kB per dof)")
+    ap.add_argument("--steps", type=int, default=6)
+    ap.add_argument("--ranks-nx", type=int, nargs="*", default=None, help="meshes of the 1 -> 2 rank table")
+    ap.add_argument("--worker", nargs=4, metavar=("NX", "LINEAR", "STEPS", "OUT"), help=argparse.SUPPRESS)
     args = ap.parse_args()
+    if args.worker:
+        nx, linear, steps, out = args.worker
+        worker(int(nx), linear, int(steps), Path(out))
+        return
     started = common.machine()
     tmp = Path(tempfile.mkdtemp(prefix="epimech-scaling-"))
     limit = 1.1e5 if args.quick else args.max_dofs
-    rows: dict[str, list[dict]] = {"mumps": [], "fieldsplit": []}
-    for nx in MESHES:
-        if 24.3 * nx * nx > limit:
-            break
-        for linear in rows:
+    ranks_nx = args.ranks_nx if args.ranks_nx is not None else ([64] if args.quick else [96, 200])
+    rows: dict[str, list[dict]] = {lin: [] for lin in LINEARS}
+    for nx in (n for n in MESHES if 24.3 * n * n <= limit):
+        for linear in LINEARS:
+            r = measure(nx, linear, args.steps, 1, tmp)
             st = common.stokes_solve(nx, linear)
-            info = common.timed_run(
-                [
-                    f"geometry.nx={nx}",
-                    f"geometry.ny={nx}",
-                    f"solver.linear='{linear}'",
-                    f"time.t_end={0.02 * args.steps}",
-                ],
-                tmp / f"{linear}-{nx}",
-            )
-            step = info["time_per_step_after_first"]
-            row = {
-                "nx": nx,
-                "dofs": info["dofs"],
-                "time_per_step": step,
-                "first_step": info["time_first_step"],
-                "newton_iterations_per_step": info["newton_iterations"] / info["steps"],
-                "stokes_dofs": st["dofs"],
-                "stokes_first": st["first"],
-                "stokes_repeat": st["repeat"],
-                "stokes_krylov_iterations": st["krylov_iterations"],
-                "step_over_stokes": step / st["repeat"],
-                "setup_time": info["compile_time"],
-            }
-            if linear == "fieldsplit":
-                row["krylov_per_newton"] = _krylov_per_newton(nx, tmp)
-            rows[linear].append(row)
-            common.log(
-                f"{linear:10s} nx {nx:4d} dofs {row['dofs']:8d}  step {step:8.3f} s  Stokes "
-                f"{st['repeat']:8.3f} s  ratio {row['step_over_stokes']:5.2f}"
-            )
-    fits = {}
-    for linear, r in rows.items():
-        big = [x for x in r if x["dofs"] >= 1e4] or r  # below, per-dof costs fall with cache effects
-        if len(big) >= 2:
-            fits[linear] = {
-                "exponent": common.fit_exponent([x["dofs"] for x in big], [x["time_per_step"] for x in big]),
-                "fitted_on_dofs": [x["dofs"] for x in big],
-            }
+            r.update(stokes_repeat=st["repeat"], step_over_stokes=r["time_per_step_after_first"] / st["repeat"])
+            rows[linear].append(r)
+    ranks = {lin: [] for lin in LINEARS}
+    for nx in ranks_nx:
+        for linear in LINEARS:
+            one = next((r for r in rows[linear] if r["nx"] == nx), None) or measure(nx, linear, args.steps, 1, tmp)
+            two = measure(nx, linear, args.steps, 2, tmp)
+            speedup = one["time_per_step_after_first"] / two["time_per_step_after_first"]
+            ranks[linear].append({"nx": nx, "dofs": one["dofs"], "one": one, "two": two, "speedup": speedup})
+    common.write_result(NAME, {"rows": rows, "ranks": ranks, "targets": targets(rows, ranks), **vars(args)}, started)
+    plot(rows)
+
+
+def targets(rows: dict[str, list[dict]], ranks: dict[str, list[dict]]) -> list[dict]:
     near = {lin: min(r, key=lambda x: abs(x["dofs"] - 1e5)) for lin, r in rows.items() if r}
-    targets = [
+    step = {lin: r["time_per_step_after_first"] for lin, r in near.items()}
+    kpn = max(r["linear_iterations_per_newton"] for r in rows["fieldsplit"])
+    out = [
         {
-            "name": "time-per-step exponent, iterative solver",
-            "required": "<= 1.15",
-            "measured": fits.get("fieldsplit", {}).get("exponent"),
-            "met": fits.get("fieldsplit", {}).get("exponent", 9) <= 1.15,
-        },
-        {
-            "name": "one step / one Stokes solve (MUMPS, ~1e5 dofs)",
+            "name": f"iterative / MUMPS per step, {near['mumps']['dofs']} dofs, 1 rank",
             "required": "<= 2",
-            "measured": near["mumps"]["step_over_stokes"] if "mumps" in near else None,
-            "met": bool(near.get("mumps") and near["mumps"]["step_over_stokes"] <= 2),
+            "measured": step["fieldsplit"] / step["mumps"],
         },
+        {"name": "Krylov iterations per Newton iteration, every size", "required": "<= 20", "measured": kpn},
         {
-            "name": "one step / one Stokes solve (fieldsplit, ~1e5 dofs)",
-            "required": "<= 2",
-            "measured": near["fieldsplit"]["step_over_stokes"] if "fieldsplit" in near else None,
-            "met": bool(near.get("fieldsplit") and near["fieldsplit"]["step_over_stokes"] <= 2),
+            "name": f"one MUMPS step / one Stokes solve, {near['mumps']['dofs']} dofs",
+            "required": "<= 1.5",
+            "measured": near["mumps"]["step_over_stokes"],
         },
     ]
-    common.write_result(
-        NAME, {"rows": rows, "fits": fits, "targets": targets, "steps": args.steps, "quick": args.quick}, started
-    )
-    plot(rows, fits)
+    for r in ranks["fieldsplit"]:
+        out.append(
+            {"name": f"1 -> 2 ranks, iterative, {r['dofs']} dofs", "required": ">= 1.8", "measured": r["speedup"]}
+        )
+    for t in out:
+        op, bound = t["required"].split()
+        t["met"] = t["measured"] <= float(bound) if op == "<=" else t["measured"] >= float(bound)
+    return out
 
 
-def _krylov_per_newton(nx: int, tmp: Path) -> float:
-    """Krylov iterations per Newton iteration of the fieldsplit solver (a short run, counted)."""
-    from epimech.run.simulation import Simulation
-    from epimech.scene.schema import load_scene
-
-    sc = load_scene(
-        common.ROOT / "demos/scenes/stretch_relaxation.toml",
-        [
-            f"geometry.nx={nx}",
-            f"geometry.ny={nx}",
-            "solver.linear='fieldsplit'",
-            "time.t_end=0.06",
-            "output.interval=0",
-            "output.series=false",
-            "solver.reuse_jacobian=false",
-        ],
-    )
-    sim = Simulation(sc)
-    pb = sim.problem
-    counts: list[tuple[int, int]] = []
-    solve = pb.solve
-
-    def counted():
-        r = solve()
-        counts.append((r.iterations, r.linear_iterations))
-        return r
-
-    pb.solve = counted
-    sim.run(tmp / f"krylov-{nx}", force=True, progress=False)
-    return sum(k for _, k in counts) / max(1, sum(n for n, _ in counts))
-
-
-def plot(rows: dict, fits: dict) -> None:
+def plot(rows: dict) -> None:
     plt = common.pyplot()
     if plt is None:
         return
-
-    fig, ax = plt.subplots(1, 2, figsize=(11, 4.2))
+    fig, ax = plt.subplots(1, 3, figsize=(14, 4.2))
     for linear, r in rows.items():
-        if not r:
-            continue
         d = [x["dofs"] for x in r]
-        e = fits.get(linear, {}).get("exponent")
-        ax[0].loglog(
-            d, [x["time_per_step"] for x in r], "o-", label=f"{linear}: step" + (f" (slope {e:.2f})" if e else "")
-        )
+        ax[0].loglog(d, [x["time_per_step_after_first"] for x in r], "o-", label=f"{linear}: step")
         ax[0].loglog(d, [x["stokes_repeat"] for x in r], "x:", label=f"{linear}: one Stokes solve")
-        ax[1].semilogx(d, [x["step_over_stokes"] for x in r], "o-", label=linear)
-    ax[0].set(xlabel="dofs", ylabel="s", title="time per step (stretch scene)")
-    ax[0].legend(fontsize=8)
-    ax[1].axhline(2.0, color="k", lw=0.8, ls="--")
-    ax[1].set(xlabel="dofs", ylabel="step / Stokes solve", title="one step vs one linear Stokes solve")
-    ax[1].legend(fontsize=8)
+        ax[1].semilogx(d, [x["linear_iterations_per_newton"] for x in r], "o-", label=linear)
+        ax[2].semilogx(d, [x["memory_per_dof_kb"] for x in r], "o-", label=linear)
+    ax[0].set(xlabel="dofs", ylabel="s", title="time per step (stretch scene, 1 rank)")
+    ax[1].axhline(20, color="k", lw=0.8, ls="--")
+    ax[1].set(xlabel="dofs", ylabel="Krylov its / Newton it", title="linear iterations per Newton iteration")
+    ax[2].set(xlabel="dofs", ylabel="kB per dof", title="peak RSS per dof")
+    for a in ax:
+        a.legend(fontsize=8)
     common.save_figure(fig, NAME)
 
 

@@ -108,8 +108,11 @@ class MFirstSplit:
         _, M_dofs = space.collapse_with_dofs(space.iM)
         vx = Vv.tabulate_dof_coordinates()[np.arange(len(v_dofs)) // 2, :2]
         keep_v, self.is_v = self._index_set(v_dofs)
-        self.is_v.setBlockSize(2)
-        self.is_v.compose("nearnullspace", rigid_modes(vx[keep_v], (np.arange(len(v_dofs)) % 2)[keep_v], comm))
+        # node pairs (x, y) for the AMG, unless a tie removed one component of a node (a rigid-rotation
+        # tie): then scalar AMG without the near-nullspace
+        if comm.allreduce(self.is_v.getLocalSize() % 2 == 0, op=MPI.LAND):
+            self.is_v.setBlockSize(2)
+            self.is_v.compose("nearnullspace", rigid_modes(vx[keep_v], (np.arange(len(v_dofs)) % 2)[keep_v], comm))
         self.is_M = self._index_set(M_dofs)[1]
         self.is_p: PETSc.IS | None = None
         self.lumped_Qp: PETSc.Vec | None = None

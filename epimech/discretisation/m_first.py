@@ -1,28 +1,34 @@
-"""The "M first" preconditioner of the (v, p, M) Jacobian: eliminate M with a diagonal inverse, then Stokes.
+"""The "M first" preconditioner of the (v, p, M) Jacobian: eliminate M with a lumped inverse, then Stokes.
 
-Ordered as x = (M, u) with u = (v, p), the Jacobian (or the preconditioning matrix P built from it,
-see :class:`~epimech.discretisation.linear_solvers.SchurFieldSplit`) is
+Ordered as (M, v, p), the Jacobian of a step (force balance Eq. 17, incompressibility, kinematics
+Eq. 2) is
 
-    P = [[A_MM, A_Mu], [A_uM, A_uu]],   S = A_uu - A_uM D^-1 A_Mu,   D = diag(A_MM).
+    J = [[A_MM, A_Mv, 0], [A_vM, A_vv, J_vp], [0, J_pv, 0]],   J_pv = sigma J_vp^T (sigma = +-1).
 
-In the Lagrangian frame the M equation (kinematics, Eq. 2) has no spatial derivative of M: A_MM is
-(a1 / dt) times a P1 mass matrix plus local terms, and D^-1 is spectrally equivalent to A_MM^-1
-uniformly in h. S is then a Stokes operator whose velocity block carries the viscoelastic response
-of M over the step, A_vv - A_vM D^-1 A_Mv (the elastic stress of Eq. A3 relaxed over dt), so it is
-preconditioned as Stokes is: S_vv by smoothed-aggregation AMG (gamg, block size 2, rigid-body
-near-nullspace), the pressure Schur complement by the pressure mass matrix -Q_p / eta that P
-already carries in its (p, p) block. S is assembled (a sparse triple product) at each set-up of P.
+In the Lagrangian frame the M equation has no spatial derivative of M: A_MM is (1 / dt) times a P1
+mass matrix plus local terms, and its node-block lumping D (:func:`block_lumped_inverse`) is
+spectrally equivalent to it uniformly in h. Eliminating M with D leaves a Stokes operator whose
+velocity block carries the viscoelastic response of M over the step, A_vv - A_vM D^-1 A_Mv. The
+model's viscous stress eta D'(v) makes A_vv itself non-elliptic (every v = (Re f, Im f), f
+holomorphic, has D' = 0), so the pressure Schur complement is not close to a pressure mass matrix.
+An augmented-Lagrangian transform fixes both: T = [[I, sigma gamma J_vp W], [0, I]] on the (v, p)
+rows, W the inverse lumped pressure mass, gives T J with the same solution (T is invertible) and
+the velocity block
 
-The PC applies the block factorisation of P with these pieces (``factorisation``):
+    S_vv = A_vv - A_vM D^-1 A_Mv + gamma J_vp W J_vp^T   (elliptic),
 
-- ``"full"``: y_M0 = A_MM^-1 x_M, y_u = S^-1 (x_u - A_uM y_M0), y_M = A_MM^-1 (x_M - A_Mu y_u);
-- ``"lower"``: the first two (one product fewer, more Krylov iterations).
+whose pressure Schur complement is ~ -sigma (eta + gamma)^-1 W^-1 whatever the velocity block.
+S_vv is assembled (sparse triple products) at each set-up and gets one V-cycle of
+smoothed-aggregation AMG (gamg, block size 2, rigid-body near-nullspace; the wheel has no hypre);
+A_MM^-1 is one SSOR sweep. :meth:`MFirstPC.apply` is the block factorisation of T J with these
+pieces. The inner solvers are KSPs under ``<prefix>m_first_M_`` and ``<prefix>m_first_v_``;
+``<prefix>m_first_al_gamma`` (gamma / eta) and ``<prefix>m_first_factorisation`` (``full`` or
+``lower``) are PETSc options too.
 
-A_MM^-1 and S^-1 are inner KSPs under the prefixes ``<prefix>m_first_M_`` and ``<prefix>m_first_u_``
-(preonly with SOR, and preonly with a v | p Schur fieldsplit), so PETSc options tune them. In the
-Eulerian frame A_MM also holds the SUPG-stabilised advection v . grad M: SOR on it is a Gauss-Seidel
-sweep of the advection, and D^-1 in S stays a good approximation while the cell Courant number
-|v| dt / h is below ~1 (measured: docs/performance.md).
+In the Eulerian frame A_MM also holds the SUPG-stabilised advection v . grad M: its node-block
+lumping drops the advection (whose rows sum to ~0), which stays a good approximation while the
+cell Courant number |v| dt / h is small, and SSOR on A_MM is a Gauss-Seidel sweep of the advection
+(measured: docs/performance.md).
 """
 
 from __future__ import annotations
@@ -138,8 +144,9 @@ class MFirstPC:
             self.W = self.lumped_Qp.copy()
             self.W.reciprocal()
         S = self._velocity_block()
-        S.setBlockSize(2)
-        S.setNearNullSpace(self.is_v.query("nearnullspace"))
+        if self.is_v.getBlockSize() == 2:
+            S.setBlockSize(2)
+            S.setNearNullSpace(self.is_v.query("nearnullspace"))
         if self.S is not None:
             self.S.destroy()
         self.S = S
