@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from epimech import _dolfinx  # noqa: F401
-from epimech.discretisation.linear_solvers import AUTO_CROSSOVER_DOFS, AUTO_MIN_DOFS_PER_RANK, choose_linear
+from epimech.discretisation.linear_solvers import AUTO_CROSSOVER_DOFS, choose_linear
 from epimech.run.simulation import Simulation
 from epimech.scene.schema import load_scene
 
@@ -71,6 +71,5 @@ def test_auto_switches_at_the_crossover():
     assert choose_linear("mumps", 10**8, 1)[0] == "mumps"  # an explicit choice is kept
     assert choose_linear("auto", int(AUTO_CROSSOVER_DOFS) - 1, 1)[0] == "mumps"
     assert choose_linear("auto", int(AUTO_CROSSOVER_DOFS), 1)[0] == "fieldsplit"
-    n = int(4 * AUTO_MIN_DOFS_PER_RANK)
-    assert choose_linear("auto", n - 4, 4)[0] == "mumps"
-    assert choose_linear("auto", n, 4)[0] == "fieldsplit"
+    choice, why = choose_linear("auto", int(AUTO_CROSSOVER_DOFS), 4)
+    assert choice == "fieldsplit" and "4 rank(s)" in why

@@ -56,27 +56,21 @@ FIELDSPLIT_OPTIONS: dict[str, Any] = {
 #: ``m_first_al_gamma``); 1 ... 3 measured best (docs/performance.md)
 AL_GAMMA = 2.0
 
-#: ``auto``: MUMPS below this many dofs per rank on one rank (the measured crossover), the
-#: iterative solver above it or on more ranks when the dofs per rank exceed MIN_DOFS_PER_RANK
+#: ``auto``: MUMPS below this many dofs, the iterative solver from it on, on any number of ranks.
+#: MUMPS was faster per step at every size measured on this 2-core machine (up to 2.2e5 dofs on 1
+#: and 2 ranks, docs/performance.md), so the switch is where its memory (~5.5 kB per dof measured at
+#: 1e5 dofs, growing with fill) reaches ~8 GB, not a measured time crossover
 AUTO_CROSSOVER_DOFS = 1.5e6
-AUTO_MIN_DOFS_PER_RANK = 1.5e5
 
 
 def choose_linear(requested: str, dofs: int, ranks: int) -> tuple[str, str]:
     """The linear solver for ``solver.linear = requested`` and why (``auto`` resolved from the size)."""
     if requested != "auto":
         return requested, "solver.linear"
-    if ranks == 1:
-        if dofs < AUTO_CROSSOVER_DOFS:
-            return "mumps", f"auto: {dofs} dofs on 1 rank < {AUTO_CROSSOVER_DOFS:.3g} (MUMPS is faster below)"
-        return (
-            "fieldsplit",
-            f"auto: {dofs} dofs on 1 rank >= {AUTO_CROSSOVER_DOFS:.3g} (MUMPS' memory and time grow faster)",
-        )
-    per_rank = dofs / ranks
-    if per_rank < AUTO_MIN_DOFS_PER_RANK:
-        return "mumps", f"auto: {per_rank:.3g} dofs per rank on {ranks} ranks < {AUTO_MIN_DOFS_PER_RANK:.3g}"
-    return "fieldsplit", f"auto: {per_rank:.3g} dofs per rank on {ranks} ranks >= {AUTO_MIN_DOFS_PER_RANK:.3g}"
+    where = f"{dofs} dofs on {ranks} rank(s)"
+    if dofs < AUTO_CROSSOVER_DOFS:
+        return "mumps", f"auto: {where} < {AUTO_CROSSOVER_DOFS:.3g} (MUMPS is faster below, docs/performance.md)"
+    return "fieldsplit", f"auto: {where} >= {AUTO_CROSSOVER_DOFS:.3g} (MUMPS' memory, ~5.5 kB per dof, grows with fill)"
 
 
 def default_options(linear: str) -> dict[str, Any]:
