@@ -21,7 +21,15 @@ from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
 RESULTS = HERE / "results"
-BENCHMARKS = ("jit_cache", "mms_convergence", "work_precision", "solver_scaling", "mpi_speedup", "homogeneous_vs_2d")
+BENCHMARKS = (
+    "jit_cache",
+    "mms_convergence",
+    "work_precision",
+    "solver_scaling",
+    "solver_robustness",
+    "mpi_speedup",
+    "homogeneous_vs_2d",
+)
 
 
 def main() -> None:

@@ -9,8 +9,9 @@ one of four names:
 - ``setup``: the factorisation (MUMPS) or the preconditioner set-up (AMG hierarchy, Schur blocks),
 - ``solve``: the Krylov solves or back-substitutions (KSPSolve without its set-up).
 
-It also counts Newton and linear iterations. :meth:`SolverMetrics.summary` reduces over the ranks
-(times: max over ranks; peak resident memory: max over ranks, from ``getrusage``).
+It also counts Newton and linear iterations (of this process: after a restart, from the restart
+on). :meth:`SolverMetrics.summary` reduces over the ranks (times: max over ranks; peak resident
+memory: max over ranks, from ``getrusage``).
 """
 
 from __future__ import annotations
