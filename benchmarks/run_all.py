@@ -26,6 +26,7 @@ BENCHMARKS = (
     "mms_convergence",
     "work_precision",
     "solver_scaling",
+    "solver_robustness",
     "mpi_speedup",
     "homogeneous_vs_2d",
     "sweep_throughput",
