@@ -11,6 +11,7 @@ from scipy.integrate import solve_ivp
 
 from epimech.analysis import closed_forms as cf
 from epimech.physics.parameters import junction_strength
+from epimech.run.loop import SimulationError
 from epimech.run.runner import run_loaded
 from epimech.scene.schema import load_scene
 
@@ -191,6 +192,26 @@ def test_active_shear_with_every_term_and_the_corrected_formula(tmp_path):
     assert abs(printed - gd) > 1e-3
 
 
+def test_active_stress_shifts_the_boundary_stress_with_a_plus_sign(tmp_path):
+    """The active stress -zetaQ dmu Q acts as the boundary stress sigma'_b = sigma_b + zetaQ dmu sin 2phi / 2
+    (Eq. C23; the SI's text prints a minus): a shear run with zetaQ equals one without it at that sigma'_b,
+    and not one at the SI's sigma_b - zetaQ dmu sin 2phi / 2."""
+    base = STEADY + ["model.betaQ=0.2", "model.zeta2=0.2", "model.beta2=0.1", "model.dmu=1.0", "signal.phi=1.0"]
+    shift = -0.3 * math.sin(2.0) / 2
+    runs = {
+        name: run(SHEAR, base + ov, tmp_path / name)[2]
+        for name, ov in (
+            ("active", ["loading.sigma_b=0.3", "model.zetaQ=-0.3"]),
+            ("plus", [f"loading.sigma_b={0.3 + shift!r}", "model.zetaQ=0.0"]),
+            ("minus", [f"loading.sigma_b={0.3 - shift!r}", "model.zetaQ=0.0"]),
+        )
+    }
+    gd = {k: s["grad_v"][-1][0, 1] for k, s in runs.items()}
+    assert abs(gd["active"] - gd["plus"]) < 1e-9
+    assert abs(runs["active"]["c"][-1] - runs["plus"]["c"][-1]) < 1e-9
+    assert abs(gd["active"] - gd["minus"]) > 1e-2
+
+
 def test_bad_uniform_and_frame_requests_are_named(tmp_path):
     from epimech.errors import EpimechError
 
@@ -201,3 +222,114 @@ def test_bad_uniform_and_frame_requests_are_named(tmp_path):
     with pytest.raises(EpimechError, match="loading.sigma_b"):
         load_scene(SHEAR, ["loading.sigma_b=nan"])
     assert not (tmp_path / "a").exists() and not (tmp_path / "b").exists()
+
+
+def reference_series(scene, out):
+    """The single-point run through the generic time loop (the reference of the batched solver)."""
+    from epimech.run.homogeneous import HomogeneousRun
+
+    with HomogeneousRun(scene) as r:
+        r.batched_loop = False
+        try:
+            r.run(out, progress=False, quiet=True)
+            error = None
+        except SimulationError as e:
+            error = str(e)
+    with h5py.File(out / "series.h5") as f:
+        return {k: f[k][:] for k in f}, error
+
+
+BATCHES = {
+    "contraction-elongation, per-point dt and t_end": (
+        CE,
+        ["solver.kind=homogeneous", "time.steady_tol=1e-10"],
+        [
+            ["model.zetaQ=-0.5", "model.betaQ=0.05"],
+            ["model.zetaQ=0.7", "model.betaQ=-0.2", "time.dt=0.13", "signal.phi=0.3"],
+            ["model.zetaQ=-0.2", "model.betaQ=0.3", "time.t_end=7.5", "time.dt=0.5"],
+        ],
+    ),
+    "stretch, midpoint, breakpoints per point": (
+        STRETCH,
+        ["solver.kind=homogeneous", "output.interval=0"],
+        [["loading.rate=1.0"], ["loading.rate=2.5", "time.breakpoints=[4.0]"]],
+    ),
+    "stretch, BDF2 restarted at the breakpoint": (
+        STRETCH,
+        ["solver.kind=homogeneous", "output.interval=0", "time.scheme=bdf2", "time.t_end=3.0"],
+        [["loading.rate=1.0"], ["loading.rate=3.0", "time.dt=0.03"]],
+    ),
+    "shear, backward Euler": (
+        SHEAR,
+        ["solver.kind=homogeneous", "time.scheme=backward_euler"],
+        [["loading.sigma_b=0.2"], ["loading.sigma_b=1.0", "model.eta=2.0"]],
+    ),
+    "failed points are isolated": (
+        SHEAR,
+        ["solver.kind=homogeneous", "time.dt=5.0", "time.max_cutbacks=0", "time.t_end=20.0"],
+        [["loading.sigma_b=0.5"], ["loading.sigma_b=50.0"], ["loading.sigma_b=1.0"], ["loading.sigma_b=80.0"]],
+    ),
+}
+
+
+@pytest.mark.parametrize("case", list(BATCHES))
+def test_batched_points_equal_single_point_runs(tmp_path, case):
+    """Every point of one batch: the same series as its own run (every column, to 1e-10), the same
+    error where that run fails, while the other points go on."""
+    from epimech.run.batched import FAILED, UniformBatch, series_rows
+
+    path, common, points = BATCHES[case]
+    scenes = [load_scene(path, common + p) for p in points]
+    batch = UniformBatch(scenes, record=True).run()
+    errors = []
+    for i, scene in enumerate(scenes):
+        ref, error = reference_series(scene, tmp_path / f"p{i}")
+        errors.append(error)
+        assert batch.errors[i] == error
+        assert (batch.status[i] == FAILED) == (error is not None)
+        rows = series_rows(batch, i)
+        assert len(rows) == len(ref["t"])
+        for k, col in ref.items():
+            got = np.array([r[k] for r in rows])
+            assert np.allclose(got, col, rtol=0, atol=1e-10, equal_nan=True), (i, k)
+    if case == "failed points are isolated":
+        assert errors[1] and errors[3] and not errors[0] and not errors[2]
+        assert "did not converge" in errors[1]
+
+
+def test_single_uniform_run_takes_the_batched_loop(tmp_path):
+    """HomogeneousRun.run goes through the batch of one point: the same series.h5 and run.json
+    counts as the generic loop."""
+    import json
+
+    scene = load_scene(STRETCH, ["solver.kind=homogeneous", "output.interval=0", "time.scheme=bdf2"])
+    ref, _ = reference_series(scene, tmp_path / "ref")
+    summary = run_loaded(scene, tmp_path / "fast", progress=False)
+    assert summary.info["time_loop"] == "batched"
+    with h5py.File(tmp_path / "fast" / "series.h5") as f:
+        for k, col in ref.items():
+            assert np.allclose(f[k][:], col, rtol=0, atol=1e-10, equal_nan=True), k
+    a, b = (json.loads((tmp_path / d / "run.json").read_text()) for d in ("ref", "fast"))
+    for k in ("status", "steps", "t_final", "newton_iterations", "cutbacks", "steady"):
+        assert a[k] == b[k], k
+
+
+def test_in_memory_uniform_runs_equal_the_run_directory(tmp_path):
+    """run_uniform / uniform_series (the fitting API): the series of `epimech run`, at given times
+    linear between the steps; many parameter sets in one call."""
+    from epimech.run.uniform import run_uniform, uniform_series
+
+    _, _, series = run(STRETCH, ["solver.kind=homogeneous", "model.eta=3.0"], tmp_path / "dir")
+    full = run_uniform(STRETCH, ["model.eta=3.0"])
+    assert full["status"] == "completed" and full["error"] is None
+    for k in ("t", "c", "M", "sigma"):
+        assert np.allclose(full["series"][k], series[k], rtol=0, atol=1e-10, equal_nan=True)
+    times = [0.01, 1.0, 1.005, 5.5]
+    at = run_uniform(STRETCH, ["model.eta=3.0"], times=times)["series"]
+    assert np.allclose(at["c"], np.interp(times, series["t"], series["c"]), rtol=0, atol=1e-10)
+    assert np.allclose(at["M"][:, 0, 0], np.interp(times, series["t"], series["M"][:, 0, 0]), rtol=0, atol=1e-10)
+    scenes = [load_scene(STRETCH, ["solver.kind=homogeneous", f"model.eta={e}"]) for e in (3.0, 1.0, 8.0)]
+    scenes[1:] = [load_scene(STRETCH, ["solver.kind=homogeneous", f"model.eta1={e}"]) for e in (0.5, 2.0)]
+    many = uniform_series(scenes, times)
+    assert np.array_equal(many[0]["series"]["c"], at["c"])
+    assert many[1]["series"]["c"][-1] != many[2]["series"]["c"][-1]

@@ -287,6 +287,10 @@ class SceneRun:
     def info(self) -> dict[str, Any]:
         raise NotImplementedError
 
+    def solver_metrics(self) -> dict[str, Any]:
+        """run.json's ``solver_metrics`` (collective; empty: none) and their log line."""
+        return {}
+
     def describe(self) -> str:
         return ""
 
@@ -631,6 +635,9 @@ class SceneRun:
                 "steady": loop.steady,
             }
         )
+        if metrics := self.solver_metrics():
+            info["solver_metrics"] = metrics
+            log.info("solver: %s", metrics["description"])
         try:
             write_json(loop.out / "run.json", info, self.comm)
         except OSError as e:  # an output fault: the error is on its way (logged below, raised by run)

@@ -331,6 +331,9 @@ class Simulation(SceneRun):
             self.companion.restore_arrays({k.split("/", 1)[1]: v for k, v in arrays.items()})
         return st
 
+    def solver_metrics(self) -> dict[str, Any]:
+        return self.problem.solver.metrics_summary()
+
     def info(self) -> dict[str, Any]:
         pb = self.problem
         return {

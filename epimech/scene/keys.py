@@ -51,23 +51,36 @@ class Key:
     doc: str
     choices: tuple[Any, ...] | None = None
     check: Callable[[Any], str | None] | None = None  # returns an error text or None
+    infinite: bool = False  # inf is a documented value (its meaning is in ``doc``); NaN never is
 
     def validate(self, where: str, value: Any) -> Any:
         """``value`` with ints promoted where a number is expected; a :class:`SceneError` naming ``where``."""
         if float in self.types and isinstance(value, int) and not isinstance(value, bool):
-            value = float(value)
+            try:
+                value = float(value)
+            except OverflowError:
+                raise SceneError(f"'{where}' = {value}: too large for a floating-point number") from None
+        if isinstance(value, float) and not (math.isfinite(value) or (self.infinite and value == math.inf)):
+            allowed = " (inf is allowed)" if self.infinite else ""
+            raise SceneError(f"'{where}' = {value!r}: must be a finite number{allowed}")
         if isinstance(value, bool) and bool not in self.types:
-            raise SceneError(f"'{where}' must be {self.type_name()}, got {value!r}")
+            raise SceneError(f"'{where}' must be {self.type_name()}, got {shown(value)}")
         if not isinstance(value, self.types):
-            raise SceneError(f"'{where}' must be {self.type_name()}, got {value!r}")
+            raise SceneError(f"'{where}' must be {self.type_name()}, got {shown(value)}")
         if self.choices is not None and value not in self.choices:
-            raise SceneError(f"'{where}' = {value!r}: expected one of {list(self.choices)}")
+            raise SceneError(f"'{where}' = {shown(value)}: expected one of {list(self.choices)}")
         if self.check is not None and (msg := self.check(value)):
-            raise SceneError(f"'{where}' = {value!r}: {msg}")
+            raise SceneError(f"'{where}' = {shown(value)}: {msg}")
         return value
 
     def type_name(self) -> str:
         return " or ".join(_TYPE_NAMES.get(t, t.__name__) for t in self.types)
+
+
+def shown(value: Any, limit: int = 80) -> str:
+    """``repr(value)`` for a message, shortened if long (a 100 000-character string stays readable)."""
+    text = repr(value)
+    return text if len(text) <= limit else f"{text[: limit - 20]}... ({len(text)} characters)"
 
 
 def frozen_value(v: Any) -> Any:
@@ -95,11 +108,13 @@ def key(
     types: tuple[type, ...] | None = None,
     choices: tuple[Any, ...] | None = None,
     check: Callable[[Any], str | None] | None = None,
+    infinite: bool = False,
 ) -> Any:
-    """A dataclass field for one scene key; ``default`` :data:`REQUIRED` makes the key required."""
+    """A dataclass field for one scene key; ``default`` :data:`REQUIRED` makes the key required;
+    ``infinite``: inf is a value whose meaning ``doc`` gives (a float is otherwise finite, never NaN)."""
     if types is None:
         types = (type(default),)
-    meta = {"key": Key(types, default, doc, choices, check)}
+    meta = {"key": Key(types, default, doc, choices, check, infinite)}
     if default is REQUIRED:
         return dataclasses.field(metadata=meta)
     value = frozen_value(default)
@@ -172,6 +187,15 @@ def gt_one(v: float) -> str | None:
 
 def unit_interval(v: float) -> str | None:
     return None if 0 < v < 1 else "must be in (0, 1)"
+
+
+def path_name(v: str) -> str | None:
+    """A file name the OS can open: no NUL, parts of at most 255 bytes, 4096 in all (Linux's limits)."""
+    if "\x00" in v:
+        return "a file name cannot contain a NUL character"
+    if len(v.encode()) > 4096 or any(len(part.encode()) > 255 for part in v.split("/")):
+        return "file name too long (at most 255 bytes per part, 4096 in all)"
+    return None
 
 
 BOUNDARY_TYPES: tuple[str, ...] = ("velocity", "traction", "free", "anchored")

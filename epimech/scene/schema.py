@@ -19,7 +19,16 @@ from pathlib import Path
 from typing import Any
 
 from epimech.errors import EpimechError
-from epimech.physics.parameters import PARAMETER_BY_NAME, PARAMETER_NAMES, PARAMETERS, ParameterError, check_parameter
+from epimech.physics.energy import ENERGIES, EnergyError, check_energy
+from epimech.physics.parameters import (
+    INVERSE_COEFFICIENTS,
+    PARAMETER_BY_NAME,
+    PARAMETER_NAMES,
+    PARAMETERS,
+    ParameterError,
+    check_parameter,
+    check_reciprocity,
+)
 from epimech.scene.choices import FORMULATIONS, FRAMES, GEOMETRY_SHAPES, LINEAR_SOLVERS, SCHEMES, SOLVER_KINDS
 from epimech.scene.expressions import FIELD_NAMES, ExpressionError, check_expression, names_in, to_ufl
 from epimech.scene.keys import (
@@ -32,6 +41,7 @@ from epimech.scene.keys import (
     gt_one,
     key,
     nonneg,
+    path_name,
     positive,
     section_from_table,
     section_keys,
@@ -131,6 +141,7 @@ class GeometryConfig(Section):
         "",
         "shape = 'file': path of a gmsh .msh file (relative to the scene file) whose "
         "physical groups name the regions (surfaces) and boundaries (curves)",
+        check=path_name,
     )
 
 
@@ -139,7 +150,7 @@ def param(name: str) -> Any:
     p = PARAMETER_BY_NAME[name]
     if name == "M0":  # an initial condition: a number only
         return key(p.default, p.doc, types=(float,))
-    return key(p.default, p.doc + FIELD_DOC, types=(float, str, dict))
+    return key(p.default, p.doc + FIELD_DOC, types=(float, str, dict), infinite=name in INVERSE_COEFFICIENTS)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -217,6 +228,7 @@ class InitialConfig(Section):
         "initial.M = 'file': HDF5 file with datasets points (n, 2) and M (n, 3) = "
         "(Mxx, Mxy, Myy), or an XDMF file with a nodal field M (last time), relative to the "
         "scene file",
+        check=path_name,
     )
 
 
@@ -250,7 +262,7 @@ class TimeConfig(Section):
         check=positive,
     )
     dt_min: float = key(1e-8, "adaptive: smallest step before the run stops", check=positive)
-    dt_max: float = key(math.inf, "adaptive: largest step", check=positive)
+    dt_max: float = key(math.inf, "adaptive: largest step (inf: no limit)", check=positive, infinite=True)
     growth: float = key(2.0, "adaptive: largest factor between successive steps", check=gt_one)
     steady_tol: float = key(
         0.0,
@@ -304,10 +316,12 @@ class SolverConfig(Section):
         choices=SOLVER_KINDS,
     )
     linear: str = key(
-        "mumps",
-        "fem: linear solver of each Newton iteration: 'mumps' (direct LU, the "
-        "default for small runs) or 'fieldsplit' (GMRES with a Schur-complement fieldsplit: AMG on "
-        "v, pressure mass and the M block on the complement; for large meshes, docs/performance.md)",
+        "auto",
+        "fem: linear solver of each Newton iteration: 'mumps' (direct LU), 'fieldsplit' (GMRES "
+        "with the M-first block preconditioner: M eliminated by its lumped block, AMG on the "
+        "velocity, lumped pressure mass; for large meshes and many ranks) or 'auto' (MUMPS or "
+        "fieldsplit from the dofs and the rank count; run.json's solver_metrics say which and why; "
+        "docs/performance.md)",
         choices=LINEAR_SOLVERS,
     )
     reuse_jacobian: bool = key(
@@ -400,8 +414,9 @@ class Scene:
 
 
 def _check_field(where: str, v: Any, names: frozenset[str]) -> None:
-    """A region table must map names to numbers (region names are checked against the mesh); an
-    expression must parse and use only ``names`` and the expression functions."""
+    """A region table must map names to finite numbers (region names are checked against the mesh);
+    an expression must parse, use only ``names`` and the expression functions, and its constant
+    arithmetic must be finite (:func:`~epimech.scene.expressions.check_expression`)."""
     if isinstance(v, str):
         try:
             check_expression(v, names, where)
@@ -415,18 +430,36 @@ def _check_field(where: str, v: Any, names: frozenset[str]) -> None:
                 raise SceneError(f"'{where}.{r}' = {x!r}: a region table maps region names to numbers")
 
 
+def _check_finite(where: str, v: Any, names: frozenset[str]) -> None:
+    """The numbers of a field value (a number, the values of a region table, a constant expression)
+    are finite."""
+    values = v.values() if isinstance(v, dict) else [v]
+    for x in values:
+        if isinstance(x, str):
+            x = _constant_value(where, x, names)
+        if isinstance(x, (int, float)) and not math.isfinite(float(x)):
+            raise SceneError(f"'{where}' = {x!r}: must be a finite number")
+
+
 def _constant_value(where: str, text: str, names: frozenset[str]) -> float | None:
     """The number an expression without free names (``"2 * pi"``) is; None for a field expression."""
     if names_in(text) & names:
         return None
     try:
-        return float(to_ufl(text, {}, where))
-    except (TypeError, ValueError):
+        x = float(to_ufl(text, {}, where))
+    except ExpressionError as e:
+        raise SceneError(str(e)) from None
+    except (TypeError, ValueError, ArithmeticError):
         raise SceneError(f"'{where}' = {text!r} does not evaluate to a number") from None
+    if not math.isfinite(x):
+        raise SceneError(f"'{where}' = {text!r} evaluates to {x}, not a finite number")
+    return x
 
 
 def _check_model(model: Mapping[str, Any], names: frozenset[str]) -> None:
-    """Every [model] number (also in region tables and constant expressions) is physical (once, here)."""
+    """Every [model] number (also in region tables and constant expressions) is physical, and
+    reciprocal coefficients are equal (once, here)."""
+    constants: dict[str, Any] = {}
     for p in PARAMETERS:
         where = f"model.{p.name}"
         v = model[p.name]
@@ -439,9 +472,26 @@ def _check_model(model: Mapping[str, Any], names: frozenset[str]) -> None:
                 check_parameter(p.name, x)
             except ParameterError as e:
                 raise SceneError(str(e)) from None
+        constants[p.name] = _constant_value(where, v, names) if isinstance(v, str) else v
+    try:
+        check_reciprocity({k: v if v is not None else model[k] for k, v in constants.items()})
+    except ParameterError as e:
+        raise SceneError(str(e)) from None
 
 
-def _check_boundary(i: int, b: Mapping[str, Any]) -> None:
+def _check_energy(model: Mapping[str, Any]) -> None:
+    """A user energy ``module:function`` is imported and probed here, before any mesh is built
+    (:func:`epimech.physics.energy.check_energy`); a built-in name needs no probe."""
+    if model["energy"] in ENERGIES:
+        return
+    try:
+        check_energy(model["energy"], model["hexagon_factor"], area_term=not model["incompressible"])
+    except EnergyError as e:
+        raise SceneError(str(e)) from None
+
+
+def _check_boundary(i: int, b: Mapping[str, Any], constants: frozenset[str]) -> None:
+    """Type, value and expressions (of x, y, t and the loading's constants) of a [[boundary]] entry."""
     where = f"boundary[{i}] ('{b['name']}')"
     if b["type"] in ("free", "anchored"):
         if b["value"] is not None:
@@ -454,14 +504,28 @@ def _check_boundary(i: int, b: Mapping[str, Any]) -> None:
         ok = isinstance(comp, (int, float, str)) and not isinstance(comp, bool)
         if not ok:
             raise SceneError(f"{where}.value[{j}] = {comp!r}: a number or an expression string")
+        if isinstance(comp, float) and not math.isfinite(comp):
+            raise SceneError(f"{where}.value[{j}] = {comp!r}: must be a finite number")
         if comp == "free" and b["type"] != "velocity":
             raise SceneError(f"{where}.value[{j}]: 'free' components exist for velocity boundaries only")
+        if isinstance(comp, str) and comp != "free":
+            _check_field(f"{where}.value[{j}]", comp, frozenset({"x", "y", "t"}) | constants)
+
+
+#: More fixed steps than this is a typing error (t_end = 1e300, dt = 5e-324), not a run to wait for.
+MAX_FIXED_STEPS = 1e9
 
 
 def _check_lists(data: Mapping[str, Any]) -> None:
+    """The lists of [time] and [geometry], and the number of fixed steps."""
+    time = data["time"]
+    if not time["adaptive"] and time["t_end"] / time["dt"] > MAX_FIXED_STEPS:
+        raise SceneError(
+            f"'time.t_end' / 'time.dt' = {time['t_end']:g} / {time['dt']:g}: more than {MAX_FIXED_STEPS:.0e} steps"
+        )
     for j, t in enumerate(data["time"]["breakpoints"]):
-        if isinstance(t, bool) or not isinstance(t, (int, float)) or not t > 0:
-            raise SceneError(f"'time.breakpoints[{j}]' = {t!r}: a time > 0")
+        if isinstance(t, bool) or not isinstance(t, (int, float)) or not 0 < t < math.inf:
+            raise SceneError(f"'time.breakpoints[{j}]' = {t!r}: a finite time > 0")
     for j, r in enumerate(data["geometry"]["refine"]):
         if not isinstance(r, str):
             raise SceneError(f"'geometry.refine[{j}]' = {r!r}: a boundary name")
@@ -483,13 +547,16 @@ def validate(raw: Mapping[str, Any]) -> dict[str, Any]:
             data[section] = validate_table(raw.get(section, {}), keys, section)
     names = frozenset(FIELD_NAMES) | frozenset(loading_constant_names(data["loading"]["type"]))
     _check_model(data["model"], names)
+    _check_energy(data["model"])
     _check_field("signal.phi", data["signal"]["phi"], names)
+    _check_finite("signal.phi", data["signal"]["phi"], names)
     _check_lists(data)
     data["time"]["breakpoints"] = [float(t) for t in data["time"]["breakpoints"]]
     if data["initial"]["M"] == "file" and not data["initial"]["file"]:
         raise SceneError("initial.M = 'file' needs initial.file (an HDF5 file of shape samples)")
+    constants = frozenset(loading_constant_names(data["loading"]["type"]))
     for i, b in enumerate(data["boundary"]):
-        _check_boundary(i, b)
+        _check_boundary(i, b, constants)
     return data
 
 
