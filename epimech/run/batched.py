@@ -39,7 +39,7 @@ from epimech.discretisation.failures import (
 )
 from epimech.discretisation.schemes import SCHEMES, weights
 from epimech.run.loop import SimulationError, mean_angle
-from epimech.run.uniform_problem import MAX_NEWTON, SCHEME_INPUTS, HomogeneousProblem, scene_numbers
+from epimech.run.uniform_problem import MAX_NEWTON, SCHEME_INPUTS, HomogeneousProblem, scene_numbers, spd_failure
 from epimech.scene import Scene
 from epimech.scene.loadings import Loading, make_loading
 
@@ -237,17 +237,24 @@ class UniformBatch:
                 self.batch.set(act[list(rows)], **{f"loading_{name}": np.array(v)})
         ok, its, outcome = self.batch.newton("u", act, self.rtol, MAX_NEWTON)
         self.iterations[act] += its
-        if not ok.all():
-            self._reject(act[~ok], h[~ok], its[~ok], outcome[~ok])
-        if ok.any():
-            self._accept(act[ok], h[ok], t_eval[ok], its[ok])
+        why = [
+            f"{NEWTON_LABEL} did not converge ({reason_name(OUTCOME_REASONS[oc])}; {it} iterations)"
+            if not conv
+            else spd_failure(m)
+            for conv, oc, it, m in zip(ok, outcome, its, self.batch.get("u", act)[:, :3], strict=True)
+        ]
+        good = np.array([w is None for w in why], dtype=bool)
+        if not good.all():
+            self._reject(act[~good], h[~good], [w for w in why if w is not None])
+        if good.any():
+            self._accept(act[good], h[good], t_eval[good], its[good])
 
-    def _reject(self, idx: np.ndarray, h: np.ndarray, its: np.ndarray, outcome: np.ndarray) -> None:
-        """FixedStepControl.reject: dt/2, or the point fails after max_cutbacks cut-backs in a row."""
+    def _reject(self, idx: np.ndarray, h: np.ndarray, why: list[str]) -> None:
+        """FixedStepControl.reject of a failed solve or end-of-step check (``why``): dt/2, or the
+        point fails after max_cutbacks cut-backs in a row."""
         over = self.cuts[idx] >= self.max_cuts[idx]
-        for i, hi, it, oc in zip(idx[over], h[over], its[over], outcome[over], strict=True):
-            why = f"{NEWTON_LABEL} did not converge ({reason_name(OUTCOME_REASONS[oc])}; {it} iterations)"
-            self._fail(i, f"{why} at t = {self.t[i]:.6g} with dt = {hi:.3g} after {self.cuts[i]} cut-backs")
+        for i, hi, w in zip(idx[over], h[over], np.asarray(why, dtype=object)[over], strict=True):
+            self._fail(i, f"{w} at t = {self.t[i]:.6g} with dt = {hi:.3g} after {self.cuts[i]} cut-backs")
         keep = idx[~over]
         self.cuts[keep] += 1
         self.total_cuts[keep] += 1
@@ -258,8 +265,8 @@ class UniformBatch:
         self.errors[i] = message
 
     def _accept(self, idx: np.ndarray, h: np.ndarray, t_eval: np.ndarray, its: np.ndarray) -> None:
-        """Accept the solved steps (HomogeneousRun.accept and the loop's bookkeeping), check M, test
-        for the end and the steady state."""
+        """Accept the solved, admissible steps (HomogeneousRun.accept and the loop's bookkeeping),
+        then test for the end and the steady state."""
         step_cuts = self.cuts[idx].copy()
         self.cuts[idx] = 0
         dt = self.dt[idx]
@@ -275,17 +282,12 @@ class UniformBatch:
         t = self.t[idx]
         at_bp = (np.abs(self.bps[idx] - t[:, None]) <= 1e-12 * np.maximum(1.0, np.abs(self.bps[idx]))).any(axis=1)
         self.dt_prev[idx] = np.where(at_bp, np.nan, h)
-        lam = min_eigenvalue(self.m_n[idx])
-        bad = ~np.isfinite(self.m_n[idx]).all(axis=1) | ~(lam > 0.0)
-        for i, ti, li in zip(idx[bad], t[bad], lam[bad], strict=True):
-            self._fail(i, f"M lost positive-definiteness at t = {ti:.6g} (smallest eigenvalue {li:.3e})")
-        good, gh, gt, git, gc = idx[~bad], h[~bad], t_eval[~bad], its[~bad], step_cuts[~bad]
-        self.last[good] = np.stack([self.t[good], gh, gt, git, gc], axis=1)
-        self.last_inputs[good] = self.batch.inputs[good]
-        self.solved[good] = True
+        self.last[idx] = np.stack([t, h, t_eval, its, step_cuts], axis=1)
+        self.last_inputs[idx] = self.batch.inputs[idx]
+        self.solved[idx] = True
         if self.record:
-            self._record(good)
-        self._finish_points(good, gh)
+            self._record(idx)
+        self._finish_points(idx, h)
 
     def _finish_points(self, idx: np.ndarray, h: np.ndarray) -> None:
         """The loop's end tests after an accepted step: the steady state, then t_end."""
@@ -445,6 +447,10 @@ class OnePoint:
     def step_state(self) -> list[np.ndarray]:
         u = self.cols["u"].start
         return [self.row[u : u + 3]]
+
+    def check_step(self) -> str | None:
+        """The single run's end-of-step check (a failure is a cut-back in take_step)."""
+        return spd_failure(self.step_state()[0])
 
     def accept(self, t: float, h: float, t_eval: float, its: int, cuts: int) -> float:
         """Take the solved step (t: its start); returns the step change max|dM| / (h max|M|)."""

@@ -12,7 +12,6 @@ evaluated after the loop: ~30 us a step.
 from __future__ import annotations
 
 import logging
-import math
 import time
 from collections.abc import Sequence
 from typing import TYPE_CHECKING, Any
@@ -35,6 +34,7 @@ from epimech.run.uniform_problem import (  # noqa: F401  (the uniform path's pub
     HomogeneousProblem,
     scene_numbers,
     shape_check,
+    spd_failure,
     to_tensor,
 )
 from epimech.scene import Scene
@@ -160,10 +160,7 @@ class HomogeneousRun(SceneRun):
         return [self.u_trial[:3]]
 
     def check_step(self) -> str | None:
-        chk = shape_check(self.u_trial[:3])
-        if not chk.finite or chk.min_eigenvalue <= 0.0:
-            return f"M lost positive-definiteness (smallest eigenvalue {chk.min_eigenvalue:.3e})"
-        return None
+        return spd_failure(self.u_trial[:3])
 
     def row(self, t: float, dt: float, t_eval: float, its: int, cutbacks: int, solved: bool) -> dict[str, Any]:
         u = self.u.copy()
@@ -224,14 +221,6 @@ class HomogeneousRun(SceneRun):
             loop.t += h
             loop.step += 1
             self._h = h
-            m = one.m_n
-            lam = 0.5 * (m[0] + m[2]) - math.hypot(0.5 * (m[0] - m[2]), m[1])
-            if not (math.isfinite(lam) and lam > 0.0):
-                one.history.t.pop()  # the generic loop writes no row for a step that fails its check
-                for k in ("dt", "t_eval", "iterations", "cutbacks", "area", "inputs"):
-                    getattr(one.history, k).pop()
-                self.m_n = one.m_n
-                self.check(loop.t)
             loop.dt_prev = None if control.at_breakpoint(loop.t) else h
             if tol > 0 and all(b <= loop.t for b in control.breakpoints) and change < tol:
                 loop.steady = True

@@ -198,3 +198,12 @@ def shape_check(m: np.ndarray) -> ShapeCheck:
     lam = np.linalg.eigvalsh(to_tensor(m)).min() if finite else -np.inf
     det = m[0] * m[2] - m[1] ** 2
     return ShapeCheck(float(lam), np.zeros(2), float(det), float(det), finite)
+
+
+def spd_failure(m: np.ndarray) -> str | None:
+    """Why one uniform M (xx, xy, yy) is inadmissible as a step's end state (not finite, or not
+    positive-definite), or None: the end-of-step check of the single run and of the batch."""
+    chk = shape_check(m)
+    if not chk.finite or chk.min_eigenvalue <= 0.0:
+        return f"M lost positive-definiteness (smallest eigenvalue {chk.min_eigenvalue:.3e})"
+    return None
