@@ -243,7 +243,7 @@ def test_file_size_limit_stops_a_run_with_outputs_readable(tmp_path):
     """A real write failure from the kernel: a uniform run (2001 steps, checkpoints every 100, series.h5
     written at each) whose series.h5 may not grow past 300 kB. The run stops with exit status 2 and the
     named error; series.h5 (extended in place when the write failed) still opens with every dataset at
-    the checkpoint's rows, and the restart without the limit equals the uninterrupted run exactly."""
+    the checkpoint's rows, and the restart without the limit equals the uninterrupted run (to round-off)."""
     scene = write_toml(tmp_path / "uniform.toml", UNIFORM)
     make_run(load_scene(scene)).run(tmp_path / "ref", progress=False)  # also fills the JIT cache
     out = tmp_path / "run"
@@ -259,8 +259,8 @@ def test_file_size_limit_stops_a_run_with_outputs_readable(tmp_path):
         assert min(d.shape[0] for d in f.values() if isinstance(d, h5py.Dataset)) >= step_ck + 1
     restart_run(out, progress=False)
     ref, got = read_series(tmp_path / "ref"), read_series(out)
-    for k in ref:
-        assert np.array_equal(ref[k], got[k], equal_nan=True), k
+    for k in ref:  # the restart takes the generic loop, the uninterrupted run the lean one: round-off
+        np.testing.assert_allclose(got[k], ref[k], rtol=1e-12, atol=1e-14, equal_nan=True, err_msg=k)
 
 
 # --- the lock --------------------------------------------------------------------------------
@@ -270,7 +270,7 @@ def test_live_run_holds_its_directory_even_against_force(tmp_path):
     """A live run (a child process) holds run.lock with its pid and host: a second run on its --out,
     with --force, and a --restart of it refuse, naming the owner; its outputs are untouched; when the
     child exits the lock is gone and --force takes the directory."""
-    raw = {**UNIFORM, "time": {**UNIFORM["time"], "t_end": 1e9}, "output": {"checkpoint_interval": 50}}
+    raw = {**UNIFORM, "time": {**UNIFORM["time"], "t_end": 1e6}, "output": {"checkpoint_interval": 50}}
     scene = write_toml(tmp_path / "long.toml", raw)
     out = tmp_path / "live"
     cli = [sys.executable, "-m", "epimech.cli", "run", str(scene), "--out", str(out), "--no-progress"]

@@ -403,7 +403,7 @@ class OnePoint:
     """The step of one uniform scene on a one-row :class:`UniformBatch`, for
     :func:`epimech.run.step_control.take_step` (the single run's own controller): the inputs are
     written into the row and one call of the C Newton solves it. No diagnostics per step: the
-    accepted steps are recorded and their series rows evaluated at the end in one call."""
+    accepted steps are recorded and their series rows evaluated in blocks (:meth:`take_rows`)."""
 
     newton_label = NEWTON_LABEL
 
@@ -420,6 +420,7 @@ class OnePoint:
         self.u = self.one.u[0].copy()
         self.area = float(self.one.area[0])
         self.history = PointHistory()
+        self._rows_taken = False
         self._weights: dict[tuple[float, float | None], Any] = {}
 
     def attempt(self, t: float, h: float, dt_prev: float | None) -> StepResult:
@@ -467,5 +468,9 @@ class OnePoint:
         hist.inputs.append(self.row.copy())
         return float(np.max(np.abs(self.m_n - self.m_nm1)) / (h * np.max(np.abs(self.m_n))))
 
-    def rows_so_far(self) -> list[dict[str, Any]]:
-        return history_rows(self.one, self.one.initial_inputs[0], float(self.one.initial_area[0]), self.history)
+    def take_rows(self) -> list[dict[str, Any]]:
+        """The series rows of the steps accepted since the last call (the first call: and t = 0's)."""
+        rows = history_rows(self.one, self.one.initial_inputs[0], float(self.one.initial_area[0]), self.history)
+        first, self._rows_taken = not self._rows_taken, True
+        self.history = PointHistory()
+        return rows if first else rows[1:]

@@ -196,18 +196,33 @@ class HomogeneousRun(SceneRun):
         try:
             self._lean_steps(loop, one)
         finally:
-            if loop.series:
-                for row in one.rows_so_far():
-                    loop.series.append(row)
-            self.m_n, self.m_nm1, self.u, self.area = one.m_n, one.m_nm1, one.u, one.area
-            self.u_trial = self.u.copy()
+            self._take_lean(loop, one)
         if loop.bar:
             loop.bar.update(loop.t)
-        self.save_state(loop.out, loop.state())  # as the generic loop: a completed run can be extended
+        self._checkpoint(loop)  # as the generic loop: a completed run can be extended
+
+    def _take_lean(self, loop: LoopRun, one: OnePoint) -> None:
+        """The lean loop's state and its series rows since the last call, into the run."""
+        if loop.series:
+            for row in one.take_rows():
+                loop.guard.write("series.h5", loop.series.append, row)
+        self.m_n, self.m_nm1, self.u, self.area = one.m_n, one.m_nm1, one.u, one.area
+        self.u_trial = self.u.copy()
+
+    def _lean_outputs(self, loop: LoopRun, one: OnePoint) -> None:
+        """Every output.checkpoint_interval steps (100 if 0), as the generic loop: the rows so far
+        and a checkpoint (when due), then a stop on SIGTERM/SIGINT."""
+        every = self.scene.output.checkpoint_interval
+        if loop.step % (every or 100):
+            return
+        self._take_lean(loop, one)
+        loop.guard.check(loop.t, loop.step)
+        self._checkpoint_if_due(loop)
+        self._stop_if_requested(loop)
 
     def _lean_steps(self, loop: LoopRun, one: OnePoint) -> None:
         """The generic loop's steps (:meth:`SceneRun._advance`, the check, the steady test) on
-        :class:`OnePoint`, with the rows evaluated afterwards."""
+        :class:`OnePoint`, with the rows evaluated in blocks (at the checkpoints and the end)."""
         control, tol = loop.control, self.scene.time.steady_tol
         wall = time.perf_counter()
         while not control.done(loop.t):
@@ -226,6 +241,7 @@ class HomogeneousRun(SceneRun):
                 loop.steady = True
                 log.info("steady state at t = %.6g (step change < %g)", loop.t, tol)
                 break
+            self._lean_outputs(loop, one)
         steps = max(loop.step, 1)
         loop.step_times = [(time.perf_counter() - wall) / steps] * loop.step
 
