@@ -85,3 +85,21 @@ def test_map_evaluates_a_batch_row_by_row(sigma_e):
     assert out.shape == (n, 2, 2)
     for i in range(n):
         assert np.allclose(out[i], sigma_e_eq8(ms[i], cs[i], 0.0, 2.0, 1.0, 0.1, 0.02), rtol=1e-12, atol=1e-12)
+
+
+def test_map_keeps_the_inputs_given_to_set(sigma_e):
+    """map() over a batch of M with the coefficients given once by set(): Eq. 8 at every point (the
+    coefficients are not reset to zero for the batch)."""
+    coeffs = {"K": 0.7, "A0": 1.1, "gamma0": 0.4, "kappa0": 0.05}
+    sigma_e.set(**coeffs)
+    rng = np.random.default_rng(3)
+    m, c, theta = rng.uniform(0.2, 1.0, 5), rng.uniform(0.0, 1.5, 5), rng.uniform(-1.5, 1.5, 5)
+    M = np.array(
+        [
+            mi * rotation(t) @ np.diag([math.exp(ci), math.exp(-ci)]) @ rotation(t).T
+            for mi, ci, t in zip(m, c, theta, strict=True)
+        ]
+    )
+    got = sigma_e.map(M=M).reshape(5, 2, 2)
+    want = [sigma_e_eq8(mi, ci, t, **coeffs) for mi, ci, t in zip(m, c, theta, strict=True)]
+    assert np.allclose(got, want, rtol=1e-12, atol=1e-13)

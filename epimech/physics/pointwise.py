@@ -256,9 +256,11 @@ class PointwiseExpression:
         return self.evaluate()
 
     def map(self, **arrays: np.ndarray) -> np.ndarray | dict[str, np.ndarray]:
-        """Evaluate for a batch: each input array has a leading batch axis (same length)."""
+        """Evaluate for a batch: each input array has a leading batch axis (same length); the other
+        inputs keep the values last given to :meth:`set` (or a call), for every point."""
         n = len(next(iter(arrays.values())))
         batch = self.batch(n)
+        batch.set(**{name: views[0].copy() for name, views in self._views.items() if views and name not in arrays})
         batch.set(**arrays)
         res = {k: batch.evaluate(k) for k in self._compiled}
         return res["_"] if self._single else res
