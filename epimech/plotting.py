@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -179,24 +180,32 @@ def ellipse_axes(M: np.ndarray) -> tuple[float, float, float]:
     return float(a), float(b), float(np.degrees(np.arctan2(V[1, 1], V[0, 1])))
 
 
-def draw_cell(ax, x: float, y: float, M: np.ndarray, size: float, **kw) -> None:
-    """A cell ellipse of shape M at (x, y), scaled so that a circle of area pi M0 has diameter ``size``."""
+def cell_patch(x: float, y: float, M: np.ndarray, size: float, **kw) -> Any:
+    """The ellipse of shape M at (x, y), scaled so that a circle of area pi M0 has diameter ``size``."""
     from matplotlib.patches import Ellipse
 
     a, b, ang = ellipse_axes(M)
     r0 = np.sqrt(a * b)
     style = {"facecolor": "#9ecae1", "edgecolor": "#08519c", "lw": 0.8} | kw
-    ax.add_patch(Ellipse((x, y), size * a / r0, size * b / r0, angle=ang, **style))
+    return Ellipse((x, y), size * a / r0, size * b / r0, angle=ang, **style)
 
 
-def draw_flow(ax, x: float, y: float, grad_v: np.ndarray, offset: float, length: float, scale: float, **kw) -> None:
+def draw_cell(ax, x: float, y: float, M: np.ndarray, size: float, **kw) -> None:
+    """A cell ellipse (:func:`cell_patch`) on ``ax``."""
+    ax.add_patch(cell_patch(x, y, M, size, **kw))
+
+
+def flow_patches(x: float, y: float, grad_v: np.ndarray, offset: float, length: float, scale: float, **kw) -> list:
     """Arrows along the principal axes of D = sym grad v, starting ``offset`` from (x, y): pointing
     outward along extension, inward along contraction; length ``length`` * |rate| / ``scale``."""
+    from matplotlib.patches import FancyArrow
+
     D = 0.5 * (grad_v + grad_v.T)
     if not np.all(np.isfinite(D)) or scale <= 0:
-        return
+        return []
     w, V = np.linalg.eigh(D)
     style = {"color": "#cb181d", "width": 0.006, "head_width": 0.03, "length_includes_head": True} | kw
+    arrows = []
     for lam, e in zip(w, V.T, strict=True):
         ell = length * abs(lam) / scale
         if ell < 1e-2 * length:
@@ -206,7 +215,14 @@ def draw_flow(ax, x: float, y: float, grad_v: np.ndarray, offset: float, length:
             far = near + sgn * e * ell
             base, tip = (near, far) if lam > 0 else (far, near)
             d = tip - base
-            ax.arrow(base[0], base[1], d[0], d[1], **style)
+            arrows.append(FancyArrow(base[0], base[1], d[0], d[1], **style))
+    return arrows
+
+
+def draw_flow(ax, x: float, y: float, grad_v: np.ndarray, offset: float, length: float, scale: float, **kw) -> None:
+    """The flow arrows of :func:`flow_patches` on ``ax``."""
+    for arrow in flow_patches(x, y, grad_v, offset, length, scale, **kw):
+        ax.add_patch(arrow)
 
 
 def cell_grid(
@@ -221,9 +237,15 @@ def cell_grid(
     size = 0.45 * min(spacing)
     rates = [np.abs(np.linalg.eigvalsh(0.5 * (g + g.T))).max() for g in grad_vs if np.all(np.isfinite(g))]
     scale = max(rates) if rates else 0.0
+    from matplotlib.collections import PatchCollection
+
+    patches = []
     for x, y, M, g in zip(xs, ys, Ms, grad_vs, strict=True):
         if np.all(np.isfinite(M)):
-            draw_cell(ax, x, y, M, size)
-        draw_flow(
-            ax, x, y, g, 0.6 * size, 0.45 * size, scale, width=0.01 * min(spacing), head_width=0.06 * min(spacing)
+            patches.append(cell_patch(x, y, M, size))
+        arrows = flow_patches(
+            x, y, g, 0.6 * size, 0.45 * size, scale, width=0.01 * min(spacing), head_width=0.06 * min(spacing)
         )
+        patches.extend(arrows)
+    # one collection: adding patches one by one recomputes the data limits each time (milliseconds a patch)
+    ax.add_collection(PatchCollection(patches, match_original=True), autolim=False)
