@@ -39,7 +39,14 @@ from epimech.discretisation.failures import (
 )
 from epimech.discretisation.schemes import SCHEMES, weights
 from epimech.run.loop import SimulationError, mean_angle
-from epimech.run.uniform_problem import MAX_NEWTON, SCHEME_INPUTS, HomogeneousProblem, scene_numbers, spd_failure
+from epimech.run.uniform_problem import (
+    MAX_NEWTON,
+    SCHEME_INPUTS,
+    HomogeneousProblem,
+    scene_numbers,
+    spd_failure,
+    spd_failures,
+)
 from epimech.scene import Scene
 from epimech.scene.loadings import Loading, make_loading
 
@@ -237,15 +244,14 @@ class UniformBatch:
                 self.batch.set(act[list(rows)], **{f"loading_{name}": np.array(v)})
         ok, its, outcome = self.batch.newton("u", act, self.rtol, MAX_NEWTON)
         self.iterations[act] += its
-        why = [
-            f"{NEWTON_LABEL} did not converge ({reason_name(OUTCOME_REASONS[oc])}; {it} iterations)"
-            if not conv
-            else spd_failure(m)
-            for conv, oc, it, m in zip(ok, outcome, its, self.batch.get("u", act)[:, :3], strict=True)
-        ]
-        good = np.array([w is None for w in why], dtype=bool)
-        if not good.all():
-            self._reject(act[~good], h[~good], [w for w in why if w is not None])
+        why = {j: spd for j, spd in spd_failures(self.batch.get("u", act)[:, :3]).items() if ok[j]}
+        for j in np.flatnonzero(~ok):
+            reason = reason_name(OUTCOME_REASONS[outcome[j]])
+            why[int(j)] = f"{NEWTON_LABEL} did not converge ({reason}; {its[j]} iterations)"
+        good = np.ones(len(act), dtype=bool)
+        good[list(why)] = False
+        if why:
+            self._reject(act[~good], h[~good], [why[int(j)] for j in np.flatnonzero(~good)])
         if good.any():
             self._accept(act[good], h[good], t_eval[good], its[good])
 

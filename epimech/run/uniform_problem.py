@@ -200,10 +200,19 @@ def shape_check(m: np.ndarray) -> ShapeCheck:
     return ShapeCheck(float(lam), np.zeros(2), float(det), float(det), finite)
 
 
+def spd_failures(m: np.ndarray) -> dict[int, str]:
+    """Why uniform M rows (xx, xy, yy; shape (N, 3)) are inadmissible as a step's end state (not
+    finite, or not positive-definite): row -> reason, for the failing rows only. The end-of-step
+    check of the single run and of the batch."""
+    m = np.asarray(m, dtype=float).reshape(-1, 3)
+    finite = np.isfinite(m).all(axis=1)
+    lam = np.full(len(m), -np.inf)
+    a, b, c = m[finite].T
+    lam[finite] = 0.5 * (a + c) - np.hypot(0.5 * (a - c), b)  # the smaller eigenvalue
+    bad = np.flatnonzero(~(lam > 0))
+    return {int(i): f"M lost positive-definiteness (smallest eigenvalue {lam[i]:.3e})" for i in bad}
+
+
 def spd_failure(m: np.ndarray) -> str | None:
-    """Why one uniform M (xx, xy, yy) is inadmissible as a step's end state (not finite, or not
-    positive-definite), or None: the end-of-step check of the single run and of the batch."""
-    chk = shape_check(m)
-    if not chk.finite or chk.min_eigenvalue <= 0.0:
-        return f"M lost positive-definiteness (smallest eigenvalue {chk.min_eigenvalue:.3e})"
-    return None
+    """:func:`spd_failures` of one M (xx, xy, yy)."""
+    return spd_failures(m).get(0)
