@@ -18,6 +18,7 @@ no formula is written twice.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from functools import partial
 from types import SimpleNamespace
@@ -202,17 +203,22 @@ def shape_check(m: np.ndarray) -> ShapeCheck:
 
 def spd_failures(m: np.ndarray) -> dict[int, str]:
     """Why uniform M rows (xx, xy, yy; shape (N, 3)) are inadmissible as a step's end state (not
-    finite, or not positive-definite): row -> reason, for the failing rows only. The end-of-step
-    check of the single run and of the batch."""
+    finite, or not positive-definite by Sylvester's criterion M_xx > 0, det M > 0): row -> reason,
+    for the failing rows only. The end-of-step check of the single run and of the batch."""
     m = np.asarray(m, dtype=float).reshape(-1, 3)
-    finite = np.isfinite(m).all(axis=1)
-    lam = np.full(len(m), -np.inf)
-    a, b, c = m[finite].T
-    lam[finite] = 0.5 * (a + c) - np.hypot(0.5 * (a - c), b)  # the smaller eigenvalue
-    bad = np.flatnonzero(~(lam > 0))
-    return {int(i): f"M lost positive-definiteness (smallest eigenvalue {lam[i]:.3e})" for i in bad}
+    a, b, c = m[:, 0], m[:, 1], m[:, 2]
+    with np.errstate(invalid="ignore", over="ignore"):
+        bad = np.flatnonzero(~(np.isfinite(m).all(axis=1) & (a > 0.0) & (a * c - b * b > 0.0)))
+    return {
+        int(i): f"M lost positive-definiteness (smallest eigenvalue {shape_check(m[i]).min_eigenvalue:.3e})"
+        for i in bad
+    }
 
 
 def spd_failure(m: np.ndarray) -> str | None:
-    """:func:`spd_failures` of one M (xx, xy, yy)."""
+    """:func:`spd_failures` of one M (xx, xy, yy); an admissible M is passed without numpy (the
+    single run checks every step)."""
+    a, b, c = float(m[0]), float(m[1]), float(m[2])
+    if a > 0.0 and a * c - b * b > 0.0 and math.isfinite(a * c + b):
+        return None
     return spd_failures(m).get(0)
