@@ -5,27 +5,14 @@ never a traceback, a hang, a NaN in a completed run, or a changed earlier output
 
 from __future__ import annotations
 
-import importlib.util
 import re
-import sys
-from pathlib import Path
 
 import pytest
+from runs import load_benchmark
 
 pytest.importorskip("hypothesis")
 
-ROOT = Path(__file__).resolve().parents[1]
-
-
-def load_fuzzer():
-    spec = importlib.util.spec_from_file_location("fuzz_scene", ROOT / "benchmarks" / "fuzz_scene.py")
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = mod  # dataclasses look their module up
-    spec.loader.exec_module(mod)
-    return mod
-
-
-fz = load_fuzzer()
+fz = load_benchmark("fuzz_scene")
 
 
 @pytest.fixture(scope="module")

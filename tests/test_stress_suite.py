@@ -4,25 +4,12 @@ accurate one at large deformation; the thresholds behave as derived."""
 
 from __future__ import annotations
 
-import importlib.util
 import math
-import sys
-from pathlib import Path
 
 import pytest
+from runs import load_benchmark
 
-ROOT = Path(__file__).resolve().parents[1]
-
-
-def load_suite():
-    spec = importlib.util.spec_from_file_location("stress_suite", ROOT / "benchmarks" / "stress_suite.py")
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = mod  # dataclasses look their module up
-    spec.loader.exec_module(mod)
-    return mod
-
-
-suite = load_suite()
+suite = load_benchmark("stress_suite")
 
 
 def test_thresholds_as_derived():
