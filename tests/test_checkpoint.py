@@ -232,14 +232,16 @@ class Stop:
 def test_uniform_run_restarts_to_the_uninterrupted_result(tmp_path, how):
     """solver.kind = 'homogeneous' checkpoints like the 2D run: stopped by SIGTERM at step 60 (a
     checkpoint there) or crashed at step 70 (series.h5 holds 20 rows past the checkpoint at step 50,
-    which the restart drops), the restarted run equals the uninterrupted one, row by row, to round-off
+    which the restart drops), the restarted run equals the uninterrupted one, row by row, exactly
     (through the breakpoint at the end of the stretch, t = ln 5, with BDF2's history)."""
     from epimech.run.checkpoint import RunInterrupted
     from epimech.run.loop import SimulationError
     from epimech.run.runner import make_run, restart_run
     from epimech.scene.schema import load_scene
 
-    make_run(load_scene(raw=UNIFORM)).run(tmp_path / "ref", progress=False)
+    ref_run = make_run(load_scene(raw=UNIFORM))
+    ref_run.batched_loop = False  # the generic loop, as the stopped run (observers) and the restart take
+    ref_run.run(tmp_path / "ref", progress=False)
     out = tmp_path / "run"
     with pytest.raises(RunInterrupted if how == "signal" else SimulationError):
         make_run(load_scene(raw=UNIFORM)).run(out, progress=False, observers=[Stop(60 if how == "signal" else 70, how)])
@@ -250,10 +252,8 @@ def test_uniform_run_restarts_to_the_uninterrupted_result(tmp_path, how):
     assert info["status"] == "completed" and info["restarts"][0]["step"] == (60 if how == "signal" else 50)
     ref, got = read_series(tmp_path / "ref"), read_series(out)
     assert summary.steps == 151 and set(ref) == set(got)  # 150 steps of 0.02 and the one to t = ln 5
-    # the uninterrupted run takes the lean one-point loop (C Newton), the stopped run and its
-    # restart the generic loop (observers, restart): the same steps, equal to round-off
     for k in ref:
-        np.testing.assert_allclose(got[k], ref[k], rtol=1e-12, atol=1e-14, equal_nan=True, err_msg=k)
+        assert np.array_equal(ref[k], got[k], equal_nan=True), k
 
 
 def test_uniform_checkpoint_is_not_read_as_a_2d_one(tmp_path):
