@@ -46,6 +46,7 @@ from epimech.run.uniform_problem import (
     scene_numbers,
     spd_failure,
     spd_failures,
+    to_tensor,
 )
 from epimech.scene import Scene
 from epimech.scene.loadings import Loading, make_loading
@@ -355,16 +356,6 @@ class UniformBatch:
     def state(self) -> dict[str, np.ndarray]:
         """The final M (3 components) and unknowns u per point (continuation starts from them)."""
         return {"M": self.m_n.copy(), "u": self.u.copy()}
-
-
-def to_tensor(m: np.ndarray) -> np.ndarray:
-    return np.array([[m[0], m[1]], [m[1], m[2]]])
-
-
-def min_eigenvalue(m: np.ndarray) -> np.ndarray:
-    """The smaller eigenvalue of each symmetric 2x2 [[m0, m1], [m1, m2]] (rows of m)."""
-    mean = 0.5 * (m[:, 0] + m[:, 2])
-    return mean - np.hypot(0.5 * (m[:, 0] - m[:, 2]), m[:, 1])
 
 
 def series_rows(batch: UniformBatch, i: int) -> list[dict[str, Any]]:
