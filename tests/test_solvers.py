@@ -1,6 +1,6 @@
 """The linear solvers of the Newton iterations: the M-first preconditioned GMRES keeps its Krylov count
-within the bound on two mesh sizes, in both frames and with periodic ties, and gives MUMPS's
-solution; ``solver.linear = "auto"`` and the run's solver metrics."""
+within the bound on two mesh sizes, in both frames, with periodic ties and with the rigid-rotation
+tie, and gives MUMPS's solution; ``solver.linear = "auto"`` and the run's solver metrics."""
 
 from __future__ import annotations
 
@@ -37,6 +37,8 @@ def run(tmp_path: Path, scene: str, linear: str, nx: int, *overrides: str) -> tu
     [
         ("stretch_relaxation", ("time.t_end=0.06",)),  # Lagrangian, moving mesh, free top and bottom
         ("shear_flow", ("time.t_end=0.5",)),  # Eulerian, periodic ties in x
+        # Fig. 4: traction-free, the rigid-rotation tie removes one velocity component of one node
+        ("contraction_elongation", ("time.t_end=0.6",)),
     ],
 )
 def test_krylov_count_is_bounded_flat_in_h_and_the_solution_is_mumps(tmp_path, scene, overrides):

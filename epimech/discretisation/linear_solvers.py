@@ -25,7 +25,7 @@ import numpy as np
 
 from epimech import _dolfinx  # noqa: F401
 from epimech.discretisation.constraints import ReducedSystem
-from epimech.discretisation.m_first import M_FIRST_INNER_OPTIONS, MFirstPC
+from epimech.discretisation.m_first import M_FIRST_INNER_OPTIONS, MFirstPC, VelocityPadding
 from epimech.discretisation.spaces import MixedSpace
 from epimech.scene.choices import LINEAR_SOLVERS
 
@@ -100,13 +100,15 @@ class MFirstSplit:
         self.space, self.viscosity, self.gamma, self.reduced = space, viscosity, gamma, reduced
         Vv, v_dofs = space.collapse_with_dofs(space.iv)
         _, M_dofs = space.collapse_with_dofs(space.iM)
-        vx = Vv.tabulate_dof_coordinates()[np.arange(len(v_dofs)) // 2, :2]
         keep_v, self.is_v = self._index_set(v_dofs)
-        # node pairs (x, y) for the AMG, unless a tie removed one component of a node (a rigid-rotation
-        # tie): then scalar AMG without the near-nullspace
+        # node pairs (x, y) for the AMG; where a tie removed one component of a node (the rigid-rotation
+        # tie) the AMG works on a padded numbering that has it back (m_first.VelocityPadding)
+        self._velocity = (Vv, keep_v, np.arange(len(v_dofs)) % 2)
+        self.padding: VelocityPadding | None = None
         if comm.allreduce(self.is_v.getLocalSize() % 2 == 0, op=MPI.LAND):
             self.is_v.setBlockSize(2)
-            self.is_v.compose("nearnullspace", rigid_modes(vx[keep_v], (np.arange(len(v_dofs)) % 2)[keep_v], comm))
+        else:
+            self.padding = velocity_padding(keep_v, v_dofs < W.dofmap.index_map.size_local, comm)
         self.is_M = self._index_set(M_dofs)[1]
         self.is_p: PETSc.IS | None = None
         self.lumped_Qp: PETSc.Vec | None = None
@@ -157,11 +159,27 @@ class MFirstSplit:
         b.restoreSubVector(self.is_p, sub)
         b.destroy()
 
-    def precondition(self, J: PETSc.Mat, P: PETSc.Mat) -> None:
-        """P = J (the PC's set-up then builds its blocks)."""
+    def _rigid_body_modes(self) -> None:
+        """The velocity AMG's near-nullspace at the current node positions (the Lagrangian mesh moves:
+        a rotation about the reference positions is no rigid motion of the stretched tissue)."""
+        Vv, keep, comp = self._velocity
+        x = Vv.tabulate_dof_coordinates()[np.arange(len(keep)) // 2, :2]
+        if self.padding is None:
+            self.is_v.compose("nearnullspace", rigid_modes(x[keep], comp[keep], self.comm))
+        else:
+            pad = self.padding
+            pad.nullspace = rigid_modes(x[pad.mask], comp[pad.mask], self.comm, zero=pad.dummy_mask)
+
+    def _refresh(self) -> None:
+        """What depends on the mesh: the lumped pressure mass and the rigid-body modes."""
         if self.stale:
             self._lumped_pressure_mass()
+            self._rigid_body_modes()
             self.stale = False
+
+    def precondition(self, J: PETSc.Mat, P: PETSc.Mat) -> None:
+        """P = J (the PC's set-up then builds its blocks)."""
+        self._refresh()
         J.copy(P, structure=PETSc.Mat.Structure.SAME_NONZERO_PATTERN)
 
     def mesh_moved(self) -> None:
@@ -169,9 +187,7 @@ class MFirstSplit:
 
     def attach(self, snes: PETSc.SNES) -> None:
         """Make the SNES's PC the M-first PC."""
-        if self.stale:
-            self._lumped_pressure_mass()
-            self.stale = False
+        self._refresh()
         pc = snes.getKSP().getPC()
         pc.setType(PETSc.PC.Type.PYTHON)
         pc.setPythonContext(
@@ -183,14 +199,31 @@ class MFirstSplit:
                 snes.getOptionsPrefix(),
                 viscosity=self.viscosity,
                 gamma=self.gamma,
+                padding=self.padding,
             )
         )
 
 
-def rigid_modes(x: np.ndarray, comp: np.ndarray, comm: MPI.Comm) -> PETSc.NullSpace:
+def velocity_padding(keep: np.ndarray, owned: np.ndarray, comm: MPI.Comm) -> VelocityPadding:
+    """The padded velocity numbering (m_first.VelocityPadding) of the W-local velocity dofs (node-major
+    pairs) that are ``owned``, of which ``keep`` are reduced unknowns: both components of every node
+    with one kept (its rigid-body modes are set by the caller, zero on the dummies)."""
+    node_kept = (keep[0::2] | keep[1::2]) & owned[0::2]
+    mask = np.repeat(node_kept, 2)
+    n = int(mask.sum())
+    start = comm.exscan(n) or 0
+    dummy = ~keep[mask]
+    dummies = np.concatenate(comm.allgather(start + np.flatnonzero(dummy))).astype(np.int64)
+    embed = PETSc.IS().createGeneral(np.asarray(start + np.flatnonzero(~dummy), dtype=PETSc.IntType), comm=comm)
+    return VelocityPadding(embed, np.sort(dummies), start, n, mask, dummy)
+
+
+def rigid_modes(x: np.ndarray, comp: np.ndarray, comm: MPI.Comm, zero: np.ndarray | None = None) -> PETSc.NullSpace:
     """Translations and the rotation (-y, x) of velocity dofs at points ``x`` (n, 2) with components
-    ``comp`` (0: x, 1: y), orthonormalised (as PETSc's NullSpace requires)."""
+    ``comp`` (0: x, 1: y), set to 0 where ``zero``, orthonormalised (as PETSc's NullSpace requires)."""
+    keep = np.ones(len(comp)) if zero is None else np.where(zero, 0.0, 1.0)
     modes = [np.where(comp == 0, 1.0, 0.0), np.where(comp == 1, 1.0, 0.0), np.where(comp == 0, -x[:, 1], x[:, 0])]
+    modes = [keep * m for m in modes]
     basis: list[PETSc.Vec] = []
     for m in modes:
         vec = PETSc.Vec().createMPI((len(m), PETSc.DECIDE), comm=comm)

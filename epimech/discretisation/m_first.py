@@ -33,6 +33,7 @@ cell Courant number |v| dt / h is small, and SSOR on A_MM is a Gauss-Seidel swee
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -49,12 +50,68 @@ M_FIRST_INNER_OPTIONS: dict[str, Any] = {
     "m_first_v_pc_type": "gamg",
     "m_first_v_pc_gamg_type": "agg",
     "m_first_v_pc_gamg_agg_nsmooths": 1,
+    "m_first_v_pc_gamg_mat_coarsen_type": "hem",
     "m_first_v_pc_gamg_threshold": 0.1,
     "m_first_v_pc_gamg_reuse_interpolation": True,
     "m_first_v_mg_levels_ksp_type": "richardson",
     "m_first_v_mg_levels_pc_type": "sor",
     "m_first_v_mg_levels_ksp_max_it": 1,
+    "m_first_v_mg_levels_pc_sor_diagonal_shift": 1e-30,
 }
+
+
+@dataclass
+class VelocityPadding:
+    """Node pairs for the velocity AMG when a tie removed one component of a node (the rigid-rotation
+    tie): the AMG works on the padded numbering, both components of every node with a free
+    component, where each removed component is a decoupled dummy (a diagonal entry, zero right-hand
+    side, zero in the near-nullspace). So the AMG keeps block size 2 and the rigid-body modes.
+
+    ``embed``: the padded global index of each reduced velocity unknown (this rank's, in order);
+    ``dummies``: the padded global indices of the removed components, on all ranks (sorted);
+    ``start``, ``local_size``: this rank's padded range; ``mask``: which of the W-local velocity dofs
+    are padded unknowns, ``dummy_mask``: which of those are dummies; ``nullspace``: the rigid-body
+    modes on the padded numbering (set, and reset when the mesh moves, by the owner)."""
+
+    embed: PETSc.IS
+    dummies: np.ndarray
+    start: int
+    local_size: int
+    mask: np.ndarray
+    dummy_mask: np.ndarray
+    nullspace: PETSc.NullSpace | None = None
+
+    def to_padded(self, cols: np.ndarray) -> np.ndarray:
+        """Padded global indices of reduced global velocity indices (monotone)."""
+        inserted_at = self.dummies - np.arange(len(self.dummies))
+        return cols + np.searchsorted(inserted_at, cols, side="right")
+
+    def pad(self, S: PETSc.Mat) -> PETSc.Mat:
+        """S (reduced velocity numbering) embedded in the padded one, with mean(diag S) on the dummies."""
+        indptr, cols, vals = S.getValuesCSR()
+        diag = S.getDiagonal()
+        dummy_value = diag.sum() / diag.getSize()
+        diag.destroy()
+        rows = self.embed.getIndices() - self.start
+        lengths = np.ones(self.local_size, dtype=np.int64)
+        lengths[rows] = np.diff(indptr)
+        ptr = np.concatenate([[0], np.cumsum(lengths)]).astype(PETSc.IntType)
+        new_cols = np.empty(ptr[-1], dtype=PETSc.IntType)
+        new_vals = np.empty(ptr[-1])
+        at = np.repeat(ptr[rows] - indptr[:-1], np.diff(indptr)) + np.arange(len(cols))
+        new_cols[at] = self.to_padded(cols)
+        new_vals[at] = vals
+        dummies = np.setdiff1d(np.arange(self.local_size), rows)
+        new_cols[ptr[dummies]] = self.start + dummies
+        new_vals[ptr[dummies]] = dummy_value
+        n = self.local_size
+        out = PETSc.Mat().createAIJ(
+            ((n, PETSc.DETERMINE), (n, PETSc.DETERMINE)), bsize=2, csr=(ptr, new_cols, new_vals), comm=S.getComm()
+        )
+        out.assemble()
+        if self.nullspace is not None:
+            out.setNearNullSpace(self.nullspace)
+        return out
 
 
 class MFirstPC:
@@ -76,8 +133,10 @@ class MFirstPC:
         viscosity: float,
         gamma: float,
         factorisation: str = "full",
+        padding: VelocityPadding | None = None,
     ) -> None:
         self.is_M, self.is_v, self.is_p, self.prefix = is_M, is_v, is_p, prefix
+        self.padding = padding
         self.lumped_Qp, self.viscosity, self.gamma = lumped_Qp, viscosity, gamma
         self.factorisation = factorisation
         self.blocks: dict[str, PETSc.Mat] = {}
@@ -144,7 +203,10 @@ class MFirstPC:
             self.W = self.lumped_Qp.copy()
             self.W.reciprocal()
         S = self._velocity_block()
-        if self.is_v.getBlockSize() == 2:
+        if self.padding is not None:
+            S, unpadded = self.padding.pad(S), S
+            unpadded.destroy()
+        elif self.is_v.getBlockSize() == 2:
             S.setBlockSize(2)
             S.setNearNullSpace(self.is_v.query("nearnullspace"))
         if self.S is not None:
@@ -175,6 +237,11 @@ class MFirstPC:
             self.scatters[name] = PETSc.Scatter().create(x, iset, sub, None)
             for role in ("x", "y", "t"):
                 self.vecs[role + name] = sub if role == "x" else sub.duplicate()
+        if self.padding is not None:
+            n = self.padding.local_size
+            self.vecs["xpad"] = PETSc.Vec().createMPI((n, PETSc.DETERMINE), comm=x.getComm())
+            self.vecs["ypad"] = self.vecs["xpad"].duplicate()
+            self.pad_scatter = PETSc.Scatter().create(self.vecs["xv"], None, self.vecs["xpad"], self.padding.embed)
 
     def apply(self, pc: PETSc.PC, x: PETSc.Vec, y: PETSc.Vec) -> None:
         """y = P^-1 x: (0) the augmented-Lagrangian transform x_v += sigma gamma J_vp W x_p (T J has
@@ -202,7 +269,7 @@ class MFirstPC:
         if self.is_p is not None:
             b["vp"].mult(yp, tv)
             xv.axpy(-1.0, tv)
-        self.ksp_v.solve(xv, yv)
+        self._velocity_solve(xv, yv)
         if self.factorisation == "full":
             b["Mv"].mult(yv, tM)
             tM.aypx(-1.0, xM)
@@ -210,8 +277,21 @@ class MFirstPC:
         for name in sc:
             sc[name].scatter(w["y" + name], y, ins, PETSc.ScatterMode.REVERSE)
 
+    def _velocity_solve(self, xv: PETSc.Vec, yv: PETSc.Vec) -> None:
+        """yv = (AMG of S_vv) xv, through the padded numbering if there is one."""
+        assert self.ksp_v is not None
+        if self.padding is None:
+            self.ksp_v.solve(xv, yv)
+            return
+        xpad, ypad = self.vecs["xpad"], self.vecs["ypad"]
+        xpad.set(0.0)
+        self.pad_scatter.scatter(xv, xpad, PETSc.InsertMode.INSERT, PETSc.ScatterMode.FORWARD)
+        self.ksp_v.solve(xpad, ypad)
+        self.pad_scatter.scatter(ypad, yv, PETSc.InsertMode.INSERT, PETSc.ScatterMode.REVERSE)
+
     def destroy(self, pc: PETSc.PC) -> None:
         work = [*getattr(self, "scatters", {}).values(), *getattr(self, "vecs", {}).values()]
+        work.append(getattr(self, "pad_scatter", None))
         for obj in [*self.blocks.values(), self.S, self.ksp_M, self.ksp_v, self.W, *work]:
             if obj is not None:
                 obj.destroy()
