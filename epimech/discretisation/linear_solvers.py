@@ -118,6 +118,7 @@ class MFirstSplit:
             q = space.split(ufl.TestFunction(W))[1]
             self.mass_form = dolfinx.fem.form(q * ufl.dx)
         self.P: PETSc.Mat | None = None
+        self.context: MFirstPC | None = None
         self.stale = True
 
     def _index_set(self, local: np.ndarray) -> tuple[np.ndarray, PETSc.IS]:
@@ -171,10 +172,13 @@ class MFirstSplit:
             pad.nullspace = rigid_modes(x[pad.mask], comp[pad.mask], self.comm, zero=pad.dummy_mask)
 
     def _refresh(self) -> None:
-        """What depends on the mesh: the lumped pressure mass and the rigid-body modes."""
+        """What depends on the mesh: the lumped pressure mass, the rigid-body modes and the AMG
+        hierarchy (built afresh at the next set-up; kept, with its interpolation, while the mesh stays)."""
         if self.stale:
             self._lumped_pressure_mass()
             self._rigid_body_modes()
+            if self.context is not None:
+                self.context.new_hierarchy = True
             self.stale = False
 
     def precondition(self, J: PETSc.Mat, P: PETSc.Mat) -> None:
@@ -190,18 +194,17 @@ class MFirstSplit:
         self._refresh()
         pc = snes.getKSP().getPC()
         pc.setType(PETSc.PC.Type.PYTHON)
-        pc.setPythonContext(
-            MFirstPC(
-                self.is_M,
-                self.is_v,
-                self.is_p,
-                self.lumped_Qp,
-                snes.getOptionsPrefix(),
-                viscosity=self.viscosity,
-                gamma=self.gamma,
-                padding=self.padding,
-            )
+        self.context = MFirstPC(
+            self.is_M,
+            self.is_v,
+            self.is_p,
+            self.lumped_Qp,
+            snes.getOptionsPrefix(),
+            viscosity=self.viscosity,
+            gamma=self.gamma,
+            padding=self.padding,
         )
+        pc.setPythonContext(self.context)
 
 
 def velocity_padding(keep: np.ndarray, owned: np.ndarray, comm: MPI.Comm) -> VelocityPadding:

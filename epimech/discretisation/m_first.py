@@ -86,8 +86,9 @@ class VelocityPadding:
         inserted_at = self.dummies - np.arange(len(self.dummies))
         return cols + np.searchsorted(inserted_at, cols, side="right")
 
-    def pad(self, S: PETSc.Mat) -> PETSc.Mat:
-        """S (reduced velocity numbering) embedded in the padded one, with mean(diag S) on the dummies."""
+    def pad(self, S: PETSc.Mat, out: PETSc.Mat | None = None) -> PETSc.Mat:
+        """S (reduced velocity numbering) embedded in the padded one, with mean(diag S) on the dummies
+        (into ``out``, a padding of an S of the same pattern, if given)."""
         indptr, cols, vals = S.getValuesCSR()
         diag = S.getDiagonal()
         dummy_value = diag.sum() / diag.getSize()
@@ -105,9 +106,11 @@ class VelocityPadding:
         new_cols[ptr[dummies]] = self.start + dummies
         new_vals[ptr[dummies]] = dummy_value
         n = self.local_size
-        out = PETSc.Mat().createAIJ(
-            ((n, PETSc.DETERMINE), (n, PETSc.DETERMINE)), bsize=2, csr=(ptr, new_cols, new_vals), comm=S.getComm()
-        )
+        if out is None:
+            sizes = ((n, PETSc.DETERMINE), (n, PETSc.DETERMINE))
+            out = PETSc.Mat().createAIJ(sizes, bsize=2, csr=(ptr, new_cols, new_vals), comm=S.getComm())
+        else:
+            out.setValuesCSR(ptr, new_cols, new_vals)
         out.assemble()
         if self.nullspace is not None:
             out.setNearNullSpace(self.nullspace)
@@ -137,9 +140,13 @@ class MFirstPC:
     ) -> None:
         self.is_M, self.is_v, self.is_p, self.prefix = is_M, is_v, is_p, prefix
         self.padding = padding
+        #: build the AMG hierarchy afresh at the next set-up (the mesh moved); otherwise gamg keeps
+        #: its interpolation and only recomputes the coarse operators
+        self.new_hierarchy = True
         self.lumped_Qp, self.viscosity, self.gamma = lumped_Qp, viscosity, gamma
         self.factorisation = factorisation
         self.blocks: dict[str, PETSc.Mat] = {}
+        self.products: dict[str, PETSc.Mat] = {}  # the set-up's sparse products, kept for the next
         self.S: PETSc.Mat | None = None
         self.ksp_M: PETSc.KSP | None = None
         self.ksp_v: PETSc.KSP | None = None
@@ -171,22 +178,31 @@ class MFirstPC:
 
     def _velocity_block(self) -> PETSc.Mat:
         """S_vv = A_vv - A_vM D^-1 A_Mv + gamma B^T W B (B = -sigma J_pv, so that the last term is
-        positive semi-definite: the augmented Lagrangian transform T J, see :meth:`apply`)."""
-        b = self.blocks
-        Dinv = block_lumped_inverse(b["MM"])
-        C = Dinv.matMult(b["Mv"])
-        S = b["vM"].matMult(C)
-        S.aypx(-1.0, b["vv"], structure=PETSc.Mat.Structure.DIFFERENT_NONZERO_PATTERN)
-        C.destroy()
-        Dinv.destroy()
+        positive semi-definite: the augmented Lagrangian transform T J, see :meth:`apply`). The
+        products keep their symbolic part, and S its pattern, from one set-up to the next (J's
+        pattern is fixed): the sum is in place, and the AMG can reuse its interpolation."""
+        b, work = self.blocks, self.products
+        same = PETSc.Mat.Structure.SAME_NONZERO_PATTERN
+        work["Dinv"] = block_lumped_inverse(b["MM"], out=work.get("Dinv"))
+        work["C"] = work["Dinv"].matMult(b["Mv"], result=work.get("C"))
+        work["E"] = b["vM"].matMult(work["C"], result=work.get("E"))  # A_vM D^-1 A_Mv
+        terms = [(-1.0, work["E"]), (1.0, b["vv"])]
         if self.is_p is not None and self.gamma > 0:
             assert self.W is not None
-            WB = b["pv"].copy()
-            WB.diagonalScale(L=self.W)
-            G = b["vp"].matMult(WB)  # sigma B^T W B
-            S.axpy(self.sigma * self.gamma, G, structure=PETSc.Mat.Structure.DIFFERENT_NONZERO_PATTERN)
-            WB.destroy()
-            G.destroy()
+            if "WB" not in work:
+                work["WB"] = b["pv"].duplicate()
+            b["pv"].copy(work["WB"], structure=same)
+            work["WB"].diagonalScale(L=self.W)
+            work["G"] = b["vp"].matMult(work["WB"], result=work.get("G"))  # sigma B^T W B
+            terms.append((self.sigma * self.gamma, work["G"]))
+        if "S" not in work:  # the pattern of the sum, once: A_vv's and G's are within that of E
+            work["S"] = work["E"].duplicate()
+            for _, term in terms[1:]:
+                work["S"].axpy(1.0, term, structure=PETSc.Mat.Structure.DIFFERENT_NONZERO_PATTERN)
+        S = work["S"]
+        S.zeroEntries()
+        for alpha, term in terms:
+            S.axpy(alpha, term, structure=PETSc.Mat.Structure.SUBSET_NONZERO_PATTERN)
         return S
 
     def setUp(self, pc: PETSc.PC) -> None:
@@ -204,18 +220,21 @@ class MFirstPC:
             self.W.reciprocal()
         S = self._velocity_block()
         if self.padding is not None:
-            S, unpadded = self.padding.pad(S), S
-            unpadded.destroy()
-        elif self.is_v.getBlockSize() == 2:
-            S.setBlockSize(2)
-            S.setNearNullSpace(self.is_v.query("nearnullspace"))
-        if self.S is not None:
-            self.S.destroy()
+            S = self.padding.pad(S, out=self.S)
+        else:
+            if self.is_v.getBlockSize() == 2 and S.getBlockSize() != 2:
+                S.setBlockSize(2)
+            nullspace = self.is_v.query("nearnullspace")
+            if nullspace is not None:
+                S.setNearNullSpace(nullspace)
         self.S = S
         if self.ksp_M is None:
             self.ksp_M = self._inner(P.getComm(), "m_first_M_")
             self.ksp_v = self._inner(P.getComm(), "m_first_v_")
         assert self.ksp_v is not None
+        if self.new_hierarchy:
+            self.ksp_v.reset()
+            self.new_hierarchy = False
         self.ksp_M.setOperators(self.blocks["MM"], self.blocks["MM"])
         self.ksp_v.setOperators(S, S)
         self.ksp_M.setUp()
@@ -292,16 +311,18 @@ class MFirstPC:
     def destroy(self, pc: PETSc.PC) -> None:
         work = [*getattr(self, "scatters", {}).values(), *getattr(self, "vecs", {}).values()]
         work.append(getattr(self, "pad_scatter", None))
-        for obj in [*self.blocks.values(), self.S, self.ksp_M, self.ksp_v, self.W, *work]:
+        padded = [self.S] if self.padding is not None else []
+        for obj in [*self.blocks.values(), *self.products.values(), *padded, self.ksp_M, self.ksp_v, self.W, *work]:
             if obj is not None:
                 obj.destroy()
-        self.blocks = {}
+        self.blocks, self.products = {}, {}
 
 
-def block_lumped_inverse(A: PETSc.Mat, bs: int = 3) -> PETSc.Mat:
+def block_lumped_inverse(A: PETSc.Mat, bs: int = 3, out: PETSc.Mat | None = None) -> PETSc.Mat:
     """The inverse of the node-block lumping of A (rows and columns node-major, ``bs`` components per
     node): D_(i a),(i b) = sum_j A_(i a),(j b). For a mass matrix (times a local 3 x 3 operator)
-    this is the lumped mass, exact on smooth fields, where the plain diagonal is off by 2x (P1)."""
+    this is the lumped mass, exact on smooth fields, where the plain diagonal is off by 2x (P1).
+    ``out``: an earlier result for a matrix of the same layout, overwritten."""
     n = A.getLocalSize()[0]
     start = A.getOwnershipRange()[0]
     e, r = A.createVecs()
@@ -316,7 +337,12 @@ def block_lumped_inverse(A: PETSc.Mat, bs: int = 3) -> PETSc.Mat:
     indptr = np.arange(0, bs * n + 1, bs, dtype=PETSc.IntType)
     node_cols = start + bs * np.arange(n // bs)[:, None] + np.arange(bs)[None, :]
     indices = np.repeat(node_cols, bs, axis=0).ravel().astype(PETSc.IntType)
-    Dinv = PETSc.Mat().createAIJ(A.getSizes(), csr=(indptr, indices, blocks.reshape(n, bs).ravel()), comm=A.getComm())
+    values = blocks.reshape(n, bs).ravel()
+    if out is None:
+        Dinv = PETSc.Mat().createAIJ(A.getSizes(), csr=(indptr, indices, values), comm=A.getComm())
+    else:
+        Dinv = out
+        Dinv.setValuesCSR(indptr, indices, values)
     Dinv.assemble()
     e.destroy()
     r.destroy()
