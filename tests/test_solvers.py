@@ -75,3 +75,23 @@ def test_auto_switches_at_the_crossover():
     assert choose_linear("auto", int(AUTO_CROSSOVER_DOFS), 1)[0] == "fieldsplit"
     choice, why = choose_linear("auto", int(AUTO_CROSSOVER_DOFS), 4)
     assert choice == "fieldsplit" and "4 rank(s)" in why
+
+
+def test_the_padded_velocity_block_is_the_reduced_one_plus_a_decoupled_dummy():
+    """Node 1 lost its y component (a rotation tie): the padded block has S on the kept rows and
+    columns, and the dummy row and column hold only the mean diagonal of S."""
+    from epimech.discretisation.linear_solvers import velocity_padding
+
+    from mpi4py import MPI
+    from petsc4py import PETSc
+
+    keep = np.array([True, True, True, False, True, True])
+    pad = velocity_padding(keep, np.ones(6, dtype=bool), MPI.COMM_SELF)
+    dense = np.random.default_rng(3).normal(size=(5, 5)) + 5 * np.eye(5)
+    S = PETSc.Mat().createDense((5, 5), array=dense.copy(), comm=MPI.COMM_SELF).convert("aij")
+    padded = pad.pad(S)
+    assert padded.getBlockSize() == 2
+    out = padded.convert("dense").getDenseArray()
+    assert np.array_equal(out[np.ix_(keep, keep)], dense)
+    assert out[3, 3] == pytest.approx(np.trace(dense) / 5)
+    assert not np.any(np.delete(out[3], 3)) and not np.any(np.delete(out[:, 3], 3))

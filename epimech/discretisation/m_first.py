@@ -18,12 +18,15 @@ the velocity block
     S_vv = A_vv - A_vM D^-1 A_Mv + gamma J_vp W J_vp^T   (elliptic),
 
 whose pressure Schur complement is ~ -sigma (eta + gamma)^-1 W^-1 whatever the velocity block.
-S_vv is assembled (sparse triple products) at each set-up and gets one V-cycle of
-smoothed-aggregation AMG (gamg, block size 2, rigid-body near-nullspace; the wheel has no hypre);
-A_MM^-1 is one SSOR sweep. :meth:`MFirstPC.apply` is the block factorisation of T J with these
-pieces. The inner solvers are KSPs under ``<prefix>m_first_M_`` and ``<prefix>m_first_v_``;
-``<prefix>m_first_al_gamma`` (gamma / eta) and ``<prefix>m_first_factorisation`` (``full`` or
-``lower``) are PETSc options too.
+S_vv is assembled (sparse triple products, their symbolic part kept) at each set-up and gets one
+V-cycle of smoothed-aggregation AMG (gamg; the wheel has no hypre or ML): heavy-edge-matching
+aggregates (robust on the stretched cells of the Lagrangian mesh), two SOR sweeps per level, block
+size 2 and the rigid-body near-nullspace at the current node positions; where the rigid-rotation tie
+removed one velocity component of a node, on a padded numbering that has it back
+(:class:`VelocityPadding`). A_MM^-1 is one SSOR sweep. :meth:`MFirstPC.apply` is the block
+factorisation of T J with these pieces. The inner solvers are KSPs under ``<prefix>m_first_M_``
+and ``<prefix>m_first_v_``; ``<prefix>m_first_al_gamma`` (gamma / eta) and
+``<prefix>m_first_factorisation`` (``full`` or ``lower``) are PETSc options too.
 
 In the Eulerian frame A_MM also holds the SUPG-stabilised advection v . grad M: its node-block
 lumping drops the advection (whose rows sum to ~0), which stays a good approximation while the
@@ -55,7 +58,7 @@ M_FIRST_INNER_OPTIONS: dict[str, Any] = {
     "m_first_v_pc_gamg_reuse_interpolation": True,
     "m_first_v_mg_levels_ksp_type": "richardson",
     "m_first_v_mg_levels_pc_type": "sor",
-    "m_first_v_mg_levels_ksp_max_it": 1,
+    "m_first_v_mg_levels_ksp_max_it": 2,
     "m_first_v_mg_levels_pc_sor_diagonal_shift": 1e-30,
 }
 
@@ -108,7 +111,10 @@ class VelocityPadding:
         n = self.local_size
         if out is None:
             sizes = ((n, PETSc.DETERMINE), (n, PETSc.DETERMINE))
-            out = PETSc.Mat().createAIJ(sizes, bsize=2, csr=(ptr, new_cols, new_vals), comm=S.getComm())
+            out = PETSc.Mat().create(comm=S.getComm())
+            out.setSizes(sizes, bsize=2)
+            out.setType(PETSc.Mat.Type.AIJ)
+            out.setPreallocationCSR((ptr, new_cols, new_vals))
         else:
             out.setValuesCSR(ptr, new_cols, new_vals)
         out.assemble()
