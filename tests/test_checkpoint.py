@@ -9,6 +9,7 @@ import signal
 import subprocess
 import sys
 import time
+import tomllib
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
@@ -46,6 +47,7 @@ scheme = "{scheme}"
 [output]
 interval = 3
 checkpoint_interval = 4
+checkpoint_min_seconds = 0  # every interval, however fast the steps
 [solver]
 reuse_jacobian = false  # a kept Jacobian is not checkpointed: exact Newton makes restarts repeat to 1e-12
 """
@@ -207,7 +209,7 @@ UNIFORM = {
     "loading": {"type": "stretch", "rate": 1.0, "ratio": 5.0},
     "solver": {"kind": "homogeneous"},
     "time": {"t_end": 3.0, "dt": 0.02, "scheme": "bdf2"},
-    "output": {"checkpoint_interval": 25},
+    "output": {"checkpoint_interval": 25, "checkpoint_min_seconds": 0},
 }
 
 
@@ -264,3 +266,32 @@ def test_uniform_checkpoint_is_not_read_as_a_2d_one(tmp_path):
     raw = {**UNIFORM, "solver": {"kind": "fem"}, "geometry": {"nx": 1, "ny": 1}}
     with pytest.raises(CheckpointError, match=r"is of a solver\.kind = 'homogeneous' run, the scene asks for 'fem'"):
         make_run(load_scene(raw=raw)).run(tmp_path / "u", progress=False, restart=True)
+
+
+def test_checkpoint_min_seconds_skips_writes_but_not_the_fresh_starts(tmp_path):
+    """output.checkpoint_min_seconds only decides whether a due checkpoint is written: a run that writes
+    one at every interval and one that writes none before the end take the same steps (the kept
+    Jacobian and the step history restart at every interval in both), so their series are identical,
+    2D (with Jacobian reuse) and uniform (lean loop)."""
+    from epimech.run.runner import make_run
+    from epimech.scene.schema import load_scene
+
+    two_d = SCENE.format(formulation="direct", t_end=0.32, scheme="bdf2").replace("reuse_jacobian = false", "")
+    for name, raw in (
+        ("2d", tomllib.loads(two_d)),
+        ("uniform", {**UNIFORM, "time": {**UNIFORM["time"], "t_end": 1.0}}),
+    ):
+        runs = {}
+        for wait in (0.0, 1e9):
+            out = tmp_path / f"{name}-{wait:g}"
+            scene = load_scene(raw={**raw, "output": {**raw["output"], "checkpoint_min_seconds": wait}})
+            make_run(scene).run(out, progress=False)
+            loop = json.loads((out / "run.json").read_text()).get("time_loop")
+            assert loop == ("batched" if name == "uniform" else None), (name, loop)
+            runs[wait] = (read_series(out), (out / "run.log").read_text().count("checkpoint at"))
+        (every, n_every), (end, n_end) = runs[0.0], runs[1e9]
+        steps = len(every["t"]) - 1
+        assert n_end == 1 and n_every == 1 + steps // raw["output"]["checkpoint_interval"], name
+        assert set(every) == set(end)
+        for k in every:
+            assert np.array_equal(every[k], end[k], equal_nan=True), (name, k)

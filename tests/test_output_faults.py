@@ -47,7 +47,7 @@ CLAMPED = {
         {"name": "right", "type": "velocity", "value": ["1.0 * x", 0.0]},
     ],
     "time": {"t_end": 0.32, "dt": 0.02, "scheme": "bdf2"},
-    "output": {"interval": 2, "checkpoint_interval": 4},
+    "output": {"interval": 2, "checkpoint_interval": 4, "checkpoint_min_seconds": 0},
     "solver": {"reuse_jacobian": False},
 }
 
@@ -55,7 +55,7 @@ UNIFORM = {
     "loading": {"type": "stretch", "rate": 1.0, "ratio": 5.0},
     "solver": {"kind": "homogeneous"},
     "time": {"t_end": 4.0, "dt": 0.002, "scheme": "bdf2"},
-    "output": {"checkpoint_interval": 100},
+    "output": {"checkpoint_interval": 100, "checkpoint_min_seconds": 0},
 }
 
 
@@ -270,7 +270,11 @@ def test_live_run_holds_its_directory_even_against_force(tmp_path):
     """A live run (a child process) holds run.lock with its pid and host: a second run on its --out,
     with --force, and a --restart of it refuse, naming the owner; its outputs are untouched; when the
     child exits the lock is gone and --force takes the directory."""
-    raw = {**UNIFORM, "time": {**UNIFORM["time"], "t_end": 1e6}, "output": {"checkpoint_interval": 50}}
+    raw = {
+        **UNIFORM,
+        "time": {**UNIFORM["time"], "t_end": 1e6},
+        "output": {"checkpoint_interval": 50, "checkpoint_min_seconds": 0},
+    }
     scene = write_toml(tmp_path / "long.toml", raw)
     out = tmp_path / "live"
     cli = [sys.executable, "-m", "epimech.cli", "run", str(scene), "--out", str(out), "--no-progress"]

@@ -410,6 +410,7 @@ class OnePoint:
         b = self.one.batch
         self.row = b.inputs[0]
         self.cols = {k: b.columns[k] for k in ("u", "M_n", "M_nm1", "dt", "t", *SCHEME_INPUTS)}
+        self._u, self._mn, self._mnm1, self._t = (self.cols[k] for k in ("u", "M_n", "M_nm1", "t"))
         self.timed = [(b.columns[f"loading_{k}"], at) for k, [(_, at)] in self.one.timed.items()]
         self.rows = np.zeros(1, dtype=np.intc)
         self.m_n = self.one.m_n[0].copy()
@@ -418,26 +419,31 @@ class OnePoint:
         self.area = float(self.one.area[0])
         self.history = PointHistory()
         self._rows_taken = False
-        self._weights: dict[tuple[float, float | None], Any] = {}
+        self._weights: dict[tuple[float, float | None], tuple[float, np.ndarray, np.ndarray]] = {}
 
     def attempt(self, t: float, h: float, dt_prev: float | None) -> StepResult:
-        w = self._weights.get((h, dt_prev))
-        if w is None:
-            w = self._weights[(h, dt_prev)] = weights(self.scheme, h, dt_prev)
-        t_eval = t + w.alpha * h
-        row, cols = self.row, self.cols
-        row[cols["u"]] = self.u
-        row[cols["u"].start : cols["u"].start + 3] = self.m_n
-        row[cols["M_n"]] = self.m_n
-        row[cols["M_nm1"]] = self.m_nm1
-        row[cols["dt"]], row[cols["t"]] = h, t_eval
-        for k in SCHEME_INPUTS:
-            row[cols[k]] = getattr(w, k)
+        prepared = self._weights.get((h, dt_prev))
+        if prepared is None:  # the step's scheme inputs as one (columns, values) assignment
+            w = weights(self.scheme, h, dt_prev)
+            cols = np.array([self.cols[k].start for k in ("dt", *SCHEME_INPUTS)])
+            values = np.array([h, *(getattr(w, k) for k in SCHEME_INPUTS)])
+            prepared = self._weights[(h, dt_prev)] = (w.alpha, cols, values)
+        alpha, cols, values = prepared
+        t_eval = t + alpha * h
+        row, u = self.row, self._u
+        row[u] = self.u
+        row[u.start : u.start + 3] = self.m_n
+        row[self._mn] = self.m_n
+        row[self._mnm1] = self.m_nm1
+        row[cols] = values
+        row[self._t] = t_eval
         for col, at in self.timed:
             row[col] = at(t_eval)
         ok, its, outcome = self.one.batch.newton("u", self.rows, self.one.rtol, MAX_NEWTON)
+        if ok[0]:
+            return StepResult(True, int(its[0]), int(OUTCOME_REASONS[outcome[0]]))
         reason = int(OUTCOME_REASONS[outcome[0]])
-        return StepResult(bool(ok[0]), int(its[0]), reason, detail="" if ok[0] else reason_name(reason))
+        return StepResult(False, int(its[0]), reason, detail=reason_name(reason))
 
     def rollback(self) -> None:
         """Nothing to undo: every attempt starts from the accepted state."""
@@ -452,7 +458,7 @@ class OnePoint:
 
     def accept(self, t: float, h: float, t_eval: float, its: int, cuts: int) -> float:
         """Take the solved step (t: its start); returns the step change max|dM| / (h max|M|)."""
-        u = self.row[self.cols["u"]].copy()
+        u = self.row[self._u].copy()
         self.area *= math.exp(h * (u[3] + u[6]))
         self.m_nm1, self.m_n, self.u = self.m_n, u[:3].copy(), u
         hist = self.history
@@ -463,7 +469,8 @@ class OnePoint:
         hist.cutbacks.append(cuts)
         hist.area.append(self.area)
         hist.inputs.append(self.row.copy())
-        return float(np.max(np.abs(self.m_n - self.m_nm1)) / (h * np.max(np.abs(self.m_n))))
+        new, old = self.m_n.tolist(), self.m_nm1.tolist()
+        return max(abs(a - b) for a, b in zip(new, old, strict=True)) / (h * max(map(abs, new)))
 
     def take_rows(self) -> list[dict[str, Any]]:
         """The series rows of the steps accepted since the last call (the first call: and t = 0's)."""

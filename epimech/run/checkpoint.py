@@ -259,7 +259,13 @@ def _check_meta(out: Path, comm: MPI.Comm, solver: str) -> dict[str, Any]:
 
 
 #: Scene keys a restart may change (``--set``): they do not change the state or how it evolves.
-RESTART_OVERRIDES = ("time.t_end", "time.max_cutbacks", "output.interval", "output.checkpoint_interval")
+RESTART_OVERRIDES = (
+    "time.t_end",
+    "time.max_cutbacks",
+    "output.interval",
+    "output.checkpoint_interval",
+    "output.checkpoint_min_seconds",
+)
 
 
 def read_scene(out: Path, comm: MPI.Comm) -> tuple[dict[str, Any], Path | None]:

@@ -14,6 +14,7 @@ from __future__ import annotations
 import logging
 import time
 from collections.abc import Sequence
+from functools import partial
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -210,15 +211,17 @@ class HomogeneousRun(SceneRun):
         self.u_trial = self.u.copy()
 
     def _lean_outputs(self, loop: LoopRun, one: OnePoint) -> None:
-        """Every output.checkpoint_interval steps (100 if 0), as the generic loop: the rows so far
-        and a checkpoint (when due), then a stop on SIGTERM/SIGINT."""
+        """Every output.checkpoint_interval steps (100 if 0), as the generic loop: a checkpoint when
+        due (:meth:`_checkpoint_if_due`; the rows so far first), then a stop on SIGTERM/SIGINT (with
+        the rows and a checkpoint). Rows are evaluated in one block per checkpoint, not per step."""
         every = self.scene.output.checkpoint_interval
         if loop.step % (every or 100):
             return
-        self._take_lean(loop, one)
-        loop.guard.check(loop.t, loop.step)
-        self._checkpoint_if_due(loop)
-        self._stop_if_requested(loop)
+        take = partial(self._take_lean, loop, one)
+        self._checkpoint_if_due(loop, write=take)
+        if not every and loop.series and loop.series.due():  # no checkpoints: the rows, once a second
+            take()
+        self._stop_if_requested(loop, write=take)
 
     def _lean_steps(self, loop: LoopRun, one: OnePoint) -> None:
         """The generic loop's steps (:meth:`SceneRun._advance`, the check, the steady test) on

@@ -204,6 +204,7 @@ class LoopRun:
     dt_prev: float | None = None
     step_times: list[float] = field(default_factory=list)
     wall0: float = field(default_factory=time.perf_counter)
+    last_checkpoint_wall: float = field(default_factory=time.perf_counter)
     status: str = "completed"
     error: str | None = None
     steady: bool = False
@@ -537,6 +538,7 @@ class SceneRun:
             loop.guard.write("series.h5", loop.series.flush)
         loop.guard.check(loop.t, loop.step)
         self.save_state(loop.out, loop.state())
+        loop.last_checkpoint_wall = time.perf_counter()
         if self.restartable:
             loop.guard.last_checkpoint = (loop.t, loop.step)
 
@@ -578,13 +580,18 @@ class SceneRun:
         loop.dt_prev = None if loop.control.at_breakpoint(loop.t) else h
         return stp
 
-    def _checkpoint_if_due(self, loop: LoopRun) -> None:
-        every = self.scene.output.checkpoint_interval
-        if not (every and loop.step % every == 0):
+    def _checkpoint_if_due(self, loop: LoopRun, write: Callable[[], None] | None = None) -> None:
+        """Every output.checkpoint_interval steps: a checkpoint (``write`` first, if given) unless the
+        last one is less than output.checkpoint_min_seconds old, and a fresh start either way."""
+        out = self.scene.output
+        if not (out.checkpoint_interval and loop.step % out.checkpoint_interval == 0):
             return
-        self._checkpoint(loop)
-        # a restart from here must repeat this run exactly: both start afresh (the kept Jacobian, the
-        # adaptive step history)
+        if time.perf_counter() - loop.last_checkpoint_wall >= out.checkpoint_min_seconds:
+            if write is not None:
+                write()
+            self._checkpoint(loop)
+        # a restart from any checkpoint must repeat this run exactly: at every interval, written or not,
+        # the run starts afresh (the kept Jacobian, the adaptive step history)
         self.fresh_start()
         loop.control.start(loop.t, self.state)
 
@@ -596,9 +603,11 @@ class SceneRun:
             log.info("steady state at t = %.6g (step change < %g)", loop.t, tol)
         return loop.steady
 
-    def _stop_if_requested(self, loop: LoopRun) -> None:
-        """SIGTERM/SIGINT: a checkpoint, then :class:`RunInterrupted`."""
+    def _stop_if_requested(self, loop: LoopRun, write: Callable[[], None] | None = None) -> None:
+        """SIGTERM/SIGINT: a checkpoint (``write`` first, if given), then :class:`RunInterrupted`."""
         if (sig := loop.stop.requested(self.comm)) and not loop.control.done(loop.t):
+            if write is not None:
+                write()
             self._checkpoint(loop)
             raise RunInterrupted(
                 f"stopped by {sig} at t = {loop.t:.6g} (step {loop.step}) "

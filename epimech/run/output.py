@@ -153,11 +153,14 @@ class SeriesWriter:
         if self.comm.rank != 0:
             return
         self._rows.append(dict(row))
-        now = time.monotonic()
-        if not self.buffered and now - self._last_write >= self.flush_interval:
+        if self.due():
             self._write(self._rows)
             self._rows = []
-            self._last_write = now
+            self._last_write = time.monotonic()
+
+    def due(self) -> bool:
+        """Whether rows appended now would be written (``flush_interval`` has passed)."""
+        return not self.buffered and time.monotonic() - self._last_write >= self.flush_interval
 
     def flush(self) -> None:
         """Write the rows kept so far (before a checkpoint, which counts the rows on disk)."""
@@ -192,11 +195,10 @@ class SeriesWriter:
     @staticmethod
     def _append(f: h5py.File, rows: list[Mapping[str, Any]], create: bool = False) -> None:
         for k, v in rows[0].items():
-            if create:
-                a = np.asarray(v, dtype=np.int64 if isinstance(v, (int, np.integer)) else np.float64)
-                f.create_dataset(
-                    k, shape=(0, *a.shape), maxshape=(None, *a.shape), dtype=a.dtype, chunks=(CHUNK_ROWS, *a.shape)
-                )
+            if create:  # one HDF5 call per dataset (each costs ~1 ms: 17 datasets)
+                a = np.asarray([r[k] for r in rows], dtype=np.int64 if isinstance(v, (int, np.integer)) else np.float64)
+                f.create_dataset(k, data=a, maxshape=(None, *a.shape[1:]), chunks=(CHUNK_ROWS, *a.shape[1:]))
+                continue
             d = f[k]
             n = d.shape[0]
             d.resize(n + len(rows), axis=0)

@@ -356,6 +356,15 @@ class OutputConfig(Section):
         "end and on SIGTERM/SIGINT)",
         check=nonneg,
     )
+    checkpoint_min_seconds: float = key(
+        1.0,
+        "least wall time (s) between two periodic checkpoints: one due every `checkpoint_interval` "
+        "steps is written only if this long has passed since the last (runs of sub-millisecond steps, "
+        "such as the uniform path, are not slowed by their checkpoints; a killed run loses at most "
+        "this long plus `checkpoint_interval` steps). The step history restarts at every interval "
+        "either way, so results do not depend on the timing (0: write at every interval)",
+        check=nonneg,
+    )
 
 
 #: (TOML section, Scene attribute, section class), in the order of the docs; [[boundary]] is an array.
