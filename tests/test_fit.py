@@ -91,6 +91,25 @@ ETA1_NU1 = """
 """
 
 
+def test_batched_evaluations_equal_one_run_each(tmp_path):
+    """The fit's finite-difference columns of a uniform scene run as one in-memory batch; each equals
+    the run of its own (the generic loop with an observer at the data times) to 1e-10, and both match
+    the independent Eq. 18 reference to the time discretisation's error."""
+    t = np.linspace(0.0, 3.0, 13)
+    spec = load_fit(write_case(tmp_path, t, {"c": noisy_c(t, 0.01, seed=2)}, ETA1_NU1))
+    ev = RunEvaluator(spec, MPI.COMM_SELF)
+    try:
+        X = [np.array([1.0, 0.1]), np.array([1.3, 0.1]), np.array([1.0, 0.4])]
+        batched = ev.many(X)
+        one_each = [ev._observables(ev.observe(tuple(x))) for x in X]
+    finally:
+        ev.close()
+    assert ev.evaluations == 3
+    for b, o in zip(batched, one_each, strict=True):
+        np.testing.assert_allclose(b, o, rtol=0, atol=1e-10)
+    assert np.max(np.abs(batched[0][:, 0] - stretch_c(t, TRUE, RATE, RATIO))) < 1e-3
+
+
 @pytest.mark.parametrize("given_sigma", [True, False])
 def test_parameters_recovered_within_three_standard_errors(tmp_path, given_sigma):
     t = np.linspace(0.0, 3.0, 31)
@@ -308,19 +327,20 @@ def test_unknown_region_is_named_before_output(tmp_path):
 
 
 def test_a_run_failing_during_the_fit_is_reported_in_fit_json(tmp_path, monkeypatch):
-    """The run fails at the fifth evaluation: fit.json says 'failed' with the run's message, exit 2."""
+    """The run fails at the fifth evaluation (batched or not, each evaluation's observables pass
+    through ``_observables``): fit.json says 'failed' with the run's message, exit 2."""
     t = np.linspace(0.0, 1.0, 6)
     path = write_case(tmp_path, t, {"c": noisy_c(t, 0.01, seed=1)}, ONE, t_end=1.0, dt=0.1)
     calls = {"n": 0}
-    original = RunEvaluator.observe
+    original = RunEvaluator._observables
 
-    def failing(self, x):
+    def failing(self, table):
         calls["n"] += 1
         if calls["n"] >= 5:
             raise EvaluationError("the run at model.eta1 = 3 failed: M lost positive-definiteness at t = 0.5")
-        return original(self, x)
+        return original(self, table)
 
-    monkeypatch.setattr(RunEvaluator, "observe", failing)
+    monkeypatch.setattr(RunEvaluator, "_observables", failing)
     out = tmp_path / "out"
     assert main(["fit", str(path), "--out", str(out)]) == 2
     fit = json.loads((out / "fit.json").read_text())

@@ -31,7 +31,9 @@ from scipy.optimize import least_squares
 
 from epimech.errors import EpimechError
 from epimech.experiments.fit_file import FitSpec
+from epimech.run.batched import batch_key
 from epimech.run.runner import make_run
+from epimech.run.uniform import uniform_series
 from epimech.scene import Scene, load_scene
 
 from mpi4py import MPI
@@ -90,14 +92,17 @@ class RunEvaluator:
     def scene(self, x: Params, extra: Sequence[str] = ()) -> Scene:
         return load_scene(self.spec.scene, [*self.fixed, *self.spec.parameter_overrides(x), *extra])
 
+    def _failed(self, x: Params, why: object) -> EvaluationError:
+        values = ", ".join(f"{k} = {v:.6g}" for k, v in zip(self.spec.keys, x, strict=True))
+        return EvaluationError(f"the run at {values} failed: {why}")
+
     def _run(self, x: Params, out: Path, series: bool, observers: Sequence[Any] = ()) -> None:
         scene = self.scene(x, [f"output.series={'true' if series else 'false'}"])
         try:
             with make_run(scene, self.comm, self.cache) as run:  # torn down on every rank when it ends
                 run.run(out, force=True, progress=False, quiet=True, observers=observers)
         except EpimechError as e:
-            values = ", ".join(f"{k} = {v:.6g}" for k, v in zip(self.spec.keys, x, strict=True))
-            raise EvaluationError(f"the run at {values} failed: {e}") from None
+            raise self._failed(x, e) from None
 
     def run(self, x: Params, out: Path) -> dict[str, np.ndarray]:
         """Run the scene at ``x`` into the run directory ``out`` (replaced); its whole series.h5."""
@@ -124,25 +129,47 @@ class RunEvaluator:
 
     def __call__(self, x: Params) -> np.ndarray:
         """(n, k) observables at the data times (each x evaluated once)."""
-        key = tuple(float(v) for v in x)
-        if key not in self._memo:
-            self.evaluations += 1
-            table = self.observe(key)
-            idx = np.arange(len(self.spec.data.t))
-            m = np.column_stack([o.values(table, idx) for o in self.spec.observables])
-            if not np.all(np.isfinite(m)):
-                i, j = np.argwhere(~np.isfinite(m))[0]
-                raise EvaluationError(
-                    f"observable '{self.spec.observables[j].name}' is {m[i, j]} at the data time t = "
-                    f"{self.spec.data.t[i]}"
-                    + (" (a stress or rate belongs to a step: none at t = 0)" if i == 0 else "")
-                )
-            self._memo[key] = m
-        return self._memo[key]
+        return self.many([x])[0]
 
     def many(self, X: Sequence[Params]) -> list[np.ndarray]:
-        """The observables at several parameter vectors (one run each; the hook for a batched path)."""
-        return [self(x) for x in X]
+        """The observables at several parameter vectors, each evaluated once: uniform scenes in one
+        batch in memory (:func:`epimech.run.uniform.uniform_series`; their steps end on the data
+        times, so its rows there are the steps' own), any other scene one run each."""
+        keys = [tuple(float(v) for v in x) for x in X]
+        todo = [k for k in dict.fromkeys(keys) if k not in self._memo]
+        scenes = [self.scene(k, ["output.series=false"]) for k in todo]
+        if scenes and all(batch_key(s) is not None for s in scenes):
+            for k, r in zip(todo, uniform_series(scenes, None, self.cache), strict=True):
+                self.evaluations += 1
+                if r["error"]:
+                    raise self._failed(k, r["error"])
+                self._memo[k] = self._observables(self._at_data_times(r["series"]))
+        else:
+            for k in todo:
+                self.evaluations += 1
+                self._memo[k] = self._observables(self.observe(k))
+        return [self._memo[k] for k in keys]
+
+    def _at_data_times(self, series: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        """The rows of the steps that end on the data times (to 1e-9, as :meth:`observe`)."""
+        t_data, t = self.spec.data.t, series["t"]
+        idx = np.abs(t[None, :] - t_data[:, None]).argmin(axis=1)
+        off = np.abs(t[idx] - t_data) > 1e-9 * np.maximum(1.0, np.abs(t_data))
+        if off.any():
+            raise EvaluationError(f"the run has no step ending at the data time t = {t_data[off.argmax()]}")
+        return {k: col[idx] for k, col in series.items()}
+
+    def _observables(self, table: dict[str, np.ndarray]) -> np.ndarray:
+        """(n, k) observables from the series columns at the data times; a non-finite one is an error."""
+        idx = np.arange(len(self.spec.data.t))
+        m = np.column_stack([o.values(table, idx) for o in self.spec.observables])
+        if not np.all(np.isfinite(m)):
+            i, j = np.argwhere(~np.isfinite(m))[0]
+            raise EvaluationError(
+                f"observable '{self.spec.observables[j].name}' is {m[i, j]} at the data time t = "
+                f"{self.spec.data.t[i]}" + (" (a stress or rate belongs to a step: none at t = 0)" if i == 0 else "")
+            )
+        return m
 
     def close(self) -> None:
         if self.comm.rank == 0:
