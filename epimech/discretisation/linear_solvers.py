@@ -15,6 +15,10 @@ Measured counts: ~17-19 Krylov iterations per Newton iteration from 3e3 to 1e5 d
 ``solver.linear = "auto"`` (the default) is resolved by :func:`choose_linear` from the number of
 dofs and of ranks. Only the preconditioner differs from Newton with LU: the converged solutions
 agree to the Newton tolerance. PETSc options under the problem's prefix override the defaults here.
+
+``solver.linear = "condensed_mumps"`` / ``"condensed"`` (a cell-wise, DG, M only): M eliminated
+exactly cell by cell (:mod:`epimech.discretisation.condensation`), the Stokes-sized (v, p) system
+solved by MUMPS / by GMRES with the Stokes part of the M-first preconditioner.
 """
 
 from __future__ import annotations
@@ -52,6 +56,28 @@ FIELDSPLIT_OPTIONS: dict[str, Any] = {
     **M_FIRST_INNER_OPTIONS,
 }
 
+#: outer KSP (one application of the PC: the exact condensation) and the MUMPS solve of S
+CONDENSED_MUMPS_OPTIONS: dict[str, Any] = {
+    "ksp_type": "preonly",
+    "condensed_ksp_type": "preonly",
+    "condensed_pc_type": "lu",
+    "condensed_pc_factor_mat_solver_type": "mumps",
+    "condensed_mat_mumps_icntl_14": 200,
+}
+
+#: outer KSP as above; S by right-preconditioned GMRES with the M-first PC's Stokes part
+CONDENSED_OPTIONS: dict[str, Any] = {
+    "ksp_type": "preonly",
+    "condensed_ksp_type": "gmres",
+    "condensed_ksp_pc_side": "right",
+    "condensed_ksp_rtol": 1e-8,
+    "condensed_ksp_atol": 1e-14,
+    "condensed_ksp_max_it": 500,
+    "condensed_ksp_gmres_restart": 200,
+    **{"condensed_" + k: v for k, v in M_FIRST_INNER_OPTIONS.items()},
+}
+
+
 #: the augmented-Lagrangian weight gamma of the M-first PC, in units of eta (PETSc option
 #: ``m_first_al_gamma``); 1 ... 3 measured best (docs/performance.md)
 AL_GAMMA = 2.0
@@ -78,6 +104,10 @@ def default_options(linear: str) -> dict[str, Any]:
         return dict(MUMPS_OPTIONS)
     if linear == "fieldsplit":
         return dict(FIELDSPLIT_OPTIONS)
+    if linear == "condensed_mumps":
+        return dict(CONDENSED_MUMPS_OPTIONS)
+    if linear == "condensed":
+        return dict(CONDENSED_OPTIONS)
     raise ValueError(f"solver.linear = {linear!r}: expected one of {LINEAR_SOLVERS}")
 
 

@@ -223,7 +223,6 @@ def block_lumped_inverse(A: PETSc.Mat, bs: int = 3) -> PETSc.Mat:
     node): D_(i a),(i b) = sum_j A_(i a),(j b). For a mass matrix (times a local 3 x 3 operator)
     this is the lumped mass, exact on smooth fields, where the plain diagonal is off by 2x (P1)."""
     n = A.getLocalSize()[0]
-    start = A.getOwnershipRange()[0]
     e, r = A.createVecs()
     sums = np.empty((n, bs))
     for b in range(bs):
@@ -232,12 +231,20 @@ def block_lumped_inverse(A: PETSc.Mat, bs: int = 3) -> PETSc.Mat:
         e.setArray(arr)
         A.mult(e, r)
         sums[:, b] = r.getArray(readonly=True)
-    blocks = np.linalg.inv(sums.reshape(n // bs, bs, bs))  # blocks[i, a, b] = D_(i a),(i b)^-1
-    indptr = np.arange(0, bs * n + 1, bs, dtype=PETSc.IntType)
-    node_cols = start + bs * np.arange(n // bs)[:, None] + np.arange(bs)[None, :]
-    indices = np.repeat(node_cols, bs, axis=0).ravel().astype(PETSc.IntType)
-    Dinv = PETSc.Mat().createAIJ(A.getSizes(), csr=(indptr, indices, blocks.reshape(n, bs).ravel()), comm=A.getComm())
-    Dinv.assemble()
     e.destroy()
     r.destroy()
-    return Dinv
+    return block_diagonal(A, np.linalg.inv(sums.reshape(n // bs, bs, bs)))  # D_(i a),(i b)^-1
+
+
+def block_diagonal(A: PETSc.Mat, blocks: np.ndarray) -> PETSc.Mat:
+    """The block-diagonal matrix with A's layout and the dense ``blocks`` (n_blocks, bs, bs) of the
+    owned rows on its diagonal (block k on the rows and columns bs k ... bs k + bs - 1)."""
+    nb, bs, _ = blocks.shape
+    n = nb * bs
+    start = A.getOwnershipRange()[0]
+    indptr = np.arange(0, bs * n + 1, bs, dtype=PETSc.IntType)
+    node_cols = start + bs * np.arange(nb)[:, None] + np.arange(bs)[None, :]
+    indices = np.repeat(node_cols, bs, axis=0).ravel().astype(PETSc.IntType)
+    out = PETSc.Mat().createAIJ(A.getSizes(), csr=(indptr, indices, blocks.reshape(n, bs).ravel()), comm=A.getComm())
+    out.assemble()
+    return out

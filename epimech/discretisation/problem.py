@@ -67,7 +67,9 @@ class StepProblem:
         self.domain, self.jit_options, self.constants = domain, jit_options, dict(constants)
         self.incompressible = bool(model.incompressible)
         self._model_config, self._signal_config = model, signal
-        self.space = sp = mixed_space(mesh, self.incompressible, discretisation.M_degree, discretisation.v_degree)
+        self.space = sp = mixed_space(
+            mesh, self.incompressible, discretisation.M_degree, discretisation.v_degree, discretisation.M_family
+        )
         self._init_state(model.formulation)
         self.sc = sc = SchemeConstants(mesh, scheme)
         self.t_eval = sc.t_eval

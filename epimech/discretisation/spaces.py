@@ -1,4 +1,6 @@
-"""Function spaces: one mixed space for (v, p, M) (Taylor-Hood v P2-P1 or P3-P2, M P1 or P2), M as (Mxx, Mxy, Myy)."""
+"""Function spaces: one mixed space for (v, p, M) (Taylor-Hood v P2-P1 or P3-P2; M continuous P1 or
+P2, or cell-wise discontinuous DG0 or DG1, the space of the condensed solvers,
+:mod:`epimech.discretisation.condensation`), M as (Mxx, Mxy, Myy)."""
 
 from __future__ import annotations
 
@@ -8,6 +10,7 @@ import numpy as np
 
 from epimech import _dolfinx  # noqa: F401
 from epimech.physics.tensors import Expr, symmetric_from_components
+from epimech.scene.choices import M_FAMILIES
 
 import basix.ufl
 import dolfinx
@@ -22,6 +25,12 @@ class MixedSpace:
     incompressible: bool
     v_degree: int
     M_degree: int
+    M_family: str = "P"
+
+    @property
+    def cellwise_M(self) -> bool:
+        """M is discontinuous (DG): its dofs belong to one cell each."""
+        return self.M_family == "DG"
 
     @property
     def iv(self) -> int:
@@ -56,13 +65,18 @@ class MixedSpace:
         return V, np.asarray(dofs, dtype=np.int32).ravel()
 
 
-def mixed_space(mesh: dolfinx.mesh.Mesh, incompressible: bool, M_degree: int = 1, v_degree: int = 2) -> MixedSpace:
+def mixed_space(
+    mesh: dolfinx.mesh.Mesh, incompressible: bool, M_degree: int = 1, v_degree: int = 2, M_family: str = "P"
+) -> MixedSpace:
+    """``M_family``: ``"P"`` (continuous Lagrange, degree >= 1) or ``"DG"`` (discontinuous, degree >= 0)."""
+    if M_family not in M_FAMILIES or (M_family == "P" and M_degree < 1):
+        raise ValueError(f"M in {M_family}{M_degree}: expected P1, P2, DG0 or DG1")
     cell = mesh.basix_cell()
     Ve = basix.ufl.element("Lagrange", cell, v_degree, shape=(2,))
-    Me = basix.ufl.element("Lagrange", cell, M_degree, shape=(3,))
+    Me = basix.ufl.element("Lagrange", cell, M_degree, shape=(3,), discontinuous=M_family == "DG")
     elements = [Ve]
     if incompressible:
         elements.append(basix.ufl.element("Lagrange", cell, v_degree - 1))
     elements.append(Me)
     W = dolfinx.fem.functionspace(mesh, basix.ufl.mixed_element(elements))
-    return MixedSpace(W, incompressible, v_degree, M_degree)
+    return MixedSpace(W, incompressible, v_degree, M_degree, M_family)

@@ -19,12 +19,14 @@ import numpy as np
 
 from epimech import _dolfinx  # noqa: F401
 from epimech.discretisation.boundaries import Boundaries
+from epimech.discretisation.condensation import CondensedPC, attach_condensed
 from epimech.discretisation.constraints import ReducedSystem, Tie
 from epimech.discretisation.jacobian_reuse import Assemble, JacobianReuse
 from epimech.discretisation.linear_solvers import AL_GAMMA, MFirstSplit, choose_linear, default_options
 from epimech.discretisation.petsc_options import ScopedOptions
 from epimech.discretisation.solver_metrics import SolverMetrics, describe
 from epimech.discretisation.spaces import MixedSpace
+from epimech.scene.choices import CONDENSED_SOLVERS
 
 import dolfinx
 import dolfinx.fem.petsc
@@ -77,6 +79,7 @@ class StepSolver:
         self.snes: PETSc.SNES = self.problem.solver
         self.metrics = SolverMetrics()
         self.fieldsplit: MFirstSplit | None = None
+        self.condensed: CondensedPC | None = None
         self._residual = self.metrics.wrap("residual", residual_callback(self.problem, boundaries, w, bcs))
         self.snes.setFunction(self._residual, self.problem.b)
         self.reduced: ReducedSystem | None = None
@@ -86,9 +89,16 @@ class StepSolver:
             self._set_jacobian(space, viscosity, reuse_jacobian, reuse_rate)
             with self.options.inserted():
                 self.snes.setFromOptions()
-            if self.fieldsplit is not None:
-                self.fieldsplit.attach(self.snes)
+            self._attach(space, viscosity)
         self._time_solves()
+
+    def _attach(self, space: MixedSpace, viscosity: float) -> None:
+        """The SNES's PC: the M-first PC (``fieldsplit``) or the condensation (``condensed*``)."""
+        if self.fieldsplit is not None:
+            self.fieldsplit.attach(self.snes)
+        elif self.linear in CONDENSED_SOLVERS:
+            split = MFirstSplit(space, viscosity, AL_GAMMA * viscosity, reduced=self.reduced)
+            self.condensed = attach_condensed(self.snes, split, iterative=self.linear == "condensed")
 
     def _time_solves(self) -> None:
         """KSP hooks that time each linear solve (the set-up is done, and timed, by :func:`set_up_pc`)."""
@@ -177,8 +187,7 @@ class StepSolver:
             self.snes.setJacobian(self.jacobian_policy, Jr, Jr)
         with self.options.inserted():
             self.snes.setFromOptions()
-        if self.fieldsplit is not None:
-            self.fieldsplit.attach(self.snes)
+        self._attach(space, viscosity)
 
     def metrics_summary(self) -> dict[str, Any]:
         """run.json's solver metrics (collective): the linear solver and why, iterations, time per
@@ -198,7 +207,9 @@ class StepSolver:
 
     def solve(self) -> int:
         """Newton from the current w (w is updated); returns the SNES converged reason. PETSc's
-        errors propagate (RuntimeError)."""
+        errors propagate (RuntimeError). The linear iterations of a condensed solve are those on S."""
+        if self.condensed is not None:
+            self.condensed.iterations = 0
         try:
             with self.options.inserted():
                 if self.reduced is None:
@@ -209,12 +220,17 @@ class StepSolver:
                     self.reduced.prolong(self.xr, self.problem.x)
                     dolfinx.fem.petsc.assign(self.problem.x, self.w)
         finally:
-            self.metrics.record(self.snes.getIterationNumber(), self.snes.getLinearSolveIterations())
+            linear = self.snes.getLinearSolveIterations()
+            if self.condensed is not None and self.linear == "condensed":
+                linear = self.condensed.iterations
+            self.metrics.record(self.snes.getIterationNumber(), linear)
         return self.snes.getConvergedReason()
 
     def mesh_moved(self) -> None:
         if self.fieldsplit is not None:
             self.fieldsplit.mesh_moved()
+        if self.condensed is not None:
+            self.condensed.split.mesh_moved()
 
 
 def set_up_pc(ksp: PETSc.KSP, J: PETSc.Mat, P: PETSc.Mat) -> None:

@@ -11,7 +11,13 @@ from __future__ import annotations
 SCHEMES: tuple[str, ...] = ("midpoint", "bdf2", "backward_euler")
 
 #: Linear solvers of each Newton iteration (epimech.discretisation.linear_solvers).
-LINEAR_SOLVERS: tuple[str, ...] = ("auto", "mumps", "fieldsplit")
+LINEAR_SOLVERS: tuple[str, ...] = ("auto", "mumps", "fieldsplit", "condensed_mumps", "condensed")
+
+#: The linear solvers that eliminate a cell-wise M exactly (epimech.discretisation.condensation).
+CONDENSED_SOLVERS: tuple[str, ...] = ("condensed_mumps", "condensed")
+
+#: Element families of M: continuous Lagrange or cell-wise discontinuous (epimech.discretisation.spaces).
+M_FAMILIES: tuple[str, ...] = ("P", "DG")
 
 #: Shape unknowns: M itself or its logarithm (epimech.discretisation.formulations).
 FORMULATIONS: tuple[str, ...] = ("direct", "log")

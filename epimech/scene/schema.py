@@ -29,7 +29,16 @@ from epimech.physics.parameters import (
     check_parameter,
     check_reciprocity,
 )
-from epimech.scene.choices import FORMULATIONS, FRAMES, GEOMETRY_SHAPES, LINEAR_SOLVERS, SCHEMES, SOLVER_KINDS
+from epimech.scene.choices import (
+    CONDENSED_SOLVERS,
+    FORMULATIONS,
+    FRAMES,
+    GEOMETRY_SHAPES,
+    LINEAR_SOLVERS,
+    M_FAMILIES,
+    SCHEMES,
+    SOLVER_KINDS,
+)
 from epimech.scene.expressions import FIELD_NAMES, ExpressionError, check_expression, names_in, to_ufl
 from epimech.scene.keys import (
     BOUNDARY_TYPES,
@@ -300,7 +309,15 @@ class DiscretisationConfig(Section):
         "quadrature_degree to 6 with it (docs/verification.md)",
         choices=(2, 3),
     )
-    M_degree: int = key(1, "Lagrange degree of M", choices=(1, 2))
+    M_family: str = key(
+        "P",
+        "element family of M: 'P' (continuous Lagrange) or 'DG' (discontinuous, cell-wise; Lagrangian "
+        "frame only: M is advected in the Eulerian one). With 'DG' the M block of the Jacobian is "
+        "block-diagonal by cells and solver.linear = 'condensed' or 'condensed_mumps' eliminates M "
+        "exactly (docs/performance.md)",
+        choices=M_FAMILIES,
+    )
+    M_degree: int = key(1, "degree of M (P: 1 or 2; DG: 0, 1 or 2)", choices=(0, 1, 2))
     quadrature_degree: int = key(4, "quadrature degree of the forms", check=positive)
 
 
@@ -319,7 +336,9 @@ class SolverConfig(Section):
         "auto",
         "fem: linear solver of each Newton iteration: 'mumps' (direct LU), 'fieldsplit' (GMRES "
         "with the M-first block preconditioner: M eliminated by its lumped block, AMG on the "
-        "velocity, lumped pressure mass; for large meshes and many ranks) or 'auto' (MUMPS or "
+        "velocity, lumped pressure mass; for large meshes and many ranks), 'condensed_mumps' / "
+        "'condensed' (discretisation.M_family = 'DG' only: M eliminated exactly cell by cell, the "
+        "Stokes-sized (v, p) system solved by MUMPS / by GMRES with the M-first PC's Stokes part) or 'auto' (MUMPS or "
         "fieldsplit from the dofs and the rank count; run.json's solver_metrics say which and why; "
         "docs/performance.md)",
         choices=LINEAR_SOLVERS,
@@ -531,6 +550,25 @@ def _check_lists(data: Mapping[str, Any]) -> None:
             raise SceneError(f"'geometry.refine[{j}]' = {r!r}: a boundary name")
 
 
+def _check_cellwise_M(data: Mapping[str, Any]) -> None:
+    """A DG M only in the Lagrangian frame (no upwind DG advection of M); P1 or P2 for a continuous
+    M; the condensed solvers only with a DG M (its block must be block-diagonal by cells)."""
+    d, linear = data["discretisation"], data["solver"]["linear"]
+    if d["M_family"] == "P" and d["M_degree"] == 0:
+        raise SceneError("discretisation.M_degree = 0 needs M_family = 'DG' (a continuous M has degree 1 or 2)")
+    if d["M_family"] == "DG" and d["frame"] != "lagrangian":
+        raise SceneError(
+            f"discretisation.M_family = 'DG' with frame = {d['frame']!r}: a discontinuous M is "
+            "advected in the Eulerian frame, which needs an upwind DG advection (face terms), not "
+            "implemented; use M_family = 'P' (SUPG) there or frame = 'lagrangian'"
+        )
+    if linear in CONDENSED_SOLVERS and d["M_family"] != "DG":
+        raise SceneError(
+            f"solver.linear = {linear!r} needs discretisation.M_family = 'DG' (M is eliminated cell "
+            "by cell; a continuous M couples the cells)"
+        )
+
+
 def validate(raw: Mapping[str, Any]) -> dict[str, Any]:
     """Check a raw scene table against the section dataclasses and fill in defaults."""
     for section in raw:
@@ -554,6 +592,7 @@ def validate(raw: Mapping[str, Any]) -> dict[str, Any]:
     data["time"]["breakpoints"] = [float(t) for t in data["time"]["breakpoints"]]
     if data["initial"]["M"] == "file" and not data["initial"]["file"]:
         raise SceneError("initial.M = 'file' needs initial.file (an HDF5 file of shape samples)")
+    _check_cellwise_M(data)
     constants = frozenset(loading_constant_names(data["loading"]["type"]))
     for i, b in enumerate(data["boundary"]):
         _check_boundary(i, b, constants)
