@@ -207,6 +207,7 @@ def scene_table(
     petsc_options: Mapping[str, Any] | None = None,
     reuse_jacobian: bool = True,
     v_degree: int = 2,
+    M_family: str = "P",
 ) -> dict[str, Any]:
     """The raw scene of one MMS case (model :data:`MODEL`, unit square, nx x nx 'right' triangles)."""
     return {
@@ -215,7 +216,13 @@ def scene_table(
         "model": dict(MODEL),
         "signal": {"phi": SIGNAL_PHI},
         "time": {"t_end": t_end, "dt": dt, "scheme": scheme, "adaptive": adaptive, "tolerance": tolerance},
-        "discretisation": {"frame": frame, "M_degree": M_degree, "v_degree": v_degree, "quadrature_degree": 6},
+        "discretisation": {
+            "frame": frame,
+            "M_family": M_family,
+            "M_degree": M_degree,
+            "v_degree": v_degree,
+            "quadrature_degree": 6,
+        },
         "solver": {"linear": linear, "petsc_options": dict(petsc_options or {}), "reuse_jacobian": reuse_jacobian},
         "output": {"interval": 0, "series": False},
     }
@@ -308,16 +315,14 @@ def run(
     comm: MPI.Comm = MPI.COMM_WORLD,
     jit_options: dict | None = None,
     v_degree: int = 2,
+    M_family: str = "P",
 ) -> Result:
     """Integrate one MMS case from the exact initial M to t_end; errors at the end."""
     start = time.perf_counter()
     if exact is None:  # on a fixed mesh, a flow with v.n = 0: no material enters
         exact = VortexSolution() if frame == "lagrangian" else VortexSolution.tangential()
-    scene = load_scene(
-        raw=scene_table(
-            nx, dt, t_end, scheme, M_degree, frame, linear, adaptive, tolerance, petsc_options, reuse_jacobian, v_degree
-        )
-    )
+    case = (nx, dt, t_end, scheme, M_degree, frame, linear, adaptive, tolerance, petsc_options, reuse_jacobian)
+    scene = load_scene(raw=scene_table(*case, v_degree, M_family))
     domain = build_domain(scene.geometry, comm)
     pb = StepProblem(
         domain,
@@ -355,6 +360,7 @@ def run(
             "dt": dt,
             "t_end": t_end,
             "scheme": scheme,
+            "M_family": M_family,
             "M_degree": M_degree,
             "v_degree": v_degree,
             "frame": frame,
