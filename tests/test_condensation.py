@@ -33,7 +33,7 @@ def run(tmp_path: Path, linear: str, nx: int, *overrides: str) -> tuple[np.ndarr
         + ["solver.reuse_jacobian=false", *DG1, *overrides],
     )
     with Simulation(sc) as sim:
-        summary = sim.run(tmp_path / f"{linear}-{nx}-{len(overrides)}", progress=False, quiet=True)
+        summary = sim.run(tmp_path / f"{linear}-{nx}-{len(overrides)}", progress=False, quiet=True, force=True)
         state = sim.problem.w.x.array.copy()
     return state, summary.info
 
@@ -60,6 +60,13 @@ def test_condensed_krylov_count_is_bounded_flat_in_h_and_the_solution_is_mumps(t
         per_newton.append(info["solver_metrics"]["linear_iterations_per_newton"])
     assert max(per_newton) <= KRYLOV_BOUND, per_newton
     assert per_newton[1] <= 1.15 * per_newton[0], per_newton  # does not grow with h
+    # the Krylov reuse policy (J fresh at each Newton iteration, the AMG kept): exact Newton steps,
+    # the condensation follows J (the Newton iteration count of MUMPS without reuse)
+    kept, info_kept = run(tmp_path, "condensed", 8, "time.t_end=0.06", "solver.reuse_jacobian=true")
+    direct, info_direct = run(tmp_path, "mumps", 8, "time.t_end=0.06")
+    assert np.max(np.abs(kept - direct)) <= 1e-7 * np.max(np.abs(direct))
+    assert info_kept["newton_iterations"] == info_direct["newton_iterations"]
+    assert info_kept["solver_metrics"]["calls"]["setup"] < info_kept["newton_iterations"]
 
 
 @pytest.mark.parametrize("degree", [0, 1])

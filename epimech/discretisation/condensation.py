@@ -76,7 +76,9 @@ class CondensedPC:
         self.blocks: dict[str, PETSc.Mat] = {}
         self.Ainv: PETSc.Mat | None = None
         self.C: PETSc.Mat | None = None  # A_MM^-1 A_Mu
-        self.S: PETSc.Mat | None = None
+        self.S: PETSc.Mat | None = None  # of the operator J
+        self.S_P: PETSc.Mat | None = None  # the S the KSP on S builds its preconditioner from
+        self.state = -1  # J's PETSc object state when S was made
         self.ksp: PETSc.KSP | None = None
         self.iterations = 0  # Krylov iterations on S since the last reset (``condensed``)
 
@@ -98,7 +100,7 @@ class CondensedPC:
         )
 
     def _condense(self, P: PETSc.Mat) -> PETSc.Mat:
-        """S = A_uu - A_uM A_MM^-1 A_Mu from the assembled P (keeps A_MM^-1 and A_MM^-1 A_Mu)."""
+        """S = A_uu - A_uM A_MM^-1 A_Mu of an assembled J (keeps A_MM^-1 and A_MM^-1 A_Mu)."""
         pairs = {"MM": (self.is_M, self.is_M), "Mu": (self.is_M, self.is_u), "uM": (self.is_u, self.is_M)}
         pairs["uu"] = (self.is_u, self.is_u)
         for name, (rows, cols) in pairs.items():
@@ -113,23 +115,43 @@ class CondensedPC:
         return S
 
     def setUp(self, pc: PETSc.PC) -> None:
-        _, P = pc.getOperators()
+        """Condense the operator J; S of this J is also the matrix the KSP on S builds its
+        preconditioner (MUMPS factor, AMG) from, until the next set-up (a new P)."""
+        A, _ = pc.getOperators()
         if self.split.stale:  # the lumped pressure mass of the current mesh
             self.split._lumped_pressure_mass()
             self.split.stale = False
-        S = self._condense(P)
-        if self.S is not None:
-            self.S.destroy()
-        self.S = S
+        self._recondense(A)
+        if self.S_P is not None:
+            self.S_P.destroy()
+        self.S_P = self.S
         if self.ksp is None:
-            self.ksp = PETSc.KSP().create(P.getComm())
+            self.ksp = PETSc.KSP().create(A.getComm())
             self.ksp.setOptionsPrefix(self.prefix + "condensed_")
             if self.iterative:
                 self.ksp.getPC().setType(PETSc.PC.Type.PYTHON)
                 self.ksp.getPC().setPythonContext(self._stokes_pc())
             self.ksp.setFromOptions()
-        self.ksp.setOperators(S, S)
+        self.ksp.setOperators(self.S, self.S_P)
         self.ksp.setUp()
+
+    def _recondense(self, A: PETSc.Mat) -> None:
+        """S, A_MM^-1 and A_MM^-1 A_Mu of the operator A (the previous S kept if it is S_P)."""
+        S = self._condense(A)
+        if self.S is not None and self.S is not self.S_P:
+            self.S.destroy()
+        self.S = S
+        self.state = A.stateGet()
+
+    def _operator_changed(self, pc: PETSc.PC) -> None:
+        """The SNES assembled a new J but kept P (``condensed``: the Krylov reuse policy): the
+        elimination follows J exactly (the same Newton step), the KSP on S keeps its preconditioner."""
+        A, _ = pc.getOperators()
+        if A.stateGet() == self.state:
+            return
+        assert self.ksp is not None
+        self._recondense(A)
+        self.ksp.setOperators(self.S, self.S_P)
 
     def _work(self, x: PETSc.Vec) -> None:
         """Scatters from the system's vectors to M's and u's, and work vectors (once)."""
@@ -143,6 +165,7 @@ class CondensedPC:
 
     def apply(self, pc: PETSc.PC, x: PETSc.Vec, y: PETSc.Vec) -> None:
         """y = J^-1 x by condensation: t_M = A_MM^-1 x_M, S y_u = x_u - A_uM t_M, y_M = t_M - C y_u."""
+        self._operator_changed(pc)
         assert self.ksp is not None and self.Ainv is not None and self.C is not None
         if not hasattr(self, "scatters"):
             self._work(x)
@@ -164,7 +187,8 @@ class CondensedPC:
 
     def destroy(self, pc: PETSc.PC) -> None:
         work = [*getattr(self, "scatters", {}).values(), *getattr(self, "vecs", {}).values()]
-        for obj in [*self.blocks.values(), self.Ainv, self.C, self.S, self.ksp, self.is_u, *work]:
+        S = [self.S] if self.S is not self.S_P else []
+        for obj in [*self.blocks.values(), self.Ainv, self.C, *S, self.S_P, self.ksp, self.is_u, *work]:
             if obj is not None:
                 obj.destroy()
         self.blocks = {}

@@ -43,6 +43,10 @@ SNES_OPTIONS: dict[str, Any] = {
     "snes_divergence_tolerance": 1e8,
 }
 
+#: the linear solvers with the Krylov reuse policy (J fresh at every Newton iteration, the
+#: preconditioner kept while it works: exact Newton steps)
+KRYLOV_SOLVERS = ("fieldsplit", "condensed")
+
 Callback = Callable[[PETSc.SNES, PETSc.Vec, PETSc.Vec], None]
 
 
@@ -94,10 +98,11 @@ class StepSolver:
 
     def _attach(self, space: MixedSpace, viscosity: float) -> None:
         """The SNES's PC: the M-first PC (``fieldsplit``) or the condensation (``condensed*``)."""
-        if self.fieldsplit is not None:
+        if self.linear == "fieldsplit":
+            assert self.fieldsplit is not None
             self.fieldsplit.attach(self.snes)
         elif self.linear in CONDENSED_SOLVERS:
-            split = MFirstSplit(space, viscosity, AL_GAMMA * viscosity, reduced=self.reduced)
+            split = self.fieldsplit or MFirstSplit(space, viscosity, AL_GAMMA * viscosity, reduced=self.reduced)
             self.condensed = attach_condensed(self.snes, split, iterative=self.linear == "condensed")
 
     def _time_solves(self) -> None:
@@ -123,7 +128,7 @@ class StepSolver:
         def assemble(snes: PETSc.SNES, x: PETSc.Vec, J: PETSc.Mat, P_: PETSc.Mat) -> None:
             dolfinx.fem.petsc.assemble_jacobian(snes, x, J, None, **jctx)
 
-        if self.linear == "fieldsplit":
+        if self.linear in KRYLOV_SOLVERS:
             dolfinx.fem.petsc.assemble_matrix(A, self.problem.J, self.bcs, diag=1.0)
             A.assemble()
             self.fieldsplit = MFirstSplit(space, viscosity, AL_GAMMA * viscosity)
@@ -177,7 +182,7 @@ class StepSolver:
         self.snes = PETSc.SNES().create(space.W.mesh.comm)
         self.snes.setOptionsPrefix(self.options.prefix)
         self.snes.setFunction(reduced_residual, self.fr)
-        if self.linear == "fieldsplit":
+        if self.linear in KRYLOV_SOLVERS:
             self.fieldsplit = MFirstSplit(space, viscosity, AL_GAMMA * viscosity, reduced=red)
             self._krylov_jacobian(reduced_jacobian, Jr, reuse, rate)
         else:
@@ -229,7 +234,7 @@ class StepSolver:
     def mesh_moved(self) -> None:
         if self.fieldsplit is not None:
             self.fieldsplit.mesh_moved()
-        if self.condensed is not None:
+        if self.condensed is not None and self.condensed.split is not self.fieldsplit:
             self.condensed.split.mesh_moved()
 
 
