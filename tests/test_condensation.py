@@ -132,3 +132,32 @@ def test_dg_run_restarts_to_the_uninterrupted_result(tmp_path):
 def test_cellwise_M_choices_are_checked_at_load(overrides, message):
     with pytest.raises(SceneError, match=message):
         load_scene(ROOT / "demos/scenes/stretch_relaxation.toml", list(overrides))
+
+
+def test_cell_block_inverse_is_exact_and_refuses_a_coupling_of_two_cells():
+    """The inverse of random well-conditioned blocks, whether the CSR pattern holds every block entry
+    or not; an entry between two blocks is a named error."""
+    from epimech.discretisation.condensation import cell_block_inverse
+
+    from petsc4py import PETSc
+
+    rng = np.random.default_rng(1)
+    nb, bs = 5, 3
+    blocks = rng.random((nb, bs, bs)) + 3 * np.eye(bs)
+    dense = np.zeros((nb * bs, nb * bs))
+    for k in range(nb):
+        dense[k * bs : (k + 1) * bs, k * bs : (k + 1) * bs] = blocks[k]
+    dense[0, 1] = 0.0  # a zero the pattern leaves out (the general path)
+    for with_coupling in (False, True):
+        A = PETSc.Mat().createDense(dense.shape, array=dense.copy(), comm=PETSc.COMM_SELF)
+        A.assemble()
+        A = A.convert("aij")
+        if with_coupling:
+            A.setOption(PETSc.Mat.Option.NEW_NONZERO_ALLOCATION_ERR, False)
+            A.setValue(0, bs, 1.0)
+            A.assemble()
+            with pytest.raises(ValueError, match="couples the M dofs of two cells"):
+                cell_block_inverse(A, bs)
+            continue
+        inv = cell_block_inverse(A, bs)
+        assert np.allclose(inv.convert("dense").getDenseArray() @ dense, np.eye(nb * bs), atol=1e-12)

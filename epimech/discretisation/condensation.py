@@ -53,13 +53,17 @@ def cell_block_inverse(A: PETSc.Mat, bs: int) -> PETSc.Mat:
     a matrix with A's layout; ValueError if A has an entry outside its diagonal blocks."""
     indptr, cols, vals = A.getValuesCSR()
     n = A.getLocalSize()[0]
-    rows = np.repeat(np.arange(n), np.diff(indptr))
+    diagonal = bs * (np.arange(n) // bs)[:, None] + np.arange(bs)[None, :]  # each row's block columns
     local = cols - A.getOwnershipRangeColumn()[0]
-    j = local - bs * (rows // bs)
-    if np.any((j < 0) | (j >= bs)):
-        raise ValueError("A_MM is not block-diagonal by cells: a term couples the M dofs of two cells")
-    blocks = np.zeros((n // bs, bs, bs))
-    blocks[rows // bs, rows % bs, j] = vals
+    if len(local) == n * bs and np.array_equal(local.reshape(n, bs), diagonal):  # the assembled pattern
+        blocks = vals.reshape(n // bs, bs, bs)
+    else:  # a pattern without some zeros of the blocks, or not block-diagonal
+        rows = np.repeat(np.arange(n), np.diff(indptr))
+        j = local - bs * (rows // bs)
+        if np.any((j < 0) | (j >= bs)):
+            raise ValueError("A_MM is not block-diagonal by cells: a term couples the M dofs of two cells")
+        blocks = np.zeros((n // bs, bs, bs))
+        blocks[rows // bs, rows % bs, j] = vals
     return block_diagonal(A, np.linalg.inv(blocks))
 
 
