@@ -84,7 +84,11 @@ def measure(name: str, nx: int, overrides: list[str], tmp: Path) -> dict:
     out.mkdir(parents=True)
     load = os.getloadavg()[0]
     cmd = [sys.executable, __file__, "--worker", str(nx), json.dumps(overrides), str(out)]
-    subprocess.run(cmd, check=True, env={**os.environ, "OMP_NUM_THREADS": "1"})
+    done = subprocess.run(cmd, env={**os.environ, "OMP_NUM_THREADS": "1"}, capture_output=True, text=True)
+    if done.returncode != 0:  # a failed run is a result (its last error line)
+        error = (done.stderr.strip().splitlines() or ["?"])[-1]
+        common.log(f"{name:32s} nx {nx:3d} FAILED: {error}  load {load:.1f}")
+        return {"case": name, "nx": nx, "failed": error, "load_average_before": load}
     r = json.loads((out / "result.json").read_text())
     r.update(case=name, nx=nx, load_average_before=load, memory_per_dof_kb=1024 * r["peak_rss_mb"] / r["dofs"])
     common.log(
@@ -130,7 +134,8 @@ def main() -> None:
         stokes[nx] = common.stokes_solve(nx, "mumps")
         common.log(f"Stokes (MUMPS) nx {nx}: {stokes[nx]['repeat']:.3f} s ({stokes[nx]['dofs']} dofs)")
         for r in rows[-len(CASES) :]:
-            r["step_over_stokes"] = r["time_per_step_after_first"] / stokes[nx]["repeat"]
+            if "failed" not in r:
+                r["step_over_stokes"] = r["time_per_step_after_first"] / stokes[nx]["repeat"]
     hard = [
         measure(f"{name} @ {label}", 12, [*CASES[name], *over], tmp)
         for label, over in HARD_POINTS.items()
@@ -148,7 +153,7 @@ def plot(rows: list[dict]) -> None:
         return
     fig, ax = plt.subplots(1, 3, figsize=(15, 4.4))
     for name in CASES:
-        r = [x for x in rows if x["case"] == name]
+        r = [x for x in rows if x["case"] == name and "failed" not in x]
         n = [x["nx"] for x in r]
         ax[0].loglog(n, [x["time_per_step_after_first"] for x in r], "o-", label=name)
         ax[1].semilogx(n, [x["linear_iterations_per_newton"] for x in r], "o-", label=name)

@@ -85,6 +85,7 @@ class CondensedPC:
         self.state = -1  # J's PETSc object state when S was made
         self.ksp: PETSc.KSP | None = None
         self.iterations = 0  # Krylov iterations on S since the last reset (``condensed``)
+        self.last_iterations = 0  # of the last solve on S (the Krylov reuse policy reads it)
 
     def _stokes_pc(self) -> MFirstPC:
         """The M-first PC on S's numbering (v first, then p, on each rank), with no M."""
@@ -181,7 +182,8 @@ class CondensedPC:
         self.blocks["uM"].mult(w["tM"], w["tu"])
         w["xu"].axpy(-1.0, w["tu"])
         self.ksp.solve(w["xu"], w["yu"])
-        self.iterations += self.ksp.getIterationNumber()
+        self.last_iterations = self.ksp.getIterationNumber()
+        self.iterations += self.last_iterations
         if self.ksp.getConvergedReason() < 0:
             pc.setFailedReason(PETSc.PC.FailedReason.SUBPC_ERROR)
         self.C.mult(w["yu"], w["yM"])

@@ -81,7 +81,7 @@ class JacobianReuse:
     def _krylov(self, snes: PETSc.SNES, x: PETSc.Vec, J: PETSc.Mat, P: PETSc.Mat) -> None:
         assert self.precondition is not None  # __call__ takes this path only with one
         self.assemble(snes, x, J, P)
-        its = snes.getKSP().getIterationNumber()  # of the previous linear solve
+        its = previous_krylov_iterations(snes)
         if self._measure_base:
             self.base_krylov, self._measure_base = its, False
         keep = (
@@ -106,3 +106,16 @@ class JacobianReuse:
 
     def invalidate(self) -> None:
         self.valid = False
+
+
+def previous_krylov_iterations(snes: PETSc.SNES) -> int:
+    """The Krylov iterations of the SNES's previous linear solve; for a Python PC that solves an
+    inner system with its own Krylov method (the condensation: outer KSP ``preonly``), those of the
+    inner solve (its ``last_iterations``)."""
+    ksp = snes.getKSP()
+    pc = ksp.getPC()
+    if pc.getType() == PETSc.PC.Type.PYTHON:
+        inner = getattr(pc.getPythonContext(), "last_iterations", None)
+        if inner is not None:
+            return int(inner)
+    return ksp.getIterationNumber()
