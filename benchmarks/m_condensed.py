@@ -13,6 +13,10 @@ solver_robustness.py points where the M-first solver missed 20 (dt = 0.2, the st
 the manufactured-solution rates of M in DG1 against P1 (mms_convergence.py's spatial study).
 
     python benchmarks/m_condensed.py [--quick] [--nx 16 32 64] [--steps 5]
+    python benchmarks/m_condensed.py --nx 64 --direct --rounds 2 --out m_condensed_direct
+
+``--direct``: the MUMPS cases only, no hard points and no MMS, ``--rounds`` times in turn (their
+ratios less exposed to a load that changes during the run), into ``benchmarks/results/<out>.json``.
 """
 
 from __future__ import annotations
@@ -117,6 +121,9 @@ def main() -> None:
     ap.add_argument("--quick", action="store_true", help="nx 16 and 32, MMS to 16 x 16")
     ap.add_argument("--nx", type=int, nargs="*", default=None)
     ap.add_argument("--steps", type=int, default=5)
+    ap.add_argument("--direct", action="store_true", help="the MUMPS cases only, no hard points, no MMS")
+    ap.add_argument("--rounds", type=int, default=1, help="run the cases this many times in turn")
+    ap.add_argument("--out", default=NAME, help="result name (benchmarks/results/<out>.json)")
     ap.add_argument("--worker", nargs=3, metavar=("NX", "OVERRIDES", "OUT"), help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.worker:
@@ -128,43 +135,48 @@ def main() -> None:
     grid = args.nx or ([16, 32] if args.quick else [16, 32, 64])
     rows: list[dict] = []
     stokes: dict[int, dict] = {}
+    cases = {k: v for k, v in CASES.items() if not args.direct or "mumps" in k}
     for nx in grid:
-        for name, overrides in CASES.items():
-            rows.append(measure(name, nx, [*overrides, f"time.t_end={0.02 * args.steps}"], tmp))
+        for _ in range(args.rounds):
+            for name, overrides in cases.items():
+                rows.append(measure(name, nx, [*overrides, f"time.t_end={0.02 * args.steps}"], tmp))
         stokes[nx] = common.stokes_solve(nx, "mumps")
         common.log(f"Stokes (MUMPS) nx {nx}: {stokes[nx]['repeat']:.3f} s ({stokes[nx]['dofs']} dofs)")
-        for r in rows[-len(CASES) :]:
+        for r in rows[-len(cases) * args.rounds :]:
             if "failed" not in r:
                 r["step_over_stokes"] = r["time_per_step_after_first"] / stokes[nx]["repeat"]
-    hard = [
-        measure(f"{name} @ {label}", 12, [*CASES[name], *over], tmp)
-        for label, over in HARD_POINTS.items()
-        for name in ("(b) fieldsplit (M-first), M P1", "(d) condensed (GMRES), M DG1")
-    ]
-    mms = mms_rates((4, 8, 16) if args.quick else (4, 8, 16, 32))
-    data = {"rows": rows, "stokes": stokes, "hard_points": hard, "mms": mms, "steps": args.steps, "nx": grid}
-    common.write_result(NAME, data, started)
-    plot(rows)
+    data = {"rows": rows, "stokes": stokes, "steps": args.steps, "nx": grid, "rounds": args.rounds}
+    if not args.direct:
+        data["hard_points"] = [
+            measure(f"{name} @ {label}", 12, [*CASES[name], *over], tmp)
+            for label, over in HARD_POINTS.items()
+            for name in ("(b) fieldsplit (M-first), M P1", "(d) condensed (GMRES), M DG1")
+        ]
+        data["mms"] = mms_rates((4, 8, 16) if args.quick else (4, 8, 16, 32))
+    common.write_result(args.out, data, started)
+    plot(rows, args.out)
 
 
-def plot(rows: list[dict]) -> None:
+def plot(rows: list[dict], name: str = NAME) -> None:
     plt = common.pyplot()
     if plt is None:
         return
     fig, ax = plt.subplots(1, 3, figsize=(15, 4.4))
-    for name in CASES:
-        r = [x for x in rows if x["case"] == name and "failed" not in x]
+    for case in CASES:
+        r = [x for x in rows if x["case"] == case and "failed" not in x]
+        if not r:
+            continue
         n = [x["nx"] for x in r]
-        ax[0].loglog(n, [x["time_per_step_after_first"] for x in r], "o-", label=name)
-        ax[1].semilogx(n, [x["linear_iterations_per_newton"] for x in r], "o-", label=name)
-        ax[2].semilogx(n, [x["memory_per_dof_kb"] for x in r], "o-", label=name)
+        ax[0].loglog(n, [x["time_per_step_after_first"] for x in r], "o-", label=case)
+        ax[1].semilogx(n, [x["linear_iterations_per_newton"] for x in r], "o-", label=case)
+        ax[2].semilogx(n, [x["memory_per_dof_kb"] for x in r], "o-", label=case)
     ax[0].set(xlabel="nx", ylabel="s", title="time per step (stretch, 1 rank)")
     ax[1].axhline(20, color="k", lw=0.8, ls="--")
     ax[1].set(xlabel="nx", ylabel="Krylov its / Newton it", title="linear iterations per Newton iteration")
     ax[2].set(xlabel="nx", ylabel="kB per dof", title="peak RSS per dof")
     for a in ax:
         a.legend(fontsize=7)
-    common.save_figure(fig, NAME)
+    common.save_figure(fig, name)
 
 
 if __name__ == "__main__":
