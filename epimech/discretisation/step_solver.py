@@ -4,7 +4,8 @@ Given the residual F(w) of :func:`epimech.discretisation.residual.step_residual`
 conditions, a :class:`StepSolver` owns everything that is not the weak form: the SNES and its
 options (under the problem's own prefix, present in PETSc's database only while used,
 :mod:`epimech.discretisation.petsc_options`), the linear solver (MUMPS or GMRES with the M-first preconditioner,
-:mod:`epimech.discretisation.linear_solvers`), the Jacobian reuse policy
+:mod:`epimech.discretisation.linear_solvers`; for a cell-wise M the exact condensation,
+:mod:`epimech.discretisation.condensation`), the Jacobian reuse policy
 (:mod:`epimech.discretisation.jacobian_reuse`), the fixed-point refresh of Dirichlet data before
 each residual, and, for tied dofs, Newton on the reduced unknowns u = P u_r
 (:mod:`epimech.discretisation.constraints`).
