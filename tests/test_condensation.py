@@ -1,7 +1,8 @@
 """A cell-wise (DG) M and its static condensation: the condensed solves give the Newton iterates of
 MUMPS on the full system of the same discretisation, for every scheme; the iterative condensed solve
 keeps its Krylov count within the bound on two mesh sizes; the uniform stretch still matches Eq. 18;
-the DG1 M converges at h^2 (manufactured solution); a DG run restarts to the uninterrupted result;
+the DG1 M converges at h^2 (manufactured solution); the condensed solves agree on 2 ranks (mpi);
+a DG run restarts to the uninterrupted result;
 a DG M outside the Lagrangian frame and a condensed solver without it are refused at load."""
 
 from __future__ import annotations
@@ -67,6 +68,34 @@ def test_condensed_krylov_count_is_bounded_flat_in_h_and_the_solution_is_mumps(t
     assert np.max(np.abs(kept - direct)) <= 1e-7 * np.max(np.abs(direct))
     assert info_kept["newton_iterations"] == info_direct["newton_iterations"]
     assert info_kept["solver_metrics"]["calls"]["setup"] < info_kept["newton_iterations"]
+
+
+@pytest.mark.mpi
+def test_condensed_solves_agree_with_mumps_on_any_rank_count(shared_tmp):
+    """The index sets of the condensation (M cell by cell, u = v then p on each rank) and S's
+    numbering hold on several ranks: the owned dofs of both condensed solves equal MUMPS's."""
+    from mpi4py import MPI
+
+    comm = MPI.COMM_WORLD
+
+    def owned(linear: str) -> tuple[np.ndarray, int]:
+        sc = load_scene(
+            ROOT / "demos/scenes/stretch_relaxation.toml",
+            ["geometry.nx=8", "geometry.ny=8", f"solver.linear='{linear}'", "output.interval=0"]
+            + ["time.t_end=0.06", "solver.reuse_jacobian=false", *DG1],
+        )
+        with Simulation(sc) as sim:
+            info = sim.run(shared_tmp / linear, progress=False, quiet=True, force=True).info
+            W = sim.problem.space.W
+            n_owned = W.dofmap.index_map.size_local * W.dofmap.index_map_bs
+            return sim.problem.w.x.array[:n_owned].copy(), info["newton_iterations"]
+
+    direct, its = owned("mumps")
+    scale = comm.allreduce(float(np.max(np.abs(direct))), op=MPI.MAX)
+    for linear, tol in (("condensed_mumps", 1e-10), ("condensed", 1e-7)):
+        x, its_x = owned(linear)
+        assert comm.allreduce(float(np.max(np.abs(x - direct))), op=MPI.MAX) <= tol * scale, linear
+        assert its_x == its, linear
 
 
 @pytest.mark.parametrize("degree", [0, 1])
