@@ -27,6 +27,7 @@ BENCHMARKS = (
     "work_precision",
     "solver_scaling",
     "solver_robustness",
+    "m_condensed",
     "mpi_speedup",
     "homogeneous_vs_2d",
     "sweep_throughput",
