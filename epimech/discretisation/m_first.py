@@ -330,7 +330,6 @@ def block_lumped_inverse(A: PETSc.Mat, bs: int = 3, out: PETSc.Mat | None = None
     this is the lumped mass, exact on smooth fields, where the plain diagonal is off by 2x (P1).
     ``out``: an earlier result for a matrix of the same layout, overwritten."""
     n = A.getLocalSize()[0]
-    start = A.getOwnershipRange()[0]
     e, r = A.createVecs()
     sums = np.empty((n, bs))
     for b in range(bs):
@@ -339,17 +338,25 @@ def block_lumped_inverse(A: PETSc.Mat, bs: int = 3, out: PETSc.Mat | None = None
         e.setArray(arr)
         A.mult(e, r)
         sums[:, b] = r.getArray(readonly=True)
-    blocks = np.linalg.inv(sums.reshape(n // bs, bs, bs))  # blocks[i, a, b] = D_(i a),(i b)^-1
+    e.destroy()
+    r.destroy()
+    return block_diagonal(A, np.linalg.inv(sums.reshape(n // bs, bs, bs)), out=out)  # D_(i a),(i b)^-1
+
+
+def block_diagonal(A: PETSc.Mat, blocks: np.ndarray, out: PETSc.Mat | None = None) -> PETSc.Mat:
+    """The block-diagonal matrix with A's layout and the dense ``blocks`` (n_blocks, bs, bs) of the
+    owned rows on its diagonal (block k on the rows and columns bs k ... bs k + bs - 1); into
+    ``out`` (an earlier result of the same layout) if given."""
+    nb, bs, _ = blocks.shape
+    n = nb * bs
+    start = A.getOwnershipRange()[0]
     indptr = np.arange(0, bs * n + 1, bs, dtype=PETSc.IntType)
-    node_cols = start + bs * np.arange(n // bs)[:, None] + np.arange(bs)[None, :]
+    node_cols = start + bs * np.arange(nb)[:, None] + np.arange(bs)[None, :]
     indices = np.repeat(node_cols, bs, axis=0).ravel().astype(PETSc.IntType)
     values = blocks.reshape(n, bs).ravel()
     if out is None:
-        Dinv = PETSc.Mat().createAIJ(A.getSizes(), csr=(indptr, indices, values), comm=A.getComm())
+        out = PETSc.Mat().createAIJ(A.getSizes(), csr=(indptr, indices, values), comm=A.getComm())
     else:
-        Dinv = out
-        Dinv.setValuesCSR(indptr, indices, values)
-    Dinv.assemble()
-    e.destroy()
-    r.destroy()
-    return Dinv
+        out.setValuesCSR(indptr, indices, values)
+    out.assemble()
+    return out

@@ -4,7 +4,8 @@ Given the residual F(w) of :func:`epimech.discretisation.residual.step_residual`
 conditions, a :class:`StepSolver` owns everything that is not the weak form: the SNES and its
 options (under the problem's own prefix, present in PETSc's database only while used,
 :mod:`epimech.discretisation.petsc_options`), the linear solver (MUMPS or GMRES with the M-first preconditioner,
-:mod:`epimech.discretisation.linear_solvers`), the Jacobian reuse policy
+:mod:`epimech.discretisation.linear_solvers`; for a cell-wise M the exact condensation,
+:mod:`epimech.discretisation.condensation`), the Jacobian reuse policy
 (:mod:`epimech.discretisation.jacobian_reuse`), the fixed-point refresh of Dirichlet data before
 each residual, and, for tied dofs, Newton on the reduced unknowns u = P u_r
 (:mod:`epimech.discretisation.constraints`).
@@ -19,12 +20,14 @@ import numpy as np
 
 from epimech import _dolfinx  # noqa: F401
 from epimech.discretisation.boundaries import Boundaries
+from epimech.discretisation.condensation import CondensedPC, attach_condensed
 from epimech.discretisation.constraints import ReducedSystem, Tie
 from epimech.discretisation.jacobian_reuse import Assemble, JacobianReuse
 from epimech.discretisation.linear_solvers import AL_GAMMA, MFirstSplit, choose_linear, default_options
 from epimech.discretisation.petsc_options import ScopedOptions
 from epimech.discretisation.solver_metrics import SolverMetrics, describe
 from epimech.discretisation.spaces import MixedSpace
+from epimech.scene.choices import CONDENSED_SOLVERS
 
 import dolfinx
 import dolfinx.fem.petsc
@@ -40,6 +43,10 @@ SNES_OPTIONS: dict[str, Any] = {
     "snes_max_it": 20,
     "snes_divergence_tolerance": 1e8,
 }
+
+#: the linear solvers with the Krylov reuse policy (J fresh at every Newton iteration, the
+#: preconditioner kept while it works: exact Newton steps)
+KRYLOV_SOLVERS = ("fieldsplit", "condensed")
 
 Callback = Callable[[PETSc.SNES, PETSc.Vec, PETSc.Vec], None]
 
@@ -77,6 +84,7 @@ class StepSolver:
         self.snes: PETSc.SNES = self.problem.solver
         self.metrics = SolverMetrics()
         self.fieldsplit: MFirstSplit | None = None
+        self.condensed: CondensedPC | None = None
         self._residual = self.metrics.wrap("residual", residual_callback(self.problem, boundaries, w, bcs))
         self.snes.setFunction(self._residual, self.problem.b)
         self.reduced: ReducedSystem | None = None
@@ -86,9 +94,17 @@ class StepSolver:
             self._set_jacobian(space, viscosity, reuse_jacobian, reuse_rate)
             with self.options.inserted():
                 self.snes.setFromOptions()
-            if self.fieldsplit is not None:
-                self.fieldsplit.attach(self.snes)
+            self._attach(space, viscosity)
         self._time_solves()
+
+    def _attach(self, space: MixedSpace, viscosity: float) -> None:
+        """The SNES's PC: the M-first PC (``fieldsplit``) or the condensation (``condensed*``)."""
+        if self.linear == "fieldsplit":
+            assert self.fieldsplit is not None
+            self.fieldsplit.attach(self.snes)
+        elif self.linear in CONDENSED_SOLVERS:
+            split = self.fieldsplit or MFirstSplit(space, viscosity, AL_GAMMA * viscosity, reduced=self.reduced)
+            self.condensed = attach_condensed(self.snes, split, iterative=self.linear == "condensed")
 
     def _time_solves(self) -> None:
         """KSP hooks that time each linear solve (the set-up is done, and timed, by :func:`set_up_pc`)."""
@@ -113,7 +129,7 @@ class StepSolver:
         def assemble(snes: PETSc.SNES, x: PETSc.Vec, J: PETSc.Mat, P_: PETSc.Mat) -> None:
             dolfinx.fem.petsc.assemble_jacobian(snes, x, J, None, **jctx)
 
-        if self.linear == "fieldsplit":
+        if self.linear in KRYLOV_SOLVERS:
             dolfinx.fem.petsc.assemble_matrix(A, self.problem.J, self.bcs, diag=1.0)
             A.assemble()
             self.fieldsplit = MFirstSplit(space, viscosity, AL_GAMMA * viscosity)
@@ -167,7 +183,7 @@ class StepSolver:
         self.snes = PETSc.SNES().create(space.W.mesh.comm)
         self.snes.setOptionsPrefix(self.options.prefix)
         self.snes.setFunction(reduced_residual, self.fr)
-        if self.linear == "fieldsplit":
+        if self.linear in KRYLOV_SOLVERS:
             self.fieldsplit = MFirstSplit(space, viscosity, AL_GAMMA * viscosity, reduced=red)
             self._krylov_jacobian(reduced_jacobian, Jr, reuse, rate)
         else:
@@ -177,8 +193,7 @@ class StepSolver:
             self.snes.setJacobian(self.jacobian_policy, Jr, Jr)
         with self.options.inserted():
             self.snes.setFromOptions()
-        if self.fieldsplit is not None:
-            self.fieldsplit.attach(self.snes)
+        self._attach(space, viscosity)
 
     def metrics_summary(self) -> dict[str, Any]:
         """run.json's solver metrics (collective): the linear solver and why, iterations, time per
@@ -198,7 +213,9 @@ class StepSolver:
 
     def solve(self) -> int:
         """Newton from the current w (w is updated); returns the SNES converged reason. PETSc's
-        errors propagate (RuntimeError)."""
+        errors propagate (RuntimeError). The linear iterations of a condensed solve are those on S."""
+        if self.condensed is not None:
+            self.condensed.iterations = 0
         try:
             with self.options.inserted():
                 if self.reduced is None:
@@ -209,12 +226,17 @@ class StepSolver:
                     self.reduced.prolong(self.xr, self.problem.x)
                     dolfinx.fem.petsc.assign(self.problem.x, self.w)
         finally:
-            self.metrics.record(self.snes.getIterationNumber(), self.snes.getLinearSolveIterations())
+            linear = self.snes.getLinearSolveIterations()
+            if self.condensed is not None and self.linear == "condensed":
+                linear = self.condensed.iterations
+            self.metrics.record(self.snes.getIterationNumber(), linear)
         return self.snes.getConvergedReason()
 
     def mesh_moved(self) -> None:
         if self.fieldsplit is not None:
             self.fieldsplit.mesh_moved()
+        if self.condensed is not None and self.condensed.split is not self.fieldsplit:
+            self.condensed.split.mesh_moved()
 
 
 def set_up_pc(ksp: PETSc.KSP, J: PETSc.Mat, P: PETSc.Mat) -> None:
