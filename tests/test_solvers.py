@@ -1,6 +1,6 @@
 """The linear solvers of the Newton iterations: the M-first preconditioned GMRES keeps its Krylov count
-within the bound on two mesh sizes, in both frames and with periodic ties, and gives MUMPS's
-solution; ``solver.linear = "auto"`` and the run's solver metrics."""
+within the bound on two mesh sizes, in both frames, with periodic ties and with the rigid-rotation
+tie, and gives MUMPS's solution; ``solver.linear = "auto"`` and the run's solver metrics."""
 
 from __future__ import annotations
 
@@ -37,6 +37,8 @@ def run(tmp_path: Path, scene: str, linear: str, nx: int, *overrides: str) -> tu
     [
         ("stretch_relaxation", ("time.t_end=0.06",)),  # Lagrangian, moving mesh, free top and bottom
         ("shear_flow", ("time.t_end=0.5",)),  # Eulerian, periodic ties in x
+        # Fig. 4: traction-free, the rigid-rotation tie removes one velocity component of one node
+        ("contraction_elongation", ("time.t_end=0.6",)),
     ],
 )
 def test_krylov_count_is_bounded_flat_in_h_and_the_solution_is_mumps(tmp_path, scene, overrides):
@@ -73,3 +75,23 @@ def test_auto_switches_at_the_crossover():
     assert choose_linear("auto", int(AUTO_CROSSOVER_DOFS), 1)[0] == "fieldsplit"
     choice, why = choose_linear("auto", int(AUTO_CROSSOVER_DOFS), 4)
     assert choice == "fieldsplit" and "4 rank(s)" in why
+
+
+def test_the_padded_velocity_block_is_the_reduced_one_plus_a_decoupled_dummy():
+    """Node 1 lost its y component (a rotation tie): the padded block has S on the kept rows and
+    columns, and the dummy row and column hold only the mean diagonal of S."""
+    from epimech.discretisation.linear_solvers import velocity_padding
+
+    from mpi4py import MPI
+    from petsc4py import PETSc
+
+    keep = np.array([True, True, True, False, True, True])
+    pad = velocity_padding(keep, np.ones(6, dtype=bool), MPI.COMM_SELF)
+    dense = np.random.default_rng(3).normal(size=(5, 5)) + 5 * np.eye(5)
+    S = PETSc.Mat().createDense((5, 5), array=dense.copy(), comm=MPI.COMM_SELF).convert("aij")
+    padded = pad.pad(S)
+    assert padded.getBlockSize() == 2
+    out = padded.convert("dense").getDenseArray()
+    assert np.array_equal(out[np.ix_(keep, keep)], dense)
+    assert out[3, 3] == pytest.approx(np.trace(dense) / 5)
+    assert not np.any(np.delete(out[3], 3)) and not np.any(np.delete(out[:, 3], 3))

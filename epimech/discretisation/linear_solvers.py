@@ -8,9 +8,10 @@ M is eliminated first with a node-block lumped inverse of its block (in the Lagr
 matrix plus local terms), an augmented-Lagrangian transform (exact: the same Newton step) makes the
 pressure Schur complement ~ the lumped pressure mass matrix / (eta + gamma), and the velocity block
 of the reduced (v, p) system, A_vv - A_vM D^-1 A_Mv + gamma B^T W B, gets one V-cycle of
-smoothed-aggregation AMG (gamg; the wheel has no hypre) with the rigid-body near-nullspace.
-Measured counts: ~17-19 Krylov iterations per Newton iteration from 3e3 to 1e5 dofs
-(docs/performance.md; the v | (p, M) split this replaced took ~50).
+smoothed-aggregation AMG (gamg, heavy-edge matching; the wheel has no hypre) with the rigid-body
+near-nullspace. Measured counts: 14-20 Krylov iterations per Newton iteration over the parameter
+ranges of issue 13 (dt 0.001 ... 0.2, eta / eta1 0.1 ... 10, Figs. 4-5), 28 on the stretch to
+a = 5 (docs/performance.md; the v | (p, M) split this replaced took ~50).
 
 ``solver.linear = "auto"`` (the default) is resolved by :func:`choose_linear` from the number of
 dofs and of ranks. Only the preconditioner differs from Newton with LU: the converged solutions
@@ -29,7 +30,7 @@ import numpy as np
 
 from epimech import _dolfinx  # noqa: F401
 from epimech.discretisation.constraints import ReducedSystem
-from epimech.discretisation.m_first import M_FIRST_INNER_OPTIONS, MFirstPC
+from epimech.discretisation.m_first import M_FIRST_INNER_OPTIONS, MFirstPC, VelocityPadding
 from epimech.discretisation.spaces import MixedSpace
 from epimech.scene.choices import LINEAR_SOLVERS
 
@@ -130,13 +131,15 @@ class MFirstSplit:
         self.space, self.viscosity, self.gamma, self.reduced = space, viscosity, gamma, reduced
         Vv, v_dofs = space.collapse_with_dofs(space.iv)
         _, M_dofs = space.collapse_with_dofs(space.iM)
-        vx = Vv.tabulate_dof_coordinates()[np.arange(len(v_dofs)) // 2, :2]
         keep_v, self.is_v = self._index_set(v_dofs)
-        # node pairs (x, y) for the AMG, unless a tie removed one component of a node (a rigid-rotation
-        # tie): then scalar AMG without the near-nullspace
+        # node pairs (x, y) for the AMG; where a tie removed one component of a node (the rigid-rotation
+        # tie) the AMG works on a padded numbering that has it back (m_first.VelocityPadding)
+        self._velocity = (Vv, keep_v, np.arange(len(v_dofs)) % 2)
+        self.padding: VelocityPadding | None = None
         if comm.allreduce(self.is_v.getLocalSize() % 2 == 0, op=MPI.LAND):
             self.is_v.setBlockSize(2)
-            self.is_v.compose("nearnullspace", rigid_modes(vx[keep_v], (np.arange(len(v_dofs)) % 2)[keep_v], comm))
+        else:
+            self.padding = velocity_padding(keep_v, v_dofs < W.dofmap.index_map.size_local, comm)
         self.is_M = self._index_set(M_dofs)[1]
         self.is_p: PETSc.IS | None = None
         self.lumped_Qp: PETSc.Vec | None = None
@@ -146,6 +149,8 @@ class MFirstSplit:
             q = space.split(ufl.TestFunction(W))[1]
             self.mass_form = dolfinx.fem.form(q * ufl.dx)
         self.P: PETSc.Mat | None = None
+        self.context: MFirstPC | None = None
+        self._rigid_body_modes()  # also read by the condensed route's Stokes PC (at its construction)
         self.stale = True
 
     def _index_set(self, local: np.ndarray) -> tuple[np.ndarray, PETSc.IS]:
@@ -187,11 +192,30 @@ class MFirstSplit:
         b.restoreSubVector(self.is_p, sub)
         b.destroy()
 
-    def precondition(self, J: PETSc.Mat, P: PETSc.Mat) -> None:
-        """P = J (the PC's set-up then builds its blocks)."""
+    def _rigid_body_modes(self) -> None:
+        """The velocity AMG's near-nullspace at the current node positions (the Lagrangian mesh moves:
+        a rotation about the reference positions is no rigid motion of the stretched tissue)."""
+        Vv, keep, comp = self._velocity
+        x = Vv.tabulate_dof_coordinates()[np.arange(len(keep)) // 2, :2]
+        if self.padding is None:
+            self.is_v.compose("nearnullspace", rigid_modes(x[keep], comp[keep], self.comm))
+        else:
+            pad = self.padding
+            pad.nullspace = rigid_modes(x[pad.mask], comp[pad.mask], self.comm, zero=pad.dummy_mask)
+
+    def _refresh(self) -> None:
+        """What depends on the mesh: the lumped pressure mass, the rigid-body modes and the AMG
+        hierarchy (built afresh at the next set-up; kept, with its interpolation, while the mesh stays)."""
         if self.stale:
             self._lumped_pressure_mass()
+            self._rigid_body_modes()
+            if self.context is not None:
+                self.context.new_hierarchy = True
             self.stale = False
+
+    def precondition(self, J: PETSc.Mat, P: PETSc.Mat) -> None:
+        """P = J (the PC's set-up then builds its blocks)."""
+        self._refresh()
         J.copy(P, structure=PETSc.Mat.Structure.SAME_NONZERO_PATTERN)
 
     def mesh_moved(self) -> None:
@@ -199,28 +223,42 @@ class MFirstSplit:
 
     def attach(self, snes: PETSc.SNES) -> None:
         """Make the SNES's PC the M-first PC."""
-        if self.stale:
-            self._lumped_pressure_mass()
-            self.stale = False
+        self._refresh()
         pc = snes.getKSP().getPC()
         pc.setType(PETSc.PC.Type.PYTHON)
-        pc.setPythonContext(
-            MFirstPC(
-                self.is_M,
-                self.is_v,
-                self.is_p,
-                self.lumped_Qp,
-                snes.getOptionsPrefix(),
-                viscosity=self.viscosity,
-                gamma=self.gamma,
-            )
+        self.context = MFirstPC(
+            self.is_M,
+            self.is_v,
+            self.is_p,
+            self.lumped_Qp,
+            snes.getOptionsPrefix(),
+            viscosity=self.viscosity,
+            gamma=self.gamma,
+            padding=self.padding,
         )
+        pc.setPythonContext(self.context)
 
 
-def rigid_modes(x: np.ndarray, comp: np.ndarray, comm: MPI.Comm) -> PETSc.NullSpace:
+def velocity_padding(keep: np.ndarray, owned: np.ndarray, comm: MPI.Comm) -> VelocityPadding:
+    """The padded velocity numbering (m_first.VelocityPadding) of the W-local velocity dofs (node-major
+    pairs) that are ``owned``, of which ``keep`` are reduced unknowns: both components of every node
+    with one kept (its rigid-body modes are set by the caller, zero on the dummies)."""
+    node_kept = (keep[0::2] | keep[1::2]) & owned[0::2]
+    mask = np.repeat(node_kept, 2)
+    n = int(mask.sum())
+    start = comm.exscan(n) or 0
+    dummy = ~keep[mask]
+    dummies = np.concatenate(comm.allgather(start + np.flatnonzero(dummy))).astype(np.int64)
+    embed = PETSc.IS().createGeneral(np.asarray(start + np.flatnonzero(~dummy), dtype=PETSc.IntType), comm=comm)
+    return VelocityPadding(embed, np.sort(dummies), start, n, mask, dummy)
+
+
+def rigid_modes(x: np.ndarray, comp: np.ndarray, comm: MPI.Comm, zero: np.ndarray | None = None) -> PETSc.NullSpace:
     """Translations and the rotation (-y, x) of velocity dofs at points ``x`` (n, 2) with components
-    ``comp`` (0: x, 1: y), orthonormalised (as PETSc's NullSpace requires)."""
+    ``comp`` (0: x, 1: y), set to 0 where ``zero``, orthonormalised (as PETSc's NullSpace requires)."""
+    keep = np.ones(len(comp)) if zero is None else np.where(zero, 0.0, 1.0)
     modes = [np.where(comp == 0, 1.0, 0.0), np.where(comp == 1, 1.0, 0.0), np.where(comp == 0, -x[:, 1], x[:, 0])]
+    modes = [keep * m for m in modes]
     basis: list[PETSc.Vec] = []
     for m in modes:
         vec = PETSc.Vec().createMPI((len(m), PETSc.DECIDE), comm=comm)
