@@ -9,7 +9,7 @@ reported apart. Every run is its own process (``mpiexec -n R ... --worker``), so
 per step <= 2 at ~1e5 dofs on 1 rank; <= 20 Krylov iterations per Newton iteration at every size;
 a MUMPS step <= 1.5 Stokes solves; 1 -> 2 ranks >= 1.8x for the iterative solver.
 
-    python benchmarks/solver_scaling.py [--quick] [--max-dofs N] [--ranks-nx 96 200]
+    python benchmarks/solver_scaling.py [--quick] [--max-dofs N] [--ranks-nx 96 200] [--iterative-max-dofs N]
 """
 
 from __future__ import annotations
@@ -69,6 +69,13 @@ def main() -> None:
     ap.add_argument("--max-dofs", type=float, default=1.1e6, help="largest problem (MUMPS: ~5 kB per dof)")
     ap.add_argument("--steps", type=int, default=6)
     ap.add_argument("--ranks-nx", type=int, nargs="*", default=None, help="meshes of the 1 -> 2 rank table")
+    ap.add_argument(
+        "--iterative-max-dofs",
+        type=float,
+        default=None,
+        help="largest problem for the iterative solver (its time per step grows faster than MUMPS's); "
+        "larger meshes run MUMPS only and are recorded as not run for it",
+    )
     ap.add_argument("--worker", nargs=4, metavar=("NX", "LINEAR", "STEPS", "OUT"), help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.worker:
@@ -80,20 +87,29 @@ def main() -> None:
     limit = 1.1e5 if args.quick else args.max_dofs
     ranks_nx = args.ranks_nx if args.ranks_nx is not None else ([64] if args.quick else [96, 200])
     rows: dict[str, list[dict]] = {lin: [] for lin in LINEARS}
+    skipped: list[dict] = []
+
+    def runs(nx: int, linear: str) -> bool:
+        if linear == "mumps" or args.iterative_max_dofs is None or 24.3 * nx * nx <= args.iterative_max_dofs:
+            return True
+        skipped.append({"nx": nx, "linear": linear, "reason": f"--iterative-max-dofs {args.iterative_max_dofs:g}"})
+        return False
+
     for nx in (n for n in MESHES if 24.3 * n * n <= limit):
-        for linear in LINEARS:
+        for linear in (lin for lin in LINEARS if runs(nx, lin)):
             r = measure(nx, linear, args.steps, 1, tmp)
             st = common.stokes_solve(nx, linear)
             r.update(stokes_repeat=st["repeat"], step_over_stokes=r["time_per_step_after_first"] / st["repeat"])
             rows[linear].append(r)
     ranks = {lin: [] for lin in LINEARS}
     for nx in ranks_nx:
-        for linear in LINEARS:
+        for linear in (lin for lin in LINEARS if runs(nx, lin)):
             one = next((r for r in rows[linear] if r["nx"] == nx), None) or measure(nx, linear, args.steps, 1, tmp)
             two = measure(nx, linear, args.steps, 2, tmp)
             speedup = one["time_per_step_after_first"] / two["time_per_step_after_first"]
             ranks[linear].append({"nx": nx, "dofs": one["dofs"], "one": one, "two": two, "speedup": speedup})
-    common.write_result(NAME, {"rows": rows, "ranks": ranks, "targets": targets(rows, ranks), **vars(args)}, started)
+    result = {"rows": rows, "ranks": ranks, "skipped": skipped, "targets": targets(rows, ranks), **vars(args)}
+    common.write_result(NAME, result, started)
     plot(rows)
 
 
