@@ -287,3 +287,28 @@ def timed_run(
     sim = Simulation(sc, comm)
     summary = sim.run(out, force=True, progress=False)
     return summary.info
+
+
+def plot_solver_panels(
+    curves: list[tuple[str, list, list[dict]]], xlabel: str, name: str, stokes: bool = False
+) -> None:
+    """Time per step, Krylov iterations per Newton iteration and peak RSS per dof (run.json's
+    solver metrics) of each (label, x, rows) curve, in three panels; ``stokes``: also each row's
+    one-Stokes-solve time."""
+    plt = pyplot()
+    if plt is None:
+        return
+    fig, ax = plt.subplots(1, 3, figsize=(14.5, 4.3))
+    for label, x, rows in curves:
+        ax[0].loglog(x, [r["time_per_step_after_first"] for r in rows], "o-", label=f"{label}: step")
+        if stokes:
+            ax[0].loglog(x, [r["stokes_repeat"] for r in rows], "x:", label=f"{label}: one Stokes solve")
+        ax[1].semilogx(x, [r["linear_iterations_per_newton"] for r in rows], "o-", label=label)
+        ax[2].semilogx(x, [r["memory_per_dof_kb"] for r in rows], "o-", label=label)
+    ax[0].set(xlabel=xlabel, ylabel="s", title="time per step (stretch scene, 1 rank)")
+    ax[1].axhline(20, color="k", lw=0.8, ls="--")
+    ax[1].set(xlabel=xlabel, ylabel="Krylov its / Newton it", title="linear iterations per Newton iteration")
+    ax[2].set(xlabel=xlabel, ylabel="kB per dof", title="peak RSS per dof")
+    for a in ax:
+        a.legend(fontsize=7)
+    save_figure(fig, name)

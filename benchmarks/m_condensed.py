@@ -158,25 +158,12 @@ def main() -> None:
 
 
 def plot(rows: list[dict], name: str = NAME) -> None:
-    plt = common.pyplot()
-    if plt is None:
-        return
-    fig, ax = plt.subplots(1, 3, figsize=(15, 4.4))
+    curves = []
     for case in CASES:
         r = [x for x in rows if x["case"] == case and "failed" not in x]
-        if not r:
-            continue
-        n = [x["nx"] for x in r]
-        ax[0].loglog(n, [x["time_per_step_after_first"] for x in r], "o-", label=case)
-        ax[1].semilogx(n, [x["linear_iterations_per_newton"] for x in r], "o-", label=case)
-        ax[2].semilogx(n, [x["memory_per_dof_kb"] for x in r], "o-", label=case)
-    ax[0].set(xlabel="nx", ylabel="s", title="time per step (stretch, 1 rank)")
-    ax[1].axhline(20, color="k", lw=0.8, ls="--")
-    ax[1].set(xlabel="nx", ylabel="Krylov its / Newton it", title="linear iterations per Newton iteration")
-    ax[2].set(xlabel="nx", ylabel="kB per dof", title="peak RSS per dof")
-    for a in ax:
-        a.legend(fontsize=7)
-    common.save_figure(fig, name)
+        if r:
+            curves.append((case, [x["nx"] for x in r], r))
+    common.plot_solver_panels(curves, "nx", name)
 
 
 if __name__ == "__main__":

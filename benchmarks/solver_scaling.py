@@ -141,23 +141,8 @@ def targets(rows: dict[str, list[dict]], ranks: dict[str, list[dict]]) -> list[d
 
 
 def plot(rows: dict) -> None:
-    plt = common.pyplot()
-    if plt is None:
-        return
-    fig, ax = plt.subplots(1, 3, figsize=(14, 4.2))
-    for linear, r in rows.items():
-        d = [x["dofs"] for x in r]
-        ax[0].loglog(d, [x["time_per_step_after_first"] for x in r], "o-", label=f"{linear}: step")
-        ax[0].loglog(d, [x["stokes_repeat"] for x in r], "x:", label=f"{linear}: one Stokes solve")
-        ax[1].semilogx(d, [x["linear_iterations_per_newton"] for x in r], "o-", label=linear)
-        ax[2].semilogx(d, [x["memory_per_dof_kb"] for x in r], "o-", label=linear)
-    ax[0].set(xlabel="dofs", ylabel="s", title="time per step (stretch scene, 1 rank)")
-    ax[1].axhline(20, color="k", lw=0.8, ls="--")
-    ax[1].set(xlabel="dofs", ylabel="Krylov its / Newton it", title="linear iterations per Newton iteration")
-    ax[2].set(xlabel="dofs", ylabel="kB per dof", title="peak RSS per dof")
-    for a in ax:
-        a.legend(fontsize=8)
-    common.save_figure(fig, NAME)
+    curves = [(linear, [x["dofs"] for x in r], r) for linear, r in rows.items()]
+    common.plot_solver_panels(curves, "dofs", NAME, stokes=True)
 
 
 if __name__ == "__main__":
