@@ -97,7 +97,7 @@ def choose_linear(requested: str, dofs: int, ranks: int) -> tuple[str, str]:
     where = f"{dofs} dofs on {ranks} rank(s)"
     if dofs < AUTO_CROSSOVER_DOFS:
         return "mumps", f"auto: {where} < {AUTO_CROSSOVER_DOFS:.3g} (MUMPS is faster below, docs/performance.md)"
-    return "fieldsplit", f"auto: {where} >= {AUTO_CROSSOVER_DOFS:.3g} (MUMPS' memory, ~5.5 kB per dof, grows with fill)"
+    return "fieldsplit", f"auto: {where} >= {AUTO_CROSSOVER_DOFS:.3g} (MUMPS' memory: 4.6 kB per dof at 1e6 dofs)"
 
 
 def default_options(linear: str) -> dict[str, Any]:
