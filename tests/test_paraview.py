@@ -168,12 +168,14 @@ def red_fraction(png: Path) -> tuple[tuple[int, ...], float, float]:
 
 
 def render(cmd: list[str]) -> subprocess.CompletedProcess:
-    """``cmd`` under ``xvfb-run -a``; once more if the X server was not ready for its window (seen when
-    several xvfb-run start at once: pvbatch aborts in vtkXOpenGLRenderWindow::CreateAWindow)."""
+    """``cmd`` under ``xvfb-run -a``; up to twice more if the X server was not ready for its window
+    (seen when several xvfb-run start at once, or on a busy machine: pvbatch aborts in
+    vtkXOpenGLRenderWindow, "CreateAWindow" or "bad X server connection")."""
     full = ([XVFB, "-a"] if XVFB else []) + cmd
-    r = subprocess.run(full, capture_output=True, text=True, timeout=600)
-    if r.returncode != 0 and "CreateAWindow" in r.stderr:
+    for _ in range(3):
         r = subprocess.run(full, capture_output=True, text=True, timeout=600)
+        if r.returncode == 0 or not any(m in r.stderr for m in ("CreateAWindow", "bad X server connection")):
+            break
     return r
 
 
