@@ -410,7 +410,6 @@ class OnePoint:
         b = self.one.batch
         self.row = b.inputs[0]
         self.cols = {k: b.columns[k] for k in ("u", "M_n", "M_nm1", "dt", "t", *SCHEME_INPUTS)}
-        self._u, self._mn, self._mnm1, self._t = (self.cols[k] for k in ("u", "M_n", "M_nm1", "t"))
         self.timed = [(b.columns[f"loading_{k}"], at) for k, [(_, at)] in self.one.timed.items()]
         self.rows = np.zeros(1, dtype=np.intc)
         self.m_n = self.one.m_n[0].copy()
@@ -425,25 +424,23 @@ class OnePoint:
         prepared = self._weights.get((h, dt_prev))
         if prepared is None:  # the step's scheme inputs as one (columns, values) assignment
             w = weights(self.scheme, h, dt_prev)
-            cols = np.array([self.cols[k].start for k in ("dt", *SCHEME_INPUTS)])
+            idx = np.array([self.cols[k].start for k in ("dt", *SCHEME_INPUTS)])
             values = np.array([h, *(getattr(w, k) for k in SCHEME_INPUTS)])
-            prepared = self._weights[(h, dt_prev)] = (w.alpha, cols, values)
-        alpha, cols, values = prepared
+            prepared = self._weights[(h, dt_prev)] = (w.alpha, idx, values)
+        alpha, scheme_cols, values = prepared
         t_eval = t + alpha * h
-        row, u = self.row, self._u
-        row[u] = self.u
-        row[u.start : u.start + 3] = self.m_n
-        row[self._mn] = self.m_n
-        row[self._mnm1] = self.m_nm1
-        row[cols] = values
-        row[self._t] = t_eval
+        row, cols = self.row, self.cols
+        row[cols["u"]] = self.u
+        row[cols["u"].start : cols["u"].start + 3] = self.m_n
+        row[cols["M_n"]] = self.m_n
+        row[cols["M_nm1"]] = self.m_nm1
+        row[scheme_cols] = values
+        row[cols["t"]] = t_eval
         for col, at in self.timed:
             row[col] = at(t_eval)
         ok, its, outcome = self.one.batch.newton("u", self.rows, self.one.rtol, MAX_NEWTON)
-        if ok[0]:
-            return StepResult(True, int(its[0]), int(OUTCOME_REASONS[outcome[0]]))
         reason = int(OUTCOME_REASONS[outcome[0]])
-        return StepResult(False, int(its[0]), reason, detail=reason_name(reason))
+        return StepResult(bool(ok[0]), int(its[0]), reason, detail="" if ok[0] else reason_name(reason))
 
     def rollback(self) -> None:
         """Nothing to undo: every attempt starts from the accepted state."""
@@ -458,7 +455,7 @@ class OnePoint:
 
     def accept(self, t: float, h: float, t_eval: float, its: int, cuts: int) -> float:
         """Take the solved step (t: its start); returns the step change max|dM| / (h max|M|)."""
-        u = self.row[self._u].copy()
+        u = self.row[self.cols["u"]].copy()
         self.area *= math.exp(h * (u[3] + u[6]))
         self.m_nm1, self.m_n, self.u = self.m_n, u[:3].copy(), u
         hist = self.history
