@@ -44,8 +44,10 @@ def run(path: str, overrides: list[str], out: Path) -> tuple[dict, dict]:
 
 
 def compare(a: dict, b: dict, keys=("c", "M", "grad_v", "sigma")) -> float:
+    """The largest difference of the series ``keys``, relative to each one's scale where it is above 1
+    (the stress reaches ~10; Newton's tolerance is relative to the residual)."""
     assert len(a["t"]) == len(b["t"])
-    return max(float(np.nanmax(np.abs(a[k] - b[k]))) for k in keys)
+    return max(float(np.nanmax(np.abs(a[k] - b[k])) / max(1.0, np.nanmax(np.abs(a[k])))) for k in keys)
 
 
 @pytest.mark.mpi

@@ -50,6 +50,7 @@ checkpoint_interval = 4
 checkpoint_min_seconds = 0  # every interval, however fast the steps
 [solver]
 reuse_jacobian = false  # a kept Jacobian is not checkpointed: exact Newton makes restarts repeat to 1e-12
+predictor = false  # nor is the predictor's history (a stop on SIGTERM checkpoints between intervals)
 """
 
 
@@ -168,8 +169,8 @@ def test_completed_run_can_be_extended_and_restart_checks(tmp_path):
         "loading": {"type": "stretch", "rate": 1.0, "ratio": 5.0},
         "time": {"t_end": 0.2, "dt": 0.05, "scheme": "bdf2"},
         "output": {"interval": 0, "checkpoint_interval": 0},
-        "solver": {"reuse_jacobian": False},
-    }  # exact Newton: the restart repeats the run to 1e-12
+        "solver": {"reuse_jacobian": False, "predictor": False},
+    }  # exact Newton from w_n: the restart repeats the run to 1e-12
     out = tmp_path / "a"
     run_raw(raw, out)
     from epimech.run.runner import restart_run
@@ -197,7 +198,7 @@ def test_eulerian_periodic_run_restarts(tmp_path, inflow):
     raw = tomllib.loads((Path(__file__).resolve().parents[1] / "demos" / "scenes" / "shear_flow.toml").read_text())
     raw.setdefault("discretisation", {})["inflow_M"] = inflow
     raw["output"] = {"interval": 0, "checkpoint_interval": 0}
-    raw.setdefault("solver", {})["reuse_jacobian"] = False  # exact Newton: restarts repeat to 1e-12
+    raw.setdefault("solver", {}).update(reuse_jacobian=False, predictor=False)  # restarts repeat to 1e-12
     for name, t_end in (("a", 0.5), ("ref", 1.0)):
         raw["time"]["t_end"] = t_end
         make_run(load_scene(raw=raw)).run(tmp_path / name, progress=False)
@@ -271,12 +272,16 @@ def test_uniform_checkpoint_is_not_read_as_a_2d_one(tmp_path):
 def test_checkpoint_min_seconds_skips_writes_but_not_the_fresh_starts(tmp_path):
     """output.checkpoint_min_seconds only decides whether a due checkpoint is written: a run that writes
     one at every interval and one that writes none before the end take the same steps (the kept
-    Jacobian and the step history restart at every interval in both), so their series are identical,
+    Jacobian, the predictor and the step history restart at every interval in both), so their series are identical,
     2D (with Jacobian reuse) and uniform (lean loop)."""
     from epimech.run.runner import make_run
     from epimech.scene.schema import load_scene
 
-    two_d = SCENE.format(formulation="direct", t_end=0.32, scheme="bdf2").replace("reuse_jacobian = false", "")
+    two_d = (
+        SCENE.format(formulation="direct", t_end=0.32, scheme="bdf2")
+        .replace("reuse_jacobian = false", "")
+        .replace("predictor = false", "")
+    )
     for name, raw in (
         ("2d", tomllib.loads(two_d)),
         ("uniform", {**UNIFORM, "time": {**UNIFORM["time"], "t_end": 1.0}}),

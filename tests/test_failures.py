@@ -10,7 +10,7 @@ import xml.etree.ElementTree as ET
 import h5py
 import numpy as np
 import pytest
-from runs import read_series, run_raw
+from runs import read_series, run_raw, stretch_scene
 
 from epimech.run.loop import SimulationError
 from epimech.scene.schema import SceneError, load_scene
@@ -181,9 +181,9 @@ def test_closed_simulation_has_destroyed_its_solver(tmp_path):
 
     from petsc4py import PETSc
 
-    with Simulation(
-        load_scene(raw={"geometry": {"nx": 1, "ny": 1}, "time": {"t_end": 0.02}, "output": {"interval": 0}})
-    ) as sim:
+    # (a well-posed scene: the default one has no velocity condition, so its Jacobian is singular
+    # (rigid motions) and a factorisation of it succeeds or not by round-off)
+    with Simulation(load_scene(raw={**stretch_scene(nx=1, t_end=0.02), "output": {"interval": 0}})) as sim:
         summary = sim.run(tmp_path / "a", progress=False)
         objects = petsc_objects(sim.problem)
         assert summary.t == pytest.approx(0.02) and all(o.handle for o in objects)

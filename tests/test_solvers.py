@@ -95,3 +95,60 @@ def test_the_padded_velocity_block_is_the_reduced_one_plus_a_decoupled_dummy():
     assert np.array_equal(out[np.ix_(keep, keep)], dense)
     assert out[3, 3] == pytest.approx(np.trace(dense) / 5)
     assert not np.any(np.delete(out[3], 3)) and not np.any(np.delete(out[:, 3], 3))
+
+
+@pytest.mark.parametrize(
+    ("scene", "overrides"),
+    [
+        # Lagrangian, through the loading breakpoint at t = ln 5 (the stretch stops: a poor extrapolation)
+        ("stretch_relaxation", ("time.t_end=1.8",)),
+        ("shear_flow", ("time.t_end=3.0",)),  # Eulerian, periodic ties: Newton on the reduced unknowns
+    ],
+)
+def test_the_predictor_saves_newton_iterations_to_the_same_tolerance(tmp_path, scene, overrides):
+    """Newton from the extrapolated state converges to the state Newton from w_n converges to (to the
+    Newton tolerance: the same tolerance, relative to the residual at w_n), in fewer iterations."""
+    plain, info_plain = run(tmp_path / "plain", scene, "mumps", 8, *overrides, "solver.predictor=false")
+    predicted, info = run(tmp_path / "predicted", scene, "mumps", 8, *overrides, "solver.predictor=true")
+    assert info["steps"] == info_plain["steps"]
+    assert np.max(np.abs(predicted - plain)) <= 1e-8 * np.max(np.abs(plain))
+    assert info["newton_iterations"] < info_plain["newton_iterations"]
+
+
+class FakeSNES:
+    """The two things the reuse policy reads of a SNES: the iteration number and the residual norm."""
+
+    def __init__(self) -> None:
+        self.it, self.norm = 0, 1.0
+
+    def getIterationNumber(self) -> int:  # noqa: N802 (petsc4py's name)
+        return self.it
+
+    def getFunctionNorm(self) -> float:  # noqa: N802
+        return self.norm
+
+
+def test_a_slowly_converging_kept_jacobian_is_refreshed_at_the_next_step_not_at_once():
+    """MUMPS reuse policy: a kept Jacobian that contracts by less than ``rate`` late in a step (the
+    residual already down 100x) serves to the end of the step and is refreshed at the next step's
+    first iteration; early in a step, or contracting by less than 2x, it is refreshed at once."""
+    from epimech.discretisation.jacobian_reuse import JacobianReuse
+
+    assembled: list[tuple[int, float]] = []
+    snes = FakeSNES()
+    policy = JacobianReuse(lambda s, x, J, P: assembled.append((s.it, s.norm)), rate=0.1)
+
+    def solve(norms: list[float]) -> list[tuple[int, float]]:
+        assembled.clear()
+        for it, norm in enumerate(norms):
+            snes.it, snes.norm = it, norm
+            policy(snes, None, None, None)  # type: ignore[arg-type]
+        return list(assembled)
+
+    assert solve([1.0, 1e-2, 1e-4]) == [(0, 1.0)]  # the first solve assembles; then kept
+    assert solve([1.0, 1e-2, 3e-3, 1e-3]) == []  # slow (0.3) after 100x: kept to the end of the step
+    assert solve([1.0, 1e-2]) == [(0, 1.0)]  # ... and refreshed at the next step's start
+    assert solve([1.0, 0.3]) == [(1, 0.3)]  # slow before 100x: at once
+    assert solve([1.0, 1e-2, 1e-3, 7e-4]) == [(3, 7e-4)]  # less than 2x late in a step: at once
+    policy.step_coefficients("another dt")
+    assert solve([1.0]) == [(0, 1.0)]  # new scheme coefficients: at once

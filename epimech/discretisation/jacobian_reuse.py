@@ -6,10 +6,17 @@ time step and from one step to the next the Jacobian changes by O(dt), so a Jaco
 an earlier iterate still contracts the Newton error, linearly. The policy (direct solver):
 
 - reuse the last Jacobian (no assembly; PETSc keeps the factorisation, since the matrix state is
-  unchanged) at the first iteration of a step, and at every later iteration whose residual fell
-  by at least a factor ``rate`` over the previous one;
-- assemble afresh otherwise, whenever the scheme's coefficients (dt, the BDF2 step ratio)
-  changed since the last assembly, and after a failed step.
+  unchanged) at every iteration whose residual fell by at least a factor ``rate`` over the
+  previous one;
+- when it fell by less, but still by ``DEFER_RATE`` and the step's residual is already down by
+  ``DEFER_PROGRESS`` (the chord iteration converges, linearly, past the step's nonlinear start),
+  keep it to the end of the step and assemble afresh at the first iteration of the next: a fresh
+  Jacobian at the start of a step serves that step (2-3 iterations instead of 7-8, measured at 99k
+  dofs) and the next ones, where one assembled at the last iterations of a step would serve the
+  next steps only (measured: 10 rather than 11.5 back-substitutions' worth of work per step);
+- assemble afresh at once otherwise (slow or no contraction far from the tolerance), whenever the
+  scheme's coefficients (dt, the BDF2 step ratio) changed since the last assembly, and after a
+  failed step.
 
 With a Krylov solver a lagged operator would cost a whole Krylov solve per extra Newton iteration,
 so the operator is always the fresh Jacobian (Newton stays quadratic) and only the
@@ -27,6 +34,11 @@ from collections.abc import Callable, Hashable
 from petsc4py import PETSc
 
 Assemble = Callable[[PETSc.SNES, PETSc.Vec, PETSc.Mat, PETSc.Mat], None]
+
+#: a kept Jacobian that contracts by less than ``rate`` but by at least DEFER_RATE, once the step's
+#: residual is down by DEFER_PROGRESS, is refreshed at the start of the next step, not at once
+DEFER_RATE = 0.5
+DEFER_PROGRESS = 1e-2
 
 
 class JacobianReuse:
@@ -54,8 +66,10 @@ class JacobianReuse:
         self.enabled = enabled
         self.krylov_growth = krylov_growth
         self.valid = False
+        self.refresh_next_step = False  # the kept Jacobian converges slowly: assemble at the next step
         self.key: Hashable = None  # the scheme coefficients the held matrix was assembled for
         self.last_norm = 0.0
+        self.first_norm = 0.0  # the residual norm at the first iteration of the current solve
         self.base_krylov: int | None = None
         self._measure_base = False
         self.assembled = 0
@@ -70,11 +84,20 @@ class JacobianReuse:
     def _direct(self, snes: PETSc.SNES, x: PETSc.Vec, J: PETSc.Mat, P: PETSc.Mat) -> None:
         it = snes.getIterationNumber()
         norm = snes.getFunctionNorm()
-        if self.enabled and self.valid and (it == 0 or norm <= self.rate * self.last_norm):
+        if it == 0:
+            self.first_norm = norm
+            if self.refresh_next_step:
+                self.valid = False
+        elif self.valid and norm > self.rate * self.last_norm:
+            if norm <= DEFER_RATE * self.last_norm and norm <= DEFER_PROGRESS * self.first_norm:
+                self.refresh_next_step = True
+            else:
+                self.valid = False
+        if self.enabled and self.valid:
             self.reused += 1
         else:
             self.assemble(snes, x, J, P)
-            self.valid = True
+            self.valid, self.refresh_next_step = True, False
             self.assembled += 1
         self.last_norm = norm
 

@@ -25,6 +25,7 @@ from epimech.discretisation.formulations import make_formulation
 from epimech.discretisation.frames import Frame, make_frame
 from epimech.discretisation.initial_data import InitialShapeError
 from epimech.discretisation.jacobian_reuse import JacobianReuse
+from epimech.discretisation.predictor import Predictor
 from epimech.discretisation.residual import StepFields, StepForm, step_residual
 from epimech.discretisation.schemes import SchemeConstants
 from epimech.discretisation.sources import SourceFactory, Sources
@@ -96,6 +97,7 @@ class StepProblem:
         self.M_e, self.L, self.fluxes, self.sigma = form.M_e, form.L, form.fluxes, form.sigma
         self.residual = form.residual
         self.solver = self._step_solver(solver, model.eta, ties, prefix)
+        self.predictor = Predictor(solver.predictor)
 
     def _step_form(self, sources: Sources | SourceFactory | None, quadrature_degree: int) -> StepForm:
         """The weak form of the step (:func:`~epimech.discretisation.residual.step_residual`); a source
@@ -269,6 +271,7 @@ class StepProblem:
         self.w.x.array[:] = 0.0
         self._assign_M(self.q_n)
         self.w_start.x.array[:] = self.w.x.array
+        self.predictor.forget()
         self.update_shape()
         iso = M0 * np.eye(2)
         self.set_inflow(iso, iso)  # discretisation.inflow_M = 'initial'; a uniform companion run overrides it
@@ -350,14 +353,19 @@ class StepProblem:
         return dmax / (float(self.sc.dt.value) * mmax)
 
     def solve(self) -> StepResult:
+        """Newton from the predictor's start (:mod:`.predictor`), and again from the current state
+        with the same dt if that fails; from the current state alone without a prediction."""
         self.w_start.x.array[:] = self.w.x.array
-        try:
-            reason = self.solver.solve()
-        except RuntimeError:
-            reason = PETSC_ERROR
-        snes = self.solver.snes
-        finite = self.domain.mesh.comm.allreduce(bool(np.all(np.isfinite(self.w.x.array))), op=MPI.LAND)
+        guess = self.predictor.guess(self.w.x.array, float(self.sc.dt.value))
+        if guess is not None and not self._positive_definite(guess):
+            guess = None  # the extrapolated M is not SPD (a very large step): start from w_n
+        reason, finite = self._newton(guess)
+        if guess is not None and not (reason > 0 and finite):
+            self.w.x.array[:] = self.w_start.x.array
+            self.jacobian_policy.invalidate()
+            reason, finite = self._newton(None)
         ok = reason > 0 and finite
+        snes = self.solver.snes
         return StepResult(
             ok,
             snes.getIterationNumber(),
@@ -365,6 +373,24 @@ class StepProblem:
             detail="" if ok else self._failure_detail(reason, finite),
             linear_iterations=snes.getLinearSolveIterations(),
         )
+
+    def _newton(self, guess: np.ndarray | None) -> tuple[int, bool]:
+        """One SNES solve (from ``guess`` if given); its converged reason and whether w is finite."""
+        try:
+            reason = self.solver.solve(guess)
+        except RuntimeError:
+            reason = PETSC_ERROR
+        finite = self.domain.mesh.comm.allreduce(bool(np.all(np.isfinite(self.w.x.array))), op=MPI.LAND)
+        return reason, finite
+
+    def _positive_definite(self, w: np.ndarray) -> bool:
+        """Whether the nodal M of the state array ``w`` is SPD everywhere (collective; always true for
+        the log formulation, whose M = exp(q) is)."""
+        if not self.formulation.is_direct:
+            return True
+        m = w[self._M_dofs].reshape(-1, 3)
+        ok = bool(np.all(m[:, 0] > 0.0) and np.all(m[:, 0] * m[:, 2] - m[:, 1] ** 2 > 0.0))
+        return self.domain.mesh.comm.allreduce(ok, op=MPI.LAND)
 
     def _failure_detail(self, reason: int, finite: bool) -> str:
         """The reason's name and meaning; for NaN/Inf, the first field and point that has one."""
@@ -388,6 +414,12 @@ class StepProblem:
     def rollback(self) -> None:
         self.w.x.array[:] = self.w_start.x.array
         self.jacobian_policy.invalidate()
+        self.predictor.forget()
+
+    def fresh_start(self) -> None:
+        """Drop what a restart could not restore: the kept Jacobian, the predictor's history."""
+        self.jacobian_policy.invalidate()
+        self.predictor.forget()
 
     def close(self) -> None:
         """Destroy the PETSc objects of the step (SNES, KSP, MUMPS factor, matrices, vectors, index
@@ -396,6 +428,7 @@ class StepProblem:
 
     def accept(self) -> None:
         """After a converged step: move the mesh and shift the M history."""
+        self.predictor.record(self.w_start.x.array, float(self.sc.dt.value))
         self.frame.advance(self.v)
         self.solver.mesh_moved()
         self.q_nm1.x.array[:] = self.q_n.x.array

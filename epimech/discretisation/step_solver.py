@@ -95,6 +95,7 @@ class StepSolver:
             with self.options.inserted():
                 self.snes.setFromOptions()
             self._attach(space, viscosity)
+        self.rtol, self.atol = self.snes.getTolerances()[:2]
         self._time_solves()
 
     def _attach(self, space: MixedSpace, viscosity: float) -> None:
@@ -182,6 +183,7 @@ class StepSolver:
         self.xr, self.fr = Jr.createVecRight(), Jr.createVecLeft()
         self.snes = PETSc.SNES().create(space.W.mesh.comm)
         self.snes.setOptionsPrefix(self.options.prefix)
+        self._reduced_residual = reduced_residual
         self.snes.setFunction(reduced_residual, self.fr)
         if self.linear in KRYLOV_SOLVERS:
             self.fieldsplit = MFirstSplit(space, viscosity, AL_GAMMA * viscosity, reduced=red)
@@ -211,13 +213,15 @@ class StepSolver:
         """F at the last iterate (full unknowns)."""
         return self.problem.b
 
-    def solve(self) -> int:
-        """Newton from the current w (w is updated); returns the SNES converged reason. PETSc's
-        errors propagate (RuntimeError). The linear iterations of a condensed solve are those on S."""
+    def solve(self, guess: np.ndarray | None = None) -> int:
+        """Newton from the current w, or from ``guess`` (w's array layout) to the tolerance Newton
+        has from w (:meth:`_start`); w is updated. Returns the SNES converged reason. PETSc's errors
+        propagate (RuntimeError). The linear iterations of a condensed solve are those on S."""
         if self.condensed is not None:
             self.condensed.iterations = 0
         try:
             with self.options.inserted():
+                self._start(guess)
                 if self.reduced is None:
                     self.problem.solve()
                 else:
@@ -231,6 +235,29 @@ class StepSolver:
                 linear = self.condensed.iterations
             self.metrics.record(self.snes.getIterationNumber(), linear)
         return self.snes.getConvergedReason()
+
+    def _start(self, guess: np.ndarray | None) -> None:
+        """Start Newton from ``guess`` if given, converged where ||F|| <= rtol ||F(w)||, w the current
+        state: the tolerance Newton has from w, whose residual it starts from without a guess
+        (:mod:`epimech.discretisation.predictor`). One residual evaluation (at w) is the cost."""
+        if guess is None:
+            self.snes.setTolerances(rtol=self.rtol, atol=self.atol)
+            return
+        tolerance = max(self.atol, self.rtol * self._residual_norm())
+        self.w.x.array[:] = guess
+        self.snes.setTolerances(rtol=0.0, atol=tolerance)
+
+    def _residual_norm(self) -> float:
+        """||F(w)|| as the SNES sees it (the reduced residual with tied dofs; collective). Makes w's
+        Dirichlet values the fixed point on the way, as every residual does."""
+        if self.reduced is None:
+            x, b = self.problem.x, self.problem.b
+            dolfinx.fem.petsc.assign(self.w, x)
+            self._residual(self.snes, x, b)
+            return b.norm()
+        self.reduced.restrict(self.w, self.xr)
+        self._reduced_residual(self.snes, self.xr, self.fr)
+        return self.fr.norm()
 
     def mesh_moved(self) -> None:
         if self.fieldsplit is not None:

@@ -348,6 +348,7 @@ def read_checkpoint(out: Path, problem: Any, geometry0: np.ndarray | None = None
             )
         set_function(d_prev, tables["d_prev"])
     problem.w_start.x.array[:] = problem.w.x.array
+    problem.predictor.forget()
     problem.update_shape()
     keys = {k: meta[k] for k in LoopState.__dataclass_fields__}
     return LoopState(**keys)

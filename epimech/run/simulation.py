@@ -308,7 +308,7 @@ class Simulation(SceneRun):
         return True
 
     def fresh_start(self) -> None:
-        self.problem.jacobian_policy.invalidate()
+        self.problem.fresh_start()
 
     def _companion_names(self) -> tuple[str, ...]:
         """The checkpoint's names of the uniform companion run's state (none without one)."""
