@@ -13,7 +13,8 @@ an earlier iterate still contracts the Newton error, linearly. The policy (direc
   keep it to the end of the step and assemble afresh at the first iteration of the next: a fresh
   Jacobian at the start of a step serves that step (2-3 iterations instead of 7-8, measured at 99k
   dofs) and the next ones, where one assembled at the last iterations of a step would serve the
-  next steps only (measured: 10 rather than 11.5 back-substitutions' worth of work per step);
+  next steps only (from the measured counts: ~10 rather than ~11.5 back-substitutions' worth of
+  work per step, a factorisation counted as ~17);
 - assemble afresh at once otherwise (slow or no contraction far from the tolerance), whenever the
   scheme's coefficients (dt, the BDF2 step ratio) changed since the last assembly, and after a
   failed step.

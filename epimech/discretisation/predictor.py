@@ -6,10 +6,10 @@ Without it Newton starts the step [t_n, t_n + dt] from the last state w_n. With
     w_p = w_n + (dt / dt_n) (w_n - w_(n-1))
 
 (all of v, p and M; dt_n the last accepted step), a first-order predictor whose residual is
-O(dt^2) where w_n's is O(dt). The step solver keeps w_p only if its residual is the smaller one,
-and the Newton tolerance stays relative to the residual at w_n, the one Newton starts from without
-a predictor: the converged state meets the same tolerance, in fewer iterations (measured in
-docs/performance.md).
+O(dt^2) where w_n's is O(dt) (an extrapolated M that is not SPD is not used). The Newton
+tolerance stays relative to the residual at w_n, the one Newton starts from without a predictor
+(one residual evaluation more per step): the converged state meets the same tolerance, in fewer
+iterations (measured in docs/performance.md).
 
 The history is dropped wherever a restart could not restore it (the initial state, a restart, the
 fresh start at every checkpoint interval) and after a rejected or failed step. A Newton solve that
