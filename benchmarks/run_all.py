@@ -28,6 +28,7 @@ BENCHMARKS = (
     "solver_scaling",
     "solver_robustness",
     "m_condensed",
+    "newton_start",
     "mpi_speedup",
     "homogeneous_vs_2d",
     "sweep_throughput",
