@@ -104,6 +104,15 @@ class PointwiseMinimum:
         return value, np.asarray(comm.bcast(where, root=owner))
 
 
+def positive_definite_rows(m: np.ndarray) -> np.ndarray:
+    """Which rows (Mxx, Mxy, Myy) of ``m`` (shape (N, 3)) are positive-definite, by Sylvester's
+    criterion M_xx > 0, det M > 0 (False for NaN; finiteness is the caller's to check)."""
+    m = np.asarray(m, dtype=float).reshape(-1, 3)
+    a, b, c = m[:, 0], m[:, 1], m[:, 2]
+    with np.errstate(invalid="ignore", over="ignore"):
+        return (a > 0.0) & (a * c - b * b > 0.0)
+
+
 @dataclass
 class ShapeCheck:
     """Smallest eigenvalue and range of det M over the nodes of M (P1/P2 nodal values)."""

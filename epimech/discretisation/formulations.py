@@ -24,6 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from epimech.discretisation.diagnostics import positive_definite_rows
 from epimech.physics import kinematics
 from epimech.physics.tensors import Expr, expm_sym
 from epimech.scene.choices import FORMULATIONS
@@ -71,9 +72,9 @@ def log_spd_components(m: np.ndarray) -> np.ndarray:
     """
     m = np.asarray(m, dtype=float).reshape(-1, 3)
     a, b, d = m[:, 0], m[:, 1], m[:, 2]
-    det = a * d - b * b
-    if np.any(~(det > 0)) or np.any(~(a > 0)):
+    if not positive_definite_rows(m).all():
         raise ValueError("log M needs a positive-definite M at every node")
+    det = a * d - b * b
     sq = np.sqrt(det)
     h, k = 0.5 * (a - d), b  # M' = [[h, k], [k, -h]]
     nrm = np.hypot(h, k)

@@ -27,6 +27,7 @@ import h5py
 import numpy as np
 
 from epimech import _dolfinx  # noqa: F401
+from epimech.discretisation.diagnostics import positive_definite_rows
 from epimech.errors import EpimechError
 
 import dolfinx
@@ -142,8 +143,7 @@ def _check_samples(path: Path, pts: np.ndarray, M: np.ndarray) -> tuple[np.ndarr
     n = len(pts)
     if n < 1 or not (np.all(np.isfinite(pts)) and np.all(np.isfinite(M))):
         raise InitialShapeError(f"'{path}': no samples, or NaN/Inf in points or M")
-    det = M[:, 0] * M[:, 2] - M[:, 1] ** 2
-    bad = np.flatnonzero((M[:, 0] <= 0) | (det <= 0))
+    bad = np.flatnonzero(~positive_definite_rows(M))
     if len(bad):
         i = bad[0]
         raise InitialShapeError(

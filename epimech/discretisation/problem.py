@@ -20,6 +20,7 @@ from epimech.discretisation import jit
 from epimech.discretisation.boundaries import Boundaries, build_boundaries, pressure_pin
 from epimech.discretisation.coefficients import CoefficientFactory
 from epimech.discretisation.constraints import SubPath, Tie, nearest_dof_position, periodic_x_ties, rotation_tie
+from epimech.discretisation.diagnostics import positive_definite_rows
 from epimech.discretisation.failures import EXPLANATIONS, NAN_REASONS, PETSC_ERROR, DofLocator, StepResult, reason_name
 from epimech.discretisation.formulations import make_formulation
 from epimech.discretisation.frames import Frame, make_frame
@@ -388,8 +389,7 @@ class StepProblem:
         the log formulation, whose M = exp(q) is)."""
         if not self.formulation.is_direct:
             return True
-        m = w[self._M_dofs].reshape(-1, 3)
-        ok = bool(np.all(m[:, 0] > 0.0) and np.all(m[:, 0] * m[:, 2] - m[:, 1] ** 2 > 0.0))
+        ok = bool(positive_definite_rows(w[self._M_dofs]).all())
         return self.domain.mesh.comm.allreduce(ok, op=MPI.LAND)
 
     def _failure_detail(self, reason: int, finite: bool) -> str:

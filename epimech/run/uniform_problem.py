@@ -28,7 +28,7 @@ import numpy as np
 
 from epimech import _dolfinx  # noqa: F401
 from epimech.discretisation.boundaries import MeshLoading as Loading
-from epimech.discretisation.diagnostics import ShapeCheck
+from epimech.discretisation.diagnostics import ShapeCheck, positive_definite_rows
 from epimech.discretisation.failures import NEWTON_CONVERGED, NEWTON_MAX_IT, NEWTON_NAN, NEWTON_SINGULAR
 from epimech.discretisation.schemes import Weights, evaluation_state
 from epimech.discretisation.shape_equation import shape_equation
@@ -206,9 +206,7 @@ def spd_failures(m: np.ndarray) -> dict[int, str]:
     finite, or not positive-definite by Sylvester's criterion M_xx > 0, det M > 0): row -> reason,
     for the failing rows only. The end-of-step check of the single run and of the batch."""
     m = np.asarray(m, dtype=float).reshape(-1, 3)
-    a, b, c = m[:, 0], m[:, 1], m[:, 2]
-    with np.errstate(invalid="ignore", over="ignore"):
-        bad = np.flatnonzero(~(np.isfinite(m).all(axis=1) & (a > 0.0) & (a * c - b * b > 0.0)))
+    bad = np.flatnonzero(~(np.isfinite(m).all(axis=1) & positive_definite_rows(m)))
     return {
         int(i): f"M lost positive-definiteness (smallest eigenvalue {shape_check(m[i]).min_eigenvalue:.3e})"
         for i in bad
