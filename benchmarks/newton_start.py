@@ -22,23 +22,13 @@ from pathlib import Path
 
 import common
 import numpy as np
+import solver_scaling
 
 NAME = "newton_start"
 
 
 def worker(nx: int, predictor: str, steps: int, out: Path) -> None:
-    info = common.timed_run(
-        [
-            f"geometry.nx={nx}",
-            f"geometry.ny={nx}",
-            "solver.linear='mumps'",
-            f"solver.predictor={predictor}",
-            f"time.t_end={0.02 * steps}",
-        ],
-        out / "run",
-    )
-    keys = ("dofs", "time_per_step_after_first", "newton_iterations", "steps")
-    (out / "result.json").write_text(json.dumps({**{k: info[k] for k in keys}, **info["solver_metrics"]}))
+    solver_scaling.worker(nx, "mumps", steps, out, f"solver.predictor={predictor}")
 
 
 def measure(nx: int, predictor: str, steps: int, tmp: Path) -> dict:

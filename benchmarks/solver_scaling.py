@@ -31,11 +31,18 @@ MESHES = (6, 12, 24, 48, 64, 96, 128, 200)
 LINEARS = ("mumps", "fieldsplit")
 
 
-def worker(nx: int, linear: str, steps: int, out: Path) -> None:
+def worker(nx: int, linear: str, steps: int, out: Path, *overrides: str) -> None:
+    """One run of the stretch scene; run.json's numbers and solver metrics in ``out``/result.json."""
     from mpi4py import MPI
 
     info = common.timed_run(
-        [f"geometry.nx={nx}", f"geometry.ny={nx}", f"solver.linear='{linear}'", f"time.t_end={0.02 * steps}"],
+        [
+            f"geometry.nx={nx}",
+            f"geometry.ny={nx}",
+            f"solver.linear='{linear}'",
+            f"time.t_end={0.02 * steps}",
+            *overrides,
+        ],
         out / "run",
     )
     if MPI.COMM_WORLD.rank == 0:
