@@ -358,7 +358,7 @@ class SolverConfig(Section):
         True,
         "fem: start Newton from the linear extrapolation of the last two steps, converged to the "
         "same tolerance (relative to the residual at the last state) and retried from the last state "
-        "if it fails; ~10 % fewer Newton iterations with MUMPS (docs/performance.md)",
+        "if it fails; ~15 % fewer Newton iterations with MUMPS on the stretch scene (docs/performance.md)",
     )
     newton_rtol: float = key(1e-12, "homogeneous path: Newton tolerance on the scaled residual", check=positive)
     petsc_options: Mapping[str, Any] = key(
