@@ -110,6 +110,22 @@ def test_batched_evaluations_equal_one_run_each(tmp_path):
     assert np.max(np.abs(batched[0][:, 0] - stretch_c(t, TRUE, RATE, RATIO))) < 1e-3
 
 
+def test_a_fit_reads_its_scene_file_once(tmp_path):
+    """Every evaluation starts from the scene table read with the fit file: a scene file edited (here:
+    broken) during a fit changes nothing (under mpiexec, rank 0 reads it for every rank)."""
+    t = np.linspace(0.0, 1.0, 6)
+    spec = load_fit(write_case(tmp_path, t, {"c": noisy_c(t, 0.01, seed=4)}, ETA1_NU1, t_end=1.0))
+    ev = RunEvaluator(spec, MPI.COMM_SELF)
+    try:
+        before = ev(np.array([1.0, 0.1]))
+        (tmp_path / "scene.toml").write_text("[model\n")
+        after = RunEvaluator(spec, MPI.COMM_SELF)
+        np.testing.assert_array_equal(after(np.array([1.0, 0.1])), before)
+        after.close()
+    finally:
+        ev.close()
+
+
 @pytest.mark.parametrize("given_sigma", [True, False])
 def test_parameters_recovered_within_three_standard_errors(tmp_path, given_sigma):
     t = np.linspace(0.0, 3.0, 31)
@@ -245,15 +261,11 @@ def test_fit_through_the_2d_path_on_all_ranks(shared_tmp):
     t = np.linspace(0.1, 1.2, 12)
     sigma = np.full_like(t, 0.01)
     cols = {"c": noisy_c(t, 0.01, seed=11), "sigma_c": sigma}
-    path = write_case(
-        shared_tmp / "case",
-        t,
-        cols,
-        '"model.eta1" = { initial = 2.0, min = 0.2, max = 5.0 }',
-        t_end=1.2,
-        dt=0.1,
-        kind="fem",
-    )
+    path = shared_tmp / "case" / "fit.toml"
+    if MPI.COMM_WORLD.rank == 0:  # one writer: a rank rewriting the file while another reads it tears it
+        eta1 = '"model.eta1" = { initial = 2.0, min = 0.2, max = 5.0 }'
+        write_case(path.parent, t, cols, eta1, t_end=1.2, dt=0.1, kind="fem")
+    MPI.COMM_WORLD.barrier()
     fit = run_fit(path, shared_tmp / "out", comm=MPI.COMM_WORLD, identify=False)
     assert fit["status"] == "converged" and fit["ranks"] == MPI.COMM_WORLD.size
     assert abs(fit["parameters"]["model.eta1"] - 1.0) < 3.0 * fit["standard_errors"]["model.eta1"]

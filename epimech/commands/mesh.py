@@ -37,6 +37,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from epimech.errors import EpimechError
+    from epimech.run.collective import on_root
     from epimech.scene.schema import load_scene
 
     from mpi4py import MPI
@@ -46,7 +47,7 @@ def run(args: argparse.Namespace) -> int:
         if (args.scene is None) == (args.shape is None):
             raise EpimechError("give either a scene file or --shape SHAPE")
         if args.scene is not None:
-            scene = load_scene(args.scene, args.overrides)
+            scene = on_root(comm, lambda: load_scene(args.scene, args.overrides))
         else:
             scene = load_scene(raw={"geometry": {"shape": args.shape}}, overrides=args.overrides)
         summary = write_mesh_preview(scene, args.out, comm)

@@ -29,6 +29,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from epimech.run.collective import on_root
     from epimech.run.output import default_directory
     from epimech.run.sweep import SweepError, load_sweep, run_sweep
 
@@ -38,7 +39,7 @@ def run(args: argparse.Namespace) -> int:
         comm = MPI.COMM_WORLD
         if args.resume is not None and (args.out is not None or args.force):
             raise SweepError("--resume DIR continues DIR: it takes no --out and no --force")
-        sweep = load_sweep(args.sweep)
+        sweep = on_root(comm, lambda: load_sweep(args.sweep))
         out = args.resume or args.out
         out = Path(out or comm.bcast(default_directory(sweep.name) if comm.rank == 0 else None, root=0))
         run_sweep(sweep, out, comm, force=args.force, progress=not args.no_progress, resume=args.resume is not None)

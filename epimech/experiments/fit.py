@@ -34,7 +34,7 @@ from epimech.experiments.fit_file import FitSpec
 from epimech.run.batched import batch_key
 from epimech.run.runner import make_run
 from epimech.run.uniform import uniform_series
-from epimech.scene import Scene, load_scene
+from epimech.scene import Scene
 
 from mpi4py import MPI
 
@@ -71,12 +71,11 @@ class RunEvaluator:
 
     def __init__(self, spec: FitSpec, comm: MPI.Comm = MPI.COMM_WORLD) -> None:
         self.spec, self.comm = spec, comm
-        base = load_scene(spec.scene, spec.overrides)
+        base = spec.load_scene(())
         t = spec.data.t
         self.t_end = float(t.max()) if t.max() > 0 else base.time.t_end
         stops = sorted({*base.time.breakpoints, *(float(x) for x in t if 0.0 < x < self.t_end)})
         self.fixed = [
-            *spec.overrides,
             f"time.t_end={self.t_end!r}",
             "time.steady_tol=0.0",
             f"time.breakpoints={_toml_list(stops)}",
@@ -90,7 +89,7 @@ class RunEvaluator:
         self.scratch = Path(comm.bcast(scratch, root=0))
 
     def scene(self, x: Params, extra: Sequence[str] = ()) -> Scene:
-        return load_scene(self.spec.scene, [*self.fixed, *self.spec.parameter_overrides(x), *extra])
+        return self.spec.load_scene([*self.fixed, *self.spec.parameter_overrides(x), *extra])
 
     def _failed(self, x: Params, why: object) -> EvaluationError:
         values = ", ".join(f"{k} = {v:.6g}" for k, v in zip(self.spec.keys, x, strict=True))

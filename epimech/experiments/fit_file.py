@@ -31,7 +31,7 @@ import numpy as np
 
 from epimech.errors import EpimechError
 from epimech.experiments.observables import Observable, parse_observables
-from epimech.scene.schema import ARRAY_SECTIONS, SCHEMA, SceneError, load_scene, read_toml
+from epimech.scene.schema import ARRAY_SECTIONS, SCHEMA, Scene, SceneError, load_scene, read_toml
 
 FIT_KEYS = {"scene", "set", "data", "observables", "parameters"}
 PARAMETER_KEYS = {"initial", "min", "max"}
@@ -92,7 +92,12 @@ class FitSpec:
     parameters: tuple[Parameter, ...]
     data: FitData
     t_end: float
+    scene_table: Mapping[str, Any]  # the scene file's table, read once: every evaluation starts from it
     path: Path | None = None
+
+    def load_scene(self, overrides: Sequence[str]) -> Scene:
+        """The fitted scene with ``overrides`` (after the fit file's ``fit.set``)."""
+        return load_scene(self.scene, [*self.overrides, *overrides], raw=self.scene_table)
 
     @property
     def keys(self) -> tuple[str, ...]:
@@ -117,7 +122,9 @@ def _is_numeric_key(key: str) -> bool:
     return float in types or (int in types and bool not in types)
 
 
-def parse_parameters(table: Any, scene: Path, overrides: Sequence[str]) -> tuple[Parameter, ...]:
+def parse_parameters(
+    table: Any, scene: Path, overrides: Sequence[str], raw: Mapping[str, Any]
+) -> tuple[Parameter, ...]:
     """The ``[fit.parameters]`` table; each key numeric, each (min, initial, max) ordered and physical."""
     if not isinstance(table, Mapping) or not table:
         raise FitFileError('[fit.parameters] is missing or empty: give "section.key" = { initial, min, max }')
@@ -138,7 +145,7 @@ def parse_parameters(table: Any, scene: Path, overrides: Sequence[str]) -> tuple
             raise BoundsError(f"{where}: the bounds [{p.min}, {p.max}] exclude the initial value {p.initial}")
         for label, v in (("min", p.min), ("initial", p.initial), ("max", p.max)):
             try:
-                load_scene(scene, [*overrides, f"{key}={v!r}"])
+                load_scene(scene, [*overrides, f"{key}={v!r}"], raw=raw)
             except SceneError as e:
                 raise BoundsError(f"{where}.{label} = {v}: the scene rejects it: {e}") from None
         out.append(p)
@@ -222,14 +229,15 @@ def parse_fit(raw: Mapping[str, Any], path: Path | None = None) -> FitSpec:
     if not isinstance(overrides, list) or not all(isinstance(o, str) for o in overrides):
         raise FitFileError("'fit.set' must be a list of 'section.key=value' strings")
     try:
-        base = load_scene(scene, overrides)
+        raw_scene = read_toml(scene, "scene", SceneError)
+        base = load_scene(scene, overrides, raw=raw_scene)
     except SceneError as e:
         raise FitFileError(f"fit.scene '{scene}': {e}") from None
     names = fit.get("observables")
     if not isinstance(names, list) or not all(isinstance(n, str) for n in names):
         raise FitFileError("'fit.observables' must be a list of series.h5 names, e.g. [\"c\"]")
     observables = parse_observables(names)
-    parameters = parse_parameters(fit.get("parameters"), scene, overrides)
+    parameters = parse_parameters(fit.get("parameters"), scene, overrides, raw_scene)
     data_path = _relative(path, fit.get("data"), "data")
     data = read_data(data_path, observables)
     check_times(data, base.time.t_end, data_path)
@@ -243,7 +251,7 @@ def parse_fit(raw: Mapping[str, Any], path: Path | None = None) -> FitSpec:
             f"data file '{data_path}': {n} points for {p} parameters leave no residual to estimate the "
             "uncertainties from: give sigma_<observable> columns or more points"
         )
-    return FitSpec(scene, tuple(overrides), data_path, observables, parameters, data, base.time.t_end, path)
+    return FitSpec(scene, tuple(overrides), data_path, observables, parameters, data, base.time.t_end, raw_scene, path)
 
 
 def load_fit(path: str | Path) -> FitSpec:

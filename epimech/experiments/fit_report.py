@@ -27,6 +27,7 @@ import numpy as np
 from epimech.experiments.fit import EvaluationError, FitResult, RunEvaluator, fit_parameters
 from epimech.experiments.fit_file import FitSpec, load_fit
 from epimech.experiments.identifiability import THRESHOLD, Profile, profiles
+from epimech.run.collective import on_root
 from epimech.run.output import prepare_directory, write_json
 
 from mpi4py import MPI
@@ -175,7 +176,7 @@ def run_fit(
     path: Path, out: Path, *, comm: MPI.Comm = MPI.COMM_WORLD, force: bool = False, identify: bool = True
 ) -> dict[str, Any]:
     """Validate the fit file, fit, profile, write DIR (see the module doc); fit.json's content."""
-    spec = load_fit(path)
+    spec = on_root(comm, lambda: load_fit(path))  # every rank fits the same data
     ev = RunEvaluator(spec, comm)
     t0 = time.perf_counter()
     try:

@@ -586,7 +586,8 @@ class SceneRun:
         out = self.scene.output
         if not (out.checkpoint_interval and loop.step % out.checkpoint_interval == 0):
             return
-        if time.perf_counter() - loop.last_checkpoint_wall >= out.checkpoint_min_seconds:
+        old_enough = time.perf_counter() - loop.last_checkpoint_wall >= out.checkpoint_min_seconds
+        if self.comm.bcast(old_enough, root=0):  # rank 0's clock decides: the write is collective
             if write is not None:
                 write()
             self._checkpoint(loop)

@@ -9,6 +9,7 @@ from typing import TYPE_CHECKING, Any
 from epimech import _dolfinx  # noqa: F401
 from epimech.discretisation import jit
 from epimech.errors import EpimechError
+from epimech.run.collective import on_root
 from epimech.run.output import default_directory
 from epimech.scene.schema import Scene, load_scene
 
@@ -30,8 +31,8 @@ def run_scene(
     progress: bool = True,
     comm: MPI.Comm = MPI.COMM_WORLD,
 ) -> RunSummary:
-    """Load, validate and run the scene at ``path``; returns the run summary."""
-    scene = load_scene(path, overrides)
+    """Load (on rank 0), validate and run the scene at ``path``; returns the run summary."""
+    scene = on_root(comm, lambda: load_scene(path, overrides))
     jit.repair_cache(comm=comm)
     if out is None:
         out = comm.bcast(default_directory(scene.name) if comm.rank == 0 else None, root=0)

@@ -12,7 +12,6 @@ import dataclasses
 import math
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
-from types import MappingProxyType
 from typing import Any, TypeVar
 
 from epimech.errors import EpimechError
@@ -83,12 +82,34 @@ def shown(value: Any, limit: int = 80) -> str:
     return text if len(text) <= limit else f"{text[: limit - 20]}... ({len(text)} characters)"
 
 
+class FrozenTable(Mapping[str, Any]):
+    """A read-only TOML table. Unlike ``types.MappingProxyType`` it pickles, so that a scene can be
+    read by one MPI rank and sent to the others whole (:func:`epimech.run.collective.on_root`)."""
+
+    __slots__ = ("_items",)
+
+    def __init__(self, items: Mapping[str, Any]) -> None:
+        self._items = dict(items)
+
+    def __getitem__(self, k: str) -> Any:
+        return self._items[k]
+
+    def __iter__(self) -> Any:
+        return iter(self._items)
+
+    def __len__(self) -> int:
+        return len(self._items)
+
+    def __repr__(self) -> str:
+        return repr(self._items)
+
+
 def frozen_value(v: Any) -> Any:
     """A TOML value as an attribute value: lists become tuples, tables read-only mappings."""
     if isinstance(v, list):
         return tuple(frozen_value(x) for x in v)
     if isinstance(v, Mapping):
-        return MappingProxyType({k: frozen_value(x) for k, x in v.items()})
+        return FrozenTable({k: frozen_value(x) for k, x in v.items()})
     return v
 
 
@@ -118,7 +139,7 @@ def key(
     if default is REQUIRED:
         return dataclasses.field(metadata=meta)
     value = frozen_value(default)
-    if isinstance(value, MappingProxyType):
+    if isinstance(value, FrozenTable):
         return dataclasses.field(default_factory=lambda: frozen_value(default), metadata=meta)
     return dataclasses.field(default=value, metadata=meta)
 
