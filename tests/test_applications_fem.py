@@ -131,3 +131,50 @@ def test_eulerian_stretch_equals_lagrangian(tmp_path):
     assert compare(lag, eul, ("c", "M", "grad_v", "sigma", "Dr")) < 1e-9
     assert compare(lag, hom, ("c", "M", "grad_v", "sigma", "Dr")) < 1e-9
     assert eul["run"]["frame"] == "eulerian" and abs(eul["area"] - 1.0).max() < 1e-12
+
+
+FREE = """
+[geometry]
+nx = 4
+ny = 4
+height = 1.5
+[[boundary]]
+name = "left"
+type = "traction"
+value = [{left}, 0.0]
+[[boundary]]
+name = "right"
+type = "traction"
+value = [{right}, 0.0]
+[time]
+t_end = 0.4
+dt = 0.1
+"""
+
+
+def test_a_free_body_has_its_rigid_modes_pinned(tmp_path):
+    """No velocity condition and no friction: the translations and the rotation are pinned (no zero
+    pivot, no drift). Pulled by balanced tractions sigma_b on its ends, the free tissue carries the
+    uniform stress sigma = sigma_b e_x e_x (force balance, whatever the constitutive law) and extends
+    without rotating about its centre."""
+    d = shared(tmp_path)
+    if comm.rank == 0:
+        (d / "free.toml").write_text(FREE.format(left=-0.1, right=0.1))
+    comm.barrier()
+    _, s = run(str(d / "free.toml"), [], d / "free")
+    assert s["run"]["constraints"]["rigid_modes"].startswith("pinned")
+    sigma, grad_v = s["sigma"][1:], s["grad_v"][1:]
+    np.testing.assert_allclose(sigma[:, 0, 0], 0.1, rtol=1e-8)
+    assert np.max(np.abs(sigma[:, [0, 1, 1], [1, 0, 1]])) < 1e-9
+    assert np.max(np.abs(grad_v[:, 0, 1] - grad_v[:, 1, 0])) < 1e-12  # no rotation
+    assert np.all(grad_v[:, 0, 0] > 1e-3)  # it does extend
+
+
+def test_a_free_body_pulled_off_balance_is_refused(tmp_path):
+    """Tractions summing to a force on a free body (no equilibrium): a SceneError naming the force."""
+    from epimech.run.simulation import Simulation
+    from epimech.scene.keys import SceneError
+
+    (tmp_path / "free.toml").write_text(FREE.format(left=0.0, right=0.1))
+    with pytest.raises(SceneError, match=r"free body .* sum to a force F = \(0.15, 0\)"):
+        Simulation(load_scene(tmp_path / "free.toml"), MPI.COMM_SELF)

@@ -160,7 +160,8 @@ def test_nonfinite_m_names_the_node():
     is reported with that node's position."""
     from epimech.run.simulation import Simulation
 
-    sim = Simulation(load_scene(raw={"geometry": {"nx": 1, "ny": 1}}))
+    raw = {"geometry": {"nx": 1, "ny": 1}, "boundary": [{"name": "left", "type": "anchored"}]}
+    sim = Simulation(load_scene(raw=raw))  # (anchored: a free body on one cell has no rotation tie)
     pb = sim.problem
     pb.set_initial(0.3)
     assert sim.check_step() is None
@@ -181,8 +182,6 @@ def test_closed_simulation_has_destroyed_its_solver(tmp_path):
 
     from petsc4py import PETSc
 
-    # (a well-posed scene: the default one has no velocity condition, so its Jacobian is singular
-    # (rigid motions) and a factorisation of it succeeds or not by round-off)
     with Simulation(load_scene(raw={**stretch_scene(nx=1, t_end=0.02), "output": {"interval": 0}})) as sim:
         summary = sim.run(tmp_path / "a", progress=False)
         objects = petsc_objects(sim.problem)

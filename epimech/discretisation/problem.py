@@ -10,6 +10,8 @@ and implements the stepping protocol of :func:`epimech.run.step_control.take_ste
 
 from __future__ import annotations
 
+import functools
+import operator
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
@@ -19,7 +21,14 @@ from epimech import _dolfinx  # noqa: F401
 from epimech.discretisation import jit
 from epimech.discretisation.boundaries import Boundaries, build_boundaries, pressure_pin
 from epimech.discretisation.coefficients import CoefficientFactory
-from epimech.discretisation.constraints import SubPath, Tie, nearest_dof_position, periodic_x_ties, rotation_tie
+from epimech.discretisation.constraints import (
+    ConstraintError,
+    SubPath,
+    Tie,
+    nearest_dof_position,
+    periodic_x_ties,
+    rotation_tie,
+)
 from epimech.discretisation.diagnostics import positive_definite_rows
 from epimech.discretisation.failures import EXPLANATIONS, NAN_REASONS, PETSC_ERROR, DofLocator, StepResult, reason_name
 from epimech.discretisation.formulations import make_formulation
@@ -35,7 +44,7 @@ from epimech.discretisation.step_solver import StepSolver
 from epimech.physics.model import TissueModel
 from epimech.physics.tensors import components_from_symmetric, symmetric_from_components
 from epimech.scene import BoundaryConfig, DiscretisationConfig, ModelConfig, SceneError, SignalConfig, SolverConfig
-from epimech.scene.loadings import PointConstraint, RotationConstraint
+from epimech.scene.loadings import FREE_BODY_PINS, PointConstraint, RotationConstraint
 from geometry import Domain
 
 import dolfinx
@@ -92,7 +101,15 @@ class StepProblem:
         self.pressure_pinned = self.incompressible and not self.boundaries.has_natural
         if self.pressure_pinned and sp.ip is not None:  # (sp.ip is set in the incompressible model)
             self.bcs.append(pressure_pin(sp.W, sp.ip))
-        ties = self._constraints(points, periodic_x, frame_name)
+        free = self._free_body(points, periodic_x, sources)
+        try:
+            ties = self._constraints(FREE_BODY_PINS if free else points, periodic_x, frame_name)
+        except ConstraintError as e:
+            if not free:
+                raise
+            raise SceneError(f"the tissue is a free body, whose rigid rotation cannot be pinned: {e}") from None
+        if free:
+            self.constraint_info["rigid_modes"] = "pinned (a free body: no velocity condition, no friction)"
         self.form = form = self._step_form(sources, discretisation.quadrature_degree)
         self.v, self.p, self.q1, self.M1 = form.v, form.p, form.q1, form.M1
         self.M_e, self.L, self.fluxes, self.sigma = form.M_e, form.L, form.fluxes, form.sigma
@@ -172,6 +189,41 @@ class StepProblem:
             ties += periodic_x_ties(sp.W, fields, lo[0], hi[0])
             self.constraint_info["periodic"] = "x"
         return ties
+
+    def _free_body(
+        self, points: Sequence[PointConstraint | RotationConstraint], periodic_x: bool, sources: object
+    ) -> bool:
+        """Whether the tissue is a free body: no velocity condition, no pinned point, no periodic side
+        and no friction (xi = 0), so that its rigid-body modes are seen by no term of Eq. 17 and the
+        Jacobian is singular (a zero pivot, or a drift that depends on the machine). Its translations
+        and rotation are then pinned (:data:`~epimech.scene.loadings.FREE_BODY_PINS`, as the
+        contraction-elongation loading does). A free body must be loaded in balance: tractions summing
+        to a force at t = 0 are a :class:`SceneError` (a pin would carry that force)."""
+        if points or periodic_x or sources is not None or self.boundaries.dirichlet:
+            return False
+        if self.model.coefficients.xi is not None:
+            return False
+        force, scale = self._net_traction()
+        if np.hypot(*force) > 1e-10 * max(scale, np.finfo(float).tiny):
+            raise SceneError(
+                f"the tissue is a free body (no velocity or anchored boundary, no friction model.xi, no "
+                f"pinned point) and its tractions sum to a force F = ({force[0]:.4g}, {force[1]:.4g}) "
+                "at t = 0: it has no equilibrium; balance the tractions, anchor a boundary or set model.xi > 0"
+            )
+        return True
+
+    def _net_traction(self) -> tuple[np.ndarray, float]:
+        """(the sum of the tractions over their boundaries, the integral of their magnitude) at the
+        initial configuration and time (collective)."""
+        if not self.boundaries.traction or self.domain.facet_tags is None:
+            return np.zeros(2), 0.0
+        mesh = self.domain.mesh
+        ds = ufl.Measure("ds", domain=mesh, subdomain_data=self.domain.facet_tags)
+        parts = [(t[0], t[1], ufl.sqrt(ufl.inner(t, t)), ds(tag)) for tag, t in self.boundaries.traction]
+        integrands = [functools.reduce(operator.add, (q[k] * q[3] for q in parts)) for k in range(3)]
+        local = [dolfinx.fem.assemble_scalar(dolfinx.fem.form(f, jit_options=self.jit_options)) for f in integrands]
+        total = mesh.comm.allreduce(np.array(local, dtype=float), op=MPI.SUM)
+        return total[:2], float(total[2])
 
     # the solver's pieces (for the run's diagnostics and info)
     @property

@@ -70,6 +70,15 @@ class RotationConstraint:
     second: tuple[float, float] = (0.5, 0.75)
 
 
+#: The pins of a free body's rigid-body modes, which no stress sees: the node nearest the centre of
+#: the bounding box (both translations) and the rigid rotation (:class:`RotationConstraint`).
+FREE_BODY_PINS: tuple[PointConstraint | RotationConstraint, ...] = (
+    PointConstraint((0.5, 0.5), 0),
+    PointConstraint((0.5, 0.5), 1),
+    RotationConstraint(),
+)
+
+
 @dataclass(frozen=True)
 class LoadingConstant:
     """A named constant of the loading's expressions: its value before the first step and at time t."""
@@ -142,8 +151,7 @@ def contraction_elongation() -> Loading:
     As a uniform run: sigma = 0 and L_xy = L_yx.
     """
     hom = HomogeneousConstraints(velocity=((SKEW, 0.0),), stress=((XX, 0.0), (YY, 0.0), (XY, 0.0)))
-    points = (PointConstraint((0.5, 0.5), 0), PointConstraint((0.5, 0.5), 1), RotationConstraint())
-    return Loading(homogeneous=hom, points=points)
+    return Loading(homogeneous=hom, points=FREE_BODY_PINS)
 
 
 def shear(sigma_b: float) -> Loading:
