@@ -178,3 +178,44 @@ def test_a_free_body_pulled_off_balance_is_refused(tmp_path):
     (tmp_path / "free.toml").write_text(FREE.format(left=0.0, right=0.1))
     with pytest.raises(SceneError, match=r"free body .* sum to a force F = \(0.15, 0\)"):
         Simulation(load_scene(tmp_path / "free.toml"), MPI.COMM_SELF)
+
+
+ROLLERS = """
+[geometry]
+nx = 4
+ny = 4
+{boundaries}
+[time]
+t_end = 0.1
+dt = 0.1
+"""
+
+
+def _rollers(*entries: tuple[str, str]) -> str:
+    rows = [f'[[boundary]]\nname = "{name}"\ntype = "velocity"\nvalue = {value}' for name, value in entries]
+    return ROLLERS.format(boundaries="\n".join(rows))
+
+
+@pytest.mark.parametrize(
+    "entries, free",
+    [
+        ((("left", '[0.0, "free"]'),), "translation along y"),
+        ((("left", '[0.0, "free"]'), ("right", '[0.1, "free"]')), "translation along y"),
+        ((("top", '["free", 0.0]'), ("bottom", '["free", 0.0]')), "translation along x"),
+        ((("left", '[0.0, "free"]'), ("bottom", '["free", 0.0]')), None),  # rollers on two sides: held
+    ],
+)
+def test_velocity_conditions_that_leave_a_rigid_motion_free_are_refused(tmp_path, entries, free):
+    """Without friction, velocity conditions must hold both translations and the rotation; a rigid
+    motion they leave free (a singular Jacobian) is a SceneError naming it."""
+    from epimech.run.simulation import Simulation
+    from epimech.scene.keys import SceneError
+
+    (tmp_path / "s.toml").write_text(_rollers(*entries))
+    scene = load_scene(tmp_path / "s.toml")
+    if free is None:
+        Simulation(scene, MPI.COMM_SELF).close()
+        return
+    with pytest.raises(SceneError, match=f"leave a {free} of the tissue free"):
+        Simulation(scene, MPI.COMM_SELF)
+    Simulation(load_scene(tmp_path / "s.toml", ["model.xi=0.5"]), MPI.COMM_SELF).close()  # friction holds it

@@ -98,6 +98,7 @@ class VelocityData:
     expr: dolfinx.fem.Expression | None  # None: a constant number, set once
     cells: np.ndarray  # the cells next to the boundary (g is only read there)
     dofs: tuple[np.ndarray, np.ndarray]  # (mixed-space dofs, dofs of g) of the condition
+    component: int = 0  # the velocity component it sets (0: v_x, 1: v_y)
 
 
 @dataclass
@@ -234,7 +235,7 @@ def build_boundaries(
             dofs = dolfinx.fem.locate_dofs_topological((sub, Vj), fdim, facets)
             out.dirichlet.append(
                 VelocityData(
-                    dolfinx.fem.dirichletbc(g, dofs, sub), g, e, cells, (np.asarray(dofs[0]), np.asarray(dofs[1]))
+                    dolfinx.fem.dirichletbc(g, dofs, sub), g, e, cells, (np.asarray(dofs[0]), np.asarray(dofs[1])), j
                 )
             )
     all_ids = set(domain.boundaries)

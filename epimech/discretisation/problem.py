@@ -199,9 +199,10 @@ class StepProblem:
         and rotation are then pinned (:data:`~epimech.scene.loadings.FREE_BODY_PINS`, as the
         contraction-elongation loading does). A free body must be loaded in balance: tractions summing
         to a force at t = 0 are a :class:`SceneError` (a pin would carry that force)."""
-        if points or periodic_x or sources is not None or self.boundaries.dirichlet:
+        if points or periodic_x or sources is not None or self.model.coefficients.xi is not None:
             return False
-        if self.model.coefficients.xi is not None:
+        if self.boundaries.dirichlet:
+            self._check_rigid_modes_held()
             return False
         force, scale = self._net_traction()
         if np.hypot(*force) > 1e-10 * max(scale, np.finfo(float).tiny):
@@ -211,6 +212,34 @@ class StepProblem:
                 "at t = 0: it has no equilibrium; balance the tractions, anchor a boundary or set model.xi > 0"
             )
         return True
+
+    def _check_rigid_modes_held(self) -> None:
+        """Refuse velocity conditions that leave a rigid-body motion free (no friction, no pinned
+        point): each condition on v_j at x holds the rigid modes (translations e_x, e_y and the
+        rotation (-y, x)) through their j-th component there; a combination that vanishes at every
+        constrained dof is free, and the Jacobian singular (collective)."""
+        lo, hi = self._bounding_box()
+        centre, size = (lo + hi) / 2, np.maximum(hi - lo, np.finfo(float).tiny)
+        gram = np.zeros((3, 3))
+        for d in self.boundaries.dirichlet:
+            X = (d.g.function_space.tabulate_dof_coordinates()[d.dofs[1], :2] - centre) / size
+            rows = np.zeros((len(X), 3))
+            rows[:, d.component] = 1.0
+            rows[:, 2] = -X[:, 1] if d.component == 0 else X[:, 0]
+            gram += rows.T @ rows
+        gram = self.domain.mesh.comm.allreduce(gram, op=MPI.SUM)
+        lam, vec = np.linalg.eigh(gram)
+        if lam[0] > 1e-10 * lam[-1]:
+            return
+        mode = vec[:, 0] / np.max(np.abs(vec[:, 0]))
+        what = {0: "a translation along x", 1: "a translation along y"}.get(int(np.argmax(np.abs(mode))), "a rotation")
+        if abs(mode[2]) > 1e-6 and np.max(np.abs(mode[:2])) > 1e-6:
+            what = "a rotation"
+        raise SceneError(
+            f"the velocity conditions ([[boundary]] 'velocity'/'anchored' entries) leave {what} of the tissue "
+            "free and no friction (model.xi) holds it: the velocity is not determined; constrain that motion "
+            "on a boundary (e.g. type = 'anchored', or a number for the free component) or set model.xi > 0"
+        )
 
     def _net_traction(self) -> tuple[np.ndarray, float]:
         """(the sum of the tractions over their boundaries, the integral of their magnitude) at the
