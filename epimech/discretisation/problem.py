@@ -198,7 +198,8 @@ class StepProblem:
         Jacobian is singular (a zero pivot, or a drift that depends on the machine). Its translations
         and rotation are then pinned (:data:`~epimech.scene.loadings.FREE_BODY_PINS`, as the
         contraction-elongation loading does). A free body must be loaded in balance: tractions summing
-        to a force at t = 0 are a :class:`SceneError` (a pin would carry that force)."""
+        to a force at t = 0 are a :class:`SceneError` (a pin would carry that force). Velocity
+        conditions that hold only part of the rigid motion are refused (:meth:`_check_rigid_modes_held`)."""
         if points or periodic_x or sources is not None or self.model.coefficients.xi is not None:
             return False
         if self.boundaries.dirichlet:
@@ -231,10 +232,8 @@ class StepProblem:
         lam, vec = np.linalg.eigh(gram)
         if lam[0] > 1e-10 * lam[-1]:
             return
-        mode = vec[:, 0] / np.max(np.abs(vec[:, 0]))
-        what = {0: "a translation along x", 1: "a translation along y"}.get(int(np.argmax(np.abs(mode))), "a rotation")
-        if abs(mode[2]) > 1e-6 and np.max(np.abs(mode[:2])) > 1e-6:
-            what = "a rotation"
+        mode = vec[:, 0]  # (e_x, e_y, rotation) weights of the free motion
+        what = "a rotation" if abs(mode[2]) > 1e-6 else f"a translation along {'xy'[int(abs(mode[1]) > abs(mode[0]))]}"
         raise SceneError(
             f"the velocity conditions ([[boundary]] 'velocity'/'anchored' entries) leave {what} of the tissue "
             "free and no friction (model.xi) holds it: the velocity is not determined; constrain that motion "
