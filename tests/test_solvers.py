@@ -115,6 +115,30 @@ def test_the_predictor_saves_newton_iterations_to_the_same_tolerance(tmp_path, s
     assert info["newton_iterations"] < info_plain["newton_iterations"]
 
 
+@pytest.mark.parametrize("order", [1, 2])
+def test_the_predictor_is_exact_for_polynomials_of_its_order_on_uneven_steps(order):
+    """w(t) a polynomial of degree ``order`` (a different one per entry), steps of 0.3, 0.1, 0.25:
+    the extrapolation to t_n + 0.4 is exact; one degree more is not; the first step only primes."""
+    from epimech.discretisation.predictor import Predictor
+
+    rng = np.random.default_rng(7)
+    coefficients = rng.normal(size=(order + 2, 5))
+
+    def w(t: float, degree: int) -> np.ndarray:
+        return sum(coefficients[k] * t**k for k in range(degree + 1))
+
+    for degree, exact in ((order, True), (order + 1, False)):
+        pred, t = Predictor(True, order), 0.0
+        for dt in (0.3, 0.1, 0.25):
+            assert (pred.guess(w(t, degree), dt) is None) == (t < 0.35)  # priming, then no history yet
+            pred.record(w(t, degree), dt)
+            t += dt
+        guess = pred.guess(w(t, degree), 0.4)
+        assert (np.max(np.abs(guess - w(t + 0.4, degree))) < 1e-12) == exact
+    pred.forget()
+    assert pred.guess(w(t, order), 0.4) is None
+
+
 class FakeSNES:
     """The two things the reuse policy reads of a SNES: the iteration number and the residual norm."""
 

@@ -1,15 +1,17 @@
-"""Newton's starting point for a step: the linear extrapolation of the last two accepted states.
+"""Newton's starting point for a step: the extrapolation of the last accepted states.
 
 Without it Newton starts the step [t_n, t_n + dt] from the last state w_n. With
-``solver.predictor = true`` (the default) it starts from
+``solver.predictor = true`` (the default) it starts from the polynomial through the last accepted
+states, evaluated at t_n + dt: with ``solver.predictor_order = 2`` (the default) the quadratic
+through w_(n-2), w_(n-1), w_n once three are known,
 
-    w_p = w_n + (dt / dt_n) (w_n - w_(n-1))
+    w_p = l_n w_n + l_(n-1) w_(n-1) + l_(n-2) w_(n-2)   (Lagrange weights of the step sizes),
 
-(all of v, p and M; dt_n the last accepted step), a first-order predictor whose residual is
-O(dt^2) where w_n's is O(dt) (an extrapolated M that is not SPD is not used). The Newton
-tolerance stays relative to the residual at w_n, the one Newton starts from without a predictor
-(one residual evaluation more per step): the converged state meets the same tolerance, in fewer
-iterations (measured in docs/performance.md).
+and otherwise the line w_n + (dt / dt_n) (w_n - w_(n-1)) (all of v, p and M; dt_n the last
+accepted step). Its residual is O(dt^3) (O(dt^2) for the line) where w_n's is O(dt); an
+extrapolated M that is not SPD is not used. The Newton tolerance stays relative to the residual at
+w_n, the one Newton starts from without a predictor (one residual evaluation more per step): the
+converged state meets the same tolerance, in fewer iterations (measured in docs/performance.md).
 
 The history is dropped wherever a restart could not restore it (the initial state, a restart, the
 fresh start at every checkpoint interval) and after a rejected or failed step. A Newton solve that
@@ -25,29 +27,33 @@ import numpy as np
 
 
 class Predictor:
-    """The last accepted step's starting state and step size; the extrapolated start of the next.
+    """The starting states and sizes of the last two accepted steps; the extrapolated start of the next.
 
     The first step after the initial state or a restart primes it: its starting state is not the
     end of a step (the initial v = 0 is no velocity of the scene), so it is not extrapolated from."""
 
-    def __init__(self, enabled: bool = True) -> None:
-        self.enabled = enabled
-        self.previous: np.ndarray | None = None  # w_(n-1)
-        self.dt_previous = 0.0  # t_n - t_(n-1)
+    def __init__(self, enabled: bool = True, order: int = 2) -> None:
+        self.enabled, self.order = enabled, order
+        self.history: list[tuple[np.ndarray, float]] = []  # (w_(n-k), t_(n-k+1) - t_(n-k)), k = 1, 2
         self.primed = False  # the last accepted step started from the end of a step
 
     def forget(self) -> None:
-        self.previous, self.primed = None, False
+        self.history, self.primed = [], False
 
     def record(self, w_start: np.ndarray, dt: float) -> None:
         """A step from ``w_start`` (w_(n-1)) of size ``dt`` was accepted."""
-        if self.enabled and self.primed:
-            self.previous = w_start.copy()
-            self.dt_previous = dt
+        if self.enabled and self.primed and dt > 0.0:
+            self.history = [(w_start.copy(), dt), *self.history[: self.order - 1]]
         self.primed = True
 
     def guess(self, w_n: np.ndarray, dt: float) -> np.ndarray | None:
         """w_p for a step of size ``dt`` from ``w_n``, or None without a history."""
-        if self.previous is None or self.dt_previous <= 0.0:
+        if not self.history:
             return None
-        return w_n + (dt / self.dt_previous) * (w_n - self.previous)
+        (w1, h1), *older = self.history
+        if not older:
+            return w_n + (dt / h1) * (w_n - w1)
+        w2, h2 = older[0]
+        l1 = -dt * (dt + h1 + h2) / (h1 * h2)
+        l2 = dt * (dt + h1) / (h2 * (h1 + h2))
+        return (1.0 - l1 - l2) * w_n + l1 * w1 + l2 * w2  # the weights sum to 1

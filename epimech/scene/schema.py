@@ -356,9 +356,15 @@ class SolverConfig(Section):
     )
     predictor: bool = key(
         True,
-        "fem: start Newton from the linear extrapolation of the last two steps, converged to the "
+        "fem: start Newton from the extrapolation of the last accepted states, converged to the "
         "same tolerance (relative to the residual at the last state) and retried from the last state "
-        "if it fails; ~15 % fewer Newton iterations with MUMPS on the stretch scene (docs/performance.md)",
+        "if it fails; ~15-30 % fewer Newton iterations with MUMPS on the stretch scene (docs/performance.md)",
+    )
+    predictor_order: int = key(
+        2,
+        "predictor: the degree of the extrapolation, 1 (the line through the last two states) or 2 "
+        "(the quadratic through the last three; the line until three are known)",
+        choices=(1, 2),
     )
     newton_rtol: float = key(1e-12, "homogeneous path: Newton tolerance on the scaled residual", check=positive)
     petsc_options: Mapping[str, Any] = key(
