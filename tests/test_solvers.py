@@ -115,6 +115,23 @@ def test_the_predictor_saves_newton_iterations_to_the_same_tolerance(tmp_path, s
     assert info["newton_iterations"] < info_plain["newton_iterations"]
 
 
+def test_newton_takes_an_iteration_from_a_prediction_that_meets_the_tolerance(tmp_path):
+    """The log-formulation stretch at lambda dt = 1 (a = 20, rate 10, dt 0.1): the line through two
+    states extrapolates c to 4.0 where the step's solution is 3.4, with a residual already below
+    the tolerance. Newton must still iterate from it: the predicted run equals the one from w_n."""
+    from runs import read_series, run_raw, stretch_scene
+
+    series = {}
+    for predictor in (False, True):
+        raw = stretch_scene(nx=1, dt=0.1, t_end=0.6, rate=10.0, ratio=20.0, formulation="log")
+        raw["solver"] = {"predictor": predictor}
+        run_raw(raw, tmp_path / str(predictor))
+        series[predictor] = read_series(tmp_path / str(predictor))
+    assert len(series[True]["t"]) == len(series[False]["t"])
+    assert np.max(np.abs(series[True]["c"] - series[False]["c"])) < 1e-6
+    assert np.all(series[True]["newton_iterations"][1:] >= 1)
+
+
 @pytest.mark.parametrize("order", [1, 2])
 def test_the_predictor_is_exact_for_polynomials_of_its_order_on_uneven_steps(order):
     """w(t) a polynomial of degree ``order`` (a different one per entry), steps of 0.3, 0.1, 0.25:

@@ -412,7 +412,11 @@ class StepProblem:
         return self._M_trial
 
     def prepare(self, t: float, dt: float, dt_prev: float | None) -> None:
-        """Set the scheme for the step [t, t + dt] and refresh the Dirichlet data."""
+        """Set the scheme for the step [t, t + dt] and refresh the Dirichlet data. At a breakpoint
+        (``dt_prev`` None: the loading may have a kink there) the predictor's history is dropped, as
+        BDF2's is: the motion before it is no guide past it."""
+        if dt_prev is None:
+            self.predictor.forget()
         w = self.sc.set(t, dt, dt_prev)
         self.jacobian_policy.step_coefficients((dt, w))
         self.boundaries.update()

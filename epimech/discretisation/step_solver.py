@@ -240,6 +240,7 @@ class StepSolver:
         """Start Newton from ``guess`` if given, converged where ||F|| <= rtol ||F(w)||, w the current
         state: the tolerance Newton has from w, whose residual it starts from without a guess
         (:mod:`epimech.discretisation.predictor`). One residual evaluation (at w) is the cost."""
+        self.snes.setForceIteration(guess is not None)
         if guess is None:
             self.snes.setTolerances(rtol=self.rtol, atol=self.atol)
             return
