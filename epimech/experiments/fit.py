@@ -32,6 +32,7 @@ from scipy.optimize import least_squares
 from epimech.errors import EpimechError
 from epimech.experiments.fit_file import FitSpec
 from epimech.run.batched import batch_key
+from epimech.run.collective import on_root
 from epimech.run.runner import make_run
 from epimech.run.uniform import uniform_series
 from epimech.scene import Scene
@@ -57,13 +58,15 @@ def _toml_list(values: Sequence[float]) -> str:
 
 
 def read_series(path: Path, comm: MPI.Comm) -> dict[str, np.ndarray]:
-    """series.h5 as arrays by dataset path, read on rank 0 and broadcast."""
-    data: dict[str, np.ndarray] | None = None
-    if comm.rank == 0:
-        data = {}
+    """series.h5 as arrays by dataset path, read on rank 0 for every rank (an error on every rank too)."""
+
+    def read() -> dict[str, np.ndarray]:
+        data: dict[str, np.ndarray] = {}
         with h5py.File(path, "r") as f:
             f.visititems(lambda k, d: data.__setitem__(k, d[...]) if isinstance(d, h5py.Dataset) else None)
-    return comm.bcast(data, root=0)
+        return data
+
+    return on_root(comm, read)
 
 
 class RunEvaluator:

@@ -43,6 +43,7 @@ import numpy as np
 
 from epimech import _dolfinx  # noqa: F401
 from epimech.errors import EpimechError
+from epimech.run.collective import on_root
 from epimech.run.output import write_atomic
 
 import dolfinx
@@ -295,23 +296,20 @@ def check_restart_overrides(overrides: list[str]) -> None:
 
 def _read_attr(out: Path, comm: MPI.Comm, name: str) -> dict[str, Any]:
     path = checkpoint_path(out)
-    text, err = None, None
-    if comm.rank == 0:
+
+    def read() -> Any:
         if not path.is_file():
-            err = (
+            raise CheckpointError(
                 f"no checkpoint in '{out}' ({DIRECTORY}/{STATE_FILE} is missing): the run stopped before "
                 "its first checkpoint (see output.checkpoint_interval); start it again"
             )
-        else:
-            try:
-                with h5py.File(path, "r") as f:
-                    text = f.attrs[name]
-            except (OSError, KeyError) as e:
-                err = f"the checkpoint '{path}' cannot be read: {e}"
-    text, err = comm.bcast((text, err), root=0)
-    if err:
-        raise CheckpointError(err)
-    return json.loads(text)
+        try:
+            with h5py.File(path, "r") as f:
+                return f.attrs[name]
+        except (OSError, KeyError) as e:
+            raise CheckpointError(f"the checkpoint '{path}' cannot be read: {e}") from None
+
+    return json.loads(on_root(comm, read))
 
 
 def read_checkpoint(out: Path, problem: Any, geometry0: np.ndarray | None = None) -> LoopState:
