@@ -93,7 +93,7 @@ def main() -> None:
             stokes.append(common.stokes_solve(nx, "mumps")["repeat"])
         rows[str(nx)] = {"dofs": runs[0]["dofs"], "runs": runs, "stokes_runs": stokes, **summary(runs, stokes)}
     near = min(rows.values(), key=lambda r: abs(r["dofs"] - 1e5))
-    ratio = near["linear"]["step_over_stokes"]  # the default start
+    ratio = near["quadratic"]["step_over_stokes"]  # the default start (solver.predictor_order = 2)
     targets = [{"name": f"MUMPS step / Stokes, {near['dofs']} dofs", "required": "<= 1.5", "measured": ratio}]
     targets[0]["met"] = ratio <= 1.5
     common.write_result(NAME, {"rows": rows, "targets": targets, **vars(args)}, started)

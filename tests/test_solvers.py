@@ -113,6 +113,7 @@ def test_the_predictor_saves_newton_iterations_to_the_same_tolerance(tmp_path, s
     assert info["steps"] == info_plain["steps"]
     assert np.max(np.abs(predicted - plain)) <= 1e-8 * np.max(np.abs(plain))
     assert info["newton_iterations"] < info_plain["newton_iterations"]
+    assert info["solver_metrics"]["predictor"]["order"] == 2 and "predictor" not in info_plain["solver_metrics"]
 
 
 def test_newton_takes_an_iteration_from_a_prediction_that_meets_the_tolerance(tmp_path):
@@ -145,7 +146,7 @@ def test_the_predictor_is_exact_for_polynomials_of_its_order_on_uneven_steps(ord
         return sum(coefficients[k] * t**k for k in range(degree + 1))
 
     for degree, exact in ((order, True), (order + 1, False)):
-        pred, t = Predictor(True, order), 0.0
+        pred, t = Predictor(True, order, trust=np.inf), 0.0  # the formula alone, not its trust test
         for dt in (0.3, 0.1, 0.25):
             assert (pred.guess(w(t, degree), dt) is None) == (t < 0.35)  # priming, then no history yet
             pred.record(w(t, degree), dt)
@@ -154,6 +155,26 @@ def test_the_predictor_is_exact_for_polynomials_of_its_order_on_uneven_steps(ord
         assert (np.max(np.abs(guess - w(t + 0.4, degree))) < 1e-12) == exact
     pred.forget()
     assert pred.guess(w(t, order), 0.4) is None
+
+
+@pytest.mark.parametrize(("lam_dt", "quadratic"), [(0.05, True), (0.5, False)])
+def test_the_quadratic_start_is_trusted_only_where_the_history_resolves_the_motion(lam_dt, quadratic):
+    """w(t) = exp(-lam t) on equal steps: the quadratic's correction to the line is (e^(lam dt) - 1)
+    times the line's increment, so at lam dt = 0.05 the quadratic is taken (and is the closer start),
+    at lam dt = 0.5 (above the trust 0.25) the line is."""
+    from epimech.discretisation.predictor import QUADRATIC_TRUST, Predictor
+
+    assert 0.05 < QUADRATIC_TRUST < np.expm1(0.5)
+    dt, w = 0.1, lambda t: np.exp(-lam_dt / 0.1 * t) * np.ones(3)
+    pred = Predictor(True, 2)
+    for n in range(4):
+        pred.record(w(n * dt), dt)
+    guess, line = pred.guess(w(4 * dt), dt), w(4 * dt) + (w(4 * dt) - w(3 * dt))
+    assert (pred.line_fallbacks == 0) == quadratic
+    if quadratic:
+        assert np.max(np.abs(guess - w(5 * dt))) < 0.1 * np.max(np.abs(line - w(5 * dt)))
+    else:
+        np.testing.assert_allclose(guess, line, rtol=1e-14)
 
 
 class FakeSNES:

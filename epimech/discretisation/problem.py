@@ -115,7 +115,7 @@ class StepProblem:
         self.M_e, self.L, self.fluxes, self.sigma = form.M_e, form.L, form.fluxes, form.sigma
         self.residual = form.residual
         self.solver = self._step_solver(solver, model.eta, ties, prefix)
-        self.predictor = Predictor(solver.predictor, solver.predictor_order)
+        self.predictor = Predictor(solver.predictor, solver.predictor_order, self.domain.mesh.comm)
 
     def _step_form(self, sources: Sources | SourceFactory | None, quadrature_degree: int) -> StepForm:
         """The weak form of the step (:func:`~epimech.discretisation.residual.step_residual`); a source

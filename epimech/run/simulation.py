@@ -332,7 +332,12 @@ class Simulation(SceneRun):
         return st
 
     def solver_metrics(self) -> dict[str, Any]:
-        return self.problem.solver.metrics_summary()
+        """The step solver's metrics, and the Newton predictor's order and untrusted quadratic starts."""
+        out = self.problem.solver.metrics_summary()
+        pred = self.problem.predictor
+        if pred.enabled:
+            out["predictor"] = {"order": pred.order, "quadratic_not_trusted": pred.line_fallbacks}
+        return out
 
     def info(self) -> dict[str, Any]:
         pb = self.problem

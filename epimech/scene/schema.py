@@ -361,11 +361,10 @@ class SolverConfig(Section):
         "if it fails; ~15-30 % fewer Newton iterations with MUMPS on the stretch scene (docs/performance.md)",
     )
     predictor_order: int = key(
-        1,
-        "predictor: the degree of the extrapolation, 1 (the line through the last two states) or 2 "
-        "(the quadratic through the last three, the line until three are known: ~15 % fewer Newton "
-        "iterations on smooth runs, but at steps too large for Newton from the last state it can reach "
-        "another root of the step's equations; docs/performance.md)",
+        2,
+        "predictor: the degree of the extrapolation, 2 (the quadratic through the last three states, "
+        "taken where its correction to the line is at most a quarter of the line's increment; else, and "
+        "until three are known, the line) or 1 (the line through the last two); docs/performance.md",
         choices=(1, 2),
     )
     newton_rtol: float = key(1e-12, "homogeneous path: Newton tolerance on the scaled residual", check=positive)
