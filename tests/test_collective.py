@@ -103,6 +103,37 @@ def test_whether_a_checkpoint_is_old_enough_is_rank_zeros_call(comm, shared_tmp,
         assert json.loads((shared_tmp / "run" / "run.json").read_text())["status"] == "completed"
 
 
+@pytest.mark.mpi
+def test_a_broken_run_record_stops_a_restart_on_every_rank(comm, shared_tmp):
+    """A run.json that rank 0 cannot parse is a CheckpointError naming it on every rank (the other
+    ranks used to wait for rank 0's broadcast forever)."""
+    from epimech.run.runner import make_run
+
+    raw = stretch_scene(nx=2, dt=0.05, t_end=0.1)
+    run_raw(raw, shared_tmp / "run")
+    if comm.rank == 0:
+        (shared_tmp / "run" / "run.json").write_text('{"status": "compl')
+    comm.barrier()
+    message = _message(lambda: make_run(load_scene(raw=raw)).run(shared_tmp / "run", progress=False, restart=True))
+    assert "run.json' cannot be read" in message and message.startswith("CheckpointError")
+    assert len(set(comm.allgather(message))) == 1
+
+
+@pytest.mark.mpi
+def test_a_broken_sweep_record_stops_a_resume_on_every_rank(comm, shared_tmp):
+    """--resume of a directory whose sweep.json does not parse: a SweepError on every rank."""
+    from epimech.run.sweep import SweepError, parse_sweep, run_sweep
+
+    scene = Path("demos/scenes/contraction_elongation.toml").resolve()
+    sweep = parse_sweep({"sweep": {"name": "broken", "scene": str(scene)}, "grid": {"model.zetaQ": [0.5, 1.0]}})
+    if comm.rank == 0:
+        (shared_tmp / "k").mkdir()
+        (shared_tmp / "k" / "sweep.json").write_text("{")
+    comm.barrier()
+    with pytest.raises(SweepError, match="sweep.json' cannot be read"):
+        run_sweep(sweep, shared_tmp / "k", comm, progress=False, resume=True)
+
+
 def _message(action) -> str:
     try:
         action()

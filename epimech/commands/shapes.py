@@ -37,32 +37,26 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from epimech.experiments.segmentation import run_shapes
+    from epimech.run.collective import on_root
 
     from mpi4py import MPI
 
     comm = MPI.COMM_WORLD
     out = args.out or Path("results") / f"{args.image.stem}-shapes"
 
-    def action() -> Path:
-        err = None
-        if comm.rank == 0:  # serial work: rank 0 measures and writes, the others wait for its verdict
-            from epimech.errors import EpimechError
+    def measure() -> None:  # serial work: rank 0 measures and writes, the others wait for its verdict
+        run_shapes(
+            args.image,
+            out,
+            pixel_size=args.pixel_size,
+            scene_path=args.scene,
+            overrides=tuple(args.overrides),
+            box=args.box,
+            force=args.force,
+        )
 
-            try:
-                run_shapes(
-                    args.image,
-                    out,
-                    pixel_size=args.pixel_size,
-                    scene_path=args.scene,
-                    overrides=tuple(args.overrides),
-                    box=args.box,
-                    force=args.force,
-                )
-            except EpimechError as e:
-                err = e
-        err = comm.bcast(err, root=0)
-        if err is not None:
-            raise err
+    def action() -> Path:
+        on_root(comm, measure)
         return out
 
     return run_reporting(action, "cell shapes written to")

@@ -88,8 +88,7 @@ class RunEvaluator:
         self.cache: dict[Any, Any] = {}  # compiled uniform problems, reused by every evaluation
         self.evaluations = 0
         self._memo: dict[tuple[float, ...], np.ndarray] = {}
-        scratch = tempfile.mkdtemp(prefix="epimech-fit-") if comm.rank == 0 else None
-        self.scratch = Path(comm.bcast(scratch, root=0))
+        self.scratch = Path(on_root(comm, lambda: tempfile.mkdtemp(prefix="epimech-fit-")))
 
     def scene(self, x: Params, extra: Sequence[str] = ()) -> Scene:
         return self.spec.load_scene([*self.fixed, *self.spec.parameter_overrides(x), *extra])

@@ -294,13 +294,14 @@ def sweep_rows(scene: Path, overrides: Sequence[str], grid: dict, name: str, com
     gathered rows, on every rank (the demos' way to run a parameter grid, also under mpiexec)."""
     import tempfile
 
+    from epimech.run.collective import on_root
     from epimech.run.sweep import parse_sweep, run_sweep
 
     from mpi4py import MPI
 
     comm = comm or MPI.COMM_WORLD
     raw = {"sweep": {"name": name, "scene": str(Path(scene).resolve()), "set": list(overrides)}, "grid": dict(grid)}
-    tmp = comm.bcast(tempfile.mkdtemp(prefix=f"epimech-{name}-") if comm.rank == 0 else None, root=0)
+    tmp = on_root(comm, lambda: tempfile.mkdtemp(prefix=f"epimech-{name}-"))
     return run_sweep(parse_sweep(raw), Path(tmp) / "sweep", comm, progress=False)
 
 

@@ -183,8 +183,8 @@ def _write_file(
     """Rank 0 writes ``tables`` (gathered) and the metadata into ``state.h5.tmp`` and renames it
     (collective: every rank raises a failure)."""
     path = checkpoint_path(out)
-    err = None
-    if comm.rank == 0:
+
+    def write() -> Path:
         image = io.BytesIO()  # built in memory: HDF5 never writes to a full disk (which leaves it unusable)
         with h5py.File(image, "w") as f:
             for k, v in tables.items():
@@ -203,11 +203,12 @@ def _write_file(
             path.parent.mkdir(exist_ok=True)
             write_atomic(path, image.getvalue())  # through state.h5.tmp: a failure keeps the previous one
         except OSError as e:
-            err = f"cannot write the checkpoint '{path}': {e} (the previous checkpoint, if any, is kept)"
-    err = comm.bcast(err, root=0)
-    if err:
-        raise CheckpointError(err)
-    return path
+            raise CheckpointError(
+                f"cannot write the checkpoint '{path}': {e} (the previous checkpoint, if any, is kept)"
+            ) from None
+        return path
+
+    return on_root(comm, write)
 
 
 def write_arrays(
@@ -230,19 +231,18 @@ def read_arrays(
 ) -> tuple[dict[str, np.ndarray], LoopState]:
     """The arrays ``names`` and the loop state of a checkpoint written by :func:`write_arrays`."""
     meta = _check_meta(out, comm, solver)
-    arrays, err = None, None
-    if comm.rank == 0:
+
+    def read() -> dict[str, np.ndarray]:
         try:
             with h5py.File(checkpoint_path(out), "r") as f:
                 missing = [k for k in names if k not in f]
                 if missing:
                     raise KeyError(f"no {', '.join(missing)}")
-                arrays = {k: f[k][...] for k in names}
+                return {k: f[k][...] for k in names}
         except (OSError, KeyError) as e:
-            err = f"the checkpoint '{checkpoint_path(out)}' cannot be read: {e}"
-    arrays, err = comm.bcast((arrays, err), root=0)
-    if err:
-        raise CheckpointError(err)
+            raise CheckpointError(f"the checkpoint '{checkpoint_path(out)}' cannot be read: {e}") from None
+
+    arrays = on_root(comm, read)
     return arrays, LoopState(**{k: meta[k] for k in LoopState.__dataclass_fields__})
 
 

@@ -53,6 +53,7 @@ from epimech.run.checkpoint import (
     stop_on_signals,
     write_arrays,
 )
+from epimech.run.collective import on_root
 from epimech.run.output import SeriesWriter, write_json
 from epimech.run.output_faults import OutputFault, OutputGuard, check_room, describe
 from epimech.run.output_lock import OutputLock
@@ -67,6 +68,18 @@ if TYPE_CHECKING:
     from epimech.discretisation.problem import StepResult
 
 log = logging.getLogger(__name__)
+
+
+def read_run_json(out: Path) -> dict[str, Any]:
+    """The run.json of run directory ``out`` (a restart continues its record)."""
+    try:
+        info = json.loads((out / "run.json").read_text())
+    except (OSError, ValueError) as e:
+        raise CheckpointError(f"'{out / 'run.json'}' cannot be read: {e}") from None
+    if not isinstance(info, dict):
+        raise CheckpointError(f"'{out / 'run.json'}' is not a run record (a JSON object)")
+    return info
+
 
 #: The logger whose records a run writes to its run.log (the package's: every module logs below it).
 PACKAGE_LOGGER = "epimech"
@@ -408,7 +421,7 @@ class SceneRun:
         """Load the checkpoint of ``out``; the run's info with this restart recorded."""
         comm = self.comm
         st = self.load_state(out)
-        info = comm.bcast(json.loads((out / "run.json").read_text()) if comm.rank == 0 else None, root=0)
+        info = on_root(comm, lambda: read_run_json(out))
         restarts = info.get("restarts", [])
         restarts.append(
             {

@@ -33,6 +33,7 @@ import numpy as np
 
 from epimech import _dolfinx  # noqa: F401
 from epimech.errors import EpimechError
+from epimech.run.collective import on_root
 
 import dolfinx
 import ufl
@@ -44,9 +45,10 @@ class OutputError(EpimechError, RuntimeError):
 
 
 def prepare_directory(path: Path, comm: MPI.Comm, force: bool = False, marker: str = "run.json") -> Path:
-    """Create ``path``; refuse an existing one unless ``force`` (then it is emptied if it holds ``marker``)."""
-    err = None
-    if comm.rank == 0:
+    """Create ``path``; refuse an existing one unless ``force`` (then it is emptied if it holds ``marker``).
+    Done on rank 0; every rank raises its error (collective)."""
+
+    def create() -> Path:
         try:
             if path.exists():
                 if not force:
@@ -61,14 +63,11 @@ def prepare_directory(path: Path, comm: MPI.Comm, force: bool = False, marker: s
                     )
                 shutil.rmtree(path)
             path.mkdir(parents=True)
-        except OutputError as e:
-            err = str(e)
         except OSError as e:
-            err = f"cannot create output directory '{path}': {e}"
-    err = comm.bcast(err, root=0)
-    if err:
-        raise OutputError(err)
-    return path
+            raise OutputError(f"cannot create output directory '{path}': {e}") from None
+        return path
+
+    return on_root(comm, create)
 
 
 def default_directory(name: str) -> Path:
@@ -129,8 +128,8 @@ class SeriesWriter:
 
     def resume(self, rows: int) -> None:
         """Continue an existing table after its first ``rows`` rows (a restart drops the later ones)."""
-        err = None
-        if self.comm.rank == 0:
+
+        def cut() -> None:
             try:
                 with h5py.File(self.path, "a") as f:
                     dsets: list[h5py.Dataset] = []
@@ -141,12 +140,9 @@ class SeriesWriter:
                     for d in dsets:
                         d.resize(rows, axis=0)
             except OSError as e:
-                err = f"cannot continue '{self.path}': {e}"
-            except OutputError as e:
-                err = str(e)
-        err = self.comm.bcast(err, root=0)
-        if err:
-            raise OutputError(err)
+                raise OutputError(f"cannot continue '{self.path}': {e}") from None
+
+        on_root(self.comm, cut)
         self.created = True
 
     def append(self, row: Mapping[str, Any]) -> None:

@@ -23,10 +23,11 @@ import shutil
 import socket
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any
 
+from epimech.run.collective import on_root
 from epimech.run.output import OutputError
 
 from mpi4py import MPI
@@ -176,19 +177,16 @@ class OutputLock:
         self.comm = comm
         self.path: Path | None = None
 
-    def _collective(self, action: Any) -> None:
-        """Run ``action()`` on rank 0; every rank raises what it raised (as an OutputError)."""
-        err: tuple[type[OutputError], str] | None = None
-        if self.comm.rank == 0:
+    def _collective(self, action: Callable[[], None]) -> None:
+        """Run ``action()`` on rank 0; every rank raises what it raised (an OSError as an OutputError)."""
+
+        def guarded() -> None:
             try:
                 action()
-            except OutputError as e:
-                err = (type(e), str(e))
             except OSError as e:
-                err = (OutputError, f"cannot use output directory '{self.directory}': {e}")
-        err = self.comm.bcast(err, root=0)
-        if err is not None:
-            raise err[0](err[1])
+                raise OutputError(f"cannot use output directory '{self.directory}': {e}") from None
+
+        on_root(self.comm, guarded)
 
     def create(self, force: bool = False, marker: str = "run.json") -> OutputLock:
         """Create the directory and lock it; an existing one only with ``force`` and never while a live

@@ -55,6 +55,7 @@ import numpy as np
 
 from epimech import _dolfinx  # noqa: F401
 from epimech.errors import EpimechError
+from epimech.run.collective import on_root
 from epimech.run.output import prepare_directory, write_json
 from epimech.scene.schema import ARRAY_SECTIONS, SCHEMA, SECTIONS, Scene, SceneError, load_scene, read_toml
 
@@ -364,8 +365,7 @@ def run_sweep(
     t0 = time.perf_counter()
     SweepWork(sweep, out, comm, progress).run(todo)
     comm.barrier()
-    result = _finish(sweep, out, cfg, t0, progress) if comm.rank == 0 else None
-    return comm.bcast(result, root=0)
+    return on_root(comm, lambda: _finish(sweep, out, cfg, t0, progress))
 
 
 def _config(sweep: Sweep, comm: MPI.Comm, kept: int) -> dict[str, Any]:
@@ -389,33 +389,32 @@ def _resume_rows(sweep: Sweep, out: Path, comm: MPI.Comm) -> dict[int, dict[str,
     """The completed rows of the sweep in ``out`` (the same sweep, checked against its sweep.json)."""
     from epimech.run.sweep_table import read_rows, result_columns, table_meta, write_table
 
-    err, rows = None, None
-    if comm.rank == 0:
+    def read() -> dict[int, dict[str, Any]]:
         cfg_path = out / "sweep.json"
         if not cfg_path.is_file():
-            err = f"--resume: '{out}' is not a sweep directory (no sweep.json)"
-        else:
+            raise SweepError(f"--resume: '{out}' is not a sweep directory (no sweep.json)")
+        try:
             cfg = json.loads(cfg_path.read_text())
-            same_scene = Path(cfg.get("scene", "")).resolve() == Path(sweep.scene).resolve()
-            if not same_scene or cfg.get("set") != sweep.overrides:
-                err = (
-                    f"--resume: '{out}' holds a sweep of another scene or other overrides "
-                    f"({cfg.get('scene')}, set {cfg.get('set')}; this file: {sweep.scene}, set {sweep.overrides})"
-                )
-            elif cfg.get("points") != len(sweep.points) or cfg.get("keys", sweep.keys) != sweep.keys:
-                err = (
-                    f"--resume: '{out}' holds a different sweep ({cfg.get('points')} points of "
-                    f"{cfg.get('keys')}; this file has {len(sweep.points)} of {sweep.keys})"
-                )
-            else:
-                rows = {i: r for i, r in read_rows(out, sweep.points).items() if r["status"] == "completed"}
-                # the table restarts from its completed rows (a sweep.h5 cut by the kill is rebuilt)
-                meta = table_meta(sweep.keys, sweep.scene, sweep.overrides)
-                write_table(out, [rows[i] for i in sorted(rows)], result_columns(sweep.keys), meta)
-    err = comm.bcast(err, root=0)
-    if err:
-        raise SweepError(err)
-    return comm.bcast(rows, root=0)
+        except (OSError, ValueError) as e:
+            raise SweepError(f"--resume: '{cfg_path}' cannot be read: {e}") from None
+        same_scene = Path(cfg.get("scene", "")).resolve() == Path(sweep.scene).resolve()
+        if not same_scene or cfg.get("set") != sweep.overrides:
+            raise SweepError(
+                f"--resume: '{out}' holds a sweep of another scene or other overrides "
+                f"({cfg.get('scene')}, set {cfg.get('set')}; this file: {sweep.scene}, set {sweep.overrides})"
+            )
+        if cfg.get("points") != len(sweep.points) or cfg.get("keys", sweep.keys) != sweep.keys:
+            raise SweepError(
+                f"--resume: '{out}' holds a different sweep ({cfg.get('points')} points of "
+                f"{cfg.get('keys')}; this file has {len(sweep.points)} of {sweep.keys})"
+            )
+        rows = {i: r for i, r in read_rows(out, sweep.points).items() if r["status"] == "completed"}
+        # the table restarts from its completed rows (a sweep.h5 cut by the kill is rebuilt)
+        meta = table_meta(sweep.keys, sweep.scene, sweep.overrides)
+        write_table(out, [rows[i] for i in sorted(rows)], result_columns(sweep.keys), meta)
+        return rows
+
+    return on_root(comm, read)
 
 
 def _finish(sweep: Sweep, out: Path, cfg: dict[str, Any], t0: float, progress: bool) -> list[dict[str, Any]]:
