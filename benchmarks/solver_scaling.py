@@ -10,6 +10,7 @@ per step <= 2 at ~1e5 dofs on 1 rank; <= 20 Krylov iterations per Newton iterati
 a MUMPS step <= 1.5 Stokes solves; 1 -> 2 ranks >= 1.8x for the iterative solver.
 
     python benchmarks/solver_scaling.py [--quick] [--max-dofs N] [--ranks-nx 96 200] [--iterative-max-dofs N]
+    python benchmarks/solver_scaling.py --ranks-only --ranks-nx 96 200   # the rank table alone
 """
 
 from __future__ import annotations
@@ -83,6 +84,11 @@ def main() -> None:
         help="largest problem for the iterative solver (its time per step grows faster than MUMPS's); "
         "larger meshes run MUMPS only and are recorded as not run for it",
     )
+    ap.add_argument(
+        "--ranks-only",
+        action="store_true",
+        help="only the 1 -> 2 rank table, written to solver_scaling_ranks.json (the size table is kept)",
+    )
     ap.add_argument("--worker", nargs=4, metavar=("NX", "LINEAR", "STEPS", "OUT"), help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.worker:
@@ -102,7 +108,7 @@ def main() -> None:
         skipped.append({"nx": nx, "linear": linear, "reason": f"--iterative-max-dofs {args.iterative_max_dofs:g}"})
         return False
 
-    for nx in (n for n in MESHES if 24.3 * n * n <= limit):
+    for nx in (n for n in MESHES if 24.3 * n * n <= limit and not args.ranks_only):
         for linear in (lin for lin in LINEARS if runs(nx, lin)):
             r = measure(nx, linear, args.steps, 1, tmp)
             st = common.stokes_solve(nx, linear)
@@ -116,15 +122,42 @@ def main() -> None:
             speedup = one["time_per_step_after_first"] / two["time_per_step_after_first"]
             ranks[linear].append({"nx": nx, "dofs": one["dofs"], "one": one, "two": two, "speedup": speedup})
     result = {"rows": rows, "ranks": ranks, "skipped": skipped, "targets": targets(rows, ranks), **vars(args)}
-    common.write_result(NAME, result, started)
-    plot(rows)
+    name = f"{NAME}_ranks" if args.ranks_only else NAME
+    common.write_result(name, result, started)
+    if args.ranks_only:
+        plot_ranks(ranks, name)
+    else:
+        plot(rows)
 
 
 def targets(rows: dict[str, list[dict]], ranks: dict[str, list[dict]]) -> list[dict]:
-    near = {lin: min(r, key=lambda x: abs(x["dofs"] - 1e5)) for lin, r in rows.items() if r}
+    out = size_targets(rows) if all(rows.values()) else []
+    for r in ranks["fieldsplit"]:
+        out.append(
+            {"name": f"1 -> 2 ranks, iterative, {r['dofs']} dofs", "required": ">= 1.8", "measured": r["speedup"]}
+        )
+    two = {lin: {r["nx"]: r["two"] for r in rs} for lin, rs in ranks.items()}
+    for nx in sorted(set(two["mumps"]) & set(two["fieldsplit"])):
+        t_it, t_mumps = two["fieldsplit"][nx], two["mumps"][nx]
+        out.append(
+            {
+                "name": f"iterative / MUMPS per step, {t_mumps['dofs']} dofs, 2 ranks",
+                "required": "<= 1",
+                "measured": t_it["time_per_step_after_first"] / t_mumps["time_per_step_after_first"],
+            }
+        )
+    for t in out:
+        op, bound = t["required"].split()
+        t["met"] = t["measured"] <= float(bound) if op == "<=" else t["measured"] >= float(bound)
+    return out
+
+
+def size_targets(rows: dict[str, list[dict]]) -> list[dict]:
+    """The targets of the size table (1 rank)."""
+    near = {lin: min(r, key=lambda x: abs(x["dofs"] - 1e5)) for lin, r in rows.items()}
     step = {lin: r["time_per_step_after_first"] for lin, r in near.items()}
     kpn = max(r["linear_iterations_per_newton"] for r in rows["fieldsplit"])
-    out = [
+    return [
         {
             "name": f"iterative / MUMPS per step, {near['mumps']['dofs']} dofs, 1 rank",
             "required": "<= 2",
@@ -137,19 +170,32 @@ def targets(rows: dict[str, list[dict]], ranks: dict[str, list[dict]]) -> list[d
             "measured": near["mumps"]["step_over_stokes"],
         },
     ]
-    for r in ranks["fieldsplit"]:
-        out.append(
-            {"name": f"1 -> 2 ranks, iterative, {r['dofs']} dofs", "required": ">= 1.8", "measured": r["speedup"]}
-        )
-    for t in out:
-        op, bound = t["required"].split()
-        t["met"] = t["measured"] <= float(bound) if op == "<=" else t["measured"] >= float(bound)
-    return out
 
 
 def plot(rows: dict) -> None:
     curves = [(linear, [x["dofs"] for x in r], r) for linear, r in rows.items()]
     common.plot_solver_panels(curves, "dofs", NAME, stokes=True)
+
+
+def plot_ranks(ranks: dict[str, list[dict]], name: str) -> None:
+    """Time per step on 1 and 2 ranks, and peak RSS per dof, for each solver and mesh."""
+    plt = common.pyplot()
+    if plt is None:
+        return
+    fig, ax = plt.subplots(1, 2, figsize=(10, 4))
+    labels, k = [], 0
+    for lin, rs in ranks.items():
+        for r in rs:
+            for j, key in enumerate(("one", "two")):
+                ax[0].bar(k + 0.4 * j, r[key]["time_per_step_after_first"], 0.4, color=f"C{j}")
+                ax[1].bar(k + 0.4 * j, r[key]["memory_per_dof_kb"], 0.4, color=f"C{j}")
+            labels.append(f"{lin}\n{r['dofs']} dofs\n{r['speedup']:.2f}x")
+            k += 1
+    for a, ylabel in zip(ax, ("s per step (1 rank, 2 ranks)", "peak RSS, kB per dof (summed over ranks)"), strict=True):
+        a.set_xticks([i + 0.2 for i in range(k)], labels, fontsize=7)
+        a.set(ylabel=ylabel)
+    ax[0].set_yscale("log")
+    common.save_figure(fig, name)
 
 
 if __name__ == "__main__":
