@@ -187,13 +187,15 @@ def plot_ranks(ranks: dict[str, list[dict]], name: str) -> None:
     for lin, rs in ranks.items():
         for r in rs:
             for j, key in enumerate(("one", "two")):
-                ax[0].bar(k + 0.4 * j, r[key]["time_per_step_after_first"], 0.4, color=f"C{j}")
-                ax[1].bar(k + 0.4 * j, r[key]["memory_per_dof_kb"], 0.4, color=f"C{j}")
+                label = None if k else f"{j + 1} rank(s)"
+                ax[0].bar(k + 0.4 * j, r[key]["time_per_step_after_first"], 0.4, color=f"C{j}", label=label)
+                ax[1].bar(k + 0.4 * j, r[key]["memory_per_dof_kb"], 0.4, color=f"C{j}", label=label)
             labels.append(f"{lin}\n{r['dofs']} dofs\n{r['speedup']:.2f}x")
             k += 1
     for a, ylabel in zip(ax, ("s per step (1 rank, 2 ranks)", "peak RSS, kB per dof (summed over ranks)"), strict=True):
         a.set_xticks([i + 0.2 for i in range(k)], labels, fontsize=7)
         a.set(ylabel=ylabel)
+        a.legend(fontsize=7)
     ax[0].set_yscale("log")
     common.save_figure(fig, name)
 

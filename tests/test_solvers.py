@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from epimech import _dolfinx  # noqa: F401
-from epimech.discretisation.linear_solvers import AUTO_CROSSOVER_DOFS, choose_linear
+from epimech.discretisation.linear_solvers import choose_linear
 from epimech.run.simulation import Simulation
 from epimech.scene.schema import load_scene
 
@@ -69,12 +69,13 @@ def test_metrics_count_the_direct_solves_and_split_the_time(tmp_path):
     assert m["peak_rss_mb"] > 10
 
 
-def test_auto_switches_at_the_crossover():
-    assert choose_linear("mumps", 10**8, 1)[0] == "mumps"  # an explicit choice is kept
-    assert choose_linear("auto", int(AUTO_CROSSOVER_DOFS) - 1, 1)[0] == "mumps"
-    assert choose_linear("auto", int(AUTO_CROSSOVER_DOFS), 1)[0] == "fieldsplit"
-    choice, why = choose_linear("auto", int(AUTO_CROSSOVER_DOFS), 4)
-    assert choice == "fieldsplit" and "4 rank(s)" in why
+def test_auto_is_mumps_where_it_was_measured_faster_and_says_why():
+    """auto takes MUMPS at every size and rank count (no crossover was measured); run.json's reason
+    names the size, the ranks and the measurement; an explicit choice is kept."""
+    assert choose_linear("fieldsplit", 10**3, 1) == ("fieldsplit", "solver.linear")
+    for dofs, ranks in ((10**3, 1), (963_206, 2), (10**8, 64)):
+        choice, why = choose_linear("auto", dofs, ranks)
+        assert choice == "mumps" and f"{dofs} dofs on {ranks} rank(s)" in why and "docs/performance.md" in why
 
 
 def test_the_padded_velocity_block_is_the_reduced_one_plus_a_decoupled_dummy():

@@ -2,7 +2,8 @@
 
 ``solver.linear = "mumps"``: LU by MUMPS, robust and fastest up to ~1e5 dofs on one rank.
 
-``solver.linear = "fieldsplit"``: for large meshes and many ranks. Right-preconditioned GMRES on
+``solver.linear = "fieldsplit"``: the iterative solver, for meshes and rank counts beyond those
+measured (docs/performance.md: up to 1e6 dofs on 2 ranks MUMPS is faster). Right-preconditioned GMRES on
 the Jacobian J of (v, p, M) with the block preconditioner of :mod:`epimech.discretisation.m_first`:
 M is eliminated first with a node-block lumped inverse of its block (in the Lagrangian frame a mass
 matrix plus local terms), an augmented-Lagrangian transform (exact: the same Newton step) makes the
@@ -13,9 +14,9 @@ near-nullspace. Measured counts: 14-20 Krylov iterations per Newton iteration ov
 ranges of issue 13 (dt 0.001 ... 0.2, eta / eta1 0.1 ... 10, Figs. 4-5), 28 on the stretch to
 a = 5 (docs/performance.md; the v | (p, M) split this replaced took ~50).
 
-``solver.linear = "auto"`` (the default) is resolved by :func:`choose_linear` from the number of
-dofs and of ranks. Only the preconditioner differs from Newton with LU: the converged solutions
-agree to the Newton tolerance. PETSc options under the problem's prefix override the defaults here.
+``solver.linear = "auto"`` (the default) is resolved by :func:`choose_linear`: MUMPS, which was
+faster and leaner at every size and rank count measured. Only the preconditioner differs from Newton
+with LU: the converged solutions agree to the Newton tolerance. PETSc options under the problem's prefix override the defaults here.
 
 ``solver.linear = "condensed_mumps"`` / ``"condensed"`` (a cell-wise, DG, M only): M eliminated
 exactly cell by cell (:mod:`epimech.discretisation.condensation`), the Stokes-sized (v, p) system
@@ -83,21 +84,23 @@ CONDENSED_OPTIONS: dict[str, Any] = {
 #: ``m_first_al_gamma``); 1 ... 3 measured best (docs/performance.md)
 AL_GAMMA = 2.0
 
-#: ``auto``: MUMPS below this many dofs, the iterative solver from it on, on any number of ranks.
-#: MUMPS was faster per step at every size measured on this 2-core machine (up to 2.2e5 dofs on 1
-#: and 2 ranks, docs/performance.md), so the switch is where its memory (~5.5 kB per dof measured at
-#: 1e5 dofs, growing with fill) reaches ~8 GB, not a measured time crossover
-AUTO_CROSSOVER_DOFS = 1.5e6
+#: ``auto``: what the measurements behind it found (docs/performance.md, "solver.linear = auto"):
+#: MUMPS against the iterative solver at 2.2e5 and 9.6e5 dofs on 1 and 2 ranks, same scene and run
+AUTO_EVIDENCE = (
+    "MUMPS was 5-12x faster per step than the iterative solver at every size and rank count measured "
+    "(1e3 to 9.6e5 dofs, 1 and 2 ranks), which needed 1.5-2.1x MUMPS's memory from 5e4 dofs on; "
+    "no crossover in sight (docs/performance.md)"
+)
 
 
 def choose_linear(requested: str, dofs: int, ranks: int) -> tuple[str, str]:
-    """The linear solver for ``solver.linear = requested`` and why (``auto`` resolved from the size)."""
+    """The linear solver for ``solver.linear = requested`` and why. ``auto`` is MUMPS at every size
+    and rank count: it was faster and leaner at every point measured, its memory per dof does not
+    grow with the size in 2D (4.6-5.0 kB from 2e5 to 1e6 dofs), so where it does not fit the
+    iterative solver (6.7-12.6 kB per dof) does not either."""
     if requested != "auto":
         return requested, "solver.linear"
-    where = f"{dofs} dofs on {ranks} rank(s)"
-    if dofs < AUTO_CROSSOVER_DOFS:
-        return "mumps", f"auto: {where} < {AUTO_CROSSOVER_DOFS:.3g} (MUMPS is faster below, docs/performance.md)"
-    return "fieldsplit", f"auto: {where} >= {AUTO_CROSSOVER_DOFS:.3g} (MUMPS' memory: 4.6 kB per dof at 1e6 dofs)"
+    return "mumps", f"auto: {dofs} dofs on {ranks} rank(s): {AUTO_EVIDENCE}"
 
 
 def default_options(linear: str) -> dict[str, Any]:

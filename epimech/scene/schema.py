@@ -336,11 +336,11 @@ class SolverConfig(Section):
         "auto",
         "fem: linear solver of each Newton iteration: 'mumps' (direct LU), 'fieldsplit' (GMRES "
         "with the M-first block preconditioner: M eliminated by its lumped block, AMG on the "
-        "velocity, lumped pressure mass; for large meshes and many ranks), 'condensed_mumps' / "
+        "velocity, lumped pressure mass; for meshes and rank counts beyond those measured), 'condensed_mumps' / "
         "'condensed' (discretisation.M_family = 'DG' only: M eliminated exactly cell by cell, the "
-        "Stokes-sized (v, p) system solved by MUMPS / by GMRES with the M-first PC's Stokes part) or 'auto' (MUMPS or "
-        "fieldsplit from the dofs and the rank count; run.json's solver_metrics say which and why; "
-        "docs/performance.md)",
+        "Stokes-sized (v, p) system solved by MUMPS / by GMRES with the M-first PC's Stokes part) or 'auto' (MUMPS, "
+        "faster and leaner than fieldsplit at every size and rank count measured; run.json's "
+        "solver_metrics say which and why; docs/performance.md)",
         choices=LINEAR_SOLVERS,
     )
     reuse_jacobian: bool = key(
