@@ -16,7 +16,8 @@ a = 5 (docs/performance.md; the v | (p, M) split this replaced took ~50).
 
 ``solver.linear = "auto"`` (the default) is resolved by :func:`choose_linear`: MUMPS, which was
 faster and leaner at every size and rank count measured. Only the preconditioner differs from Newton
-with LU: the converged solutions agree to the Newton tolerance. PETSc options under the problem's prefix override the defaults here.
+with LU: the converged solutions agree to the Newton tolerance. PETSc options under the problem's
+prefix override the defaults here.
 
 ``solver.linear = "condensed_mumps"`` / ``"condensed"`` (a cell-wise, DG, M only): M eliminated
 exactly cell by cell (:mod:`epimech.discretisation.condensation`), the Stokes-sized (v, p) system
