@@ -171,7 +171,7 @@ def test_the_quadratic_start_is_trusted_only_where_the_history_resolves_the_moti
     for n in range(4):
         pred.record(w(n * dt), dt)
     guess, line = pred.guess(w(4 * dt), dt), w(4 * dt) + (w(4 * dt) - w(3 * dt))
-    assert (pred.line_fallbacks == 0) == quadratic
+    assert (pred.quadratic_not_trusted == 0) == quadratic
     if quadratic:
         assert np.max(np.abs(guess - w(5 * dt))) < 0.1 * np.max(np.abs(line - w(5 * dt)))
     else:

@@ -1,6 +1,7 @@
 """The linear solver of each Newton iteration: MUMPS, or GMRES with the M-first preconditioner.
 
-``solver.linear = "mumps"``: LU by MUMPS, robust and fastest up to ~1e5 dofs on one rank.
+``solver.linear = "mumps"``: LU by MUMPS, robust, and the fastest and leanest at every size and rank
+count measured (up to 1e6 dofs on 1 and 2 ranks).
 
 ``solver.linear = "fieldsplit"``: the iterative solver, for meshes and rank counts beyond those
 measured (docs/performance.md: up to 1e6 dofs on 2 ranks MUMPS is faster). Right-preconditioned GMRES on

@@ -60,7 +60,7 @@ class Predictor:
         trust: float = QUADRATIC_TRUST,
     ) -> None:
         self.enabled, self.order, self.comm, self.trust = enabled, order, comm, trust
-        self.line_fallbacks = 0  # quadratic starts not trusted (the line taken instead)
+        self.quadratic_not_trusted = 0  # quadratic starts not trusted (the line taken instead)
         self.history: list[tuple[np.ndarray, float]] = []  # (w_(n-k), t_(n-k+1) - t_(n-k)), k = 1, 2
         self.primed = False  # the last accepted step started from the end of a step
 
@@ -86,6 +86,6 @@ class Predictor:
         l2 = dt * (dt + h1) / (h2 * (h1 + h2))
         quadratic = (1.0 - l1 - l2) * w_n + l1 * w1 + l2 * w2  # the weights sum to 1
         if max_abs(quadratic - line, self.comm) > self.trust * max_abs(line - w_n, self.comm):
-            self.line_fallbacks += 1  # the states curve on the scale of dt: the history does not resolve them
+            self.quadratic_not_trusted += 1  # the states curve on the scale of dt: the history does not resolve them
             return line
         return quadratic

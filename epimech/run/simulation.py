@@ -336,7 +336,7 @@ class Simulation(SceneRun):
         out = self.problem.solver.metrics_summary()
         pred = self.problem.predictor
         if pred.enabled:
-            out["predictor"] = {"order": pred.order, "quadratic_not_trusted": pred.line_fallbacks}
+            out["predictor"] = {"order": pred.order, "quadratic_not_trusted": pred.quadratic_not_trusted}
         return out
 
     def info(self) -> dict[str, Any]:
