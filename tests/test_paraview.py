@@ -167,15 +167,27 @@ def red_fraction(png: Path) -> tuple[tuple[int, ...], float, float]:
     return img.shape, float(inked), float(np.mean((r > 0.6) & (g < 0.35) & (b < 0.35)))
 
 
+def free_display(start: int) -> int:
+    """The first X display number from ``start`` with neither a lock file nor a socket."""
+    n = start
+    while Path(f"/tmp/.X{n}-lock").exists() or Path(f"/tmp/.X11-unix/X{n}").exists():
+        n += 1
+    return n
+
+
 def render(cmd: list[str]) -> subprocess.CompletedProcess:
-    """``cmd`` under ``xvfb-run -a``; up to twice more if the X server was not ready for its window
-    (seen when several xvfb-run start at once, or on a busy machine: pvbatch aborts in
-    vtkXOpenGLRenderWindow, "CreateAWindow" or "bad X server connection")."""
-    full = ([XVFB, "-a"] if XVFB else []) + cmd
-    for _ in range(3):
+    """``cmd`` under ``xvfb-run`` on a free display of its own; up to three times more, each on
+    another display after a pause, if the X server was not ready for its window (seen when several
+    xvfb-run start at once, on a busy machine, and behind an Xvfb left on :99 by an earlier run:
+    pvbatch aborts in vtkXOpenGLRenderWindow, "CreateAWindow" or "bad X server connection")."""
+    r = subprocess.CompletedProcess(cmd, 1)
+    for attempt in range(4):
+        display = free_display(100 + (os.getpid() + 37 * attempt) % 400)
+        full = ([XVFB, "-n", str(display)] if XVFB else []) + cmd
         r = subprocess.run(full, capture_output=True, text=True, timeout=600)
         if r.returncode == 0 or not any(m in r.stderr for m in ("CreateAWindow", "bad X server connection")):
             break
+        time.sleep(1.0 + attempt)
     return r
 
 
