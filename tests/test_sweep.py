@@ -2,6 +2,10 @@
 
 from __future__ import annotations
 
+import json
+import os
+import re
+from dataclasses import asdict
 from pathlib import Path
 
 import h5py
@@ -9,6 +13,7 @@ import numpy as np
 import pytest
 
 from epimech.cli import main
+from epimech.run.output_lock import LOCK_FILE, OutputLocked, Owner
 from epimech.run.runner import run_loaded
 from epimech.run.sweep import SweepError, load_sweep, parse_sweep, read_table, run_sweep
 from epimech.scene.schema import load_scene
@@ -264,6 +269,21 @@ batch_size = 1
     assert_tables_equal(
         table_without_wall_time(tmp_path / "whole" / "sweep.h5"), table_without_wall_time(tmp_path / "k" / "sweep.h5")
     )
+
+
+def test_a_live_sweep_holds_its_directory(tmp_path):
+    """A sweep holds run.lock in its directory while it runs (gone when it ends): another sweep on it,
+    with --force or --resume, refuses while the owner lives, naming it, and leaves its table alone."""
+    sweep = load_sweep(write(tmp_path, BASE + '[grid]\n"model.zetaQ" = [0.5, 1.0]\n'))
+    out = tmp_path / "held"
+    run_sweep(sweep, out, MPI.COMM_SELF, progress=False)
+    assert not (out / LOCK_FILE).exists()
+    table = (out / "sweep.csv").read_text()
+    (out / LOCK_FILE).write_text(json.dumps(asdict(Owner.me())))  # a live owner: this process
+    for how in ({"force": True}, {"resume": True}):
+        with pytest.raises(OutputLocked, match=re.escape(f"'{out}' is being written by a live run (pid {os.getpid()}")):
+            run_sweep(sweep, out, MPI.COMM_SELF, progress=False, **how)
+    assert (out / "sweep.csv").read_text() == table
 
 
 def test_bad_sweep_from_the_command_line(tmp_path, capsys):

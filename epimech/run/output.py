@@ -52,22 +52,37 @@ def prepare_directory(path: Path, comm: MPI.Comm, force: bool = False, marker: s
         try:
             if path.exists():
                 if not force:
-                    raise OutputError(
-                        f"output directory '{path}' already exists; choose another --out or "
-                        "pass --force to overwrite it"
-                    )
-                if not (path / marker).exists() and any(path.iterdir()):
-                    raise OutputError(
-                        f"'{path}' exists and does not look like an epimech output directory "
-                        f"(no {marker}); refusing to empty it even with --force"
-                    )
-                shutil.rmtree(path)
-            path.mkdir(parents=True)
+                    raise exists_error(path)
+                empty_run_directory(path, marker)
+            path.mkdir(parents=True, exist_ok=True)
         except OSError as e:
             raise OutputError(f"cannot create output directory '{path}': {e}") from None
         return path
 
     return on_root(comm, create)
+
+
+def exists_error(path: Path) -> OutputError:
+    """The refusal of an existing output directory without ``--force``."""
+    return OutputError(
+        f"output directory '{path}' already exists; choose another --out or pass --force to overwrite it"
+    )
+
+
+def empty_run_directory(path: Path, marker: str, keep: tuple[str, ...] = ()) -> None:
+    """Remove everything in the existing directory ``path`` but the entries named in ``keep``; refuse
+    (OutputError, nothing removed) one with other entries and no ``marker``: not an epimech output."""
+    entries = [p for p in path.iterdir() if p.name not in keep]
+    if entries and not (path / marker).exists():
+        raise OutputError(
+            f"'{path}' exists and does not look like an epimech output directory "
+            f"(no {marker}); refusing to empty it even with --force"
+        )
+    for p in entries:
+        if p.is_dir() and not p.is_symlink():
+            shutil.rmtree(p)
+        else:
+            p.unlink()
 
 
 def default_directory(name: str) -> Path:

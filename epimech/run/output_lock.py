@@ -19,7 +19,6 @@ from __future__ import annotations
 import json
 import logging
 import os
-import shutil
 import socket
 import sys
 import time
@@ -28,7 +27,7 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 from epimech.run.collective import on_root
-from epimech.run.output import OutputError
+from epimech.run.output import OutputError, empty_run_directory, exists_error
 
 from mpi4py import MPI
 
@@ -151,21 +150,6 @@ def _acquire(directory: Path, owner: Owner) -> Path:
     raise OutputLocked(f"'{directory}' is being taken by another run (its lock '{path}' keeps coming back)")
 
 
-def _empty(directory: Path, marker: str) -> None:
-    """Remove everything in ``directory`` but its lock; refuse one that is not a run directory."""
-    entries = [p for p in directory.iterdir() if p.name != LOCK_FILE]
-    if entries and not (directory / marker).exists():
-        raise OutputError(
-            f"'{directory}' exists and does not look like an epimech output directory "
-            f"(no {marker}); refusing to empty it even with --force"
-        )
-    for p in entries:
-        if p.is_dir() and not p.is_symlink():
-            shutil.rmtree(p)
-        else:
-            p.unlink()
-
-
 class OutputLock:
     """The lock of run directory ``directory``, held by rank 0 of ``comm`` (see the module doc).
 
@@ -199,12 +183,10 @@ class OutputLock:
             if existed and not force:
                 if (d / LOCK_FILE).exists():
                     _stale_reason(d / LOCK_FILE)  # a live owner: say so rather than "exists"
-                raise OutputError(
-                    f"output directory '{d}' already exists; choose another --out or pass --force to overwrite it"
-                )
+                raise exists_error(d)
             self.path = _acquire(d, Owner.me())
             try:
-                _empty(d, marker)
+                empty_run_directory(d, marker, keep=(LOCK_FILE,))
             except (OutputError, OSError):
                 self._unlink()
                 raise

@@ -56,7 +56,8 @@ import numpy as np
 from epimech import _dolfinx  # noqa: F401
 from epimech.errors import EpimechError
 from epimech.run.collective import on_root
-from epimech.run.output import prepare_directory, write_json
+from epimech.run.output import write_json
+from epimech.run.output_lock import OutputLock
 from epimech.scene.schema import ARRAY_SECTIONS, SCHEMA, SECTIONS, Scene, SceneError, load_scene, read_toml
 
 from mpi4py import MPI
@@ -342,17 +343,28 @@ def run_sweep(
     progress: bool = True,
     resume: bool = False,
 ) -> list[dict[str, Any]]:
-    """Run every point (``resume``: only those that DIR's table lacks or has failed); returns the
-    rows (sorted by point) on every rank."""
-    from epimech.run.sweep_work import SweepWork
-
+    """Run every point (``resume``: only those that DIR's table lacks or has failed) under the lock of
+    ``out`` (:mod:`epimech.run.output_lock`); returns the rows (sorted by point) on every rank."""
     rpp = sweep.ranks_per_point
     if comm.size % rpp:
         raise SweepError(f"sweep.ranks_per_point = {rpp} does not divide the {comm.size} MPI ranks")
+    if resume:
+        on_root(comm, lambda: _require_record(out))
+    with OutputLock(out, comm).take() if resume else OutputLock(out, comm).create(force, marker="sweep.json"):
+        return _run_locked(sweep, out, comm, progress, resume)
+
+
+def _require_record(out: Path) -> None:
+    if not (out / "sweep.json").is_file():
+        raise SweepError(f"--resume: '{out}' is not a sweep directory (no sweep.json)")
+
+
+def _run_locked(sweep: Sweep, out: Path, comm: MPI.Comm, progress: bool, resume: bool) -> list[dict[str, Any]]:
+    """:func:`run_sweep` in ``out``, which this run holds the lock of (one live sweep per directory)."""
+    from epimech.run.sweep_work import SweepWork
+
+    rpp = sweep.ranks_per_point
     done = _resume_rows(sweep, out, comm) if resume else {}
-    if not resume:
-        prepare_directory(out, comm, force, marker="sweep.json")
-    comm.barrier()
     cfg = _config(sweep, comm, len(done))
     write_json(out / "sweep.json", cfg, comm)
     todo = [i for i in range(len(sweep.points)) if i not in done]
@@ -391,8 +403,6 @@ def _resume_rows(sweep: Sweep, out: Path, comm: MPI.Comm) -> dict[int, dict[str,
 
     def read() -> dict[int, dict[str, Any]]:
         cfg_path = out / "sweep.json"
-        if not cfg_path.is_file():
-            raise SweepError(f"--resume: '{out}' is not a sweep directory (no sweep.json)")
         try:
             cfg = json.loads(cfg_path.read_text())
         except (OSError, ValueError) as e:
