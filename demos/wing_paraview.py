@@ -3,20 +3,20 @@ contraction (t = 1), then the run's own ParaView script rendered off-screen.
 
     mpiexec -n 2 .venv/bin/python demos/wing_paraview.py [--out results/wing-paraview] [--figures DIR]
 
-Rank 0 runs ``pvbatch OUT/view.py --png FIGURES/wing_paraview.png --time 1`` (under ``xvfb-run -a``
-when there is no display; ParaView from Debian's ``paraview`` package or any ParaView >= 5.10).
+Rank 0 runs ``pvbatch OUT/view.py --png FIGURES/wing_paraview.png --time 1`` (without a display,
+under ``xvfb-run`` on a free one: :mod:`epimech.run.offscreen`; ParaView from Debian's ``paraview``
+package or any ParaView >= 5.10).
 ``--figures docs/figures`` regenerates the README's screenshot.
 """
 
 from __future__ import annotations
 
 import argparse
-import os
 import shutil
-import subprocess
 import sys
 from pathlib import Path
 
+from epimech.run.offscreen import run_offscreen
 from epimech.run.simulation import Simulation
 from epimech.scene.schema import load_scene
 
@@ -32,9 +32,9 @@ def render(run: Path, png: Path, size: str = "1600x700") -> None:
     if pvbatch is None:
         raise SystemExit("wing_paraview: pvbatch not found (install ParaView, e.g. apt-get install paraview)")
     cmd = [pvbatch, str(run / "view.py"), "--png", str(png), "--time", str(SHOWN), "--size", size]
-    if not os.environ.get("DISPLAY") and (xvfb := shutil.which("xvfb-run")):
-        cmd = [xvfb, "-a", *cmd]
-    subprocess.run(cmd, check=True)
+    r = run_offscreen(cmd)
+    if r.returncode != 0:
+        raise SystemExit(f"wing_paraview: pvbatch failed (exit {r.returncode}):\n{r.stderr}")
 
 
 def main(argv: list[str] | None = None) -> int:

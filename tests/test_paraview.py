@@ -23,6 +23,7 @@ import pytest
 from runs import read_series
 
 from epimech.run.field_frames import output_grids, output_times, read_frame
+from epimech.run.offscreen import run_offscreen
 
 pytestmark = pytest.mark.skipif(int(os.environ.get("PMI_SIZE", "1")) > 1, reason="spawns its own runs")
 
@@ -167,30 +168,6 @@ def red_fraction(png: Path) -> tuple[tuple[int, ...], float, float]:
     return img.shape, float(inked), float(np.mean((r > 0.6) & (g < 0.35) & (b < 0.35)))
 
 
-def free_display(start: int) -> int:
-    """The first X display number from ``start`` with neither a lock file nor a socket."""
-    n = start
-    while Path(f"/tmp/.X{n}-lock").exists() or Path(f"/tmp/.X11-unix/X{n}").exists():
-        n += 1
-    return n
-
-
-def render(cmd: list[str]) -> subprocess.CompletedProcess:
-    """``cmd`` under ``xvfb-run`` on a free display of its own; up to three times more, each on
-    another display after a pause, if the X server was not ready for its window (seen when several
-    xvfb-run start at once, on a busy machine, and behind an Xvfb left on :99 by an earlier run:
-    pvbatch aborts in vtkXOpenGLRenderWindow, "CreateAWindow" or "bad X server connection")."""
-    r = subprocess.CompletedProcess(cmd, 1)
-    for attempt in range(4):
-        display = free_display(100 + (os.getpid() + 37 * attempt) % 400)
-        full = ([XVFB, "-n", str(display)] if XVFB else []) + cmd
-        r = subprocess.run(full, capture_output=True, text=True, timeout=600)
-        if r.returncode == 0 or not any(m in r.stderr for m in ("CreateAWindow", "bad X server connection")):
-            break
-        time.sleep(1.0 + attempt)
-    return r
-
-
 @pytest.mark.skipif(PVBATCH is None or (XVFB is None and not os.environ.get("DISPLAY")), reason="no pvbatch/X")
 def test_view_script_renders_the_run_off_screen(runs, tmp_path):
     """pvbatch DIR/view.py: the tissue, coloured by c, with v arrows while it moves and none after."""
@@ -199,7 +176,7 @@ def test_view_script_renders_the_run_off_screen(runs, tmp_path):
     for t in (0.5, 1.0):
         png = tmp_path / f"view-{t}.png"
         cmd = [PVBATCH, str(out / "view.py"), "--png", str(png), "--time", str(t), "--size", "800x500"]
-        r = render(cmd)
+        r = run_offscreen(cmd)
         assert r.returncode == 0, r.stderr
         shots[t] = red_fraction(png)
     for shape, inked, _ in shots.values():

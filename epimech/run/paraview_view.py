@@ -2,7 +2,7 @@
 v as arrows, the time slider on the outputs.
 
     pvpython DIR/view.py                                  # a window
-    pvbatch DIR/view.py --png view.png [--time T]         # off-screen (``xvfb-run -a`` without a display)
+    pvbatch DIR/view.py --png view.png [--time T]         # off-screen (under ``xvfb-run`` without a display)
     ParaView: View > Python Shell > Run Script (DIR/view.py)
 
 This file is copied into every run directory as ``view.py`` with ``RUN_DIR`` set to that directory
