@@ -69,6 +69,22 @@ def test_metrics_count_the_direct_solves_and_split_the_time(tmp_path):
     assert m["peak_rss_mb"] > 10
 
 
+def test_eisenstat_walker_is_honoured_and_converges_to_the_same_tolerance(tmp_path):
+    """``snes_ksp_ew`` loosens the Krylov tolerance of the early Newton iterations (PETSc sets it in the
+    KSP's pre-solve hook, which the solve timing must then leave alone): fewer Krylov iterations per
+    Newton iteration, the same converged state; the solves are reported as not timed."""
+    base = ("time.t_end=0.04", "solver.reuse_jacobian=false")
+    exact, info = run(tmp_path / "exact", "stretch_relaxation", "fieldsplit", 8, *base)
+    ew, info_ew = run(
+        tmp_path / "ew", "stretch_relaxation", "fieldsplit", 8, *base, "solver.petsc_options={snes_ksp_ew=true}"
+    )
+    assert np.max(np.abs(ew - exact)) <= 1e-7 * np.max(np.abs(exact))
+    m, m_ew = info["solver_metrics"], info_ew["solver_metrics"]
+    assert m_ew["linear_iterations_per_newton"] < 0.7 * m["linear_iterations_per_newton"]
+    assert m_ew["time_solve"] is None and m["time_solve"] > 0
+    assert "solves not timed" in m_ew["description"]
+
+
 def test_auto_is_mumps_where_it_was_measured_faster_and_says_why():
     """auto takes MUMPS at every size and rank count (no crossover was measured); run.json's reason
     names the size, the ranks and the measurement; an explicit choice is kept."""

@@ -7,7 +7,8 @@ one of four names:
 - ``residual``: assembling F (with the Dirichlet fixed point on the boundary),
 - ``jacobian``: assembling J (and, with the iterative solver, the preconditioning matrix P),
 - ``setup``: the factorisation (MUMPS) or the preconditioner set-up (AMG hierarchy, Schur blocks),
-- ``solve``: the Krylov solves or back-substitutions (KSPSolve without its set-up).
+- ``solve``: the Krylov solves or back-substitutions (KSPSolve without its set-up; timed by the KSP's
+  pre- and post-solve hooks, so not with ``snes_ksp_ew``, whose forcing term uses them: None then).
 
 It also counts Newton and linear iterations (of this process: after a restart, from the restart
 on). :meth:`SolverMetrics.summary` reduces over the ranks (times: max over ranks; peak resident
@@ -45,6 +46,7 @@ class SolverMetrics:
         self.linear_iterations = 0
         self.nonlinear_solves = 0
         self._solve_started: float | None = None
+        self.solves_timed = True
 
     def add(self, phase: str, seconds: float) -> None:
         self.times[phase] += seconds
@@ -88,7 +90,7 @@ class SolverMetrics:
             "time_residual": times["residual"],
             "time_jacobian": times["jacobian"],
             "time_setup": times["setup"],
-            "time_solve": times["solve"],
+            "time_solve": times["solve"] if self.solves_timed else None,
             "calls": dict(self.calls),
         }
 
@@ -96,6 +98,7 @@ class SolverMetrics:
 def describe(summary: dict[str, Any]) -> str:
     """One log line of :meth:`SolverMetrics.summary`."""
     per = summary.get("linear_iterations_per_newton")
+    solve = summary["time_solve"]
     return (
         f"{summary['linear_iterations']} linear iterations ({per:.3g} per Newton iteration), "
         if per is not None
@@ -103,5 +106,6 @@ def describe(summary: dict[str, Any]) -> str:
     ) + (
         f"peak RSS {summary['peak_rss_mb']:.0f} MB (max over ranks); time in residual "
         f"{summary['time_residual']:.3g} s, Jacobian {summary['time_jacobian']:.3g} s, "
-        f"factorisation/PC set-up {summary['time_setup']:.3g} s, solves {summary['time_solve']:.3g} s"
+        f"factorisation/PC set-up {summary['time_setup']:.3g} s, "
+        + (f"solves {solve:.3g} s" if solve is not None else "solves not timed (snes_ksp_ew)")
     )

@@ -108,7 +108,12 @@ class StepSolver:
             self.condensed = attach_condensed(self.snes, split, iterative=self.linear == "condensed")
 
     def _time_solves(self) -> None:
-        """KSP hooks that time each linear solve (the set-up is done, and timed, by :func:`set_up_pc`)."""
+        """KSP hooks that time each linear solve (the set-up is done, and timed, by :func:`set_up_pc`).
+        Not with ``snes_ksp_ew``: PETSc's Eisenstat-Walker forcing term sets the KSP tolerance in
+        these hooks, which ours would replace (the solves are then not timed)."""
+        if self.snes.getUseEW():
+            self.metrics.solves_timed = False
+            return
         ksp = self.snes.getKSP()
         ksp.setPreSolve(self.metrics.solve_started)
         ksp.setPostSolve(self.metrics.solve_ended)
