@@ -10,7 +10,7 @@ per step <= 2 at ~1e5 dofs on 1 rank; <= 20 Krylov iterations per Newton iterati
 a MUMPS step <= 1.5 Stokes solves; 1 -> 2 ranks >= 1.8x for the iterative solver.
 
     python benchmarks/solver_scaling.py [--quick] [--max-dofs N] [--ranks-nx 96 200] [--iterative-max-dofs N]
-    python benchmarks/solver_scaling.py --ranks-only --ranks-nx 96 200   # the rank table alone
+    python benchmarks/solver_scaling.py --ranks-only --ranks-nx 96 200 --repeats 3   # the rank table alone
 """
 
 from __future__ import annotations
@@ -24,6 +24,7 @@ import tempfile
 from pathlib import Path
 
 import common
+import numpy as np
 
 NAME = "solver_scaling"
 
@@ -89,6 +90,10 @@ def main() -> None:
         action="store_true",
         help="only the 1 -> 2 rank table, written to solver_scaling_ranks.json (the size table is kept)",
     )
+    ap.add_argument(
+        "--repeats", type=int, default=1, help="1-rank / 2-rank pairs of the rank table, per mesh and solver"
+    )
+    ap.add_argument("--linears", nargs="*", default=list(LINEARS), choices=LINEARS, help="solvers of the rank table")
     ap.add_argument("--worker", nargs=4, metavar=("NX", "LINEAR", "STEPS", "OUT"), help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.worker:
@@ -114,13 +119,11 @@ def main() -> None:
             st = common.stokes_solve(nx, linear)
             r.update(stokes_repeat=st["repeat"], step_over_stokes=r["time_per_step_after_first"] / st["repeat"])
             rows[linear].append(r)
-    ranks = {lin: [] for lin in LINEARS}
+    ranks: dict[str, list[dict]] = {lin: [] for lin in LINEARS}
     for nx in ranks_nx:
-        for linear in (lin for lin in LINEARS if runs(nx, lin)):
-            one = next((r for r in rows[linear] if r["nx"] == nx), None) or measure(nx, linear, args.steps, 1, tmp)
-            two = measure(nx, linear, args.steps, 2, tmp)
-            speedup = one["time_per_step_after_first"] / two["time_per_step_after_first"]
-            ranks[linear].append({"nx": nx, "dofs": one["dofs"], "one": one, "two": two, "speedup": speedup})
+        for linear in (lin for lin in args.linears if runs(nx, lin)):
+            known = [r for r in rows[linear] if r["nx"] == nx]
+            ranks[linear].append(rank_pairs(nx, linear, args.steps, args.repeats, tmp, known))
     result = {"rows": rows, "ranks": ranks, "skipped": skipped, "targets": targets(rows, ranks), **vars(args)}
     name = f"{NAME}_ranks" if args.ranks_only else NAME
     common.write_result(name, result, started)
@@ -130,11 +133,43 @@ def main() -> None:
         plot(rows)
 
 
+def rank_pairs(nx: int, linear: str, steps: int, repeats: int, tmp: Path, known: list[dict]) -> dict:
+    """``repeats`` pairs of a 1-rank and a 2-rank run, one after the other (a 1-rank run of the size
+    table counts as the first one); the speedup is the ratio of the median times per step, and each
+    pair's own ratio is kept (this VM's single-core speed moves between runs minutes apart)."""
+    pairs: list[dict] = []
+    for i in range(repeats):
+        one = known[0] if i == 0 and known else measure(nx, linear, steps, 1, tmp / f"r{i}")
+        two = measure(nx, linear, steps, 2, tmp / f"r{i}")
+        pairs.append({"one": one, "two": two, "speedup": step_time(one) / step_time(two)})
+    ones = sorted((p["one"] for p in pairs), key=step_time)
+    twos = sorted((p["two"] for p in pairs), key=step_time)
+    one, two = ones[(repeats - 1) // 2], twos[(repeats - 1) // 2]
+    return {
+        "nx": nx,
+        "dofs": one["dofs"],
+        "one": one,
+        "two": two,
+        "speedup": float(np.median([step_time(r) for r in ones]) / np.median([step_time(r) for r in twos])),
+        "pair_speedups": [p["speedup"] for p in pairs],
+        "pairs": pairs,
+    }
+
+
+def step_time(run: dict) -> float:
+    return run["time_per_step_after_first"]
+
+
 def targets(rows: dict[str, list[dict]], ranks: dict[str, list[dict]]) -> list[dict]:
     out = size_targets(rows) if all(rows.values()) else []
     for r in ranks["fieldsplit"]:
         out.append(
-            {"name": f"1 -> 2 ranks, iterative, {r['dofs']} dofs", "required": ">= 1.8", "measured": r["speedup"]}
+            {
+                "name": f"1 -> 2 ranks, iterative, {r['dofs']} dofs (median times of {len(r['pair_speedups'])} pairs)",
+                "required": ">= 1.8",
+                "measured": r["speedup"],
+                "pair_speedups": r["pair_speedups"],
+            }
         )
     two = {lin: {r["nx"]: r["two"] for r in rs} for lin, rs in ranks.items()}
     for nx in sorted(set(two["mumps"]) & set(two["fieldsplit"])):
