@@ -41,6 +41,12 @@ Assemble = Callable[[PETSc.SNES, PETSc.Vec, PETSc.Mat, PETSc.Mat], None]
 DEFER_RATE = 0.5
 DEFER_PROGRESS = 1e-2
 
+#: with a Krylov solver the preconditioner is set up again once a solve takes more than this many
+#: times the iterations of the first solve after the last set-up (1.5 let the stretch at dt = 0.2
+#: average 20.2 Krylov iterations per Newton iteration on 12 x 12, 1.3 gives 17.4; a fresh set-up
+#: at every iteration 15.5; docs/performance.md)
+KRYLOV_GROWTH = 1.3
+
 
 class JacobianReuse:
     """A SNES Jacobian callback that assembles only what the reuse policy asks for.
@@ -59,7 +65,7 @@ class JacobianReuse:
         rate: float = 0.1,
         enabled: bool = True,
         precondition: Callable[[PETSc.Mat, PETSc.Mat], None] | None = None,
-        krylov_growth: float = 1.5,
+        krylov_growth: float = KRYLOV_GROWTH,
     ) -> None:
         self.assemble = assemble
         self.precondition = precondition

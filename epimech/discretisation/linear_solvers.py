@@ -11,9 +11,9 @@ matrix plus local terms), an augmented-Lagrangian transform (exact: the same New
 pressure Schur complement ~ the lumped pressure mass matrix / (eta + gamma), and the velocity block
 of the reduced (v, p) system, A_vv - A_vM D^-1 A_Mv + gamma B^T W B, gets one V-cycle of
 smoothed-aggregation AMG (gamg, heavy-edge matching; the wheel has no hypre) with the rigid-body
-near-nullspace. Measured counts: 14-20 Krylov iterations per Newton iteration over the parameter
-ranges of issue 13 (dt 0.001 ... 0.2, eta / eta1 0.1 ... 10, Figs. 4-5), 28 on the stretch to
-a = 5 (docs/performance.md; the v | (p, M) split this replaced took ~50).
+near-nullspace. Measured counts: 12-18 Krylov iterations per Newton iteration over the parameter
+ranges of issue 13 on 12 x 12 (dt 0.001 ... 0.2, eta / eta1 0.1 ... 10, nu1, Figs. 4-5), 22 on the
+stretch to a = 5 (docs/performance.md; the v | (p, M) split this replaced took ~50).
 
 ``solver.linear = "auto"`` (the default) is resolved by :func:`choose_linear`: MUMPS, which was
 faster and leaner at every size and rank count measured. Only the preconditioner differs from Newton
