@@ -5,7 +5,9 @@ periodic ties (the Eulerian shear flow), on one mesh; the count must stay <= 20.
 
 Each point is a short run of a demo scene with ``solver.linear = 'fieldsplit'`` (default Jacobian
 and preconditioner reuse), one parameter changed from the scene's values; the count is run.json's
-``solver_metrics.linear_iterations_per_newton`` (a mean over the run's Newton iterations).
+``solver_metrics.linear_iterations_per_newton`` (a mean over the run's Newton iterations). Each point
+runs as the scene says and with ``solver.strengthen_above = 20`` (the velocity AMG's prolongation
+smoothed twice after a solve over 20 Krylov iterations).
 
     python benchmarks/solver_robustness.py [--quick] [--nx 12]
 """
@@ -20,6 +22,9 @@ import common
 
 NAME = "solver_robustness"
 BOUND = 20
+#: each point runs twice: as the scene says, and with the velocity AMG strengthened after a solve
+#: over the bound (``solver.strengthen_above``)
+VARIANTS = {"default": [], "strengthened": [f"solver.strengthen_above={BOUND}"]}
 
 STRETCH = "demos/scenes/stretch_relaxation.toml"  # Lagrangian, tau_r = 1, eta1 = 1
 SHEAR = "demos/scenes/shear_flow.toml"  # Eulerian, periodic in x (Fig. 5)
@@ -56,19 +61,40 @@ def main() -> None:
     for sweep, points in sweeps(args.quick).items():
         results[sweep] = []
         for k, (label, scene, overrides) in enumerate(points):
-            info = common.timed_run(
-                [f"geometry.nx={args.nx}", f"geometry.ny={args.nx}", "solver.linear='fieldsplit'", *overrides],
-                tmp / f"{len(results)}-{k}",
-                scene=scene,
-            )
-            m = info["solver_metrics"]
-            row = {"label": label, "scene": scene, "overrides": overrides, "dofs": info["dofs"], "steps": info["steps"]}
-            row.update(newton_iterations=info["newton_iterations"], krylov_per_newton=m["linear_iterations_per_newton"])
+            row = {"label": label, "scene": scene, "overrides": overrides}
+            for variant, extra in VARIANTS.items():
+                info = common.timed_run(
+                    [
+                        f"geometry.nx={args.nx}",
+                        f"geometry.ny={args.nx}",
+                        "solver.linear='fieldsplit'",
+                        *overrides,
+                        *extra,
+                    ],
+                    tmp / f"{len(results)}-{k}-{variant}",
+                    scene=scene,
+                )
+                m = info["solver_metrics"]
+                row.update(dofs=info["dofs"], steps=info["steps"])
+                row[variant] = {
+                    "newton_iterations": info["newton_iterations"],
+                    "krylov_per_newton": m["linear_iterations_per_newton"],
+                    "amg_prolongation_smooths": m.get("amg_prolongation_smooths"),
+                    "time_setup": m["time_setup"],
+                    "time_solve": m["time_solve"],
+                }
+            row["krylov_per_newton"] = row["default"]["krylov_per_newton"]
             results[sweep].append(row)
-            common.log(f"{sweep:28s} {label:14s} {row['krylov_per_newton']:5.1f} Krylov its per Newton it")
-    worst = max(r["krylov_per_newton"] for rows in results.values() for r in rows)
-    targets = [{"name": "Krylov its per Newton it, worst point", "required": f"<= {BOUND}", "measured": worst}]
-    targets[0]["met"] = worst <= BOUND
+            common.log(
+                f"{sweep:28s} {label:14s} {row['krylov_per_newton']:5.1f} Krylov its per Newton it; "
+                f"strengthened {row['strengthened']['krylov_per_newton']:5.1f} "
+                f"(prolongation smoothed {row['strengthened']['amg_prolongation_smooths']}x)"
+            )
+    targets = []
+    for variant in VARIANTS:
+        worst = max(r[variant]["krylov_per_newton"] for rows in results.values() for r in rows)
+        name = f"Krylov its per Newton it, worst point, {variant}"
+        targets.append({"name": name, "required": f"<= {BOUND}", "measured": worst, "met": worst <= BOUND})
     common.write_result(NAME, {"nx": args.nx, "sweeps": results, "targets": targets}, started)
     plot(results)
 
@@ -78,15 +104,14 @@ def plot(results: dict[str, list[dict]]) -> None:
     if plt is None:
         return
     fig, ax = plt.subplots(figsize=(11, 4.2))
-    labels, values, colours = [], [], []
-    for k, (sweep, rows) in enumerate(results.items()):
-        for r in rows:
-            labels.append(f"{sweep.split(' (')[0]}: {r['label']}")
-            values.append(r["krylov_per_newton"])
-            colours.append(f"C{k}")
-    ax.bar(range(len(values)), values, color=colours)
+    labels = [f"{sweep.split(' (')[0]}: {r['label']}" for sweep, rows in results.items() for r in rows]
+    x = range(len(labels))
+    for j, variant in enumerate(VARIANTS):
+        values = [r[variant]["krylov_per_newton"] for rows in results.values() for r in rows]
+        ax.bar([i + 0.4 * j for i in x], values, 0.4, color=f"C{j}", label=variant)
     ax.axhline(BOUND, color="k", lw=0.8, ls="--")
-    ax.set_xticks(range(len(values)), labels, rotation=70, ha="right", fontsize=7)
+    ax.legend(fontsize=8)
+    ax.set_xticks([i + 0.2 for i in x], labels, rotation=70, ha="right", fontsize=7)
     ax.set(ylabel="Krylov its / Newton it", title="M-first preconditioner over the parameter ranges")
     common.save_figure(fig, NAME)
 

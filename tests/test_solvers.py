@@ -69,6 +69,27 @@ def test_metrics_count_the_direct_solves_and_split_the_time(tmp_path):
     assert m["peak_rss_mb"] > 10
 
 
+def test_a_preconditioner_over_the_bound_is_strengthened_and_then_within_it(tmp_path):
+    """eta / eta1 = 0.1 on 24 x 24: the M-first PC with one prolongation smoothing in its velocity AMG
+    (the default) takes more Krylov iterations than the bound in some solves; with
+    ``solver.strengthen_above = 20`` it is strengthened (two smoothings) after the first such solve and
+    the run then stays within the bound on average, with MUMPS's solution; smoothings that the PETSc
+    options choose are kept."""
+    base = ("model.eta=0.1", "time.t_end=0.1")
+    strengthen = "solver.strengthen_above=20"
+    direct, _ = run(tmp_path / "direct", "stretch_relaxation", "mumps", 24, *base)
+    strong, info = run(tmp_path / "strong", "stretch_relaxation", "fieldsplit", 24, *base, strengthen)
+    _, info_plain = run(tmp_path / "plain", "stretch_relaxation", "fieldsplit", 24, *base)
+    chosen = "solver.petsc_options={m_first_v_pc_gamg_agg_nsmooths=1}"
+    _, info_chosen = run(tmp_path / "chosen", "stretch_relaxation", "fieldsplit", 24, *base, strengthen, chosen)
+    m, m_plain = info["solver_metrics"], info_plain["solver_metrics"]
+    assert m["amg_prolongation_smooths"] == 2 and m_plain["amg_prolongation_smooths"] == 1
+    assert info_chosen["solver_metrics"]["amg_prolongation_smooths"] == 1
+    assert m["linear_iterations_per_newton"] <= KRYLOV_BOUND
+    assert m_plain["linear_iterations_per_newton"] > m["linear_iterations_per_newton"] + 3
+    assert np.max(np.abs(strong - direct)) <= 1e-7 * np.max(np.abs(direct))
+
+
 def test_eisenstat_walker_is_honoured_and_converges_to_the_same_tolerance(tmp_path):
     """``snes_ksp_ew`` loosens the Krylov tolerance of the early Newton iterations (PETSc sets it in the
     KSP's pre-solve hook, which the solve timing must then leave alone): fewer Krylov iterations per

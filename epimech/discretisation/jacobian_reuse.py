@@ -22,7 +22,10 @@ an earlier iterate still contracts the Newton error, linearly. The policy (direc
 With a Krylov solver a lagged operator would cost a whole Krylov solve per extra Newton iteration,
 so the operator is always the fresh Jacobian (Newton stays quadratic) and only the
 preconditioning matrix, whose AMG set-up is the cost, is kept, while the Krylov iteration count
-stays within ``krylov_growth`` times its value right after the last set-up.
+stays within ``krylov_growth`` times its value right after the last set-up. With
+``strengthen_above`` (``solver.strengthen_above``; 0: never), after a solve of more iterations than
+that ``strengthen()`` makes the preconditioner stronger (for the M-first PC: the AMG's prolongation
+smoothed twice, once per run) and it is set up again at once.
 
 The Newton tolerances are those of the exact-Newton solve, so the converged solution agrees with
 it to that tolerance. ``solver.reuse_jacobian = false`` assembles everything at every iteration.
@@ -66,9 +69,12 @@ class JacobianReuse:
         enabled: bool = True,
         precondition: Callable[[PETSc.Mat, PETSc.Mat], None] | None = None,
         krylov_growth: float = KRYLOV_GROWTH,
+        strengthen: Callable[[], bool] | None = None,
+        strengthen_above: int = 0,
     ) -> None:
         self.assemble = assemble
         self.precondition = precondition
+        self.strengthen, self.strengthen_above = strengthen, strengthen_above
         self.rate = rate
         self.enabled = enabled
         self.krylov_growth = krylov_growth
@@ -114,6 +120,8 @@ class JacobianReuse:
         its = previous_krylov_iterations(snes)
         if self._measure_base:
             self.base_krylov, self._measure_base = its, False
+        if self.strengthen_above and its > self.strengthen_above and self.strengthen is not None and self.strengthen():
+            self.valid = False  # set up again now, the stronger way
         keep = (
             self.enabled
             and self.valid

@@ -11,9 +11,11 @@ matrix plus local terms), an augmented-Lagrangian transform (exact: the same New
 pressure Schur complement ~ the lumped pressure mass matrix / (eta + gamma), and the velocity block
 of the reduced (v, p) system, A_vv - A_vM D^-1 A_Mv + gamma B^T W B, gets one V-cycle of
 smoothed-aggregation AMG (gamg, heavy-edge matching; the wheel has no hypre) with the rigid-body
-near-nullspace. Measured counts: 12-18 Krylov iterations per Newton iteration over the parameter
-ranges of issue 13 on 12 x 12 (dt 0.001 ... 0.2, eta / eta1 0.1 ... 10, nu1, Figs. 4-5), 22 on the
-stretch to a = 5 (docs/performance.md; the v | (p, M) split this replaced took ~50).
+near-nullspace. Measured counts: 12-17 Krylov iterations per Newton iteration over the parameter
+ranges of issue 13 on 12 x 12 (dt 0.001 ... 0.2, eta / eta1 0.1 ... 10, nu1, Figs. 4-5), 22 at the
+stretch to a = 5; with ``solver.strengthen_above = 20`` (the AMG's prolongation smoothed twice after a
+solve over 20: :meth:`MFirstPC.strengthen`) 12-19 at every point, at a much dearer set-up
+(docs/performance.md; the v | (p, M) split this replaced took ~50).
 
 ``solver.linear = "auto"`` (the default) is resolved by :func:`choose_linear`: MUMPS, which was
 faster and leaner at every size and rank count measured. Only the preconditioner differs from Newton
@@ -27,6 +29,7 @@ solved by MUMPS / by GMRES with the Stokes part of the M-first preconditioner.
 
 from __future__ import annotations
 
+import logging
 from typing import Any
 
 import numpy as np
@@ -42,6 +45,8 @@ import dolfinx.fem.petsc
 import ufl
 from mpi4py import MPI
 from petsc4py import PETSc
+
+log = logging.getLogger(__name__)
 
 MUMPS_OPTIONS: dict[str, Any] = {
     "ksp_type": "preonly",
@@ -225,6 +230,19 @@ class MFirstSplit:
 
     def mesh_moved(self) -> None:
         self.stale = True
+
+    def strengthen(self) -> bool:
+        """A stronger velocity AMG from the next set-up on (:meth:`MFirstPC.strengthen`), logged;
+        False where there is none to make (not the M-first PC, or already strong)."""
+        if self.context is None or not self.context.strengthen():
+            return False
+        if self.comm.rank == 0:
+            log.info(
+                "M-first PC: a linear solve over solver.strengthen_above Krylov iterations; the velocity "
+                "AMG now smooths its prolongation %d times (docs/performance.md)",
+                self.context.prolongation_smooths,
+            )
+        return True
 
     def attach(self, snes: PETSc.SNES) -> None:
         """Make the SNES's PC the M-first PC."""

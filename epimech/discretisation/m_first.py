@@ -23,7 +23,9 @@ V-cycle of smoothed-aggregation AMG (gamg; the wheel has no hypre or ML): heavy-
 aggregates (robust on the stretched cells of the Lagrangian mesh), two SOR sweeps per level, block
 size 2 and the rigid-body near-nullspace at the current node positions; where the rigid-rotation tie
 removed one velocity component of a node, on a padded numbering that has it back
-(:class:`VelocityPadding`). A_MM^-1 is one SSOR sweep. :meth:`MFirstPC.apply` is the block
+(:class:`VelocityPadding`); with ``solver.strengthen_above`` its prolongation is smoothed twice
+after a solve over that many Krylov iterations (:meth:`MFirstPC.strengthen`). A_MM^-1 is one SSOR
+sweep. :meth:`MFirstPC.apply` is the block
 factorisation of T J with these pieces. The inner solvers are KSPs under ``<prefix>m_first_M_``
 and ``<prefix>m_first_v_``; ``<prefix>m_first_al_gamma`` (gamma / eta) and
 ``<prefix>m_first_factorisation`` (``full`` or ``lower``) are PETSc options too.
@@ -52,7 +54,6 @@ M_FIRST_INNER_OPTIONS: dict[str, Any] = {
     "m_first_v_ksp_type": "preonly",
     "m_first_v_pc_type": "gamg",
     "m_first_v_pc_gamg_type": "agg",
-    "m_first_v_pc_gamg_agg_nsmooths": 1,
     "m_first_v_pc_gamg_mat_coarsen_type": "hem",
     "m_first_v_pc_gamg_threshold": 0.1,
     "m_first_v_pc_gamg_reuse_interpolation": True,
@@ -61,6 +62,10 @@ M_FIRST_INNER_OPTIONS: dict[str, Any] = {
     "m_first_v_mg_levels_ksp_max_it": 2,
     "m_first_v_mg_levels_pc_sor_diagonal_shift": 1e-30,
 }
+
+
+#: gamg's prolongation smoothings of a strengthened M-first PC (:meth:`MFirstPC.strengthen`)
+STRONG_SMOOTHS = 2
 
 
 @dataclass
@@ -158,6 +163,8 @@ class MFirstPC:
         self.ksp_v: PETSc.KSP | None = None
         self.sigma = 0.0  # J_pv = sigma J_vp^T (+1 or -1), found at the first set-up
         self.W: PETSc.Vec | None = None  # 1 / lumped Qp
+        self.prolongation_smooths = 1  # gamg's smoothings of the prolongation; 2 once strengthened
+        self.smooths_chosen = False  # the options set them (then they are kept)
 
     def _pairs(self) -> dict[str, tuple[PETSc.IS, PETSc.IS]]:
         out = {"MM": (self.is_M, self.is_M), "Mv": (self.is_M, self.is_v), "vM": (self.is_v, self.is_M)}
@@ -216,6 +223,7 @@ class MFirstPC:
         db = PETSc.Options(self.prefix)
         self.gamma = db.getReal("m_first_al_gamma", self.gamma / self.viscosity) * self.viscosity
         self.factorisation = db.getString("m_first_factorisation", self.factorisation)
+        self.smooths_chosen = db.hasName("m_first_v_pc_gamg_agg_nsmooths")
         for name, (rows, cols) in self._pairs().items():
             self.blocks[name] = P.createSubMatrix(rows, cols, submat=self.blocks.get(name))
         if self.is_p is not None:
@@ -245,6 +253,22 @@ class MFirstPC:
         self.ksp_v.setOperators(S, S)
         self.ksp_M.setUp()
         self.ksp_v.setUp()
+
+    def strengthen(self) -> bool:
+        """From the next set-up on, an AMG with its prolongation smoothed twice (``STRONG_SMOOTHS``):
+        within 20 Krylov iterations where one smoothing is not (stretched cells of the Lagrangian
+        mesh, a small viscosity against the viscoelastic term), at ~3.5x the set-up on 12 x 12 and
+        ~15x at 1e5 dofs (docs/performance.md). False if it already is, or if the options chose the
+        smoothings or no gamg."""
+        if self.ksp_v is None or self.smooths_chosen or self.prolongation_smooths >= STRONG_SMOOTHS:
+            return False
+        pc = self.ksp_v.getPC()
+        if pc.getType() != PETSc.PC.Type.GAMG:
+            return False
+        pc.setGAMGSmooths(STRONG_SMOOTHS)
+        self.prolongation_smooths = STRONG_SMOOTHS
+        self.new_hierarchy = True
+        return True
 
     def _inner(self, comm: PETSc.Comm, name: str) -> PETSc.KSP:
         ksp = PETSc.KSP().create(comm)

@@ -147,6 +147,7 @@ class StepProblem:
             petsc_options=solver.petsc_options,
             reuse_jacobian=solver.reuse_jacobian,
             reuse_rate=solver.reuse_rate,
+            strengthen_above=solver.strengthen_above,
             viscosity=eta if isinstance(eta, float) and eta > 0 else 1.0,
             ties=ties,
             jit_options=self.jit_options,

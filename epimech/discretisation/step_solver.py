@@ -66,6 +66,7 @@ class StepSolver:
         petsc_options: Mapping[str, Any],
         reuse_jacobian: bool,
         reuse_rate: float,
+        strengthen_above: int = 0,
         viscosity: float,
         ties: Sequence[Tie] = (),
         jit_options: dict | None = None,
@@ -77,6 +78,7 @@ class StepSolver:
         linear = self.linear
         self.options = ScopedOptions({**SNES_OPTIONS, **default_options(linear), **petsc_options}, prefix)
         self.w, self.bcs = w, bcs
+        self.strengthen_above = strengthen_above
         self.jacobian = ufl.derivative(residual, w, ufl.TrialFunction(space.W))
         self.problem = dolfinx.fem.petsc.NonlinearProblem(
             residual, w, bcs=bcs, J=self.jacobian, petsc_options_prefix=self.options.prefix, jit_options=jit_options
@@ -158,7 +160,12 @@ class StepSolver:
             set_up_pc(ksp, J_, P_)
 
         self.jacobian_policy = JacobianReuse(
-            m.wrap("jacobian", assemble), rate, reuse, m.wrap("setup", build_and_set_up)
+            m.wrap("jacobian", assemble),
+            rate,
+            reuse,
+            m.wrap("setup", build_and_set_up),
+            strengthen=fs.strengthen,
+            strengthen_above=self.strengthen_above,
         )
         self.snes.setJacobian(self.jacobian_policy, J, P)
 
@@ -210,6 +217,8 @@ class StepSolver:
             "linear_reason": self.linear_reason,
             **self.metrics.summary(self.w.function_space.mesh.comm),
         }
+        if self.fieldsplit is not None and self.fieldsplit.context is not None:
+            out["amg_prolongation_smooths"] = self.fieldsplit.context.prolongation_smooths
         out["description"] = f"{self.linear}: {describe(out)}"
         return out
 

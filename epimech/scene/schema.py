@@ -354,6 +354,14 @@ class SolverConfig(Section):
         "reuse_jacobian with MUMPS: the least residual reduction per iteration that keeps the Jacobian",
         check=unit_interval,
     )
+    strengthen_above: int = key(
+        0,
+        "fieldsplit: after a linear solve of more than this many Krylov iterations, smooth the "
+        "velocity AMG's prolongation twice for the rest of the run (20: within 20 Krylov iterations "
+        "per Newton iteration at a = 5 and eta/eta1 = 0.1, at ~3.5x the set-up on 12 x 12 and ~15x "
+        "at 1e5 dofs; docs/performance.md); 0: never",
+        check=nonneg,
+    )
     predictor: bool = key(
         True,
         "fem: start Newton from the extrapolation of the last accepted states, converged to the "
