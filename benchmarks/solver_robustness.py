@@ -83,10 +83,9 @@ def main() -> None:
                     "time_setup": m["time_setup"],
                     "time_solve": m["time_solve"],
                 }
-            row["krylov_per_newton"] = row["default"]["krylov_per_newton"]
             results[sweep].append(row)
             common.log(
-                f"{sweep:28s} {label:14s} {row['krylov_per_newton']:5.1f} Krylov its per Newton it; "
+                f"{sweep:28s} {label:14s} {row['default']['krylov_per_newton']:5.1f} Krylov its per Newton it; "
                 f"strengthened {row['strengthened']['krylov_per_newton']:5.1f} "
                 f"(prolongation smoothed {row['strengthened']['amg_prolongation_smooths']}x)"
             )
