@@ -124,7 +124,7 @@ def log(msg: str) -> None:
 def stokes_fieldsplit_options() -> dict[str, object]:
     """The step's iterative options (``linear_solvers.FIELDSPLIT_OPTIONS``) for a v | p Schur
     fieldsplit of Stokes: the same Krylov method and velocity AMG, Jacobi on the pressure mass."""
-    from epimech.discretisation.linear_solvers import FIELDSPLIT_OPTIONS
+    from epimech.discretisation.solvers.linear_solvers import FIELDSPLIT_OPTIONS
 
     out: dict[str, object] = {k: v for k, v in FIELDSPLIT_OPTIONS.items() if k.startswith("ksp_")}
     out.update(
@@ -194,7 +194,7 @@ def _stokes_system(nx: int, fieldsplit: bool, comm: MPI.Comm, eta: float = 5.0) 
 
 def _stokes_ksp(s: _Stokes, linear: str, comm: MPI.Comm) -> PETSc.KSP:
     """The KSP with the project's MUMPS or Schur-fieldsplit options (and the v/p index sets)."""
-    from epimech.discretisation.linear_solvers import MUMPS_OPTIONS, rigid_modes
+    from epimech.discretisation.solvers.linear_solvers import MUMPS_OPTIONS, rigid_modes
 
     ksp = PETSc.KSP().create(comm)
     prefix = f"stokes_{linear}_"
@@ -280,7 +280,7 @@ def timed_run(
     comm: MPI.Comm = MPI.COMM_WORLD,
 ) -> dict[str, Any]:
     """Run a scene (no outputs but run.json) and return run.json's numbers."""
-    from epimech.run.simulation import Simulation
+    from epimech.run.fem.simulation import Simulation
     from epimech.scene.schema import load_scene
 
     sc = load_scene(ROOT / scene, ["output.interval=0", "output.series=false", *overrides])

@@ -7,7 +7,7 @@ for every key of every section (and [[boundary]] entries), well-typed values (th
 near its default, expressions of x, y, X, Y, t for a field), ill-typed ones (a string for a number, a list
 for a string, ...), extremes (0, -0, negative, 5e-324, 1e-300, 1e300, the largest float, inf, -inf, NaN,
 huge integers, long strings, deeply nested expressions). Each case is loaded (``load_scene``) and, if it
-loads, run on the uniform path (``solver.kind = "homogeneous"``: milliseconds per step) with a wall-clock
+loads, run on the uniform path (``solver.kind = "uniform"``: milliseconds per step) with a wall-clock
 limit. The property: every case
 
 - is refused at load time with an :class:`~epimech.errors.EpimechError` whose message names one of the
@@ -318,7 +318,7 @@ def run_case(scene: str, table: dict[str, Any], work: Path, timeout: float = 30.
     from mpi4py import MPI
 
     raw = merged(scene, table)
-    raw.setdefault("solver", {}).setdefault("kind", "homogeneous")
+    raw.setdefault("solver", {}).setdefault("kind", "uniform")
     if isinstance(raw.get("output"), dict) and isinstance(raw["output"].get("series", True), bool):
         raw["output"]["series"] = True  # the property is checked on series.h5 (an ill-typed value stays)
     out = work / "run"
@@ -328,8 +328,8 @@ def run_case(scene: str, table: dict[str, Any], work: Path, timeout: float = 30.
         with time_limit(timeout):
             s = load_scene(raw=raw)
             steps = s.time.t_end / s.time.dt
-            if s.solver.kind != "homogeneous" or (not s.time.adaptive and steps > MAX_STEPS):
-                why = "2D solver" if s.solver.kind != "homogeneous" else f"{steps:.3g} steps"
+            if s.solver.kind != "uniform" or (not s.time.adaptive and steps > MAX_STEPS):
+                why = "2D solver" if s.solver.kind != "uniform" else f"{steps:.3g} steps"
                 return Result(scene, table, "not run", why, time.perf_counter() - t0)
             stage = "run"
             run_loaded(s, out, progress=False, comm=MPI.COMM_SELF, quiet=True)

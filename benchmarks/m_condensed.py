@@ -66,7 +66,7 @@ def nonzeros(sim) -> dict[str, float]:
 
 
 def worker(nx: int, overrides: list[str], out: Path) -> None:
-    from epimech.run.simulation import Simulation
+    from epimech.run.fem.simulation import Simulation
     from epimech.scene.schema import load_scene
 
     sc = load_scene(

@@ -30,7 +30,7 @@ BENCHMARKS = (
     "m_condensed",
     "newton_start",
     "mpi_speedup",
-    "homogeneous_vs_2d",
+    "uniform_vs_2d",
     "sweep_throughput",
 )
 

@@ -215,8 +215,8 @@ def failure_name(message: str) -> str:
 def _simulate(raw: dict[str, Any], out: Path) -> tuple[str, str, str]:
     """Run the scene; (outcome, message, violation): a named failure is an outcome, an unnamed one a violation."""
     from epimech.errors import EpimechError
-    from epimech.run.checkpoint import RunInterrupted
-    from epimech.run.simulation import Simulation
+    from epimech.run.fem.simulation import Simulation
+    from epimech.run.output.checkpoint import RunInterrupted
     from epimech.scene.schema import load_scene
 
     try:
@@ -317,7 +317,7 @@ def run_case(case: Case, formulation: str, work: Path) -> Outcome:
 
 def _diff_uniform(raw: dict[str, Any], s: dict[str, np.ndarray], out: Path) -> float:
     """max |2D - uniform| over theta and the rotation rate L_xy - L_yx of the same scene run with
-    solver.kind = homogeneous (which rotates neither; its state ignores model.formulation, so c and M
+    solver.kind = uniform (which rotates neither; its state ignores model.formulation, so c and M
     differ from a log-formulation 2D run by the time discretisation, docs/robustness.md)."""
     import h5py
 
@@ -326,7 +326,7 @@ def _diff_uniform(raw: dict[str, Any], s: dict[str, np.ndarray], out: Path) -> f
 
     from mpi4py import MPI
 
-    raw = {**raw, "solver": {"kind": "homogeneous"}}
+    raw = {**raw, "solver": {"kind": "uniform"}}
     run_loaded(load_scene(raw=raw), out, force=True, progress=False, comm=MPI.COMM_SELF, quiet=True)
     with h5py.File(out / "series.h5", "r") as f:
         u = {k: f[k][...] for k in ("theta", "grad_v")}

@@ -1,5 +1,5 @@
 """Uniform-point throughput: one point at a time (the former sweep path: a run directory per point)
-against the batched solver (:class:`epimech.run.batched.UniformBatch`) over batch sizes, in one
+against the batched solver (:class:`epimech.run.uniform.batch.UniformBatch`) over batch sizes, in one
 process; then the whole command `mpiexec -n R epimech sweep demos/sweeps/fig4b_50x50.toml` for
 R = 1, 2 (Python start-up, parsing, the table and sweep.png included). Points are Fig. 4b
 contraction-elongation runs to their steady state (~110 steps each). Target: the 50 x 50 sweep in
@@ -25,7 +25,7 @@ SWEEP = common.ROOT / "demos/sweeps/fig4b_50x50.toml"
 
 
 def scenes(n: int) -> list:
-    from epimech.run.sweep import load_sweep
+    from epimech.run.sweep.sweep import load_sweep
 
     return load_sweep(SWEEP).scenes[:n]
 
@@ -44,7 +44,7 @@ def single_rate(points: list, out: Path) -> float:
 
 def batched_rate(points: list, size: int) -> float:
     """Points per second in batches of ``size`` (the set-up of each batch included)."""
-    from epimech.run.batched import UniformBatch
+    from epimech.run.uniform.batch import UniformBatch
 
     cache: dict = {}
     UniformBatch(points[:2], cache).run()  # compiled problem loaded once

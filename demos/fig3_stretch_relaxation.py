@@ -19,7 +19,7 @@ import numpy as np
 
 from epimech.analysis.closed_forms import stretch_c
 from epimech.physics.parameters import relaxation_time
-from epimech.run.simulation import Simulation
+from epimech.run.fem.simulation import Simulation
 from epimech.scene.schema import load_scene
 
 import dolfinx_solver  # noqa: F401

@@ -3,7 +3,7 @@ over the plane (-zetaQ dmu, betaQ dmu) on a 101 x 101 grid, with the lines c = 0
 taken from the data (the zero contours of the signed elongation c cos 2 theta and of d_x v_x), and
 their slopes against the closed forms of docs/applications.md (c = 0: (1 - nu1)/eta, the paper's
 green line). Every point is a uniform-field run of demos/scenes/contraction_elongation.toml; the
-sweep integrates them in batches (`epimech.run.sweep`, MPI: `mpiexec -n 2 python ...`); the closed
+sweep integrates them in batches (`epimech.run.sweep.sweep`, MPI: `mpiexec -n 2 python ...`); the closed
 forms (a root-finder, 13 ms a point) are checked on the 11 x 11 subset drawn as cells.
 
     python demos/fig4b_phase_diagram.py [--out DIR] [--quick]
@@ -19,7 +19,7 @@ import numpy as np
 from epimech.analysis import closed_forms as cf
 from epimech.gallery.figures import demo_arguments, save_csv, save_png, sweep_rows
 from epimech.plotting import draw_cell, draw_flow
-from epimech.run.sweep import tensors
+from epimech.run.sweep.sweep import tensors
 from epimech.scene.schema import load_scene
 
 from mpi4py import MPI
@@ -29,7 +29,7 @@ args = demo_arguments(__doc__.splitlines()[0])
 n = 21 if args.quick else 101
 amp = 1.0
 overrides = [
-    "solver.kind=homogeneous",
+    "solver.kind=uniform",
     "time.t_end=200.0",
     "time.steady_tol=1e-12",
     "model.dmu=1.0",

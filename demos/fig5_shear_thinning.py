@@ -1,7 +1,7 @@
 """Fig. 5 (b-f): the tissue as a shear-thinning fluid in plane Couette flow. Shear rate against the
 driving stress (b), effective viscosity 2 sigma_b / gamma_dot against the shear rate (c), cell
 anisotropy c (d) and orientation theta (e) against sigma_b, and cell shapes (f). Markers: uniform-field
-runs of demos/scenes/shear_flow.toml through `epimech.run.sweep`; lines: the re-derived closed form
+runs of demos/scenes/shear_flow.toml through `epimech.run.sweep.sweep`; lines: the re-derived closed form
 (docs/applications.md), checked at every point.
 
     python demos/fig5_shear_thinning.py [--out DIR] [--quick]
@@ -16,7 +16,7 @@ import numpy as np
 from epimech.analysis import closed_forms as cf
 from epimech.gallery.figures import demo_arguments, save_csv, save_png, sweep_rows
 from epimech.plotting import draw_cell
-from epimech.run.sweep import tensors
+from epimech.run.sweep.sweep import tensors
 from epimech.scene.schema import load_scene
 
 from mpi4py import MPI
@@ -24,7 +24,7 @@ from mpi4py import MPI
 SCENE = Path(__file__).resolve().parent / "scenes" / "shear_flow.toml"
 args = demo_arguments(__doc__.splitlines()[0])
 n = 8 if args.quick else 24
-overrides = ["solver.kind=homogeneous", "time.t_end=400.0", "time.steady_tol=1e-12", "time.dt=0.1"]
+overrides = ["solver.kind=uniform", "time.t_end=400.0", "time.steady_tol=1e-12", "time.dt=0.1"]
 rows = sweep_rows(
     SCENE, overrides, {"loading.sigma_b": {"start": 0.02, "stop": 30.0, "num": n, "spacing": "log"}}, "fig5"
 )

@@ -22,10 +22,10 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import scipy.special
 
+from epimech.discretisation.pointwise import PointwiseExpression
 from epimech.gallery.figures import demo_arguments, save_png
 from epimech.physics.energy import perimeter_euler2, perimeter_exact, perimeter_isotropic
-from epimech.physics.pointwise import PointwiseExpression
-from epimech.run.output import write_json
+from epimech.run.output.writers import write_json
 
 import ufl
 from mpi4py import MPI

@@ -15,7 +15,7 @@ import numpy as np
 
 from epimech.analysis import closed_forms as cf
 from epimech.gallery.figures import demo_arguments, save_png, sweep_rows
-from epimech.run.output import jsonable
+from epimech.run.output.writers import jsonable
 from epimech.scene.schema import load_scene
 
 from mpi4py import MPI
@@ -23,7 +23,7 @@ from mpi4py import MPI
 SCENE = Path(__file__).resolve().parent / "scenes" / "shear_flow.toml"
 args = demo_arguments(__doc__.splitlines()[0])
 n = 6 if args.quick else 14
-overrides = ["solver.kind=homogeneous", "time.t_end=400.0", "time.steady_tol=1e-13", "time.dt=0.05"]
+overrides = ["solver.kind=uniform", "time.t_end=400.0", "time.steady_tol=1e-13", "time.dt=0.05"]
 rows = sweep_rows(
     SCENE,
     overrides,

@@ -23,7 +23,7 @@ import numpy as np
 from epimech.discretisation.jit import expression
 from epimech.physics.parameters import relaxation_time
 from epimech.plotting import gather_cell_values, gather_triangles, plot_bars, plot_cells
-from epimech.run.simulation import Simulation
+from epimech.run.fem.simulation import Simulation
 from epimech.scene.schema import load_scene
 
 import dolfinx_solver  # noqa: F401  (before dolfinx)
@@ -79,7 +79,7 @@ def gamma0_of(model: dict) -> float:
 
 
 def homogeneous_relaxation(c0: float, t: np.ndarray, model: dict) -> np.ndarray:
-    """c(t) of a held homogeneous tissue: dc/dt = -2 Gamma(c) sinh(c) / eta1 (Eq. 18 with v = 0),
+    """c(t) of a held uniform tissue: dc/dt = -2 Gamma(c) sinh(c) / eta1 (Eq. 18 with v = 0),
     Gamma(c) = gamma0 / (2 sqrt(M0 cosh c)) + 2 pi kappa0."""
     from scipy.integrate import solve_ivp
 
@@ -150,7 +150,7 @@ def plot_series(path: Path, t, regions, hom, i_hold, res) -> None:
     ax[0].set(xlabel=r"$t / \tau_r$", ylabel="mean cell elongation c", title="hinge contraction, then hold")
     ax[0].legend(frameon=False)
     tt = t[i_hold:]
-    ax[1].semilogy(tt, hom, "k--", lw=1, label="homogeneous ODE")
+    ax[1].semilogy(tt, hom, "k--", lw=1, label="uniform ODE")
     ax[1].semilogy(
         tt, regions["blade"]["c"][i_hold] * np.exp(-(tt - tt[0]) / res["tau_r"]), "k:", lw=1, label=r"$e^{-t/\tau_r}$"
     )

@@ -4,7 +4,7 @@ contraction (t = 1), then the run's own ParaView script rendered off-screen.
     mpiexec -n 2 .venv/bin/python demos/wing_paraview.py [--out results/wing-paraview] [--figures DIR]
 
 Rank 0 runs ``pvbatch OUT/view.py --png FIGURES/wing_paraview.png --time 1`` (without a display,
-under ``xvfb-run`` on a free one: :mod:`epimech.run.offscreen`; ParaView from Debian's ``paraview``
+under ``xvfb-run`` on a free one: :mod:`epimech.run.paraview.offscreen`; ParaView from Debian's ``paraview``
 package or any ParaView >= 5.10).
 ``--figures docs/figures`` regenerates the README's screenshot.
 """
@@ -16,8 +16,8 @@ import shutil
 import sys
 from pathlib import Path
 
-from epimech.run.offscreen import run_offscreen
-from epimech.run.simulation import Simulation
+from epimech.run.fem.simulation import Simulation
+from epimech.run.paraview.offscreen import run_offscreen
 from epimech.scene.schema import load_scene
 
 from mpi4py import MPI

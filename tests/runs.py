@@ -11,7 +11,7 @@ from typing import Any
 import h5py
 import numpy as np
 
-from epimech.run.simulation import Simulation
+from epimech.run.fem.simulation import Simulation
 from epimech.scene.schema import load_scene
 
 from mpi4py import MPI

@@ -9,8 +9,9 @@ import numpy as np
 import pytest
 from runs import read_series, run_raw, stretch_scene
 
-from epimech.discretisation.schemes import weights
-from epimech.run.adaptive import corrector_error, extrapolation_weights, predictor_error
+from epimech.discretisation.forms.schemes import scheme as scheme_called
+from epimech.discretisation.forms.schemes import weights
+from epimech.run.stepping.adaptive import extrapolation_weights, predictor_error
 
 
 def milne_ratio(scheme: str, h: float, past_steps: list[float], p: int) -> float:
@@ -18,7 +19,8 @@ def milne_ratio(scheme: str, h: float, past_steps: list[float], p: int) -> float
     times = [-h]
     for s in past_steps:
         times.append(times[-1] - s)
-    cc = corrector_error(scheme, h, past_steps[0] if scheme == "bdf2" else None, p)
+    cc = scheme_called(scheme).corrector_error(h, past_steps[0])
+    assert scheme_called(scheme).order == p
     cp = predictor_error(times[: p + 1][::-1], p)
     return cc / (cp - cc)
 

@@ -1,4 +1,4 @@
-"""2D finite-element runs of the uniform applications against the homogeneous path and the closed forms.
+"""2D finite-element runs of the uniform applications against the uniform path and the closed forms.
 
 The exact solutions are uniform, which P2 velocity and P1 shape tensor represent exactly, so the
 2D solution equals the uniform one to solver tolerance at every step (the pins, the rotation
@@ -55,7 +55,7 @@ def test_ce_2d_equals_uniform_and_closed_form(tmp_path):
     d = shared(tmp_path)
     ov = ["geometry.nx=4", "geometry.ny=4", "time.dt=0.4", "time.t_end=40", "time.steady_tol=1e-7"]
     scene, fem = run(CE, ov, d / "fem")
-    hom = run_hom_on_root(CE, ov + ["solver.kind=homogeneous"], d / "hom")
+    hom = run_hom_on_root(CE, ov + ["solver.kind=uniform"], d / "hom")
     assert compare(fem, hom) < 1e-9
     ref = cf.ce_steady(scene.model.as_table())
     assert abs(fem["c"][-1] - ref["c"]) < 1e-4
@@ -75,7 +75,7 @@ def test_ce_rotation_tie_is_exact_on_a_non_square_domain(tmp_path, geometry):
     d = shared(tmp_path)
     ov = ["geometry.length=2", "geometry.height=1", *geometry, "signal.phi=0.7", "time.dt=0.4", "time.t_end=8"]
     _, fem = run(CE, ov, d / "fem")
-    hom = run_hom_on_root(CE, ov + ["solver.kind=homogeneous"], d / "hom")
+    hom = run_hom_on_root(CE, ov + ["solver.kind=uniform"], d / "hom")
     assert abs(fem["grad_v"][-1][0, 1]) > 1e-2  # an oblique flow: D_xy != 0, so a rotation would show
     assert compare(fem, hom, ("c", "M", "grad_v", "sigma", "theta")) < 1e-8
     assert fem["run"]["constraints"]["reduced_dofs"] == fem["run"]["dofs"] - 1
@@ -108,7 +108,7 @@ def test_shear_2d_periodic_equals_uniform_and_closed_form(tmp_path):
         "loading.sigma_b=0.5",
     ]
     scene, fem = run(SHEAR, ov, d / "fem")
-    hom = run_hom_on_root(SHEAR, ov + ["solver.kind=homogeneous"], d / "hom")
+    hom = run_hom_on_root(SHEAR, ov + ["solver.kind=uniform"], d / "hom")
     assert compare(fem, hom) < 1e-9
     ref = cf.shear_passive_at(0.5, scene.model.as_table())
     gd = fem["grad_v"][-1][0, 1]
@@ -126,7 +126,7 @@ def test_eulerian_stretch_equals_lagrangian(tmp_path):
     ov = ["geometry.nx=4", "geometry.ny=4", "loading.ratio=1.2", "time.dt=0.05", "time.t_end=0.4"]
     _, lag = run(STRETCH, ov, d / "lag")
     _, eul = run(STRETCH, ov + ["discretisation.frame=eulerian"], d / "eul")
-    hom = run_hom_on_root(STRETCH, ov + ["solver.kind=homogeneous"], d / "hom")
+    hom = run_hom_on_root(STRETCH, ov + ["solver.kind=uniform"], d / "hom")
     assert lag["c"][-1] > 0.1
     assert compare(lag, eul, ("c", "M", "grad_v", "sigma", "Dr")) < 1e-9
     assert compare(lag, hom, ("c", "M", "grad_v", "sigma", "Dr")) < 1e-9
@@ -172,7 +172,7 @@ def test_a_free_body_has_its_rigid_modes_pinned(tmp_path):
 
 def test_a_free_body_pulled_off_balance_is_refused(tmp_path):
     """Tractions summing to a force on a free body (no equilibrium): a SceneError naming the force."""
-    from epimech.run.simulation import Simulation
+    from epimech.run.fem.simulation import Simulation
     from epimech.scene.keys import SceneError
 
     (tmp_path / "free.toml").write_text(FREE.format(left=0.0, right=0.1))
@@ -208,7 +208,7 @@ def _rollers(*entries: tuple[str, str]) -> str:
 def test_velocity_conditions_that_leave_a_rigid_motion_free_are_refused(tmp_path, entries, free):
     """Without friction, velocity conditions must hold both translations and the rotation; a rigid
     motion they leave free (a singular Jacobian) is a SceneError naming it."""
-    from epimech.run.simulation import Simulation
+    from epimech.run.fem.simulation import Simulation
     from epimech.scene.keys import SceneError
 
     (tmp_path / "s.toml").write_text(_rollers(*entries))

@@ -231,13 +231,29 @@ def test_only_the_cli_imports_the_commands():
     assert violations(users, ("epimech.commands", "epimech.cli")) == []
 
 
+#: What the vertex model and the stability analysis may use: the physics and its compiled pointwise evaluation.
+PHYSICS_AND_POINTWISE = ("epimech.physics", "epimech.discretisation.pointwise", "epimech.errors")
+
+
 def test_vertex_model_uses_physics_only():
-    assert project_violations("epimech.vertex", ("epimech.physics", "epimech.errors")) == []
+    assert project_violations("epimech.vertex", PHYSICS_AND_POINTWISE) == []
 
 
 def test_stability_analysis_uses_physics_only():
     modules = ["epimech.analysis.stability"]
-    assert project_violations("epimech.analysis", ("epimech.physics", "epimech.errors"), modules) == []
+    assert project_violations("epimech.analysis", PHYSICS_AND_POINTWISE, modules) == []
+
+
+def test_physics_is_ufl_only():
+    """The physics layer compiles nothing: no cffi, no FFCx JIT (the pointwise evaluator is in discretisation)."""
+    assert violations(_layer("epimech.physics"), ("cffi", "dolfinx.jit", "ffcx")) == []
+
+
+def test_no_folder_holds_more_than_twelve_modules():
+    for root in ("epimech", "geometry"):
+        for d in [ROOT / root, *(p for p in (ROOT / root).rglob("*") if p.is_dir() and p.name != "__pycache__")]:
+            modules = [p.name for p in d.glob("*.py") if p.name != "__init__.py"]
+            assert len(modules) <= MAX_TOP_LEVEL_MODULES, (d, modules)
 
 
 def test_geometry_uses_epimech_errors_only():
@@ -270,7 +286,7 @@ OWN_LAYERS = (
     "epimech.analysis",
     "epimech.experiments",
     "epimech.plotting",
-    "epimech.physics.pointwise",
+    "epimech.discretisation.pointwise",
 )
 
 

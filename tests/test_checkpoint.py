@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 from runs import read_series, run_raw
 
-from epimech.run.checkpoint import CheckpointError
+from epimech.run.output.checkpoint import CheckpointError
 from epimech.scene.schema import SceneError
 
 pytestmark = pytest.mark.skipif(int(os.environ.get("PMI_SIZE", "1")) > 1, reason="spawns its own runs")
@@ -186,7 +186,7 @@ def test_completed_run_can_be_extended_and_restart_checks(tmp_path):
         restart_run(tmp_path, progress=False)
 
 
-@pytest.mark.parametrize("inflow", ["initial", "homogeneous"])
+@pytest.mark.parametrize("inflow", ["initial", "uniform"])
 def test_eulerian_periodic_run_restarts(tmp_path, inflow):
     """The Eulerian frame (fixed mesh, no displacement history) and the periodic reduced system restart
     too, also with the inflow state from a uniform companion run (whose state the checkpoint keeps)."""
@@ -208,7 +208,7 @@ def test_eulerian_periodic_run_restarts(tmp_path, inflow):
 
 UNIFORM = {
     "loading": {"type": "stretch", "rate": 1.0, "ratio": 5.0},
-    "solver": {"kind": "homogeneous"},
+    "solver": {"kind": "uniform"},
     "time": {"t_end": 3.0, "dt": 0.02, "scheme": "bdf2"},
     "output": {"checkpoint_interval": 25, "checkpoint_min_seconds": 0},
 }
@@ -226,20 +226,20 @@ class Stop:
             if self.how == "signal":
                 os.kill(os.getpid(), signal.SIGTERM)
             else:
-                from epimech.run.loop import SimulationError
+                from epimech.run.stepping.loop import SimulationError
 
                 raise SimulationError(f"crash at step {step}")
 
 
 @pytest.mark.parametrize("how", ["signal", "crash"])
 def test_uniform_run_restarts_to_the_uninterrupted_result(tmp_path, how):
-    """solver.kind = 'homogeneous' checkpoints like the 2D run: stopped by SIGTERM at step 60 (a
+    """solver.kind = 'uniform' checkpoints like the 2D run: stopped by SIGTERM at step 60 (a
     checkpoint there) or crashed at step 70 (series.h5 holds 20 rows past the checkpoint at step 50,
     which the restart drops), the restarted run equals the uninterrupted one, row by row, exactly
     (through the breakpoint at the end of the stretch, t = ln 5, with BDF2's history)."""
-    from epimech.run.checkpoint import RunInterrupted
-    from epimech.run.loop import SimulationError
+    from epimech.run.output.checkpoint import RunInterrupted
     from epimech.run.runner import make_run, restart_run
+    from epimech.run.stepping.loop import SimulationError
     from epimech.scene.schema import load_scene
 
     ref_run = make_run(load_scene(raw=UNIFORM))
@@ -265,7 +265,7 @@ def test_uniform_checkpoint_is_not_read_as_a_2d_one(tmp_path):
 
     make_run(load_scene(raw={**UNIFORM, "time": {"t_end": 0.1, "dt": 0.05}})).run(tmp_path / "u", progress=False)
     raw = {**UNIFORM, "solver": {"kind": "fem"}, "geometry": {"nx": 1, "ny": 1}}
-    with pytest.raises(CheckpointError, match=r"is of a solver\.kind = 'homogeneous' run, the scene asks for 'fem'"):
+    with pytest.raises(CheckpointError, match=r"is of a solver\.kind = 'uniform' run, the scene asks for 'fem'"):
         make_run(load_scene(raw=raw)).run(tmp_path / "u", progress=False, restart=True)
 
 

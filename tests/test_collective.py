@@ -18,7 +18,7 @@ from runs import run_raw, stretch_scene
 
 from epimech.errors import EpimechError
 from epimech.run.collective import _portable, on_root
-from epimech.run.sweep import load_sweep
+from epimech.run.sweep.sweep import load_sweep
 from epimech.scene.schema import SceneError, load_scene
 
 from mpi4py import MPI
@@ -94,7 +94,7 @@ def test_whether_a_checkpoint_is_old_enough_is_rank_zeros_call(comm, shared_tmp,
     collective write alone (which hangs the run) and only the final checkpoint is written."""
     if comm.rank == 1:
         ticks = iter(range(1, 10**9))
-        monkeypatch.setattr("epimech.run.loop.time", SimpleNamespace(perf_counter=lambda: 1e7 * next(ticks)))
+        monkeypatch.setattr("epimech.run.stepping.loop.time", SimpleNamespace(perf_counter=lambda: 1e7 * next(ticks)))
     raw = stretch_scene(nx=2, dt=0.05, t_end=0.3)
     raw["output"].update(checkpoint_interval=2, checkpoint_min_seconds=1e6)
     run_raw(raw, shared_tmp / "run")
@@ -122,7 +122,7 @@ def test_a_broken_run_record_stops_a_restart_on_every_rank(comm, shared_tmp):
 @pytest.mark.mpi
 def test_a_broken_sweep_record_stops_a_resume_on_every_rank(comm, shared_tmp):
     """--resume of a directory whose sweep.json does not parse: a SweepError on every rank."""
-    from epimech.run.sweep import SweepError, parse_sweep, run_sweep
+    from epimech.run.sweep.sweep import SweepError, parse_sweep, run_sweep
 
     scene = Path("demos/scenes/contraction_elongation.toml").resolve()
     sweep = parse_sweep({"sweep": {"name": "broken", "scene": str(scene)}, "grid": {"model.zetaQ": [0.5, 1.0]}})

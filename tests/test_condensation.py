@@ -19,7 +19,7 @@ from test_solvers import KRYLOV_BOUND
 from epimech import _dolfinx  # noqa: F401
 from epimech.analysis.closed_forms import stretch_c
 from epimech.physics.parameters import DEFAULTS
-from epimech.run.simulation import Simulation
+from epimech.run.fem.simulation import Simulation
 from epimech.scene.schema import SceneError, load_scene
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -166,7 +166,7 @@ def test_cellwise_M_choices_are_checked_at_load(overrides, message):
 def test_cell_block_inverse_is_exact_and_refuses_a_coupling_of_two_cells():
     """The inverse of random well-conditioned blocks, whether the CSR pattern holds every block entry
     or not; an entry between two blocks is a named error."""
-    from epimech.discretisation.condensation import cell_block_inverse
+    from epimech.discretisation.solvers.condensation import cell_block_inverse
 
     from petsc4py import PETSc
 

@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 from runs import read_series, run_raw, stretch_scene
 
+from epimech.discretisation.pointwise import PointwiseExpression
 from epimech.physics.entropy import onsager_check
 from epimech.physics.model import TissueModel
 from epimech.physics.parameters import DEFAULTS, junction_strength
-from epimech.physics.pointwise import PointwiseExpression
 
 RNG = np.random.default_rng(12)
 

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from runs import read_series, run_raw, stretch_scene
 
-from epimech.run.loop import SimulationError
+from epimech.run.stepping.loop import SimulationError
 from epimech.scene.schema import SceneError, load_scene
 
 
@@ -158,7 +158,7 @@ def test_bad_toml_and_bad_formulation_are_named(tmp_path):
 def test_nonfinite_m_names_the_node():
     """The end-of-step check (of the step's end state, before it is accepted): a NaN in the nodal M
     is reported with that node's position."""
-    from epimech.run.simulation import Simulation
+    from epimech.run.fem.simulation import Simulation
 
     raw = {"geometry": {"nx": 1, "ny": 1}, "boundary": [{"name": "left", "type": "anchored"}]}
     sim = Simulation(load_scene(raw=raw))  # (anchored: a free body on one cell has no rotation tie)
@@ -178,7 +178,7 @@ def test_closed_simulation_has_destroyed_its_solver(tmp_path):
     import weakref
 
     from epimech.discretisation.problem import petsc_objects
-    from epimech.run.simulation import Simulation
+    from epimech.run.fem.simulation import Simulation
 
     from petsc4py import PETSc
 

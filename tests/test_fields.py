@@ -16,7 +16,7 @@ from epimech.discretisation.initial_data import (
     read_shape_samples,
     write_shape_samples,
 )
-from epimech.run.simulation import Simulation
+from epimech.run.fem.simulation import Simulation
 from epimech.scene.schema import SceneError, load_scene
 from geometry import GeometryError
 
@@ -41,7 +41,7 @@ WING = {
 
 
 def relax_ode(c0: float, t: np.ndarray, eta1: float) -> np.ndarray:
-    """Held homogeneous tissue (v = 0): dc/dt = -2 Gamma(c) sinh(c) / eta1, with
+    """Held uniform tissue (v = 0): dc/dt = -2 Gamma(c) sinh(c) / eta1, with
     Gamma(c) = gamma0 / (2 sqrt(M0 cosh c)) + 2 pi kappa0 (from Eqs. 2, 8, 16: D_r = sigma_e'/eta1)."""
     p = PASSIVE
 
@@ -87,7 +87,7 @@ def _uniform_shape_file(path, c0: float, theta: float = 0.0, extent=((-2, -2), (
 def test_region_eta1_relaxes_slower_by_the_predicted_factor(tmp_path):
     """Held wing (all margins anchored), uniform initial elongation c0 along PD, eta1 = 3 in the hinge
     and 1 in the blade. v = 0 with piecewise uniform M is the exact solution (the pressure jumps at
-    the hinge-blade junction), so each region relaxes as the homogeneous ODE with its own eta1:
+    the hinge-blade junction), so each region relaxes as the uniform ODE with its own eta1:
     c_hinge(t) = c_blade(t / 3). The continuous P1 M smears the jump in M over one cell layer at the
     junction, so the region averages converge to the ODE as O(h)."""
     shape_file = COMM.bcast(str(tmp_path / "M.h5") if COMM.rank == 0 else None)

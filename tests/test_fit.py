@@ -66,7 +66,7 @@ def write_case(
     observables: str = '["c"]',
     t_end: float = 3.0,
     dt: float = 0.05,
-    kind: str = "homogeneous",
+    kind: str = "uniform",
     extra: str = "",
 ) -> Path:
     """scene.toml, data.csv and fit.toml in ``d``; the fit file's path."""
@@ -210,7 +210,7 @@ def test_fit_command_writes_its_outputs(tmp_path):
         '"model.eta1" = { initial = 2.0, min = 0.1, max = 10.0 }',
         dt=0.1,
         kind="fem",
-        extra='set = ["solver.kind=\\"homogeneous\\""]',  # the issue's example: a 2D scene fitted on the uniform path
+        extra='set = ["solver.kind=\\"uniform\\""]',  # the issue's example: a 2D scene fitted on the uniform path
     )
     out = tmp_path / "out"
     assert main(["fit", str(path), "--out", str(out)]) == 0
@@ -222,7 +222,7 @@ def test_fit_command_writes_its_outputs(tmp_path):
     assert fit["correlation"] == [[1.0]]
     for name in ("fit.png", "profiles.png", "fit.csv", "run/series.h5"):
         assert (out / name).is_file(), name
-    assert json.loads((out / "run" / "run.json").read_text())["solver"] == "homogeneous"
+    assert json.loads((out / "run" / "run.json").read_text())["solver"] == "uniform"
     lines = (out / "fit.csv").read_text().splitlines()
     assert lines[0] == "t,c_data,c_sigma,c_model,c_residual" and len(lines) == 17
     assert main(["fit", str(path), "--out", str(out)]) == 2  # existing output is kept
@@ -234,7 +234,7 @@ def test_fem_path_gives_the_uniform_paths_values(tmp_path):
     """The 2D path (solver.kind = 'fem', all ranks) and the uniform path evaluate the same curve."""
     t = np.array([0.1, 0.25, 0.5, 0.9])
     values = {}
-    for kind in ("homogeneous", "fem"):
+    for kind in ("uniform", "fem"):
         spec = load_fit(
             write_case(
                 tmp_path / kind,
@@ -252,7 +252,7 @@ def test_fem_path_gives_the_uniform_paths_values(tmp_path):
             values[kind] = ev([1.3])
         finally:
             ev.close()
-    assert np.allclose(values["fem"], values["homogeneous"], rtol=1e-6, atol=1e-8)
+    assert np.allclose(values["fem"], values["uniform"], rtol=1e-6, atol=1e-8)
 
 
 @pytest.mark.mpi

@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 from scipy.linalg import expm, logm
 
-from epimech.discretisation.formulations import log_spd_components
+from epimech.discretisation.forms.formulations import log_spd_components
+from epimech.discretisation.pointwise import PointwiseExpression
 from epimech.physics.kinematics import log_shape_rate, shape_rate
-from epimech.physics.pointwise import PointwiseExpression
 from epimech.physics.tensors import expm_sym
 
 RNG = np.random.default_rng(6)

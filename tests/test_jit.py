@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 from runs import run_raw, stretch_scene
 
-from epimech.run.homogeneous import HomogeneousRun
+from epimech.run.uniform.run import UniformRun
 from epimech.scene.schema import load_scene
 
 import dolfinx.jit
@@ -23,7 +23,7 @@ def cache_files() -> set[Path]:
     return set(Path(dolfinx.jit.get_options()["cache_dir"]).glob("*"))
 
 
-@pytest.mark.parametrize("kind", ["fem", "homogeneous"])
+@pytest.mark.parametrize("kind", ["fem", "uniform"])
 def test_same_scene_twice_in_one_process_compiles_nothing(tmp_path, kind):
     raw = stretch_scene(nx=2, dt=0.05, t_end=0.1, energy="euler2")
     raw["output"] = {"interval": 1}  # the field expressions too
@@ -32,7 +32,7 @@ def test_same_scene_twice_in_one_process_compiles_nothing(tmp_path, kind):
         if kind == "fem":
             run_raw(raw, out)
         else:
-            HomogeneousRun(load_scene(raw=raw)).run(out, progress=False)
+            UniformRun(load_scene(raw=raw)).run(out, progress=False)
 
     build(tmp_path / "first")  # may compile (cold cache)
     before = cache_files()
@@ -46,7 +46,7 @@ type = "stretch"
 rate = 1.0
 ratio = 5.0
 [solver]
-kind = "homogeneous"
+kind = "uniform"
 [time]
 t_end = 0.1
 dt = 0.02

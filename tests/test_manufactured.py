@@ -100,9 +100,9 @@ def test_sources_match_finite_differences_of_the_exact_fields():
     """b = -div sigma and S = dM/dt + (v.grad) M - f(M, L) against central differences of the exact
     v, M, p and of the model's stress evaluated pointwise: an independent check of the symbolic sources
     (nested ufl.diff through the elastic stress, the variables x_e and t_e)."""
+    from epimech.discretisation.pointwise import PointwiseExpression
     from epimech.physics.model import TissueModel
     from epimech.physics.parameters import DEFAULTS
-    from epimech.physics.pointwise import PointwiseExpression
     from epimech.physics.tensors import direction, signal_tensor
 
     m = mms.MODEL

@@ -23,12 +23,12 @@ import numpy as np
 import pytest
 from runs import read_series, run_raw
 
-import epimech.run.loop as loop_module
+import epimech.run.stepping.loop as loop_module
 from epimech.run import output_faults
-from epimech.run.checkpoint import CheckpointError
-from epimech.run.output import FieldWriter, OutputError, SeriesWriter
-from epimech.run.output_faults import OutputFault
-from epimech.run.output_lock import LOCK_FILE, OutputLock, OutputLocked, Owner, process_start
+from epimech.run.output.checkpoint import CheckpointError
+from epimech.run.output.faults import OutputFault
+from epimech.run.output.lock import LOCK_FILE, OutputLock, OutputLocked, Owner, process_start
+from epimech.run.output.writers import FieldWriter, OutputError, SeriesWriter
 from epimech.run.runner import make_run, restart_run
 from epimech.scene.schema import load_scene
 
@@ -53,7 +53,7 @@ CLAMPED = {
 
 UNIFORM = {
     "loading": {"type": "stretch", "rate": 1.0, "ratio": 5.0},
-    "solver": {"kind": "homogeneous"},
+    "solver": {"kind": "uniform"},
     "time": {"t_end": 4.0, "dt": 0.002, "scheme": "bdf2"},
     "output": {"checkpoint_interval": 100, "checkpoint_min_seconds": 0},
 }

@@ -22,8 +22,8 @@ import numpy as np
 import pytest
 from runs import read_series
 
-from epimech.run.field_frames import output_grids, output_times, read_frame
-from epimech.run.offscreen import run_offscreen
+from epimech.run.output.field_frames import output_grids, output_times, read_frame
+from epimech.run.paraview.offscreen import run_offscreen
 
 pytestmark = pytest.mark.skipif(int(os.environ.get("PMI_SIZE", "1")) > 1, reason="spawns its own runs")
 
@@ -218,7 +218,7 @@ def test_view_script_ellipses_trace_the_cell_shape(runs):
 def test_region_cell_array_tags_the_wing_regions(tmp_path):
     """The wing (regions hinge = [-hinge_length, 0] x ..., blade x > 0): the cell array `region` holds
     each cell's tag, named in every grid's Information and in view.py."""
-    from epimech.run.simulation import Simulation
+    from epimech.run.fem.simulation import Simulation
     from epimech.scene.schema import load_scene
 
     scene = load_scene(

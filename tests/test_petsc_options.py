@@ -7,8 +7,8 @@ from __future__ import annotations
 from runs import stretch_scene
 
 from epimech import _dolfinx  # noqa: F401
-from epimech.discretisation.petsc_options import ScopedOptions
-from epimech.run.simulation import Simulation
+from epimech.discretisation.solvers.petsc_options import ScopedOptions
+from epimech.run.fem.simulation import Simulation
 from epimech.scene.schema import load_scene
 
 from petsc4py import PETSc

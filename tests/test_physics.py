@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 from scipy.special import ellipe
 
+from epimech.discretisation.pointwise import PointwiseExpression
 from epimech.physics.energy import perimeter_euler2, perimeter_exact, perimeter_isotropic
 from epimech.physics.model import TissueModel
 from epimech.physics.parameters import DEFAULTS
-from epimech.physics.pointwise import PointwiseExpression
 
 import ufl
 

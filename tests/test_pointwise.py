@@ -1,4 +1,4 @@
-"""Pointwise evaluation (epimech.physics.pointwise) against closed forms: the compiled FFCx kernel
+"""Pointwise evaluation (epimech.discretisation.pointwise) against closed forms: the compiled FFCx kernel
 called directly, its constants packed in the kernel's order, without a dolfinx mesh."""
 
 from __future__ import annotations
@@ -9,8 +9,8 @@ import time
 import numpy as np
 import pytest
 
+from epimech.discretisation.pointwise import PointwiseExpression
 from epimech.physics.energy import energy_isotropic
-from epimech.physics.pointwise import PointwiseExpression
 from epimech.physics.stress import elastic_stress
 
 import ufl

@@ -6,10 +6,11 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 from runs import run_raw, stretch_scene
 
-from epimech.run.output import OutputError
+from epimech.run.output.writers import OutputError
 from epimech.scene.schema import SceneError, load_scene, schema_markdown
 from geometry import GeometryError
 
@@ -106,7 +107,7 @@ def test_diverging_newton_is_named_and_outputs_kept(tmp_path):
 
     import h5py
 
-    from epimech.run.loop import SimulationError
+    from epimech.run.stepping.loop import SimulationError
 
     raw = stretch_scene(nx=1, t_end=0.1)
     raw["solver"] = {"petsc_options": {"snes_max_it": 1}}
@@ -125,18 +126,37 @@ def test_diverging_newton_is_named_and_outputs_kept(tmp_path):
 
 
 def test_cutback_recovers_and_grows_back():
-    from epimech.run.step_control import FixedStepControl, StepFailure
+    from epimech.run.stepping.control import StepControl
+    from epimech.scene.schema import TimeConfig
 
-    c = FixedStepControl(0.1, 1.0, breakpoints=[0.25], max_cutbacks=2)
-    assert c.propose(0.0) == 0.1
-    assert c.propose(0.2) == pytest.approx(0.05)  # clipped to the breakpoint
-    assert c.reject(0.0, 0.1, "x") == 0.05
-    c.accept(0.0, 0.05)
-    assert c.propose(0.05) == pytest.approx(0.1)
-    c.reject(0.1, 0.1, "x")
-    c.reject(0.1, 0.05, "x")
-    with pytest.raises(StepFailure, match="after 2 cut-backs"):
-        c.reject(0.1, 0.025, "x")
+    i = np.zeros(1, dtype=int)
+    c = StepControl([TimeConfig(dt=0.1, t_end=1.0, max_cutbacks=2)], [[0.25]])
+
+    def at(t):
+        return np.array([t])
+
+    assert c.propose(i, at(0.0))[0] == 0.1
+    assert c.propose(i, at(0.2))[0] == pytest.approx(0.05)  # clipped to the breakpoint
+    assert c.reject(i, at(0.0), at(0.1), ["x"]) == {} and c.dt[0] == 0.05
+    c.accept(i, at(0.0), at(0.05))
+    assert c.propose(i, at(0.05))[0] == pytest.approx(0.1)
+    assert c.at_breakpoint(i, at(0.25))[0] and not c.at_breakpoint(i, at(0.5))[0]
+    c.reject(i, at(0.1), at(0.1), ["x"])
+    c.reject(i, at(0.1), at(0.05), ["x"])
+    assert "after 2 cut-backs" in c.reject(i, at(0.1), at(0.025), ["x"])[0]
+
+
+def test_padded_breakpoints_are_not_breakpoints():
+    """Points of one controller with 0 and 2 breakpoints: the padding of the shorter list is never
+    hit (a batched BDF2 point without breakpoints once lost its history after every step)."""
+    from epimech.run.stepping.control import StepControl
+    from epimech.scene.schema import TimeConfig
+
+    tc = TimeConfig(dt=0.1, t_end=1.0)
+    c = StepControl([tc, tc], [[], [0.3, 0.6]])
+    idx = np.arange(2)
+    for t in (0.1, 0.3, 0.6, 0.9):
+        assert list(c.at_breakpoint(idx, np.array([t, t]))) == [False, t in (0.3, 0.6)]
 
 
 @pytest.mark.parametrize(
@@ -207,9 +227,9 @@ def dataclasses_replace_path(scene):
 
 
 def test_choice_lists_come_from_their_owners():
-    from epimech.discretisation.formulations import FORMULATIONS
-    from epimech.discretisation.linear_solvers import LINEAR_SOLVERS
-    from epimech.discretisation.schemes import SCHEMES
+    from epimech.discretisation.forms.formulations import FORMULATIONS
+    from epimech.discretisation.forms.schemes import SCHEMES
+    from epimech.discretisation.solvers.linear_solvers import LINEAR_SOLVERS
     from epimech.scene.loadings import LOADINGS
     from epimech.scene.schema import SCHEMA
 
@@ -394,7 +414,7 @@ def test_a_checked_user_energy_runs_as_the_built_in_one(tmp_path, monkeypatch):
     monkeypatch.syspath_prepend(str(tmp_path))
     import h5py
 
-    ov = ["solver.kind=homogeneous", "time.t_end=2", "signal.phi=0.7"]
+    ov = ["solver.kind=uniform", "time.t_end=2", "signal.phi=0.7"]
     out = {}
     for energy in ("isotropic", "user_energies_y:isotropic"):
         from epimech.run.runner import run_loaded

@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 from epimech import _dolfinx  # noqa: F401
-from epimech.discretisation.linear_solvers import choose_linear
-from epimech.run.simulation import Simulation
+from epimech.discretisation.solvers.linear_solvers import choose_linear
+from epimech.run.fem.simulation import Simulation
 from epimech.scene.schema import load_scene
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -118,7 +118,7 @@ def test_auto_is_mumps_where_it_was_measured_faster_and_says_why():
 def test_the_padded_velocity_block_is_the_reduced_one_plus_a_decoupled_dummy():
     """Node 1 lost its y component (a rotation tie): the padded block has S on the kept rows and
     columns, and the dummy row and column hold only the mean diagonal of S."""
-    from epimech.discretisation.linear_solvers import velocity_padding
+    from epimech.discretisation.solvers.linear_solvers import velocity_padding
 
     from mpi4py import MPI
     from petsc4py import PETSc
@@ -175,7 +175,7 @@ def test_newton_takes_an_iteration_from_a_prediction_that_meets_the_tolerance(tm
 def test_the_predictor_is_exact_for_polynomials_of_its_order_on_uneven_steps(order):
     """w(t) a polynomial of degree ``order`` (a different one per entry), steps of 0.3, 0.1, 0.25:
     the extrapolation to t_n + 0.4 is exact; one degree more is not; the first step only primes."""
-    from epimech.discretisation.predictor import Predictor
+    from epimech.discretisation.solvers.predictor import Predictor
 
     rng = np.random.default_rng(7)
     coefficients = rng.normal(size=(order + 2, 5))
@@ -200,7 +200,7 @@ def test_the_quadratic_start_is_trusted_only_where_the_history_resolves_the_moti
     """w(t) = exp(-lam t) on equal steps: the quadratic's correction to the line is (e^(lam dt) - 1)
     times the line's increment, so at lam dt = 0.05 the quadratic is taken (and is the closer start),
     at lam dt = 0.5 (above the trust 0.25) the line is."""
-    from epimech.discretisation.predictor import QUADRATIC_TRUST, Predictor
+    from epimech.discretisation.solvers.predictor import QUADRATIC_TRUST, Predictor
 
     assert 0.05 < QUADRATIC_TRUST < np.expm1(0.5)
     dt, w = 0.1, lambda t: np.exp(-lam_dt / 0.1 * t) * np.ones(3)
@@ -232,7 +232,7 @@ def test_a_slowly_converging_kept_jacobian_is_refreshed_at_the_next_step_not_at_
     """MUMPS reuse policy: a kept Jacobian that contracts by less than ``rate`` late in a step (the
     residual already down 100x) serves to the end of the step and is refreshed at the next step's
     first iteration; early in a step, or contracting by less than 2x, it is refreshed at once."""
-    from epimech.discretisation.jacobian_reuse import JacobianReuse
+    from epimech.discretisation.solvers.jacobian_reuse import JacobianReuse
 
     assembled: list[tuple[int, float]] = []
     snes = FakeSNES()

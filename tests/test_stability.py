@@ -9,6 +9,7 @@ import pytest
 
 from epimech.analysis import stability as st
 from epimech.cli import main as cli_main
+from epimech.discretisation.pointwise import PointwiseExpression
 from epimech.physics.energy import (
     HEXAGON_FACTOR,
     energy_density_from_perimeter,
@@ -16,7 +17,6 @@ from epimech.physics.energy import (
     perimeter_exact,
     perimeter_isotropic,
 )
-from epimech.physics.pointwise import PointwiseExpression
 
 import ufl
 

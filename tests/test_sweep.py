@@ -13,9 +13,9 @@ import numpy as np
 import pytest
 
 from epimech.cli import main
-from epimech.run.output_lock import LOCK_FILE, OutputLocked, Owner
+from epimech.run.output.lock import LOCK_FILE, OutputLocked, Owner
 from epimech.run.runner import run_loaded
-from epimech.run.sweep import SweepError, load_sweep, parse_sweep, read_table, run_sweep
+from epimech.run.sweep.sweep import SweepError, load_sweep, parse_sweep, read_table, run_sweep
 from epimech.scene.schema import load_scene
 
 from mpi4py import MPI
@@ -38,7 +38,7 @@ def write(tmp_path: Path, text: str) -> Path:
 
 BASE = f'''[sweep]
 scene = "{SCENE}"
-set = ["solver.kind=homogeneous", "time.t_end=3.0"]
+set = ["solver.kind=uniform", "time.t_end=3.0"]
 '''
 
 
@@ -66,7 +66,7 @@ def test_sweep_points_equal_single_runs(tmp_path, uniform_runs):
         for i, (zq, bq) in enumerate([(-0.5, 0.1), (-0.5, 0.2), (0.3, 0.1), (0.3, 0.2)]):
             assert table["model.zetaQ"][i] == zq and table["model.betaQ"][i] == bq
             scene = load_scene(
-                SCENE, ["solver.kind=homogeneous", "time.t_end=3.0", f"model.zetaQ={zq}", f"model.betaQ={bq}"]
+                SCENE, ["solver.kind=uniform", "time.t_end=3.0", f"model.zetaQ={zq}", f"model.betaQ={bq}"]
             )
             run_loaded(scene, d / f"single{i}", progress=False, comm=MPI.COMM_SELF)
             ref = last_row(d / f"single{i}" / "series.h5")
@@ -202,7 +202,7 @@ def test_continuation_starts_each_point_from_its_neighbours_final_state(tmp_path
     value is steady at once; the steady states are those of fresh starts."""
     steady = f'''[sweep]
 scene = "{SCENE}"
-set = ["solver.kind=homogeneous", "time.t_end=200.0", "time.steady_tol=1e-11"]
+set = ["solver.kind=uniform", "time.t_end=200.0", "time.steady_tol=1e-11"]
 CONT
 [grid]
 "model.zetaQ" = [-0.6, -0.3]
@@ -232,7 +232,7 @@ def test_killed_sweep_resumes_to_the_table_of_an_uninterrupted_one(tmp_path):
 
     text = f'''[sweep]
 scene = "{SCENE}"
-set = ["solver.kind=homogeneous", "time.t_end=100.0", "time.steady_tol=0.0", "time.dt=0.1"]
+set = ["solver.kind=uniform", "time.t_end=100.0", "time.steady_tol=0.0", "time.dt=0.1"]
 batch_size = 1
 [grid]
 "model.zetaQ" = [-0.5, -0.4, -0.3, -0.2, -0.1, 0.1, 0.2, 0.3]
@@ -298,14 +298,14 @@ def test_a_failed_point_of_a_batch_is_recorded_and_the_others_go_on(tmp_path):
     shear = Path("demos/scenes/shear_flow.toml").resolve()
     text = f"""[sweep]
 scene = "{shear}"
-set = ["solver.kind=homogeneous", "time.dt=5.0", "time.max_cutbacks=0", "time.t_end=20.0"]
+set = ["solver.kind=uniform", "time.dt=5.0", "time.max_cutbacks=0", "time.t_end=20.0"]
 [grid]
 "loading.sigma_b" = [0.5, 50.0, 1.0]
 """
     rows = run_sweep(load_sweep(write(tmp_path, text)), tmp_path / "out", MPI.COMM_SELF, progress=False)
     assert [r["status"] for r in rows] == ["completed", "failed", "completed"]
     assert "did not converge (DIVERGED_FUNCTION_NANORINF" in rows[1]["error"] and not rows[0]["error"]
-    single = load_scene(shear, ["solver.kind=homogeneous", "time.dt=5.0", "time.max_cutbacks=0", "time.t_end=20.0"])
+    single = load_scene(shear, ["solver.kind=uniform", "time.dt=5.0", "time.max_cutbacks=0", "time.t_end=20.0"])
     run_loaded(single, tmp_path / "alone", progress=False, comm=MPI.COMM_SELF)
     assert abs(rows[0]["c"] - last_row(tmp_path / "alone" / "series.h5")["c"]) < 1e-10
     assert read_table(tmp_path / "out" / "sweep.h5")["status"][1] == "failed"

@@ -34,7 +34,7 @@ import sys
 from pathlib import Path
 from mpi4py import MPI
 from epimech.scene.schema import load_scene
-from epimech.run.simulation import Simulation
+from epimech.run.fem.simulation import Simulation
 with Simulation(load_scene(sys.argv[1], sys.argv[3:]), MPI.COMM_WORLD) as sim:
     sim.run(Path(sys.argv[2]), progress=False)
 """
@@ -49,7 +49,7 @@ from pathlib import Path
 from mpi4py import MPI
 from epimech.scene.schema import load_scene
 from epimech.discretisation.problem import petsc_objects
-from epimech.run.simulation import Simulation
+from epimech.run.fem.simulation import Simulation
 
 
 def main() -> int:

@@ -27,14 +27,17 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
+import numpy as np
+
 from epimech import _dolfinx  # bootstrap: before dolfinx, petsc4py, mpi4py
+from epimech.discretisation.forms.sources import Sources
 from epimech.discretisation.problem import StepProblem
-from epimech.discretisation.sources import Sources
 from epimech.physics import kinematics
 from epimech.physics.model import TissueModel
 from epimech.physics.tensors import Expr, symmetric_from_components
-from epimech.run.adaptive import make_control
-from epimech.run.step_control import FixedStepControl, take_step
+from epimech.run.stepping.adaptive import make_control
+from epimech.run.stepping.control import StepControl
+from epimech.run.stepping.stepper import ONE, ScalarSystem, take_step
 from epimech.scene.schema import SCHEMA, load_scene
 from geometry import build_domain
 
@@ -279,22 +282,22 @@ class ErrorForms:
         return self._eval(self.final)
 
 
-def _integrate(
-    pb: StepProblem, control: FixedStepControl, err: ErrorForms
-) -> tuple[float, dict[str, float], int, int, int]:
+def _integrate(pb: StepProblem, control: StepControl, err: ErrorForms) -> tuple[float, dict[str, float], int, int, int]:
     """Step from t = 0 until ``control`` is done: (t, the errors of the last solved step, steps,
     Newton iterations, linear iterations)."""
     t, dt_prev, steps, its, lin = 0.0, None, 0, 0, 0
     e_solved: dict[str, float] = {}
-    while not control.done(t):
-        st = take_step(pb, control, t, dt_prev)
-        its += st.iterations
-        lin += st.result.linear_iterations
-        if control.done(t + st.h):
+    system = ScalarSystem(pb)
+    done = lambda t: bool(control.done(ONE, np.array([t]))[0])  # noqa: E731
+    while not done(t):
+        st = take_step(system, control, t, dt_prev)
+        its += st.total_iterations
+        lin += system.last.linear_iterations
+        if done(t + st.h):
             e_solved = err.of_solved_step()
         pb.accept()
         t += st.h
-        dt_prev = None if control.at_breakpoint(t) else st.h
+        dt_prev = st.dt_prev
         steps += 1
     return t, e_solved, steps, its, lin
 
@@ -339,8 +342,8 @@ def run(
     err = ErrorForms(pb, exact)
     t0 = dolfinx.fem.Constant(domain.mesh, 0.0)  # (a Constant binds a uniform M to the mesh)
     pb.set_initial(M0, exact.shape(ufl.SpatialCoordinate(domain.mesh), t0))
-    control = make_control(scene.time, scheme, [], comm)
-    control.start(0.0, pb.state)
+    control = make_control(pb.scheme, [scene.time], [[]], comm)
+    control.start(ONE, np.zeros(1), ScalarSystem(pb).state_function(ONE))
     setup = time.perf_counter() - start
     w0 = time.perf_counter()
     t, e_solved, steps, its, lin = _integrate(pb, control, err)
@@ -352,7 +355,7 @@ def run(
         steps,
         its,
         lin,
-        control.total_rejections,
+        int(control.total_rejections[0]),
         wall,
         setup,
         {

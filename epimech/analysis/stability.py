@@ -2,7 +2,7 @@
 
 Everything numerical here evaluates the energy densities of :mod:`epimech.physics.energy` (the ones the
 finite-element forms use) at M = M0 e^{c Theta}, A = pi M0, through
-:class:`epimech.physics.pointwise.PointwiseExpression`: the energy per cell f = A F(M) and its first and
+:class:`epimech.discretisation.pointwise.PointwiseExpression`: the energy per cell f = A F(M) and its first and
 second derivatives in A and c are taken by ``ufl.diff`` (exact to round-off), for any energy
 (``isotropic``, ``euler2``, ``exact`` or a user callable).
 
@@ -36,9 +36,9 @@ import scipy.optimize
 import scipy.special
 
 from epimech import _dolfinx  # bootstrap: before dolfinx, petsc4py, mpi4py
+from epimech.discretisation.pointwise import PointwiseExpression
 from epimech.errors import EpimechError
 from epimech.physics.energy import HEXAGON_FACTOR, EnergyDensity, cell_area, resolve_energy
-from epimech.physics.pointwise import PointwiseExpression
 from epimech.physics.tensors import shape_tensor
 
 import ufl

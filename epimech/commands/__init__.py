@@ -24,7 +24,7 @@ def run_reporting(action: Callable[[], Path], done: str) -> int:
     """Run ``action`` (collective); print ``done`` with its output path on rank 0, or the
     :class:`~epimech.errors.EpimechError` it raised as one line on stderr (exit status 2)."""
     from epimech.errors import EpimechError
-    from epimech.run.checkpoint import RunInterrupted
+    from epimech.run.output.checkpoint import RunInterrupted
 
     from mpi4py import MPI
 

@@ -91,7 +91,7 @@ def run(args: argparse.Namespace) -> int:
     if args.overrides:
         source += " with " + " ".join(f"--set {o}" for o in args.overrides)
     if args.json:
-        from epimech.run.output import jsonable
+        from epimech.run.output.writers import jsonable
 
         print(json.dumps(jsonable({"scene": source, **rep.as_dict()}), indent=2))
     else:

@@ -17,7 +17,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 if TYPE_CHECKING:
-    from epimech.run.field_frames import Frame
+    from epimech.run.output.field_frames import Frame
 
 COMPONENTS = {"x": (0,), "y": (1,), "xx": (0, 0), "xy": (0, 1), "yx": (1, 0), "yy": (1, 1)}
 GLYPHS = 22  # sampled cells along the tissue's longer side
@@ -41,7 +41,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from epimech.errors import EpimechError
-    from epimech.run.field_frames import largest_norm, read_frame
+    from epimech.run.output.field_frames import largest_norm, read_frame
 
     from mpi4py import MPI
 

@@ -20,7 +20,7 @@ from epimech.discretisation import jit
 from epimech.physics.tensors import Expr
 from epimech.scene.expressions import to_ufl
 from epimech.scene.keys import BoundaryConfig, SceneError
-from epimech.scene.loadings import HomogeneousConstraints, Loading, PointConstraint, RotationConstraint, make_loading
+from epimech.scene.loadings import Loading, PointConstraint, RotationConstraint, UniformConstraints, make_loading
 from epimech.scene.schema import LoadingConfig
 from geometry import Domain
 
@@ -49,8 +49,8 @@ class MeshLoading:
         return dict(self.spec.info)
 
     @property
-    def homogeneous(self) -> HomogeneousConstraints | None:
-        return self.spec.homogeneous
+    def uniform(self) -> UniformConstraints | None:
+        return self.spec.uniform
 
     @property
     def points(self) -> tuple[PointConstraint | RotationConstraint, ...]:

@@ -2,9 +2,9 @@
 
 A :class:`StepProblem` holds the mixed space and the state at t_n, builds the model on the mesh
 (coefficients as Constants or fields), the boundary conditions and point constraints, the weak
-form of one step (:func:`epimech.discretisation.residual.step_residual`: force balance Eq. 17,
-kinematics Eq. 2) and its Newton solver (:class:`epimech.discretisation.step_solver.StepSolver`),
-and implements the stepping protocol of :func:`epimech.run.step_control.take_step` (``attempt``,
+form of one step (:func:`epimech.discretisation.forms.residual.step_residual`: force balance Eq. 17,
+kinematics Eq. 2) and its Newton solver (:class:`epimech.discretisation.solvers.step_solver.StepSolver`),
+and implements the stepping protocol of :func:`epimech.run.stepping.control.take_step` (``attempt``,
 ``rollback``, ``accept``, ``state``, ``step_state``).
 """
 
@@ -30,17 +30,24 @@ from epimech.discretisation.constraints import (
     rotation_tie,
 )
 from epimech.discretisation.diagnostics import positive_definite_rows
-from epimech.discretisation.failures import EXPLANATIONS, NAN_REASONS, PETSC_ERROR, DofLocator, StepResult, reason_name
-from epimech.discretisation.formulations import make_formulation
-from epimech.discretisation.frames import Frame, make_frame
+from epimech.discretisation.forms.formulations import make_formulation
+from epimech.discretisation.forms.frames import Frame, make_frame
+from epimech.discretisation.forms.residual import StepFields, StepForm, step_residual
+from epimech.discretisation.forms.schemes import Scheme, SchemeConstants
+from epimech.discretisation.forms.sources import SourceFactory, Sources
+from epimech.discretisation.forms.spaces import mixed_space
 from epimech.discretisation.initial_data import InitialShapeError
-from epimech.discretisation.jacobian_reuse import JacobianReuse
-from epimech.discretisation.predictor import Predictor
-from epimech.discretisation.residual import StepFields, StepForm, step_residual
-from epimech.discretisation.schemes import SchemeConstants
-from epimech.discretisation.sources import SourceFactory, Sources
-from epimech.discretisation.spaces import mixed_space
-from epimech.discretisation.step_solver import StepSolver
+from epimech.discretisation.solvers.failures import (
+    EXPLANATIONS,
+    NAN_REASONS,
+    PETSC_ERROR,
+    DofLocator,
+    StepResult,
+    reason_name,
+)
+from epimech.discretisation.solvers.jacobian_reuse import JacobianReuse
+from epimech.discretisation.solvers.predictor import Predictor
+from epimech.discretisation.solvers.step_solver import StepSolver
 from epimech.physics.model import TissueModel
 from epimech.physics.tensors import components_from_symmetric, symmetric_from_components
 from epimech.scene import BoundaryConfig, DiscretisationConfig, ModelConfig, SceneError, SignalConfig, SolverConfig
@@ -118,7 +125,7 @@ class StepProblem:
         self.predictor = Predictor(solver.predictor, solver.predictor_order, self.domain.mesh.comm)
 
     def _step_form(self, sources: Sources | SourceFactory | None, quadrature_degree: int) -> StepForm:
-        """The weak form of the step (:func:`~epimech.discretisation.residual.step_residual`); a source
+        """The weak form of the step (:func:`~epimech.discretisation.forms.residual.step_residual`); a source
         factory is called with the problem's own model."""
         if callable(sources):
             sources = sources(self.model)
@@ -380,12 +387,12 @@ class StepProblem:
         return self.w.sub(self.space.iv).collapse()
 
     @property
-    def scheme(self) -> str:
+    def scheme(self) -> Scheme:
         return self.sc.scheme
 
     def attempt(self, t: float, dt: float, dt_prev: float | None) -> StepResult:
         """Prepare and solve the step [t, t + dt] (the stepping protocol, see
-        :func:`epimech.run.step_control.take_step`)."""
+        :func:`epimech.run.stepping.control.take_step`)."""
         self.prepare(t, dt, dt_prev)
         return self.solve()
 

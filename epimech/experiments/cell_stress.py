@@ -4,7 +4,7 @@ For each shape tensor M the scene's :class:`~epimech.physics.model.TissueModel` 
 coefficients, incompressibility: the same constructor the finite-element forms and the uniform path
 use) gives sigma_e(M) = F I + 2 (dF/dM) M (Eq. A3); c and theta come from
 :func:`~epimech.physics.tensors.shape_anisotropy` (M = sqrt(det M) exp(c Theta), Eq. 9). The
-expression is compiled once by :class:`~epimech.physics.pointwise.PointwiseExpression` and evaluated
+expression is compiled once by :class:`~epimech.discretisation.pointwise.PointwiseExpression` and evaluated
 per cell; no formula is retyped in numpy.
 
 The pressure of a cell is the isotropic part of its elastic stress, P = -tr(sigma_e) / 2 (> 0 in
@@ -20,10 +20,10 @@ from typing import Any
 
 import numpy as np
 
+from epimech.discretisation.pointwise import PointwiseExpression
 from epimech.errors import EpimechError
 from epimech.physics.model import TissueModel
 from epimech.physics.parameters import PARAMETER_NAMES
-from epimech.physics.pointwise import PointwiseExpression
 from epimech.physics.tensors import shape_anisotropy
 from epimech.scene import ModelConfig
 

@@ -2,7 +2,7 @@
 
 :class:`RunEvaluator` is the one place the model is evaluated: the scene (``fit.scene`` +
 ``fit.set``) with the parameter values as overrides, run by the run layer's solver for
-``solver.kind`` (the uniform path for "homogeneous", the 2D path, collectively on the
+``solver.kind`` (the uniform path for "uniform", the 2D path, collectively on the
 communicator, for "fem"), its steps ending exactly on every data time (``time.breakpoints``), and
 the observables read from series.h5 at those rows: no interpolation. :meth:`RunEvaluator.many`
 evaluates several parameter vectors (the finite-difference Jacobian's columns); a batched
@@ -31,10 +31,10 @@ from scipy.optimize import least_squares
 
 from epimech.errors import EpimechError
 from epimech.experiments.fit_file import FitSpec
-from epimech.run.batched import batch_key
 from epimech.run.collective import on_root
 from epimech.run.runner import make_run
-from epimech.run.uniform import uniform_series
+from epimech.run.uniform.batch import batch_key
+from epimech.run.uniform.memory import uniform_series
 from epimech.scene import Scene
 
 from mpi4py import MPI
@@ -112,7 +112,7 @@ class RunEvaluator:
 
     def observe(self, x: Params) -> dict[str, np.ndarray]:
         """The series rows of a run at ``x`` at the data times only, kept in memory (no series.h5):
-        the run's own row (:meth:`~epimech.run.loop.SceneRun.row`) taken by an observer as each
+        the run's own row (:meth:`~epimech.run.stepping.loop.SceneRun.row`) taken by an observer as each
         step ends on a data time."""
         t_data = self.spec.data.t
         tol = 1e-9 * np.maximum(1.0, np.abs(t_data))
@@ -134,7 +134,7 @@ class RunEvaluator:
 
     def many(self, X: Sequence[Params]) -> list[np.ndarray]:
         """The observables at several parameter vectors, each evaluated once: uniform scenes in one
-        batch in memory (:func:`epimech.run.uniform.uniform_series`; their steps end on the data
+        batch in memory (:func:`epimech.run.uniform.memory.uniform_series`; their steps end on the data
         times, so its rows there are the steps' own), any other scene one run each."""
         keys = [tuple(float(v) for v in x) for x in X]
         todo = [k for k in dict.fromkeys(keys) if k not in self._memo]

@@ -4,7 +4,7 @@
 
     [fit]
     scene = "scene.toml"                     # relative to FIT.toml
-    set = ["solver.kind=\\"homogeneous\\""]    # optional: overrides for every evaluation (--set syntax)
+    set = ["solver.kind=\\"uniform\\""]    # optional: overrides for every evaluation (--set syntax)
     data = "data.csv"                        # relative to FIT.toml; header row; a column t and one per observable
     observables = ["c"]                      # series.h5 names (epimech.experiments.observables)
 

@@ -28,7 +28,7 @@ from epimech.experiments.fit import EvaluationError, FitResult, RunEvaluator, fi
 from epimech.experiments.fit_file import FitSpec, load_fit
 from epimech.experiments.identifiability import THRESHOLD, Profile, profiles
 from epimech.run.collective import on_root
-from epimech.run.output import prepare_directory, write_json
+from epimech.run.output.writers import prepare_directory, write_json
 
 from mpi4py import MPI
 

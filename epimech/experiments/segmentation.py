@@ -21,7 +21,7 @@ from epimech.experiments.cell_stress import ShapeStress
 from epimech.experiments.label_image import check_pixel_size, read_label_image
 from epimech.experiments.shape_field import ShapeField, box_averages, mean_shape, write_shape_field
 from epimech.experiments.shape_maps import plot_shapes
-from epimech.run.output import prepare_directory, write_json
+from epimech.run.output.writers import prepare_directory, write_json
 from epimech.scene import Scene, load_scene
 
 from mpi4py import MPI

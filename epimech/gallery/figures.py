@@ -290,12 +290,12 @@ def save_png(fig, path: Path, dpi: int = 110) -> Path:
 
 
 def sweep_rows(scene: Path, overrides: Sequence[str], grid: dict, name: str, comm=None) -> list[dict]:
-    """Run a sweep (:mod:`epimech.run.sweep`) of the scene file ``scene`` in a temporary directory; the
+    """Run a sweep (:mod:`epimech.run.sweep.sweep`) of the scene file ``scene`` in a temporary directory; the
     gathered rows, on every rank (the demos' way to run a parameter grid, also under mpiexec)."""
     import tempfile
 
     from epimech.run.collective import on_root
-    from epimech.run.sweep import parse_sweep, run_sweep
+    from epimech.run.sweep.sweep import parse_sweep, run_sweep
 
     from mpi4py import MPI
 

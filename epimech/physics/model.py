@@ -3,7 +3,7 @@
 ``TissueModel`` holds an energy density F(M), the active coefficients as UFL scalars and the
 incompressibility flag, and turns a velocity gradient L and a shape tensor M into the fluxes
 (sigma_e, sigma_p, D_r), the total stress and the rate dM/dt. The finite-element forms, the
-homogeneous path and the analysis tools all call these same methods.
+uniform path and the analysis tools all call these same methods.
 """
 
 from __future__ import annotations

@@ -144,3 +144,11 @@ def expm_sym(psi: Expr) -> Expr:
 def coth_factor(x: Expr) -> Expr:
     """g(r) = (r coth r - 1) / r^2 as a function of x = r^2 (smooth, g(0) = 1/3)."""
     return _smooth_even(x, lambda r: (r / ufl.tanh(r) - 1.0) / (r * r), (1 / 3, -1 / 45, 2 / 945, -1 / 4725, 2 / 93555))
+
+
+def elongation_tensor(M: Expr) -> tuple[Expr, Expr, Expr]:
+    """(c, theta, c Theta) of M = sqrt(det M) exp(c Theta) (Theta of Eq. 9); c Theta = (c / sinh c)
+    M' / sqrt(det M), smooth at c = 0. theta is the cell angle (the major axis)."""
+    sqrt_det, c, angle = shape_anisotropy(M)
+    ratio = ufl.conditional(ufl.gt(c, 1e-6), c / ufl.sinh(c), 1.0 - c * c / 6.0)
+    return c, angle, ratio * dev(M) / sqrt_det

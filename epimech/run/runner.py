@@ -10,16 +10,16 @@ from epimech import _dolfinx  # noqa: F401
 from epimech.discretisation import jit
 from epimech.errors import EpimechError
 from epimech.run.collective import on_root
-from epimech.run.output import default_directory
+from epimech.run.output.writers import default_directory
 from epimech.scene.schema import Scene, load_scene
 
 import dolfinx.jit
 from mpi4py import MPI
 
 if TYPE_CHECKING:
-    from epimech.run.homogeneous import HomogeneousRun
-    from epimech.run.loop import RunSummary
-    from epimech.run.simulation import Simulation
+    from epimech.run.fem.simulation import Simulation
+    from epimech.run.stepping.loop import RunSummary
+    from epimech.run.uniform.run import UniformRun
 
 
 def run_scene(
@@ -43,7 +43,7 @@ def restart_run(
     out: Path, overrides: Sequence[str] = (), *, progress: bool = True, comm: MPI.Comm = MPI.COMM_WORLD
 ) -> RunSummary:
     """Continue the run in directory ``out`` from its checkpoint (the scene stored with it)."""
-    from epimech.run.checkpoint import check_restart_overrides, read_scene
+    from epimech.run.output.checkpoint import check_restart_overrides, read_scene
 
     check_restart_overrides(list(overrides))
     raw, scene_file = read_scene(Path(out), comm)
@@ -55,8 +55,8 @@ def restart_run(
 
 def make_run(
     scene: Scene, comm: MPI.Comm = MPI.COMM_WORLD, cache: dict[Any, Any] | None = None
-) -> Simulation | HomogeneousRun:
-    """The run object for ``solver.kind``: 'fem' (2D finite elements) or 'homogeneous' (uniform field).
+) -> Simulation | UniformRun:
+    """The run object for ``solver.kind``: 'fem' (2D finite elements) or 'uniform' (uniform field).
 
     ``cache``: a dict in which uniform runs keep their compiled problems for reuse (sweeps). If building
     fails on a broken FFCx cache entry (a compile killed half-way), the entries FFCx gave up waiting
@@ -73,13 +73,13 @@ def make_run(
     return _build(scene, comm, cache)
 
 
-def _build(scene: Scene, comm: MPI.Comm, cache: dict[Any, Any] | None) -> Simulation | HomogeneousRun:
+def _build(scene: Scene, comm: MPI.Comm, cache: dict[Any, Any] | None) -> Simulation | UniformRun:
     kind = scene.solver.kind
-    if kind == "homogeneous":
-        from epimech.run.homogeneous import HomogeneousRun
+    if kind == "uniform":
+        from epimech.run.uniform.run import UniformRun
 
-        return HomogeneousRun(scene, comm, problems=cache)
-    from epimech.run.simulation import Simulation
+        return UniformRun(scene, comm, problems=cache)
+    from epimech.run.fem.simulation import Simulation
 
     return Simulation(scene, comm)
 

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import logging
 import math
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
@@ -41,6 +42,9 @@ _TYPE_NAMES = {
 }
 
 
+log = logging.getLogger(__name__)
+
+
 @dataclass(frozen=True)
 class Key:
     """One scene key: its TOML type(s), default (:data:`REQUIRED`: none), documentation and an optional check."""
@@ -51,6 +55,7 @@ class Key:
     choices: tuple[Any, ...] | None = None
     check: Callable[[Any], str | None] | None = None  # returns an error text or None
     infinite: bool = False  # inf is a documented value (its meaning is in ``doc``); NaN never is
+    renamed: Mapping[Any, Any] | None = None  # an earlier name of a choice -> its name now (read with a warning)
 
     def validate(self, where: str, value: Any) -> Any:
         """``value`` with ints promoted where a number is expected; a :class:`SceneError` naming ``where``."""
@@ -66,6 +71,10 @@ class Key:
             raise SceneError(f"'{where}' must be {self.type_name()}, got {shown(value)}")
         if not isinstance(value, self.types):
             raise SceneError(f"'{where}' must be {self.type_name()}, got {shown(value)}")
+        if self.renamed and isinstance(value, str) and value in self.renamed:
+            new = self.renamed[value]
+            log.warning("'%s' = %r is now called %r; read as %r", where, value, new, new)
+            value = new
         if self.choices is not None and value not in self.choices:
             raise SceneError(f"'{where}' = {shown(value)}: expected one of {list(self.choices)}")
         if self.check is not None and (msg := self.check(value)):
@@ -130,12 +139,13 @@ def key(
     choices: tuple[Any, ...] | None = None,
     check: Callable[[Any], str | None] | None = None,
     infinite: bool = False,
+    renamed: Mapping[Any, Any] | None = None,
 ) -> Any:
     """A dataclass field for one scene key; ``default`` :data:`REQUIRED` makes the key required;
     ``infinite``: inf is a value whose meaning ``doc`` gives (a float is otherwise finite, never NaN)."""
     if types is None:
         types = (type(default),)
-    meta = {"key": Key(types, default, doc, choices, check, infinite)}
+    meta = {"key": Key(types, default, doc, choices, check, infinite, renamed)}
     if default is REQUIRED:
         return dataclasses.field(metadata=meta)
     value = frozen_value(default)

@@ -4,7 +4,7 @@ Each loading defines the same experiment twice (paper Sec. III):
 
 - for the finite-element run: boundary entries (as in ``[[boundary]]``), point constraints that
   remove rigid-body modes, and whether the side boundaries x = 0, x = L are periodic;
-- for the homogeneous (uniform-field) run: :class:`HomogeneousConstraints`, which components of
+- for the uniform-field run: :class:`UniformConstraints`, which components of
   grad v are prescribed and which stress components are (the rest is solved for).
 
 Values are numbers or expressions of ``t`` and of the loading's named constants. This module is
@@ -33,7 +33,7 @@ SKEW: Matrix = ((0.0, 1.0), (-1.0, 0.0))  # C : L = L_xy - L_yx = -2 Omega_yx: r
 
 
 @dataclass(frozen=True)
-class HomogeneousConstraints:
+class UniformConstraints:
     """Linear constraints ``C : grad v = value`` and ``C : sigma = value`` of a uniform run.
 
     With the unknowns grad v (4 components) and, in the incompressible model, p (with the extra
@@ -46,7 +46,7 @@ class HomogeneousConstraints:
     def check_count(self, kind: str) -> None:
         n = len(self.velocity) + len(self.stress)
         if n != 4:
-            raise SceneError(f"loading.type = {kind!r}: {n} homogeneous constraints, 4 needed")
+            raise SceneError(f"loading.type = {kind!r}: {n} uniform constraints, 4 needed")
 
 
 @dataclass(frozen=True)
@@ -98,7 +98,7 @@ class Loading:
     constants: Mapping[str, LoadingConstant] = field(default_factory=lambda: MappingProxyType({}))
     breakpoints: tuple[float, ...] = ()
     info: Mapping[str, Any] = field(default_factory=lambda: MappingProxyType({}))
-    homogeneous: HomogeneousConstraints | None = None
+    uniform: UniformConstraints | None = None
     points: tuple[PointConstraint | RotationConstraint, ...] = ()
     periodic_x: bool = False
 
@@ -128,7 +128,7 @@ def stretch(rate: float, ratio: float) -> Loading:
         BoundaryConfig(name="bottom", type="velocity", value=("free", 0.0)),
         BoundaryConfig(name="top", type="free", value=None),
     )
-    hom = HomogeneousConstraints(velocity=((XX, "lam"), (XY, 0.0), (YX, 0.0)), stress=((YY, 0.0),))
+    hom = UniformConstraints(velocity=((XX, "lam"), (XY, 0.0), (YX, 0.0)), stress=((YY, 0.0),))
     return Loading(
         b,
         MappingProxyType({"lam": LoadingConstant(0.0, lam)}),
@@ -150,8 +150,8 @@ def contraction_elongation() -> Loading:
     L_yx L_x = L_xy L_y, a rigid rotation Omega = D_xy (L_x - L_y)/(L_x + L_y) unless L_x = L_y).
     As a uniform run: sigma = 0 and L_xy = L_yx.
     """
-    hom = HomogeneousConstraints(velocity=((SKEW, 0.0),), stress=((XX, 0.0), (YY, 0.0), (XY, 0.0)))
-    return Loading(homogeneous=hom, points=FREE_BODY_PINS)
+    hom = UniformConstraints(velocity=((SKEW, 0.0),), stress=((XX, 0.0), (YY, 0.0), (XY, 0.0)))
+    return Loading(uniform=hom, points=FREE_BODY_PINS)
 
 
 def shear(sigma_b: float) -> Loading:
@@ -166,7 +166,7 @@ def shear(sigma_b: float) -> Loading:
         BoundaryConfig(name="top", type="traction", value=("sigma_b", 0.0)),
         BoundaryConfig(name="bottom", type="traction", value=("-sigma_b", 0.0)),
     )
-    hom = HomogeneousConstraints(velocity=((XX, 0.0), (YX, 0.0)), stress=((XY, "sigma_b"), (YY, 0.0)))
+    hom = UniformConstraints(velocity=((XX, 0.0), (YX, 0.0)), stress=((XY, "sigma_b"), (YY, 0.0)))
     points = (PointConstraint((0.5, 0.5), 0), PointConstraint((0.5, 0.5), 1))
     return Loading(
         b,
@@ -229,8 +229,8 @@ def make_loading(*, loading: LoadingConfig) -> Loading:
     if loading.type not in LOADINGS:
         raise SceneError(f"loading.type = {loading.type!r} is not known (known: {sorted(LOADINGS)})")
     out = LOADINGS[loading.type].build(loading)
-    if out.homogeneous is not None:
-        out.homogeneous.check_count(loading.type)
+    if out.uniform is not None:
+        out.uniform.check_count(loading.type)
     return out
 
 

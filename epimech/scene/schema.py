@@ -292,10 +292,11 @@ class DiscretisationConfig(Section):
         choices=FRAMES,
     )
     inflow_M: str = key(
-        "homogeneous",
-        "Eulerian frame: M carried in where v.n < 0: 'homogeneous' (the "
+        "uniform",
+        "Eulerian frame: M carried in where v.n < 0: 'uniform' (the "
         "state of the same loading solved as a uniform field, step by step) or 'initial' (M0 I)",
-        choices=("homogeneous", "initial"),
+        choices=("uniform", "initial"),
+        renamed={"uniform": "uniform"},
     )
     supg: float = key(
         1.0,
@@ -327,10 +328,12 @@ class SolverConfig(Section):
 
     kind: str = key(
         "fem",
-        "'fem': 2D finite elements, one SNES solve per step; 'homogeneous': the "
+        "'fem': 2D finite elements, one SNES solve per step; 'uniform': the "
         "scene as a spatially uniform field (ODEs in M with the loading's constraints on grad v "
-        "and sigma, same model and time scheme), milliseconds per run",
+        "and sigma, same model and time scheme), milliseconds per run ('uniform', its earlier "
+        "name, is read as 'uniform')",
         choices=SOLVER_KINDS,
+        renamed={"uniform": "uniform"},
     )
     linear: str = key(
         "auto",
@@ -375,7 +378,7 @@ class SolverConfig(Section):
         "until three are known, the line) or 1 (the line through the last two); docs/performance.md",
         choices=(1, 2),
     )
-    newton_rtol: float = key(1e-12, "homogeneous path: Newton tolerance on the scaled residual", check=positive)
+    newton_rtol: float = key(1e-12, "uniform path: Newton tolerance on the scaled residual", check=positive)
     petsc_options: Mapping[str, Any] = key(
         {},
         "PETSc options for the SNES (prefix added by epimech), e.g. "

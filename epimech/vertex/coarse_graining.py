@@ -9,7 +9,7 @@ SI Sec. A.2 ("Comparison of macroscopic and microscopic stress"):
   P_i = -K (A_i - A0), T_ij = gamma0 + kappa0 (L_i + L_j) (gamma0 + kappa0 L_i on a free boundary);
 * macroscopic stress sigma_e(M) = F I + 2 (dF/dM) M (Eq. A3) of the continuum energy with the
   second-order Euler perimeter and the hexagon factor c_h, evaluated by the physics layer
-  (:mod:`epimech.physics.stress`) through :class:`~epimech.physics.pointwise.PointwiseExpression`.
+  (:mod:`epimech.physics.stress`) through :class:`~epimech.discretisation.pointwise.PointwiseExpression`.
 
 Both stresses are split as in Fig. S2 into the cell-elasticity pressure part -P^ce I and the
 junction-tension part sigma^T.
@@ -22,8 +22,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from epimech.discretisation.pointwise import PointwiseExpression
 from epimech.physics.energy import EnergyDensity, resolve_energy
-from epimech.physics.pointwise import PointwiseExpression
 from epimech.physics.stress import elastic_stress
 from epimech.vertex.tiling import PolygonTiling, edge_vectors, face_moments, face_perimeters
 from epimech.vertex.vertex_model import VertexParameters

@@ -1,0 +1,3 @@
+"""Parameter sweeps: ``sweep`` (sweep files and the run), ``work`` (tasks and their distribution over
+ranks), ``table`` (the growing table).
+"""

@@ -1,0 +1,213 @@
+"""A single uniform-field run (``solver.kind = "uniform"``): a batch of one point.
+
+Its steps are those of :class:`epimech.run.uniform.batch.UniformBatch` (the one uniform stepper, the
+same as a sweep's or a fit's points); :class:`UniformRun` adds what every run has
+(:class:`epimech.run.stepping.loop.SceneRun`): run.json, series.h5, the log, checkpoints, restart,
+SIGTERM, observers. The batch runs in chunks up to the next checkpoint interval (every step with
+observers), and the series rows of a chunk are evaluated in one block.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from epimech import _dolfinx  # noqa: F401
+from epimech.discretisation.boundaries import MeshLoading, build_loading
+from epimech.discretisation.solvers.failures import StepResult
+from epimech.run.output.checkpoint import LoopState
+from epimech.run.stepping.control import StepControl
+from epimech.run.stepping.loop import LoopRun, Observer, SceneRun, SimulationError
+from epimech.run.uniform.batch import FAILED, OUTCOME_REASONS, RUNNING, Reasons, UniformBatch, uniform_key
+from epimech.run.uniform.problem import UniformProblem
+from epimech.run.uniform.rows import series_rows, to_tensor
+from epimech.scene import Scene
+
+import dolfinx
+from mpi4py import MPI
+
+log = logging.getLogger(__name__)
+ONE = np.zeros(1, dtype=int)
+
+
+def one_point_batch(scene: Scene, problems: dict[tuple, UniformProblem], *, record: bool) -> UniformBatch:
+    """The batch of one point of a scene that must run as a uniform field (a named error if it cannot)."""
+    if scene.initial.M != "isotropic":
+        raise SimulationError(
+            f"solver.kind = 'uniform' starts from M = M0 I; initial.M = {scene.initial.M!r} needs solver.kind = 'fem'"
+        )
+    if uniform_key(scene) is None:
+        UniformProblem.structure(scene)  # names a coefficient that is not a number
+        raise SimulationError(
+            f"solver.kind = 'uniform' needs a loading with a uniform solution; loading.type = "
+            f"{scene.loading.type!r} has none (known: stretch, contraction_elongation, shear)"
+        )
+    return UniformBatch([scene], problems, record=record)
+
+
+class UniformRun(SceneRun):
+    """A scene solved as a uniform field: the loop, checks and output contract of every run."""
+
+    series_buffered = True
+    newton_label = UniformBatch.newton_label
+
+    def __init__(
+        self, scene: Scene, comm: MPI.Comm = MPI.COMM_SELF, problems: dict[tuple, UniformProblem] | None = None
+    ) -> None:
+        """``problems``: compiled problems to reuse, by :meth:`UniformProblem.structure` (a sweep passes
+        one dict to all its points; new structures are added to it)."""
+        t0 = time.perf_counter()
+        self.scene, self.comm = scene, comm
+        self.problems = problems if problems is not None else {}
+        # the loading's constants (for run.json's record) on a one-cell mesh
+        self.loading: MeshLoading = build_loading(
+            dolfinx.mesh.create_unit_square(MPI.COMM_SELF, 1, 1), loading=scene.loading
+        )
+        self.batch = one_point_batch(scene, self.problems, record=True)
+        self.scheme = self.batch.scheme
+        self.setup_time = time.perf_counter() - t0
+
+    def set_initial(self) -> None:
+        self.batch = UniformBatch([self.scene], self.problems, record=True)
+
+    def make_control(self) -> StepControl:
+        return self.batch.control
+
+    checkpoint_names = ("m_n", "m_nm1", "u", "area")  # the state a restart continues from
+
+    def checkpoint_arrays(self) -> dict[str, np.ndarray]:
+        return self.batch.checkpoint_arrays(0)
+
+    def restore_arrays(self, arrays: dict[str, np.ndarray]) -> None:
+        self._restored = arrays
+
+    def load_state(self, out: Path) -> LoopState:
+        """The checkpoint's loop state, with the point's state restored into the batch."""
+        st = super().load_state(out)
+        self.batch.restore(0, t=st.t, steps=st.step, dt_prev=st.dt_prev, arrays=self._restored)
+        return st
+
+    def state(self) -> list[np.ndarray]:
+        return [self.batch.m_n[0]]
+
+    def describe(self) -> str:
+        return f"uniform field ({self.batch.problem.n} unknowns)"
+
+    def _integrate(self, loop: LoopRun, observers: Sequence[Observer], first_outputs: bool) -> None:
+        """The batch of one in chunks (to the next checkpoint interval; one step with observers): after
+        each, its series rows, observers, a checkpoint when due and a stop on SIGTERM/SIGINT."""
+        b = self.batch
+        self._take_rows(loop, first=first_outputs)
+        for obs in observers:
+            obs(self, loop.t, loop.step)
+        every = self.scene.output.checkpoint_interval or 100
+        chunk = 1 if observers else every
+        wall = time.perf_counter()
+        while b.status[0] == RUNNING:
+            b.run(until_step=(loop.step // chunk + 1) * chunk)
+            steps = int(b.steps[0]) - loop.step
+            loop.t, loop.step = float(b.t[0]), int(b.steps[0])
+            loop.dt_prev = None if np.isnan(b.dt_prev[0]) else float(b.dt_prev[0])
+            loop.newton_iterations = int(b.iterations[0])
+            self._take_rows(loop, first=False)
+            if b.status[0] == FAILED:
+                raise SimulationError(str(b.errors[0]))
+            loop.step_times += [(time.perf_counter() - wall) / max(steps, 1)] * steps
+            wall = time.perf_counter()
+            for obs in observers:
+                obs(self, loop.t, loop.step)
+            if loop.bar:
+                loop.bar.update(loop.t - loop.bar.n)
+            if b.steady[0]:
+                loop.steady = True
+                log.info("steady state at t = %.6g (step change < %g)", loop.t, self.scene.time.steady_tol)
+                break
+            self._checkpoint_if_due(loop)
+            self._stop_if_requested(loop)
+        self._checkpoint(loop)  # a completed run can be extended (--set time.t_end=...)
+
+    def _take_rows(self, loop: LoopRun, *, first: bool) -> None:
+        """The series rows of the steps taken since the last call (and t = 0's if ``first``)."""
+        rows = series_rows(self.batch, 0, first=first)
+        if loop.series:
+            for row in rows:
+                loop.guard.write("series.h5", loop.series.append, row)
+
+    def info(self) -> dict[str, Any]:
+        return {
+            **self.base_info(),
+            "dofs": self.batch.problem.n,
+            "cells": 0,
+            "frame": "uniform",
+            "active_coefficients": self.batch.problem.active,
+            "pressure_pinned": False,
+            "constraints": {"uniform": _describe(self.loading)},
+            "petsc_options": {},
+        }
+
+
+class UniformCompanion:
+    """The uniform solution stepped beside a 2D run (its Eulerian inflow M): one point, the same step."""
+
+    def __init__(self, scene: Scene) -> None:
+        self.scene = scene
+        self.problems: dict[tuple, UniformProblem] = {}
+        self.batch = one_point_batch(scene, self.problems, record=False)
+        self._h = 0.0
+
+    def set_initial(self) -> None:
+        self.batch = UniformBatch([self.scene], self.problems)
+
+    @property
+    def M_n(self) -> np.ndarray:
+        return to_tensor(self.batch.m_n[0])
+
+    @property
+    def M1(self) -> np.ndarray:
+        """M at the end of the step just attempted."""
+        return to_tensor(self.batch.step_state(ONE)[0][0])
+
+    def attempt(self, t: float, h: float, dt_prev: float | None) -> StepResult:
+        b, h1 = self.batch, np.array([h])
+        prev = np.array([np.nan if dt_prev is None else dt_prev])
+        res = b.attempt(ONE, np.array([t]), h1, prev, b.scheme.weight_rows(h1, prev))
+        self._h = h
+        ok, its = bool(res.converged[0]), int(res.iterations[0])
+        assert isinstance(res.detail, Reasons)
+        reason = int(OUTCOME_REASONS[res.detail.outcome[0]])
+        return StepResult(ok, its, reason, detail="" if ok else res.detail[0])
+
+    def rollback(self) -> None:
+        """Nothing to undo: every attempt starts from the accepted state."""
+
+    def accept(self) -> None:
+        self.batch.take_solved(ONE, np.array([self._h]))
+
+    checkpoint_names = UniformRun.checkpoint_names
+
+    def checkpoint_arrays(self) -> dict[str, np.ndarray]:
+        return self.batch.checkpoint_arrays(0)
+
+    def restore_arrays(self, arrays: dict[str, np.ndarray]) -> None:
+        """Continue from :meth:`checkpoint_arrays` (after :meth:`set_initial`)."""
+        b = self.batch
+        b.m_n[0], b.m_nm1[0], b.u[0], b.area[0] = arrays["m_n"], arrays["m_nm1"], arrays["u"], float(arrays["area"])
+
+
+def _describe(loading: MeshLoading) -> dict[str, list[str]]:
+    hom = loading.uniform
+    assert hom is not None
+
+    def text(Cm: Any, val: Any, name: str) -> str:
+        terms = [f"{c:g} {name}_{'xy'[i]}{'xy'[j]}" for i, row in enumerate(Cm) for j, c in enumerate(row) if c]
+        return " + ".join(terms) + f" = {val}"
+
+    return {
+        "velocity": [text(C, v, "L") for C, v in hom.velocity],
+        "stress": [text(C, v, "sigma") for C, v in hom.stress],
+    }
