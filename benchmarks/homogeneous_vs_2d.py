@@ -5,7 +5,7 @@ dt = 0.02; also 32 x 32 in the full run); the homogeneous run takes the largest 
 0.02) whose error is at most the 2D run's. Times: the time loops (run.json wall_time) and the
 whole runs. Target: the homogeneous path >= 100x faster.
 
-Needs ``solver.kind = "homogeneous"`` (issue 3); without it the script records that it was
+Needs ``solver.kind = "homogeneous"``; without it the script records that it was
 skipped and exits 0.
 
     python benchmarks/homogeneous_vs_2d.py [--quick]

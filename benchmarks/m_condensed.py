@@ -1,15 +1,15 @@
-"""The "M condensed" route of issue 13 against today's solvers, measured side by side in one run.
+"""The "M condensed" route (a DG M eliminated exactly) against the default solvers, side by side in one run.
 
 Stretch-relaxation scene (paper Fig. 3) on nx x nx crossed triangles, ``--steps`` steps (midpoint,
 dt = 0.02) during the stretch, default Jacobian reuse, 1 rank, each case in its own process (its
-peak RSS is its own). Cases: (a) MUMPS on the full system with M in P1 (today's default), (b) the
+peak RSS is its own). Cases: (a) MUMPS on the full system with M in P1 (the default), (b) the
 M-first GMRES (``fieldsplit``) on it, M in DG1 with (c) ``condensed_mumps`` and (d) ``condensed``
 (GMRES on the condensed system), MUMPS on the full DG1 system (the same discretisation as (c), (d)),
 and ``condensed_mumps`` with M in DG0. Per case: dofs, nonzeros of J and of the matrix the linear
 solver factorises or builds its AMG on, time per step after the first, Newton and Krylov iterations,
 peak RSS per dof; one P2-P1 Stokes solve on the same mesh (``common.stokes_solve``, as in
-solver_scaling.py) for the step / Stokes ratio. Then the Krylov counts of (b) and (d) at the
-solver_robustness.py points where the M-first solver missed 20 (dt = 0.2, the stretch to a = 5), and
+solver_scaling.py) for the step / Stokes ratio. Then the Krylov counts of (b) and (d) at two
+hard points of solver_robustness.py for the M-first solver (dt = 0.2, the stretch to a = 5), and
 the manufactured-solution rates of M in DG1 against P1 (mms_convergence.py's spatial study).
 
     python benchmarks/m_condensed.py [--quick] [--nx 16 32 64] [--steps 5]
@@ -34,7 +34,7 @@ import common
 NAME = "m_condensed"
 DG1 = ["discretisation.M_family='DG'", "discretisation.M_degree=1"]
 DG0 = ["discretisation.M_family='DG'", "discretisation.M_degree=0"]
-#: case -> overrides (the issue's (a) ... (d) and two references)
+#: case -> overrides (the routes (a) ... (d) of docs/performance.md and two references)
 CASES: dict[str, list[str]] = {
     "(a) mumps, M P1": ["solver.linear='mumps'"],
     "(b) fieldsplit (M-first), M P1": ["solver.linear='fieldsplit'"],
@@ -43,7 +43,7 @@ CASES: dict[str, list[str]] = {
     "(d) condensed (GMRES), M DG1": ["solver.linear='condensed'", *DG1],
     "condensed_mumps, M DG0": ["solver.linear='condensed_mumps'", *DG0],
 }
-#: solver_robustness.py's points where the M-first solver missed 20 Krylov its per Newton it
+#: two hard points of solver_robustness.py for the M-first solver (a large dt, the stretch to a = 5)
 HARD_POINTS: dict[str, list[str]] = {
     "dt=0.2": ["time.dt=0.2", "time.t_end=0.8"],
     "a=5, dt=0.05": ["time.dt=0.05", "time.t_end=1.6"],

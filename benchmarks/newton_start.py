@@ -6,7 +6,7 @@ The stretch-relaxation scene (paper Fig. 3) on nx x nx crossed triangles, ``--st
 dt = 0.02 during the stretch, 1 rank, MUMPS with the default Jacobian reuse (a slowly contracting
 kept Jacobian refreshed at the next step's start). The three starts alternate ``--rounds`` times per
 mesh, each run its own process, with a Stokes solve (``common.stokes_solve``) after each round, so
-that the ratios are taken at the same load. Target (issue 13): a MUMPS step <= 1.5 Stokes solves.
+that the ratios are taken at the same load. Target: a MUMPS step <= 1.5 Stokes solves.
 
     python benchmarks/newton_start.py [--quick] [--nx 64 128] [--rounds 3] [--steps 12]
 """

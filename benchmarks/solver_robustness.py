@@ -1,5 +1,5 @@
 """Krylov iterations per Newton iteration of the iterative solver (GMRES + the M-first
-preconditioner) over the parameter ranges of issue 13: dt 0.001 ... 0.2 tau_r, eta / eta1 0.1 ... 10,
+preconditioner) over the parameter ranges: dt 0.001 ... 0.2 tau_r, eta / eta1 0.1 ... 10,
 nu1 0 ... 0.9, the stretch to a = 5 (large c), the active scenes of Figs. 4-5, both frames and
 periodic ties (the Eulerian shear flow), on one mesh; the count must stay <= 20.
 

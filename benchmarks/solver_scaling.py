@@ -5,7 +5,7 @@ table, and the ratio of one step to one linear Taylor-Hood Stokes solve on the s
 The stretch-relaxation scene (paper Fig. 3) on nx x nx crossed triangles, ``--steps`` steps
 (midpoint, dt = 0.02) during the stretch; the first step (symbolic factorisation, AMG set-up) is
 reported apart. Every run is its own process (``mpiexec -n R ... --worker``), so that its peak RSS
-(run.json's ``solver_metrics``, max over ranks) is its own. Targets (issue 13): iterative / MUMPS
+(run.json's ``solver_metrics``, max over ranks) is its own. Targets: iterative / MUMPS
 per step <= 2 at ~1e5 dofs on 1 rank; <= 20 Krylov iterations per Newton iteration at every size;
 a MUMPS step <= 1.5 Stokes solves; 1 -> 2 ranks >= 1.8x for the iterative solver.
 

@@ -19,7 +19,7 @@ Groups (tau_r = eta1 / (2 Gamma(0)) = 1 with the default parameters):
 - ``area``: compressible, gamma0 = 0.9 and 1.1 times the area-instability threshold
   gamma0 = 4 K A^(3/2) / (pi^(1/2) (cosh c)^(1/2)) at c = 0, A = 1 (A0 chosen so that A = 1 is at
   rest), after a small stretch (a = 1.2) that perturbs the area;
-- ``input``: the bad inputs of issue 16, each refused by name before any step (an integer power
+- ``input``: bad inputs, each refused by name before any step (an integer power
   9**9**9, loading.rate = inf, time.t_end = inf, a user energy os:system, mu' != mu'', an overflowing
   boundary expression), and contraction-elongation on a 2 x 1 box at an oblique signal, whose 2D run
   must equal the uniform run (no rigid rotation from the rotation tie);

@@ -1,4 +1,4 @@
-"""Uniform-point throughput: one point at a time (the former sweep path: a run directory per point)
+"""Uniform-point throughput: one point at a time (a run directory per point)
 against the batched solver (:class:`epimech.run.batched.UniformBatch`) over batch sizes, in one
 process; then the whole command `mpiexec -n R epimech sweep demos/sweeps/fig4b_50x50.toml` for
 R = 1, 2 (Python start-up, parsing, the table and sweep.png included). Points are Fig. 4b

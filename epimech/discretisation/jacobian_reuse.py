@@ -1,7 +1,7 @@
 """Jacobian reuse: keep the factorised Jacobian (modified Newton) or the AMG set-up while they work.
 
-With MUMPS, assembling the Jacobian of the pulled-back forms and factorising it is ~90 % of a
-Newton iteration (docs/performance.md); a back-substitution and a residual are ~10 %. Over one
+With MUMPS, assembling the Jacobian of the pulled-back forms and factorising it costs far more
+than a back-substitution and a residual (the profile: docs/performance.md). Over one
 time step and from one step to the next the Jacobian changes by O(dt), so a Jacobian kept from
 an earlier iterate still contracts the Newton error, linearly. The policy (direct solver):
 
@@ -11,10 +11,9 @@ an earlier iterate still contracts the Newton error, linearly. The policy (direc
 - when it fell by less, but still by ``DEFER_RATE`` and the step's residual is already down by
   ``DEFER_PROGRESS`` (the chord iteration converges, linearly, past the step's nonlinear start),
   keep it to the end of the step and assemble afresh at the first iteration of the next: a fresh
-  Jacobian at the start of a step serves that step (2-3 iterations instead of 7-8, measured at 99k
-  dofs) and the next ones, where one assembled at the last iterations of a step would serve the
-  next steps only (from the measured counts: ~10 rather than ~11.5 back-substitutions' worth of
-  work per step, a factorisation counted as ~17);
+  Jacobian at the start of a step serves that step and the next ones, where one assembled at the
+  last iterations of a step would serve the next steps only (the counts: docs/performance.md,
+  item 5 of "Where the time went");
 - assemble afresh at once otherwise (slow or no contraction far from the tolerance), whenever the
   scheme's coefficients (dt, the BDF2 step ratio) changed since the last assembly, and after a
   failed step.
@@ -45,9 +44,8 @@ DEFER_RATE = 0.5
 DEFER_PROGRESS = 1e-2
 
 #: with a Krylov solver the preconditioner is set up again once a solve takes more than this many
-#: times the iterations of the first solve after the last set-up (1.5 let the stretch at dt = 0.2
-#: average 20.2 Krylov iterations per Newton iteration on 12 x 12, 1.3 gives 17.4; a fresh set-up
-#: at every iteration 15.5; docs/performance.md)
+#: times the iterations of the first solve after the last set-up (the counts for other limits:
+#: docs/performance.md, "The growth limit of the kept preconditioner")
 KRYLOV_GROWTH = 1.3
 
 

@@ -1,26 +1,23 @@
 """The linear solver of each Newton iteration: MUMPS, or GMRES with the M-first preconditioner.
 
-``solver.linear = "mumps"``: LU by MUMPS, robust, and the fastest and leanest at every size and rank
-count measured (up to 1e6 dofs on 1 and 2 ranks).
+``solver.linear = "mumps"``: LU of the Jacobian by MUMPS (``MUMPS_OPTIONS``).
 
-``solver.linear = "fieldsplit"``: the iterative solver, for meshes and rank counts beyond those
-measured (docs/performance.md: up to 1e6 dofs on 2 ranks MUMPS is faster). Right-preconditioned GMRES on
-the Jacobian J of (v, p, M) with the block preconditioner of :mod:`epimech.discretisation.m_first`:
-M is eliminated first with a node-block lumped inverse of its block (in the Lagrangian frame a mass
-matrix plus local terms), an augmented-Lagrangian transform (exact: the same Newton step) makes the
-pressure Schur complement ~ the lumped pressure mass matrix / (eta + gamma), and the velocity block
-of the reduced (v, p) system, A_vv - A_vM D^-1 A_Mv + gamma B^T W B, gets one V-cycle of
-smoothed-aggregation AMG (gamg, heavy-edge matching; the wheel has no hypre) with the rigid-body
-near-nullspace. Measured counts: 12-17 Krylov iterations per Newton iteration over the parameter
-ranges of issue 13 on 12 x 12 (dt 0.001 ... 0.2, eta / eta1 0.1 ... 10, nu1, Figs. 4-5), 22 at the
-stretch to a = 5; with ``solver.strengthen_above = 20`` (the AMG's prolongation smoothed twice after a
-solve over 20: :meth:`MFirstPC.strengthen`) 12-19 at every point, at a much dearer set-up
-(docs/performance.md; the v | (p, M) split this replaced took ~50).
+``solver.linear = "fieldsplit"``: the iterative solver (``FIELDSPLIT_OPTIONS``), right-preconditioned
+GMRES on the Jacobian J of (v, p, M) with the block preconditioner of
+:mod:`epimech.discretisation.m_first`: M is eliminated first with a node-block lumped inverse of its
+block (in the Lagrangian frame a mass matrix plus local terms), an augmented-Lagrangian transform
+(exact: the same Newton step) makes the pressure Schur complement ~ the lumped pressure mass matrix
+/ (eta + gamma), and the velocity block of the reduced (v, p) system, A_vv - A_vM D^-1 A_Mv + gamma
+B^T W B, gets one V-cycle of smoothed-aggregation AMG (gamg, heavy-edge matching; the wheel has no
+hypre) with the rigid-body near-nullspace. With ``solver.strengthen_above = N`` (0: never) the AMG's
+prolongation is smoothed twice after the first linear solve of more than N Krylov iterations, for
+the rest of the run (:meth:`MFirstPC.strengthen`). Only the preconditioner differs from Newton with
+LU: the converged solutions agree to the Newton tolerance. Its Krylov counts, time and memory
+against MUMPS are measured by ``benchmarks/solver_scaling.py`` and
+``benchmarks/solver_robustness.py`` (docs/performance.md).
 
-``solver.linear = "auto"`` (the default) is resolved by :func:`choose_linear`: MUMPS, which was
-faster and leaner at every size and rank count measured. Only the preconditioner differs from Newton
-with LU: the converged solutions agree to the Newton tolerance. PETSc options under the problem's
-prefix override the defaults here.
+``solver.linear = "auto"`` (the default) is resolved by :func:`choose_linear`: MUMPS at every size
+and rank count. PETSc options under the problem's prefix override the defaults here.
 
 ``solver.linear = "condensed_mumps"`` / ``"condensed"`` (a cell-wise, DG, M only): M eliminated
 exactly cell by cell (:mod:`epimech.discretisation.condensation`), the Stokes-sized (v, p) system
@@ -88,11 +85,11 @@ CONDENSED_OPTIONS: dict[str, Any] = {
 
 
 #: the augmented-Lagrangian weight gamma of the M-first PC, in units of eta (PETSc option
-#: ``m_first_al_gamma``); 1 ... 3 measured best (docs/performance.md)
+#: ``m_first_al_gamma``; the counts for other values are in docs/performance.md)
 AL_GAMMA = 2.0
 
-#: ``auto``: what the measurements behind it found (docs/performance.md, "solver.linear = auto"):
-#: MUMPS against the iterative solver at 2.2e5 and 9.6e5 dofs on 1 and 2 ranks, same scene and run
+#: ``auto``: the reason :func:`choose_linear` gives for MUMPS, written to run.json's
+#: ``solver_metrics.linear_reason`` (the measurements: docs/performance.md, "solver.linear = auto")
 AUTO_EVIDENCE = (
     "MUMPS was 5-12x faster per step than the iterative solver at every size and rank count measured "
     "(1e3 to 9.6e5 dofs, 1 and 2 ranks), which needed 1.5-2.1x MUMPS's memory from 5e4 dofs on; "
@@ -101,10 +98,9 @@ AUTO_EVIDENCE = (
 
 
 def choose_linear(requested: str, dofs: int, ranks: int) -> tuple[str, str]:
-    """The linear solver for ``solver.linear = requested`` and why. ``auto`` is MUMPS at every size
-    and rank count: it was faster and leaner at every point measured, its memory per dof does not
-    grow with the size in 2D (4.6-5.0 kB from 2e5 to 1e6 dofs), so where it does not fit the
-    iterative solver (6.7-12.6 kB per dof) does not either."""
+    """The linear solver for ``solver.linear = requested`` and the reason run.json records. A
+    named solver is returned as it is; ``auto`` is MUMPS whatever ``dofs`` and ``ranks``, with
+    ``AUTO_EVIDENCE`` as the reason."""
     if requested != "auto":
         return requested, "solver.linear"
     return "mumps", f"auto: {dofs} dofs on {ranks} rank(s): {AUTO_EVIDENCE}"

@@ -33,7 +33,7 @@ and ``<prefix>m_first_v_``; ``<prefix>m_first_al_gamma`` (gamma / eta) and
 In the Eulerian frame A_MM also holds the SUPG-stabilised advection v . grad M: its node-block
 lumping drops the advection (whose rows sum to ~0), which stays a good approximation while the
 cell Courant number |v| dt / h is small, and SSOR on A_MM is a Gauss-Seidel sweep of the advection
-(measured: docs/performance.md).
+(the Krylov counts of the Eulerian shear scene: docs/performance.md).
 """
 
 from __future__ import annotations
@@ -255,11 +255,10 @@ class MFirstPC:
         self.ksp_v.setUp()
 
     def strengthen(self) -> bool:
-        """From the next set-up on, an AMG with its prolongation smoothed twice (``STRONG_SMOOTHS``):
-        within 20 Krylov iterations where one smoothing is not (stretched cells of the Lagrangian
-        mesh, a small viscosity against the viscoelastic term), at ~3.5x the set-up on 12 x 12 and
-        ~15x at 1e5 dofs (docs/performance.md). False if it already is, or if the options chose the
-        smoothings or no gamg."""
+        """From the next set-up on, an AMG with its prolongation smoothed ``STRONG_SMOOTHS`` times:
+        a stronger V-cycle with denser coarse operators and a dearer set-up (docs/performance.md
+        measures both). True if it changed; False before the first set-up, if it already is
+        strengthened, or if the options chose the smoothings or no gamg."""
         if self.ksp_v is None or self.smooths_chosen or self.prolongation_smooths >= STRONG_SMOOTHS:
             return False
         pc = self.ksp_v.getPC()

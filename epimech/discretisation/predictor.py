@@ -13,13 +13,12 @@ residual is O(dt^3) (O(dt^2) for the line) where w_n's is O(dt), as long as the 
 the motion. The quadratic is trusted only where its correction is small against the line's step,
 ||w_q - w_l|| <= QUADRATIC_TRUST ||w_l - w_n|| (max norms over all ranks): their ratio is about dt
 over the time scale on which the states curve (dt / tau for a relaxation exp(-t / tau)); where it is
-larger the line is taken. Without that test, the quadratic start reached another root of a step's
-equations in a stiff relaxation (lambda dt = 0.5, docs/performance.md). An extrapolated M that is
-not SPD is not used. The Newton tolerance stays relative to the residual at w_n, the one Newton
-starts from without a predictor (one residual evaluation more per step): the converged state meets
-the same tolerance, in fewer iterations (measured in docs/performance.md), and Newton takes at least
-one iteration from a prediction (one that already met the tolerance was once taken as it was, with
-the wrong M of an overshooting extrapolation).
+larger the line is taken, so that a start from an unresolved history does not lead Newton towards
+another root of the step's equations (docs/performance.md). An extrapolated M that is not SPD is
+not used. The Newton tolerance stays relative to the residual at w_n, the one Newton starts from
+without a predictor (one residual evaluation more per step): the converged state meets the same
+tolerance as without a predictor, and Newton takes at least one iteration from a prediction, so a
+start that already meets the tolerance is still corrected.
 
 The history is dropped wherever a restart could not restore it (the initial state, a restart, the
 fresh start at every checkpoint interval), after a rejected or failed step, and at a breakpoint
