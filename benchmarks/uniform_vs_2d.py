@@ -5,7 +5,7 @@ dt = 0.02; also 32 x 32 in the full run); the uniform run takes the largest dt (
 0.02) whose error is at most the 2D run's. Times: the time loops (run.json wall_time) and the
 whole runs. Target: the uniform path >= 100x faster.
 
-Needs ``solver.kind = "uniform"`` (issue 3); without it the script records that it was
+Needs ``solver.kind = "uniform"``; without it the script records that it was
 skipped and exits 0.
 
     python benchmarks/uniform_vs_2d.py [--quick]
