@@ -45,12 +45,13 @@ def single_rate(points: list, out: Path) -> float:
 def batched_rate(points: list, size: int) -> float:
     """Points per second in batches of ``size`` (the set-up of each batch included)."""
     from epimech.run.uniform.batch import UniformBatch
+    from epimech.run.uniform.rows import final_rows
 
     cache: dict = {}
     UniformBatch(points[:2], cache).run()  # compiled problem loaded once
     t0 = time.perf_counter()
     for k in range(0, len(points), size):
-        UniformBatch(points[k : k + size], cache).run().final_rows()
+        final_rows(UniformBatch(points[k : k + size], cache).run())
     return len(points) / (time.perf_counter() - t0)
 
 

@@ -41,7 +41,7 @@ from epimech.run.output.writers import write_json
 from mpi4py import MPI
 
 SQRT_PI = math.sqrt(math.pi)
-REGIME_COLOURS = ("#d9ead3", "#f4cccc", "#cfe2f3")  # uniform, area-unstable, elongated
+REGIME_COLOURS = ("#d9ead3", "#f4cccc", "#cfe2f3")  # homogeneous, area-unstable, elongated
 
 
 def fig2c(out, quick: bool, iso: st.EnergyLandscape, exact: st.EnergyLandscape) -> dict:
@@ -183,7 +183,7 @@ def fig2e(out, quick: bool, iso: st.EnergyLandscape) -> dict:
         ls="--",
         label="with hexagon factor $c_h$",
     )
-    ax.text(0.2, 0.2, "uniform", ha="center", fontsize=9)
+    ax.text(0.2, 0.2, "homogeneous", ha="center", fontsize=9)
     ax.text(2.65, 0.12, "area-\nunstable", ha="center", fontsize=9)
     ax.text(-1.45, 0.05, "elongated", ha="center", fontsize=9)
     ax.set_xlim(g[0] - dg / 2, g[-1] + dg / 2)

@@ -242,9 +242,7 @@ def test_uniform_run_restarts_to_the_uninterrupted_result(tmp_path, how):
     from epimech.run.stepping.loop import SimulationError
     from epimech.scene.schema import load_scene
 
-    ref_run = make_run(load_scene(raw=UNIFORM))
-    ref_run.batched_loop = False  # the generic loop, as the stopped run (observers) and the restart take
-    ref_run.run(tmp_path / "ref", progress=False)
+    make_run(load_scene(raw=UNIFORM)).run(tmp_path / "ref", progress=False)  # in chunks, no observers
     out = tmp_path / "run"
     with pytest.raises(RunInterrupted if how == "signal" else SimulationError):
         make_run(load_scene(raw=UNIFORM)).run(out, progress=False, observers=[Stop(60 if how == "signal" else 70, how)])
@@ -273,7 +271,7 @@ def test_checkpoint_min_seconds_skips_writes_but_not_the_fresh_starts(tmp_path):
     """output.checkpoint_min_seconds only decides whether a due checkpoint is written: a run that writes
     one at every interval and one that writes none before the end take the same steps (the kept
     Jacobian, the predictor and the step history restart at every interval in both), so their series are identical,
-    2D (with Jacobian reuse) and uniform (lean loop)."""
+    2D (with Jacobian reuse) and uniform."""
     from epimech.run.runner import make_run
     from epimech.scene.schema import load_scene
 
@@ -291,8 +289,6 @@ def test_checkpoint_min_seconds_skips_writes_but_not_the_fresh_starts(tmp_path):
             out = tmp_path / f"{name}-{wait:g}"
             scene = load_scene(raw={**raw, "output": {**raw["output"], "checkpoint_min_seconds": wait}})
             make_run(scene).run(out, progress=False)
-            loop = json.loads((out / "run.json").read_text()).get("time_loop")
-            assert loop == ("batched" if name == "uniform" else None), (name, loop)
             runs[wait] = (read_series(out), (out / "run.log").read_text().count("checkpoint at"))
         (every, n_every), (end, n_end) = runs[0.0], runs[1e9]
         steps = len(every["t"]) - 1

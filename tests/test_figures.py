@@ -129,4 +129,4 @@ def test_quick_gallery_run_writes_s1_and_2c(tmp_path, capsys):
     g, kb = np.meshgrid(e["gamma0_bar"], e["kappa0_bar"])
     expected = np.where(g > 4 / math.sqrt(math.pi), 1, np.where(g < -4 * math.sqrt(math.pi) * kb, 2, 0))
     assert np.array_equal(np.array(e["regime_numerical"]), expected)
-    assert e["regimes"] == ["uniform", "area-unstable", "elongated"]
+    assert e["regimes"] == ["homogeneous", "area-unstable", "elongated"]

@@ -24,7 +24,7 @@ import pytest
 from runs import read_series, run_raw
 
 import epimech.run.stepping.loop as loop_module
-from epimech.run import output_faults
+from epimech.run.output import faults as output_faults
 from epimech.run.output.checkpoint import CheckpointError
 from epimech.run.output.faults import OutputFault
 from epimech.run.output.lock import LOCK_FILE, OutputLock, OutputLocked, Owner, process_start

@@ -228,12 +228,13 @@ def dataclasses_replace_path(scene):
 
 def test_choice_lists_come_from_their_owners():
     from epimech.discretisation.forms.formulations import FORMULATIONS
-    from epimech.discretisation.forms.schemes import SCHEMES
+    from epimech.discretisation.forms.schemes import SCHEME_TABLE, SCHEMES
     from epimech.discretisation.solvers.linear_solvers import LINEAR_SOLVERS
     from epimech.scene.loadings import LOADINGS
     from epimech.scene.schema import SCHEMA
 
     assert SCHEMA["time"]["scheme"].choices is SCHEMES
+    assert tuple(SCHEME_TABLE) == SCHEMES and all(s.name == k for k, s in SCHEME_TABLE.items())
     assert SCHEMA["solver"]["linear"].choices is LINEAR_SOLVERS
     assert SCHEMA["model"]["formulation"].choices is FORMULATIONS
     assert SCHEMA["loading"]["type"].choices == tuple(LOADINGS)

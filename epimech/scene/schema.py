@@ -296,7 +296,7 @@ class DiscretisationConfig(Section):
         "Eulerian frame: M carried in where v.n < 0: 'uniform' (the "
         "state of the same loading solved as a uniform field, step by step) or 'initial' (M0 I)",
         choices=("uniform", "initial"),
-        renamed={"uniform": "uniform"},
+        renamed={"homogeneous": "uniform"},
     )
     supg: float = key(
         1.0,
@@ -330,10 +330,10 @@ class SolverConfig(Section):
         "fem",
         "'fem': 2D finite elements, one SNES solve per step; 'uniform': the "
         "scene as a spatially uniform field (ODEs in M with the loading's constraints on grad v "
-        "and sigma, same model and time scheme), milliseconds per run ('uniform', its earlier "
+        "and sigma, same model and time scheme), milliseconds per run ('homogeneous', its earlier "
         "name, is read as 'uniform')",
         choices=SOLVER_KINDS,
-        renamed={"uniform": "uniform"},
+        renamed={"homogeneous": "uniform"},
     )
     linear: str = key(
         "auto",

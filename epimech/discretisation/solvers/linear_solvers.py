@@ -33,8 +33,8 @@ import numpy as np
 
 from epimech import _dolfinx  # noqa: F401
 from epimech.discretisation.constraints import ReducedSystem
-from epimech.discretisation.solvers.m_first import M_FIRST_INNER_OPTIONS, MFirstPC, VelocityPadding
 from epimech.discretisation.forms.spaces import MixedSpace
+from epimech.discretisation.solvers.m_first import M_FIRST_INNER_OPTIONS, MFirstPC, VelocityPadding
 from epimech.scene.choices import LINEAR_SOLVERS
 
 import dolfinx

@@ -23,9 +23,17 @@ from epimech.discretisation.solvers.failures import StepResult
 from epimech.run.output.checkpoint import LoopState
 from epimech.run.stepping.control import StepControl
 from epimech.run.stepping.loop import LoopRun, Observer, SceneRun, SimulationError
-from epimech.run.uniform.batch import FAILED, OUTCOME_REASONS, RUNNING, Reasons, UniformBatch, uniform_key
+from epimech.run.uniform.batch import (
+    FAILED,
+    OUTCOME_REASONS,
+    RUNNING,
+    PointHistory,
+    Reasons,
+    UniformBatch,
+    uniform_key,
+)
 from epimech.run.uniform.problem import UniformProblem
-from epimech.run.uniform.rows import series_rows, to_tensor
+from epimech.run.uniform.rows import history_rows, series_rows, to_tensor
 from epimech.scene import Scene
 
 import dolfinx
@@ -94,6 +102,15 @@ class UniformRun(SceneRun):
 
     def state(self) -> list[np.ndarray]:
         return [self.batch.m_n[0]]
+
+    def row(self, t: float, dt: float, t_eval: float, its: int, cutbacks: int, solved: bool) -> dict[str, Any]:
+        """The series row of the point's current state (an observer's view of the run)."""
+        b = self.batch
+        meta = (t, dt, t_eval, its, cutbacks)
+        if not solved:
+            return history_rows(b, [(b.initial_inputs[0], (*meta, float(b.initial_area[0])))], PointHistory())[0]
+        step = PointHistory([t], [dt], [t_eval], [its], [cutbacks], [float(b.area[0])], [b.last_inputs[0]])
+        return history_rows(b, [], step)[0]
 
     def describe(self) -> str:
         return f"uniform field ({self.batch.problem.n} unknowns)"
