@@ -32,6 +32,7 @@ BENCHMARKS = (
     "mpi_speedup",
     "homogeneous_vs_2d",
     "sweep_throughput",
+    "fit_scaling",
 )
 
 

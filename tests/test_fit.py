@@ -16,7 +16,8 @@ import pytest
 
 from epimech.analysis.closed_forms import stretch_c
 from epimech.cli import main
-from epimech.experiments.fit import EvaluationError, RunEvaluator, fit_parameters
+from epimech.experiments import fit as fit_module
+from epimech.experiments.fit import EvaluationError, RunEvaluator, data_stops, fit_parameters
 from epimech.experiments.fit_file import (
     BoundsError,
     FitDataError,
@@ -358,3 +359,50 @@ def test_a_run_failing_during_the_fit_is_reported_in_fit_json(tmp_path, monkeypa
     fit = json.loads((out / "fit.json").read_text())
     assert fit["status"] == "failed" and "positive-definiteness" in fit["message"]
     assert fit["parameters"] == {} and fit["evaluations"] == 5  # the failed run counts
+
+
+def test_data_stops_keep_sparse_times_and_thin_dense_ones():
+    """Data times no closer than dt are all steps' ends; of denser ones, the first and then the last
+    within dt of the one kept before: every gap between steps' ends at most dt, few below dt - spacing."""
+    sparse = np.array([0.0, 0.13, 0.41, 0.69, 0.97, 1.51, 2.2])
+    assert data_stops(sparse, 0.05, 2.2) == sparse[1:-1].tolist()
+    assert data_stops(np.array([0.0, 0.5]), 0.05, 0.5) == [] and data_stops(np.array([0.1, 0.5]), 1.0, 0.5) == [0.1]
+    assert data_stops(np.arange(0.0, 1.0, 0.05), 0.05, 1.0) == np.arange(0.0, 1.0, 0.05)[1:].tolist()
+    for spacing in (0.001, 0.02, 0.03):
+        dense = np.arange(0.0, 3.0, spacing)
+        kept = np.array(data_stops(dense, 0.05, 3.0))
+        gaps = np.diff([0.0, *kept, 3.0])
+        assert kept[0] == dense[1] and set(kept) <= set(dense)
+        assert np.all(gaps[1:] <= 0.05 + 1e-12) and np.all(gaps[1:-1] > 0.05 - spacing - 1e-12)
+
+
+def test_work_per_evaluation_does_not_grow_with_the_rows(tmp_path, monkeypatch):
+    """Fits of 100 and 3000 rows on [0, 3] with dt = 0.05: every evaluation's run (counted in what
+    uniform_series returns) takes at most 2 t_end / dt + 2 steps, and the fits take as many
+    evaluations; the dense data's model is the reference Eq. 18 to the scheme's accuracy and, at
+    the data times that are steps' ends, the run's rows themselves."""
+    calls: list[int] = []
+    original = fit_module.uniform_series
+
+    def counted(scenes, times=None, problems=None):
+        out = original(scenes, times, problems)
+        calls.extend(len(r["series"]["t"]) - 1 for r in out)
+        return out
+
+    monkeypatch.setattr(fit_module, "uniform_series", counted)
+    evaluations, steps = {}, {}
+    for rows in (100, 3000):
+        t = np.linspace(0.0, 3.0, rows)
+        spec = load_fit(write_case(tmp_path / str(rows), t, {"c": noisy_c(t, 0.01, seed=rows)}, ETA1_NU1))
+        ev = RunEvaluator(spec, MPI.COMM_SELF)
+        calls.clear()
+        try:
+            res = fit_parameters(spec, ev)
+            exact = ev([1.0, 0.1])[:, 0]
+        finally:
+            ev.close()
+        assert res.status == "converged" and len(calls) == ev.evaluations
+        evaluations[rows], steps[rows] = ev.evaluations, max(calls)
+        assert np.max(np.abs(exact - stretch_c(t, TRUE, RATE, RATIO))) < 2e-3
+    assert max(steps.values()) <= 2 * 3.0 / 0.05 + 2, steps  # one step per row would be 3000
+    assert evaluations[3000] <= evaluations[100] + 6, evaluations

@@ -2,11 +2,13 @@
 
 :class:`RunEvaluator` is the one place the model is evaluated: the scene (``fit.scene`` +
 ``fit.set``) with the parameter values as overrides, run by the run layer's solver for
-``solver.kind`` (the uniform path for "homogeneous", the 2D path, collectively on the
-communicator, for "fem"), its steps ending exactly on every data time (``time.breakpoints``), and
-the observables read from series.h5 at those rows: no interpolation. :meth:`RunEvaluator.many`
-evaluates several parameter vectors (the finite-difference Jacobian's columns); a batched
-uniform-path solver plugs in there.
+``solver.kind`` (the uniform path for "homogeneous", batched in memory; the 2D path,
+collectively on the communicator, for "fem"), its steps ending exactly on the data times
+(``time.breakpoints``) where the data are no denser than the scene's steps, and the observables
+taken from the run's rows there; a data time between two step ends (denser data) is linear
+between those two rows (:func:`data_stops`), so an evaluation takes about one step per dt however
+many rows the data have. :meth:`RunEvaluator.many` evaluates several
+parameter vectors (the finite-difference Jacobian's columns) in one batch.
 
 The residuals are r_ij = (m_j(t_i; x) - y_ij) / sigma_ij. Where the data give no sigma_<obs>, the
 uncertainty of observable j is estimated from the residuals of the fit,
@@ -77,7 +79,7 @@ class RunEvaluator:
         base = spec.load_scene(())
         t = spec.data.t
         self.t_end = float(t.max()) if t.max() > 0 else base.time.t_end
-        stops = sorted({*base.time.breakpoints, *(float(x) for x in t if 0.0 < x < self.t_end)})
+        stops = sorted({*base.time.breakpoints, *data_stops(t, base.time.dt, self.t_end)})
         self.fixed = [
             f"time.t_end={self.t_end!r}",
             "time.steady_tol=0.0",
@@ -87,6 +89,7 @@ class RunEvaluator:
         ]
         self.cache: dict[Any, Any] = {}  # compiled uniform problems, reused by every evaluation
         self.evaluations = 0
+        self.steps = 0  # steps of every evaluation's run (the work per evaluation)
         self._memo: dict[tuple[float, ...], np.ndarray] = {}
         self.scratch = Path(on_root(comm, lambda: tempfile.mkdtemp(prefix="epimech-fit-")))
 
@@ -111,21 +114,16 @@ class RunEvaluator:
         return read_series(out / "series.h5", self.comm)
 
     def observe(self, x: Params) -> dict[str, np.ndarray]:
-        """The series rows of a run at ``x`` at the data times only, kept in memory (no series.h5):
+        """The series rows of a run at ``x`` (t = 0 and every step), kept in memory (no series.h5):
         the run's own row (:meth:`~epimech.run.loop.SceneRun.row`) taken by an observer as each
-        step ends on a data time."""
-        t_data = self.spec.data.t
-        tol = 1e-9 * np.maximum(1.0, np.abs(t_data))
+        step ends."""
         rows: list[dict[str, Any]] = []
 
-        def at_data_time(run: Any, t: float, step: int) -> None:
-            if len(rows) < len(t_data) and abs(t - t_data[len(rows)]) <= tol[len(rows)]:
-                rows.append(run.row(t, 0.0, t, 0, 0, solved=step > 0))
+        def record(run: Any, t: float, step: int) -> None:
+            rows.append(run.row(t, 0.0, t, 0, 0, solved=step > 0))
 
-        self._run(x, self.scratch / "run", series=False, observers=[at_data_time])
-        if len(rows) < len(t_data):
-            raise EvaluationError(f"the run has no step ending at the data time t = {t_data[len(rows)]}")
-        table = {k: np.asarray([r[k] for r in rows]) for k in rows[0]}
+        self._run(x, self.scratch / "run", series=False, observers=[record])
+        table = {k: np.asarray([r[k] for r in rows]) for k in rows[0]} if rows else {}
         return self.comm.bcast(table if self.comm.rank == 0 else None, root=0)
 
     def __call__(self, x: Params) -> np.ndarray:
@@ -134,8 +132,7 @@ class RunEvaluator:
 
     def many(self, X: Sequence[Params]) -> list[np.ndarray]:
         """The observables at several parameter vectors, each evaluated once: uniform scenes in one
-        batch in memory (:func:`epimech.run.uniform.uniform_series`; their steps end on the data
-        times, so its rows there are the steps' own), any other scene one run each."""
+        batch in memory (:func:`epimech.run.uniform.uniform_series`), any other scene one run each."""
         keys = [tuple(float(v) for v in x) for x in X]
         todo = [k for k in dict.fromkeys(keys) if k not in self._memo]
         scenes = [self.scene(k, ["output.series=false"]) for k in todo]
@@ -144,37 +141,63 @@ class RunEvaluator:
                 self.evaluations += 1
                 if r["error"]:
                     raise self._failed(k, r["error"])
-                self._memo[k] = self._observables(self._at_data_times(r["series"]))
+                self._keep(k, r["series"])
         else:
             for k in todo:
                 self.evaluations += 1
-                self._memo[k] = self._observables(self.observe(k))
+                self._keep(k, self.observe(k))
         return [self._memo[k] for k in keys]
 
-    def _at_data_times(self, series: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-        """The rows of the steps that end on the data times (to 1e-9, as :meth:`observe`)."""
-        t_data, t = self.spec.data.t, series["t"]
-        idx = np.abs(t[None, :] - t_data[:, None]).argmin(axis=1)
-        off = np.abs(t[idx] - t_data) > 1e-9 * np.maximum(1.0, np.abs(t_data))
-        if off.any():
-            raise EvaluationError(f"the run has no step ending at the data time t = {t_data[off.argmax()]}")
-        return {k: col[idx] for k, col in series.items()}
+    def _keep(self, k: tuple[float, ...], series: dict[str, np.ndarray]) -> None:
+        self.steps += len(series["t"]) - 1
+        self._memo[k] = self._observables(series)
 
-    def _observables(self, table: dict[str, np.ndarray]) -> np.ndarray:
-        """(n, k) observables from the series columns at the data times; a non-finite one is an error."""
-        idx = np.arange(len(self.spec.data.t))
-        m = np.column_stack([o.values(table, idx) for o in self.spec.observables])
+    def _observables(self, series: dict[str, np.ndarray]) -> np.ndarray:
+        """(n, k) observables at the data times from a run's series (t = 0 and every step): a step's
+        own row where it ends on the data time (to 1e-9), else linear between the two steps about
+        it (see :func:`data_stops`); a non-finite one is an error."""
+        t_data, t = self.spec.data.t, series["t"]
+        lo, hi, w = bracket(t, t_data)
+        at_steps = np.column_stack([o.values(series, np.arange(len(t))) for o in self.spec.observables])
+        m = at_steps[lo] + w[:, None] * (at_steps[hi] - at_steps[lo])
         if not np.all(np.isfinite(m)):
             i, j = np.argwhere(~np.isfinite(m))[0]
             raise EvaluationError(
                 f"observable '{self.spec.observables[j].name}' is {m[i, j]} at the data time t = "
-                f"{self.spec.data.t[i]}" + (" (a stress or rate belongs to a step: none at t = 0)" if i == 0 else "")
+                f"{t_data[i]}" + (" (a stress or rate belongs to a step: none at t = 0)" if i == 0 else "")
             )
         return m
 
     def close(self) -> None:
         if self.comm.rank == 0:
             shutil.rmtree(self.scratch, ignore_errors=True)
+
+
+def data_stops(t: np.ndarray, dt: float, t_end: float) -> list[float]:
+    """The data times in (0, t_end) that the run's steps end on: the first, then each one after
+    which the next data time (or t_end) is more than ``dt`` (the scene's step) beyond the last one
+    kept. Data no denser than the steps are all kept (each row is a step's own); denser data are
+    kept about one per dt (one step each), not one per row."""
+    inside = [float(x) for x in t if 0.0 < x < t_end]
+    kept = inside[:1]
+    for i in range(1, len(inside)):
+        after = inside[i + 1] if i + 1 < len(inside) else t_end
+        if after - kept[-1] > dt * (1.0 + 1e-9):
+            kept.append(inside[i])
+    return kept
+
+
+def bracket(t: np.ndarray, t_data: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(lo, hi, w): the value at each data time is row[lo] + w (row[hi] - row[lo]) of rows at the
+    step times ``t`` (sorted): lo = hi, w = 0 where a step ends on the data time (to 1e-9)."""
+    tol = 1e-9 * np.maximum(1.0, np.abs(t_data))
+    hi = np.searchsorted(t, t_data - tol)
+    if np.any(hi >= len(t)):
+        raise EvaluationError(f"the run ends at t = {t[-1]}, before the data time t = {t_data[hi >= len(t)][0]}")
+    exact = np.abs(t[hi] - t_data) <= tol
+    lo = np.where(exact, hi, hi - 1)
+    w = np.where(exact, 0.0, t_data - t[lo]) / np.where(exact, 1.0, t[hi] - t[lo])
+    return lo, hi, w
 
 
 def fd_jacobian(
