@@ -1,13 +1,16 @@
 """`epimech fit`: parameters from measured curves, their uncertainties and identifiability.
 
-The synthetic data come from an independent reference, the reduced stretch equation Eq. 18
-integrated by scipy (:func:`epimech.analysis.closed_forms.stretch_c`), not from the fitted path
-(the scene run by the uniform solver through UFL), plus seeded Gaussian noise.
+The synthetic data of c alone come from an independent reference, the reduced stretch equation
+Eq. 18 integrated by scipy (:func:`epimech.analysis.closed_forms.stretch_c`), not from the fitted
+path (the scene run by the uniform solver through UFL), plus seeded Gaussian noise; those with a
+stress (no closed form) from the scene at known parameters, and the tests check invariants of the
+fit (a minimum, the weights' fixed point, the rank) rather than values.
 """
 
 from __future__ import annotations
 
 import json
+import logging
 import math
 from pathlib import Path
 
@@ -17,7 +20,15 @@ import pytest
 from epimech.analysis.closed_forms import stretch_c
 from epimech.cli import main
 from epimech.experiments import fit as fit_module
-from epimech.experiments.fit import EvaluationError, RunEvaluator, data_stops, fit_parameters
+from epimech.experiments.fit import (
+    WEIGHT_RTOL,
+    EvaluationError,
+    Residuals,
+    RunEvaluator,
+    data_stops,
+    fit_parameters,
+    uncertainty,
+)
 from epimech.experiments.fit_file import (
     BoundsError,
     FitDataError,
@@ -359,6 +370,177 @@ def test_a_run_failing_during_the_fit_is_reported_in_fit_json(tmp_path, monkeypa
     fit = json.loads((out / "fit.json").read_text())
     assert fit["status"] == "failed" and "positive-definiteness" in fit["message"]
     assert fit["parameters"] == {} and fit["evaluations"] == 5  # the failed run counts
+
+
+# --- weights at their fixed point, rank-aware standard errors, work per evaluation ----------------
+
+TWO = '["c", "sigma_xx"]'
+ETA1_NU1_ETA = ETA1_NU1 + '"model.eta" = { initial = 3.0, min = 0.1, max = 50.0 }\n'
+NOISE = np.array([0.01, 0.05])  # of c and of sigma_xx: different
+
+
+def model_data(d: Path, t: np.ndarray, parameters: str, truth: list[float], observables: str = TWO) -> np.ndarray:
+    """The scene's observables at ``truth`` (a stress has no closed form to take them from) plus
+    seeded noise of standard deviation NOISE per observable."""
+    spec = load_fit(write_case(d, t, {n: t for n in json.loads(observables)}, parameters, observables=observables))
+    ev = RunEvaluator(spec, MPI.COMM_SELF)
+    try:
+        m = ev(truth)
+    finally:
+        ev.close()
+    return m + np.random.default_rng(8).normal(0.0, 1.0, m.shape) * NOISE[: m.shape[1]]
+
+
+def weighted_gradient(spec, ev, res) -> np.ndarray:
+    """|J^T r| / (|J_k| |r|) per parameter at the fit's optimum, with the fit's weights: the cosine
+    between the residual and each column (0 at a minimum inside the bounds)."""
+    lb, ub = (np.array([getattr(p, b) for p in spec.parameters]) for b in ("min", "max"))
+    r_of = Residuals(ev, res.weights.sigma, range(len(res.x)), res.x)
+    r, J = r_of(res.x), r_of.jac(res.x, lb, ub)
+    return np.abs(J.T @ r) / (np.linalg.norm(J, axis=0) * np.linalg.norm(r))
+
+
+@pytest.mark.parametrize("given", [(), ("c",)], ids=["both-estimated", "c-given"])
+def test_two_observables_fit_at_the_weights_fixed_point(tmp_path, given):
+    """c and sigma_xx with noise 0.01 and 0.05, their sigmas estimated (or c's given): the returned
+    parameters minimise chi2 for the returned weights (J^T W r = 0), and re-estimating the sigmas
+    from the final residuals, sigma_j^2 = SS_j / (n_j (1 - p / n)), gives those weights back."""
+    t = np.linspace(0.1, 3.0, 30)
+    y = model_data(tmp_path / "truth", t, ETA1_NU1_ETA, [1.0, 0.1, 5.0])
+    cols = {"c": y[:, 0], "sigma_xx": y[:, 1], **{f"sigma_{n}": np.full_like(t, 0.01) for n in given}}
+    spec = load_fit(write_case(tmp_path / "fit", t, cols, ETA1_NU1_ETA, observables=TWO))
+    ev = RunEvaluator(spec, MPI.COMM_SELF)
+    try:
+        res = fit_parameters(spec, ev)
+        cosine = weighted_gradient(spec, ev, res)
+    finally:
+        ev.close()
+    assert res.status == "converged" and res.weight_fits.converged and res.weight_fits.fits > 1
+    assert np.all(cosine < 1e-6), cosine  # the fit at the first weights leaves 2e-3 (estimated), 2e-2 (c given)
+    n, p = y.size, len(spec.parameters)
+    for j, name in enumerate(("c", "sigma_xx")):
+        if name in given:
+            assert res.weights.source[j] == "data" and np.all(res.weights.sigma[:, j] == 0.01)
+            continue
+        again = math.sqrt(np.sum((res.model[:, j] - y[:, j]) ** 2) / (len(t) * (1.0 - p / n)))
+        assert res.weights.source[j] == "estimated"
+        assert np.all(np.abs(res.weights.sigma[:, j] / again - 1.0) <= 1.01 * WEIGHT_RTOL)
+        assert again == pytest.approx(NOISE[j], rel=0.35)  # the noise that was added
+    assert res.chi2 == pytest.approx(float(np.sum(((res.model - y) / res.weights.sigma) ** 2)), rel=1e-12)
+    for k, truth in enumerate((1.0, 0.1, 5.0)):
+        assert abs(res.x[k] - truth) < 3.0 * res.standard_errors[k]
+
+
+def test_weights_that_do_not_settle_are_reported(tmp_path, monkeypatch, caplog):
+    """A fixed point not reached in MAX_WEIGHT_FITS fits: a warning, the fit's message and fit.json
+    say so; the parameters are still the last fit's, for the weights it used (J^T W r = 0)."""
+    monkeypatch.setattr(fit_module, "MAX_WEIGHT_FITS", 2)
+    t = np.linspace(0.1, 3.0, 30)
+    y = model_data(tmp_path / "truth", t, ETA1_NU1_ETA, [1.0, 0.1, 5.0])
+    path = write_case(tmp_path / "fit", t, {"c": y[:, 0], "sigma_xx": y[:, 1]}, ETA1_NU1_ETA, observables=TWO)
+    with caplog.at_level(logging.WARNING, logger="epimech"):
+        fit = run_fit(path, tmp_path / "out", comm=MPI.COMM_SELF, identify=False)
+    assert "did not reach a fixed point in 2 fits" in caplog.text
+    assert fit["weights"]["fits"] == 2 and not fit["weights"]["converged"]
+    assert fit["weights"]["change"] > fit["weights"]["rtol"] and "fixed point" in fit["message"]
+
+
+UNSEEN = """
+"model.eta1" = { initial = 2.0, min = 0.1, max = 10.0 }
+"model.K" = { initial = 10.0, min = 1.0, max = 20.0 }
+"model.zeta2" = { initial = 0.3, min = -1.0, max = 1.0 }
+"""
+
+
+@pytest.mark.parametrize("profiles", [True, False], ids=["profiles", "no-profiles"])
+def test_a_parameter_the_data_cannot_see_has_no_standard_error(tmp_path, capsys, caplog, profiles):
+    """K (inert in the incompressible model) and zeta2 with dmu = 0 (its term is zeta2 dmu) do not
+    change c: not identifiable, a null standard error (never +- 0), a warning naming each; eta1 is
+    fitted as without them."""
+    t = np.linspace(0.0, 3.0, 16)
+    path = write_case(tmp_path, t, {"c": noisy_c(t, 0.01, seed=7)}, UNSEEN, dt=0.1)
+    out = tmp_path / "out"
+    with caplog.at_level(logging.WARNING, logger="epimech"):
+        assert main(["fit", str(path), "--out", str(out), *([] if profiles else ["--no-profiles"])]) == 0
+    fit = json.loads((out / "fit.json").read_text())
+    printed = capsys.readouterr().out
+    for key in ("model.K", "model.zeta2"):
+        assert fit["standard_errors"][key] is None and fit["identifiable"][key] is False
+        assert "do not depend on it" in fit["not_identifiable"][key]
+        assert f"{key} is not identifiable from these data" in caplog.text
+        line = next(s for s in printed.splitlines() if f"{key} =" in s)
+        assert "+-" not in line and "not identifiable" in line
+        assert fit["correlation"][1 if key == "model.K" else 2][0] is None
+        if profiles:
+            assert "flat profile" in fit["not_identifiable"][key]
+    assert fit["identifiable"]["model.eta1"] is True and "model.eta1" not in fit["not_identifiable"]
+    se = fit["standard_errors"]["model.eta1"]
+    assert 0.0 < se < 0.05 and abs(fit["parameters"]["model.eta1"] - 1.0) < 3.0 * se
+    assert fit["jacobian"]["rank"] == 1
+
+
+ETA1_ZETA2 = """
+"model.eta1" = { initial = 2.0, min = 0.1, max = 10.0 }
+"model.zeta2" = { initial = 0.5, min = 0.05, max = 2.0 }
+"""
+PRODUCT = ETA1_ZETA2 + '"model.dmu" = { initial = 0.8, min = 0.2, max = 4.0 }\n'
+
+
+def test_parameters_entering_as_a_product_have_no_standard_error(tmp_path, caplog):
+    """The active stress is zeta2 dmu (Eq. 15): the Jacobian has rank 2 for 3 parameters; zeta2 and
+    dmu get no finite standard error, eta1 its usual one: those of the fit of eta1 and the product
+    (zeta2 with dmu = 1 fixed), which reaches the same chi2 with the same product."""
+    t = np.linspace(0.1, 3.0, 30)
+    y = model_data(tmp_path / "truth", t, PRODUCT, [1.0, 0.3, 1.0])
+    cols = {
+        "c": y[:, 0],
+        "sigma_xx": y[:, 1],
+        "sigma_c": np.full_like(t, 0.01),
+        "sigma_sigma_xx": np.full_like(t, 0.05),
+    }
+    fits = {}
+    for name, params, extra in (("three", PRODUCT, ""), ("two", ETA1_ZETA2, 'set = ["model.dmu=1.0"]')):
+        spec = load_fit(write_case(tmp_path / name, t, cols, params, observables=TWO, extra=extra))
+        ev = RunEvaluator(spec, MPI.COMM_SELF)
+        try:
+            with caplog.at_level(logging.WARNING, logger="epimech"):
+                fits[name] = fit_parameters(spec, ev)
+        finally:
+            ev.close()
+    three, two = fits["three"], fits["two"]
+    assert three.uncertainty.rank == 2 and list(three.uncertainty.identifiable) == [True, False, False]
+    assert not np.any(np.isfinite(three.standard_errors[1:]))
+    for key in ("model.zeta2", "model.dmu"):
+        assert "only in combinations of model.zeta2, model.dmu" in three.not_identifiable[key]
+        assert f"{key} is not identifiable" in caplog.text
+    assert two.uncertainty.identifiable.all() and not two.not_identifiable
+    assert three.chi2 == pytest.approx(two.chi2, rel=1e-6)
+    assert three.x[1] * three.x[2] == pytest.approx(two.x[1], rel=1e-3)
+    assert three.x[0] == pytest.approx(two.x[0], rel=1e-4)
+    assert three.standard_errors[0] == pytest.approx(two.standard_errors[0], rel=1e-3)
+    for k, truth in enumerate((1.0, 0.3)):
+        assert abs(two.x[k] - truth) < 3.0 * two.standard_errors[k]
+
+
+def test_uncertainty_against_closed_forms():
+    """Full rank: (J^T J)^-1. Columns a, 2a, b (a product or sum: a null vector (2, -1, 0)): the
+    first two have no standard error, the third the variance of b's coefficient with a in the
+    model, 1 / (|b|^2 - (a.b)^2 / |a|^2); a zero column likewise. Units of a column do not matter."""
+    rng = np.random.default_rng(1)
+    a, b, c = rng.normal(size=(3, 40))
+    J = np.column_stack([a, b, c])
+    u = uncertainty(J)
+    full = np.sqrt(np.diag(np.linalg.inv(J.T @ J)))
+    np.testing.assert_allclose(u.standard_errors, full, rtol=1e-10)
+    assert u.rank == 3 and u.identifiable.all()
+    var_b = 1.0 / (b @ b - (a @ b) ** 2 / (a @ a))
+    for cols, bad in (([a, 2.0 * a, b], [0, 1]), ([a, np.zeros(40), b], [1]), ([1e6 * a, 1e-6 * a, b], [0, 1])):
+        u = uncertainty(np.column_stack(cols))
+        assert u.rank == 2 and np.flatnonzero(~u.identifiable).tolist() == bad
+        assert np.all(np.isinf(u.standard_errors[bad])) and np.all(np.isnan(u.correlation[bad, -1]))
+        assert u.standard_errors[2] == pytest.approx(math.sqrt(var_b), rel=1e-8)
+    scaled = uncertainty(np.column_stack([1e-8 * a, b, c]))  # a tiny column is not a missing one
+    assert scaled.identifiable.all() and scaled.standard_errors[0] == pytest.approx(1e8 * full[0], rel=1e-8)
 
 
 def test_data_stops_keep_sparse_times_and_thin_dense_ones():

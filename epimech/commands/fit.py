@@ -41,9 +41,12 @@ def run(args: argparse.Namespace) -> int:
         if MPI.COMM_WORLD.rank == 0:
             for key, value in summary["parameters"].items():
                 se = summary["standard_errors"][key]
-                flag = summary["identifiable"].get(key)
-                note = "" if flag is None else ("" if flag else "  (not identifiable from these data)")
-                print(f"epimech: {key} = {value:.6g} +- {se:.2g}{note}")
+                why = summary["not_identifiable"].get(key)
+                error = f" +- {se:.2g}" if se is not None else ""
+                print(f"epimech: {key} = {value:.6g}{error}" + (f"  (not identifiable: {why})" if why else ""))
+            if not summary["weights"].get("converged", True):
+                fits = summary["weights"]["fits"]
+                print(f"epimech: the estimated sigmas did not reach a fixed point in {fits} fits (fit.json: weights)")
             print(f"epimech: fit {summary['status']}; {summary['evaluations']} runs in all (fit and profiles)")
         if summary["status"] != "converged":
             raise EpimechError(f"the fit failed: {summary['message']} (see {out / 'fit.json'})")

@@ -12,9 +12,12 @@ parameter vectors (the finite-difference Jacobian's columns) in one batch.
 
 The residuals are r_ij = (m_j(t_i; x) - y_ij) / sigma_ij. Where the data give no sigma_<obs>, the
 uncertainty of observable j is estimated from the residuals of the fit,
-sigma_j^2 = SS_j / (n_j (1 - p / n)) (p parameters, n points, n_j of them of observable j), and the
-fit repeated with it when more than one observable is estimated. Standard errors and
-correlations come from the covariance (J^T J)^-1 of the weighted residuals at the optimum.
+sigma_j^2 = SS_j / (n_j (1 - p / n)) (p parameters, n points, n_j of them of observable j); with
+more than one observable the fit is repeated with the new sigmas until they reach a fixed point
+(:func:`fit_weighted`), so that the parameters, chi2, standard errors and profiles all belong to
+the same weights. Standard errors and correlations come from the covariance (J^T J)^-1 of the
+weighted residuals at the optimum, on the rank of J (:func:`uncertainty`): a parameter the data do
+not determine has none.
 """
 
 from __future__ import annotations
@@ -49,6 +52,15 @@ Params = Sequence[float] | np.ndarray
 #: Relative step of the forward-difference Jacobian (the runs are smooth in the parameters to
 #: Newton tolerance: fixed steps, breakpoints at fixed times).
 FD_STEP = 1e-6
+
+#: Singular values of the column-scaled weighted Jacobian below this times the largest are taken
+#: as zero (100 FD_STEP: above the forward differences' own relative error, ~FD_STEP).
+RANK_RTOL = 1e-4
+
+#: The estimated sigmas are at their fixed point when refitting changes them by at most this
+#: (relative; their own statistical uncertainty is ~ 1 / sqrt(2 n_j)), within MAX_WEIGHT_FITS fits.
+WEIGHT_RTOL = 1e-4
+MAX_WEIGHT_FITS = 10
 
 
 class EvaluationError(EpimechError, RuntimeError):
@@ -224,6 +236,27 @@ class Weights:
 
 
 @dataclass
+class WeightFits:
+    """The fixed point of the estimated weights: fits made, reached, the last relative change."""
+
+    fits: int
+    converged: bool
+    change: float
+
+
+@dataclass
+class Uncertainty:
+    """Standard errors and correlations of the parameters, which the data determine (a finite
+    standard error) and the rank and singular values of the column-scaled weighted Jacobian."""
+
+    standard_errors: np.ndarray
+    correlation: np.ndarray
+    identifiable: np.ndarray
+    rank: int
+    singular_values: np.ndarray
+
+
+@dataclass
 class FitResult:
     """The outcome of :func:`fit_parameters` (fit.json is written from it)."""
 
@@ -237,7 +270,9 @@ class FitResult:
     message: str
     weights: Weights
     model: np.ndarray
-    profiles: dict[str, Any] = field(default_factory=dict)
+    uncertainty: Uncertainty
+    weight_fits: WeightFits
+    not_identifiable: dict[str, str] = field(default_factory=dict)  # {key: why}: no finite standard error
 
 
 class Residuals:
@@ -310,44 +345,116 @@ def estimated_weights(spec: FitSpec, model: np.ndarray, w: Weights) -> Weights:
     return Weights(sigma, w.source)
 
 
-def covariance(J: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(standard errors, correlation) from (J^T J)^-1 (pseudo-inverse where J is rank-deficient)."""
-    cov = np.linalg.pinv(J.T @ J)
-    se = np.sqrt(np.maximum(np.diag(cov), 0.0))
+def weight_change(new: Weights, old: Weights) -> float:
+    """The largest relative change of the estimated sigmas (0 when none is estimated)."""
+    est = [j for j, src in enumerate(old.source) if src == "estimated"]
+    return float(np.max(np.abs(new.sigma[:, est] / old.sigma[:, est] - 1.0))) if est else 0.0
+
+
+def fit_weighted(spec: FitSpec, ev: RunEvaluator, lb: np.ndarray, ub: np.ndarray) -> tuple[Any, Weights, WeightFits]:
+    """Least squares at the weights' fixed point: fit, re-estimate the sigmas to be estimated from
+    its residuals, refit with them (from the last optimum), until they change by at most
+    :data:`WEIGHT_RTOL`; the last fit's solution and the weights it used. One observable's sigma
+    only scales chi2 (its optimum is that of any sigma): one fit, then its estimate."""
+    x = np.array([p.initial for p in spec.parameters])
+    w = initial_weights(spec)
+    fits, change = 0, np.inf
+    while True:
+        sol = solve(Residuals(ev, w.sigma, range(len(x)), x), x, lb, ub)
+        fits += 1
+        if "estimated" not in w.source:
+            return sol, w, WeightFits(fits, True, 0.0)
+        new = estimated_weights(spec, ev(sol.x), w)
+        if len(spec.observables) == 1:
+            return sol, new, WeightFits(fits, True, 0.0)
+        change = weight_change(new, w)
+        if change <= WEIGHT_RTOL or fits == MAX_WEIGHT_FITS:
+            break
+        x, w = sol.x, new
+    if change > WEIGHT_RTOL:
+        log.warning(
+            "the estimated sigmas did not reach a fixed point in %d fits (the last changed them by %.2g, "
+            "tolerance %.2g): the parameters and standard errors are those of the last fit's weights",
+            fits,
+            change,
+            WEIGHT_RTOL,
+        )
+    return sol, w, WeightFits(fits, change <= WEIGHT_RTOL, change)
+
+
+def _rank(A: np.ndarray, floor: float) -> int:
+    return int(np.sum(np.linalg.svd(A, compute_uv=False) > floor)) if A.shape[1] else 0
+
+
+def uncertainty(J: np.ndarray) -> Uncertainty:
+    """The covariance (J^T J)^-1 of the weighted residuals' Jacobian J, rank-aware.
+
+    J's columns are scaled to unit length (a zero column stays zero) and its rank r is the number
+    of singular values above :data:`RANK_RTOL` times the largest. Parameter k is identifiable when
+    its column is not a combination of the others (dropping it lowers the rank): e_k is then in J's
+    row space and its variance e_k^T (J^T J)^+ e_k (truncated to the r singular values) is that of
+    the data. The others (a zero column, or parameters entering only through a sum or a product)
+    have an infinite standard error and no correlation (NaN).
+    """
+    norms = np.linalg.norm(J, axis=0)
+    scale = np.where(norms > 0, norms, 1.0)
+    Js = J / scale
+    _, s, Vt = np.linalg.svd(Js, full_matrices=False)
+    floor = RANK_RTOL * (s[0] if s.size else 0.0)
+    r = int(np.sum(s > floor))
+    ok = np.array([_rank(np.delete(Js, k, axis=1), floor) < r for k in range(J.shape[1])], dtype=bool)
+    cov = (Vt[:r].T / s[:r] ** 2) @ Vt[:r] / np.outer(scale, scale)
+    se = np.where(ok, np.sqrt(np.maximum(np.diag(cov), 0.0)), np.inf)
     with np.errstate(invalid="ignore", divide="ignore"):
-        corr = cov / np.outer(se, se)
-    corr = np.clip(np.nan_to_num(corr, nan=0.0), -1.0, 1.0)
+        corr = np.clip(cov / np.outer(se, se), -1.0, 1.0)
+    corr[~(ok[:, None] & ok[None, :])] = np.nan
     np.fill_diagonal(corr, 1.0)
-    return se, corr
+    return Uncertainty(se, corr, ok, r, s)
+
+
+def warn_not_identifiable(spec: FitSpec, J: np.ndarray, u: Uncertainty) -> dict[str, str]:
+    """Why each parameter without a finite standard error has none {key: reason}; logged as a warning."""
+    zero = ~np.any(J != 0.0, axis=0)
+    tied = [p.key for k, p in enumerate(spec.parameters) if not (u.identifiable[k] or zero[k])]
+    combination = (
+        f"it enters the observables only in combinations of {', '.join(tied)} (the weighted Jacobian "
+        f"has rank {u.rank} for {len(spec.parameters)} parameters)"
+    )
+    why = {
+        p.key: "the fitted observables do not depend on it" if zero[k] else combination
+        for k, p in enumerate(spec.parameters)
+        if not u.identifiable[k]
+    }
+    for key, reason in why.items():
+        log.warning("%s is not identifiable from these data: %s; it has no finite standard error", key, reason)
+    return why
 
 
 def fit_parameters(spec: FitSpec, ev: RunEvaluator) -> FitResult:
-    """Bounded least squares from the initial values (see the module doc)."""
+    """Bounded least squares from the initial values at the weights' fixed point (see the module doc)."""
     lb = np.array([p.min for p in spec.parameters])
     ub = np.array([p.max for p in spec.parameters])
-    x = np.array([p.initial for p in spec.parameters])
-    w = initial_weights(spec)
-    estimated = w.source.count("estimated")
-    sol = None
-    for _ in range(2 if estimated > 1 else 1):
-        res = Residuals(ev, w.sigma, range(len(x)), x)
-        sol = solve(res, x, lb, ub)
-        x = sol.x
-        if estimated:
-            w = estimated_weights(spec, ev(x), w)
-    assert sol is not None
+    sol, w, fits = fit_weighted(spec, ev, lb, ub)
+    x = sol.x
     res = Residuals(ev, w.sigma, range(len(x)), x)
     r = res(x)
-    se, corr = covariance(res.jac(x, lb, ub))
+    J = res.jac(x, lb, ub)
+    u = uncertainty(J)
+    message = str(sol.message)
+    if not fits.converged:
+        message += f"; the estimated sigmas did not reach a fixed point in {fits.fits} fits"
     return FitResult(
         status="converged" if sol.success else "failed",
         x=x,
-        standard_errors=se,
-        correlation=corr,
+        standard_errors=u.standard_errors,
+        correlation=u.correlation,
         cost=0.5 * float(r @ r),
         chi2=float(r @ r),
         evaluations=ev.evaluations,
-        message=str(sol.message),
+        message=message,
         weights=w,
         model=ev(x),
+        uncertainty=u,
+        weight_fits=fits,
+        not_identifiable=warn_not_identifiable(spec, J, u),
     )

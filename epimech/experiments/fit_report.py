@@ -1,10 +1,14 @@
 """``epimech fit``: run a fit file and write what it found.
 
-DIR/fit.json: ``status`` ("converged" or "failed"), ``parameters``, ``standard_errors``,
-``correlation`` (in the order of ``parameters``), ``cost`` (1/2 chi2), ``chi2``, ``evaluations``
-(runs, profiles included; ``fit_evaluations``: those of the fit alone), ``message``,
-``identifiable`` and ``profiles`` (:mod:`~epimech.experiments.identifiability`), ``sigma`` (per
-observable: from the data or estimated), the data and scene used.
+DIR/fit.json: ``status`` ("converged" or "failed"), ``parameters``, ``standard_errors`` (null:
+none finite), ``correlation`` (in the order of ``parameters``; null where a parameter has no
+standard error), ``cost`` (1/2 chi2), ``chi2``, ``evaluations`` (runs, profiles included;
+``fit_evaluations``: those of the fit alone), ``message``, ``identifiable`` {key: bool} and
+``not_identifiable`` {key: why} (no finite standard error: :func:`~epimech.experiments.fit.uncertainty`;
+or the profile's verdict: :mod:`~epimech.experiments.identifiability`), ``jacobian`` (rank,
+singular values), ``weights`` (the estimated sigmas' fixed point: fits, converged, the last
+relative change), ``profiles``, ``sigma`` (per observable: from the data or estimated), the data
+and scene used.
 DIR/fit.csv: t, and per observable the data, sigma, the fitted model and the residual.
 DIR/fit.png: data with error bars, the fitted curve (every step of the run at the optimum),
 residuals. DIR/profiles.png: Delta chi2 of each parameter's profile and the 95 % threshold.
@@ -24,7 +28,14 @@ from typing import Any
 
 import numpy as np
 
-from epimech.experiments.fit import EvaluationError, FitResult, RunEvaluator, fit_parameters
+from epimech.experiments.fit import (
+    RANK_RTOL,
+    WEIGHT_RTOL,
+    EvaluationError,
+    FitResult,
+    RunEvaluator,
+    fit_parameters,
+)
 from epimech.experiments.fit_file import FitSpec, load_fit
 from epimech.experiments.identifiability import THRESHOLD, Profile, profiles
 from epimech.run.collective import on_root
@@ -35,20 +46,53 @@ from mpi4py import MPI
 log = logging.getLogger(__name__)
 
 
+def _finite_or_none(a: np.ndarray) -> Any:
+    """A list (nested for a matrix) of the values, None where not finite (no standard error)."""
+    return [_finite_or_none(v) for v in a] if np.ndim(a) else (float(a) if np.isfinite(a) else None)
+
+
+def identifiability(res: FitResult, prof: dict[str, Profile]) -> dict[str, str]:
+    """{key: why} of the parameters the data do not determine: no finite standard error (the
+    Jacobian's rank), or a profile that says so."""
+    why = dict(res.not_identifiable)
+    for key, p in prof.items():
+        if not p.identifiable:
+            verdict = p.verdict.removeprefix("not identifiable: ")
+            why[key] = f"{why[key]}; {verdict}" if key in why else verdict
+    return why
+
+
 def result_json(
     spec: FitSpec, res: FitResult | None, prof: dict[str, Profile], extra: dict[str, Any]
 ) -> dict[str, Any]:
     keys = list(spec.keys)
+    why = identifiability(res, prof) if res else {}
     out: dict[str, Any] = {
         "status": res.status if res else "failed",
         "parameters": dict(zip(keys, res.x.tolist(), strict=True)) if res else {},
-        "standard_errors": dict(zip(keys, res.standard_errors.tolist(), strict=True)) if res else {},
-        "correlation": res.correlation.tolist() if res else [],
+        "standard_errors": dict(zip(keys, _finite_or_none(res.standard_errors), strict=True)) if res else {},
+        "correlation": _finite_or_none(res.correlation) if res else [],
         "cost": res.cost if res else None,
         "chi2": res.chi2 if res else None,
         "evaluations": res.evaluations if res else extra.get("evaluations", 0),
         "message": res.message if res else extra.get("message", ""),
-        "identifiable": {k: p.identifiable for k, p in prof.items()},
+        "identifiable": {k: k not in why for k in keys} if res else {},
+        "not_identifiable": why,
+        "jacobian": {
+            "rank": res.uncertainty.rank,
+            "singular_values": res.uncertainty.singular_values.tolist(),
+            "rank_rtol": RANK_RTOL,
+        }
+        if res
+        else {},
+        "weights": {
+            "fits": res.weight_fits.fits,
+            "converged": res.weight_fits.converged,
+            "change": res.weight_fits.change,
+            "rtol": WEIGHT_RTOL,
+        }
+        if res
+        else {},
         "profiles": {k: p.to_dict() for k, p in prof.items()},
         "data_points": int(spec.data.y.size),
         "sigma": {
@@ -92,7 +136,8 @@ def plot_fit(spec: FitSpec, res: FitResult, curve: tuple[np.ndarray, np.ndarray]
     fig, axes = plt.subplots(2, k, figsize=(5.5 * k, 5.5), squeeze=False, height_ratios=(3, 1), sharex="col")
     t_run, m_run = curve
     label = ", ".join(
-        f"{key} = {v:.4g} +- {s:.2g}" for key, v, s in zip(spec.keys, res.x, res.standard_errors, strict=True)
+        f"{key} = {v:.4g} " + (f"+- {s:.2g}" if np.isfinite(s) else "(not identifiable)")
+        for key, v, s in zip(spec.keys, res.x, res.standard_errors, strict=True)
     )
     for j, o in enumerate(spec.observables):
         top, bottom = axes[0, j], axes[1, j]

@@ -15,6 +15,10 @@ Delta = chi2_1(0.95) = 3.84:
 - ``interval`` is the 95 % profile-likelihood confidence interval, its end None on a side where the
   profile does not reach Delta before the bound, or reaches it only so (not identifiable on that
   side).
+
+A parameter without a finite standard error (:func:`epimech.experiments.fit.uncertainty`: the
+Jacobian's rank) is reported not identifiable whatever its profile
+(:func:`epimech.experiments.fit_report.identifiability`); its profile has no standard-error steps.
 """
 
 from __future__ import annotations
