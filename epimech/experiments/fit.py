@@ -2,17 +2,22 @@
 
 :class:`RunEvaluator` is the one place the model is evaluated: the scene (``fit.scene`` +
 ``fit.set``) with the parameter values as overrides, run by the run layer's solver for
-``solver.kind`` (the uniform path for "uniform", the 2D path, collectively on the
-communicator, for "fem"), its steps ending exactly on every data time (``time.breakpoints``), and
-the observables read from series.h5 at those rows: no interpolation. :meth:`RunEvaluator.many`
-evaluates several parameter vectors (the finite-difference Jacobian's columns); a batched
-uniform-path solver plugs in there.
+``solver.kind`` (the uniform path for "uniform", batched in memory; the 2D path,
+collectively on the communicator, for "fem"), its steps ending exactly on the data times
+(``time.breakpoints``) where the data are no denser than the scene's steps, and the observables
+taken from the run's rows there; a data time between two step ends (denser data) is linear
+between those two rows (:func:`data_stops`), so an evaluation takes about one step per dt however
+many rows the data have. :meth:`RunEvaluator.many` evaluates several
+parameter vectors (the finite-difference Jacobian's columns) in one batch.
 
 The residuals are r_ij = (m_j(t_i; x) - y_ij) / sigma_ij. Where the data give no sigma_<obs>, the
 uncertainty of observable j is estimated from the residuals of the fit,
-sigma_j^2 = SS_j / (n_j (1 - p / n)) (p parameters, n points, n_j of them of observable j), and the
-fit repeated with it when more than one observable is estimated. Standard errors and
-correlations come from the covariance (J^T J)^-1 of the weighted residuals at the optimum.
+sigma_j^2 = SS_j / (n_j (1 - p / n)) (p parameters, n points, n_j of them of observable j); with
+more than one observable the fit is repeated with the new sigmas until they reach a fixed point
+(:func:`fit_weighted`), so that the parameters, chi2, standard errors and profiles all belong to
+the same weights. Standard errors and correlations come from the covariance (J^T J)^-1 of the
+weighted residuals at the optimum, on the rank of J (:func:`uncertainty`): a parameter the data do
+not determine has none.
 """
 
 from __future__ import annotations
@@ -31,9 +36,9 @@ from scipy.optimize import least_squares
 
 from epimech.errors import EpimechError
 from epimech.experiments.fit_file import FitSpec
+from epimech.run.uniform.batch import batch_key
 from epimech.run.collective import on_root
 from epimech.run.runner import make_run
-from epimech.run.uniform.batch import batch_key
 from epimech.run.uniform.memory import uniform_series
 from epimech.scene import Scene
 
@@ -47,6 +52,15 @@ Params = Sequence[float] | np.ndarray
 #: Relative step of the forward-difference Jacobian (the runs are smooth in the parameters to
 #: Newton tolerance: fixed steps, breakpoints at fixed times).
 FD_STEP = 1e-6
+
+#: Singular values of the column-scaled weighted Jacobian below this times the largest are taken
+#: as zero (100 FD_STEP: above the forward differences' own relative error, ~FD_STEP).
+RANK_RTOL = 1e-4
+
+#: The estimated sigmas are at their fixed point when refitting changes them by at most this
+#: (relative; their own statistical uncertainty is ~ 1 / sqrt(2 n_j)), within MAX_WEIGHT_FITS fits.
+WEIGHT_RTOL = 1e-4
+MAX_WEIGHT_FITS = 10
 
 
 class EvaluationError(EpimechError, RuntimeError):
@@ -77,7 +91,7 @@ class RunEvaluator:
         base = spec.load_scene(())
         t = spec.data.t
         self.t_end = float(t.max()) if t.max() > 0 else base.time.t_end
-        stops = sorted({*base.time.breakpoints, *(float(x) for x in t if 0.0 < x < self.t_end)})
+        stops = sorted({*base.time.breakpoints, *data_stops(t, base.time.dt, self.t_end)})
         self.fixed = [
             f"time.t_end={self.t_end!r}",
             "time.steady_tol=0.0",
@@ -87,6 +101,7 @@ class RunEvaluator:
         ]
         self.cache: dict[Any, Any] = {}  # compiled uniform problems, reused by every evaluation
         self.evaluations = 0
+        self.steps = 0  # steps of every evaluation's run (the work per evaluation)
         self._memo: dict[tuple[float, ...], np.ndarray] = {}
         self.scratch = Path(on_root(comm, lambda: tempfile.mkdtemp(prefix="epimech-fit-")))
 
@@ -111,21 +126,16 @@ class RunEvaluator:
         return read_series(out / "series.h5", self.comm)
 
     def observe(self, x: Params) -> dict[str, np.ndarray]:
-        """The series rows of a run at ``x`` at the data times only, kept in memory (no series.h5):
+        """The series rows of a run at ``x`` (t = 0 and every step), kept in memory (no series.h5):
         the run's own row (:meth:`~epimech.run.stepping.loop.SceneRun.row`) taken by an observer as each
-        step ends on a data time."""
-        t_data = self.spec.data.t
-        tol = 1e-9 * np.maximum(1.0, np.abs(t_data))
+        step ends."""
         rows: list[dict[str, Any]] = []
 
-        def at_data_time(run: Any, t: float, step: int) -> None:
-            if len(rows) < len(t_data) and abs(t - t_data[len(rows)]) <= tol[len(rows)]:
-                rows.append(run.row(t, 0.0, t, 0, 0, solved=step > 0))
+        def record(run: Any, t: float, step: int) -> None:
+            rows.append(run.row(t, 0.0, t, 0, 0, solved=step > 0))
 
-        self._run(x, self.scratch / "run", series=False, observers=[at_data_time])
-        if len(rows) < len(t_data):
-            raise EvaluationError(f"the run has no step ending at the data time t = {t_data[len(rows)]}")
-        table = {k: np.asarray([r[k] for r in rows]) for k in rows[0]}
+        self._run(x, self.scratch / "run", series=False, observers=[record])
+        table = {k: np.asarray([r[k] for r in rows]) for k in rows[0]} if rows else {}
         return self.comm.bcast(table if self.comm.rank == 0 else None, root=0)
 
     def __call__(self, x: Params) -> np.ndarray:
@@ -134,8 +144,7 @@ class RunEvaluator:
 
     def many(self, X: Sequence[Params]) -> list[np.ndarray]:
         """The observables at several parameter vectors, each evaluated once: uniform scenes in one
-        batch in memory (:func:`epimech.run.uniform.memory.uniform_series`; their steps end on the data
-        times, so its rows there are the steps' own), any other scene one run each."""
+        batch in memory (:func:`epimech.run.uniform.memory.uniform_series`), any other scene one run each."""
         keys = [tuple(float(v) for v in x) for x in X]
         todo = [k for k in dict.fromkeys(keys) if k not in self._memo]
         scenes = [self.scene(k, ["output.series=false"]) for k in todo]
@@ -144,37 +153,63 @@ class RunEvaluator:
                 self.evaluations += 1
                 if r["error"]:
                     raise self._failed(k, r["error"])
-                self._memo[k] = self._observables(self._at_data_times(r["series"]))
+                self._keep(k, r["series"])
         else:
             for k in todo:
                 self.evaluations += 1
-                self._memo[k] = self._observables(self.observe(k))
+                self._keep(k, self.observe(k))
         return [self._memo[k] for k in keys]
 
-    def _at_data_times(self, series: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-        """The rows of the steps that end on the data times (to 1e-9, as :meth:`observe`)."""
-        t_data, t = self.spec.data.t, series["t"]
-        idx = np.abs(t[None, :] - t_data[:, None]).argmin(axis=1)
-        off = np.abs(t[idx] - t_data) > 1e-9 * np.maximum(1.0, np.abs(t_data))
-        if off.any():
-            raise EvaluationError(f"the run has no step ending at the data time t = {t_data[off.argmax()]}")
-        return {k: col[idx] for k, col in series.items()}
+    def _keep(self, k: tuple[float, ...], series: dict[str, np.ndarray]) -> None:
+        self.steps += len(series["t"]) - 1
+        self._memo[k] = self._observables(series)
 
-    def _observables(self, table: dict[str, np.ndarray]) -> np.ndarray:
-        """(n, k) observables from the series columns at the data times; a non-finite one is an error."""
-        idx = np.arange(len(self.spec.data.t))
-        m = np.column_stack([o.values(table, idx) for o in self.spec.observables])
+    def _observables(self, series: dict[str, np.ndarray]) -> np.ndarray:
+        """(n, k) observables at the data times from a run's series (t = 0 and every step): a step's
+        own row where it ends on the data time (to 1e-9), else linear between the two steps about
+        it (see :func:`data_stops`); a non-finite one is an error."""
+        t_data, t = self.spec.data.t, series["t"]
+        lo, hi, w = bracket(t, t_data)
+        at_steps = np.column_stack([o.values(series, np.arange(len(t))) for o in self.spec.observables])
+        m = at_steps[lo] + w[:, None] * (at_steps[hi] - at_steps[lo])
         if not np.all(np.isfinite(m)):
             i, j = np.argwhere(~np.isfinite(m))[0]
             raise EvaluationError(
                 f"observable '{self.spec.observables[j].name}' is {m[i, j]} at the data time t = "
-                f"{self.spec.data.t[i]}" + (" (a stress or rate belongs to a step: none at t = 0)" if i == 0 else "")
+                f"{t_data[i]}" + (" (a stress or rate belongs to a step: none at t = 0)" if i == 0 else "")
             )
         return m
 
     def close(self) -> None:
         if self.comm.rank == 0:
             shutil.rmtree(self.scratch, ignore_errors=True)
+
+
+def data_stops(t: np.ndarray, dt: float, t_end: float) -> list[float]:
+    """The data times in (0, t_end) that the run's steps end on: the first, then each one after
+    which the next data time (or t_end) is more than ``dt`` (the scene's step) beyond the last one
+    kept. Data no denser than the steps are all kept (each row is a step's own); denser data are
+    kept about one per dt (one step each), not one per row."""
+    inside = [float(x) for x in t if 0.0 < x < t_end]
+    kept = inside[:1]
+    for i in range(1, len(inside)):
+        after = inside[i + 1] if i + 1 < len(inside) else t_end
+        if after - kept[-1] > dt * (1.0 + 1e-9):
+            kept.append(inside[i])
+    return kept
+
+
+def bracket(t: np.ndarray, t_data: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(lo, hi, w): the value at each data time is row[lo] + w (row[hi] - row[lo]) of rows at the
+    step times ``t`` (sorted): lo = hi, w = 0 where a step ends on the data time (to 1e-9)."""
+    tol = 1e-9 * np.maximum(1.0, np.abs(t_data))
+    hi = np.searchsorted(t, t_data - tol)
+    if np.any(hi >= len(t)):
+        raise EvaluationError(f"the run ends at t = {t[-1]}, before the data time t = {t_data[hi >= len(t)][0]}")
+    exact = np.abs(t[hi] - t_data) <= tol
+    lo = np.where(exact, hi, hi - 1)
+    w = np.where(exact, 0.0, t_data - t[lo]) / np.where(exact, 1.0, t[hi] - t[lo])
+    return lo, hi, w
 
 
 def fd_jacobian(
@@ -201,6 +236,27 @@ class Weights:
 
 
 @dataclass
+class WeightFits:
+    """The fixed point of the estimated weights: fits made, reached, the last relative change."""
+
+    fits: int
+    converged: bool
+    change: float
+
+
+@dataclass
+class Uncertainty:
+    """Standard errors and correlations of the parameters, which the data determine (a finite
+    standard error) and the rank and singular values of the column-scaled weighted Jacobian."""
+
+    standard_errors: np.ndarray
+    correlation: np.ndarray
+    identifiable: np.ndarray
+    rank: int
+    singular_values: np.ndarray
+
+
+@dataclass
 class FitResult:
     """The outcome of :func:`fit_parameters` (fit.json is written from it)."""
 
@@ -214,7 +270,9 @@ class FitResult:
     message: str
     weights: Weights
     model: np.ndarray
-    profiles: dict[str, Any] = field(default_factory=dict)
+    uncertainty: Uncertainty
+    weight_fits: WeightFits
+    not_identifiable: dict[str, str] = field(default_factory=dict)  # {key: why}: no finite standard error
 
 
 class Residuals:
@@ -287,44 +345,116 @@ def estimated_weights(spec: FitSpec, model: np.ndarray, w: Weights) -> Weights:
     return Weights(sigma, w.source)
 
 
-def covariance(J: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(standard errors, correlation) from (J^T J)^-1 (pseudo-inverse where J is rank-deficient)."""
-    cov = np.linalg.pinv(J.T @ J)
-    se = np.sqrt(np.maximum(np.diag(cov), 0.0))
+def weight_change(new: Weights, old: Weights) -> float:
+    """The largest relative change of the estimated sigmas (0 when none is estimated)."""
+    est = [j for j, src in enumerate(old.source) if src == "estimated"]
+    return float(np.max(np.abs(new.sigma[:, est] / old.sigma[:, est] - 1.0))) if est else 0.0
+
+
+def fit_weighted(spec: FitSpec, ev: RunEvaluator, lb: np.ndarray, ub: np.ndarray) -> tuple[Any, Weights, WeightFits]:
+    """Least squares at the weights' fixed point: fit, re-estimate the sigmas to be estimated from
+    its residuals, refit with them (from the last optimum), until they change by at most
+    :data:`WEIGHT_RTOL`; the last fit's solution and the weights it used. One observable's sigma
+    only scales chi2 (its optimum is that of any sigma): one fit, then its estimate."""
+    x = np.array([p.initial for p in spec.parameters])
+    w = initial_weights(spec)
+    fits, change = 0, np.inf
+    while True:
+        sol = solve(Residuals(ev, w.sigma, range(len(x)), x), x, lb, ub)
+        fits += 1
+        if "estimated" not in w.source:
+            return sol, w, WeightFits(fits, True, 0.0)
+        new = estimated_weights(spec, ev(sol.x), w)
+        if len(spec.observables) == 1:
+            return sol, new, WeightFits(fits, True, 0.0)
+        change = weight_change(new, w)
+        if change <= WEIGHT_RTOL or fits == MAX_WEIGHT_FITS:
+            break
+        x, w = sol.x, new
+    if change > WEIGHT_RTOL:
+        log.warning(
+            "the estimated sigmas did not reach a fixed point in %d fits (the last changed them by %.2g, "
+            "tolerance %.2g): the parameters and standard errors are those of the last fit's weights",
+            fits,
+            change,
+            WEIGHT_RTOL,
+        )
+    return sol, w, WeightFits(fits, change <= WEIGHT_RTOL, change)
+
+
+def _rank(A: np.ndarray, floor: float) -> int:
+    return int(np.sum(np.linalg.svd(A, compute_uv=False) > floor)) if A.shape[1] else 0
+
+
+def uncertainty(J: np.ndarray) -> Uncertainty:
+    """The covariance (J^T J)^-1 of the weighted residuals' Jacobian J, rank-aware.
+
+    J's columns are scaled to unit length (a zero column stays zero) and its rank r is the number
+    of singular values above :data:`RANK_RTOL` times the largest. Parameter k is identifiable when
+    its column is not a combination of the others (dropping it lowers the rank): e_k is then in J's
+    row space and its variance e_k^T (J^T J)^+ e_k (truncated to the r singular values) is that of
+    the data. The others (a zero column, or parameters entering only through a sum or a product)
+    have an infinite standard error and no correlation (NaN).
+    """
+    norms = np.linalg.norm(J, axis=0)
+    scale = np.where(norms > 0, norms, 1.0)
+    Js = J / scale
+    _, s, Vt = np.linalg.svd(Js, full_matrices=False)
+    floor = RANK_RTOL * (s[0] if s.size else 0.0)
+    r = int(np.sum(s > floor))
+    ok = np.array([_rank(np.delete(Js, k, axis=1), floor) < r for k in range(J.shape[1])], dtype=bool)
+    cov = (Vt[:r].T / s[:r] ** 2) @ Vt[:r] / np.outer(scale, scale)
+    se = np.where(ok, np.sqrt(np.maximum(np.diag(cov), 0.0)), np.inf)
     with np.errstate(invalid="ignore", divide="ignore"):
-        corr = cov / np.outer(se, se)
-    corr = np.clip(np.nan_to_num(corr, nan=0.0), -1.0, 1.0)
+        corr = np.clip(cov / np.outer(se, se), -1.0, 1.0)
+    corr[~(ok[:, None] & ok[None, :])] = np.nan
     np.fill_diagonal(corr, 1.0)
-    return se, corr
+    return Uncertainty(se, corr, ok, r, s)
+
+
+def warn_not_identifiable(spec: FitSpec, J: np.ndarray, u: Uncertainty) -> dict[str, str]:
+    """Why each parameter without a finite standard error has none {key: reason}; logged as a warning."""
+    zero = ~np.any(J != 0.0, axis=0)
+    tied = [p.key for k, p in enumerate(spec.parameters) if not (u.identifiable[k] or zero[k])]
+    combination = (
+        f"it enters the observables only in combinations of {', '.join(tied)} (the weighted Jacobian "
+        f"has rank {u.rank} for {len(spec.parameters)} parameters)"
+    )
+    why = {
+        p.key: "the fitted observables do not depend on it" if zero[k] else combination
+        for k, p in enumerate(spec.parameters)
+        if not u.identifiable[k]
+    }
+    for key, reason in why.items():
+        log.warning("%s is not identifiable from these data: %s; it has no finite standard error", key, reason)
+    return why
 
 
 def fit_parameters(spec: FitSpec, ev: RunEvaluator) -> FitResult:
-    """Bounded least squares from the initial values (see the module doc)."""
+    """Bounded least squares from the initial values at the weights' fixed point (see the module doc)."""
     lb = np.array([p.min for p in spec.parameters])
     ub = np.array([p.max for p in spec.parameters])
-    x = np.array([p.initial for p in spec.parameters])
-    w = initial_weights(spec)
-    estimated = w.source.count("estimated")
-    sol = None
-    for _ in range(2 if estimated > 1 else 1):
-        res = Residuals(ev, w.sigma, range(len(x)), x)
-        sol = solve(res, x, lb, ub)
-        x = sol.x
-        if estimated:
-            w = estimated_weights(spec, ev(x), w)
-    assert sol is not None
+    sol, w, fits = fit_weighted(spec, ev, lb, ub)
+    x = sol.x
     res = Residuals(ev, w.sigma, range(len(x)), x)
     r = res(x)
-    se, corr = covariance(res.jac(x, lb, ub))
+    J = res.jac(x, lb, ub)
+    u = uncertainty(J)
+    message = str(sol.message)
+    if not fits.converged:
+        message += f"; the estimated sigmas did not reach a fixed point in {fits.fits} fits"
     return FitResult(
         status="converged" if sol.success else "failed",
         x=x,
-        standard_errors=se,
-        correlation=corr,
+        standard_errors=u.standard_errors,
+        correlation=u.correlation,
         cost=0.5 * float(r @ r),
         chi2=float(r @ r),
         evaluations=ev.evaluations,
-        message=str(sol.message),
+        message=message,
         weights=w,
         model=ev(x),
+        uncertainty=u,
+        weight_fits=fits,
+        not_identifiable=warn_not_identifiable(spec, J, u),
     )
