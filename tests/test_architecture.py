@@ -232,7 +232,7 @@ def test_only_the_cli_imports_the_commands():
 
 
 def test_vertex_model_uses_physics_only():
-    assert project_violations("epimech.vertex", ("epimech.physics", "epimech.errors")) == []
+    assert project_violations("epimech.vertex", ("epimech.physics", "epimech.errors", "epimech.console")) == []
 
 
 def test_stability_analysis_uses_physics_only():
@@ -246,6 +246,19 @@ def test_geometry_uses_epimech_errors_only():
 
 def test_no_import_cycles():
     assert strongly_connected_components(import_graph()) == []
+
+
+def test_no_print_in_the_package():
+    """The library logs (``logging``) and the commands write their results through
+    :func:`epimech.console.emit`: no call of the built-in ``print`` anywhere in epimech/."""
+    found = [
+        f"{m}:{n.lineno}"
+        for m in _files()
+        if _is_under(m, "epimech")
+        for n in ast.walk(_tree(m))
+        if isinstance(n, ast.Call) and isinstance(n.func, ast.Name) and n.func.id == "print"
+    ]
+    assert found == []
 
 
 def test_at_most_twelve_modules_directly_in_epimech():

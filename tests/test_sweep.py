@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import logging
 import os
 import re
 from dataclasses import asdict
@@ -284,6 +285,19 @@ def test_a_live_sweep_holds_its_directory(tmp_path):
         with pytest.raises(OutputLocked, match=re.escape(f"'{out}' is being written by a live run (pid {os.getpid()}")):
             run_sweep(sweep, out, MPI.COMM_SELF, progress=False, **how)
     assert (out / "sweep.csv").read_text() == table
+
+
+def test_a_sweeps_progress_is_logged_not_printed(tmp_path, caplog, capsys):
+    """With progress on, the points to run, each task and the end go through the ``epimech`` loggers
+    (the CLI shows them on rank 0's stderr); nothing is written to stdout."""
+    sweep = load_sweep(write(tmp_path, BASE + '[grid]\n"model.zetaQ" = [0.5, 1.0]\n'))
+    with caplog.at_level(logging.INFO, logger="epimech"):
+        run_sweep(sweep, tmp_path / "out", MPI.COMM_SELF, progress=True)
+    messages = [r.getMessage() for r in caplog.records if r.name.startswith("epimech.run.sweep")]
+    assert "2 of 2 point(s) to run on 1 group(s) of 1 rank(s)" in messages[0], messages
+    assert any(re.fullmatch(r"task 1 of \d+ \(.*\) done in .* s", m) for m in messages), messages
+    assert messages[-1].startswith("sweep done in") and messages[-1].endswith(str(tmp_path / "out" / "sweep.csv"))
+    assert capsys.readouterr().out == ""
 
 
 def test_bad_sweep_from_the_command_line(tmp_path, capsys):

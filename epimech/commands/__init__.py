@@ -3,9 +3,10 @@
 from __future__ import annotations
 
 import argparse
-import sys
 from collections.abc import Callable
 from pathlib import Path
+
+from epimech.console import emit, error
 
 
 def add_set_option(p: argparse.ArgumentParser, metavar: str = "SECTION.KEY=VALUE") -> None:
@@ -33,12 +34,12 @@ def run_reporting(action: Callable[[], Path], done: str) -> int:
         out = action()
     except RunInterrupted as e:  # SIGTERM/SIGINT: a checkpoint was written; 128 + SIGTERM
         if comm.rank == 0:
-            print(f"epimech: {e}", file=sys.stderr)
+            emit(f"epimech: {e}", err=True)
         return 143
     except EpimechError as e:
         if comm.rank == 0:
-            print(f"epimech: error: {e}", file=sys.stderr)
+            error(e)
         return 2
     if comm.rank == 0:
-        print(f"epimech: {done} {out}")
+        emit(f"epimech: {done} {out}")
     return 0

@@ -4,8 +4,9 @@ regenerate the paper figures (into results/figures unless told; the committed ga
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
+
+from epimech.console import emit, error
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -45,37 +46,37 @@ def run(args: argparse.Namespace) -> int:
         where = fg.demos_directory(args.demos)
         out = fg.output_directory(args.out, args.gallery)
     except fg.FigureError as e:
-        print(f"epimech: error: {e}", file=sys.stderr)
+        error(e)
         return 2
     if args.nprocs < 1:
-        print(f"epimech: error: --np {args.nprocs}: must be >= 1", file=sys.stderr)
+        error(f"--np {args.nprocs}: must be >= 1")
         return 2
     if args.list:
         for d in demos:
             state = "available" if fg.is_available(d, where) else "not available"
-            print(f"{d.key:6s} {state:14s} {'MPI ' if d.mpi else '    '}demos/{d.script}: {d.statement}")
+            emit(f"{d.key:6s} {state:14s} {'MPI ' if d.mpi else '    '}demos/{d.script}: {d.statement}")
         return 0
     if out.exists() and not out.is_dir():
-        print(f"epimech: error: --out {out}: exists and is not a directory", file=sys.stderr)
+        error(f"--out {out}: exists and is not a directory")
         return 2
     failed = 0
     for d in demos:
         if fg.is_available(d, where):
             ranks = f" (MPI, {args.nprocs} ranks)" if d.mpi and args.nprocs > 1 else ""
-            print(f"[{d.key}] demos/{d.script}{ranks} ...", flush=True)
+            emit(f"[{d.key}] demos/{d.script}{ranks} ...")
         r = fg.run_demo(d, out, quick=args.quick, nprocs=args.nprocs, directory=where)
         if r.status == "ok":
-            print(f"[{d.key}] ok in {r.seconds:.1f} s: {', '.join(r.written) or '(no new files)'}", flush=True)
+            emit(f"[{d.key}] ok in {r.seconds:.1f} s: {', '.join(r.written) or '(no new files)'}")
         elif r.status == "not available":
-            print(f"[{d.key}] not available ({d.owner}): {r.detail}", flush=True)
+            emit(f"[{d.key}] not available ({d.owner}): {r.detail}")
         else:
             failed += 1
-            print(f"[{d.key}] FAILED ({r.detail}) after {r.seconds:.1f} s; log: {r.log}", flush=True)
+            emit(f"[{d.key}] FAILED ({r.detail}) after {r.seconds:.1f} s; log: {r.log}")
             tail = r.log.read_text().splitlines()[-15:] if r.log and r.log.is_file() else []
             for line in tail:
-                print(f"    | {line}", file=sys.stderr)
+                emit(f"    | {line}", err=True)
     ok = sum(1 for d in demos if fg.is_available(d, where)) - failed
-    print(
+    emit(
         f"epimech figures: {ok} ok, {failed} failed, "
         f"{sum(1 for d in demos if not fg.is_available(d, where))} not available; output in {out}"
     )

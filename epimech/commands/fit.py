@@ -13,6 +13,7 @@ import argparse
 from pathlib import Path
 
 from epimech.commands import run_reporting
+from epimech.console import emit
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -43,8 +44,8 @@ def run(args: argparse.Namespace) -> int:
                 se = summary["standard_errors"][key]
                 flag = summary["identifiable"].get(key)
                 note = "" if flag is None else ("" if flag else "  (not identifiable from these data)")
-                print(f"epimech: {key} = {value:.6g} +- {se:.2g}{note}")
-            print(f"epimech: fit {summary['status']}; {summary['evaluations']} runs in all (fit and profiles)")
+                emit(f"epimech: {key} = {value:.6g} +- {se:.2g}{note}")
+            emit(f"epimech: fit {summary['status']}; {summary['evaluations']} runs in all (fit and profiles)")
         if summary["status"] != "converged":
             raise EpimechError(f"the fit failed: {summary['message']} (see {out / 'fit.json'})")
         return out

@@ -9,11 +9,11 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from epimech.commands import add_set_option
+from epimech.console import emit, error
 
 if TYPE_CHECKING:
     from epimech.scene.schema import Scene
@@ -53,11 +53,11 @@ def run(args: argparse.Namespace) -> int:
         summary = write_mesh_preview(scene, args.out, comm)
     except EpimechError as e:
         if comm.rank == 0:
-            print(f"epimech: error: {e}", file=sys.stderr)
+            error(e)
         return 2
     if comm.rank == 0:
-        print(json.dumps(summary, indent=2))
-        print(f"epimech: mesh written to {args.out}/mesh.xdmf, mesh.png, tags.json")
+        emit(json.dumps(summary, indent=2))
+        emit(f"epimech: mesh written to {args.out}/mesh.xdmf, mesh.png, tags.json")
     return 0
 
 

@@ -10,11 +10,11 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import sys
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 from epimech.commands import add_set_option
+from epimech.console import emit, error
 
 if TYPE_CHECKING:
     from epimech.analysis.stability import StabilityReport
@@ -85,7 +85,7 @@ def run(args: argparse.Namespace) -> int:
         scene = load_scene(args.scene, args.overrides) if args.scene else load_scene(raw={}, overrides=args.overrides)
         rep = analyse(scene.model.as_table(), near=near)
     except EpimechError as e:
-        print(f"epimech: error: {e}", file=sys.stderr)
+        error(e)
         return 2
     source = str(args.scene) if args.scene else "[model] defaults"
     if args.overrides:
@@ -93,9 +93,9 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         from epimech.run.output import jsonable
 
-        print(json.dumps(jsonable({"scene": source, **rep.as_dict()}), indent=2))
+        emit(json.dumps(jsonable({"scene": source, **rep.as_dict()}), indent=2))
     else:
-        print(format_report(rep, source))
+        emit(format_report(rep, source))
     for w in rep.warnings:
-        print(f"epimech: warning: {w}", file=sys.stderr)
+        emit(f"epimech: warning: {w}", err=True)
     return 0

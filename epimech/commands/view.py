@@ -10,11 +10,12 @@ Dr_yy, M_xx, ...) or a vector's magnitude (v). For the full picture open ``DIR/v
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
+
+from epimech.console import emit, error
 
 if TYPE_CHECKING:
     from epimech.run.field_frames import Frame
@@ -55,9 +56,9 @@ def run(args: argparse.Namespace) -> int:
         title = f"{args.dir.name}: {args.field} at t = {frame.t:.4g}"
         draw(frame, args.field, out, title=title, vmax=largest_norm(args.dir / "fields.xdmf", "v"))
     except EpimechError as e:
-        print(f"epimech: error: {e}", file=sys.stderr)
+        error(e)
         return 2
-    print(f"epimech: t = {frame.t:.6g} drawn in {out}")
+    emit(f"epimech: t = {frame.t:.6g} drawn in {out}")
     return 0
 
 

@@ -44,6 +44,7 @@ import csv
 import dataclasses
 import itertools
 import json
+import logging
 import math
 import time
 from collections.abc import Mapping, Sequence
@@ -61,6 +62,8 @@ from epimech.run.output_lock import OutputLock
 from epimech.scene.schema import ARRAY_SECTIONS, SCHEMA, SECTIONS, Scene, SceneError, load_scene, read_toml
 
 from mpi4py import MPI
+
+log = logging.getLogger(__name__)
 
 SWEEP_KEYS = {"name", "scene", "set", "ranks_per_point", "batch_size", "uniform_runs", "continuation"}
 RANGE_KEYS = {"start", "stop", "num", "spacing"}
@@ -369,10 +372,13 @@ def _run_locked(sweep: Sweep, out: Path, comm: MPI.Comm, progress: bool, resume:
     write_json(out / "sweep.json", cfg, comm)
     todo = [i for i in range(len(sweep.points)) if i not in done]
     if comm.rank == 0 and progress:
-        print(
-            f"epimech: sweep '{sweep.name}': {len(todo)} of {len(sweep.points)} point(s) to run on "
-            f"{comm.size // rpp} group(s) of {rpp} rank(s)",
-            flush=True,
+        log.info(
+            "sweep '%s': %d of %d point(s) to run on %d group(s) of %d rank(s)",
+            sweep.name,
+            len(todo),
+            len(sweep.points),
+            comm.size // rpp,
+            rpp,
         )
     t0 = time.perf_counter()
     SweepWork(sweep, out, comm, progress).run(todo)
@@ -438,7 +444,7 @@ def _finish(sweep: Sweep, out: Path, cfg: dict[str, Any], t0: float, progress: b
     try:
         plot_sweep(result, sweep, out / "sweep.png")
     except Exception as e:  # noqa: BLE001 - a figure problem must not lose the table
-        print(f"epimech: sweep.png not drawn: {e}")
+        log.warning("sweep.png not drawn: %s", e)
     failed = [r["point"] for r in result if r["status"] != "completed"]
     cfg.update(
         {
@@ -450,10 +456,7 @@ def _finish(sweep: Sweep, out: Path, cfg: dict[str, Any], t0: float, progress: b
     )
     write_json(out / "sweep.json", cfg, MPI.COMM_SELF)
     if progress:
-        print(
-            f"epimech: sweep done in {cfg['wall_time']:.3g} s ({len(failed)} failed); table in {out / 'sweep.csv'}",
-            flush=True,
-        )
+        log.info("sweep done in %.3g s (%d failed); table in %s", cfg["wall_time"], len(failed), out / "sweep.csv")
     return result
 
 

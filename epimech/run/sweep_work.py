@@ -14,6 +14,7 @@ A batch runs on its group leader (a uniform point needs no more than one rank).
 
 from __future__ import annotations
 
+import logging
 import math
 import shutil
 import time
@@ -29,6 +30,8 @@ from epimech.run.batched import COMPLETED, UniformBatch, batch_key
 from epimech.run.sweep_table import append_rows, result_columns, series_final, summary_row, table_meta
 
 from mpi4py import MPI
+
+log = logging.getLogger(__name__)
 
 
 @dataclass
@@ -129,11 +132,14 @@ class SweepWork:
                     append_rows(self.out, rows, self.columns, self.meta)
                 if comm.rank == 0 and self.progress:
                     failed = sum(r["status"] != "completed" for r in rows)
-                    print(
-                        f"epimech: task {k + 1} of {len(tasks)} ({len(rows)} point(s)"
-                        f"{', batched' if tasks[k].batched else ''}, {failed} failed) done in "
-                        f"{time.perf_counter() - t0:.3g} s",
-                        flush=True,
+                    log.info(
+                        "task %d of %d (%d point(s)%s, %d failed) done in %.3g s",
+                        k + 1,
+                        len(tasks),
+                        len(rows),
+                        ", batched" if tasks[k].batched else "",
+                        failed,
+                        time.perf_counter() - t0,
                     )
         finally:
             comm.barrier()

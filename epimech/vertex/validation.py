@@ -24,6 +24,7 @@ from typing import Any
 
 import numpy as np
 
+from epimech.console import emit
 from epimech.vertex.coarse_graining import MacroscopicStress, compare_stress
 from epimech.vertex.relaxation import RelaxationError, TanglingError, load
 from epimech.vertex.tiling import PolygonTiling
@@ -298,10 +299,10 @@ def run_demo(
         plot(records, s.kappas, s.sigmas, stem.with_suffix(".png"), f"{title} ({s.n_cells} cells, {s.tiling})")
     ] + write_data(records, s, stem)
     ok = [r for r in records if r["status"] == "ok"]
-    print(f"{name}: {len(ok)}/{len(records)} points in {time.perf_counter() - t0:.1f} s -> {folder}")
+    emit(f"{name}: {len(ok)}/{len(records)} points in {time.perf_counter() - t0:.1f} s -> {folder}")
     for row in agreement_table(records, s.K, s.A0):
         lo, hi = row["aspect_ratio"]
-        print(
+        emit(
             f"  aspect ratio [{lo:g}, {hi:g}): {row['points']:3d} points, max |dP^ce| = {row['max_dP_ce']:.4f} K A0, "
             f"max |dsigma^T| = {row['max_dsigmaT']:.4f} K A0"
         )
