@@ -2,14 +2,18 @@
 
 from __future__ import annotations
 
+import ast
 import importlib.util
 import sys
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from types import ModuleType
 from typing import Any
 
 import h5py
 import numpy as np
+import pytest
 
 from epimech.run.simulation import Simulation
 from epimech.scene.schema import load_scene
@@ -62,3 +66,30 @@ def load_benchmark(name: str) -> ModuleType:
     sys.modules[spec.name] = mod  # dataclasses look their module up
     spec.loader.exec_module(mod)
     return mod
+
+
+@contextmanager
+def expression_operations() -> Iterator[list[tuple[type, ...]]]:
+    """While active, the operand types of every operation (an operator or a function call) that the
+    scene expressions' evaluator applies: the work an expression costs at load time. An operation on
+    Python ints fails the test before it is applied (exact integer arithmetic is unbounded work:
+    9**9**9 has 3.7e8 digits)."""
+    from epimech.scene import expressions
+
+    seen: list[tuple[type, ...]] = []
+    apply = expressions._Evaluator.apply
+
+    def counted(self: Any, f: Any, args: list[Any], what: str) -> Any:
+        seen.append(tuple(type(a) for a in args))
+        if any(type(a) is int for a in args):
+            raise AssertionError(f"{what}: evaluated on Python ints")
+        return apply(self, f, args, what)
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(expressions._Evaluator, "apply", counted)
+        yield seen
+
+
+def operation_nodes(text: str) -> int:
+    """The operators and calls in an expression (what one evaluation applies at most)."""
+    return sum(isinstance(n, ast.BinOp | ast.UnaryOp | ast.Call) for n in ast.walk(ast.parse(text, mode="eval")))

@@ -7,7 +7,7 @@ import sys
 from pathlib import Path
 
 import pytest
-from runs import run_raw, stretch_scene
+from runs import expression_operations, operation_nodes, run_raw, stretch_scene
 
 from epimech.run.output import OutputError
 from epimech.scene.schema import SceneError, load_scene, schema_markdown
@@ -278,13 +278,16 @@ def test_loadings_are_typed_and_dolfinx_free():
     ],
 )
 def test_unbounded_or_invalid_expression_is_refused_fast(value, pattern):
-    """Constant arithmetic is done in floats, with limits: an error naming the key in well under a second."""
-    import time
-
-    t0 = time.perf_counter()
-    with pytest.raises(SceneError, match=r"'model\.eta' = .*" + pattern):
+    """Constant arithmetic is done in floats, with limits: an error naming the key after bounded work,
+    at most one operation per operator or call of the expression and none on Python ints
+    (``expression_operations``); a text over the length or depth limits is refused before any
+    evaluation."""
+    with expression_operations() as seen, pytest.raises(SceneError, match=r"'model\.eta' = .*" + pattern):
         load_scene(raw={"model": {"eta": value}})
-    assert time.perf_counter() - t0 < 0.5
+    if "longer than" in pattern or "nested deeper" in pattern:
+        assert seen == []
+    else:
+        assert len(seen) <= operation_nodes(value), seen
 
 
 def _float_keys() -> list[tuple[str, str, bool]]:

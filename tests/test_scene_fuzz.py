@@ -8,11 +8,16 @@ from __future__ import annotations
 import re
 
 import pytest
-from runs import load_benchmark
+from runs import expression_operations, load_benchmark
 
 pytest.importorskip("hypothesis")
 
 fz = load_benchmark("fuzz_scene")
+
+#: a case still running after this long (outside form compilation) is a hang: a guard against a case
+#: that never ends, not a bound on how fast one runs (the runs' work is bounded by fuzz_scene.MAX_STEPS
+#: steps on the uniform path; a loaded machine may take seconds for one)
+HANG_SECONDS = 600.0
 
 
 @pytest.fixture(scope="module")
@@ -20,7 +25,7 @@ def results(tmp_path_factory):
     import logging
 
     logging.getLogger("epimech").setLevel(logging.CRITICAL)
-    return fz.fuzz(100, seed=16, work=tmp_path_factory.mktemp("fuzz"), timeout=30.0)
+    return fz.fuzz(100, seed=16, work=tmp_path_factory.mktemp("fuzz"), timeout=HANG_SECONDS)
 
 
 def test_no_case_gets_through_unnamed(results):
@@ -37,18 +42,22 @@ def test_the_subset_reaches_every_outcome_class_that_is_not_a_violation(results)
 
 
 @pytest.mark.parametrize(
-    "table,pattern",
+    "table,pattern,operations",
     [
-        ({"model": {"eta": "9**9**9"}}, r"model\.eta.*OverflowError"),
-        ({"loading": {"rate": float("inf")}}, r"loading\.rate.*finite"),
-        ({"time": {"t_end": float("inf")}}, r"time\.t_end.*finite"),
-        ({"model": {"energy": "os:system"}}, r"model\.energy = 'os:system'.*TypeError"),
-        ({"model": {"mu1": 0.5}}, r"model\.mu1.*Onsager"),
+        ({"model": {"eta": "9**9**9"}}, r"model\.eta.*OverflowError", 2),
+        ({"loading": {"rate": float("inf")}}, r"loading\.rate.*finite", 0),
+        ({"time": {"t_end": float("inf")}}, r"time\.t_end.*finite", 0),
+        ({"model": {"energy": "os:system"}}, r"model\.energy = 'os:system'.*TypeError", 0),
+        ({"model": {"mu1": 0.5}}, r"model\.mu1.*Onsager", 0),
     ],
 )
-def test_the_issue_cases_are_refused_by_name_fast(tmp_path, table, pattern):
-    r = fz.run_case("stretch_relaxation", table, tmp_path)
-    assert r.outcome == "refused" and not r.violation and r.seconds < 1.0
+def test_the_issue_cases_are_refused_by_name_fast(tmp_path, table, pattern, operations):
+    """Refused at load, by name, after bounded work: at most ``operations`` float operations of the
+    expression evaluator (the scene's own values are numbers), none on Python ints."""
+    with expression_operations() as seen:
+        r = fz.run_case("stretch_relaxation", table, tmp_path, timeout=HANG_SECONDS)
+    assert r.outcome == "refused" and not r.violation, (r.outcome, r.violation, r.message)
+    assert len(seen) <= operations, seen
     assert re.search(pattern, r.message), r.message
 
 

@@ -4,13 +4,16 @@ tie, and gives MUMPS's solution; ``solver.linear = "auto"`` and the run's solver
 
 from __future__ import annotations
 
+import itertools
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
 
 from epimech import _dolfinx  # noqa: F401
 from epimech.discretisation.linear_solvers import choose_linear
+from epimech.discretisation.solver_metrics import PHASES
 from epimech.run.simulation import Simulation
 from epimech.scene.schema import load_scene
 
@@ -55,17 +58,22 @@ def test_krylov_count_is_bounded_flat_in_h_and_the_solution_is_mumps(tmp_path, s
     assert per_newton[1] <= 1.15 * per_newton[0], per_newton  # does not grow with h
 
 
-def test_metrics_count_the_direct_solves_and_split_the_time(tmp_path):
-    """MUMPS: one back-substitution per Newton iteration; the phases' times add up to less than the
-    run's wall time; auto picks MUMPS for a small run on one rank and says so."""
+def test_metrics_count_the_direct_solves_and_split_the_time(tmp_path, monkeypatch):
+    """MUMPS: one back-substitution per Newton iteration; every phase is timed and none inside another:
+    with a clock that advances one tick per reading, each timed call lasts one tick, so a phase's time
+    is its number of calls (a phase timed within another would count the other's ticks twice); auto
+    picks MUMPS for a small run on one rank and says so."""
+    ticks = itertools.count()
+    clock = SimpleNamespace(perf_counter=lambda: float(next(ticks)))
+    monkeypatch.setattr("epimech.discretisation.solver_metrics.time", clock)
     _, info = run(tmp_path, "stretch_relaxation", "auto", 6, "time.t_end=0.06")
     m = info["solver_metrics"]
     assert m["linear"] == "mumps" and m["linear_reason"].startswith("auto:")
     assert m["linear_iterations"] == info["newton_iterations"]
     assert m["calls"]["solve"] == info["newton_iterations"]
     assert m["calls"]["setup"] == m["calls"]["jacobian"] <= info["newton_iterations"]
-    phases = [m[f"time_{p}"] for p in ("residual", "jacobian", "setup", "solve")]
-    assert all(t > 0 for t in phases) and sum(phases) < info["wall_time"]
+    for phase in PHASES:
+        assert m[f"time_{phase}"] == m["calls"][phase] > 0, phase
     assert m["peak_rss_mb"] > 10
 
 
