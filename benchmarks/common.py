@@ -289,6 +289,21 @@ def timed_run(
     return summary.info
 
 
+def worker_result(script: str, args: list[str], out: Path, ranks: int = 1) -> dict[str, Any]:
+    """Run ``script --worker *args`` in its own ``mpiexec -n ranks`` process (OMP_NUM_THREADS=1) and
+    return the ``out``/result.json it wrote, with the 1-minute load average before it started."""
+    mpiexec = str(Path(sys.executable).with_name("mpiexec"))
+    load = os.getloadavg()[0]
+    subprocess.run(
+        [mpiexec, "-n", str(ranks), sys.executable, script, "--worker", *args],
+        check=True,
+        env={**os.environ, "OMP_NUM_THREADS": "1"},
+    )
+    result = json.loads((out / "result.json").read_text())
+    result["load_average_before"] = load
+    return result
+
+
 def plot_solver_panels(
     curves: list[tuple[str, list, list[dict]]], xlabel: str, name: str, stokes: bool = False
 ) -> None:

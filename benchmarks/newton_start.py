@@ -14,10 +14,6 @@ that the ratios are taken at the same load. Target (issue 13): a MUMPS step <= 1
 from __future__ import annotations
 
 import argparse
-import json
-import os
-import subprocess
-import sys
 import tempfile
 from pathlib import Path
 
@@ -43,14 +39,11 @@ def worker(nx: int, start: str, steps: int, out: Path) -> None:
 def measure(nx: int, start: str, steps: int, tmp: Path) -> dict:
     out = tmp / f"{start}-{nx}-{len(list(tmp.iterdir()))}"
     out.mkdir(parents=True)
-    load = os.getloadavg()[0]
-    cmd = [sys.executable, __file__, "--worker", str(nx), start, str(steps), str(out)]
-    subprocess.run(cmd, check=True, env={**os.environ, "OMP_NUM_THREADS": "1"})
-    r = json.loads((out / "result.json").read_text())
-    r.update(nx=nx, start=start, load_average_before=load)
+    r = common.worker_result(__file__, [str(nx), start, str(steps), str(out)], out)
+    r.update(nx=nx, start=start)
     common.log(
         f"nx {nx:4d} start {start:9s} step {r['time_per_step_after_first']:.3f} s  "
-        f"Newton {r['newton_iterations']}  factorisations {r['calls']['setup']}  load {load:.1f}"
+        f"Newton {r['newton_iterations']}  factorisations {r['calls']['setup']}  load {r['load_average_before']:.1f}"
     )
     return r
 

@@ -17,9 +17,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import subprocess
-import sys
 import tempfile
 from pathlib import Path
 
@@ -56,18 +53,12 @@ def measure(nx: int, linear: str, steps: int, ranks: int, tmp: Path) -> dict:
     """One run in its own ``mpiexec -n ranks`` process; its run.json numbers."""
     out = tmp / f"{linear}-{nx}-{ranks}"
     out.mkdir(parents=True, exist_ok=True)
-    mpiexec = str(Path(sys.executable).with_name("mpiexec"))
-    load = os.getloadavg()[0]
-    subprocess.run(
-        [mpiexec, "-n", str(ranks), sys.executable, __file__, "--worker", str(nx), linear, str(steps), str(out)],
-        check=True,
-        env={**os.environ, "OMP_NUM_THREADS": "1"},
-    )
-    r = json.loads((out / "result.json").read_text())
-    r.update(nx=nx, load_average_before=load, memory_per_dof_kb=1024 * r["peak_rss_mb"] * ranks / r["dofs"])
+    r = common.worker_result(__file__, [str(nx), linear, str(steps), str(out)], out, ranks)
+    r.update(nx=nx, memory_per_dof_kb=1024 * r["peak_rss_mb"] * ranks / r["dofs"])
     common.log(
         f"{linear:10s} nx {nx:4d} ranks {ranks} dofs {r['dofs']:8d}  step {r['time_per_step_after_first']:8.3f} s  "
-        f"Krylov/Newton {r['linear_iterations_per_newton']:5.1f}  {r['memory_per_dof_kb']:.2f} kB/dof  load {load:.1f}"
+        f"Krylov/Newton {r['linear_iterations_per_newton']:5.1f}  {r['memory_per_dof_kb']:.2f} kB/dof  "
+        f"load {r['load_average_before']:.1f}"
     )
     return r
 
