@@ -29,6 +29,7 @@ BENCHMARKS = (
     "solver_robustness",
     "m_condensed",
     "newton_start",
+    "jacobian_reuse",
     "mpi_speedup",
     "homogeneous_vs_2d",
     "sweep_throughput",

@@ -144,7 +144,8 @@ def test_cutback_recovers_and_grows_back():
     [
         ({"time": {"dt": "fast"}}, r"'time\.dt' must be a number, got 'fast'"),
         ({"geometry": {"nx": 2.5}}, r"'geometry\.nx' must be an integer, got 2\.5"),
-        ({"solver": {"reuse_jacobian": 1}}, r"'solver\.reuse_jacobian' must be true/false, got 1"),
+        ({"solver": {"reuse_jacobian": 1}}, r"'solver\.reuse_jacobian' must be true/false or a string, got 1"),
+        ({"solver": {"reuse_jacobian": "yes"}}, r"'solver\.reuse_jacobian' = 'yes': expected true, false or 'auto'"),
         ({"boundary": [{"name": "top", "typ": "free"}]}, r"unknown key 'boundary\[0\]\.typ'"),
         ({"boundary": [{"type": "free"}]}, r"'boundary\[0\]' needs a 'name'"),
         ({"model": {"eta": "2 * pi - 7"}}, r"'model\.eta' = -0\.7168.* is not physical"),

@@ -1,6 +1,7 @@
 """The linear solvers of the Newton iterations: the M-first preconditioned GMRES keeps its Krylov count
 within the bound on two mesh sizes, in both frames, with periodic ties and with the rigid-rotation
-tie, and gives MUMPS's solution; ``solver.linear = "auto"`` and the run's solver metrics."""
+tie, and gives MUMPS's solution; ``solver.linear = "auto"``, ``solver.reuse_jacobian = "auto"`` and the
+run's solver metrics."""
 
 from __future__ import annotations
 
@@ -12,10 +13,11 @@ import numpy as np
 import pytest
 
 from epimech import _dolfinx  # noqa: F401
+from epimech.discretisation.jacobian_reuse import REUSE_MIN_DOFS, choose_reuse
 from epimech.discretisation.linear_solvers import choose_linear
 from epimech.discretisation.solver_metrics import PHASES
 from epimech.run.simulation import Simulation
-from epimech.scene.schema import load_scene
+from epimech.scene.schema import SCHEMA, load_scene
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -75,6 +77,41 @@ def test_metrics_count_the_direct_solves_and_split_the_time(tmp_path, monkeypatc
     for phase in PHASES:
         assert m[f"time_{phase}"] == m["calls"][phase] > 0, phase
     assert m["peak_rss_mb"] > 10
+
+
+@pytest.mark.parametrize("nx", [1, 4])
+def test_reuse_auto_keeps_the_jacobian_from_the_measured_size_on_and_run_json_says_so(tmp_path, nx):
+    """solver.reuse_jacobian = auto (the default) with MUMPS: a fresh factorisation at every Newton
+    iteration below REUSE_MIN_DOFS (1 x 1: 46 dofs), the kept one from there on (4 x 4: 454 dofs);
+    run.json's solver metrics report the choice that was applied, and why."""
+    _, info = run(tmp_path, "stretch_relaxation", "mumps", nx, "time.t_end=0.1")
+    m, newton = info["solver_metrics"], info["newton_iterations"]
+    keep = info["dofs"] >= REUSE_MIN_DOFS
+    assert keep == (nx == 4)
+    assert m["reuse_jacobian"] is keep
+    assert m["reuse_jacobian_reason"] == choose_reuse("auto", info["dofs"], "mumps")[1]
+    assert m["reuse_jacobian_reason"].startswith(f"auto: {info['dofs']} dofs")
+    if keep:
+        assert m["calls"]["setup"] < newton / 2
+    else:
+        assert m["calls"]["setup"] == newton
+
+
+def test_reuse_auto_is_off_below_the_measured_size_with_a_direct_solver_only():
+    """choose_reuse: auto is off below REUSE_MIN_DOFS and on from it with the direct solvers, on at
+    every size with the Krylov ones (only their preconditioner is kept); true / false are kept."""
+    small, large = REUSE_MIN_DOFS - 1, 10**6
+    for linear in ("mumps", "condensed_mumps"):
+        assert choose_reuse("auto", small, linear)[0] is False
+        assert choose_reuse("auto", REUSE_MIN_DOFS, linear)[0] is True
+        assert choose_reuse("auto", large, linear)[0] is True
+    for linear in ("fieldsplit", "condensed"):
+        assert choose_reuse("auto", small, linear)[0] is True
+    assert choose_reuse(False, large, "mumps") == (False, "solver.reuse_jacobian")
+    assert choose_reuse(True, small, "mumps") == (True, "solver.reuse_jacobian")
+    why = choose_reuse("auto", small, "mumps")[1]
+    assert f"{small} dofs < {REUSE_MIN_DOFS}" in why and "benchmarks/jacobian_reuse.py" in why
+    assert f"from {REUSE_MIN_DOFS} dofs on" in SCHEMA["solver"]["reuse_jacobian"].doc  # docs/scene.md
 
 
 def test_a_preconditioner_over_the_bound_is_strengthened_and_then_within_it(tmp_path):

@@ -28,7 +28,10 @@ that ``strengthen()`` makes the preconditioner stronger (for the M-first PC: the
 smoothed twice, once per run) and it is set up again at once.
 
 The Newton tolerances are those of the exact-Newton solve, so the converged solution agrees with
-it to that tolerance. ``solver.reuse_jacobian = false`` assembles everything at every iteration.
+it to that tolerance. ``solver.reuse_jacobian = false`` assembles everything at every iteration;
+``"auto"`` (the default, :func:`choose_reuse`) keeps a direct solver's Jacobian from
+:data:`REUSE_MIN_DOFS` dofs on, where a factorisation costs more than the extra chord iterations
+(``benchmarks/jacobian_reuse.py``), and a Krylov solver's preconditioner at every size.
 """
 
 from __future__ import annotations
@@ -49,6 +52,39 @@ DEFER_PROGRESS = 1e-2
 #: average 20.2 Krylov iterations per Newton iteration on 12 x 12, 1.3 gives 17.4; a fresh set-up
 #: at every iteration 15.5; docs/performance.md)
 KRYLOV_GROWTH = 1.3
+
+#: the linear solvers with the Krylov reuse policy (J fresh at every Newton iteration, the
+#: preconditioner kept while it works: exact Newton steps)
+KRYLOV_REUSE = ("fieldsplit", "condensed")
+
+
+#: ``solver.reuse_jacobian = "auto"`` with a direct solver: keep the Jacobian from this many dofs on,
+#: between the stretch scene's 1 x 1 mesh (46 dofs), where exact Newton was faster, and its 2 x 2 one
+#: (134 dofs), where the two were about even (benchmarks/jacobian_reuse.py; docs/performance.md,
+#: "solver.reuse_jacobian = auto")
+REUSE_MIN_DOFS = 100
+
+#: what the measurement behind :data:`REUSE_MIN_DOFS` found (run.json's reason)
+AUTO_EVIDENCE = (
+    "on the stretch scene (MUMPS, 20 steps) a kept Jacobian took 2.5-3.8x the Newton iterations for "
+    "3.4-6.8x fewer factorisations; time per step on / off 1.08-1.54 at 46 dofs, 0.78-1.09 at 134, "
+    "0.45-0.78 from 270 to 1e5 dofs but for one noisy 1.01 (medians of alternating pairs, three runs; "
+    "benchmarks/jacobian_reuse.py, docs/performance.md)"
+)
+
+
+def choose_reuse(requested: bool | str, dofs: int, linear: str) -> tuple[bool, str]:
+    """Whether to reuse for ``solver.reuse_jacobian = requested`` and why. ``auto``: with a Krylov
+    solver always (only the preconditioner is kept, Newton stays exact); with a direct one from
+    :data:`REUSE_MIN_DOFS` dofs on (below, a factorisation costs little more than a residual, and
+    the extra chord iterations of a kept one cost more than the factorisations they save)."""
+    if requested != "auto":
+        return bool(requested), "solver.reuse_jacobian"
+    if linear in KRYLOV_REUSE:
+        return True, f"auto: {linear} keeps its preconditioner's set-up at every size (Newton stays exact)"
+    keep = dofs >= REUSE_MIN_DOFS
+    side = ">=" if keep else "<"
+    return keep, f"auto: {dofs} dofs {side} {REUSE_MIN_DOFS} with a direct solver: {AUTO_EVIDENCE}"
 
 
 class JacobianReuse:

@@ -22,7 +22,7 @@ from epimech import _dolfinx  # noqa: F401
 from epimech.discretisation.boundaries import Boundaries
 from epimech.discretisation.condensation import CondensedPC, attach_condensed
 from epimech.discretisation.constraints import ReducedSystem, Tie
-from epimech.discretisation.jacobian_reuse import Assemble, JacobianReuse
+from epimech.discretisation.jacobian_reuse import KRYLOV_REUSE, Assemble, JacobianReuse, choose_reuse
 from epimech.discretisation.linear_solvers import AL_GAMMA, MFirstSplit, choose_linear, default_options
 from epimech.discretisation.petsc_options import ScopedOptions
 from epimech.discretisation.solver_metrics import SolverMetrics, describe
@@ -44,10 +44,6 @@ SNES_OPTIONS: dict[str, Any] = {
     "snes_divergence_tolerance": 1e8,
 }
 
-#: the linear solvers with the Krylov reuse policy (J fresh at every Newton iteration, the
-#: preconditioner kept while it works: exact Newton steps)
-KRYLOV_SOLVERS = ("fieldsplit", "condensed")
-
 Callback = Callable[[PETSc.SNES, PETSc.Vec, PETSc.Vec], None]
 
 
@@ -64,7 +60,7 @@ class StepSolver:
         *,
         linear: str,
         petsc_options: Mapping[str, Any],
-        reuse_jacobian: bool,
+        reuse_jacobian: bool | str,
         reuse_rate: float,
         strengthen_above: int = 0,
         viscosity: float,
@@ -76,6 +72,7 @@ class StepSolver:
         dofs = W.dofmap.index_map.size_global * W.dofmap.index_map_bs
         self.linear, self.linear_reason = choose_linear(linear, dofs, W.mesh.comm.size)
         linear = self.linear
+        self.reuse, self.reuse_reason = choose_reuse(reuse_jacobian, dofs, linear)
         self.options = ScopedOptions({**SNES_OPTIONS, **default_options(linear), **petsc_options}, prefix)
         self.w, self.bcs = w, bcs
         self.strengthen_above = strengthen_above
@@ -91,9 +88,9 @@ class StepSolver:
         self.snes.setFunction(self._residual, self.problem.b)
         self.reduced: ReducedSystem | None = None
         if ties:
-            self._reduce(space, ties, viscosity, reuse_jacobian, reuse_rate)
+            self._reduce(space, ties, viscosity, self.reuse, reuse_rate)
         else:
-            self._set_jacobian(space, viscosity, reuse_jacobian, reuse_rate)
+            self._set_jacobian(space, viscosity, self.reuse, reuse_rate)
             with self.options.inserted():
                 self.snes.setFromOptions()
             self._attach(space, viscosity)
@@ -137,7 +134,7 @@ class StepSolver:
         def assemble(snes: PETSc.SNES, x: PETSc.Vec, J: PETSc.Mat, P_: PETSc.Mat) -> None:
             dolfinx.fem.petsc.assemble_jacobian(snes, x, J, None, **jctx)
 
-        if self.linear in KRYLOV_SOLVERS:
+        if self.linear in KRYLOV_REUSE:
             dolfinx.fem.petsc.assemble_matrix(A, self.problem.J, self.bcs, diag=1.0)
             A.assemble()
             self.fieldsplit = MFirstSplit(space, viscosity, AL_GAMMA * viscosity)
@@ -197,7 +194,7 @@ class StepSolver:
         self.snes.setOptionsPrefix(self.options.prefix)
         self._reduced_residual = reduced_residual
         self.snes.setFunction(reduced_residual, self.fr)
-        if self.linear in KRYLOV_SOLVERS:
+        if self.linear in KRYLOV_REUSE:
             self.fieldsplit = MFirstSplit(space, viscosity, AL_GAMMA * viscosity, reduced=red)
             self._krylov_jacobian(reduced_jacobian, Jr, reuse, rate)
         else:
@@ -210,11 +207,13 @@ class StepSolver:
         self._attach(space, viscosity)
 
     def metrics_summary(self) -> dict[str, Any]:
-        """run.json's solver metrics (collective): the linear solver and why, iterations, time per
-        phase, peak memory, and a one-line description."""
+        """run.json's solver metrics (collective): the linear solver and the Jacobian reuse and why,
+        iterations, time per phase, peak memory, and a one-line description."""
         out = {
             "linear": self.linear,
             "linear_reason": self.linear_reason,
+            "reuse_jacobian": self.reuse,
+            "reuse_jacobian_reason": self.reuse_reason,
             **self.metrics.summary(self.w.function_space.mesh.comm),
         }
         if self.fieldsplit is not None and self.fieldsplit.context is not None:
