@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from runs import run_raw, stretch_scene
+from runs import expression_operations, operation_nodes, run_raw, stretch_scene
 
 from epimech.run.output.writers import OutputError
 from epimech.scene.schema import SceneError, load_scene, schema_markdown
@@ -164,7 +164,8 @@ def test_padded_breakpoints_are_not_breakpoints():
     [
         ({"time": {"dt": "fast"}}, r"'time\.dt' must be a number, got 'fast'"),
         ({"geometry": {"nx": 2.5}}, r"'geometry\.nx' must be an integer, got 2\.5"),
-        ({"solver": {"reuse_jacobian": 1}}, r"'solver\.reuse_jacobian' must be true/false, got 1"),
+        ({"solver": {"reuse_jacobian": 1}}, r"'solver\.reuse_jacobian' must be true/false or a string, got 1"),
+        ({"solver": {"reuse_jacobian": "yes"}}, r"'solver\.reuse_jacobian' = 'yes': expected true, false or 'auto'"),
         ({"boundary": [{"name": "top", "typ": "free"}]}, r"unknown key 'boundary\[0\]\.typ'"),
         ({"boundary": [{"type": "free"}]}, r"'boundary\[0\]' needs a 'name'"),
         ({"model": {"eta": "2 * pi - 7"}}, r"'model\.eta' = -0\.7168.* is not physical"),
@@ -299,13 +300,16 @@ def test_loadings_are_typed_and_dolfinx_free():
     ],
 )
 def test_unbounded_or_invalid_expression_is_refused_fast(value, pattern):
-    """Constant arithmetic is done in floats, with limits: an error naming the key in well under a second."""
-    import time
-
-    t0 = time.perf_counter()
-    with pytest.raises(SceneError, match=r"'model\.eta' = .*" + pattern):
+    """Constant arithmetic is done in floats, with limits: an error naming the key after bounded work,
+    at most one operation per operator or call of the expression and none on Python ints
+    (``expression_operations``); a text over the length or depth limits is refused before any
+    evaluation."""
+    with expression_operations() as seen, pytest.raises(SceneError, match=r"'model\.eta' = .*" + pattern):
         load_scene(raw={"model": {"eta": value}})
-    assert time.perf_counter() - t0 < 0.5
+    if "longer than" in pattern or "nested deeper" in pattern:
+        assert seen == []
+    else:
+        assert len(seen) <= operation_nodes(value), seen
 
 
 def _float_keys() -> list[tuple[str, str, bool]]:

@@ -13,6 +13,7 @@ import argparse
 from pathlib import Path
 
 from epimech.commands import run_reporting
+from epimech.console import emit
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -43,11 +44,11 @@ def run(args: argparse.Namespace) -> int:
                 se = summary["standard_errors"][key]
                 why = summary["not_identifiable"].get(key)
                 error = f" +- {se:.2g}" if se is not None else ""
-                print(f"epimech: {key} = {value:.6g}{error}" + (f"  (not identifiable: {why})" if why else ""))
+                emit(f"epimech: {key} = {value:.6g}{error}" + (f"  (not identifiable: {why})" if why else ""))
             if not summary["weights"].get("converged", True):
                 fits = summary["weights"]["fits"]
-                print(f"epimech: the estimated sigmas did not reach a fixed point in {fits} fits (fit.json: weights)")
-            print(f"epimech: fit {summary['status']}; {summary['evaluations']} runs in all (fit and profiles)")
+                emit(f"epimech: the estimated sigmas did not reach a fixed point in {fits} fits (fit.json: weights)")
+            emit(f"epimech: fit {summary['status']}; {summary['evaluations']} runs in all (fit and profiles)")
         if summary["status"] != "converged":
             raise EpimechError(f"the fit failed: {summary['message']} (see {out / 'fit.json'})")
         return out

@@ -36,9 +36,9 @@ from scipy.optimize import least_squares
 
 from epimech.errors import EpimechError
 from epimech.experiments.fit_file import FitSpec
-from epimech.run.uniform.batch import batch_key
 from epimech.run.collective import on_root
 from epimech.run.runner import make_run
+from epimech.run.uniform.batch import batch_key
 from epimech.run.uniform.memory import uniform_series
 from epimech.scene import Scene
 
