@@ -81,10 +81,10 @@ def test_metrics_count_the_direct_solves_and_split_the_time(tmp_path, monkeypatc
 
 @pytest.mark.parametrize("nx", [1, 4])
 def test_reuse_auto_keeps_the_jacobian_from_the_measured_size_on_and_run_json_says_so(tmp_path, nx):
-    """solver.reuse_jacobian = auto (the default) with MUMPS: a fresh factorisation at every Newton
-    iteration below REUSE_MIN_DOFS (1 x 1: 46 dofs), the kept one from there on (4 x 4: 454 dofs);
-    run.json's solver metrics report the choice that was applied, and why."""
-    _, info = run(tmp_path, "stretch_relaxation", "mumps", nx, "time.t_end=0.1")
+    """solver.reuse_jacobian = auto with MUMPS: a fresh factorisation at every Newton iteration below
+    REUSE_MIN_DOFS (1 x 1: 46 dofs), the kept one from there on (4 x 4: 454 dofs); run.json's solver
+    metrics report the choice that was applied, and why."""
+    _, info = run(tmp_path, "stretch_relaxation", "mumps", nx, "time.t_end=0.1", "solver.reuse_jacobian='auto'")
     m, newton = info["solver_metrics"], info["newton_iterations"]
     keep = info["dofs"] >= REUSE_MIN_DOFS
     assert keep == (nx == 4)

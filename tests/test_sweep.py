@@ -293,7 +293,7 @@ def test_a_sweeps_progress_is_logged_not_printed(tmp_path, caplog, capsys):
     sweep = load_sweep(write(tmp_path, BASE + '[grid]\n"model.zetaQ" = [0.5, 1.0]\n'))
     with caplog.at_level(logging.INFO, logger="epimech"):
         run_sweep(sweep, tmp_path / "out", MPI.COMM_SELF, progress=True)
-    messages = [r.getMessage() for r in caplog.records if r.name.startswith("epimech.run.sweep.sweep")]
+    messages = [r.getMessage() for r in caplog.records if r.name.startswith("epimech.run.sweep")]
     assert "2 of 2 point(s) to run on 1 group(s) of 1 rank(s)" in messages[0], messages
     assert any(re.fullmatch(r"task 1 of \d+ \(.*\) done in .* s", m) for m in messages), messages
     assert messages[-1].startswith("sweep done in") and messages[-1].endswith(str(tmp_path / "out" / "sweep.csv"))

@@ -347,14 +347,15 @@ class SolverConfig(Section):
         choices=LINEAR_SOLVERS,
     )
     reuse_jacobian: bool | str = key(
-        "auto",
+        True,
         "fem: keep the factorised Jacobian (MUMPS: modified Newton) or the "
         "AMG set-up (fieldsplit) across iterations and steps while they work (same "
-        "tolerances, 3.4-6.8x fewer factorisations for 2.5-3.8x the Newton iterations with MUMPS); 'auto': "
-        "with a direct solver from 100 dofs on (on the stretch scene a kept factorisation was "
-        "slower on 1 x 1, 46 dofs, even at 134 and 1.3-2.2x faster from 270 to 1e5 dofs; "
-        "benchmarks/jacobian_reuse.py), with a Krylov solver always; run.json's solver_metrics say "
-        "which and why (docs/performance.md)",
+        "tolerances, fewer factorisations for more Newton iterations with MUMPS); 'auto': "
+        "with a direct solver from 100 dofs on, with a Krylov solver always (benchmarks/jacobian_reuse.py: a "
+        "kept factorisation is slower below ~100 dofs and faster above; docs/performance.md). Not the "
+        "default: with a fresh Jacobian at every iteration the line predictor's start can reach "
+        "another root of a large step's equations (tests/test_solvers.py); run.json's solver_metrics say "
+        "which and why",
         types=(bool, str),
         check=lambda v: None if isinstance(v, bool) or v == "auto" else "expected true, false or 'auto'",
     )
