@@ -239,6 +239,19 @@ def reference_series(scene, out):
         return {k: f[k][:] for k in f}, error
 
 
+def run_series(scene, out):
+    """The single run as `epimech run` makes it (run_loaded: whichever time loop it picks)."""
+    from epimech.errors import EpimechError
+
+    error = None
+    try:
+        run_loaded(scene, out, progress=False, quiet=True)
+    except EpimechError as e:
+        error = str(e)
+    with h5py.File(out / "series.h5") as f:
+        return {k: f[k][:] for k in f}, error
+
+
 BATCHES = {
     "contraction-elongation, per-point dt and t_end": (
         CE,
@@ -259,6 +272,18 @@ BATCHES = {
         ["solver.kind=homogeneous", "output.interval=0", "time.scheme=bdf2", "time.t_end=3.0"],
         [["loading.rate=1.0"], ["loading.rate=3.0", "time.dt=0.03"]],
     ),
+    **{
+        f"stretch, {scheme}, mixed breakpoint counts": (
+            STRETCH,
+            ["solver.kind=homogeneous", "output.interval=0", f"time.scheme={scheme}", "time.t_end=1.0"],
+            [  # breakpoints: none (the stretch ends after t_end), the stretch's end, and it with two more
+                ["loading.rate=1.0", "time.dt=0.05"],
+                ["loading.rate=3.0", "time.dt=0.05"],
+                ["loading.rate=3.0", "time.dt=0.04", "time.breakpoints=[0.2, 0.7]"],
+            ],
+        )
+        for scheme in ("bdf2", "midpoint", "backward_euler")
+    },
     "shear, backward Euler": (
         SHEAR,
         ["solver.kind=homogeneous", "time.scheme=backward_euler"],
@@ -284,14 +309,16 @@ def test_batched_points_equal_single_point_runs(tmp_path, case):
     errors = []
     for i, scene in enumerate(scenes):
         ref, error = reference_series(scene, tmp_path / f"p{i}")
+        run, run_error = run_series(scene, tmp_path / f"run{i}")  # `epimech run`, its own time loop
         errors.append(error)
-        assert batch.errors[i] == error
+        assert batch.errors[i] == error == run_error
         assert (batch.status[i] == FAILED) == (error is not None)
         rows = series_rows(batch, i)
-        assert len(rows) == len(ref["t"])
+        assert len(rows) == len(ref["t"]) == len(run["t"])
         for k, col in ref.items():
             got = np.array([r[k] for r in rows])
-            assert np.allclose(got, col, rtol=0, atol=1e-10, equal_nan=True), (i, k)
+            assert np.allclose(got, col, rtol=0, atol=1e-10, equal_nan=True), (i, k, "generic loop")
+            assert np.allclose(got, run[k], rtol=0, atol=1e-10, equal_nan=True), (i, k, "run_loaded")
     if case == "failed points are isolated":
         assert errors[1] and errors[3] and not errors[0] and not errors[2]
         assert "did not converge" in errors[1]

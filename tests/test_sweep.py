@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 from epimech.cli import main
+from epimech.run.collective import on_root
 from epimech.run.output_lock import LOCK_FILE, OutputLocked, Owner
 from epimech.run.runner import run_loaded
 from epimech.run.sweep import SweepError, load_sweep, parse_sweep, read_table, run_sweep
@@ -47,43 +48,67 @@ def last_row(path: Path) -> dict:
         return {k: f[k][-1] for k in ("t", "c", "theta", "M", "grad_v", "sigma")}
 
 
+def table_row_of_run(out: Path) -> dict[str, float]:
+    """What a sweep's table holds of a run in ``out``: its last series row, step and Newton counts."""
+    with h5py.File(out / "series.h5") as f:
+        row = {"t_final": float(f["t"][-1]), "c": float(f["c"][-1]), "theta": float(f["theta"][-1])}
+        row["steps"] = len(f["t"]) - 1
+        row["newton_iterations"] = int(np.sum(f["newton_iterations"][:]))
+        for k in ("M", "grad_v", "sigma"):
+            for a, v in zip(("xx", "xy", "yx", "yy"), np.ravel(f[k][-1]), strict=True):
+                row[f"{k}_{a}"] = float(v)
+    return row
+
+
 @pytest.mark.mpi
+@pytest.mark.parametrize("scheme", ["midpoint", "bdf2", "backward_euler"])
 @pytest.mark.parametrize("uniform_runs", [False, True])
-def test_sweep_points_equal_single_runs(tmp_path, uniform_runs):
-    """Batched (default) or one run per point: each row is the single run's last series row (to
-    1e-10 batched, exactly with uniform_runs, whose point directories hold the same series)."""
+def test_sweep_points_equal_single_runs(tmp_path, uniform_runs, scheme):
+    """Batched (default) or one run per point: each table row is the point's own `epimech run`
+    (run_loaded into a directory): status, error, t_final, steps, Newton iterations, c, theta, M, grad_v,
+    sigma, to 1e-10 of each value's scale (at least 1) batched and exactly with uniform_runs, whose
+    point directories hold the single run's whole series. Points of one batch have different numbers
+    of breakpoints (none, one, two): a BDF2 point must keep its history between its own breakpoints."""
     d = shared(tmp_path)
     opt = "uniform_runs = true\n" if uniform_runs else ""
-    path = write(d, BASE + opt + '[grid]\n"model.zetaQ" = [-0.5, 0.3]\n"model.betaQ" = [0.1, 0.2]\n')
+    base = BASE.replace('"time.t_end=3.0"]', f'"time.t_end=3.0", "time.scheme={scheme}"]')
+    grid = '[grid]\n"model.zetaQ" = [-0.5, 0.3]\n"time.breakpoints" = [[], [1.0], [0.7, 2.2]]\n'
+    path = write(d, base + opt + grid)
     sweep = load_sweep(path)
     rows = run_sweep(sweep, d / "out", comm, progress=False)
-    assert [r["status"] for r in rows] == ["completed"] * 4
+    assert [r["status"] for r in rows] == ["completed"] * 6
     table = read_table(d / "out" / "sweep.h5")
-    assert list(table["point"]) == [0, 1, 2, 3]
+    assert list(table["point"]) == list(range(6))
     assert (d / "out" / "sweep.png").exists() and (d / "out" / "sweep.csv").exists()
     assert (d / "out" / "points").exists() == uniform_runs
-    if comm.rank == 0:
-        for i, (zq, bq) in enumerate([(-0.5, 0.1), (-0.5, 0.2), (0.3, 0.1), (0.3, 0.2)]):
-            assert table["model.zetaQ"][i] == zq and table["model.betaQ"][i] == bq
-            scene = load_scene(
-                SCENE, ["solver.kind=homogeneous", "time.t_end=3.0", f"model.zetaQ={zq}", f"model.betaQ={bq}"]
-            )
-            run_loaded(scene, d / f"single{i}", progress=False, comm=MPI.COMM_SELF)
-            ref = last_row(d / f"single{i}" / "series.h5")
-            tol = 0.0 if uniform_runs else 1e-10
-            assert table["t_final"][i] == ref["t"]
-            assert abs(table["c"][i] - ref["c"]) <= tol
-            for k in ("M", "grad_v", "sigma"):
-                got = [table[f"{k}_{a}"][i] for a in ("xx", "xy", "yx", "yy")]
-                assert np.max(np.abs(np.array(got) - np.ravel(ref[k]))) <= tol
-            if uniform_runs:
-                with (
-                    h5py.File(d / f"single{i}" / "series.h5") as a,
-                    h5py.File(d / "out" / "points" / f"{i:04d}" / "series.h5") as b,
-                ):
-                    for k in ("c", "M", "grad_v", "sigma"):
-                        assert np.array_equal(a[k][:], b[k][:], equal_nan=True)
-    comm.barrier()
+    # compared on rank 0, asserted on every rank: a failure on rank 0 alone would leave the others
+    # in the next test's collectives
+    problems = on_root(comm, lambda: sweep_row_differences(d, table, scheme, uniform_runs))
+    assert not problems, "\n".join(problems)
+
+
+def sweep_row_differences(d: Path, table: dict, scheme: str, uniform_runs: bool) -> list[str]:
+    """Where the table rows of test_sweep_points_equal_single_runs leave their points' single runs."""
+    problems = []
+    for i, (zq, bps) in enumerate((zq, b) for zq in (-0.5, 0.3) for b in ([], [1.0], [0.7, 2.2])):
+        assert table["model.zetaQ"][i] == zq and json.loads(table["time.breakpoints"][i]) == bps
+        overrides = ["solver.kind=homogeneous", "time.t_end=3.0", f"time.scheme={scheme}"]
+        scene = load_scene(SCENE, [*overrides, f"model.zetaQ={zq}", f"time.breakpoints={bps}"])
+        run_loaded(scene, d / f"single{i}", progress=False, comm=MPI.COMM_SELF)
+        assert table["status"][i] == "completed" and table["error"][i] == ""
+        for k, want in table_row_of_run(d / f"single{i}").items():
+            tol = 0.0 if uniform_runs else 1e-10 * max(1.0, abs(want))
+            if not abs(table[k][i] - want) <= tol:
+                problems.append(f"point {i} (zetaQ {zq}, breakpoints {bps}): {k} {table[k][i]!r} against {want!r}")
+        if uniform_runs:
+            with (
+                h5py.File(d / f"single{i}" / "series.h5") as a,
+                h5py.File(d / "out" / "points" / f"{i:04d}" / "series.h5") as b,
+            ):
+                assert sorted(a) == sorted(b)
+                same = {k: np.array_equal(a[k][:], b[k][:], equal_nan=True) for k in a}
+                problems += [f"point {i}: series column {k} differs" for k, ok in same.items() if not ok]
+    return problems
 
 
 SAMPLE = '[sweep]\nscene = "SCENE"\n[sample]\nmethod = "latin_hypercube"\n'
