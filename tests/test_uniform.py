@@ -12,7 +12,6 @@ from scipy.integrate import solve_ivp
 from epimech.analysis import closed_forms as cf
 from epimech.physics.parameters import junction_strength
 from epimech.run.runner import run_loaded
-from epimech.run.stepping.loop import SimulationError
 from epimech.scene.schema import load_scene
 
 CE = "demos/scenes/contraction_elongation.toml"
@@ -224,16 +223,15 @@ def test_bad_uniform_and_frame_requests_are_named(tmp_path):
     assert not (tmp_path / "a").exists() and not (tmp_path / "b").exists()
 
 
-def reference_series(scene, out):
-    """The point's own single run, `epimech run` (the reference of a batch of many points)."""
-    from epimech.run.uniform.run import UniformRun
+def run_series(scene, out):
+    """The point's own single run as `epimech run` makes it (run_loaded): the reference of a batch."""
+    from epimech.errors import EpimechError
 
-    with UniformRun(scene) as r:
-        try:
-            r.run(out, progress=False, quiet=True)
-            error = None
-        except SimulationError as e:
-            error = str(e)
+    error = None
+    try:
+        run_loaded(scene, out, progress=False, quiet=True)
+    except EpimechError as e:
+        error = str(e)
     with h5py.File(out / "series.h5") as f:
         return {k: f[k][:] for k in f}, error
 
@@ -258,6 +256,18 @@ BATCHES = {
         ["solver.kind=uniform", "output.interval=0", "time.scheme=bdf2", "time.t_end=3.0"],
         [["loading.rate=1.0"], ["loading.rate=3.0", "time.dt=0.03"]],
     ),
+    **{
+        f"stretch, {scheme}, mixed breakpoint counts": (
+            STRETCH,
+            ["solver.kind=uniform", "output.interval=0", f"time.scheme={scheme}", "time.t_end=1.0"],
+            [  # breakpoints: none (the stretch ends after t_end), the stretch's end, and it with two more
+                ["loading.rate=1.0", "time.dt=0.05"],
+                ["loading.rate=3.0", "time.dt=0.05"],
+                ["loading.rate=3.0", "time.dt=0.04", "time.breakpoints=[0.2, 0.7]"],
+            ],
+        )
+        for scheme in ("bdf2", "midpoint", "backward_euler")
+    },
     "shear, backward Euler": (
         SHEAR,
         ["solver.kind=uniform", "time.scheme=backward_euler"],
@@ -283,13 +293,13 @@ def test_batched_points_equal_single_point_runs(tmp_path, case):
     batch = UniformBatch(scenes, record=True).run()
     errors = []
     for i, scene in enumerate(scenes):
-        ref, error = reference_series(scene, tmp_path / f"p{i}")
+        run, error = run_series(scene, tmp_path / f"run{i}")  # `epimech run` of the point alone
         errors.append(error)
         assert batch.errors[i] == error
         assert (batch.status[i] == FAILED) == (error is not None)
         rows = series_rows(batch, i)
-        assert len(rows) == len(ref["t"])
-        for k, col in ref.items():
+        assert len(rows) == len(run["t"])
+        for k, col in run.items():
             got = np.array([r[k] for r in rows])
             assert np.allclose(got, col, rtol=0, atol=1e-10, equal_nan=True), (i, k)
     if case == "failed points are isolated":
