@@ -127,7 +127,7 @@ class RunEvaluator:
 
     def observe(self, x: Params) -> dict[str, np.ndarray]:
         """The series rows of a run at ``x`` (t = 0 and every step), kept in memory (no series.h5):
-        the run's own row (:meth:`~epimech.run.stepping.loop.SceneRun.row`) taken by an observer as each
+        the run's own row (:meth:`~epimech.run.stepping.solver.RunSolver.row`) taken by an observer as each
         step ends."""
         rows: list[dict[str, Any]] = []
 

@@ -1,6 +1,6 @@
 """The 2D finite-element run of a scene: each step is one SNES solve of the monolithic (v, p, M)
 system (:mod:`epimech.discretisation.problem`), driven by the shared time loop
-(:class:`epimech.run.stepping.loop.SceneRun`).
+(:func:`epimech.run.stepping.loop.run_solver`, :func:`~epimech.run.stepping.loop.integrate_steps`).
 
 The end state of every solved step is checked before it is accepted: M for positive-definiteness
 and finiteness, the moved mesh for inverted cells; a failure is a cut-back (a retry with dt/2,
@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import logging
 import time
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -31,9 +32,12 @@ from epimech.discretisation.solvers.failures import StepResult, first_nonfinite_
 from epimech.physics.entropy import EntropyMonitor, onsager_check
 from epimech.physics.tensors import elongation_tensor
 from epimech.run.output.checkpoint import LoopState, geometry_rows, read_arrays, read_checkpoint, write_checkpoint
+from epimech.run.output.record import SolverRecord
 from epimech.run.output.writers import FieldWriter, mean_angle, state_row, tensor_3x3
 from epimech.run.paraview.view_script import region_names, write_view_script
-from epimech.run.stepping.loop import SceneRun, SimulationError
+from epimech.run.stepping.base import SolverBase
+from epimech.run.stepping.loop import SimulationError, TimeLoop, integrate_steps
+from epimech.run.stepping.solver import Observer
 from epimech.scene.loadings import merged_boundaries
 from epimech.scene.schema import Scene
 from geometry import build_domain
@@ -45,7 +49,7 @@ from mpi4py import MPI
 log = logging.getLogger(__name__)
 
 
-class Simulation(SceneRun):
+class Simulation(SolverBase):
     """A scene in 2D finite elements; :meth:`run` integrates it in time and writes the outputs.
 
     Use it as ``with Simulation(scene, comm) as sim: sim.run(out)`` (or call :meth:`close` on every
@@ -340,15 +344,17 @@ class Simulation(SceneRun):
             out["predictor"] = {"order": pred.order, "quadratic_not_trusted": pred.quadratic_not_trusted}
         return out
 
-    def info(self) -> dict[str, Any]:
+    def record(self) -> SolverRecord:
         pb = self.problem
-        return {
-            **self.base_info(),
-            "dofs": pb.num_dofs,
-            "cells": self.domain.mesh.topology.index_map(2).size_global,
-            "frame": pb.frame.name,
-            "active_coefficients": pb.model.info["active"],
-            "pressure_pinned": pb.pressure_pinned,
-            "constraints": pb.constraint_info,
-            "petsc_options": pb.petsc_options,
-        }
+        return SolverRecord(
+            dofs=pb.num_dofs,
+            cells=self.domain.mesh.topology.index_map(2).size_global,
+            frame=pb.frame.name,
+            active_coefficients=list(pb.model.info["active"]),
+            pressure_pinned=pb.pressure_pinned,
+            constraints=pb.constraint_info,
+            petsc_options=pb.petsc_options,
+        )
+
+    def integrate(self, loop: TimeLoop, observers: Sequence[Observer], first_outputs: bool) -> None:
+        integrate_steps(loop, self, observers, first_outputs)

@@ -1,9 +1,9 @@
 """A single uniform-field run (``solver.kind = "uniform"``): a batch of one point.
 
 Its steps are those of :class:`epimech.run.uniform.batch.UniformBatch` (the one uniform stepper, the
-same as a sweep's or a fit's points); :class:`UniformRun` adds what every run has
-(:class:`epimech.run.stepping.loop.SceneRun`): run.json, series.h5, the log, checkpoints, restart,
-SIGTERM, observers. The batch runs in chunks up to the next checkpoint interval (every step with
+same as a sweep's or a fit's points); :class:`UniformRun` is run like every solver
+(:func:`epimech.run.stepping.loop.run_solver`: run.json, series.h5, the log, checkpoints, restart,
+SIGTERM, observers). The batch runs in chunks up to the next checkpoint interval (every step with
 observers), and the series rows of a chunk are evaluated in one block.
 """
 
@@ -21,8 +21,11 @@ from epimech import _dolfinx  # noqa: F401
 from epimech.discretisation.boundaries import MeshLoading, build_loading
 from epimech.discretisation.solvers.failures import StepResult
 from epimech.run.output.checkpoint import LoopState
+from epimech.run.output.record import SolverRecord
+from epimech.run.stepping.base import SolverBase
 from epimech.run.stepping.control import StepControl
-from epimech.run.stepping.loop import LoopRun, Observer, SceneRun, SimulationError
+from epimech.run.stepping.loop import SimulationError, TimeLoop
+from epimech.run.stepping.solver import Observer
 from epimech.run.uniform.batch import (
     FAILED,
     OUTCOME_REASONS,
@@ -58,7 +61,7 @@ def one_point_batch(scene: Scene, problems: dict[tuple, UniformProblem], *, reco
     return UniformBatch([scene], problems, record=record)
 
 
-class UniformRun(SceneRun):
+class UniformRun(SolverBase):
     """A scene solved as a uniform field: the loop, checks and output contract of every run."""
 
     series_buffered = True
@@ -115,7 +118,7 @@ class UniformRun(SceneRun):
     def describe(self) -> str:
         return f"uniform field ({self.batch.problem.n} unknowns)"
 
-    def _integrate(self, loop: LoopRun, observers: Sequence[Observer], first_outputs: bool) -> None:
+    def integrate(self, loop: TimeLoop, observers: Sequence[Observer], first_outputs: bool) -> None:
         """The batch of one in chunks (to the next checkpoint interval; one step with observers): after
         each, its series rows, observers, a checkpoint when due and a stop on SIGTERM/SIGINT."""
         b = self.batch
@@ -141,31 +144,27 @@ class UniformRun(SceneRun):
             if loop.bar:
                 loop.bar.update(loop.t - loop.bar.n)
             if b.steady[0]:
-                loop.steady = True
-                log.info("steady state at t = %.6g (step change < %g)", loop.t, self.scene.time.steady_tol)
+                loop.reached_steady()
                 break
-            self._checkpoint_if_due(loop)
-            self._stop_if_requested(loop)
-        self._checkpoint(loop)  # a completed run can be extended (--set time.t_end=...)
+            loop.checkpoint_if_due()
+            loop.stop_if_requested()
+        loop.checkpoint()  # a completed run can be extended (--set time.t_end=...)
 
-    def _take_rows(self, loop: LoopRun, *, first: bool) -> None:
+    def _take_rows(self, loop: TimeLoop, *, first: bool) -> None:
         """The series rows of the steps taken since the last call (and t = 0's if ``first``)."""
-        rows = series_rows(self.batch, 0, first=first)
-        if loop.series:
-            for row in rows:
-                loop.guard.write("series.h5", loop.series.append, row)
+        for row in series_rows(self.batch, 0, first=first):
+            loop.write_row(row)
 
-    def info(self) -> dict[str, Any]:
-        return {
-            **self.base_info(),
-            "dofs": self.batch.problem.n,
-            "cells": 0,
-            "frame": "uniform",
-            "active_coefficients": self.batch.problem.active,
-            "pressure_pinned": False,
-            "constraints": {"uniform": _describe(self.loading)},
-            "petsc_options": {},
-        }
+    def record(self) -> SolverRecord:
+        return SolverRecord(
+            dofs=self.batch.problem.n,
+            cells=0,
+            frame="uniform",
+            active_coefficients=list(self.batch.problem.active),
+            pressure_pinned=False,
+            constraints={"uniform": _describe(self.loading)},
+            petsc_options={},
+        )
 
 
 class UniformCompanion:
