@@ -4,13 +4,15 @@ every iteration (exact Newton), and where the kept one starts to pay (``solver.r
 
 The stretch-relaxation scene (paper Fig. 3) on nx x nx crossed triangles, ``--steps`` steps of dt = 0.02
 during the stretch, 1 rank, MUMPS, the default Newton start. Per mesh the two runs alternate
-``--rounds`` times (``--small-rounds`` below 1e4 dofs, where a step takes milliseconds; each run its own
-process; the order flips every round) so that the load of other jobs hits both alike; the ratio on / off
-of the time per step (after the first) is taken within each pair and its median quoted. Newton
-iterations and factorisations are exact counts (the same in every round). Target: no mesh where every pair
-was faster with the mode that auto (``jacobian_reuse.choose_reuse``) did not pick.
+``--rounds`` times (below 1e4 dofs, where a step takes milliseconds, ``--small-rounds`` times with
+``--small-steps`` steps; each run its own process; the order flips every round) so that the load of
+other jobs hits both alike; the ratio on / off of the time per step (after the first) is taken within
+each pair and its median quoted. Newton iterations and factorisations are exact counts (the same in
+every round). Target: no mesh where every pair was faster with the mode that auto
+(``jacobian_reuse.choose_reuse``) did not pick.
 
-    python benchmarks/jacobian_reuse.py [--quick] [--nx 8 16 32 64] [--rounds 2] [--small-rounds 4] [--steps 20]
+    python benchmarks/jacobian_reuse.py [--quick] [--nx 8 16 32 64] [--rounds 2] [--steps 20]
+        [--small-rounds 4] [--small-steps 80]
     python benchmarks/jacobian_reuse.py --summarise benchmarks/results/jacobian_reuse.json   # no runs
 """
 
@@ -31,7 +33,8 @@ NAME = "jacobian_reuse"
 
 #: nx of the meshes; dofs ~ 24.3 nx^2 (46 ... 9.9e4; the stress suite runs 1 x 1, 4 x 2 and 4 x 4)
 MESHES = (1, 2, 3, 4, 8, 16, 32, 64)
-#: meshes below this many dofs (runs of seconds, a few ms per step: noisier) get ``--small-rounds`` pairs
+#: meshes below this many dofs (a few ms per step: noisier) get ``--small-rounds`` pairs of
+#: ``--small-steps`` steps (80: the whole stretch, t = ln 5 = 1.61, as the 20 steps of the others)
 SMALL_DOFS = 1e4
 MODES = {"on": "solver.reuse_jacobian=true", "off": "solver.reuse_jacobian=false"}
 
@@ -125,11 +128,12 @@ def crossover(rows: list[dict]) -> dict:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--quick", action="store_true", help="2, 8, 24 and 64 x 64, 8 steps, 1 pair (2 below 1e4 dofs)")
+    ap.add_argument("--quick", action="store_true", help="2, 8, 24, 64 x 64: 8 steps, 1 pair (below 1e4 dofs 20, 2)")
     ap.add_argument("--nx", type=int, nargs="*", default=list(MESHES))
     ap.add_argument("--rounds", type=int, default=2, help="on / off pairs per mesh")
     ap.add_argument("--small-rounds", type=int, default=4, help=f"pairs per mesh below {SMALL_DOFS:g} dofs")
     ap.add_argument("--steps", type=int, default=20)
+    ap.add_argument("--small-steps", type=int, default=80, help=f"steps per run below {SMALL_DOFS:g} dofs")
     ap.add_argument(
         "--summarise",
         type=Path,
@@ -147,10 +151,12 @@ def main() -> None:
         resummarise(args.summarise)
         return
     started = common.machine()
-    meshes, steps = ([2, 8, 24, 64], 8) if args.quick else (args.nx, args.steps)
-    rounds, small = (1, 2) if args.quick else (args.rounds, args.small_rounds)
+    meshes = [2, 8, 24, 64] if args.quick else args.nx
+    large, small = (
+        ((8, 1), (20, 2)) if args.quick else ((args.steps, args.rounds), (args.small_steps, args.small_rounds))
+    )
     tmp = Path(tempfile.mkdtemp(prefix="epimech-jacobian-reuse-"))
-    runs = {nx: pairs(nx, steps, small if 24.3 * nx * nx < SMALL_DOFS else rounds, tmp) for nx in meshes}
+    runs = {nx: pairs(nx, *(small if 24.3 * nx * nx < SMALL_DOFS else large), tmp) for nx in meshes}
     result = analysed(runs)
     common.write_result(NAME, {**result, **vars(args)}, started)
     plot(result["rows"])

@@ -60,16 +60,15 @@ KRYLOV_REUSE = ("fieldsplit", "condensed")
 
 #: ``solver.reuse_jacobian = "auto"`` with a direct solver: keep the Jacobian from this many dofs on,
 #: between the stretch scene's 1 x 1 mesh (46 dofs), where exact Newton was faster, and its 2 x 2 one
-#: (134 dofs), where the two were about even (benchmarks/jacobian_reuse.py; docs/performance.md,
+#: (134 dofs), where the two were even (benchmarks/jacobian_reuse.py; docs/performance.md,
 #: "solver.reuse_jacobian = auto")
 REUSE_MIN_DOFS = 100
 
 #: what the measurement behind :data:`REUSE_MIN_DOFS` found (run.json's reason)
 AUTO_EVIDENCE = (
-    "on the stretch scene (MUMPS, 20 steps) a kept Jacobian took 2.5-3.8x the Newton iterations for "
-    "3.4-6.8x fewer factorisations; time per step on / off 1.08-1.54 at 46 dofs, 0.78-1.09 at 134, "
-    "0.45-0.78 from 270 to 1e5 dofs but for one noisy 1.01 (medians of alternating pairs, three runs; "
-    "benchmarks/jacobian_reuse.py, docs/performance.md)"
+    "on the stretch scene (MUMPS) a kept Jacobian took 3.3-4.4x the Newton iterations for 3.2-4.6x fewer "
+    "factorisations; time per step on / off 1.15 at 46 dofs (4 alternating pairs, 1.13-1.22), 0.99 at 134, "
+    "0.62-0.89 from 270 to 1e5 dofs (benchmarks/jacobian_reuse.py, docs/performance.md)"
 )
 
 

@@ -347,9 +347,9 @@ class SolverConfig(Section):
         "auto",
         "fem: keep the factorised Jacobian (MUMPS: modified Newton) or the "
         "AMG set-up (fieldsplit) across iterations and steps while they work (same "
-        "tolerances, 3.4-6.8x fewer factorisations for 2.5-3.8x the Newton iterations with MUMPS); 'auto': "
+        "tolerances, 3.2-4.6x fewer factorisations for 3.3-4.4x the Newton iterations with MUMPS); 'auto': "
         "with a direct solver from 100 dofs on (on the stretch scene a kept factorisation was "
-        "slower on 1 x 1, 46 dofs, even at 134 and 1.3-2.2x faster from 270 to 1e5 dofs; "
+        "slower on 1 x 1, 46 dofs, even at 134 and 1.1-1.6x faster from 270 to 1e5 dofs; "
         "benchmarks/jacobian_reuse.py), with a Krylov solver always; run.json's solver_metrics say "
         "which and why (docs/performance.md)",
         types=(bool, str),
