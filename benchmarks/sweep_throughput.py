@@ -25,7 +25,7 @@ SWEEP = common.ROOT / "demos/sweeps/fig4b_50x50.toml"
 
 
 def scenes(n: int) -> list:
-    from epimech.run.sweep.sweep import load_sweep
+    from epimech.scene.sweep_file import load_sweep
 
     return load_sweep(SWEEP).scenes[:n]
 

@@ -18,8 +18,8 @@ from runs import run_raw, stretch_scene
 
 from epimech.errors import EpimechError
 from epimech.run.collective import _portable, on_root
-from epimech.run.sweep.sweep import load_sweep
 from epimech.scene.schema import SceneError, load_scene
+from epimech.scene.sweep_file import load_sweep
 
 from mpi4py import MPI
 
@@ -122,7 +122,8 @@ def test_a_broken_run_record_stops_a_restart_on_every_rank(comm, shared_tmp):
 @pytest.mark.mpi
 def test_a_broken_sweep_record_stops_a_resume_on_every_rank(comm, shared_tmp):
     """--resume of a directory whose sweep.json does not parse: a SweepError on every rank."""
-    from epimech.run.sweep.sweep import SweepError, parse_sweep, run_sweep
+    from epimech.run.sweep.sweep import run_sweep
+    from epimech.scene.sweep_file import SweepError, parse_sweep
 
     scene = Path("demos/scenes/contraction_elongation.toml").resolve()
     sweep = parse_sweep({"sweep": {"name": "broken", "scene": str(scene)}, "grid": {"model.zetaQ": [0.5, 1.0]}})

@@ -17,8 +17,9 @@ from epimech.cli import main
 from epimech.run.collective import on_root
 from epimech.run.output.lock import LOCK_FILE, OutputLocked, Owner
 from epimech.run.runner import run_loaded
-from epimech.run.sweep.sweep import SweepError, load_sweep, parse_sweep, read_table, run_sweep
+from epimech.run.sweep.sweep import read_table, run_sweep
 from epimech.scene.schema import load_scene
+from epimech.scene.sweep_file import SweepError, load_sweep, parse_sweep
 
 from mpi4py import MPI
 

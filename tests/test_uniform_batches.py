@@ -37,12 +37,13 @@ from runs import read_series
 
 from epimech.errors import EpimechError
 from epimech.run.runner import run_loaded
-from epimech.run.sweep.sweep import load_sweep, read_table, run_sweep
+from epimech.run.sweep.sweep import read_table, run_sweep
 from epimech.run.sweep.work import SweepWork
 from epimech.run.uniform.batch import breakpoints_of
 from epimech.run.uniform.memory import uniform_series
 from epimech.scene.loadings import make_loading
 from epimech.scene.schema import Scene, load_scene
+from epimech.scene.sweep_file import load_sweep
 
 from mpi4py import MPI
 

@@ -31,7 +31,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     from epimech.run.collective import on_root
     from epimech.run.output.writers import default_directory
-    from epimech.run.sweep.sweep import SweepError, load_sweep, run_sweep
+    from epimech.run.sweep.sweep import run_sweep
+    from epimech.scene.sweep_file import SweepError, load_sweep
 
     from mpi4py import MPI
 

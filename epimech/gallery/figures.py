@@ -295,7 +295,8 @@ def sweep_rows(scene: Path, overrides: Sequence[str], grid: dict, name: str, com
     import tempfile
 
     from epimech.run.collective import on_root
-    from epimech.run.sweep.sweep import parse_sweep, run_sweep
+    from epimech.run.sweep.sweep import run_sweep
+    from epimech.scene.sweep_file import parse_sweep
 
     from mpi4py import MPI
 

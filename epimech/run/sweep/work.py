@@ -29,6 +29,7 @@ from epimech.errors import EpimechError
 from epimech.run.sweep.table import append_rows, result_columns, series_final, summary_row, table_meta
 from epimech.run.uniform.batch import COMPLETED, UniformBatch, batch_key
 from epimech.run.uniform.rows import final_rows
+from epimech.scene.sweep_file import Sweep
 
 from mpi4py import MPI
 
@@ -76,8 +77,8 @@ class TaskCounter:
 class SweepWork:
     """Run a sweep's points into its directory (collective on ``comm``)."""
 
-    def __init__(self, sweep: Any, out: Path, comm: MPI.Comm, progress: bool) -> None:
-        """``sweep``: a parsed :class:`epimech.run.sweep.sweep.Sweep` (not imported here: sweep imports this module)."""
+    def __init__(self, sweep: Sweep, out: Path, comm: MPI.Comm, progress: bool) -> None:
+        """``sweep``: a parsed sweep file (:func:`epimech.scene.sweep_file.load_sweep`)."""
         self.sweep, self.out, self.comm, self.progress = sweep, out, comm, progress
         self.groups = comm.size // sweep.ranks_per_point
         self.columns = result_columns(sweep.keys)
