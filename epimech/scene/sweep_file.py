@@ -153,15 +153,22 @@ def _csv_value(text: str) -> Any:
         return text
 
 
+def _beside(path: Path | None, name: str, what: str) -> Path:
+    """The file ``name`` a sweep file refers to (relative to the sweep file ``path`` unless absolute),
+    which must exist; ``what`` names the entry in the error."""
+    f = Path(name)
+    if path is not None and not f.is_absolute():
+        f = path.parent / f
+    if not f.is_file():
+        raise SweepError(f"{what} '{f}' does not exist")
+    return f
+
+
 def _csv_points(spec: Any, path: Path | None, overrides: Sequence[str]) -> tuple[list[str], list[dict[str, Any]]]:
     """(keys, points) of [points]: the CSV file's header and one point per line."""
     if not isinstance(spec, Mapping) or set(spec) != {"csv"} or not isinstance(spec["csv"], str):
         raise SweepError("'[points]' takes one key: csv = \"file.csv\" (a header of scene keys, one point per line)")
-    f = Path(spec["csv"])
-    if path is not None and not f.is_absolute():
-        f = path.parent / f
-    if not f.is_file():
-        raise SweepError(f"points.csv: file '{f}' does not exist")
+    f = _beside(path, spec["csv"], "points.csv: file")
     with open(f, newline="") as fh:
         table = [r for r in csv.reader(fh) if r and any(c.strip() for c in r)]
     if len(table) < 2:
@@ -237,11 +244,7 @@ def _options(sw: Mapping[str, Any], path: Path | None) -> tuple[Path, list[str]]
             raise SweepError(f"unknown key 'sweep.{k}' (valid keys: {', '.join(sorted(SWEEP_KEYS))})")
     if "scene" not in sw or not isinstance(sw["scene"], str):
         raise SweepError("'sweep.scene' (the base scene file) is required")
-    base = Path(sw["scene"])
-    if path is not None and not base.is_absolute():
-        base = path.parent / base
-    if not base.is_file():
-        raise SweepError(f"sweep.scene: scene file '{base}' does not exist")
+    base = _beside(path, sw["scene"], "sweep.scene: scene file")
     overrides = sw.get("set", [])
     if not isinstance(overrides, list) or not all(isinstance(o, str) for o in overrides):
         raise SweepError("'sweep.set' must be a list of 'section.key=value' strings")
