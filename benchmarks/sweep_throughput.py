@@ -1,9 +1,9 @@
-"""Uniform-point throughput: one point at a time (a run directory per point)
-against the batched solver (:class:`epimech.run.uniform.batch.UniformBatch`) over batch sizes, in one
-process; then the whole command `mpiexec -n R epimech sweep demos/sweeps/fig4b_50x50.toml` for
-R = 1, 2 (Python start-up, parsing, the table and sweep.png included). Points are Fig. 4b
-contraction-elongation runs to their steady state (~110 steps each). Target: the 50 x 50 sweep in
-<= 10 s on 2 ranks.
+"""Uniform-point throughput: one point at a time (``epimech run`` into a run directory per point,
+each a batch of one) against batches of many points (:class:`epimech.run.uniform.batch.UniformBatch`,
+the same stepper) over batch sizes, in one process; then the whole command
+`mpiexec -n R epimech sweep demos/sweeps/fig4b_50x50.toml` for R = 1, 2 (Python start-up, parsing,
+the table and sweep.png included). Points are Fig. 4b contraction-elongation runs to their steady
+state (~110 steps each). Target: the 50 x 50 sweep in <= 10 s on 2 ranks.
 
     python benchmarks/sweep_throughput.py [--quick]
 """

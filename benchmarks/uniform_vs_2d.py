@@ -3,9 +3,11 @@ stretch-relaxation scene (uniform flow: both solve the same problem; error: max 
 |c - c_ref| against the reduced equation). The 2D run is the scene as shipped (8 x 8, midpoint,
 dt = 0.02; also 32 x 32 in the full run); the uniform run takes the largest dt (halving from
 0.02) whose error is at most the 2D run's. Times: the time loops (run.json wall_time) and the
-whole runs. Target: the uniform path >= 100x faster.
+whole runs. Target: the uniform path >= 100x faster. The uniform run is
+:class:`epimech.run.uniform.run.UniformRun` (a batch of one point), the 2D run
+:class:`epimech.run.fem.simulation.Simulation`; both through ``runner.run_loaded``.
 
-Needs ``solver.kind = "uniform"``; without it the script records that it was
+On a code without ``solver.kind = "uniform"`` the script records that it was
 skipped and exits 0.
 
     python benchmarks/uniform_vs_2d.py [--quick]
