@@ -330,7 +330,7 @@ class SolverConfig(Section):
         "fem",
         "'fem': 2D finite elements, one SNES solve per step; 'uniform': the "
         "scene as a spatially uniform field (ODEs in M with the loading's constraints on grad v "
-        "and sigma, same model and time scheme), milliseconds per run ('homogeneous', its earlier "
+        "and sigma, same model and time scheme), far cheaper than 'fem' ('homogeneous', its earlier "
         "name, is read as 'uniform')",
         choices=SOLVER_KINDS,
         renamed={"homogeneous": "uniform"},
@@ -351,8 +351,9 @@ class SolverConfig(Section):
         "fem: keep the factorised Jacobian (MUMPS: modified Newton) or the "
         "AMG set-up (fieldsplit) across iterations and steps while they work (same "
         "tolerances, fewer factorisations for more Newton iterations with MUMPS); 'auto': "
-        "with a direct solver from 100 dofs on, with a Krylov solver always (benchmarks/jacobian_reuse.py: a "
-        "kept factorisation is slower below ~100 dofs and faster above; docs/performance.md). Not the "
+        "with a direct solver from 100 dofs on, with a Krylov solver always (a kept factorisation "
+        "costs more than it saves only on the smallest systems; benchmarks/jacobian_reuse.py, "
+        "docs/performance.md). Not the "
         "default: with a fresh Jacobian at every iteration the line predictor's start can reach "
         "another root of a large step's equations (tests/test_solvers.py); run.json's solver_metrics say "
         "which and why",
@@ -367,16 +368,16 @@ class SolverConfig(Section):
     strengthen_above: int = key(
         0,
         "fieldsplit: after a linear solve of more than this many Krylov iterations, smooth the "
-        "velocity AMG's prolongation twice for the rest of the run (20: within 20 Krylov iterations "
-        "per Newton iteration at a = 5 and eta/eta1 = 0.1, at ~3.5x the set-up on 12 x 12 and ~15x "
-        "at 1e5 dofs; docs/performance.md); 0: never",
+        "velocity AMG's prolongation twice for the rest of the run (fewer Krylov iterations on hard "
+        "steps for a set-up that costs several times more, the more so on large meshes; "
+        "docs/performance.md); 0: never",
         check=nonneg,
     )
     predictor: bool = key(
         True,
         "fem: start Newton from the extrapolation of the last accepted states, converged to the "
         "same tolerance (relative to the residual at the last state) and retried from the last state "
-        "if it fails; ~15-30 % fewer Newton iterations with MUMPS on the stretch scene (docs/performance.md)",
+        "if it fails; fewer Newton iterations with MUMPS (docs/performance.md)",
     )
     predictor_order: int = key(
         2,
