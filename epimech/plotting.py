@@ -247,5 +247,5 @@ def cell_grid(
             x, y, g, 0.6 * size, 0.45 * size, scale, width=0.01 * min(spacing), head_width=0.06 * min(spacing)
         )
         patches.extend(arrows)
-    # one collection: adding patches one by one recomputes the data limits each time (milliseconds a patch)
+    # one collection: adding patches one by one recomputes the data limits each time
     ax.add_collection(PatchCollection(patches, match_original=True), autolim=False)

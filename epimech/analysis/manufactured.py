@@ -124,7 +124,7 @@ class AffineSolution:
     """v = A(t) x (tr A = 0), p affine in x, M uniform: every field lies in the FE spaces on a mesh
     that moves affinely, so the error vs the exact solution is the time discretisation's (for the
     measured time orders). Only the flow that the time error of M induces through the traction
-    boundary is not affine; the mesh resolves it to ~10 % in v, p (0.2 % in M) already at 2 x 2.
+    boundary is not affine; the mesh resolves it (its errors on 2 x 2: docs/verification.md).
     """
 
     omega: float = 2.0

@@ -71,8 +71,8 @@ class EnergyLandscape:
     """f(A, c) = A F(M) and its derivatives at M = (A/pi) e^{c Theta} (Theta = diag(1, -1)), by ufl.diff.
 
     ``area_term=False`` leaves K and A0 out (the incompressible model, where the area term is a
-    pure pressure). The expression is compiled once (FFCx, cached on disk); an evaluation costs
-    ~30 microseconds.
+    pure pressure). The expression is compiled once (FFCx, cached on disk); an evaluation is one
+    call of the compiled kernel (:class:`~epimech.discretisation.pointwise.PointwiseExpression`).
     """
 
     def __init__(

@@ -4,12 +4,12 @@ The uniform-field path, the stability analysis and the vertex-model comparison
 evaluate exactly the UFL code the finite-element forms use: inputs become ``ufl.Constant`` s on an
 abstract triangle domain (a ``ufl.Mesh``, no dolfinx mesh), the expression is compiled once by FFCx
 (``dolfinx.jit``, cached on disk) and its generated ``tabulate_tensor_float64`` is called through
-cffi with the inputs packed as the compiled code expects them, in ~10 microseconds. No formula is
-retyped in numpy.
+cffi with the inputs packed as the compiled code expects them: an evaluation builds no mesh and
+assembles no form. No formula is retyped in numpy.
 
 A batch of points (:meth:`PointwiseExpression.batch`) packs one row of constants per point and
 calls the same compiled kernel for every row from a small C loop (compiled once by cffi into the
-FFCx cache, :func:`_batch_loop`), so N evaluations cost one Python call and ~N x (kernel time).
+FFCx cache, :func:`_batch_loop`), so N evaluations are one Python call and N kernel calls.
 """
 
 from __future__ import annotations

@@ -4,8 +4,9 @@ A :class:`StepProblem` holds the mixed space and the state at t_n, builds the mo
 (coefficients as Constants or fields), the boundary conditions and point constraints, the weak
 form of one step (:func:`epimech.discretisation.forms.residual.step_residual`: force balance Eq. 17,
 kinematics Eq. 2) and its Newton solver (:class:`epimech.discretisation.solvers.step_solver.StepSolver`),
-and implements the stepping protocol of :func:`epimech.run.stepping.control.take_step` (``attempt``,
-``rollback``, ``accept``, ``state``, ``step_state``).
+and implements the stepping protocol :class:`epimech.run.stepping.stepper.ScalarStep` (``attempt``,
+``rollback``, ``accept``, ``state``, ``step_state``), which :func:`epimech.run.stepping.stepper.take_step`
+drives through a ``ScalarSystem``.
 """
 
 from __future__ import annotations
@@ -392,7 +393,7 @@ class StepProblem:
 
     def attempt(self, t: float, dt: float, dt_prev: float | None) -> StepResult:
         """Prepare and solve the step [t, t + dt] (the stepping protocol, see
-        :func:`epimech.run.stepping.control.take_step`)."""
+        :class:`epimech.run.stepping.stepper.ScalarStep`)."""
         self.prepare(t, dt, dt_prev)
         return self.solve()
 

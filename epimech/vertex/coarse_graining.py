@@ -101,8 +101,9 @@ class MacroscopicStress:
     """sigma_e(M) of the continuum energy, split into the area part and the perimeter part.
 
     The default energy is the paper's CVM comparison: Eq. 5 with the second-order Euler
-    perimeter times c_h (Eq. A8). The UFL expression is compiled once (~0.5 s); a call
-    costs ~20 us. The split evaluates sigma_e with only (K, A0), then only (gamma0, kappa0),
+    perimeter times c_h (Eq. A8). The UFL expression is compiled once (FFCx, cached on disk); a
+    call is one call of the compiled kernel (:class:`~epimech.discretisation.pointwise.PointwiseExpression`).
+    The split evaluates sigma_e with only (K, A0), then only (gamma0, kappa0),
     which is exact because F is linear in the coefficient terms.
     """
 

@@ -15,7 +15,8 @@ Why it is right: at fixed reduced coordinates, dE = A sigma : (dH H^-1) with sig
 (Batchelor) stress, so dE/dH = A sigma H^-T, and stationarity of G in the three free entries
 (00, 01, 11) of H gives A sigma H^-T = B on those entries. With H^-T lower triangular and
 sigma, sigma_ex symmetric, that forces sigma = sigma_ex once H_{k+1} = H_k. The fixed point
-contracts at the rate |sigma_ex| / (tissue modulus) (~1e-2 here): 2-4 rounds reach 1e-6.
+contracts at the rate |sigma_ex| / (tissue modulus); :func:`relax` stops when the stress is within
+``stress_tol`` of sigma_ex, or fails after ``max_rounds`` (the rounds taken: docs/vertex-model.md).
 For sigma_ex = 0, B = 0 and one minimisation of E over vertices and box suffices.
 
 Quasi-static loading (:func:`load`) applies a sequence of stresses, each from the last

@@ -148,7 +148,7 @@ class LagrangianFrame:
 class EulerianFrame:
     """A fixed mesh: the configuration is the mesh, M is advected (paper Eq. 2, dM/dt = d_t M + v.grad M).
 
-    Plain Galerkin advection of M is unstable (round-off grows to NaN within ~10 steps), so the
+    Plain Galerkin advection of M is unstable (round-off grows without bound), so the
     M equation is tested with the SUPG function N + tau (v.grad) N, tau = s / sqrt((2/dt)^2 +
     (2|v|/h)^2), which keeps the method consistent (the strong residual is what is weighted).
     Where material enters (v.n < 0), M is set weakly to the inflow state M_in by the upwind term
