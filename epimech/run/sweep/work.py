@@ -3,7 +3,7 @@ as they become free, each task's rows appended to the table when it finishes.
 
 Uniform points of one :func:`epimech.run.uniform.batch.batch_key` are cut into batches of
 ``sweep.batch_size`` points (0: each key's points split into 2 batches per rank group, so that
-the groups stay busy and a kill loses little); the other points (2D, adaptive, or all with
+the groups stay busy and a kill loses little); the other points (2D, or all with
 ``sweep.uniform_runs``) are one task each, run into DIR/points/NNNN by the runner. Tasks are
 ordered single points first (the expensive ones) and handed out by an MPI counter on world
 rank 0 (``MPI.Win`` fetch-and-add by each group leader: dynamic distribution, no dedicated
