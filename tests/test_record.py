@@ -53,7 +53,7 @@ def test_every_solver_writes_the_same_record_and_it_reads_back_unchanged(tmp_pat
         with make_run(load_scene(raw=raw)) as run:
             summary = run.run(tmp_path / kind, progress=False)
         info = json.loads((tmp_path / kind / "run.json").read_text())
-        assert CONTRACT <= set(info), (kind, CONTRACT - set(info))
+        assert set(info) >= CONTRACT, (kind, CONTRACT - set(info))
         assert info["status"] == "completed" and info["steps"] == summary.steps == 4 and info["solver"] == kind
         assert info["newton_iterations"] == summary.newton_iterations > 0
         assert RunRecord.from_json(info).to_json() == info  # nothing lost or added by reading it
