@@ -152,3 +152,10 @@ def elongation_tensor(M: Expr) -> tuple[Expr, Expr, Expr]:
     sqrt_det, c, angle = shape_anisotropy(M)
     ratio = ufl.conditional(ufl.gt(c, 1e-6), c / ufl.sinh(c), 1.0 - c * c / 6.0)
     return c, angle, ratio * dev(M) / sqrt_det
+
+
+def tensor_3x3(A: Expr) -> Expr:
+    """A 2x2 tensor as the 3x3 one (zero third row and column) that fields.xdmf stores: DOLFINx
+    writes a 2x2 tensor as the 9 components (A00, A01, A10, A11, 0, ...), which ParaView reads as
+    a 3x3 tensor with A11 in the wrong place."""
+    return ufl.as_matrix([[A[i, j] if i < 2 and j < 2 else 0.0 for j in range(3)] for i in range(3)])

@@ -29,7 +29,7 @@ one subclass registered in :data:`SCHEME_TABLE`; nothing else compares scheme na
 
 from __future__ import annotations
 
-from dataclasses import astuple, dataclass, fields
+from typing import NamedTuple
 
 import numpy as np
 
@@ -39,8 +39,9 @@ from epimech.scene.choices import SCHEMES
 import dolfinx
 
 
-@dataclass(frozen=True)
-class Weights:
+class Weights(NamedTuple):
+    """The coefficients of one step (the table above)."""
+
     a1: float
     a0: float
     am: float
@@ -52,12 +53,15 @@ class Weights:
 
 
 #: The names of :class:`Weights`, in the order of :meth:`Scheme.weight_rows`' columns.
-WEIGHT_NAMES: tuple[str, ...] = tuple(f.name for f in fields(Weights))
+WEIGHT_NAMES: tuple[str, ...] = Weights._fields
 
 #: Variable-step BDF2 is zero-stable only for step ratios dt/dt_prev < 1 + sqrt(2) (the parasitic root
 #: w^2/(1 + 2w) of its recursion exceeds 1 beyond); a larger ratio (e.g. the step after one clipped to
 #: a loading breakpoint) takes a backward-Euler step instead.
 BDF2_MAX_RATIO = 1.0 + 2.0**0.5 - 1e-6
+
+#: Above this many points, :meth:`Scheme.weight_rows` evaluates the weights once per distinct step pair.
+MANY_POINTS = 32
 
 _BACKWARD_EULER = Weights(1.0, -1.0, 0.0, 1.0, 1.0, 0.0, 1.0, 0.0)
 
@@ -76,12 +80,15 @@ class Scheme:
 
     def weight_rows(self, dt: np.ndarray, dt_prev: np.ndarray) -> np.ndarray:
         """:meth:`weights` for each point of a batch, one row of :data:`WEIGHT_NAMES` per point
-        (``dt_prev`` NaN: none); computed once per distinct (dt, dt_prev)."""
-        prev = np.where(np.isnan(dt_prev), -1.0, dt_prev)
-        pairs = np.stack([np.asarray(dt, dtype=float), prev], axis=1)
+        (``dt_prev`` NaN: none); for many points computed once per distinct (dt, dt_prev)."""
+        pairs = np.stack([np.asarray(dt, dtype=float), np.where(np.isnan(dt_prev), -1.0, dt_prev)], axis=1)
+        if len(pairs) <= MANY_POINTS:
+            return self._rows(pairs)
         uniq, inverse = np.unique(pairs, axis=0, return_inverse=True)
-        table = np.array([astuple(self.weights(a, b if b > 0 else None)) for a, b in uniq])
-        return table[inverse.ravel()]
+        return self._rows(uniq)[inverse.ravel()]
+
+    def _rows(self, pairs: np.ndarray) -> np.ndarray:
+        return np.array([self.weights(a, b if b > 0 else None) for a, b in pairs.tolist()])
 
     def corrector_error(self, h: float, h_prev: float | None) -> float:
         """The error of one step on y = (t - t_{n+1})^(p+1) with exact history (t_{n+1} = 0): the

@@ -30,10 +30,10 @@ from epimech.discretisation.initial_data import SampledShape, shape_from_file
 from epimech.discretisation.problem import StepProblem
 from epimech.discretisation.solvers.failures import StepResult, first_nonfinite_node, format_point
 from epimech.physics.entropy import EntropyMonitor, onsager_check
-from epimech.physics.tensors import elongation_tensor
+from epimech.physics.tensors import elongation_tensor, tensor_3x3
 from epimech.run.output.checkpoint import LoopState, geometry_rows, read_arrays, read_checkpoint, write_checkpoint
 from epimech.run.output.record import SolverRecord
-from epimech.run.output.writers import FieldWriter, mean_angle, state_row, tensor_3x3
+from epimech.run.output.writers import FieldWriter, mean_angle, state_row
 from epimech.run.paraview.view_script import region_names, write_view_script
 from epimech.run.stepping.base import SolverBase
 from epimech.run.stepping.loop import SimulationError, TimeLoop, integrate_steps

@@ -36,7 +36,6 @@ from epimech.errors import EpimechError
 from epimech.run.collective import on_root
 
 import dolfinx
-import ufl
 from mpi4py import MPI
 
 
@@ -321,13 +320,6 @@ def _write_xdmf(path: Path, domain_children: list[ET.Element]) -> None:
         '<?xml version="1.0"?>\n<!DOCTYPE Xdmf SYSTEM "Xdmf.dtd" []>\n' + ET.tostring(root, encoding="unicode") + "\n"
     )
     tmp.replace(path)
-
-
-def tensor_3x3(A: ufl.core.expr.Expr) -> ufl.core.expr.Expr:
-    """A 2x2 tensor as the 3x3 one (zero third row and column) that fields.xdmf stores: DOLFINx
-    writes a 2x2 tensor as the 9 components (A00, A01, A10, A11, 0, ...), which ParaView reads as
-    a 3x3 tensor with A11 in the wrong place."""
-    return ufl.as_matrix([[A[i, j] if i < 2 and j < 2 else 0.0 for j in range(3)] for i in range(3)])
 
 
 class FieldWriter:

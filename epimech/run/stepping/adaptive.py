@@ -73,6 +73,7 @@ class AdaptiveStepControl(StepControl):
     """
 
     state_keys = (*StepControl.state_keys, "total_rejections")
+    judges = True
 
     def __init__(
         self,

@@ -36,6 +36,8 @@ class StepControl:
 
     #: Arrays that change during a run (what a checkpoint must keep); the rest comes from the scene.
     state_keys: tuple[str, ...] = ("dt", "cuts", "total_cutbacks")
+    #: Whether :meth:`check` can reject a solved step and :meth:`start` keeps a history (adaptive steps).
+    judges = False
 
     def __init__(self, times: Sequence[TimeConfig], breakpoints: Sequence[Sequence[float]]) -> None:
         self.n = n = len(times)
@@ -48,6 +50,8 @@ class StepControl:
         self.breakpoints = np.full((n, max([len(b) for b in bps] + [1])), np.inf)  # inf: padding, no breakpoint
         for i, b in enumerate(bps):
             self.breakpoints[i, : len(b)] = b
+        self._breakpoints = bool(np.isfinite(self.breakpoints).any())
+        self._steady_tests = bool((self.steady_tol > 0).any())
         self.cuts = np.zeros(n, dtype=int)  # consecutive cut-backs of each point's current step
         self.total_cutbacks = np.zeros(n, dtype=int)
         self.total_rejections = np.zeros(n, dtype=int)  # steps rejected by an error estimate (adaptive)
@@ -61,6 +65,8 @@ class StepControl:
     def propose(self, idx: np.ndarray, t: np.ndarray) -> np.ndarray:
         """The next step size from t: dt, clipped to t_end and to the next breakpoint."""
         h = np.minimum(self.dt[idx], self.t_end[idx] - t)
+        if not self._breakpoints:
+            return h
         bps = self.breakpoints[idx]
         nxt = np.where(bps > (t * (1.0 + T_RTOL) + 1e-14)[:, None], bps, np.inf).min(axis=1)
         return np.where(np.isfinite(nxt) & (t + h > nxt * (1.0 + T_RTOL)), nxt - t, h)
@@ -68,6 +74,8 @@ class StepControl:
     def at_breakpoint(self, idx: np.ndarray, t: np.ndarray) -> np.ndarray:
         """Whether t is one of the point's breakpoints (where the loading rate jumps: multistep
         history across it is wrong, so a step from there starts afresh). The padding is none."""
+        if not self._breakpoints:
+            return np.zeros(len(idx), dtype=bool)
         bps = self.breakpoints[idx]
         hit = np.abs(bps - t[:, None]) <= T_RTOL * np.maximum(1.0, np.abs(bps))
         return (hit & np.isfinite(bps)).any(axis=1)
@@ -75,6 +83,8 @@ class StepControl:
     def steady(self, idx: np.ndarray, t: np.ndarray, change: np.ndarray) -> np.ndarray:
         """The steady-state test of ``time.steady_tol``: every breakpoint behind and the step change
         max|M(t+h) - M(t)| / (h max|M|) below the tolerance."""
+        if not self._steady_tests:
+            return np.zeros(len(idx), dtype=bool)
         tol = self.steady_tol[idx]
         behind = (self.breakpoints[idx] <= t[:, None]) | np.isinf(self.breakpoints[idx])
         return (tol > 0) & behind.all(axis=1) & (change < tol)
@@ -104,7 +114,8 @@ class StepControl:
         """Steps of size h from t were accepted: dt grows back by 2x after a cut-back."""
         self.cuts[idx] = 0
         dt, target = self.dt[idx], self.dt_target[idx]
-        self.dt[idx] = np.where(dt < target, np.minimum(target, 2.0 * h), dt)
+        if (dt < target).any():
+            self.dt[idx] = np.where(dt < target, np.minimum(target, 2.0 * h), dt)
 
     def state(self, i: int = 0) -> dict[str, float | int]:
         """Point i's changing state, for a checkpoint."""

@@ -85,28 +85,39 @@ def attempt_round(system: System, control: StepControl, idx: np.ndarray, t: np.n
     res = system.attempt(idx, t, h, dt_prev, w)
     its = np.asarray(res.iterations, dtype=int)
     conv = np.asarray(res.converged, dtype=bool)
-    why: dict[int, str] = {}
-    if (c := np.flatnonzero(conv)).size:
-        why |= {int(c[j]): msg for j, msg in system.check_step(idx[c]).items()}
-    for j in np.flatnonzero(~conv):
-        why[int(j)] = f"{system.newton_label} did not converge ({res.detail[int(j)]}; {its[j]} iterations)"
+    if conv.all():  # the end-of-step checks of the solved steps
+        why = system.check_step(idx)
+    else:
+        c = np.flatnonzero(conv)
+        why = {int(c[j]): m for j, m in system.check_step(idx[c]).items()} if c.size else {}
+        for j in np.flatnonzero(~conv):
+            why[int(j)] = f"{system.newton_label} did not converge ({res.detail[int(j)]}; {its[j]} iterations)"
     accepted = np.ones(len(idx), dtype=bool)
-    accepted[list(why)] = False
-    if (s := np.flatnonzero(accepted)).size:
+    if why:
+        accepted[list(why)] = False
+    if control.judges:  # an error estimate (adaptive steps) may reject solved steps
+        s = np.flatnonzero(accepted)
         accepted[s] = control.check(idx[s], t[s], h[s], lambda: system.step_state(idx[s]))
-    position = {int(i): j for j, i in enumerate(idx)}
-    failed = {position[i]: msg for i, msg in control.gave_up.items()}
-    control.gave_up.clear()
-    if not accepted.all():
+    failed: dict[int, str] = {}
+    if control.gave_up:
+        position = {int(i): j for j, i in enumerate(idx)}
+        failed = {position[i]: msg for i, msg in control.gave_up.items()}
+        control.gave_up.clear()
+    everyone = accepted.all()
+    if not everyone:
         system.rollback(idx[~accepted])
     if why:
         bad = np.array(sorted(why))
         gave_up = control.reject(idx[bad], t[bad], h[bad], [why[int(j)] for j in bad])
         failed |= {int(bad[k]): msg for k, msg in gave_up.items()}
-    _log_retries(control, idx, t, h, accepted, why, failed)
-    cutbacks = control.cuts[idx].copy()
-    a = np.flatnonzero(accepted)
-    control.accept(idx[a], t[a], h[a])
+    if not everyone:
+        _log_retries(control, idx, t, h, accepted, why, failed)
+    cutbacks = control.cuts[idx]
+    if everyone:
+        control.accept(idx, t, h)
+    else:
+        a = np.flatnonzero(accepted)
+        control.accept(idx[a], t[a], h[a])
     t_new = t + h
     dt_prev_new = np.where(control.at_breakpoint(idx, t_new), np.nan, h)
     return Round(idx, h, t + w[:, ALPHA] * h, its, accepted, cutbacks, t_new, dt_prev_new, failed)

@@ -3,7 +3,7 @@
 Every uniform-field run is a batch: a single ``epimech run`` with ``solver.kind = "uniform"`` is a
 batch of one point (:class:`epimech.run.uniform.run.UniformRun`), a sweep's or a fit's points of one
 structure are a batch of many. The scenes of a batch share what the compiled uniform problem depends
-on (:meth:`epimech.run.uniform.problem.UniformProblem.structure`: loading type, energy, active
+on (:meth:`epimech.discretisation.uniform_step.UniformProblem.structure`: loading type, energy, active
 coefficients), the time scheme, fixed or adaptive steps and the Newton tolerance; everything else
 (coefficient values, signal angle, loading constants, dt, t_end, breakpoints, steady_tol,
 max_cutbacks, adaptive tolerances) is per point. One call of the C Newton
@@ -33,10 +33,17 @@ from epimech.discretisation.solvers.failures import (
     NEWTON_SINGULAR,
     reason_name,
 )
+from epimech.discretisation.uniform_step import (
+    MAX_NEWTON,
+    SCHEME_INPUTS,
+    UniformProblem,
+    UniformStepError,
+    scene_numbers,
+    spd_failures,
+)
 from epimech.run.stepping.adaptive import make_control
 from epimech.run.stepping.loop import SimulationError
 from epimech.run.stepping.stepper import ALPHA, Attempt, Round, attempt_round
-from epimech.run.uniform.problem import MAX_NEWTON, SCHEME_INPUTS, UniformProblem, scene_numbers, spd_failures
 from epimech.scene import Scene
 from epimech.scene.loadings import Loading, make_loading
 
@@ -46,6 +53,8 @@ from mpi4py import MPI
 OUTCOME_REASONS = (NEWTON_CONVERGED, NEWTON_NAN, NEWTON_SINGULAR, NEWTON_MAX_IT)
 RUNNING, COMPLETED, FAILED = 0, 1, 2
 _SCHEME_COLUMNS = [WEIGHT_NAMES.index(k) for k in SCHEME_INPUTS]
+#: The inputs of one step, as :meth:`UniformBatch.attempt` sets them.
+STEP_INPUTS = ("u", "M_n", "M_nm1", "dt", "t", *SCHEME_INPUTS)
 
 
 def uniform_key(scene: Scene) -> tuple | None:
@@ -56,7 +65,7 @@ def uniform_key(scene: Scene) -> tuple | None:
         return None
     try:
         structure = UniformProblem.structure(scene)
-    except SimulationError:
+    except UniformStepError:
         return None
     return (structure, scene.time.scheme, scene.time.adaptive, scene.solver.newton_rtol)
 
@@ -126,6 +135,8 @@ class UniformBatch:
         self.loadings = [make_loading(loading=s.loading) for s in scenes]
         self.problem = self._problem(problems)
         self.batch = self.problem.exprs[0].batch(n, primary="RJ")
+        cols = self.batch.columns  # the inputs each attempt sets, in the order attempt() stacks them
+        self._step_columns = np.concatenate([np.arange(cols[k].start, cols[k].stop) for k in STEP_INPUTS])
         self._set_coefficients()
         bps = [breakpoints_of(s, ld) for s, ld in zip(scenes, self.loadings, strict=True)]
         self.control = make_control(self.scheme, [s.time for s in scenes], bps, MPI.COMM_SELF)
@@ -190,10 +201,11 @@ class UniformBatch:
     def attempt(self, idx: np.ndarray, t: np.ndarray, h: np.ndarray, dt_prev: np.ndarray, w: np.ndarray) -> Attempt:
         """Solve the step of the points ``idx`` from their accepted state (inputs set here)."""
         t_eval = t + w[:, ALPHA] * h
+        m_n = self.m_n[idx]
         u0 = self.u[idx]
-        u0[:, :3] = self.m_n[idx]
-        self.batch.set(idx, M_n=self.m_n[idx], M_nm1=self.m_nm1[idx], dt=h, t=t_eval, u=u0)
-        self.batch.set(idx, **{k: w[:, j] for k, j in zip(SCHEME_INPUTS, _SCHEME_COLUMNS, strict=True)})
+        u0[:, :3] = m_n
+        step = [u0, m_n, self.m_nm1[idx], h[:, None], t_eval[:, None], w[:, _SCHEME_COLUMNS]]
+        self.batch.inputs[idx[:, None], self._step_columns] = np.concatenate(step, axis=1)
         if self.timed:
             pos = {int(i): j for j, i in enumerate(idx)}
             for name, timed in self.timed.items():
@@ -254,7 +266,14 @@ class UniformBatch:
         self.dt_prev[idx] = r.dt_prev_new[a]
         self.steps[idx] += 1
         self.row_iterations[idx] += r.iterations[a]
-        self.last[idx] = np.stack([t, h, r.t_eval[a], r.iterations[a], r.cutbacks[a]], axis=1)
+        last = self.last
+        last[idx, 0], last[idx, 1], last[idx, 2], last[idx, 3], last[idx, 4] = (
+            t,
+            h,
+            r.t_eval[a],
+            r.iterations[a],
+            r.cutbacks[a],
+        )
         self.last_inputs[idx] = self.batch.inputs[idx]
         self.solved[idx] = True
         if self.record:
@@ -264,10 +283,11 @@ class UniformBatch:
         steady = self.control.steady(idx, t, dm / (h * np.max(np.abs(self.m_n[idx]), axis=1)))
         self.steady[idx[steady]] = True
         self.status[idx[steady | self.control.done(idx, t)]] = COMPLETED
-        every = self.checkpoint_every[idx]
-        due = idx[(every > 0) & (self.steps[idx] % np.maximum(every, 1) == 0)]
-        if due.size:
-            self.control.start(due, self.t[due], lambda: self.state(due))
+        if self.control.judges:  # a history that restarts at every checkpoint interval
+            every = self.checkpoint_every[idx]
+            due = idx[(every > 0) & (self.steps[idx] % np.maximum(every, 1) == 0)]
+            if due.size:
+                self.control.start(due, self.t[due], lambda: self.state(due))
 
     def _record(self, i: int) -> None:
         hist = self.history[i]

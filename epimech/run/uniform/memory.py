@@ -19,9 +19,9 @@ from typing import Any
 
 import numpy as np
 
+from epimech.discretisation.uniform_step import UniformProblem
 from epimech.run.stepping.loop import SimulationError
 from epimech.run.uniform.batch import FAILED, UniformBatch, batch_key
-from epimech.run.uniform.problem import UniformProblem
 from epimech.run.uniform.rows import series_rows
 from epimech.scene.schema import Scene, load_scene
 

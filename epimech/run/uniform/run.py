@@ -20,6 +20,7 @@ import numpy as np
 from epimech import _dolfinx  # noqa: F401
 from epimech.discretisation.boundaries import MeshLoading, build_loading
 from epimech.discretisation.solvers.failures import StepResult
+from epimech.discretisation.uniform_step import UniformProblem
 from epimech.run.output.checkpoint import LoopState
 from epimech.run.output.record import SolverRecord
 from epimech.run.stepping.base import SolverBase
@@ -35,7 +36,6 @@ from epimech.run.uniform.batch import (
     UniformBatch,
     uniform_key,
 )
-from epimech.run.uniform.problem import UniformProblem
 from epimech.run.uniform.rows import history_rows, series_rows, to_tensor
 from epimech.scene import Scene
 

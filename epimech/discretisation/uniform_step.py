@@ -30,6 +30,7 @@ from epimech.discretisation.diagnostics import positive_definite_rows
 from epimech.discretisation.forms.schemes import evaluation_state
 from epimech.discretisation.forms.shape_equation import shape_equation
 from epimech.discretisation.pointwise import PointwiseExpression
+from epimech.errors import EpimechError
 from epimech.physics.model import TissueModel
 from epimech.physics.parameters import PARAMETER_NAMES, is_active
 from epimech.physics.tensors import (
@@ -40,12 +41,16 @@ from epimech.physics.tensors import (
     signal_tensor,
     symmetric_from_components,
 )
-from epimech.run.stepping.loop import SimulationError
 from epimech.scene import ModelConfig, Scene, SignalConfig
 from epimech.scene.expressions import to_ufl
 from epimech.scene.loadings import Loading as LoadingSpec
 
 import ufl
+
+
+class UniformStepError(EpimechError, ValueError):
+    """A scene that has no uniform run (a loading without a uniform solution, a field coefficient)."""
+
 
 SCHEME_INPUTS = ("a1", "a0", "am", "alpha")
 MAX_NEWTON = 30
@@ -59,7 +64,7 @@ class UniformProblem:
         (only its uniform constraints and the names of its constants are used)."""
         hom = loading.uniform
         if hom is None:
-            raise SimulationError(
+            raise UniformStepError(
                 f"solver.kind = 'uniform' needs a loading with a uniform solution; "
                 f"loading.type = {kind!r} has none (known: stretch, contraction_elongation, "
                 "shear)"
@@ -133,11 +138,11 @@ def scene_numbers(model: ModelConfig, signal: SignalConfig) -> tuple[dict[str, f
     numbers = {k: float(v) for k, v in values.items() if isinstance(v, (int, float))}
     bad = [k for k in values if k not in numbers]
     if bad:
-        raise SimulationError(
+        raise UniformStepError(
             f"solver.kind = 'uniform' needs numbers for the model coefficients; model.{bad[0]} is {values[bad[0]]!r}"
         )
     if not isinstance(signal.phi, (int, float)):
-        raise SimulationError("solver.kind = 'uniform' needs a number for signal.phi")
+        raise UniformStepError("solver.kind = 'uniform' needs a number for signal.phi")
     return numbers, float(signal.phi)
 
 
