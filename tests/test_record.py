@@ -73,6 +73,9 @@ def test_a_restart_continues_the_record_and_keeps_keys_it_does_not_know(tmp_path
     (out / "run.json").write_text(json.dumps(info))
     restart_run(out, ["time.t_end=0.3"], progress=False)
     after = read_run_json(out).to_json()
+    with make_run(load_scene(raw={**raw, "time": {**raw["time"], "t_end": 0.3}})) as run:
+        whole = run.run(tmp_path / "whole", progress=False).info  # the same run, not interrupted
+    assert after["newton_iterations"] == whole["newton_iterations"] and after["cutbacks"] == whole["cutbacks"]
     assert after["written_by_a_later_version"] == {"x": 1}
     assert after["steps"] == 6 and after["t_final"] == 0.3 and after["status"] == "completed"
     (entry,) = after["restarts"]

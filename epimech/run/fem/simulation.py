@@ -308,9 +308,7 @@ class Simulation(SolverBase):
         if not self.entropy_monitor.check.unconditional:
             log.warning("entropy production: %s", self.entropy_monitor.check.describe())
 
-    @property
-    def restartable(self) -> bool:
-        return True
+    restartable = True
 
     def fresh_start(self) -> None:
         self.problem.fresh_start()

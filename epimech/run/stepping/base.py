@@ -1,5 +1,5 @@
-"""The parts of a solver that most solvers share: their defaults, the checkpoint of a few arrays, and
-``run()`` (:func:`epimech.run.stepping.loop.run_solver` of the solver itself).
+"""The parts of a solver that most solvers share: their defaults and ``run()``
+(:func:`epimech.run.stepping.loop.run_solver` of the solver itself).
 
 A solver is a context manager: leaving ``with`` calls :meth:`SolverBase.close` (the collective
 teardown of the solver, on every rank).
@@ -7,21 +7,15 @@ teardown of the solver, on every rank).
 
 from __future__ import annotations
 
-import logging
 from collections.abc import Sequence
 from pathlib import Path
 from types import TracebackType
 from typing import Any
 
-import numpy as np
-
-from epimech.run.output.checkpoint import CheckpointError, LoopState, read_arrays, write_arrays
 from epimech.run.stepping.adaptive import make_control
 from epimech.run.stepping.control import StepControl
 from epimech.run.stepping.loop import RunSummary, run_solver
 from epimech.run.stepping.solver import Observer, RunSolver
-
-log = logging.getLogger(__name__)
 
 
 class SolverBase:
@@ -31,9 +25,6 @@ class SolverBase:
     series_buffered = False  # uniform runs keep rows in memory and write series.h5 in blocks
     newton_label = "Newton (SNES)"  # how failures name the nonlinear solver
     closed = False  # set by close(): the solver cannot be used any more
-    #: The arrays a restart continues from (:meth:`checkpoint_arrays`); empty: the solver writes its
-    #: own checkpoint (:meth:`save_state`), or none.
-    checkpoint_names: tuple[str, ...] = ()
 
     def run(
         self: RunSolver,
@@ -72,35 +63,8 @@ class SolverBase:
         tcfg = self.scene.time
         return make_control(self.scheme, [tcfg], [[*self.loading.breakpoints, *tcfg.breakpoints]], self.comm)
 
-    @property
-    def restartable(self) -> bool:
-        return bool(self.checkpoint_names)
-
-    def checkpoint_arrays(self) -> dict[str, np.ndarray]:
-        """The state as a few arrays alike on every rank, by :attr:`checkpoint_names`."""
-        return {}
-
-    def restore_arrays(self, arrays: dict[str, np.ndarray]) -> None:
-        """Continue from :meth:`checkpoint_arrays` (after ``set_initial``)."""
-
-    def save_state(self: Any, out: Path, state: LoopState) -> None:
-        """A checkpoint of :meth:`checkpoint_arrays` and the loop's ``state`` (:mod:`epimech.run.output.checkpoint`)."""
-        if not self.checkpoint_names:
-            return
-        s = self.scene
-        write_arrays(
-            out, self.comm, self.checkpoint_arrays(), state, solver=s.solver.kind, scene=s.to_dict(), scene_file=s.path
-        )
-        log.info("checkpoint at t = %.6g (step %d)", state.t, state.step)
-
-    def load_state(self: Any, out: Path) -> LoopState:
-        """Load the checkpoint in ``out``; the loop state to continue from."""
-        if not self.checkpoint_names:
-            raise CheckpointError(f"solver.kind = {self.scene.solver.kind!r} runs cannot be restarted")
-        arrays, st = read_arrays(out, self.comm, self.checkpoint_names, solver=self.scene.solver.kind)
-        self.set_initial()
-        self.restore_arrays(arrays)
-        return st
+    #: Whether the solver's checkpoints can be resumed from (its save_state / load_state).
+    restartable = False
 
     def close(self) -> None:
         """Release the solver's resources (collective: call on every rank; idempotent)."""

@@ -40,10 +40,7 @@ class RunSolver(Protocol):
     series_buffered: bool  # rows kept in memory and written in blocks (the uniform run)
     closed: bool
 
-    @property
-    def restartable(self) -> bool:
-        """Whether :meth:`save_state` writes checkpoints that :meth:`load_state` resumes from."""
-        ...
+    restartable: bool  # whether save_state writes checkpoints that load_state resumes from
 
     def load_inputs(self) -> None:
         """Read the input files the run needs (before the output directory is touched)."""

@@ -21,7 +21,7 @@ from epimech import _dolfinx  # noqa: F401
 from epimech.discretisation.boundaries import MeshLoading, build_loading
 from epimech.discretisation.solvers.failures import StepResult
 from epimech.discretisation.uniform_step import UniformProblem
-from epimech.run.output.checkpoint import LoopState
+from epimech.run.output.checkpoint import LoopState, read_arrays, write_arrays
 from epimech.run.output.record import SolverRecord
 from epimech.run.stepping.base import SolverBase
 from epimech.run.stepping.control import StepControl
@@ -90,17 +90,20 @@ class UniformRun(SolverBase):
         return self.batch.control
 
     checkpoint_names = ("m_n", "m_nm1", "u", "area")  # the state a restart continues from
+    restartable = True
 
-    def checkpoint_arrays(self) -> dict[str, np.ndarray]:
-        return self.batch.checkpoint_arrays(0)
-
-    def restore_arrays(self, arrays: dict[str, np.ndarray]) -> None:
-        self._restored = arrays
+    def save_state(self, out: Path, state: LoopState) -> None:
+        """A checkpoint: the point's arrays and the loop's ``state`` (:mod:`epimech.run.output.checkpoint`)."""
+        s = self.scene
+        arrays = self.batch.checkpoint_arrays(0)
+        write_arrays(out, self.comm, arrays, state, solver=s.solver.kind, scene=s.to_dict(), scene_file=s.path)
+        log.info("checkpoint at t = %.6g (step %d)", state.t, state.step)
 
     def load_state(self, out: Path) -> LoopState:
-        """The checkpoint's loop state, with the point's state restored into the batch."""
-        st = super().load_state(out)
-        self.batch.restore(0, t=st.t, steps=st.step, dt_prev=st.dt_prev, arrays=self._restored)
+        """The checkpoint's loop state; the point continues from its state there."""
+        arrays, st = read_arrays(out, self.comm, self.checkpoint_names, solver=self.scene.solver.kind)
+        self.set_initial()
+        self.batch.restore(0, t=st.t, steps=st.step, dt_prev=st.dt_prev, arrays=arrays)
         return st
 
     def state(self) -> list[np.ndarray]:
@@ -129,11 +132,12 @@ class UniformRun(SolverBase):
         chunk = 1 if observers else every
         wall = time.perf_counter()
         while b.status[0] == RUNNING:
+            iterations = int(b.iterations[0])
             b.run(until_step=(loop.step // chunk + 1) * chunk)
             steps = int(b.steps[0]) - loop.step
             loop.t, loop.step = float(b.t[0]), int(b.steps[0])
             loop.dt_prev = None if np.isnan(b.dt_prev[0]) else float(b.dt_prev[0])
-            loop.newton_iterations = int(b.iterations[0])
+            loop.newton_iterations += int(b.iterations[0]) - iterations
             self._take_rows(loop, first=False)
             if b.status[0] == FAILED:
                 raise SimulationError(str(b.errors[0]))
