@@ -155,7 +155,10 @@ def spd_failures(m: np.ndarray) -> dict[int, str]:
     finite, or not positive-definite by Sylvester's criterion M_xx > 0, det M > 0): row -> reason,
     for the failing rows only: the uniform end-of-step check."""
     m = np.asarray(m, dtype=float).reshape(-1, 3)
-    bad = np.flatnonzero(~(np.isfinite(m).all(axis=1) & positive_definite_rows(m)))
+    ok = positive_definite_rows(m)
+    if ok.all() and np.isfinite(m).all():
+        return {}
+    bad = np.flatnonzero(~(np.isfinite(m).all(axis=1) & ok))
     return {int(i): f"M lost positive-definiteness (smallest eigenvalue {_min_eigenvalue(m[i]):.3e})" for i in bad}
 
 

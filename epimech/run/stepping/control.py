@@ -51,7 +51,7 @@ class StepControl:
         for i, b in enumerate(bps):
             self.breakpoints[i, : len(b)] = b
         self._breakpoints = bool(np.isfinite(self.breakpoints).any())
-        self._steady_tests = bool((self.steady_tol > 0).any())
+        self.steady_tests = bool((self.steady_tol > 0).any())  # whether any point stops at a steady state
         self.cuts = np.zeros(n, dtype=int)  # consecutive cut-backs of each point's current step
         self.total_cutbacks = np.zeros(n, dtype=int)
         self.total_rejections = np.zeros(n, dtype=int)  # steps rejected by an error estimate (adaptive)
@@ -83,7 +83,7 @@ class StepControl:
     def steady(self, idx: np.ndarray, t: np.ndarray, change: np.ndarray) -> np.ndarray:
         """The steady-state test of ``time.steady_tol``: every breakpoint behind and the step change
         max|M(t+h) - M(t)| / (h max|M|) below the tolerance."""
-        if not self._steady_tests:
+        if not self.steady_tests:
             return np.zeros(len(idx), dtype=bool)
         tol = self.steady_tol[idx]
         behind = (self.breakpoints[idx] <= t[:, None]) | np.isinf(self.breakpoints[idx])

@@ -279,10 +279,13 @@ class UniformBatch:
         if self.record:
             for i in idx:
                 self._record(int(i))
-        dm = np.max(np.abs(self.m_n[idx] - self.m_nm1[idx]), axis=1)
-        steady = self.control.steady(idx, t, dm / (h * np.max(np.abs(self.m_n[idx]), axis=1)))
-        self.steady[idx[steady]] = True
-        self.status[idx[steady | self.control.done(idx, t)]] = COMPLETED
+        done = self.control.done(idx, t)
+        if self.control.steady_tests:
+            dm = np.max(np.abs(self.m_n[idx] - self.m_nm1[idx]), axis=1)
+            steady = self.control.steady(idx, t, dm / (h * np.max(np.abs(self.m_n[idx]), axis=1)))
+            self.steady[idx[steady]] = True
+            done |= steady
+        self.status[idx[done]] = COMPLETED
         if self.control.judges:  # a history that restarts at every checkpoint interval
             every = self.checkpoint_every[idx]
             due = idx[(every > 0) & (self.steps[idx] % np.maximum(every, 1) == 0)]
