@@ -80,9 +80,11 @@ def compare_stress(before: Path, after: Path) -> dict[str, Any]:
 
 
 def commit_of(results: Path) -> str | None:
-    """The commit the benchmarks in ``results`` ran on (recorded in each benchmark's JSON)."""
-    for f in sorted(results.glob("*.json")):
-        commit = json.loads(f.read_text()).get("machine_start", {}).get("commit")
+    """The commit the benchmarks of ``results/summary.json`` ran on (recorded in each one's JSON)."""
+    names = json.loads((results / "summary.json").read_text()).get("benchmarks", {})
+    for name in sorted(names):
+        f = results / f"{name}.json"
+        commit = json.loads(f.read_text()).get("machine_start", {}).get("commit") if f.is_file() else None
         if commit:
             return str(commit)
     return None
