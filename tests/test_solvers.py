@@ -81,7 +81,7 @@ def test_metrics_count_the_direct_solves_and_split_the_time(tmp_path, monkeypatc
 
 @pytest.mark.parametrize("nx", [1, 4])
 def test_reuse_auto_keeps_the_jacobian_from_the_measured_size_on_and_run_json_says_so(tmp_path, nx):
-    """solver.reuse_jacobian = auto with MUMPS: a fresh factorisation at every Newton iteration below
+    """solver.reuse_jacobian = auto (the default) with MUMPS: a fresh factorisation at every Newton iteration below
     REUSE_MIN_DOFS (1 x 1: 46 dofs), the kept one from there on (4 x 4: 454 dofs); run.json's solver
     metrics report the choice that was applied, and why."""
     _, info = run(tmp_path, "stretch_relaxation", "mumps", nx, "time.t_end=0.1", "solver.reuse_jacobian='auto'")
@@ -240,11 +240,13 @@ def test_the_predictor_is_exact_for_polynomials_of_its_order_on_uneven_steps(ord
     assert pred.guess(w(t, order), 0.4) is None
 
 
-@pytest.mark.parametrize(("lam_dt", "quadratic"), [(0.05, True), (0.5, False)])
-def test_the_quadratic_start_is_trusted_only_where_the_history_resolves_the_motion(lam_dt, quadratic):
+@pytest.mark.parametrize(("lam_dt", "start"), [(0.05, "quadratic"), (0.5, None)])
+def test_an_extrapolation_is_trusted_only_where_the_history_resolves_the_motion(lam_dt, start):
     """w(t) = exp(-lam t) on equal steps: the quadratic's correction to the line is (e^(lam dt) - 1)
-    times the line's increment, so at lam dt = 0.05 the quadratic is taken (and is the closer start),
-    at lam dt = 0.5 (above the trust 0.25) the line is."""
+    times the line's increment, and the line's increment is (e^(lam dt) - 1) times w_n. At lam dt = 0.05
+    the quadratic is taken (and is the closer start); at lam dt = 0.5 (above the trust 0.25) the state
+    changes by 65 % in a step and Newton starts from w_n (the line led Newton to another root of a
+    large step's equations, test_newton_takes_an_iteration_from_a_prediction_that_meets_the_tolerance)."""
     from epimech.discretisation.solvers.predictor import QUADRATIC_TRUST, Predictor
 
     assert 0.05 < QUADRATIC_TRUST < np.expm1(0.5)
@@ -253,11 +255,11 @@ def test_the_quadratic_start_is_trusted_only_where_the_history_resolves_the_moti
     for n in range(4):
         pred.record(w(n * dt), dt)
     guess, line = pred.guess(w(4 * dt), dt), w(4 * dt) + (w(4 * dt) - w(3 * dt))
-    assert (pred.quadratic_not_trusted == 0) == quadratic
-    if quadratic:
-        assert np.max(np.abs(guess - w(5 * dt))) < 0.1 * np.max(np.abs(line - w(5 * dt)))
+    if start == "quadratic":
+        assert pred.quadratic_not_trusted == pred.line_not_trusted == 0
+        assert guess is not None and np.max(np.abs(guess - w(5 * dt))) < 0.1 * np.max(np.abs(line - w(5 * dt)))
     else:
-        np.testing.assert_allclose(guess, line, rtol=1e-14)
+        assert guess is None and pred.line_not_trusted == 1
 
 
 class FakeSNES:

@@ -347,16 +347,13 @@ class SolverConfig(Section):
         choices=LINEAR_SOLVERS,
     )
     reuse_jacobian: bool | str = key(
-        True,
+        "auto",
         "fem: keep the factorised Jacobian (MUMPS: modified Newton) or the "
         "AMG set-up (fieldsplit) across iterations and steps while they work (same "
         "tolerances, fewer factorisations for more Newton iterations with MUMPS); 'auto': "
-        "with a direct solver from 100 dofs on, with a Krylov solver always (a kept factorisation "
-        "costs more than it saves only on the smallest systems; benchmarks/jacobian_reuse.py, "
-        "docs/performance.md). Not the "
-        "default: with a fresh Jacobian at every iteration the line predictor's start can reach "
-        "another root of a large step's equations (tests/test_solvers.py); run.json's solver_metrics say "
-        "which and why",
+        "with a direct solver from 100 dofs on (below, a factorisation costs little more than a residual "
+        "and exact Newton is faster; benchmarks/jacobian_reuse.py, docs/performance.md), with a Krylov "
+        "solver always; run.json's solver_metrics say which and why",
         types=(bool, str),
         check=lambda v: None if isinstance(v, bool) or v == "auto" else "expected true, false or 'auto'",
     )

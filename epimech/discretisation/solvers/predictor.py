@@ -60,6 +60,7 @@ class Predictor:
     ) -> None:
         self.enabled, self.order, self.comm, self.trust = enabled, order, comm, trust
         self.quadratic_not_trusted = 0  # quadratic starts not trusted (the line taken instead)
+        self.line_not_trusted = 0  # steps started from w_n because the line's increment was not small
         self.history: list[tuple[np.ndarray, float]] = []  # (w_(n-k), t_(n-k+1) - t_(n-k)), k = 1, 2
         self.primed = False  # the last accepted step started from the end of a step
 
@@ -78,6 +79,9 @@ class Predictor:
             return None
         (w1, h1), *older = self.history
         line = w_n + (dt / h1) * (w_n - w1)
+        if max_abs(line - w_n, self.comm) > self.trust * max_abs(w_n, self.comm):
+            self.line_not_trusted += 1  # the state changes by O(1) in a step: no extrapolation resolves it
+            return None
         if not older:
             return line
         w2, h2 = older[0]

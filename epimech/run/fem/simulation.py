@@ -339,7 +339,11 @@ class Simulation(SolverBase):
         out = self.problem.solver.metrics_summary()
         pred = self.problem.predictor
         if pred.enabled:
-            out["predictor"] = {"order": pred.order, "quadratic_not_trusted": pred.quadratic_not_trusted}
+            out["predictor"] = {
+                "order": pred.order,
+                "quadratic_not_trusted": pred.quadratic_not_trusted,
+                "line_not_trusted": pred.line_not_trusted,
+            }
         return out
 
     def record(self) -> SolverRecord:
