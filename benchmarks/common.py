@@ -304,6 +304,16 @@ def worker_result(script: str, args: list[str], out: Path, ranks: int = 1) -> di
     return result
 
 
+def measure_in_process(script: str, nx: int, label: str, steps: int, tmp: Path) -> dict[str, Any]:
+    """``script --worker nx label steps DIR`` in its own process (:func:`worker_result`), in a fresh
+    directory under ``tmp``; its result with ``nx`` and ``label``."""
+    out = tmp / f"{label}-{nx}-{len(list(tmp.iterdir()))}"
+    out.mkdir(parents=True)
+    result = worker_result(script, [str(nx), label, str(steps), str(out)], out)
+    result.update(nx=nx, label=label)
+    return result
+
+
 def plot_solver_panels(
     curves: list[tuple[str, list, list[dict]]], xlabel: str, name: str, stokes: bool = False
 ) -> None:

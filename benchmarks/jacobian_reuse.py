@@ -45,10 +45,8 @@ def worker(nx: int, mode: str, steps: int, out: Path) -> None:
 
 def measure(nx: int, mode: str, steps: int, tmp: Path) -> dict:
     """One run in its own process; run.json's numbers."""
-    out = tmp / f"{mode}-{nx}-{len(list(tmp.iterdir()))}"
-    out.mkdir(parents=True)
-    r = common.worker_result(__file__, [str(nx), mode, str(steps), str(out)], out)
-    r.update(nx=nx, mode=mode)
+    r = common.measure_in_process(__file__, nx, mode, steps, tmp)
+    r["mode"] = r.pop("label")
     common.log(
         f"nx {nx:3d} dofs {r['dofs']:6d} reuse {mode:3s}  step {r['time_per_step_after_first']:.4f} s  "
         f"Newton {r['newton_iterations']:4d}  factorisations {r['calls']['setup']:4d}  "

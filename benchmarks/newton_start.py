@@ -37,10 +37,8 @@ def worker(nx: int, start: str, steps: int, out: Path) -> None:
 
 
 def measure(nx: int, start: str, steps: int, tmp: Path) -> dict:
-    out = tmp / f"{start}-{nx}-{len(list(tmp.iterdir()))}"
-    out.mkdir(parents=True)
-    r = common.worker_result(__file__, [str(nx), start, str(steps), str(out)], out)
-    r.update(nx=nx, start=start)
+    r = common.measure_in_process(__file__, nx, start, steps, tmp)
+    r["start"] = r.pop("label")
     common.log(
         f"nx {nx:4d} start {start:9s} step {r['time_per_step_after_first']:.3f} s  "
         f"Newton {r['newton_iterations']}  factorisations {r['calls']['setup']}  load {r['load_average_before']:.1f}"

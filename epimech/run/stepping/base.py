@@ -7,15 +7,14 @@ teardown of the solver, on every rank).
 
 from __future__ import annotations
 
-from collections.abc import Sequence
 from pathlib import Path
 from types import TracebackType
 from typing import Any
 
 from epimech.run.stepping.adaptive import make_control
 from epimech.run.stepping.control import StepControl
-from epimech.run.stepping.loop import RunSummary, run_solver
-from epimech.run.stepping.solver import Observer, RunSolver
+from epimech.run.stepping.loop import run_solver
+from epimech.run.stepping.solver import RunSolver
 
 
 class SolverBase:
@@ -26,17 +25,9 @@ class SolverBase:
     newton_label = "Newton (SNES)"  # how failures name the nonlinear solver
     closed = False  # set by close(): the solver cannot be used any more
 
-    def run(
-        self: RunSolver,
-        out: Path,
-        force: bool = False,
-        progress: bool = True,
-        quiet: bool = False,
-        observers: Sequence[Observer] = (),
-        restart: bool = False,
-    ) -> RunSummary:
-        """:func:`epimech.run.stepping.loop.run_solver` of this solver."""
-        return run_solver(self, out, force, progress, quiet, observers, restart)
+    #: ``solver.run(out, force, progress, quiet, observers, restart)``: :func:`epimech.run.stepping.loop.run_solver`
+    #: of this solver.
+    run = run_solver
 
     def load_inputs(self) -> None:
         """Read the input files the run needs (before the output directory is touched)."""
