@@ -37,9 +37,9 @@ from runs import read_series
 
 from epimech.errors import EpimechError
 from epimech.run.runner import run_loaded
+from epimech.run.stepping.control import run_breakpoints
 from epimech.run.sweep.sweep import read_table, run_sweep
 from epimech.run.sweep.work import SweepWork
-from epimech.run.uniform.batch import breakpoints_of
 from epimech.run.uniform.memory import uniform_series
 from epimech.scene.loadings import make_loading
 from epimech.scene.schema import Scene, load_scene
@@ -173,7 +173,8 @@ def batches(draw: st.DrawFn, loading: str, scheme: str, adaptive: bool = False) 
 
 def breakpoint_count(scene: Scene) -> int:
     """How many breakpoints the point's step control hits (the loading's and time.breakpoints)."""
-    return len(breakpoints_of(scene, make_loading(loading=scene.loading)))
+    bps = set(run_breakpoints(make_loading(loading=scene.loading).breakpoints, scene.time))
+    return sum(0.0 < b < scene.time.t_end for b in bps)
 
 
 # --- single runs and the comparison ---------------------------------------------------------------

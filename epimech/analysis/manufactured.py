@@ -37,7 +37,7 @@ from epimech.physics.model import TissueModel
 from epimech.physics.tensors import Expr, symmetric_from_components
 from epimech.run.stepping.adaptive import make_control
 from epimech.run.stepping.control import StepControl
-from epimech.run.stepping.stepper import ONE, ScalarSystem, take_step
+from epimech.run.stepping.stepper import ONE, ScalarSystem, one_point, take_step
 from epimech.scene.schema import SCHEMA, load_scene
 from geometry import build_domain
 
@@ -343,7 +343,7 @@ def run(
     t0 = dolfinx.fem.Constant(domain.mesh, 0.0)  # (a Constant binds a uniform M to the mesh)
     pb.set_initial(M0, exact.shape(ufl.SpatialCoordinate(domain.mesh), t0))
     control = make_control(pb.scheme, [scene.time], [[]], comm)
-    control.start(ONE, np.zeros(1), ScalarSystem(pb).state_function(ONE))
+    control.start(ONE, np.zeros(1), lambda: one_point(pb.state()))
     setup = time.perf_counter() - start
     w0 = time.perf_counter()
     t, e_solved, steps, its, lin = _integrate(pb, control, err)

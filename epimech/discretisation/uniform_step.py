@@ -147,6 +147,7 @@ def scene_numbers(model: ModelConfig, signal: SignalConfig) -> tuple[dict[str, f
 
 
 def to_tensor(m: np.ndarray) -> np.ndarray:
+    """The 2x2 tensor of M's components (xx, xy, yy)."""
     return np.array([[m[0], m[1]], [m[1], m[2]]])
 
 

@@ -12,7 +12,7 @@ from types import TracebackType
 from typing import Any
 
 from epimech.run.stepping.adaptive import make_control
-from epimech.run.stepping.control import StepControl
+from epimech.run.stepping.control import StepControl, run_breakpoints
 from epimech.run.stepping.loop import run_solver
 from epimech.run.stepping.solver import RunSolver
 
@@ -52,7 +52,7 @@ class SolverBase:
 
     def make_control(self: RunSolver) -> StepControl:
         tcfg = self.scene.time
-        return make_control(self.scheme, [tcfg], [[*self.loading.breakpoints, *tcfg.breakpoints]], self.comm)
+        return make_control(self.scheme, [tcfg], [run_breakpoints(self.loading.breakpoints, tcfg)], self.comm)
 
     #: Whether the solver's checkpoints can be resumed from (its save_state / load_state).
     restartable = False

@@ -27,6 +27,11 @@ StateFunction = Callable[[], Sequence[np.ndarray]]
 T_RTOL = 1e-12
 
 
+def run_breakpoints(loading_breakpoints: Sequence[float], time: TimeConfig) -> list[float]:
+    """The breakpoints of a run: its loading's and ``time.breakpoints``."""
+    return [*loading_breakpoints, *time.breakpoints]
+
+
 class StepFailure(RuntimeError):
     """No acceptable step could be made; the message says why."""
 

@@ -48,7 +48,7 @@ from epimech.run.output.record import RunRecord, read_run_json
 from epimech.run.output.writers import SeriesWriter, write_json
 from epimech.run.stepping.control import StepControl, StepFailure
 from epimech.run.stepping.solver import Observer, RunSolver, StepSolver
-from epimech.run.stepping.stepper import ONE, ScalarSystem, Step, take_step
+from epimech.run.stepping.stepper import ONE, ScalarSystem, Step, one_point, take_step
 
 import dolfinx
 from mpi4py import MPI
@@ -179,7 +179,7 @@ class TimeLoop:
 
     def start_control(self) -> None:
         """The controller starts (a history, if it keeps one) at t from the solver's state."""
-        self.control.start(ONE, np.array([self.t]), lambda: [np.asarray(a).reshape(1, -1) for a in self.solver.state()])
+        self.control.start(ONE, np.array([self.t]), lambda: one_point(self.solver.state()))
 
     def checkpoint(self) -> None:
         """Write the series rows kept so far, then a checkpoint (which counts the rows on disk); after a

@@ -237,11 +237,12 @@ class ScalarSystem:
         self.run.rollback()
 
     def state(self, idx: np.ndarray) -> list[np.ndarray]:
-        return [np.asarray(a).reshape(1, -1) for a in self.run.state()]
+        return one_point(self.run.state())
 
     def step_state(self, idx: np.ndarray) -> list[np.ndarray]:
-        return [np.asarray(a).reshape(1, -1) for a in self.run.step_state()]
+        return one_point(self.run.step_state())
 
-    def state_function(self, idx: np.ndarray) -> Callable[[], list[np.ndarray]]:
-        """:meth:`state` as the controllers' :data:`StateFunction`."""
-        return lambda: self.state(idx)
+
+def one_point(arrays: Sequence[np.ndarray]) -> list[np.ndarray]:
+    """A run's state arrays as the blocks of one point (shape (1, k)) that the controllers compare."""
+    return [np.asarray(a).reshape(1, -1) for a in arrays]

@@ -42,10 +42,11 @@ from epimech.discretisation.uniform_step import (
     spd_failures,
 )
 from epimech.run.stepping.adaptive import make_control
+from epimech.run.stepping.control import run_breakpoints
 from epimech.run.stepping.loop import SimulationError
 from epimech.run.stepping.stepper import ALPHA, Attempt, Round, attempt_round
 from epimech.scene import Scene
-from epimech.scene.loadings import Loading, make_loading
+from epimech.scene.loadings import make_loading
 
 from mpi4py import MPI
 
@@ -73,11 +74,6 @@ def uniform_key(scene: Scene) -> tuple | None:
 def batch_key(scene: Scene) -> tuple | None:
     """:func:`uniform_key` of a scene that runs as a uniform field (``solver.kind = "uniform"``), else None."""
     return uniform_key(scene) if scene.solver.kind == "uniform" else None
-
-
-def breakpoints_of(scene: Scene, loading: Loading) -> list[float]:
-    """The breakpoints of a run: the loading's and ``time.breakpoints``."""
-    return [*loading.breakpoints, *scene.time.breakpoints]
 
 
 @dataclass
@@ -138,7 +134,7 @@ class UniformBatch:
         cols = self.batch.columns  # the inputs each attempt sets, in the order attempt() stacks them
         self._step_columns = np.concatenate([np.arange(cols[k].start, cols[k].stop) for k in STEP_INPUTS])
         self._set_coefficients()
-        bps = [breakpoints_of(s, ld) for s, ld in zip(scenes, self.loadings, strict=True)]
+        bps = [run_breakpoints(ld.breakpoints, s.time) for s, ld in zip(scenes, self.loadings, strict=True)]
         self.control = make_control(self.scheme, [s.time for s in scenes], bps, MPI.COMM_SELF)
         self.checkpoint_every = np.array([s.output.checkpoint_interval for s in scenes])
         self.record = record
@@ -309,12 +305,16 @@ class UniformBatch:
         return hist
 
     def restore(self, i: int, *, t: float, steps: int, dt_prev: float | None, arrays: dict[str, np.ndarray]) -> None:
-        """Point i continues from a checkpoint: the loop's t, steps and history, M_n, M_nm1, u, area."""
+        """Point i continues from a checkpoint: the loop's t, steps and history, and its arrays."""
         self.t[i], self.steps[i] = t, steps
         self.dt_prev[i] = np.nan if dt_prev is None else dt_prev
+        self.restore_arrays(i, arrays)
+        self.status[i] = COMPLETED if self.control.done(np.array([i]), self.t[i : i + 1])[0] else RUNNING
+
+    def restore_arrays(self, i: int, arrays: dict[str, np.ndarray]) -> None:
+        """Point i's M_n, M_nm1, u and area from :meth:`checkpoint_arrays`."""
         self.m_n[i], self.m_nm1[i], self.u[i] = arrays["m_n"], arrays["m_nm1"], arrays["u"]
         self.area[i] = float(arrays["area"])
-        self.status[i] = COMPLETED if self.control.done(np.array([i]), self.t[i : i + 1])[0] else RUNNING
 
     def checkpoint_arrays(self, i: int) -> dict[str, np.ndarray]:
         """Point i's state that a restart continues from."""

@@ -11,15 +11,11 @@ from typing import Any
 import numpy as np
 
 from epimech.discretisation.diagnostics import ShapeCheck
+from epimech.discretisation.uniform_step import to_tensor
 from epimech.run.output.writers import mean_angle, state_row
 from epimech.run.uniform.batch import FAILED, PointHistory, UniformBatch
 
 DIAGNOSTICS = ("sigma", "Dr", "entropy_production", "c", "elongation")
-
-
-def to_tensor(m: np.ndarray) -> np.ndarray:
-    """The 2x2 tensor of M's components (xx, xy, yy)."""
-    return np.array([[m[0], m[1]], [m[1], m[2]]])
 
 
 def diagnostics(batch: UniformBatch, inputs: np.ndarray) -> dict[str, np.ndarray]:

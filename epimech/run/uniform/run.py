@@ -20,7 +20,7 @@ import numpy as np
 from epimech import _dolfinx  # noqa: F401
 from epimech.discretisation.boundaries import MeshLoading, build_loading
 from epimech.discretisation.solvers.failures import StepResult
-from epimech.discretisation.uniform_step import UniformProblem
+from epimech.discretisation.uniform_step import UniformProblem, to_tensor
 from epimech.run.output.checkpoint import LoopState, read_arrays, write_arrays
 from epimech.run.output.record import SolverRecord
 from epimech.run.stepping.base import SolverBase
@@ -36,7 +36,7 @@ from epimech.run.uniform.batch import (
     UniformBatch,
     uniform_key,
 )
-from epimech.run.uniform.rows import history_rows, series_rows, to_tensor
+from epimech.run.uniform.rows import history_rows, series_rows
 from epimech.scene import Scene
 
 import dolfinx
@@ -215,8 +215,7 @@ class UniformCompanion:
 
     def restore_arrays(self, arrays: dict[str, np.ndarray]) -> None:
         """Continue from :meth:`checkpoint_arrays` (after :meth:`set_initial`)."""
-        b = self.batch
-        b.m_n[0], b.m_nm1[0], b.u[0], b.area[0] = arrays["m_n"], arrays["m_nm1"], arrays["u"], float(arrays["area"])
+        self.batch.restore_arrays(0, arrays)
 
 
 def _describe(loading: MeshLoading) -> dict[str, list[str]]:
