@@ -223,12 +223,14 @@ class TimeLoop:
         self.steady = True
         log.info("steady state at t = %.6g (step change < %g)", self.t, self.solver.scene.time.steady_tol)
 
-    def close_outputs(self) -> None:
-        """Close the writers (the last series rows); raises OutputFault."""
+    def close_outputs(self, check: bool = True) -> None:
+        """Close the writers (the last series rows; nothing after a fault); ``check``: raise the
+        :class:`OutputFault` of a failed write."""
         for name, output in (("fields.xdmf", self.fields), ("series.h5", self.series)):
             if output is not None:
                 self.guard.write(name, output.close)
-        self.guard.check(self.t, self.step)
+        if check:
+            self.guard.check(self.t, self.step)
 
 
 def run_solver(
@@ -369,9 +371,7 @@ def _open(solver: RunSolver, out: Path, record: RunRecord, st: LoopState, restar
 def _finish(loop: TimeLoop) -> None:
     """Close the outputs; run.json with the final status and timings; the last log line."""
     loop.stop.restore()
-    for name, output in (("fields.xdmf", loop.fields), ("series.h5", loop.series)):
-        if output is not None:  # closed already unless the run stopped; nothing after a fault
-            loop.guard.write(name, output.close)
+    loop.close_outputs(check=False)  # closed already unless the run stopped
     if loop.bar is not None:
         loop.bar.close()
     wall = time.perf_counter() - loop.wall0
